@@ -1,0 +1,3 @@
+from leafkit.cli import entry
+
+entry()

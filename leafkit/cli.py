@@ -1,0 +1,84 @@
+"""``leafkit <command>``: the command-line front of the library.
+
+Each command lives in its own module under :mod:`leafkit.commands` and exposes
+``register(subparsers)``, which adds its parser and sets ``func`` to a handler
+``func(args) -> int``.  Handlers import heavy libraries (torch, open3d,
+cadquery) inside themselves so that ``leafkit --help`` stays fast.
+
+Every :class:`~leafkit.errors.LeafkitError` becomes one line on stderr and exit
+status 2; argparse usage errors also exit 2.  No traceback is shown for bad
+input (set ``LEAFKIT_DEBUG=1`` to see one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import pkgutil
+import sys
+from typing import Any, Sequence
+
+from leafkit import __version__
+from leafkit.errors import LeafkitError
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports an unknown option as one leafkit line, exit 2."""
+
+    def error(self, message: str) -> None:  # pragma: no cover - exercised through main()
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_USAGE, f"leafkit: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="leafkit", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"leafkit {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    import leafkit.commands as commands
+
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"leafkit.commands.{info.name}")
+        module.register(sub)
+    return parser
+
+
+def print_json(obj: Any) -> None:
+    """Print ``obj`` as JSON on stdout (numpy values allowed)."""
+    from leafkit.fsutil import _json_default
+
+    json.dump(obj, sys.stdout, indent=2, default=_json_default)
+    sys.stdout.write("\n")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return int(args.func(args) or 0)
+    except LeafkitError as exc:
+        if os.environ.get("LEAFKIT_DEBUG"):
+            raise
+        print(f"leafkit {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"leafkit {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def entry() -> None:  # console script
+    sys.exit(main())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    entry()

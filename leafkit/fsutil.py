@@ -1,0 +1,76 @@
+"""File writing that never leaves a half-written file behind.
+
+Everything leafkit writes for a user (reports, exports, calibration files,
+datasets, logs) goes through :func:`atomic_write` or :func:`atomic_path`: the
+content is written to a temporary file in the destination folder, flushed,
+fsync'ed and renamed over the destination, so a crash or a bad input never
+leaves a truncated file where a good one was expected.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import IO, Any, Iterator
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it over ``path`` on success.
+
+    For libraries that insist on writing a file by name (cv2.imwrite, cadquery
+    exporters, papermill).  The temporary name keeps ``path``'s suffix so that
+    writers that pick the format from the suffix still work.  On an exception
+    the temporary file is removed and ``path`` is left as it was.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        with open(tmp_path, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp_path, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_path.unlink()
+        raise
+
+
+@contextlib.contextmanager
+def atomic_write(path: str | os.PathLike, mode: str = "w", encoding: str | None = "utf-8") -> Iterator[IO[Any]]:
+    """Open a temporary file for writing; it replaces ``path`` only if the block succeeds."""
+    if "b" in mode:
+        encoding = None
+    with atomic_path(path) as tmp, open(tmp, mode, encoding=encoding) as fh:
+        yield fh
+        fh.flush()
+
+
+def write_json(path: str | os.PathLike, obj: Any, **kwargs: Any) -> Path:
+    """Write ``obj`` as indented JSON atomically; returns the path."""
+    with atomic_write(path) as fh:
+        json.dump(obj, fh, indent=2, sort_keys=False, default=_json_default, **kwargs)
+        fh.write("\n")
+    return Path(path)
+
+
+def _json_default(obj: Any) -> Any:
+    """JSON for numpy scalars/arrays and paths."""
+    try:
+        import numpy as np
+
+        if isinstance(obj, np.ndarray):
+            return obj.tolist()
+        if isinstance(obj, np.generic):
+            return obj.item()
+    except ImportError:  # pragma: no cover
+        pass
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"cannot write {type(obj).__name__} as JSON")

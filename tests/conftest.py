@@ -1,0 +1,35 @@
+"""Shared fixtures.  Each test module owns its own area; these are the few that cross areas."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from leafkit import paths
+
+
+@pytest.fixture
+def reference_leaves() -> Path:
+    """The real leaf clouds beside the checkout (../shared/reference/leaves); skip when absent."""
+    root = paths.reference_leaves_dir()
+    if not root.is_dir() or not any(root.glob("*/*.txt")):
+        pytest.skip(f"reference leaf clouds not found at {root} (set LEAFKIT_REFERENCE_LEAVES to their folder)")
+    return root
+
+
+@pytest.fixture
+def tmp_reports(tmp_path, monkeypatch) -> Path:
+    """Point leafkit.paths.reports_dir() (and child processes) at a fresh folder."""
+    out = tmp_path / "reports"
+    out.mkdir()
+    monkeypatch.setenv("LEAFKIT_REPORTS", str(out))
+    return out
+
+
+@pytest.fixture(autouse=True)
+def _quiet_env(monkeypatch):
+    """Tests never open windows and never use a GPU by accident."""
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    monkeypatch.setenv("TQDM_DISABLE", os.environ.get("TQDM_DISABLE", "1"))
