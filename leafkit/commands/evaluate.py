@@ -1,0 +1,94 @@
+"""``leafkit evaluate``: Table 5.1 of the thesis, and the end-to-end synthetic field test."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub) -> None:
+    p = sub.add_parser("evaluate", help="field evaluation: Table 5.1 metrics, synthetic end-to-end test")
+    ev = p.add_subparsers(dest="what", metavar="WHAT")
+    t = ev.add_parser("table-5-1", help="RMSE, MAE, bias, bootstrap CI and Bland-Altman of the thesis's Table 5.1")
+    t.add_argument("--csv", default=None, help="table file (default: data/table_5_1.csv)")
+    t.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    t.add_argument("--resamples", type=int, default=9999, help="bootstrap resamples (default 9999)")
+    t.add_argument("--json", action="store_true", help="print JSON")
+    t.set_defaults(func=run_table)
+
+    s = ev.add_parser(
+        "synthetic",
+        help="synthetic field end to end: render, detect, fuse, match against truth (truth and detector boxes)",
+    )
+    s.add_argument(
+        "--dataset", default=None, help="a synthetic dataset folder (default: render one under data/generated)"
+    )
+    s.add_argument("--split", default="field", help="split to evaluate (default field; never used in training)")
+    s.add_argument("--frames", type=int, default=8, help="frames to render when the dataset is made (default 8)")
+    s.add_argument("--seed", type=int, default=2021, help="scene seed (default 2021)")
+    s.add_argument("--detector", default=None, help="detector weights (default reports/detection/model.pt if present)")
+    s.add_argument("--no-detector", action="store_true", help="evaluate with truth boxes only")
+    s.add_argument("--iou", type=float, default=0.5, help="IoU threshold of a box match (default 0.5)")
+    s.add_argument("--json", action="store_true", help="print JSON")
+    s.set_defaults(func=run_synthetic)
+    p.set_defaults(func=_usage(p))
+
+
+def _usage(p: argparse.ArgumentParser):
+    def show(args) -> int:
+        p.print_help()
+        return 2
+
+    return show
+
+
+def run_table(args) -> int:
+    from leafkit import evaluate
+    from leafkit.cli import print_json
+
+    out = evaluate.table_5_1_summary(args.csv, seed=args.seed, n_resamples=args.resamples)
+    if args.json:
+        print_json(out)
+        return 0
+    ci = out["ci95"]
+    ba = out["bland_altman"]
+    print(f"Table 5.1: {out['n']} rolling angles of {out['n_leaves']} leaves (measured vs computed)")
+    print(f"  RMSE  {out['rmse_deg']:8.4f} deg   95% CI [{ci['rmse_deg'][0]:.2f}, {ci['rmse_deg'][1]:.2f}]")
+    print(f"  MAE   {out['mae_deg']:8.4f} deg   95% CI [{ci['mae_deg'][0]:.2f}, {ci['mae_deg'][1]:.2f}]")
+    print(f"  bias  {out['bias_deg']:8.4f} deg   95% CI [{ci['bias_deg'][0]:.2f}, {ci['bias_deg'][1]:.2f}]")
+    print(f"  Bland-Altman limits of agreement [{ba['loa_low_deg']:.2f}, {ba['loa_high_deg']:.2f}] deg")
+    print(f"  ({out['ci95_method']})")
+    for d in out["discrepancies"]:
+        print(f"  discrepancy: {d}")
+    return 0
+
+
+def run_synthetic(args) -> int:
+    from pathlib import Path
+
+    from leafkit import evaluate
+    from leafkit.cli import print_json
+
+    res = evaluate.synthetic_field_evaluation(
+        dataset_dir=Path(args.dataset) if args.dataset else None,
+        split=args.split,
+        n_frames=args.frames,
+        seed=args.seed,
+        detector=False if args.no_detector else args.detector,
+        iou_threshold=args.iou,
+    )
+    if args.json:
+        print_json(res.metrics)
+        return 0
+    m = res.metrics
+    print(f"Synthetic field ({m['n_frames']} frames, SYNTHETIC DATA)")
+    for kind in ("truth_boxes", "detector_boxes"):
+        r = m.get(f"rmse_deg_{kind}")
+        if r is None and kind not in m.get("box_sources", []):
+            continue
+        print(
+            f"  {kind.replace('_', ' '):15s} RMSE {r if r is None else f'{r:.3f}'} deg over "
+            f"{m.get(f'n_segments_{kind}')} segments; segment recall {m.get(f'segment_recall_{kind}')}"
+        )
+    if m.get("recall") is not None:
+        print(f"  detection recall {m['recall']:.3f}, precision {m.get('precision')}")
+    return 0

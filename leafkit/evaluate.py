@@ -1,0 +1,597 @@
+"""Field evaluation (thesis chapter 5): error metrics, matching estimates to truth, Table 5.1.
+
+The thesis measured 46 rolling angles of 24 leaves with a protractor and
+compared them with the angles its pipeline computed (Table 5.1, Fig. 5.2),
+reporting one number: RMSE 6.53°.  This module recomputes that number from the
+table (:func:`table_5_1_summary`) and adds what a reader needs to judge it:
+mean absolute error, bias, a bootstrap 95 % interval and the Bland–Altman
+limits of agreement.
+
+For synthetic scenes, where every leaf's true rolling angles are known, it
+matches the pipeline's :class:`~leafkit.fusion.LeafEstimate` s to the truth
+leaves (box IoU, optimal assignment) and each leaf's estimated angles to its
+truth segments (optimal assignment on the angle difference).  Nothing is
+dropped silently: unmatched detections, missed leaves, estimates that failed
+and truth segments without an estimate are all counted.
+
+Sign convention: an error is ``computed - measured`` (the pipeline's error),
+in degrees.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from leafkit.errors import FileFormatError, InvalidParameter
+
+TABLE_5_1_FILE = "table_5_1.csv"
+#: The RMSE row printed under Table 5.1 (section 5.2).
+THESIS_RMSE_TABLE_DEG = 6.53
+#: The RMSE quoted in the conclusion (chapter 6); the table's rows do not give it.
+THESIS_RMSE_CONCLUSION_DEG = 6.5535
+DEFAULT_SEED = 0
+DEFAULT_N_RESAMPLES = 9999
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def _pair(measured: Any, computed: Any) -> tuple[np.ndarray, np.ndarray]:
+    m = np.asarray(measured, dtype=float).ravel()
+    c = np.asarray(computed, dtype=float).ravel()
+    if m.shape != c.shape:
+        raise InvalidParameter(
+            f"measured and computed angles must have the same length, got {m.size} measured and {c.size} computed"
+        )
+    if m.size == 0:
+        raise InvalidParameter("measured/computed angles: expected at least one pair, got none")
+    if not (np.isfinite(m).all() and np.isfinite(c).all()):
+        raise InvalidParameter("measured/computed angles: expected finite values, got NaN or infinity")
+    return m, c
+
+
+def rmse(measured: Any, computed: Any) -> float:
+    """Root-mean-square error of ``computed`` against ``measured`` (both (N,), degrees)."""
+    m, c = _pair(measured, computed)
+    return float(np.sqrt(np.mean((c - m) ** 2)))
+
+
+def mae(measured: Any, computed: Any) -> float:
+    """Mean absolute error (degrees)."""
+    m, c = _pair(measured, computed)
+    return float(np.mean(np.abs(c - m)))
+
+
+def bias(measured: Any, computed: Any) -> float:
+    """Mean signed error ``mean(computed - measured)`` (degrees); > 0 means the pipeline reads high."""
+    m, c = _pair(measured, computed)
+    return float(np.mean(c - m))
+
+
+def _rmse_stat(m, c, axis=-1):
+    return np.sqrt(np.mean((c - m) ** 2, axis=axis))
+
+
+def _mae_stat(m, c, axis=-1):
+    return np.mean(np.abs(c - m), axis=axis)
+
+
+def _bias_stat(m, c, axis=-1):
+    return np.mean(c - m, axis=axis)
+
+
+_STATS = {"rmse_deg": _rmse_stat, "mae_deg": _mae_stat, "bias_deg": _bias_stat}
+
+
+def bootstrap_ci(
+    measured: Any,
+    computed: Any,
+    statistic: str = "rmse_deg",
+    *,
+    level: float = 0.95,
+    n_resamples: int = DEFAULT_N_RESAMPLES,
+    seed: int | np.random.Generator = DEFAULT_SEED,
+    groups: Any = None,
+) -> tuple[float, float]:
+    """Bootstrap confidence interval of an error statistic.
+
+    Parameters
+    ----------
+    measured, computed : (N,) array_like, degrees
+    statistic : {"rmse_deg", "mae_deg", "bias_deg"}
+    level : confidence level, default 0.95
+    n_resamples : number of bootstrap resamples
+    seed : int or numpy Generator; the same seed gives the same interval
+    groups : (N,) array_like, optional
+        Cluster labels (the leaf of each angle).  Without them the pairs are
+        resampled (``scipy.stats.bootstrap``, paired, BCa).  With them whole
+        groups are resampled (percentile interval), because angles of the same
+        leaf are not independent.
+
+    Returns
+    -------
+    (low, high) in degrees.
+    """
+    from scipy import stats
+
+    m, c = _pair(measured, computed)
+    if statistic not in _STATS:
+        raise InvalidParameter(f"statistic must be one of {sorted(_STATS)}, got {statistic!r}")
+    if not 0 < level < 1:
+        raise InvalidParameter(f"level must be in (0, 1), got {level!r}")
+    if int(n_resamples) < 100:
+        raise InvalidParameter(f"n_resamples must be at least 100, got {n_resamples!r}")
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    fn = _STATS[statistic]
+    if groups is None:
+        if m.size < 2:
+            raise InvalidParameter(f"bootstrap needs at least 2 pairs, got {m.size}")
+        res = stats.bootstrap(
+            (m, c), fn, paired=True, vectorized=True, n_resamples=int(n_resamples),
+            confidence_level=level, method="BCa", rng=rng,
+        )  # fmt: skip
+        lo, hi = res.confidence_interval
+        if not (np.isfinite(lo) and np.isfinite(hi)):  # BCa degenerates on constant data
+            res = stats.bootstrap(
+                (m, c), fn, paired=True, vectorized=True, n_resamples=int(n_resamples),
+                confidence_level=level, method="percentile", rng=rng,
+            )  # fmt: skip
+            lo, hi = res.confidence_interval
+        return float(lo), float(hi)
+    # scipy.stats.bootstrap resamples observations only; a cluster bootstrap (resample
+    # whole leaves, keep their angles together) is written here for that reason.
+    g = np.asarray(groups).ravel()
+    if g.size != m.size:
+        raise InvalidParameter(f"groups must have one label per pair ({m.size}), got {g.size}")
+    labels, inverse = np.unique(g, return_inverse=True)
+    k = labels.size
+    if k < 2:
+        raise InvalidParameter(f"a group bootstrap needs at least 2 groups, got {k}")
+    members = [np.flatnonzero(inverse == i) for i in range(k)]
+    vals = np.empty(int(n_resamples))
+    for r in range(int(n_resamples)):
+        idx = np.concatenate([members[i] for i in rng.integers(0, k, size=k)])
+        vals[r] = fn(m[idx], c[idx])
+    alpha = (1 - level) / 2
+    lo, hi = np.quantile(vals, [alpha, 1 - alpha])
+    return float(lo), float(hi)
+
+
+@dataclass(frozen=True)
+class BlandAltman:
+    """Bland–Altman agreement between measured and computed angles (degrees).
+
+    ``mean`` and ``diff`` are per pair: (measured + computed) / 2 and
+    computed - measured.  Limits of agreement: bias ± 1.96 sd (sd with ddof=1).
+    """
+
+    mean: np.ndarray
+    diff: np.ndarray
+    bias_deg: float
+    sd_deg: float
+    loa_low_deg: float
+    loa_high_deg: float
+    n_outside: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "bias_deg": self.bias_deg,
+            "sd_deg": self.sd_deg,
+            "loa_low_deg": self.loa_low_deg,
+            "loa_high_deg": self.loa_high_deg,
+            "n_outside_loa": self.n_outside,
+        }
+
+
+def bland_altman(measured: Any, computed: Any, z: float = 1.96) -> BlandAltman:
+    """Bland–Altman statistics (the formula is two lines; no maintained package in our stack has it)."""
+    m, c = _pair(measured, computed)
+    if m.size < 2:
+        raise InvalidParameter(f"Bland–Altman needs at least 2 pairs, got {m.size}")
+    d = c - m
+    b = float(d.mean())
+    sd = float(d.std(ddof=1))
+    lo, hi = b - z * sd, b + z * sd
+    return BlandAltman(
+        mean=(m + c) / 2, diff=d, bias_deg=b, sd_deg=sd, loa_low_deg=lo, loa_high_deg=hi,
+        n_outside=int(np.count_nonzero((d < lo) | (d > hi))),
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class AngleMetrics:
+    """Error summary of N angle pairs (degrees); ``ci95`` holds bootstrap intervals per statistic."""
+
+    n: int
+    rmse_deg: float
+    mae_deg: float
+    bias_deg: float
+    max_abs_error_deg: float
+    ci95: dict[str, tuple[float, float]]
+    ci95_method: str
+    bland_altman: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["ci95"] = {k: [float(v[0]), float(v[1])] for k, v in self.ci95.items()}
+        return d
+
+
+def angle_metrics(
+    measured: Any,
+    computed: Any,
+    *,
+    seed: int = DEFAULT_SEED,
+    n_resamples: int = DEFAULT_N_RESAMPLES,
+    groups: Any = None,
+) -> AngleMetrics:
+    """RMSE, MAE, bias, max |error|, bootstrap 95 % intervals and Bland–Altman of (N,) angle pairs."""
+    m, c = _pair(measured, computed)
+    ci: dict[str, tuple[float, float]] = {}
+    if m.size >= 2:
+        for name in _STATS:
+            ci[name] = bootstrap_ci(m, c, name, n_resamples=n_resamples, seed=seed, groups=groups)
+    method = (
+        f"{'leaf-cluster percentile' if groups is not None else 'paired BCa'} bootstrap, "
+        f"{n_resamples} resamples, seed {seed}"
+    )
+    return AngleMetrics(
+        n=int(m.size),
+        rmse_deg=rmse(m, c),
+        mae_deg=mae(m, c),
+        bias_deg=bias(m, c),
+        max_abs_error_deg=float(np.max(np.abs(c - m))),
+        ci95=ci,
+        ci95_method=method,
+        bland_altman=bland_altman(m, c).to_dict() if m.size >= 2 else {},
+    )
+
+
+# --------------------------------------------------------------------------- Table 5.1
+
+
+def load_table_5_1(path: str | Path | None = None):
+    """Table 5.1 as a DataFrame with columns leaf (int), measured_deg, computed_deg (46 rows).
+
+    Reads ``data/table_5_1.csv`` (its first line notes the source) unless ``path`` is given.
+    """
+    import pandas as pd
+
+    from leafkit import paths
+
+    path = Path(path) if path is not None else paths.data_file(TABLE_5_1_FILE)
+    if not path.exists():
+        from leafkit.errors import DataNotFound
+
+        raise DataNotFound(f"Table 5.1 file {path} does not exist")
+    try:
+        df = pd.read_csv(path, comment="#")
+    except Exception as exc:  # pandas raises several types for malformed CSV
+        raise FileFormatError(f"Table 5.1 file {path}: expected CSV, could not parse it ({exc})") from None
+    need = ["leaf", "measured_deg", "computed_deg"]
+    if list(df.columns[:3]) != need:
+        raise FileFormatError(f"Table 5.1 file {path}: expected columns {need}, found {list(df.columns)}")
+    if df[need].isna().any().any():
+        raise FileFormatError(f"Table 5.1 file {path}: expected no empty cells, found some")
+    df = df[need].astype({"leaf": int, "measured_deg": float, "computed_deg": float})
+    return df
+
+
+def table_5_1_summary(
+    path: str | Path | None = None, *, seed: int = DEFAULT_SEED, n_resamples: int = DEFAULT_N_RESAMPLES
+) -> dict[str, Any]:
+    """Everything ``leafkit evaluate table-5-1`` reports, as a JSON-ready dict.
+
+    ``rmse_deg`` is computed from the rows; ``thesis`` holds the two values the
+    thesis prints and ``discrepancies`` says where they disagree with the rows.
+    """
+    df = load_table_5_1(path)
+    m, c = df["measured_deg"].to_numpy(), df["computed_deg"].to_numpy()
+    met = angle_metrics(m, c, seed=seed, n_resamples=n_resamples)
+    by_leaf = {
+        name: bootstrap_ci(m, c, name, n_resamples=n_resamples, seed=seed, groups=df["leaf"].to_numpy())
+        for name in _STATS
+    }
+    out: dict[str, Any] = {
+        "source": "Table 5.1 of the thesis (section 5.2), data/table_5_1.csv",
+        "synthetic": False,
+        "n": met.n,
+        "n_leaves": int(df["leaf"].nunique()),
+        "rmse_deg": round(met.rmse_deg, 4),
+        "mae_deg": round(met.mae_deg, 4),
+        "bias_deg": round(met.bias_deg, 4),
+        "max_abs_error_deg": round(met.max_abs_error_deg, 4),
+        "ci95": {k: [round(v[0], 4), round(v[1], 4)] for k, v in met.ci95.items()},
+        "ci95_method": met.ci95_method,
+        "ci95_by_leaf": {k: [round(v[0], 4), round(v[1], 4)] for k, v in by_leaf.items()},
+        "ci95_by_leaf_method": f"leaf-cluster percentile bootstrap, {n_resamples} resamples, seed {seed}",
+        "bland_altman": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in met.bland_altman.items()},
+        "thesis": {"rmse_table_deg": THESIS_RMSE_TABLE_DEG, "rmse_conclusion_deg": THESIS_RMSE_CONCLUSION_DEG},
+    }
+    disc = []
+    if round(met.rmse_deg, 2) != THESIS_RMSE_TABLE_DEG:
+        disc.append(f"Table 5.1 prints RMSE {THESIS_RMSE_TABLE_DEG} but its rows give {met.rmse_deg:.4f}")
+    if abs(met.rmse_deg - THESIS_RMSE_CONCLUSION_DEG) > 5e-5:
+        disc.append(
+            f"the conclusion (chapter 6) quotes RMSE {THESIS_RMSE_CONCLUSION_DEG}; the 46 rows of Table 5.1 "
+            f"give {met.rmse_deg:.4f} (difference {THESIS_RMSE_CONCLUSION_DEG - met.rmse_deg:+.4f} deg)"
+        )
+    out["discrepancies"] = disc
+    return out
+
+
+# --------------------------------------------------------------------------- matching
+
+
+def box_iou(a: Any, b: Any) -> np.ndarray:
+    """Pairwise IoU of boxes ``a`` (N, 4) and ``b`` (M, 4), xyxy pixels -> (N, M).
+
+    Written here (a few numpy lines) because torchvision.ops.box_iou is not a dependency.
+    """
+    a = _boxes(a, "boxes a")
+    b = _boxes(b, "boxes b")
+    if a.shape[0] == 0 or b.shape[0] == 0:
+        return np.zeros((a.shape[0], b.shape[0]))
+    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
+    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    wh = np.clip(rb - lt, 0, None)
+    inter = wh[..., 0] * wh[..., 1]
+    union = area_a[:, None] + area_b[None, :] - inter
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iou = np.where(union > 0, inter / union, 0.0)
+    return iou
+
+
+def _boxes(x: Any, name: str) -> np.ndarray:
+    arr = np.asarray(x, dtype=float)
+    if arr.size == 0:
+        return arr.reshape(0, 4)
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise InvalidParameter(f"{name}: expected an (N, 4) xyxy array, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise InvalidParameter(f"{name}: expected finite coordinates, got NaN or infinity")
+    return arr
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """An optimal one-to-one assignment between items of A and items of B.
+
+    ``pairs`` is (K, 2) int (index in A, index in B); ``scores`` (K,) is the IoU
+    (boxes) or |difference| in degrees (angles) of each pair.  ``unmatched_a`` and
+    ``unmatched_b`` list every item left without a partner.
+    """
+
+    pairs: np.ndarray
+    scores: np.ndarray
+    unmatched_a: np.ndarray
+    unmatched_b: np.ndarray
+
+
+def _assign(cost: np.ndarray, keep: np.ndarray | None, score: np.ndarray) -> Assignment:
+    from scipy.optimize import linear_sum_assignment
+
+    n, m = cost.shape
+    if n == 0 or m == 0:
+        rows = cols = np.zeros(0, dtype=int)
+    else:
+        rows, cols = linear_sum_assignment(cost)
+        if keep is not None:
+            ok = keep[rows, cols]
+            rows, cols = rows[ok], cols[ok]
+    pairs = np.stack([rows, cols], axis=1).astype(int) if rows.size else np.zeros((0, 2), dtype=int)
+    return Assignment(
+        pairs=pairs,
+        scores=score[rows, cols] if rows.size else np.zeros(0),
+        unmatched_a=np.setdiff1d(np.arange(n), rows).astype(int),
+        unmatched_b=np.setdiff1d(np.arange(m), cols).astype(int),
+    )
+
+
+def match_boxes(pred_boxes: Any, truth_boxes: Any, iou_threshold: float = 0.5) -> Assignment:
+    """Match predicted boxes (N, 4) to truth boxes (M, 4) by maximum total IoU.
+
+    ``scipy.optimize.linear_sum_assignment`` on -IoU; a pair with IoU below
+    ``iou_threshold`` is not a match and both boxes count as unmatched.
+    """
+    if not 0 <= float(iou_threshold) <= 1:
+        raise InvalidParameter(f"iou_threshold must be in [0, 1], got {iou_threshold!r}")
+    iou = box_iou(pred_boxes, truth_boxes)
+    keep = iou >= float(iou_threshold)
+    if iou_threshold > 0:
+        keep &= iou > 0
+    return _assign(-iou, keep, iou)
+
+
+def match_angles(estimated_deg: Any, truth_deg: Any, max_error_deg: float | None = None) -> Assignment:
+    """Match estimated angles (N,) to truth angles (M,) minimising the total |difference|.
+
+    Rolling angles (0..180°, the normal oriented towards the camera) are not
+    periodic, so the cost is the plain absolute difference.  Every estimate is
+    paired when N <= M (and every truth when N >= M); ``max_error_deg``, if
+    given, turns pairs further apart than that into unmatched items.
+    """
+    e = np.asarray(estimated_deg, dtype=float).ravel()
+    t = np.asarray(truth_deg, dtype=float).ravel()
+    if not (np.isfinite(e).all() and np.isfinite(t).all()):
+        raise InvalidParameter("angles to match: expected finite values, got NaN or infinity")
+    if max_error_deg is not None and not float(max_error_deg) > 0:
+        raise InvalidParameter(f"max_error_deg must be > 0, got {max_error_deg!r}")
+    cost = np.abs(e[:, None] - t[None, :])
+    keep = None if max_error_deg is None else cost <= float(max_error_deg)
+    return _assign(cost, keep, cost)
+
+
+# --------------------------------------------------------------------------- frames
+
+
+def _get(obj: Any, name: str, default: Any = None) -> Any:
+    if isinstance(obj, Mapping):
+        return obj.get(name, default)
+    return getattr(obj, name, default)
+
+
+def _truth_leaves(truth: Any, targets_only: bool) -> list[Mapping[str, Any]]:
+    leaves = truth.get("leaves") if isinstance(truth, Mapping) else truth
+    if leaves is None:
+        raise FileFormatError("truth: expected a mapping with a 'leaves' list, found none")
+    out = []
+    for i, leaf in enumerate(leaves):
+        if not isinstance(leaf, Mapping) or "box" not in leaf or "segments" not in leaf:
+            raise FileFormatError(f"truth leaf {i}: expected keys 'box' and 'segments', found {leaf!r:.80}")
+        if targets_only and not leaf.get("target", True):
+            continue
+        out.append(leaf)
+    return out
+
+
+@dataclass
+class FrameMatch:
+    """The comparison of one frame's estimates with its truth.
+
+    ``rows`` has one dict per matched (truth segment, estimated angle) pair:
+    frame, truth_leaf (index among the frame's evaluated truth leaves), box_index
+    (the estimate's box), segment, truth_deg, computed_deg, iou.
+    """
+
+    frame: str
+    rows: list[dict[str, Any]]
+    n_truth_leaves: int
+    n_estimates: int
+    n_matched_leaves: int
+    n_false_positives: int
+    n_missed_leaves: int
+    n_failed_estimates: int
+    n_truth_segments: int
+    n_matched_segments: int
+    n_extra_angles: int
+
+    def counts(self) -> dict[str, int]:
+        return {k: v for k, v in asdict(self).items() if k.startswith("n_")}
+
+
+def match_frame(
+    estimates: Sequence[Any],
+    boxes: Any,
+    truth: Any,
+    *,
+    frame: str = "",
+    iou_threshold: float = 0.5,
+    targets_only: bool = True,
+    max_angle_error_deg: float | None = None,
+) -> FrameMatch:
+    """Match one frame's leaf estimates to its truth leaves and their segments.
+
+    Parameters
+    ----------
+    estimates : sequence of LeafEstimate (or mappings) with ``angles_deg`` and ``status``,
+        one per box, in the order of ``boxes``.
+    boxes : (N, 4) xyxy, the boxes the estimates were computed in.
+    truth : the frame's truth (a mapping with ``leaves``; each leaf has ``box``,
+        ``target`` and ``segments`` with ``rolling_angle_deg``) or the list of leaves.
+    iou_threshold : minimum IoU of a box match.
+    targets_only : evaluate only the truth leaves marked ``target`` (the leaves
+        the detector is trained to find); others are ignored.
+    max_angle_error_deg : optional gate on angle pairs (see :func:`match_angles`).
+    """
+    boxes = _boxes(boxes, "estimate boxes")
+    if len(estimates) != boxes.shape[0]:
+        raise InvalidParameter(f"estimates: expected one per box ({boxes.shape[0]}), got {len(estimates)}")
+    leaves = _truth_leaves(truth, targets_only)
+    truth_boxes = np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4)
+    bm = match_boxes(boxes, truth_boxes, iou_threshold)
+    rows: list[dict[str, Any]] = []
+    n_truth_segments = sum(len(leaf["segments"]) for leaf in leaves)
+    n_matched_segments = n_extra = n_failed = 0
+    for (bi, ti), iou in zip(bm.pairs, bm.scores, strict=True):
+        est = estimates[bi]
+        angles = np.asarray(_get(est, "angles_deg", []) or [], dtype=float).ravel()
+        if angles.size == 0:  # fusion found no leaf surface in the box (status says why)
+            n_failed += 1
+        segs = leaves[ti]["segments"]
+        truth_deg = np.array([float(s["rolling_angle_deg"]) for s in segs])
+        am = match_angles(angles, truth_deg, max_angle_error_deg)
+        n_matched_segments += len(am.pairs)
+        n_extra += len(am.unmatched_a)
+        for ai, si in am.pairs:
+            rows.append(
+                {
+                    "frame": frame,
+                    "truth_leaf": int(ti),
+                    "box_index": int(bi),
+                    "segment": int(si),
+                    "truth_deg": float(truth_deg[si]),
+                    "computed_deg": float(angles[ai]),
+                    "iou": float(iou),
+                }
+            )
+    return FrameMatch(
+        frame=frame,
+        rows=rows,
+        n_truth_leaves=len(leaves),
+        n_estimates=int(boxes.shape[0]),
+        n_matched_leaves=len(bm.pairs),
+        n_false_positives=len(bm.unmatched_a),
+        n_missed_leaves=len(bm.unmatched_b),
+        n_failed_estimates=n_failed,
+        n_truth_segments=n_truth_segments,
+        n_matched_segments=n_matched_segments,
+        n_extra_angles=n_extra,
+    )
+
+
+def summarize_matches(
+    matches: Iterable[FrameMatch], *, seed: int = DEFAULT_SEED, n_resamples: int = 2000
+) -> tuple[Any, dict[str, Any]]:
+    """Pool frame matches into Table 5.1's layout and one metrics dict.
+
+    Returns ``(table, metrics)``: ``table`` is a DataFrame with columns leaf
+    (1.. over matched truth leaves, as in Table 5.1), frame, segment, truth_deg,
+    computed_deg, error_deg; ``metrics`` has the counts, recall (matched truth
+    leaves / truth leaves), precision, segment_recall (matched truth segments /
+    all truth segments, missed leaves included), and the angle metrics
+    (``None`` where no angle was matched).
+    """
+    import pandas as pd
+
+    matches = list(matches)
+    rows = [r for fm in matches for r in fm.rows]
+    table = pd.DataFrame(
+        rows, columns=["frame", "truth_leaf", "box_index", "segment", "truth_deg", "computed_deg", "iou"]
+    )
+    if len(table):
+        key = table["frame"].astype(str) + "/" + table["truth_leaf"].astype(str)
+        table.insert(0, "leaf", pd.factorize(key)[0] + 1)
+    else:
+        table.insert(0, "leaf", pd.Series(dtype=int))
+    table["error_deg"] = table["computed_deg"] - table["truth_deg"]
+    counts: dict[str, int] = {}
+    for fm in matches:
+        for k, v in fm.counts().items():
+            counts[k] = counts.get(k, 0) + v
+    counts.setdefault("n_truth_leaves", 0)
+    metrics: dict[str, Any] = {"n_frames": len(matches), **counts}
+    metrics["recall"] = _ratio(counts.get("n_matched_leaves", 0), counts.get("n_truth_leaves", 0))
+    metrics["precision"] = _ratio(counts.get("n_matched_leaves", 0), counts.get("n_estimates", 0))
+    metrics["segment_recall"] = _ratio(counts.get("n_matched_segments", 0), counts.get("n_truth_segments", 0))
+    metrics["n_segments"] = int(len(table))
+    if len(table) >= 1:
+        am = angle_metrics(
+            table["truth_deg"], table["computed_deg"], seed=seed, n_resamples=n_resamples,
+            groups=table["leaf"] if table["leaf"].nunique() >= 2 and len(table) >= 2 else None,
+        )  # fmt: skip
+        metrics.update({k: v for k, v in am.to_dict().items() if k != "n"})
+    else:
+        metrics.update({"rmse_deg": None, "mae_deg": None, "bias_deg": None, "ci95": {}})
+    return table, metrics
+
+
+def _ratio(a: int, b: int) -> float | None:
+    return float(a) / float(b) if b else None

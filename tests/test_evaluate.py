@@ -1,0 +1,256 @@
+"""Field evaluation: Table 5.1 metrics, bootstrap, Bland-Altman, matching to truth."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from leafkit import cli, evaluate
+from leafkit.errors import FileFormatError, InvalidParameter
+
+# ------------------------------------------------------------------ Table 5.1
+
+
+def test_table_5_1_rows_as_printed_in_the_thesis():
+    df = evaluate.load_table_5_1()
+    assert len(df) == 46
+    assert df["leaf"].nunique() == 24
+    assert list(df["leaf"].unique()) == list(range(1, 25))
+    # first row, the rows either side of the page break and the last row
+    assert df.iloc[0].tolist() == [1, 2.60, 6.73]
+    assert df.iloc[42].tolist() == [22, 126.25, 111.06]
+    assert df.iloc[43].tolist() == [23, 1.85, 8.51]
+    assert df.iloc[45].tolist() == [24, 19.75, 17.72]
+    # the thesis: 46 angles from 24 leaves, all rolling angles in 0..180
+    assert df[["measured_deg", "computed_deg"]].stack().between(0, 180).all()
+
+
+def test_table_5_1_rmse_matches_thesis_and_sklearn():
+    from sklearn.metrics import mean_absolute_error, mean_squared_error
+
+    s = evaluate.table_5_1_summary(n_resamples=500)
+    df = evaluate.load_table_5_1()
+    ref_rmse = float(np.sqrt(mean_squared_error(df.measured_deg, df.computed_deg)))
+    assert s["n"] == 46
+    assert s["rmse_deg"] == pytest.approx(6.5327, abs=5e-5)
+    assert s["rmse_deg"] == pytest.approx(ref_rmse, abs=5e-5)
+    assert round(s["rmse_deg"], 2) == evaluate.THESIS_RMSE_TABLE_DEG  # the table's printed 6.53
+    assert s["mae_deg"] == pytest.approx(mean_absolute_error(df.measured_deg, df.computed_deg), abs=5e-5)
+    assert s["bias_deg"] == pytest.approx((df.computed_deg - df.measured_deg).mean(), abs=5e-5)
+    # the conclusion's 6.5535 does not follow from the rows: reported, not hidden
+    assert len(s["discrepancies"]) == 1 and "6.5535" in s["discrepancies"][0]
+    lo, hi = s["ci95"]["rmse_deg"]
+    assert lo < s["rmse_deg"] < hi
+    assert s["synthetic"] is False
+
+
+def test_cli_table_json(capsys):
+    assert cli.main(["evaluate", "table-5-1", "--json", "--resamples", "500"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["n"] == 46 and out["rmse_deg"] == 6.5327
+    assert set(out["ci95"]) == {"rmse_deg", "mae_deg", "bias_deg"}
+    assert out["thesis"]["rmse_conclusion_deg"] == 6.5535
+
+
+def test_cli_table_text_and_bad_file(capsys, tmp_path):
+    assert cli.main(["evaluate", "table-5-1", "--resamples", "500"]) == 0
+    text = capsys.readouterr().out
+    assert "6.5327" in text and "discrepancy" in text
+    bad = tmp_path / "t.csv"
+    bad.write_text("a,b\n1,2\n")
+    assert cli.main(["evaluate", "table-5-1", "--csv", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "expected columns" in err
+
+
+def test_load_table_rejects_empty_cells(tmp_path):
+    bad = tmp_path / "t.csv"
+    bad.write_text("leaf,measured_deg,computed_deg\n1,2.0,\n")
+    with pytest.raises(FileFormatError, match="t.csv"):
+        evaluate.load_table_5_1(bad)
+
+
+# ------------------------------------------------------------------ metrics
+
+
+def test_metrics_small_case_by_hand():
+    m, c = [10.0, 20.0, 30.0], [12.0, 17.0, 30.0]  # errors +2, -3, 0
+    assert evaluate.rmse(m, c) == pytest.approx(np.sqrt(13 / 3))
+    assert evaluate.mae(m, c) == pytest.approx(5 / 3)
+    assert evaluate.bias(m, c) == pytest.approx(-1 / 3)
+    ba = evaluate.bland_altman(m, c)
+    sd = np.std([2, -3, 0], ddof=1)
+    assert ba.sd_deg == pytest.approx(sd)
+    assert ba.loa_low_deg == pytest.approx(-1 / 3 - 1.96 * sd)
+    assert ba.loa_high_deg == pytest.approx(-1 / 3 + 1.96 * sd)
+    np.testing.assert_allclose(ba.mean, [11, 18.5, 30])
+
+
+def test_metric_input_errors_name_the_input():
+    with pytest.raises(InvalidParameter, match="same length"):
+        evaluate.rmse([1, 2], [1])
+    with pytest.raises(InvalidParameter, match="finite"):
+        evaluate.mae([1, np.nan], [1, 2])
+    with pytest.raises(InvalidParameter, match="statistic"):
+        evaluate.bootstrap_ci([1, 2], [1, 2], "median")
+
+
+def test_bootstrap_seeded_and_sensible():
+    rng = np.random.default_rng(3)
+    m = rng.uniform(0, 180, 60)
+    c = m + rng.normal(0, 5, 60)
+    a = evaluate.bootstrap_ci(m, c, n_resamples=1000, seed=7)
+    b = evaluate.bootstrap_ci(m, c, n_resamples=1000, seed=7)
+    d = evaluate.bootstrap_ci(m, c, n_resamples=1000, seed=8)
+    assert a == b and a != d
+    r = evaluate.rmse(m, c)
+    assert a[0] < r < a[1]
+    # the noise sd is 5, the interval brackets it and is not absurdly wide
+    assert a[0] < 5.0 < a[1] and a[1] - a[0] < 3.0
+    # resampling whole groups of strongly correlated pairs gives a wider interval than pairs
+    groups = np.repeat(np.arange(12), 5)
+    c2 = m + np.repeat(rng.normal(0, 5, 12), 5)
+    pairs = evaluate.bootstrap_ci(m, c2, "bias_deg", n_resamples=1000, seed=1)
+    clusters = evaluate.bootstrap_ci(m, c2, "bias_deg", n_resamples=1000, seed=1, groups=groups)
+    assert clusters[1] - clusters[0] > 1.5 * (pairs[1] - pairs[0])
+
+
+# ------------------------------------------------------------------ box IoU and matching
+
+
+def _raster_iou(a, b):
+    """Independent reference: count integer pixels of two integer boxes."""
+    grid = np.zeros((2, 40, 40), bool)
+    for k, (x1, y1, x2, y2) in enumerate((a, b)):
+        grid[k, y1:y2, x1:x2] = True
+    inter = np.logical_and(grid[0], grid[1]).sum()
+    union = np.logical_or(grid[0], grid[1]).sum()
+    return inter / union if union else 0.0
+
+
+_int_box = st.tuples(st.integers(0, 30), st.integers(0, 30), st.integers(1, 9), st.integers(1, 9)).map(
+    lambda t: (t[0], t[1], t[0] + t[2], t[1] + t[3])
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(_int_box, min_size=1, max_size=4), st.lists(_int_box, min_size=1, max_size=4))
+def test_box_iou_matches_pixel_count(a, b):
+    iou = evaluate.box_iou(a, b)
+    ref = np.array([[_raster_iou(p, q) for q in b] for p in a])
+    np.testing.assert_allclose(iou, ref, atol=1e-12)
+
+
+def test_box_iou_rejects_bad_shape():
+    with pytest.raises(InvalidParameter, match=r"boxes a.*\(N, 4\)"):
+        evaluate.box_iou([[0, 0, 1]], [[0, 0, 1, 1]])
+
+
+def test_match_boxes_prefers_total_iou_and_counts_leftovers():
+    truth = [[0, 0, 10, 10], [20, 0, 30, 10], [50, 50, 60, 60]]
+    pred = [[21, 0, 31, 10], [1, 0, 11, 10], [100, 100, 110, 110]]
+    m = evaluate.match_boxes(pred, truth, 0.5)
+    assert sorted(map(tuple, m.pairs.tolist())) == [(0, 1), (1, 0)]
+    assert m.unmatched_a.tolist() == [2]  # a false positive, counted
+    assert m.unmatched_b.tolist() == [2]  # a missed leaf, counted
+    # a greedy matcher would take the single best pair; the optimum maximises the sum
+    truth = [[0, 0, 10, 10], [4, 0, 14, 10]]
+    pred = [[2, 0, 12, 10], [5, 0, 15, 10]]
+    m = evaluate.match_boxes(pred, truth, 0.1)
+    iou = evaluate.box_iou(pred, truth)
+    best = max(iou[0, p[0]] + iou[1, p[1]] for p in itertools.permutations(range(2)))
+    assert m.scores.sum() == pytest.approx(best)
+
+
+def test_match_boxes_threshold_and_empty():
+    m = evaluate.match_boxes([[0, 0, 10, 10]], [[5, 0, 15, 10]], 0.5)  # IoU 1/3
+    assert len(m.pairs) == 0 and m.unmatched_a.tolist() == [0] and m.unmatched_b.tolist() == [0]
+    m = evaluate.match_boxes(np.zeros((0, 4)), [[0, 0, 1, 1]])
+    assert len(m.pairs) == 0 and m.unmatched_b.tolist() == [0]
+    with pytest.raises(InvalidParameter, match="iou_threshold"):
+        evaluate.match_boxes([[0, 0, 1, 1]], [[0, 0, 1, 1]], 1.5)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(0, 180), min_size=0, max_size=4),
+    st.lists(st.floats(0, 180), min_size=0, max_size=4),
+)
+def test_match_angles_is_optimal(est, truth):
+    m = evaluate.match_angles(est, truth)
+    k = min(len(est), len(truth))
+    assert len(m.pairs) == k
+    assert len(m.unmatched_a) == len(est) - k and len(m.unmatched_b) == len(truth) - k
+    if k:
+        small, big = (est, truth) if len(est) <= len(truth) else (truth, est)
+        best = min(
+            sum(abs(small[i] - big[j]) for i, j in enumerate(perm))
+            for perm in itertools.permutations(range(len(big)), len(small))
+        )
+        assert m.scores.sum() == pytest.approx(best, abs=1e-9)
+
+
+def test_match_angles_gate():
+    m = evaluate.match_angles([10, 90], [12, 170], max_error_deg=20)
+    assert m.pairs.tolist() == [[0, 0]]
+    assert m.unmatched_a.tolist() == [1] and m.unmatched_b.tolist() == [1]
+
+
+def _truth():
+    return {
+        "synthetic": True,
+        "leaves": [
+            {
+                "box": [0, 0, 10, 10],
+                "target": True,
+                "segments": [{"rolling_angle_deg": 20.0}, {"rolling_angle_deg": 60.0}],
+            },
+            {"box": [20, 0, 30, 10], "target": True, "segments": [{"rolling_angle_deg": 100.0}]},
+            {"box": [40, 0, 50, 10], "target": True, "segments": [{"rolling_angle_deg": 5.0}]},
+            {"box": [60, 0, 70, 10], "target": False, "segments": [{"rolling_angle_deg": 150.0}]},
+        ],
+    }
+
+
+def test_match_frame_counts_everything():
+    boxes = [[0, 0, 10, 10], [20, 0, 30, 10], [80, 80, 90, 90], [60, 0, 70, 10]]
+    est = [
+        {"angles_deg": [58.0, 23.0, 90.0], "status": "ok"},  # one extra mode
+        {"angles_deg": [], "status": "no_points"},  # fusion failed in this box
+        {"angles_deg": [40.0], "status": "ok"},  # nothing there: false positive
+        {"angles_deg": [149.0], "status": "ok"},  # a non-target leaf: not a target, so a false positive
+    ]
+    fm = evaluate.match_frame(est, boxes, _truth(), frame="f0")
+    assert fm.n_truth_leaves == 3 and fm.n_estimates == 4
+    assert fm.n_matched_leaves == 2 and fm.n_missed_leaves == 1 and fm.n_false_positives == 2
+    assert fm.n_failed_estimates == 1
+    assert fm.n_truth_segments == 4 and fm.n_matched_segments == 2 and fm.n_extra_angles == 1
+    pairs = sorted((r["truth_deg"], r["computed_deg"]) for r in fm.rows)
+    assert pairs == [(20.0, 23.0), (60.0, 58.0)]
+    table, met = evaluate.summarize_matches([fm, fm], n_resamples=200)
+    assert list(table.leaf.unique()) == [1]  # same frame name twice -> same leaf key
+    assert met["n_segments"] == 4 and met["recall"] == pytest.approx(2 / 3)
+    assert met["segment_recall"] == pytest.approx(0.5)
+    assert met["precision"] == pytest.approx(0.5)
+    assert met["rmse_deg"] == pytest.approx(np.sqrt((9 + 4) / 2))
+    fm2 = evaluate.match_frame(est, boxes, _truth(), frame="f0", targets_only=False)
+    assert fm2.n_truth_leaves == 4 and fm2.n_matched_segments == 3
+
+
+def test_match_frame_input_errors():
+    with pytest.raises(InvalidParameter, match="one per box"):
+        evaluate.match_frame([], [[0, 0, 1, 1]], _truth())
+    with pytest.raises(FileFormatError, match="truth leaf 0"):
+        evaluate.match_frame([], np.zeros((0, 4)), {"leaves": [{"box": [0, 0, 1, 1]}]})
+
+
+def test_summary_of_nothing_matched():
+    fm = evaluate.match_frame([], np.zeros((0, 4)), _truth(), frame="x")
+    table, met = evaluate.summarize_matches([fm])
+    assert len(table) == 0 and met["rmse_deg"] is None and met["recall"] == 0.0
+    assert met["n_missed_leaves"] == 3
