@@ -1,0 +1,118 @@
+"""Every notebook: committed clean, with a parameters cell, and executing in smoke mode.
+
+The smoke run goes through the same runner as `make reproduce`, into a temporary reports folder,
+and then every link and image of the report (index.html and each notebook page) must resolve.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from html.parser import HTMLParser
+from pathlib import Path
+from urllib.parse import unquote, urlparse
+
+import nbformat
+import pytest
+
+from leafkit import paths, reproduce
+
+NOTEBOOKS = reproduce.list_notebooks()
+
+
+def test_there_are_notebooks():
+    assert [p.stem for p in NOTEBOOKS][:1] == ["01_sizing"]
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_committed_clean_with_parameters(path):
+    nb = nbformat.read(path, as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert all(not c.get("outputs") and not c.get("execution_count") for c in code), "strip outputs"
+    tagged = [c for c in code if "parameters" in c.metadata.get("tags", [])]
+    assert len(tagged) == 1, "exactly one cell tagged 'parameters'"
+    assert "mode = " in tagged[0].source
+    assert nb.metadata.get("leafkit", {}).get("figures") is not None, "metadata.leafkit.figures lists what it regenerates"
+
+
+class _Links(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.links: list[str] = []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "a" and a.get("href"):
+            self.links.append(a["href"])
+        if tag == "img" and a.get("src"):
+            self.links.append(a["src"])
+
+
+def _unresolved(page: Path) -> list[str]:
+    p = _Links()
+    p.feed(page.read_text(encoding="utf-8"))
+    bad = []
+    for link in p.links:
+        u = urlparse(link)
+        if u.scheme in ("http", "https", "mailto", "data") or link.startswith("#"):
+            continue
+        target = (page.parent / unquote(u.path)).resolve()
+        if not target.exists():
+            bad.append(link)
+    return bad
+
+
+@pytest.fixture(scope="module")
+def smoke_reports(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reports")
+    gen = tmp_path_factory.mktemp("generated")
+    old = {k: os.environ.get(k) for k in ("LEAFKIT_REPORTS", "LEAFKIT_GENERATED", "LEAFKIT_CAD_OUT")}
+    os.environ.update(LEAFKIT_REPORTS=str(out), LEAFKIT_GENERATED=str(gen), LEAFKIT_CAD_OUT=str(out / "cad_out"))
+    try:
+        results = reproduce.run(mode="smoke", out_dir=out, timeout_s=600, progress=False)
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return out, results
+
+
+def test_every_notebook_runs_in_smoke_mode(smoke_reports):
+    out, results = smoke_reports
+    failed = [f"{r.name} (cell {r.failed_cell}: {r.error})" for r in results if not r.ok]
+    assert not failed, "notebooks failed in smoke mode: " + "; ".join(failed)
+    assert {r.name for r in results} == {p.stem for p in NOTEBOOKS}
+    for r in results:
+        assert (out / f"{r.name}.html").stat().st_size > 1000
+        assert (out / f"{r.name}.ipynb").exists()
+    status = json.loads((out / "status.json").read_text())
+    assert all(status[p.stem]["mode"] == "smoke" for p in NOTEBOOKS)
+
+
+def test_report_links_and_images_resolve(smoke_reports):
+    out, _ = smoke_reports
+    pages = [out / "index.html"] + sorted(out.glob("*.html"))
+    broken = {str(p.name): _unresolved(p) for p in pages}
+    broken = {k: v for k, v in broken.items() if v}
+    assert not broken, f"unresolved links: {broken}"
+    index = (out / "index.html").read_text()
+    for p in NOTEBOOKS:
+        assert f'href="{p.stem}.html"' in index
+    # every item of the figure map appears, reproducible or with its reason
+    for row in reproduce.load_figure_map():
+        assert row["item"].replace("&", "&amp;") in index
+
+
+def test_sizing_notebook_numbers(smoke_reports):
+    out, _ = smoke_reports
+    d = json.loads((out / "sizing" / "sizing.json").read_text())
+    assert 42.9 < d["punch_force_N"] < 43.0 and d["steps_per_sample"] == 10
+    assert (out / "sizing" / "force_sensitivity.png").stat().st_size > 10_000
+
+
+def test_paths_defaults_point_into_the_checkout():
+    root = paths.repo_root()
+    assert (root / "leafkit" / "paths.py").exists()
+    assert paths.notebooks_dir() == root / "notebooks"
