@@ -18,7 +18,8 @@ import json
 import os
 import pkgutil
 import sys
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from leafkit import __version__
 from leafkit.errors import LeafkitError
