@@ -1,0 +1,693 @@
+"""Batch detection and fusion of many RGB-D frames on dask.distributed.
+
+A season of field runs is thousands of frames.  :func:`run_batch` sends every
+frame through a per-frame function (by default :class:`FusionStep`: boxes from
+the truth labels or a detector, then :func:`leafkit.fusion.fuse`) on a dask
+cluster -- a :class:`~distributed.LocalCluster` by default, or an existing
+scheduler -- and writes one row per leaf estimate to a Parquet dataset.
+
+Output layout (``OUT`` is a folder, readable as one table with
+``pandas.read_parquet(OUT)`` or :func:`read_results`)::
+
+    OUT/_manifest.json             config, counts, leafkit version; rewritten atomically
+    OUT/part-<hash of frame>.parquet   the rows of exactly one frame, written atomically
+
+Every frame's rows land in one part file that appears by an atomic rename, so
+a batch that is killed at any moment leaves only whole frames behind; running
+it again skips the frames that have a part file (resumable) and ends with
+every frame exactly once.  A frame whose processing raises is recorded as one
+row with ``status="failed"`` and the error, and the batch goes on; such frames
+are retried only with ``retry_failed=True``.  A frame without any box is
+recorded as one row with ``status="no_boxes"``.  Frame-level rows have
+``box_index = -1``.
+
+The rows do not depend on the cluster: :func:`run_sequential` runs the same
+function in this process, frame by frame, and gives the same table.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+
+MANIFEST = "_manifest.json"
+FORMAT = "leafkit-batch/1"
+FRAME_ROW = -1  # box_index of a frame-level row (failed / no_boxes)
+
+#: Columns of every output row, in order.
+COLUMNS = (
+    "frame",
+    "box_index",
+    "timestamp",
+    "box",
+    "score",
+    "angles_deg",
+    "variances",
+    "weights",
+    "grasp_points",
+    "best_grasp_point",
+    "status",
+    "error",
+    "boxes_source",
+)
+
+
+def _schema():
+    import pyarrow as pa
+
+    f64 = pa.float64()
+    return pa.schema(
+        [
+            ("frame", pa.string()),
+            ("box_index", pa.int32()),
+            ("timestamp", f64),
+            ("box", pa.list_(f64)),
+            ("score", f64),
+            ("angles_deg", pa.list_(f64)),
+            ("variances", pa.list_(f64)),
+            ("weights", pa.list_(f64)),
+            ("grasp_points", pa.list_(pa.list_(f64))),
+            ("best_grasp_point", pa.list_(f64)),
+            ("status", pa.string()),
+            ("error", pa.string()),
+            ("boxes_source", pa.string()),
+        ]
+    )
+
+
+# --------------------------------------------------------------------------- frames
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    """Where one frame lives; small and picklable, so it is what travels to the workers.
+
+    ``frame`` is the frame's id in the output (unique within a batch); ``source``
+    the dataset folder or recording file; ``split`` and ``name`` locate a frame in
+    a dataset; ``index`` a frame in a recording.
+    """
+
+    frame: str
+    source: str
+    kind: str = "dataset"
+    split: str | None = None
+    name: str | None = None
+    index: int | None = None
+    timestamp: float | None = None
+
+
+def dataset_frames(root: str | os.PathLike, split: str | None = None) -> list[FrameRef]:
+    """The frames of a dataset on disk (``ROOT/images|depth|labels|truth/<split>/NAME.*``), sorted.
+
+    ``split=None`` takes every split.  The frame id is ``<root name>/<split>/<name>``.
+    """
+    root = Path(root)
+    depth_root = root / "depth"
+    if not depth_root.is_dir():
+        raise DataNotFound(f"dataset {root}: expected a depth/<split>/ folder (the synthetic layout), found none")
+    splits = [split] if split else sorted(p.name for p in depth_root.iterdir() if p.is_dir())
+    refs: list[FrameRef] = []
+    for sp in splits:
+        d = depth_root / sp
+        if not d.is_dir():
+            raise DataNotFound(f"dataset {root}: split {sp!r} not found (expected folder {d})")
+        names = sorted({p.name.split(".", 1)[0] for p in d.iterdir() if p.is_file() and not p.name.startswith(".")})
+        refs += [FrameRef(frame=f"{root.name}/{sp}/{n}", source=str(root), split=sp, name=n) for n in names]
+    return refs
+
+
+def recording_frames(path: str | os.PathLike) -> list[FrameRef]:
+    """The frames of a recording file (RealSense .bag, ROS bag), through :mod:`leafkit.io`."""
+    path = Path(path)
+    try:
+        from leafkit.io import recording
+    except ImportError as exc:  # pragma: no cover - depends on the io package
+        raise FileFormatError(f"recording {path}: reading recordings needs leafkit.io.recording ({exc})") from None
+    stamps = recording.frame_timestamps(path)
+    return [
+        FrameRef(frame=f"{path.name}/{i:06d}", source=str(path), kind="recording", index=i, timestamp=float(t))
+        for i, t in enumerate(stamps)
+    ]
+
+
+def discover_frames(inputs: Iterable[str | os.PathLike], split: str | None = None) -> list[FrameRef]:
+    """Frames of every input: dataset folders and recording files, in the order given."""
+    refs: list[FrameRef] = []
+    for inp in inputs:
+        p = Path(inp)
+        if p.is_dir():
+            refs += dataset_frames(p, split)
+        elif p.is_file():
+            refs += recording_frames(p)
+        else:
+            raise DataNotFound(f"batch input {p} does not exist (expected a dataset folder or a recording file)")
+    ids = [r.frame for r in refs]
+    if len(set(ids)) != len(ids):
+        dup = sorted({i for i in ids if ids.count(i) > 1})[:3]
+        raise InvalidParameter(f"batch inputs: frame ids must be unique, found duplicates {dup}")
+    return refs
+
+
+# --------------------------------------------------------------------------- rows
+
+
+def frame_row(ref: FrameRef, status: str, error: str | None = None, boxes_source: str = "") -> dict[str, Any]:
+    """The one row recorded for a frame that failed or had no box."""
+    return {
+        "frame": ref.frame,
+        "box_index": FRAME_ROW,
+        "timestamp": ref.timestamp,
+        "box": [],
+        "score": None,
+        "angles_deg": [],
+        "variances": [],
+        "weights": [],
+        "grasp_points": [],
+        "best_grasp_point": [],
+        "status": status,
+        "error": error,
+        "boxes_source": boxes_source,
+    }
+
+
+def _floats(x: Any) -> list[float]:
+    if x is None:
+        return []
+    return [float(v) for v in np.asarray(x, dtype=float).ravel()]
+
+
+def estimate_row(
+    ref: FrameRef,
+    box_index: int,
+    box: Any,
+    estimate: Any,
+    *,
+    score: float | None = None,
+    timestamp: float | None = None,
+    boxes_source: str = "",
+) -> dict[str, Any]:
+    """One output row from a :class:`~leafkit.fusion.LeafEstimate` (or a mapping with the same fields)."""
+
+    def get(name, default=None):
+        if isinstance(estimate, dict):
+            return estimate.get(name, default)
+        return getattr(estimate, name, default)
+
+    gp = get("grasp_points")
+    gp = [] if gp is None else [_floats(p) for p in np.asarray(gp, dtype=float).reshape(-1, 3)]
+    return {
+        "frame": ref.frame,
+        "box_index": int(box_index),
+        "timestamp": ref.timestamp if timestamp is None else float(timestamp),
+        "box": _floats(box),
+        "score": None if score is None else float(score),
+        "angles_deg": _floats(get("angles_deg")),
+        "variances": _floats(get("variances")),
+        "weights": _floats(get("weights")),
+        "grasp_points": gp,
+        "best_grasp_point": _floats(get("best_grasp_point")),
+        "status": str(get("status", "ok")),
+        "error": None,
+        "boxes_source": boxes_source,
+    }
+
+
+def _to_table(rows: list[dict[str, Any]]):
+    import pyarrow as pa
+
+    schema = _schema()
+    cols = {name: [r.get(name) for r in rows] for name in schema.names}
+    return pa.table(cols, schema=schema)
+
+
+def rows_frame(rows: list[dict[str, Any]]):
+    """Rows as a pandas DataFrame with the batch schema (the same types :func:`read_results` gives)."""
+    return _to_table(rows).to_pandas()
+
+
+def _describe(exc: BaseException) -> str:
+    tb = traceback.extract_tb(exc.__traceback__)
+    where = f" (at {Path(tb[-1].filename).name}:{tb[-1].lineno})" if tb else ""
+    return f"{type(exc).__name__}: {exc}{where}"
+
+
+def process_one(func: Callable[[FrameRef], list[dict[str, Any]]], ref: FrameRef) -> list[dict[str, Any]]:
+    """Run ``func`` on one frame; an exception becomes one ``failed`` row (the batch goes on)."""
+    try:
+        rows = list(func(ref))
+    except Exception as exc:  # a frame's failure is data, not a crash of the batch
+        return [frame_row(ref, "failed", _describe(exc), getattr(func, "boxes_source", ""))]
+    if not rows:
+        return [frame_row(ref, "no_boxes", None, getattr(func, "boxes_source", ""))]
+    for r in rows:
+        r["frame"] = ref.frame
+    return rows
+
+
+# --------------------------------------------------------------------------- output folder
+
+
+def part_name(frame: str) -> str:
+    """File name of a frame's part file (a hash, since frame ids contain slashes)."""
+    return f"part-{hashlib.sha1(frame.encode('utf-8')).hexdigest()[:20]}.parquet"
+
+
+def write_part(out: Path, frame: str, rows: list[dict[str, Any]]) -> Path:
+    """Write one frame's rows to its part file atomically."""
+    import pyarrow.parquet as pq
+
+    from leafkit.fsutil import atomic_path
+
+    dest = out / part_name(frame)
+    with atomic_path(dest) as tmp:  # the temporary name starts with '.', which Parquet readers skip
+        pq.write_table(_to_table(rows), tmp)
+    return dest
+
+
+def read_results(out: str | os.PathLike):
+    """The batch output folder as one DataFrame sorted by (frame, box_index)."""
+    import pyarrow.parquet as pq
+
+    out = Path(out)
+    if not out.is_dir():
+        raise DataNotFound(f"batch output {out} does not exist")
+    parts = sorted(out.glob("part-*.parquet"))
+    if not parts:
+        return _to_table([]).to_pandas()
+    try:
+        table = pq.ParquetDataset([str(p) for p in parts], schema=_schema()).read()
+    except Exception as exc:
+        raise FileFormatError(f"batch output {out}: could not read its part files ({exc})") from None
+    df = table.to_pandas()
+    return df.sort_values(["frame", "box_index"], kind="stable").reset_index(drop=True)
+
+
+def read_manifest(out: str | os.PathLike) -> dict[str, Any]:
+    path = Path(out) / MANIFEST
+    if not path.exists():
+        raise DataNotFound(f"batch output {out}: {MANIFEST} is missing")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(f"batch manifest {path}: expected JSON ({exc})") from None
+
+
+def _done_frames(out: Path, refs: Sequence[FrameRef], retry_failed: bool) -> set[str]:
+    done = set()
+    for r in refs:
+        p = out / part_name(r.frame)
+        if not p.exists():
+            continue
+        if retry_failed:
+            import pyarrow.parquet as pq
+
+            status = pq.read_table(p, columns=["status"]).column("status").to_pylist()
+            if "failed" in status:
+                continue
+        done.add(r.frame)
+    return done
+
+
+def _clean_temporaries(out: Path) -> None:
+    for p in out.glob(".part-*.tmp.parquet"):  # left by a batch killed while writing
+        with contextlib.suppress(OSError):
+            p.unlink()
+
+
+# --------------------------------------------------------------------------- engine
+
+
+@dataclass
+class BatchSummary:
+    """What a batch did: frames in total, skipped (already in the output), processed now, failed."""
+
+    out: str
+    frames_total: int
+    frames_skipped: int
+    frames_processed: int
+    frames_failed: int
+    rows_written: int
+    seconds: float
+    workers: int
+    scheduler: str
+    failed: list[str] = field(default_factory=list)
+
+    @property
+    def frames_per_second(self) -> float:
+        return self.frames_processed / self.seconds if self.seconds > 0 else float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["frames_per_second"] = self.frames_per_second
+        return d
+
+
+def _config_of(func: Any, config: dict[str, Any] | None) -> dict[str, Any]:
+    if config is not None:
+        return dict(config)
+    describe = getattr(func, "describe", None)
+    if callable(describe):
+        return dict(describe())
+    return {"function": f"{getattr(func, '__module__', '?')}.{getattr(func, '__qualname__', repr(func))}"}
+
+
+def _write_manifest(out: Path, config: dict[str, Any], refs: Sequence[FrameRef], extra: dict[str, Any]) -> None:
+    from leafkit import __version__
+    from leafkit.fsutil import write_json
+
+    n_parts = sum(1 for _ in out.glob("part-*.parquet"))
+    write_json(
+        out / MANIFEST,
+        {
+            "format": FORMAT,
+            "leafkit_version": __version__,
+            "config": config,
+            "frames_total": len(refs),
+            "frames_written": n_parts,
+            "complete": n_parts >= len(refs),
+            **extra,
+        },
+    )
+
+
+def _prepare_out(out: Path, config: dict[str, Any], resume: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise InvalidParameter(f"batch output {out}: expected a folder (a Parquet dataset), found a file")
+    out.mkdir(parents=True, exist_ok=True)
+    man = out / MANIFEST
+    if man.exists():
+        old = read_manifest(out)
+        if not resume:
+            for p in out.glob("part-*.parquet"):
+                p.unlink()
+        elif old.get("config") != json.loads(json.dumps(config, default=str)):
+            raise InvalidParameter(
+                f"batch output {out} was written with config {old.get('config')}, not {config}; "
+                "use another --out or --no-resume to start over"
+            )
+    elif any(out.glob("part-*.parquet")):
+        raise FileFormatError(f"batch output {out}: part files without {MANIFEST}; not a leafkit batch folder")
+
+
+@contextlib.contextmanager
+def _client(client=None, scheduler: str | None = None, n_workers: int | None = None, processes: bool = True):
+    """The dask client to use: the one given, one connected to ``scheduler``, or a new LocalCluster."""
+    if client is not None:
+        yield client
+        return
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        with Client(scheduler) as c:
+            yield c
+        return
+    n = n_workers or max(1, (os.cpu_count() or 1))
+    with (
+        LocalCluster(
+            n_workers=int(n), threads_per_worker=1, processes=processes, dashboard_address=None, silence_logs=40
+        ) as cluster,
+        Client(cluster) as c,
+    ):
+        yield c
+
+
+def run_batch(
+    frames: Sequence[FrameRef],
+    func: Callable[[FrameRef], list[dict[str, Any]]],
+    out: str | os.PathLike,
+    *,
+    client=None,
+    scheduler: str | None = None,
+    n_workers: int | None = None,
+    processes: bool = True,
+    resume: bool = True,
+    retry_failed: bool = False,
+    config: dict[str, Any] | None = None,
+    progress: bool = True,
+    manifest_every_s: float = 10.0,
+) -> BatchSummary:
+    """Process ``frames`` with ``func`` on dask and write the rows to the Parquet folder ``out``.
+
+    Parameters
+    ----------
+    frames : the frames (see :func:`discover_frames`).
+    func : picklable callable ``func(ref) -> list[row dict]`` run on the workers, e.g. a :class:`FusionStep`.
+    out : output folder.
+    client, scheduler, n_workers, processes : use ``client``; else connect to the
+        ``scheduler`` address; else start a LocalCluster of ``n_workers`` processes
+        (``processes=False``: threads) with one thread each.
+    resume : skip frames already written (default); ``False`` starts over.
+    retry_failed : on resume, process again the frames recorded as failed.
+    config : what identifies the run (default ``func.describe()``); a resumed
+        batch must have the same config.
+
+    Returns
+    -------
+    BatchSummary
+    """
+    from tqdm.auto import tqdm
+
+    refs = list(frames)
+    ids = [r.frame for r in refs]
+    if len(set(ids)) != len(ids):
+        raise InvalidParameter("frames: frame ids must be unique within a batch")
+    out = Path(out)
+    cfg = _config_of(func, config)
+    cfg = json.loads(json.dumps(cfg, default=str))
+    _prepare_out(out, cfg, resume)
+    _clean_temporaries(out)
+    done = _done_frames(out, refs, retry_failed) if resume else set()
+    todo = [r for r in refs if r.frame not in done]
+    _write_manifest(out, cfg, refs, {"state": "running"})
+    t0 = time.perf_counter()
+    n_rows = n_failed = 0
+    failed: list[str] = []
+    workers = 0
+    sched = "local"
+    if todo:
+        from distributed import as_completed
+
+        with _client(client, scheduler, n_workers, processes) as c:
+            workers = len(c.scheduler_info().get("workers", {}))
+            sched = c.scheduler.address if scheduler or client is not None else "LocalCluster"
+            fmap = {c.submit(process_one, func, r, pure=False): r for r in todo}
+            futures = list(fmap)
+            last = time.monotonic()
+            bar = tqdm(total=len(refs), initial=len(refs) - len(todo), desc="batch", unit="frame", disable=not progress)
+            try:
+                for fut in as_completed(futures):
+                    ref = fmap.pop(fut)
+                    try:
+                        rows = fut.result()
+                    except Exception as exc:  # the task itself died (worker killed, unpicklable result)
+                        rows = [frame_row(ref, "failed", _describe(exc), getattr(func, "boxes_source", ""))]
+                    write_part(out, ref.frame, rows)
+                    fut.release()
+                    n_rows += len(rows)
+                    if any(r["status"] == "failed" for r in rows):
+                        n_failed += 1
+                        failed.append(ref.frame)
+                    bar.update(1)
+                    if time.monotonic() - last > manifest_every_s:
+                        _write_manifest(out, cfg, refs, {"state": "running"})
+                        last = time.monotonic()
+            finally:
+                bar.close()
+    seconds = time.perf_counter() - t0
+    _write_manifest(out, cfg, refs, {"state": "finished", "frames_failed_this_run": n_failed})
+    return BatchSummary(
+        out=str(out),
+        frames_total=len(refs),
+        frames_skipped=len(refs) - len(todo),
+        frames_processed=len(todo),
+        frames_failed=n_failed,
+        rows_written=n_rows,
+        seconds=seconds,
+        workers=workers,
+        scheduler=sched,
+        failed=failed,
+    )
+
+
+def run_sequential(
+    frames: Sequence[FrameRef], func: Callable[[FrameRef], list[dict[str, Any]]], progress: bool = False
+):
+    """The same rows as :func:`run_batch`, computed one frame after another in this process.
+
+    Returns a DataFrame sorted like :func:`read_results`.
+    """
+    from tqdm.auto import tqdm
+
+    rows: list[dict[str, Any]] = []
+    for ref in tqdm(list(frames), desc="frames", unit="frame", disable=not progress):
+        rows += process_one(func, ref)
+    df = rows_frame(rows)
+    return df.sort_values(["frame", "box_index"], kind="stable").reset_index(drop=True)
+
+
+# --------------------------------------------------------------------------- detection + fusion
+
+
+def _find(folder: Path, name: str, suffixes: Sequence[str]) -> Path | None:
+    for s in suffixes:
+        p = folder / f"{name}{s}"
+        if p.exists():
+            return p
+    return None
+
+
+def load_frame(ref: FrameRef) -> dict[str, Any]:
+    """Read one frame: ``{"rgb", "depth_mm", "truth", "timestamp"}`` (truth and rgb may be None).
+
+    Dataset frames follow the synthetic layout (``depth`` as 16-bit PNG millimetres
+    or ``.npy``; ``truth`` as JSON); recording frames come from
+    :mod:`leafkit.io.recording`.  A malformed file raises FileFormatError naming it.
+    """
+    if ref.kind == "recording":
+        from leafkit.io import recording
+
+        fr = recording.read_frame(ref.source, ref.index)
+        return {"rgb": fr.get("rgb"), "depth_mm": fr["depth_mm"], "truth": None, "timestamp": ref.timestamp}
+    import cv2
+
+    root = Path(ref.source)
+    dp = _find(root / "depth" / ref.split, ref.name, (".png", ".npy", ".tiff", ".tif"))
+    if dp is None:
+        raise DataNotFound(f"frame {ref.frame}: no depth file {ref.name}.* in {root / 'depth' / ref.split}")
+    if dp.suffix == ".npy":
+        try:
+            depth = np.load(dp, allow_pickle=False)
+        except Exception as exc:
+            raise FileFormatError(f"depth file {dp}: expected a .npy array ({exc})") from None
+    else:
+        depth = cv2.imread(str(dp), cv2.IMREAD_UNCHANGED)
+    if depth is None or depth.ndim != 2 or depth.size == 0:
+        raise FileFormatError(
+            f"depth file {dp}: expected a 2-D depth image, found {'unreadable data' if depth is None else depth.shape}"
+        )
+    if depth.dtype.kind == "f":  # metres
+        depth = np.nan_to_num(depth * 1000.0, nan=0.0).clip(0, 65535).astype(np.uint16)
+    rgb = None
+    ip = _find(root / "images" / ref.split, ref.name, (".png", ".jpg", ".jpeg"))
+    if ip is not None:
+        bgr = cv2.imread(str(ip), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise FileFormatError(f"image file {ip}: expected a PNG/JPEG image, could not decode it")
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    truth = None
+    tp = root / "truth" / ref.split / f"{ref.name}.json"
+    if tp.exists():
+        try:
+            truth = json.loads(tp.read_text())
+        except json.JSONDecodeError as exc:
+            raise FileFormatError(f"truth file {tp}: expected JSON ({exc})") from None
+    ts = ref.timestamp
+    if ts is None and truth is not None:
+        ts = truth.get("timestamp")
+    return {"rgb": rgb, "depth_mm": depth, "truth": truth, "timestamp": ts}
+
+
+_DETECTORS: dict[str, Any] = {}  # one loaded detector per worker process and weights file
+
+
+def _detector(weights: str):
+    det = _DETECTORS.get(weights)
+    if det is None:
+        import torch
+
+        from leafkit.detect import Detector
+
+        torch.set_num_threads(1)  # one thread per dask worker; the cluster gives the parallelism
+        det = _DETECTORS[weights] = Detector.load(weights)
+    return det
+
+
+@dataclass
+class FusionStep:
+    """The default per-frame function: boxes, then :func:`leafkit.fusion.fuse`, one row per box.
+
+    Parameters
+    ----------
+    boxes : ``"truth"`` (the target leaves' boxes from the frame's truth or labels)
+        or the path of detector weights (:meth:`leafkit.detect.Detector.load`).
+    score_threshold : detector boxes below this score are dropped.
+    rig : a rig YAML file (:meth:`leafkit.camera.CameraRig.from_file`); default the thesis D435i.
+    """
+
+    boxes: str = "truth"
+    score_threshold: float = 0.5
+    rig: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.boxes != "truth" and not Path(self.boxes).is_file():
+            raise DataNotFound(f"--boxes {self.boxes!r}: expected 'truth' or a detector weights file, found neither")
+        if not 0 <= float(self.score_threshold) <= 1:
+            raise InvalidParameter(f"score_threshold must be in [0, 1], got {self.score_threshold!r}")
+        if self.rig is not None and not Path(self.rig).is_file():
+            raise DataNotFound(f"rig file {self.rig} does not exist")
+
+    @property
+    def boxes_source(self) -> str:
+        return "truth" if self.boxes == "truth" else "detector"
+
+    def describe(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"function": "leafkit.batch.FusionStep", "boxes": self.boxes_source}
+        if self.boxes != "truth":
+            d["weights"] = str(Path(self.boxes).resolve())
+            d["weights_sha1"] = hashlib.sha1(Path(self.boxes).read_bytes()).hexdigest()
+            d["score_threshold"] = float(self.score_threshold)
+        d["rig"] = str(Path(self.rig).resolve()) if self.rig else "thesis_d435i"
+        return d
+
+    def _rig(self):
+        from leafkit.camera import CameraRig
+
+        return CameraRig.from_file(self.rig) if self.rig else CameraRig.thesis_d435i()
+
+    def frame_boxes(self, frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | None]:
+        """(N, 4) xyxy boxes and (N,) scores (None for truth boxes) of one loaded frame."""
+        if self.boxes == "truth":
+            truth = frame.get("truth")
+            if truth is None:
+                raise DataNotFound("truth boxes requested but the frame has no truth file")
+            leaves = [leaf for leaf in truth.get("leaves", []) if leaf.get("target", True)]
+            return np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4), None
+        if frame.get("rgb") is None:
+            raise DataNotFound("detector boxes requested but the frame has no colour image")
+        boxes, scores = _detector(self.boxes).predict(frame["rgb"])
+        boxes, scores = np.asarray(boxes, float).reshape(-1, 4), np.asarray(scores, float).ravel()
+        keep = scores >= float(self.score_threshold)
+        return boxes[keep], scores[keep]
+
+    def __call__(self, ref: FrameRef) -> list[dict[str, Any]]:
+        from leafkit.fusion import fuse
+
+        frame = load_frame(ref)
+        boxes, scores = self.frame_boxes(frame)
+        if len(boxes) == 0:
+            return []
+        estimates = fuse(frame["depth_mm"], boxes, self._rig())
+        return [
+            estimate_row(
+                ref,
+                i,
+                boxes[i],
+                est,
+                score=None if scores is None else scores[i],
+                timestamp=frame.get("timestamp"),
+                boxes_source=self.boxes_source,
+            )  # fmt: skip
+            for i, est in enumerate(estimates)
+        ]

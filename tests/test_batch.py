@@ -1,0 +1,197 @@
+"""Batch engine on a LocalCluster: same rows as sequential, failures recorded, kill + resume exactly once."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from leafkit import batch, cli
+from leafkit.errors import DataNotFound, InvalidParameter
+
+# A per-frame function that reads the dataset's depth (.npy) and truth boxes, and returns one row per box.
+# It stands in for detection + fusion where only the engine is under test; the same source is written
+# to a module for the subprocess tests, so both sides run identical code.
+FRAME_FUNC_SRC = textwrap.dedent(
+    """
+    import json, os, time
+    from pathlib import Path
+    import numpy as np
+    from leafkit import batch
+
+    def depth_stats(ref):
+        root = Path(ref.source)
+        depth = np.load(root / "depth" / ref.split / f"{ref.name}.npy")
+        truth = json.loads((root / "truth" / ref.split / f"{ref.name}.json").read_text())
+        delay = float(os.environ.get("FRAME_DELAY_S", "0"))
+        if delay:
+            time.sleep(delay)
+        rows = []
+        for i, leaf in enumerate(truth["leaves"]):
+            x1, y1, x2, y2 = (int(v) for v in leaf["box"])
+            patch = depth[y1:y2, x1:x2]
+            est = {"angles_deg": [float(np.median(patch)) * 10.0, float(patch.std())],
+                   "weights": [0.5, 0.5], "variances": [1.0, 2.0],
+                   "grasp_points": [[x1, y1, float(patch.mean())]], "best_grasp_point": [x1, y1, 0.0]}
+            rows.append(batch.estimate_row(ref, i, leaf["box"], est, boxes_source="truth"))
+        return rows
+    """
+)
+_ns: dict = {}
+exec(compile(FRAME_FUNC_SRC, "depth_stats_module", "exec"), _ns)
+depth_stats = _ns["depth_stats"]
+CONFIG = {"function": "depth_stats"}
+
+
+def make_dataset(root: Path, n: int, split: str = "field", corrupt: tuple[int, ...] = ()) -> Path:
+    rng = np.random.default_rng(5)
+    for sub in ("depth", "truth", "images"):
+        (root / sub / split).mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        name = f"frame_{i:04d}"
+        depth = rng.uniform(0.3, 1.2, size=(48, 64)).astype(np.float32)
+        if i in corrupt:
+            (root / "depth" / split / f"{name}.npy").write_bytes(b"\x93NUMPY garbage, not an array")
+        else:
+            np.save(root / "depth" / split / f"{name}.npy", depth)
+        k = 1 + i % 3
+        leaves = [
+            {"box": [4 + 10 * j, 4, 12 + 10 * j, 20], "target": True, "segments": [{"rolling_angle_deg": 10.0}]}
+            for j in range(k)
+        ]
+        if i % 5 == 4:
+            leaves = []  # a frame without leaves
+        (root / "truth" / split / f"{name}.json").write_text(json.dumps({"synthetic": True, "leaves": leaves}))
+    return root
+
+
+@pytest.fixture(scope="module")
+def client():
+    from distributed import Client, LocalCluster
+
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster,
+        Client(cluster) as c,
+    ):
+        yield c
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return make_dataset(tmp_path_factory.mktemp("ds") / "field_ds", 10, corrupt=(3,))
+
+
+def test_discover_frames(dataset, tmp_path):
+    refs = batch.discover_frames([dataset])
+    assert len(refs) == 10 and refs[0].frame == "field_ds/field/frame_0000" and refs[0].split == "field"
+    with pytest.raises(DataNotFound, match="nowhere"):
+        batch.discover_frames([tmp_path / "nowhere"])
+    with pytest.raises(DataNotFound, match="split 'train'"):
+        batch.discover_frames([dataset], split="train")
+    with pytest.raises(InvalidParameter, match="unique"):
+        batch.discover_frames([dataset, dataset])
+
+
+def test_batch_equals_sequential_and_records_failure(client, dataset, tmp_path):
+    refs = batch.discover_frames([dataset])
+    seq = batch.run_sequential(refs, depth_stats)
+    out = tmp_path / "r.parquet"
+    s = batch.run_batch(refs, depth_stats, out, client=client, config=CONFIG, progress=False)
+    got = batch.read_results(out)
+    pd.testing.assert_frame_equal(got, seq)
+    # the corrupt depth file is one failed row with its error; the other frames went on
+    failed = got[got.status == "failed"]
+    assert failed.frame.tolist() == ["field_ds/field/frame_0003"]
+    assert failed.error.iloc[0].startswith("ValueError:") and "format version" in failed.error.iloc[0]
+    assert failed.box_index.iloc[0] == batch.FRAME_ROW
+    assert s.frames_failed == 1 and s.failed == ["field_ds/field/frame_0003"]
+    assert set(got.frame) == {r.frame for r in refs}  # every frame is in the output
+    assert got[got.status == "no_boxes"].frame.tolist() == ["field_ds/field/frame_0004", "field_ds/field/frame_0009"]
+    ok = got[got.status == "ok"]
+    assert len(ok) == sum(1 + i % 3 for i in range(10) if i % 5 != 4 and i != 3)
+    # rows are the function's values, with list columns intact
+    row = ok.iloc[0]
+    assert list(row.box) == [4.0, 4.0, 12.0, 20.0] and len(row.angles_deg) == 2 and len(row.grasp_points[0]) == 3
+    # pandas reads the folder as one dataset too (the manifest and temporaries are skipped)
+    assert len(pd.read_parquet(out)) == len(got)
+    man = batch.read_manifest(out)
+    assert man["complete"] and man["frames_total"] == 10 and man["config"] == CONFIG
+
+
+def test_resume_skips_written_frames_and_retry_failed(client, dataset, tmp_path):
+    refs = batch.discover_frames([dataset])
+    out = tmp_path / "r.parquet"
+    first = batch.run_batch(refs[:4], depth_stats, out, client=client, config=CONFIG, progress=False)
+    assert first.frames_processed == 4
+    part = out / batch.part_name(refs[0].frame)
+    mtime = part.stat().st_mtime_ns
+    again = batch.run_batch(refs, depth_stats, out, client=client, config=CONFIG, progress=False)
+    assert again.frames_skipped == 4 and again.frames_processed == 6
+    assert part.stat().st_mtime_ns == mtime  # not rewritten
+    retry = batch.run_batch(refs, depth_stats, out, client=client, config=CONFIG, progress=False, retry_failed=True)
+    assert retry.frames_processed == 1 and retry.failed == ["field_ds/field/frame_0003"]
+    got = batch.read_results(out)
+    assert got.groupby("frame").box_index.apply(lambda b: b.is_unique).all()
+    pd.testing.assert_frame_equal(got, batch.run_sequential(refs, depth_stats))
+    # another configuration into the same folder is refused, naming the folder
+    with pytest.raises(InvalidParameter, match="r.parquet"):
+        batch.run_batch(refs, depth_stats, out, client=client, config={"function": "other"}, progress=False)
+
+
+def test_killed_batch_restarts_to_every_frame_exactly_once(client, tmp_path):
+    """SIGKILL the console script (and its workers) mid-batch, then run the same command again."""
+    ds = make_dataset(tmp_path / "kill_ds", 16)
+    mod = tmp_path / "mod"
+    mod.mkdir()
+    (mod / "framefuncs.py").write_text(FRAME_FUNC_SRC)
+    out = tmp_path / "k.parquet"
+    env = {**os.environ, "PYTHONPATH": str(mod), "FRAME_DELAY_S": "0.25", "TQDM_DISABLE": "1"}
+    cmd = [
+        str(Path(sys.executable).with_name("leafkit")),
+        "batch", str(ds), "--out", str(out), "--workers", "1", "--func", "framefuncs:depth_stats", "--json",
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(list(out.glob("part-*.parquet"))) < 3:
+            assert proc.poll() is None, proc.stderr.read().decode()
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the whole session we started: the CLI and its worker
+        proc.wait(timeout=30)
+    written = len(list(out.glob("part-*.parquet")))
+    assert 3 <= written < 16, written
+    # a temporary left by a write the kill interrupted is ignored and cleaned up
+    (out / ".part-0000.x.tmp.parquet").write_bytes(b"PAR1 half written")
+    env["FRAME_DELAY_S"] = "0"
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout)
+    assert summary["frames_skipped"] == written and summary["frames_processed"] == 16 - written
+    got = batch.read_results(out)
+    assert sorted(got.frame.unique()) == [f"kill_ds/field/frame_{i:04d}" for i in range(16)]
+    assert not got.duplicated(["frame", "box_index"]).any()
+    assert not list(out.glob(".part-*"))
+    pd.testing.assert_frame_equal(got, batch.run_sequential(batch.discover_frames([ds]), depth_stats))
+
+
+def test_cli_errors_name_the_input(tmp_path, capsys):
+    assert cli.main(["batch", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+    assert "missing" in capsys.readouterr().err
+    ds = make_dataset(tmp_path / "d", 1)
+    assert cli.main(["batch", str(ds), "--out", str(tmp_path / "o"), "--func", "nomodule_xyz:f"]) == 2
+    assert "nomodule_xyz" in capsys.readouterr().err
+    assert cli.main(["batch", str(ds), "--out", str(tmp_path / "o"), "--workers", "0"]) == 2
+    assert "--workers" in capsys.readouterr().err
+    (tmp_path / "file.parquet").write_text("x")
+    with pytest.raises(InvalidParameter, match="file.parquet"):
+        batch.run_batch([], depth_stats, tmp_path / "file.parquet", config=CONFIG, progress=False)
