@@ -1,0 +1,223 @@
+"""Inference: a :class:`Detector` loads a checkpoint and finds leaves in an image.
+
+>>> det = Detector.load("reports/detection/model.pt")          # doctest: +SKIP
+>>> boxes, scores = det.predict(rgb_image)                       # doctest: +SKIP
+
+``predict`` takes an ``(H, W, 3)`` uint8 **RGB** image (convert OpenCV's BGR with
+``cv2.cvtColor(img, cv2.COLOR_BGR2RGB)``) and returns ``boxes`` ``(N, 4)`` xyxy in
+that image's pixels and ``scores`` ``(N,)`` (objectness x class probability), highest first.
+
+Checkpoints are ``torch.save`` dicts of plain data (state_dict, Darknet sections,
+anchors, training config) and are read with ``torch.load(weights_only=True)``, so
+loading a file never runs code from it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from leafkit.detect.boxes import batched_nms, cxcywh_to_xyxy
+from leafkit.detect.model import YOLO, decode
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+
+CHECKPOINT_FORMAT = "leafkit-yolo"
+CHECKPOINT_VERSION = 1
+
+
+def default_device() -> torch.device:
+    """The first CUDA GPU when torch sees one, else the CPU."""
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def postprocess(
+    decoded: torch.Tensor, conf_threshold: float = 0.25, iou_threshold: float = 0.45, max_det: int = 300
+) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """(B, N, 5 + nc) decoded predictions -> per image (boxes xyxy (K, 4), scores (K,), classes (K,)).
+
+    score = objectness x class probability; boxes under ``conf_threshold`` are dropped, then
+    per-class NMS at ``iou_threshold``; at most ``max_det`` boxes are kept, highest score first.
+    """
+    out = []
+    for pred in decoded:
+        if pred.shape[1] > 5:
+            cls_p, cls = pred[:, 5:].max(1)
+            score = pred[:, 4] * cls_p
+        else:
+            score, cls = pred[:, 4], torch.zeros(pred.shape[0], dtype=torch.long, device=pred.device)
+        m = score > conf_threshold
+        boxes, score, cls = cxcywh_to_xyxy(pred[m, :4]), score[m], cls[m]
+        if score.numel() > 10 * max_det:  # bound the NMS cost on an untrained network
+            top = score.topk(10 * max_det).indices
+            boxes, score, cls = boxes[top], score[top], cls[top]
+        keep = batched_nms(boxes, score, cls, iou_threshold)[:max_det]
+        out.append((boxes[keep], score[keep], cls[keep]))
+    return out
+
+
+def save_checkpoint(path: str | Path, model: YOLO, extra: dict | None = None) -> Path:
+    """Write ``model`` (weights, Darknet sections, anchors) plus ``extra`` fields atomically."""
+    from leafkit.fsutil import atomic_path
+
+    state = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "sections": [_plain(s) for s in model.sections],
+        "anchors": [list(map(float, a)) for a in model.sections[model.yolo_indices[0] + 1]["anchors"]],
+        "img_size": model.img_size,
+    }
+    state.update(extra or {})
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+    return path
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
+    """Read a checkpoint safely (``weights_only=True``); DataNotFound / FileFormatError on bad input."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataNotFound(f"weights file {path} does not exist")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises several types for a non-checkpoint file
+        raise FileFormatError(f"weights file {path}: not a leafkit checkpoint readable with weights_only=True ({type(exc).__name__})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise FileFormatError(f"weights file {path}: expected a {CHECKPOINT_FORMAT!r} checkpoint, found {found!r}")
+    for key in ("state_dict", "sections"):
+        if key not in state:
+            raise FileFormatError(f"weights file {path}: checkpoint has no {key!r} entry")
+    return state
+
+
+def model_from_checkpoint(state: dict, path: str | Path = "checkpoint") -> YOLO:
+    """Rebuild the network of a loaded checkpoint and load its weights."""
+    model = YOLO(state["sections"])
+    try:
+        model.load_state_dict(state["state_dict"])
+    except RuntimeError as exc:
+        raise FileFormatError(f"weights file {path}: weights do not match its network description ({str(exc).splitlines()[0]})") from None
+    return model
+
+
+def _plain(obj):
+    """Sections as lists/dicts/str/float only (what weights_only loading accepts)."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, (np.generic,)):
+        return obj.item()
+    return obj
+
+
+class Detector:
+    """A trained YOLO network with its pre- and post-processing.
+
+    Parameters
+    ----------
+    model : the network
+    img_size : network input side S (images are letterboxed to S x S)
+    conf_threshold : minimum score of a returned box
+    iou_threshold : NMS overlap threshold
+    max_det : most boxes per image
+    device : torch device; default the GPU when present
+    names : class names
+    """
+
+    def __init__(
+        self,
+        model: YOLO,
+        img_size: int | None = None,
+        conf_threshold: float = 0.25,
+        iou_threshold: float = 0.45,
+        max_det: int = 100,
+        device: str | torch.device | None = None,
+        names: Sequence[str] = ("leaf",),
+    ):
+        if not 0.0 <= conf_threshold < 1.0:
+            raise InvalidParameter(f"conf_threshold must be in [0, 1), got {conf_threshold!r}")
+        if not 0.0 < iou_threshold <= 1.0:
+            raise InvalidParameter(f"iou_threshold must be in (0, 1], got {iou_threshold!r}")
+        self.device = torch.device(device) if device is not None else default_device()
+        self.model = model.to(self.device).eval()
+        self.img_size = int(img_size or model.img_size)
+        if self.img_size % 32:
+            raise InvalidParameter(f"img_size must be a multiple of 32, got {self.img_size}")
+        self.conf_threshold = conf_threshold
+        self.iou_threshold = iou_threshold
+        self.max_det = max_det
+        self.names = list(names)
+        self.meta: dict = {}
+
+    @classmethod
+    def load(cls, path: str | Path, **kwargs) -> Detector:
+        """A Detector from a leafkit checkpoint (``model.pt`` written by training)."""
+        state = load_checkpoint(path)
+        model = model_from_checkpoint(state, path)
+        kwargs.setdefault("img_size", int(state.get("img_size", model.img_size)))
+        kwargs.setdefault("names", state.get("names", ["leaf"]))
+        det = cls(model, **kwargs)
+        det.meta = {k: v for k, v in state.items() if k not in ("state_dict", "sections", "optimizer")}
+        return det
+
+    def _check(self, image: np.ndarray) -> np.ndarray:
+        image = np.asarray(image)
+        if image.ndim == 2:
+            image = np.repeat(image[..., None], 3, axis=2)
+        if image.ndim != 3 or image.shape[2] not in (3, 4) or image.shape[0] < 2 or image.shape[1] < 2:
+            raise InvalidParameter(f"image must be (H, W, 3) RGB, got shape {image.shape}")
+        if image.dtype != np.uint8:
+            raise InvalidParameter(f"image must be uint8 RGB, got dtype {image.dtype}")
+        return image[..., :3]
+
+    @torch.no_grad()
+    def predict_batch(self, images: Sequence[np.ndarray], conf_threshold: float | None = None):
+        """Detect on several images; returns a list of ``(boxes (N, 4) xyxy, scores (N,))`` numpy pairs."""
+        from leafkit.detect.data import boxes_from_letterbox, letterbox
+
+        if len(images) == 0:
+            return []
+        conf = self.conf_threshold if conf_threshold is None else conf_threshold
+        boxed = [letterbox(self._check(im), self.img_size) for im in images]
+        x = torch.from_numpy(np.stack([b[0] for b in boxed])).to(self.device).permute(0, 3, 1, 2).float().div_(255.0)
+        decoded = decode(self.model(x), self.model, self.img_size)
+        results = []
+        for (boxes, scores, _), (_, r, pad), im in zip(postprocess(decoded, conf, self.iou_threshold, self.max_det), boxed, images, strict=True):
+            b = boxes_from_letterbox(boxes.cpu().numpy(), r, pad)
+            h, w = np.asarray(im).shape[:2]
+            b[:, 0::2] = b[:, 0::2].clip(0, w)
+            b[:, 1::2] = b[:, 1::2].clip(0, h)
+            results.append((b.astype(np.float32), scores.cpu().numpy().astype(np.float32)))
+        return results
+
+    def predict(self, image: np.ndarray, conf_threshold: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Detect leaves in one (H, W, 3) uint8 RGB image -> (boxes (N, 4) xyxy pixels, scores (N,))."""
+        return self.predict_batch([image], conf_threshold)[0]
+
+
+def evaluate_dataset(detector: Detector, dataset, batch_size: int = 8, score_threshold: float = 0.5, progress: bool = False):
+    """AP@0.5 of ``detector`` on a :class:`~leafkit.detect.data.YoloDataset` (no augmentation).
+
+    All detections down to score 0.001 enter the AP; precision and recall are at
+    ``score_threshold``.  Returns :class:`~leafkit.detect.metrics.DetectionMetrics`.
+    """
+    from tqdm.auto import tqdm
+
+    from leafkit.detect.metrics import evaluate_detections
+
+    preds, scores, gts = [], [], []
+    idx = range(0, len(dataset), batch_size)
+    for start in tqdm(idx, desc="evaluate", disable=not progress, leave=False):
+        ids = range(start, min(start + batch_size, len(dataset)))
+        images = [dataset.image(i) for i in ids]
+        for (b, s), i in zip(detector.predict_batch(images, conf_threshold=0.001), ids, strict=True):
+            preds.append(b)
+            scores.append(s)
+            gts.append(dataset.gt_boxes(i))
+    return evaluate_detections(preds, scores, gts, 0.5, score_threshold)

@@ -1,0 +1,404 @@
+"""YOLOv3 (Darknet-53 backbone, three scales) and YOLOv3-tiny, built from Darknet sections.
+
+The networks are described the way Darknet describes them: a list of sections
+(``[net]``, ``[convolutional]``, ``[shortcut]``, ``[route]``, ``[upsample]``,
+``[maxpool]``, ``[yolo]``), each a dict of options.  :func:`yolov3_sections`
+and :func:`yolov3_tiny_sections` generate the sections of Darknet's
+``yolov3.cfg`` and ``yolov3-tiny.cfg`` (with a width multiplier that scales
+every channel count, and for YOLOv3 a depth multiplier that scales the number
+of residual blocks); :class:`YOLO` turns any such list into a torch module.
+Because the module follows the sections one to one, a ``.cfg`` written by
+Darknet can be loaded and its ``.weights`` read in file order
+(:mod:`leafkit.detect.darknet`).
+
+Shapes: the network takes ``(B, 3, S, S)`` float images in [0, 1] (RGB) and
+returns one raw tensor per ``[yolo]`` section, ``(B, A, S/stride, S/stride,
+5 + num_classes)`` holding (tx, ty, tw, th, objectness, class logits).
+:func:`decode` turns them into boxes in input pixels (Redmon & Farhadi 2018):
+``x = (sigmoid(tx) + col) * stride``, ``w = anchor_w * exp(tw)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from typing import Any, Sequence
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from leafkit.errors import FileFormatError, InvalidParameter
+
+# Darknet's COCO anchors (pixels at 416 x 416), used until anchors are fitted to a dataset.
+YOLOV3_ANCHORS = [(10, 13), (16, 30), (33, 23), (30, 61), (62, 45), (59, 119), (116, 90), (156, 198), (373, 326)]
+YOLOV3_TINY_ANCHORS = [(10, 14), (23, 27), (37, 58), (81, 82), (135, 169), (344, 319)]
+
+Section = dict[str, Any]
+
+
+def _ch(c: int, width: float) -> int:
+    """Channel count scaled by the width multiplier, rounded to a multiple of 8 (at least 8)."""
+    return max(8, int(round(c * width / 8.0)) * 8)
+
+
+def _conv(filters: int, size: int, stride: int = 1, bn: bool = True, activation: str = "leaky") -> Section:
+    return {
+        "type": "convolutional",
+        "batch_normalize": int(bn),
+        "filters": filters,
+        "size": size,
+        "stride": stride,
+        "pad": 1,
+        "activation": activation,
+    }
+
+
+def _yolo(mask: Sequence[int], anchors: Sequence[tuple[float, float]], num_classes: int) -> Section:
+    return {
+        "type": "yolo",
+        "mask": list(mask),
+        "anchors": [tuple(map(float, a)) for a in anchors],
+        "classes": num_classes,
+        "num": len(anchors),
+        "jitter": 0.3,
+        "ignore_thresh": 0.7,
+        "truth_thresh": 1,
+        "random": 0,
+    }
+
+
+def _net(img_size: int) -> Section:
+    return {"type": "net", "batch": 16, "subdivisions": 1, "width": img_size, "height": img_size, "channels": 3}
+
+
+def yolov3_sections(
+    num_classes: int = 1,
+    anchors: Sequence[tuple[float, float]] = YOLOV3_ANCHORS,
+    width: float = 1.0,
+    depth: float = 1.0,
+    img_size: int = 416,
+) -> list[Section]:
+    """Sections of Darknet's ``yolov3.cfg`` (Darknet-53 + three-scale head).
+
+    ``width`` scales every channel count and ``depth`` the residual repeats
+    (1, 2, 8, 8, 4); width = depth = 1 is exactly the published network.
+    Needs 9 anchors (3 per scale, smallest first).
+    """
+    if len(anchors) != 9:
+        raise InvalidParameter(f"YOLOv3 needs 9 anchors (3 per scale), got {len(anchors)}")
+    s: list[Section] = [_net(img_size)]
+    c = lambda n: _ch(n, width)  # noqa: E731
+    out = 3 * (5 + num_classes)
+    s.append(_conv(c(32), 3))
+    taps = []  # layer index (Darknet numbering, [net] excluded) of each stage's last shortcut
+    for base, reps in zip((64, 128, 256, 512, 1024), (1, 2, 8, 8, 4), strict=True):
+        s.append(_conv(c(base), 3, 2))
+        for _ in range(max(1, int(round(reps * depth)))):
+            s.append(_conv(c(base // 2), 1))
+            s.append(_conv(c(base), 3))
+            s.append({"type": "shortcut", "from": -3, "activation": "linear"})
+        taps.append(len(s) - 2)  # layer index of the last shortcut of this stage
+    for k, (base, mask) in enumerate(((512, (6, 7, 8)), (256, (3, 4, 5)), (128, (0, 1, 2)))):
+        if k > 0:
+            s.append({"type": "route", "layers": [-4]})
+            s.append(_conv(c(base), 1))
+            s.append({"type": "upsample", "stride": 2})
+            s.append({"type": "route", "layers": [-1, taps[4 - k]]})
+        for _ in range(2):
+            s.append(_conv(c(base), 1))
+            s.append(_conv(c(base * 2), 3))
+        s.append(_conv(c(base), 1))
+        s.append(_conv(c(base * 2), 3))
+        s.append(_conv(out, 1, bn=False, activation="linear"))
+        s.append(_yolo(mask, anchors, num_classes))
+    return s
+
+
+def yolov3_tiny_sections(
+    num_classes: int = 1,
+    anchors: Sequence[tuple[float, float]] = YOLOV3_TINY_ANCHORS,
+    width: float = 1.0,
+    img_size: int = 416,
+) -> list[Section]:
+    """Sections of Darknet's ``yolov3-tiny.cfg`` (two scales, strides 32 and 16), width-scaled.
+
+    Needs 6 anchors (3 per scale, smallest first).  Darknet's published cfg
+    gives the stride-16 head anchors 1,2,3; we use 0,1,2 so each anchor is used once.
+    """
+    if len(anchors) != 6:
+        raise InvalidParameter(f"YOLOv3-tiny needs 6 anchors (3 per scale), got {len(anchors)}")
+    c = lambda n: _ch(n, width)  # noqa: E731
+    out = 3 * (5 + num_classes)
+    s: list[Section] = [_net(img_size)]
+    for i, f in enumerate((16, 32, 64, 128, 256, 512)):
+        s.append(_conv(c(f), 3))
+        s.append({"type": "maxpool", "size": 2, "stride": 1 if i == 5 else 2})
+    s.append(_conv(c(1024), 3))
+    s.append(_conv(c(256), 1))
+    s.append(_conv(c(512), 3))
+    s.append(_conv(out, 1, bn=False, activation="linear"))
+    s.append(_yolo((3, 4, 5), anchors, num_classes))
+    s.append({"type": "route", "layers": [-4]})
+    s.append(_conv(c(128), 1))
+    s.append({"type": "upsample", "stride": 2})
+    s.append({"type": "route", "layers": [-1, 8]})
+    s.append(_conv(c(256), 3))
+    s.append(_conv(out, 1, bn=False, activation="linear"))
+    s.append(_yolo((0, 1, 2), anchors, num_classes))
+    return s
+
+
+def build_sections(arch: str, num_classes: int, anchors, width: float = 1.0, depth: float = 1.0, img_size: int = 416):
+    """Sections for ``arch`` in {"yolov3", "yolov3-tiny"} (``"tiny"`` is an alias)."""
+    if arch == "yolov3":
+        return yolov3_sections(num_classes, anchors, width, depth, img_size)
+    if arch in ("yolov3-tiny", "tiny"):
+        return yolov3_tiny_sections(num_classes, anchors, width, img_size)
+    raise InvalidParameter(f"model architecture must be 'yolov3' or 'yolov3-tiny', got {arch!r}")
+
+
+class _Shortcut(nn.Module):
+    def __init__(self, source: int):
+        super().__init__()
+        self.source = source
+
+
+class _Route(nn.Module):
+    def __init__(self, sources: list[int]):
+        super().__init__()
+        self.sources = sources
+
+
+class _Upsample(nn.Module):
+    def __init__(self, stride: int):
+        super().__init__()
+        self.stride = stride
+
+    def forward(self, x):
+        return F.interpolate(x, scale_factor=self.stride, mode="nearest")
+
+
+class _MaxPool(nn.Module):
+    def __init__(self, size: int, stride: int):
+        super().__init__()
+        self.size, self.stride = size, stride
+
+    def forward(self, x):
+        if self.stride == 1:
+            # Darknet pads the right/bottom border so a stride-1 pool keeps the size; padded cells
+            # never win the max, which replicate padding reproduces.
+            x = F.pad(x, (0, self.size - 1, 0, self.size - 1), mode="replicate")
+        return F.max_pool2d(x, self.size, self.stride)
+
+
+class _YoloLayer(nn.Module):
+    def __init__(self, anchors: torch.Tensor, num_classes: int):
+        super().__init__()
+        self.register_buffer("anchors", anchors.float())  # (A, 2) pixels at the network input size
+        self.num_classes = num_classes
+
+    def forward(self, x):
+        b, _, h, w = x.shape
+        a = self.anchors.shape[0]
+        return x.view(b, a, 5 + self.num_classes, h, w).permute(0, 1, 3, 4, 2).contiguous()
+
+
+def _layer_ref(i: int, ref: int) -> int:
+    return ref if ref >= 0 else i + ref
+
+
+class YOLO(nn.Module):
+    """A Darknet network built from sections (see module docstring).
+
+    Attributes
+    ----------
+    sections : the Darknet sections, ``sections[0]`` is ``[net]``
+    layers : one module per non-``[net]`` section, in order (Darknet's layer numbering)
+    yolo_indices : layer indices of the ``[yolo]`` heads, coarse to fine as in the cfg
+    """
+
+    def __init__(self, sections: list[Section]):
+        super().__init__()
+        if not sections or sections[0].get("type") != "net":
+            raise FileFormatError("Darknet sections must start with a [net] section")
+        self.sections = [dict(s) for s in sections]
+        net = self.sections[0]
+        channels = [int(net.get("channels", 3))]  # channels[-1] is the input of the next layer
+        out_ch: list[int] = []
+        self.layers = nn.ModuleList()
+        self.yolo_indices: list[int] = []
+        self.num_classes = None
+        for i, sec in enumerate(self.sections[1:]):
+            kind = sec.get("type")
+            cin = out_ch[-1] if out_ch else channels[0]
+            if kind == "convolutional":
+                bn = bool(int(sec.get("batch_normalize", 0)))
+                size, stride, f = int(sec["size"]), int(sec.get("stride", 1)), int(sec["filters"])
+                pad = size // 2 if int(sec.get("pad", 0)) else int(sec.get("padding", 0))
+                mods = OrderedDict(conv=nn.Conv2d(cin, f, size, stride, pad, bias=not bn))
+                if bn:
+                    # Darknet's batch norm: eps 1e-5 (its normalize_cpu uses .000001; the difference
+                    # is below float32 noise for real variances), momentum as torch's default.
+                    mods["bn"] = nn.BatchNorm2d(f, eps=1e-5, momentum=0.03)
+                act = sec.get("activation", "linear")
+                if act == "leaky":
+                    mods["act"] = nn.LeakyReLU(0.1)
+                elif act == "relu":
+                    mods["act"] = nn.ReLU()
+                elif act == "mish":
+                    mods["act"] = nn.Mish()
+                elif act != "linear":
+                    raise FileFormatError(f"Darknet layer {i}: activation {act!r} is not supported")
+                self.layers.append(nn.Sequential(mods))
+                out_ch.append(f)
+            elif kind == "shortcut":
+                src = _layer_ref(i, int(_first(sec["from"])))
+                self.layers.append(_Shortcut(src))
+                out_ch.append(out_ch[src])
+            elif kind == "route":
+                refs = [_layer_ref(i, int(r)) for r in _as_list(sec["layers"])]
+                if any(r < 0 or r >= i for r in refs):
+                    raise FileFormatError(f"Darknet layer {i}: route {sec['layers']} points outside 0..{i - 1}")
+                self.layers.append(_Route(refs))
+                out_ch.append(sum(out_ch[r] for r in refs))
+            elif kind == "upsample":
+                self.layers.append(_Upsample(int(sec.get("stride", 2))))
+                out_ch.append(cin)
+            elif kind == "maxpool":
+                self.layers.append(_MaxPool(int(sec.get("size", 2)), int(sec.get("stride", 2))))
+                out_ch.append(cin)
+            elif kind == "yolo":
+                all_anchors = [tuple(a) for a in sec["anchors"]]
+                mask = [int(m) for m in _as_list(sec.get("mask", list(range(len(all_anchors)))))]
+                nc = int(sec["classes"])
+                if cin != len(mask) * (5 + nc):
+                    raise FileFormatError(
+                        f"Darknet layer {i}: [yolo] expects {len(mask) * (5 + nc)} input channels "
+                        f"({len(mask)} anchors x (5 + {nc} classes)), the previous layer gives {cin}"
+                    )
+                self.num_classes = nc
+                self.layers.append(_YoloLayer(torch.tensor([all_anchors[m] for m in mask]), nc))
+                self.yolo_indices.append(i)
+                out_ch.append(cin)
+            else:
+                raise FileFormatError(f"Darknet layer {i}: section [{kind}] is not supported")
+        if not self.yolo_indices:
+            raise FileFormatError("Darknet sections contain no [yolo] layer")
+        self._keep = {r for layer in self.layers for r in _refs(layer)}
+
+    @property
+    def img_size(self) -> int:
+        return int(self.sections[0].get("width", 416))
+
+    @property
+    def anchors(self) -> list[torch.Tensor]:
+        """Per head, (A, 2) anchor sizes in input pixels."""
+        return [self.layers[i].anchors for i in self.yolo_indices]
+
+    def set_anchors(self, anchors: Sequence[tuple[float, float]]) -> None:
+        """Replace every head's anchors (all anchors, smallest first; heads pick theirs by mask)."""
+        anchors = [tuple(map(float, a)) for a in anchors]
+        for i in self.yolo_indices:
+            sec = self.sections[i + 1]
+            mask = [int(m) for m in _as_list(sec["mask"])]
+            if len(anchors) != len(sec["anchors"]):
+                raise InvalidParameter(f"expected {len(sec['anchors'])} anchors, got {len(anchors)}")
+            sec["anchors"] = anchors
+            self.layers[i].anchors.copy_(torch.tensor([anchors[m] for m in mask]))
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """(B, 3, S, S) -> list of raw head outputs (B, A, S/stride, S/stride, 5 + nc)."""
+        cache: dict[int, torch.Tensor] = {}
+        heads = []
+        for i, layer in enumerate(self.layers):
+            if isinstance(layer, _Shortcut):
+                x = x + cache[layer.source]
+            elif isinstance(layer, _Route):
+                x = torch.cat([cache[r] for r in layer.sources], dim=1) if len(layer.sources) > 1 else cache[layer.sources[0]]
+            elif isinstance(layer, _YoloLayer):
+                heads.append(layer(x))
+            else:
+                x = layer(x)
+            if i in self._keep:
+                cache[i] = x
+        return heads
+
+    def strides(self, img_size: int | None = None) -> list[int]:
+        """Stride of each head for an input of ``img_size`` (computed by a dry run on a tiny input)."""
+        size = img_size or self.img_size
+        was = self.training
+        self.eval()
+        with torch.no_grad():
+            outs = self.forward(torch.zeros(1, 3, size, size, device=self.anchors[0].device))
+        self.train(was)
+        return [size // o.shape[2] for o in outs]
+
+
+def _as_list(v) -> list:
+    if isinstance(v, (list, tuple)):
+        return list(v)
+    return [x for x in str(v).split(",") if x.strip()]
+
+
+def _first(v):
+    return _as_list(v)[0]
+
+
+def _refs(layer: nn.Module) -> list[int]:
+    if isinstance(layer, _Shortcut):
+        return [layer.source]
+    if isinstance(layer, _Route):
+        return list(layer.sources)
+    return []
+
+
+def build_model(
+    arch: str = "yolov3",
+    num_classes: int = 1,
+    anchors: Sequence[tuple[float, float]] | None = None,
+    width: float = 1.0,
+    depth: float = 1.0,
+    img_size: int = 416,
+) -> YOLO:
+    """A freshly initialised YOLOv3 (``arch="yolov3"``) or YOLOv3-tiny (``"yolov3-tiny"``).
+
+    The objectness bias starts low (prior probability ~1 %), as in RetinaNet and most YOLO
+    code bases: without it the first iterations are spent unlearning "object everywhere".
+    """
+    if anchors is None:
+        anchors = YOLOV3_ANCHORS if arch == "yolov3" else YOLOV3_TINY_ANCHORS
+    model = YOLO(build_sections(arch, num_classes, anchors, width, depth, img_size))
+    init_heads(model)
+    return model
+
+
+def init_heads(model: YOLO, prior: float = 0.01) -> None:
+    """Set the output convolutions' objectness and class biases to ``log(prior / (1 - prior))``."""
+    for i in model.yolo_indices:
+        conv = model.layers[i - 1].conv
+        a = model.layers[i].anchors.shape[0]
+        with torch.no_grad():
+            b = conv.bias.view(a, -1)
+            b[:, 4] = math.log(prior / (1 - prior))
+            b[:, 5:] = 0.0
+
+
+def decode(heads: list[torch.Tensor], model: YOLO, img_size: int) -> torch.Tensor:
+    """Raw head outputs -> (B, N, 5 + nc): cx, cy, w, h (input pixels), objectness, class probabilities."""
+    out = []
+    for raw, anchors in zip(heads, model.anchors, strict=True):
+        b, a, h, w, _ = raw.shape
+        stride = img_size / h
+        gy, gx = torch.meshgrid(torch.arange(h, device=raw.device), torch.arange(w, device=raw.device), indexing="ij")
+        grid = torch.stack((gx, gy), -1).view(1, 1, h, w, 2).to(raw.dtype)
+        xy = (raw[..., :2].sigmoid() + grid) * stride
+        wh = raw[..., 2:4].clamp(max=8.0).exp() * anchors.view(1, a, 1, 1, 2)
+        rest = raw[..., 4:].sigmoid()
+        out.append(torch.cat((xy, wh, rest), -1).view(b, -1, raw.shape[-1]))
+    return torch.cat(out, 1)
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

@@ -1,0 +1,380 @@
+"""Training: a config dataclass, named configurations, and the loop.
+
+Named configurations (:data:`CONFIGS`):
+
+``thesis``
+    Table 3.1 as written: YOLOv3 (Darknet-53), image size 736, batch 16, 200 epochs,
+    SGD lr 0.001, momentum 0.9, weight decay 0.0005, step schedule (size 10 epochs,
+    factor 0.1), brightness 0.18, translate 0.12, scale 0.16, flip 0.5.  Needs a GPU.
+    Read literally, that schedule multiplies the learning rate by 0.1 every 10 epochs:
+    1e-3 for epochs 0-9, 1e-4 for 10-19, ... 1e-22 for 190-199 (1e-23 after the last
+    step).  After ~30-40 epochs the rate (1e-6..1e-7) no longer moves float32 weights
+    measurably, so the remaining ~160 epochs change almost nothing.
+``thesis-multistep``
+    The same, but the learning rate drops by 0.1 at 80 % and 90 % of training
+    (epochs 160 and 180), the schedule of Darknet's own yolov3.cfg
+    (``steps=400000,450000`` of ``max_batches=500200``), with one warm-up epoch.
+    Use it when you want the 200 epochs to count.
+``quick``
+    What runs on a 2-core laptop CPU in under 15 minutes on 600 synthetic images:
+    YOLOv3-tiny at width 0.5, image size 320, AdamW with a cosine schedule, GIoU box
+    loss, and the Table 3.1 augmentations.
+``smoke``
+    Seconds: a tiny network on a handful of images, to check that everything runs.
+
+Determinism: the seed fixes the weights' initialisation, the anchor k-means, the
+shuffling and the augmentation (one numpy Generator per epoch, seeded by
+``(seed, epoch)``, so a resumed run draws the same batches as an uninterrupted one).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from leafkit.errors import InvalidParameter
+
+
+@dataclass
+class TrainConfig:
+    """Every setting of a training run (see the module docstring for the named sets)."""
+
+    name: str = "custom"
+    # model
+    arch: str = "yolov3"  # "yolov3" or "yolov3-tiny"
+    width: float = 1.0
+    depth: float = 1.0
+    img_size: int = 736
+    fit_anchors: bool = True
+    # schedule
+    epochs: int = 200
+    batch_size: int = 16
+    optimizer: str = "sgd"  # "sgd", "adam" or "adamw"
+    lr: float = 0.001
+    momentum: float = 0.9
+    weight_decay: float = 0.0005
+    lr_schedule: str = "step"  # "step", "multistep", "cosine" or "constant"
+    step_size: int = 10
+    gamma: float = 0.1
+    milestones: tuple[int, ...] = ()
+    warmup_epochs: float = 0.0
+    min_lr_ratio: float = 0.01  # cosine floor, as a fraction of lr
+    # augmentation (Table 3.1)
+    brightness: float = 0.18
+    translate: float = 0.12
+    scale: float = 0.16
+    flip: float = 0.5
+    # loss
+    box_loss: str = "mse"
+    ignore_thresh: float = 0.7
+    multi_anchor_iou: float | None = None
+    lambda_box: float = 1.0
+    lambda_noobj: float = 1.0
+    # evaluation
+    eval_every: int = 1
+    score_threshold: float = 0.5
+    nms_iou: float = 0.45
+    # run
+    seed: int = 0
+    threads: int | None = None
+    device: str = "auto"
+    max_train_images: int | None = None
+    max_test_images: int | None = None
+
+    def __post_init__(self):
+        if self.img_size % 32 or self.img_size < 32:
+            raise InvalidParameter(f"img_size must be a positive multiple of 32, got {self.img_size}")
+        for name in ("epochs", "batch_size"):
+            if int(getattr(self, name)) < 1:
+                raise InvalidParameter(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.optimizer not in ("sgd", "adam", "adamw"):
+            raise InvalidParameter(f"optimizer must be sgd, adam or adamw, got {self.optimizer!r}")
+        if self.lr_schedule not in ("step", "multistep", "cosine", "constant"):
+            raise InvalidParameter(f"lr_schedule must be step, multistep, cosine or constant, got {self.lr_schedule!r}")
+        if self.box_loss not in ("mse", "giou"):
+            raise InvalidParameter(f"box_loss must be mse or giou, got {self.box_loss!r}")
+        self.milestones = tuple(int(m) for m in self.milestones)
+
+    def lr_at(self, epoch: float) -> float:
+        """Learning rate at (fractional) ``epoch``, warm-up included."""
+        e = float(epoch)
+        if self.lr_schedule == "step":
+            f = self.gamma ** math.floor(e / self.step_size)
+        elif self.lr_schedule == "multistep":
+            f = self.gamma ** sum(e >= m for m in self.milestones)
+        elif self.lr_schedule == "cosine":
+            f = self.min_lr_ratio + (1 - self.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(e / self.epochs, 1.0)))
+        else:
+            f = 1.0
+        if self.warmup_epochs > 0 and e < self.warmup_epochs:
+            f *= (e + 1e-3) / self.warmup_epochs
+        return self.lr * f
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["milestones"] = list(self.milestones)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise InvalidParameter(f"unknown training settings: {', '.join(sorted(unknown))}")
+        return cls(**d)
+
+
+def thesis_config() -> TrainConfig:
+    """Table 3.1, literally."""
+    return TrainConfig(name="thesis")
+
+
+def thesis_multistep_config() -> TrainConfig:
+    """Table 3.1 with Darknet's yolov3.cfg step schedule (drops at 80 % and 90 %)."""
+    return TrainConfig(name="thesis-multistep", lr_schedule="multistep", milestones=(160, 180), warmup_epochs=1.0)
+
+
+def quick_config() -> TrainConfig:
+    """Trains on a 2-core CPU in under 15 minutes on 600 synthetic images."""
+    return TrainConfig(
+        name="quick",
+        arch="yolov3-tiny",
+        width=0.5,
+        img_size=320,
+        epochs=30,
+        batch_size=16,
+        optimizer="adamw",
+        lr=0.002,
+        weight_decay=0.0005,
+        lr_schedule="cosine",
+        warmup_epochs=1.0,
+        box_loss="giou",
+        lambda_box=2.0,
+        multi_anchor_iou=0.3,
+        eval_every=5,
+        threads=2,
+    )
+
+
+def smoke_config() -> TrainConfig:
+    """Seconds: a tiny network, tiny images, one epoch."""
+    return TrainConfig(
+        name="smoke",
+        arch="yolov3-tiny",
+        width=0.25,
+        img_size=96,
+        epochs=1,
+        batch_size=4,
+        optimizer="adamw",
+        lr=0.002,
+        lr_schedule="constant",
+        box_loss="giou",
+        multi_anchor_iou=0.3,
+        threads=2,
+    )
+
+
+CONFIGS: dict[str, Callable[[], TrainConfig]] = {
+    "thesis": thesis_config,
+    "thesis-multistep": thesis_multistep_config,
+    "quick": quick_config,
+    "smoke": smoke_config,
+}
+
+
+def get_config(name: str, **overrides) -> TrainConfig:
+    """A named configuration with some fields replaced."""
+    if name not in CONFIGS:
+        raise InvalidParameter(f"training config must be one of {', '.join(CONFIGS)}, got {name!r}")
+    cfg = CONFIGS[name]()
+    return replace(cfg, **overrides) if overrides else cfg
+
+
+CURVE_FIELDS = ["epoch", "lr", "train_loss", "box_loss", "obj_loss", "cls_loss", "test_ap50", "test_precision", "test_recall", "seconds"]
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` leaves behind."""
+
+    model_path: Path
+    curves_path: Path
+    metrics: dict
+    seconds: float
+
+
+def _device(name: str):
+    import torch
+
+    if name == "auto":
+        from leafkit.detect.infer import default_device
+
+        return default_device()
+    return torch.device(name)
+
+
+def _make_optimizer(model, cfg: TrainConfig):
+    import torch
+
+    # Weight decay on convolution weights only, not on batch-norm parameters or biases.
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        (decay if name.endswith("conv.weight") else no_decay).append(p)
+    groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    if cfg.optimizer == "sgd":
+        return torch.optim.SGD(groups, lr=cfg.lr, momentum=cfg.momentum, nesterov=False)
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(groups, lr=cfg.lr, betas=(cfg.momentum, 0.999))
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=(cfg.momentum, 0.999))
+
+
+def train(
+    data: str | Path,
+    config: TrainConfig | str = "quick",
+    out_dir: str | Path = "run",
+    resume: bool = False,
+    progress: bool = True,
+    synthetic: bool | None = None,
+    log: Callable[[str], None] | None = None,
+) -> TrainResult:
+    """Train a detector on the YOLO-layout dataset ``data`` (its train split; AP on its test split).
+
+    Writes into ``out_dir``: ``model.pt`` (final weights, Detector.load reads it),
+    ``last.pt`` (weights + optimizer state after every epoch, for ``resume``),
+    ``curves.csv`` (per epoch: lr, training loss and its parts, test AP@0.5 where evaluated)
+    and ``metrics.json`` (final test AP@0.5, precision, recall, n_images).
+
+    ``synthetic`` labels the outputs; by default it is read from ``data.yaml`` (key
+    ``synthetic``) and otherwise false.
+    """
+    import torch
+    from tqdm.auto import tqdm
+
+    from leafkit.detect.anchors import kmeans_anchors
+    from leafkit.detect.data import Augment, YoloDataset, read_data_yaml
+    from leafkit.detect.infer import Detector, evaluate_dataset, load_checkpoint, save_checkpoint
+    from leafkit.detect.loss import LossConfig, yolo_loss
+    from leafkit.detect.model import YOLOV3_ANCHORS, YOLOV3_TINY_ANCHORS, build_model
+    from leafkit.fsutil import atomic_write, write_json
+
+    cfg = get_config(config) if isinstance(config, str) else config
+    log = log or (lambda msg: None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data = Path(data)
+    meta = read_data_yaml(data) if data.is_dir() else {}
+    if synthetic is None:
+        synthetic = bool(meta.get("synthetic", False))
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    device = _device(cfg.device)
+
+    train_set = YoloDataset(data, "train", cfg.img_size, Augment(cfg.brightness, cfg.translate, cfg.scale, cfg.flip), limit=cfg.max_train_images)
+    test_set = YoloDataset(data, "test", cfg.img_size, None, cache=False, limit=cfg.max_test_images)
+    names = train_set.names
+    k = 9 if cfg.arch == "yolov3" else 6
+
+    start_epoch = 0
+    last_path = out / "last.pt"
+    state = None
+    if resume and last_path.exists():
+        state = load_checkpoint(last_path)
+        saved = state.get("config", {})
+        if saved and TrainConfig.from_dict(saved).to_dict() != cfg.to_dict():
+            raise InvalidParameter(f"cannot resume {last_path}: it was trained with a different configuration ({saved.get('name')!r})")
+        anchors = [tuple(a) for a in state["anchors"]]
+        start_epoch = int(state["epoch"]) + 1
+    else:
+        wh = train_set.all_box_sizes()
+        if cfg.fit_anchors and len(wh) >= k:
+            anchors = [tuple(map(float, a)) for a in kmeans_anchors(wh, k, seed=cfg.seed)]
+        else:
+            default = YOLOV3_ANCHORS if cfg.arch == "yolov3" else YOLOV3_TINY_ANCHORS
+            anchors = [(w * cfg.img_size / 416, h * cfg.img_size / 416) for w, h in default]
+
+    torch.manual_seed(cfg.seed)
+    model = build_model(cfg.arch, len(names), anchors, cfg.width, cfg.depth, cfg.img_size).to(device)
+    optimizer = _make_optimizer(model, cfg)
+    rows: list[dict] = []
+    if state is not None:
+        model.load_state_dict(state["state_dict"])
+        optimizer.load_state_dict(state["optimizer"])
+        rows = [dict(r) for r in state.get("curves", [])]
+        torch.set_rng_state(state["torch_rng"])
+    loss_cfg = LossConfig(
+        box=cfg.box_loss, lambda_box=cfg.lambda_box, lambda_noobj=cfg.lambda_noobj,
+        ignore_thresh=cfg.ignore_thresh, multi_anchor_iou=cfg.multi_anchor_iou,
+    )
+    detector = Detector(model, cfg.img_size, conf_threshold=0.001, iou_threshold=cfg.nms_iou, device=device, names=names)
+    n_batches = math.ceil(len(train_set) / cfg.batch_size)
+    extra_base = {"config": cfg.to_dict(), "names": names, "synthetic": synthetic}
+    t0 = time.perf_counter()
+    log(f"training {cfg.name}: {cfg.arch} width {cfg.width} at {cfg.img_size}px on {len(train_set)} images, "
+        f"{cfg.epochs} epochs, device {device}")
+    for epoch in range(start_epoch, cfg.epochs):
+        te = time.perf_counter()
+        model.train()
+        rng = np.random.default_rng([cfg.seed, epoch])
+        sums = {"total": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0}
+        bar = tqdm(train_set.batches(cfg.batch_size, rng, shuffle=True), total=n_batches,
+                   desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
+        for it, (x, t, _) in enumerate(bar):
+            lr = cfg.lr_at(epoch + it / n_batches)
+            for g in optimizer.param_groups:
+                g["lr"] = lr
+            x = x.to(device)
+            loss, parts = yolo_loss(model(x), t, model.anchors, cfg.img_size, loss_cfg)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            optimizer.step()
+            for key in sums:
+                sums[key] += parts[key]
+            bar.set_postfix(loss=f"{parts['total']:.3f}", lr=f"{lr:.2g}")
+        row = {
+            "epoch": epoch + 1,
+            "lr": cfg.lr_at(epoch),
+            "train_loss": sums["total"] / n_batches,
+            "box_loss": sums["box"] / n_batches,
+            "obj_loss": sums["obj"] / n_batches,
+            "cls_loss": sums["cls"] / n_batches,
+            "test_ap50": "",
+            "test_precision": "",
+            "test_recall": "",
+        }
+        last = epoch + 1 == cfg.epochs
+        if last or (cfg.eval_every and (epoch + 1) % cfg.eval_every == 0):
+            m = evaluate_dataset(detector, test_set, score_threshold=cfg.score_threshold)
+            row.update(test_ap50=m.ap50, test_precision=m.precision, test_recall=m.recall)
+            log(f"epoch {epoch + 1}: loss {row['train_loss']:.3f}, test AP@0.5 {m.ap50:.3f}")
+        else:
+            log(f"epoch {epoch + 1}: loss {row['train_loss']:.3f}")
+        row["seconds"] = time.perf_counter() - te
+        rows.append(row)
+        with atomic_write(out / "curves.csv") as fh:
+            w = csv.DictWriter(fh, fieldnames=CURVE_FIELDS)
+            w.writeheader()
+            w.writerows(rows)
+        save_checkpoint(last_path, model, {**extra_base, "epoch": epoch, "optimizer": optimizer.state_dict(),
+                                           "curves": rows, "torch_rng": torch.get_rng_state()})
+    seconds = time.perf_counter() - t0
+    final = evaluate_dataset(detector, test_set, score_threshold=cfg.score_threshold)
+    metrics = {
+        **final.as_dict(),
+        "synthetic": synthetic,
+        "config": cfg.name,
+        "epochs": cfg.epochs,
+        "n_train_images": len(train_set),
+        "train_seconds": seconds,
+        "device": str(device),
+        "data": str(data),
+    }
+    model_path = save_checkpoint(out / "model.pt", model, {**extra_base, "epoch": cfg.epochs - 1, "metrics": metrics})
+    write_json(out / "metrics.json", metrics)
+    return TrainResult(model_path, out / "curves.csv", metrics, seconds)

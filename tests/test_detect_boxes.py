@@ -1,0 +1,104 @@
+"""IoU and NMS of leafkit.detect.boxes against brute-force references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from leafkit.detect.boxes import (
+    batched_nms,
+    box_iou,
+    cxcywh_to_xyxy,
+    elementwise_iou,
+    nms,
+    wh_iou,
+    xyxy_to_cxcywh,
+)
+
+
+def _iou_ref(a, b):
+    """IoU of one pair of boxes, the textbook formula."""
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def _random_boxes(rng, n, scale=100.0):
+    xy = rng.uniform(0, scale, (n, 2))
+    wh = rng.uniform(1, scale / 2, (n, 2))
+    return np.concatenate([xy, xy + wh], 1)
+
+
+def _nms_ref(boxes, scores, thr):
+    """The textbook greedy loop, one box at a time."""
+    order = sorted(range(len(scores)), key=lambda i: (-scores[i], i))
+    keep = []
+    for i in order:
+        if all(_iou_ref(boxes[i], boxes[j]) <= thr for j in keep):
+            keep.append(i)
+    return keep
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 12), m=st.integers(1, 12))
+def test_box_iou_matches_pairwise_formula(seed, n, m):
+    rng = np.random.default_rng(seed)
+    a, b = _random_boxes(rng, n), _random_boxes(rng, m)
+    got = box_iou(torch.tensor(a), torch.tensor(b)).numpy()
+    ref = np.array([[_iou_ref(x, y) for y in b] for x in a])
+    np.testing.assert_allclose(got, ref, atol=1e-9)
+    np.testing.assert_allclose(elementwise_iou(torch.tensor(a), torch.tensor(a)).numpy(), 1.0, atol=1e-9)
+
+
+def test_iou_by_rasterising():
+    """An independent check of the formula: count covered pixels of integer boxes."""
+    a, b = np.array([2, 3, 12, 9.0]), np.array([5, 1, 15, 7.0])
+    grid = np.zeros((20, 20, 2), bool)
+    grid[3:9, 2:12, 0] = True
+    grid[1:7, 5:15, 1] = True
+    inter, union = (grid[..., 0] & grid[..., 1]).sum(), (grid[..., 0] | grid[..., 1]).sum()
+    assert box_iou(torch.tensor(a[None]), torch.tensor(b[None])).item() == pytest.approx(inter / union)
+
+
+def test_giou_is_negative_for_distant_boxes_and_equals_iou_when_nested():
+    a = torch.tensor([[0.0, 0, 10, 10]])
+    far = torch.tensor([[20.0, 0, 30, 10]])
+    inner = torch.tensor([[2.0, 2, 8, 8]])
+    assert elementwise_iou(a, far, giou=True).item() == pytest.approx(-1 / 3)
+    assert elementwise_iou(a, inner, giou=True).item() == pytest.approx(elementwise_iou(a, inner).item())
+
+
+def test_wh_iou_is_iou_of_centred_boxes():
+    wh1, wh2 = torch.tensor([[10.0, 4.0], [3.0, 3.0]]), torch.tensor([[4.0, 10.0]])
+    centred = lambda wh: torch.cat([-wh / 2, wh / 2], 1)  # noqa: E731
+    torch.testing.assert_close(wh_iou(wh1, wh2), box_iou(centred(wh1), centred(wh2)))
+
+
+def test_format_round_trip():
+    b = torch.tensor([[1.0, 2.0, 5.0, 9.0]])
+    torch.testing.assert_close(cxcywh_to_xyxy(xyxy_to_cxcywh(b)), b)
+    torch.testing.assert_close(xyxy_to_cxcywh(b), torch.tensor([[3.0, 5.5, 4.0, 7.0]]))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(0, 40), thr=st.sampled_from([0.0, 0.3, 0.5, 0.7, 0.95]))
+def test_nms_matches_brute_force(seed, n, thr):
+    rng = np.random.default_rng(seed)
+    boxes = _random_boxes(rng, n, scale=60.0)
+    # Rounded scores so that ties happen and the tie order is tested too.
+    scores = np.round(rng.uniform(0, 1, n), 1)
+    got = nms(torch.tensor(boxes), torch.tensor(scores), thr).tolist()
+    assert got == _nms_ref(boxes, scores, thr)
+
+
+def test_batched_nms_keeps_overlapping_boxes_of_other_classes():
+    boxes = torch.tensor([[0.0, 0, 10, 10], [0.5, 0.5, 10, 10], [0, 0, 10, 10.5]])
+    scores = torch.tensor([0.9, 0.8, 0.7])
+    classes = torch.tensor([0, 0, 1])
+    assert batched_nms(boxes, scores, classes, 0.5).tolist() == [0, 2]
+    assert nms(boxes, scores, 0.5).tolist() == [0]
