@@ -607,7 +607,7 @@ def _detector(weights: str):
     if det is None:
         import torch
 
-        from leafkit.detect import Detector
+        from leafkit.detect.infer import Detector
 
         torch.set_num_threads(1)  # one thread per dask worker; the cluster gives the parallelism
         det = _DETECTORS[weights] = Detector.load(weights)
@@ -666,7 +666,7 @@ class FusionStep:
             return np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4), None
         if frame.get("rgb") is None:
             raise DataNotFound("detector boxes requested but the frame has no colour image")
-        boxes, scores = _detector(self.boxes).predict(frame["rgb"])
+        boxes, scores = _detector(self.boxes).predict(frame["rgb"], conf_threshold=float(self.score_threshold))
         boxes, scores = np.asarray(boxes, float).reshape(-1, 4), np.asarray(scores, float).ravel()
         keep = scores >= float(self.score_threshold)
         return boxes[keep], scores[keep]

@@ -595,3 +595,167 @@ def summarize_matches(
 
 def _ratio(a: int, b: int) -> float | None:
     return float(a) / float(b) if b else None
+
+
+# --------------------------------------------------------------------------- synthetic field, end to end
+
+
+def estimates_from_rows(rows: Any) -> dict[str, tuple[np.ndarray, list[dict[str, Any]]]]:
+    """Group batch rows (:mod:`leafkit.batch` schema, a DataFrame or list of dicts) by frame.
+
+    Returns ``{frame: (boxes (N, 4), estimates)}``; frame-level rows (failed,
+    no_boxes) give no box.  This is how the output of ``leafkit batch`` is
+    compared with truth.
+    """
+    import pandas as pd
+
+    df = rows if isinstance(rows, pd.DataFrame) else pd.DataFrame(list(rows))
+    out: dict[str, tuple[np.ndarray, list[dict[str, Any]]]] = {}
+    for frame, g in df.groupby("frame", sort=False):
+        g = g[g["box_index"] >= 0].sort_values("box_index")
+        boxes = np.array([list(b) for b in g["box"]], dtype=float).reshape(-1, 4)
+        ests = [{"angles_deg": list(a), "status": s} for a, s in zip(g["angles_deg"], g["status"], strict=True)]
+        out[str(frame)] = (boxes, ests)
+    return out
+
+
+@dataclass
+class FieldEvaluation:
+    """Result of :func:`synthetic_field_evaluation`.
+
+    ``tables[source]`` is Table 5.1's layout (leaf, frame, segment, truth_deg,
+    computed_deg, error_deg) for each box source ("truth_boxes", "detector_boxes");
+    ``metrics`` is one JSON-ready dict (``synthetic: true``); ``failed`` lists frames
+    whose processing failed, with the error.
+    """
+
+    tables: dict[str, Any]
+    metrics: dict[str, Any]
+    matches: dict[str, list[FrameMatch]]
+    failed: dict[str, list[str]]
+
+
+def default_detector_path() -> Path:
+    """Where notebook 04 leaves the quick detector: ``reports/detection/model.pt``."""
+    from leafkit import paths
+
+    return paths.reports_dir() / "detection" / "model.pt"
+
+
+def synthetic_field_evaluation(
+    dataset_dir: str | Path | None = None,
+    *,
+    split: str = "field",
+    n_frames: int = 8,
+    seed: int = 2021,
+    detector: str | Path | bool | None = None,
+    iou_threshold: float = 0.5,
+    score_threshold: float = 0.5,
+    n_resamples: int = 2000,
+    client: Any = None,
+    progress: bool = True,
+) -> FieldEvaluation:
+    """The end-to-end field test on synthetic frames: render, boxes, fusion, match against truth.
+
+    Parameters
+    ----------
+    dataset_dir : a dataset in the synthetic layout; default a field data set
+        rendered (once) under ``data/generated/field_eval_s<seed>_n<n_frames>``
+        with a seed no training set uses.
+    split : the split to evaluate (default "field").
+    n_frames : frames to render / evaluate.
+    detector : weights path; ``None`` takes :func:`default_detector_path` when it
+        exists (else detector boxes are skipped and ``detector_boxes`` is reported as
+        missing); ``False`` evaluates truth boxes only.
+    iou_threshold : minimum IoU of a detection to match a truth leaf.
+    score_threshold : detector score threshold.
+    client : a dask client to run the frames on (:func:`leafkit.batch.run_batch`
+        semantics); default: one after another in this process.
+
+    Both box sources go through :class:`leafkit.batch.FusionStep`, the same
+    per-frame function ``leafkit batch`` runs.
+    """
+    import tempfile
+
+    from leafkit import batch, paths
+
+    if int(n_frames) < 1:
+        raise InvalidParameter(f"n_frames must be >= 1, got {n_frames!r}")
+    if dataset_dir is None:
+        from leafkit import synth
+
+        dataset_dir = paths.generated_dir() / f"field_eval_s{seed}_n{n_frames}"
+        synth.ensure_dataset(dataset_dir, n=int(n_frames), seed=int(seed), split=split)
+    dataset_dir = Path(dataset_dir)
+    refs = batch.dataset_frames(dataset_dir, split)[: int(n_frames)]
+    truths = {}
+    for r in refs:
+        fr = batch.load_frame(r)
+        if fr["truth"] is None:
+            raise FileFormatError(f"frame {r.frame}: no truth file; the synthetic field test needs truth")
+        truths[r.frame] = fr["truth"]
+
+    weights: Path | None
+    if detector is False:
+        weights = None
+    elif detector is None or detector is True:
+        weights = default_detector_path()
+        if not weights.exists():
+            if detector is True:
+                from leafkit.errors import DataNotFound
+
+                raise DataNotFound(f"detector weights {weights} do not exist (run notebook 04 or `leafkit train`)")
+            weights = None
+    else:
+        weights = Path(detector)
+    steps = {"truth_boxes": batch.FusionStep(boxes="truth")}
+    if weights is not None:
+        steps["detector_boxes"] = batch.FusionStep(boxes=str(weights), score_threshold=score_threshold)
+
+    tables: dict[str, Any] = {}
+    matches: dict[str, list[FrameMatch]] = {}
+    failed: dict[str, list[str]] = {}
+    metrics: dict[str, Any] = {
+        "synthetic": True,
+        "dataset": str(dataset_dir),
+        "split": split,
+        "n_frames": len(refs),
+        "seed": int(seed),
+        "iou_threshold": float(iou_threshold),
+        "detector": None if weights is None else str(weights),
+        "box_sources": list(steps),
+    }
+    for source, step in steps.items():
+        if client is None:
+            rows = batch.run_sequential(refs, step, progress=progress)
+        else:
+            with tempfile.TemporaryDirectory() as tmp:
+                batch.run_batch(refs, step, Path(tmp) / "rows", client=client, progress=progress)
+                rows = batch.read_results(Path(tmp) / "rows")
+        failed[source] = [f"{f}: {e}" for f, e in rows.loc[rows.status == "failed", ["frame", "error"]].values]
+        per_frame = estimates_from_rows(rows)
+        fms = []
+        for r in refs:
+            boxes, ests = per_frame.get(r.frame, (np.zeros((0, 4)), []))
+            fms.append(match_frame(ests, boxes, truths[r.frame], frame=r.frame, iou_threshold=iou_threshold))
+        table, met = summarize_matches(fms, seed=seed, n_resamples=n_resamples)
+        tables[source], matches[source] = table, fms
+        metrics[f"rmse_deg_{source}"] = met.get("rmse_deg")
+        metrics[f"mae_deg_{source}"] = met.get("mae_deg")
+        metrics[f"bias_deg_{source}"] = met.get("bias_deg")
+        metrics[f"ci95_rmse_deg_{source}"] = met.get("ci95", {}).get("rmse_deg")
+        metrics[f"n_segments_{source}"] = met["n_segments"]
+        metrics[f"segment_recall_{source}"] = met["segment_recall"]
+        metrics[f"frames_failed_{source}"] = len(failed[source])
+        metrics[source] = met
+    if "detector_boxes" not in steps:
+        metrics["rmse_deg_detector_boxes"] = None
+        metrics["detector_boxes_missing"] = f"no detector weights at {default_detector_path()}"
+    tm = metrics["truth_boxes"]
+    metrics["n_segments"] = tm["n_segments"]
+    metrics["n_truth_segments"] = tm.get("n_truth_segments", 0)
+    metrics["n_truth_leaves"] = tm.get("n_truth_leaves", 0)
+    dm = metrics.get("detector_boxes")
+    metrics["recall"] = dm["recall"] if dm else None
+    metrics["precision"] = dm["precision"] if dm else None
+    return FieldEvaluation(tables=tables, metrics=metrics, matches=matches, failed=failed)
