@@ -1,0 +1,313 @@
+"""RGB-D datasets on disk: the layout the detector, fusion and evaluation share.
+
+::
+
+    DIR/images/<split>/NAME.png   colour image, 8-bit, written from BGR by cv2.imwrite
+                                  (so cv2.imread gives the true colours)
+    DIR/depth/<split>/NAME.png    uint16 depth in millimetres, 0 = no measurement, in the
+                                  DEPTH camera's frame and pixel grid (unaligned, as a
+                                  RealSense records it)
+    DIR/labels/<split>/NAME.txt   YOLO labels: "class cx cy w h" per line, normalized to
+                                  the colour image size; class 0 = target leaf
+    DIR/truth/<split>/NAME.json   synthetic data only: the frame's ground truth
+    DIR/data.yaml                 train/test image folders, nc, names (YOLO convention),
+                                  "synthetic": true|false
+    DIR/rig.yaml                  optional: the camera rig (leafkit.calib_io.write_rig)
+
+Splits are ``train`` and ``test`` (the thesis's 1000/100).  ``data.yaml`` also
+names ``val: images/test`` because YOLO tools expect a validation entry; the
+thesis had no separate validation set (section 3.3).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+from leafkit.fsutil import atomic_path, atomic_write, write_json
+
+SPLITS = ("train", "test")
+CLASS_NAMES = ("leaf",)
+DEPTH_SCALE_M = 0.001  # one depth unit = 1 mm
+
+
+@dataclass
+class FrameRecord:
+    """One frame read from a dataset.
+
+    rgb : (H, W, 3) uint8 in RGB order.
+    depth_m : (Hd, Wd) float32 metres, 0 = missing (None if the frame has no depth file).
+    boxes : (N, 4) float xyxy pixels of the labelled (class 0) leaves.
+    classes : (N,) int class ids.
+    truth : dict or None (synthetic frames only).
+    """
+
+    name: str
+    split: str
+    rgb: np.ndarray
+    depth_m: np.ndarray | None
+    boxes: np.ndarray
+    classes: np.ndarray
+    truth: dict | None
+
+    @property
+    def depth_mm(self) -> np.ndarray | None:
+        if self.depth_m is None:
+            return None
+        return np.round(self.depth_m / DEPTH_SCALE_M).astype(np.uint16)
+
+
+# ----------------------------------------------------------------------------- paths
+
+
+def frame_paths(root: str | PathLike, split: str, name: str) -> dict[str, Path]:
+    """The four files of one frame: {"image", "depth", "label", "truth"}."""
+    root = Path(root)
+    _check_split(split)
+    return {
+        "image": root / "images" / split / f"{name}.png",
+        "depth": root / "depth" / split / f"{name}.png",
+        "label": root / "labels" / split / f"{name}.txt",
+        "truth": root / "truth" / split / f"{name}.json",
+    }
+
+
+def _check_split(split: str) -> None:
+    if split not in SPLITS:
+        raise InvalidParameter(f"split must be one of {list(SPLITS)}, got {split!r}")
+
+
+def list_frames(root: str | PathLike, split: str) -> list[str]:
+    """Frame names (sorted) that have an image in ``root/images/<split>``."""
+    root = Path(root)
+    _check_split(split)
+    folder = root / "images" / split
+    if not folder.is_dir():
+        return []
+    return sorted(p.stem for p in folder.glob("*.png") if not p.name.startswith("."))
+
+
+# ----------------------------------------------------------------------------- YOLO labels
+
+
+def boxes_to_yolo(boxes: np.ndarray, size: tuple[int, int], classes: Sequence[int] | None = None) -> str:
+    """(N, 4) xyxy pixel boxes -> YOLO label text ("class cx cy w h" per line, normalized).
+
+    ``size`` is the image's (width, height).  Boxes are clipped to the image.
+    """
+    W, H = size
+    b = np.asarray(boxes, dtype=float).reshape(-1, 4)
+    if classes is None:
+        classes = [0] * len(b)
+    x1 = np.clip(b[:, 0], 0, W)
+    x2 = np.clip(b[:, 2], 0, W)
+    y1 = np.clip(b[:, 1], 0, H)
+    y2 = np.clip(b[:, 3], 0, H)
+    lines = []
+    for c, a1, b1, a2, b2 in zip(classes, x1, y1, x2, y2, strict=True):
+        if a2 <= a1 or b2 <= b1:
+            raise InvalidParameter(f"box {[a1, b1, a2, b2]} is empty inside a {W}x{H} image")
+        lines.append(
+            f"{int(c)} {(a1 + a2) / 2 / W:.6f} {(b1 + b2) / 2 / H:.6f} {(a2 - a1) / W:.6f} {(b2 - b1) / H:.6f}"
+        )
+    return "".join(line + "\n" for line in lines)
+
+
+def read_yolo(path: str | PathLike, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """A YOLO label file -> (boxes (N, 4) xyxy pixels, classes (N,) int).
+
+    ``size`` is the image's (width, height).  A missing file means no objects.
+    """
+    path = Path(path)
+    W, H = size
+    if not path.exists():
+        return np.zeros((0, 4)), np.zeros(0, int)
+    rows = []
+    for k, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        parts = line.split()
+        try:
+            c, cx, cy, w, h = int(parts[0]), *map(float, parts[1:5])
+            if len(parts) != 5:
+                raise ValueError
+        except (ValueError, IndexError):
+            raise FileFormatError(
+                f"{path}:{k}: expected 'class cx cy w h' (an int and four numbers), got {line!r}"
+            ) from None
+        if not all(0.0 <= v <= 1.0 for v in (cx, cy, w, h)):
+            raise FileFormatError(f"{path}:{k}: YOLO values must be normalized to [0, 1], got {line!r}")
+        rows.append((c, (cx - w / 2) * W, (cy - h / 2) * H, (cx + w / 2) * W, (cy + h / 2) * H))
+    if not rows:
+        return np.zeros((0, 4)), np.zeros(0, int)
+    a = np.array(rows, dtype=float)
+    return a[:, 1:5], a[:, 0].astype(int)
+
+
+# ----------------------------------------------------------------------------- frames
+
+
+def write_frame(
+    root: str | PathLike,
+    split: str,
+    name: str,
+    rgb: np.ndarray,
+    depth_mm: np.ndarray | None = None,
+    boxes: np.ndarray | None = None,
+    truth: dict | None = None,
+    classes: Sequence[int] | None = None,
+    png_compression: int = 1,
+) -> dict[str, Path]:
+    """Write one frame (each file atomically).
+
+    rgb : (H, W, 3) uint8 RGB.  depth_mm : (Hd, Wd) uint16 millimetres.
+    boxes : (N, 4) xyxy colour-image pixels of class ``classes`` (default all 0).
+    """
+    import cv2
+
+    paths = frame_paths(root, split, name)
+    rgb = np.asarray(rgb)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise InvalidParameter(f"rgb must be an (H, W, 3) uint8 array, got {rgb.dtype} {rgb.shape}")
+    opts = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
+    _imwrite(paths["image"], np.ascontiguousarray(rgb[..., ::-1]), opts)
+    if depth_mm is not None:
+        d = np.asarray(depth_mm)
+        if d.dtype != np.uint16 or d.ndim != 2:
+            raise InvalidParameter(f"depth_mm must be an (H, W) uint16 array (millimetres), got {d.dtype} {d.shape}")
+        _imwrite(paths["depth"], d, opts)
+    H, W = rgb.shape[:2]
+    text = boxes_to_yolo(boxes if boxes is not None else np.zeros((0, 4)), (W, H), classes)
+    with atomic_write(paths["label"]) as fh:
+        fh.write(text)
+    if truth is not None:
+        write_json(paths["truth"], truth)
+    return paths
+
+
+def _imwrite(path: Path, img: np.ndarray, opts) -> None:
+    import cv2
+
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), img, opts):
+            raise FileFormatError(f"could not write image {path}")
+
+
+def read_depth_png(path: str | PathLike) -> np.ndarray:
+    """A uint16 millimetre depth PNG -> (H, W) float32 metres (0 = missing)."""
+    import cv2
+
+    path = Path(path)
+    if not path.exists():
+        raise DataNotFound(f"depth image {path} does not exist")
+    d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if d is None or d.dtype != np.uint16 or d.ndim != 2:
+        found = "unreadable" if d is None else f"{d.dtype} {d.shape}"
+        raise FileFormatError(f"depth image {path}: expected a one-channel 16-bit PNG (millimetres), found {found}")
+    return d.astype(np.float32) * DEPTH_SCALE_M
+
+
+def read_rgb(path: str | PathLike) -> np.ndarray:
+    """An image file -> (H, W, 3) uint8 RGB."""
+    import cv2
+
+    path = Path(path)
+    if not path.exists():
+        raise DataNotFound(f"image {path} does not exist")
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise FileFormatError(f"image {path} could not be decoded as an image")
+    return np.ascontiguousarray(bgr[..., ::-1])
+
+
+def read_frame(root: str | PathLike, split: str, name: str) -> FrameRecord:
+    """Read one frame (missing depth or truth -> None; missing label file -> no boxes)."""
+    p = frame_paths(root, split, name)
+    rgb = read_rgb(p["image"])
+    depth = read_depth_png(p["depth"]) if p["depth"].exists() else None
+    H, W = rgb.shape[:2]
+    boxes, classes = read_yolo(p["label"], (W, H))
+    truth = None
+    if p["truth"].exists():
+        try:
+            truth = json.loads(p["truth"].read_text())
+        except json.JSONDecodeError as exc:
+            raise FileFormatError(f"truth file {p['truth']} is not valid JSON: {exc}") from None
+    return FrameRecord(name, split, rgb, depth, boxes, classes, truth)
+
+
+def iter_frames(root: str | PathLike, split: str = "train", limit: int | None = None) -> Iterator[FrameRecord]:
+    """Iterate the frames of a split in name order (``limit`` = at most that many)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DataNotFound(f"dataset folder {root} does not exist")
+    names = list_frames(root, split)
+    for name in names[:limit] if limit is not None else names:
+        yield read_frame(root, split, name)
+
+
+# ----------------------------------------------------------------------------- data.yaml
+
+
+def write_data_yaml(root: str | PathLike, synthetic: bool, extra: dict | None = None) -> Path:
+    """Write DIR/data.yaml (YOLO convention; relative paths resolved against ``path``)."""
+    import yaml
+
+    root = Path(root)
+    d = {
+        "path": str(root.resolve()),
+        "train": "images/train",
+        "val": "images/test",
+        "test": "images/test",
+        "nc": len(CLASS_NAMES),
+        "names": list(CLASS_NAMES),
+        "synthetic": bool(synthetic),
+        "depth": "depth",
+        "depth_units_m": DEPTH_SCALE_M,
+    }
+    d.update(extra or {})
+    with atomic_write(root / "data.yaml") as fh:
+        yaml.safe_dump(d, fh, sort_keys=False)
+    return root / "data.yaml"
+
+
+def read_data_yaml(root: str | PathLike) -> dict:
+    """Read DIR/data.yaml (DataNotFound / FileFormatError with the path)."""
+    import yaml
+
+    path = Path(root) / "data.yaml"
+    if not path.exists():
+        raise DataNotFound(f"{path} does not exist: not a leafkit dataset folder")
+    try:
+        d = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise FileFormatError(f"{path} is not valid YAML: {exc}") from None
+    if not isinstance(d, dict) or "train" not in d or "names" not in d:
+        raise FileFormatError(f"{path}: expected a mapping with 'train', 'test', 'nc' and 'names', got {d!r}"[:300])
+    return d
+
+
+def dataset_summary(root: str | PathLike) -> dict:
+    """Counts per split: frames, labelled boxes, frames with depth and truth."""
+    root = Path(root)
+    out = {}
+    for split in SPLITS:
+        names = list_frames(root, split)
+        n_boxes = 0
+        for n in names:
+            lab = root / "labels" / split / f"{n}.txt"
+            if lab.exists():
+                n_boxes += sum(1 for line in lab.read_text().splitlines() if line.strip())
+        out[split] = {
+            "frames": len(names),
+            "boxes": n_boxes,
+            "depth": sum((root / "depth" / split / f"{n}.png").exists() for n in names),
+            "truth": sum((root / "truth" / split / f"{n}.json").exists() for n in names),
+        }
+    return out
