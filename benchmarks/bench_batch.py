@@ -37,7 +37,7 @@ def cpu_frame(ref):
     from leafkit import batch
 
     frame = batch.load_frame(ref)
-    depth = frame["depth_mm"].astype(float) / 1000.0
+    depth = frame["depth_m"].astype(float)
     rows = []
     for i, leaf in enumerate(frame["truth"]["leaves"]):
         x1, y1, x2, y2 = (int(v) for v in leaf["box"])
@@ -58,7 +58,7 @@ def cpu_frame(ref):
 
 
 def make_cpu_dataset(root: Path, n: int) -> Path:
-    """Depth frames (uint16 mm .npy) with 4 tilted planar 'leaves' each, and truth boxes."""
+    """Depth frames (float32 metres .npy) with 4 tilted planar 'leaves' each, and truth boxes."""
     rng = np.random.default_rng(0)
     for sub in ("depth", "truth"):
         (root / sub / "field").mkdir(parents=True, exist_ok=True)
@@ -66,7 +66,7 @@ def make_cpu_dataset(root: Path, n: int) -> Path:
         v, u = np.mgrid[0:480, 0:640]
         depth = 800 + 0.3 * (u - 320) + rng.normal(0, 2, (480, 640))
         leaves = [{"box": [40 + 140 * j, 120, 180 + 140 * j, 360], "target": True, "segments": []} for j in range(4)]
-        np.save(root / "depth" / "field" / f"f{k:04d}.npy", depth.astype(np.uint16))
+        np.save(root / "depth" / "field" / f"f{k:04d}.npy", (depth / 1000.0).astype(np.float32))
         (root / "truth" / "field" / f"f{k:04d}.json").write_text(json.dumps({"synthetic": True, "leaves": leaves}))
     return root
 

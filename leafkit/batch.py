@@ -549,43 +549,39 @@ def _find(folder: Path, name: str, suffixes: Sequence[str]) -> Path | None:
 
 
 def load_frame(ref: FrameRef) -> dict[str, Any]:
-    """Read one frame: ``{"rgb", "depth_mm", "truth", "timestamp"}`` (truth and rgb may be None).
+    """Read one frame: ``{"rgb", "depth_m", "truth", "timestamp", "rig"}`` (rgb, truth, rig may be None).
 
-    Dataset frames follow the synthetic layout (``depth`` as 16-bit PNG millimetres
-    or ``.npy``; ``truth`` as JSON); recording frames come from
+    Dataset frames follow :mod:`leafkit.io.dataset` (depth as a 16-bit PNG in
+    millimetres, or a ``.npy`` array in metres; truth as JSON; the dataset's
+    ``rig.yaml`` when there is one); recording frames come from
     :mod:`leafkit.io.recording`.  A malformed file raises FileFormatError naming it.
     """
     if ref.kind == "recording":
         from leafkit.io import recording
 
         fr = recording.read_frame(ref.source, ref.index)
-        return {"rgb": fr.get("rgb"), "depth_mm": fr["depth_mm"], "truth": None, "timestamp": ref.timestamp}
-    import cv2
+        return {
+            "rgb": fr.get("rgb"), "depth_m": fr["depth_m"], "truth": None, "timestamp": ref.timestamp,
+            "rig": fr.get("rig"),
+        }  # fmt: skip
+    from leafkit.io import dataset as layout
 
     root = Path(ref.source)
-    dp = _find(root / "depth" / ref.split, ref.name, (".png", ".npy", ".tiff", ".tif"))
+    dp = _find(root / "depth" / ref.split, ref.name, (".png", ".npy"))
     if dp is None:
-        raise DataNotFound(f"frame {ref.frame}: no depth file {ref.name}.* in {root / 'depth' / ref.split}")
+        raise DataNotFound(f"frame {ref.frame}: no depth file {ref.name}.png in {root / 'depth' / ref.split}")
     if dp.suffix == ".npy":
         try:
             depth = np.load(dp, allow_pickle=False)
         except Exception as exc:
-            raise FileFormatError(f"depth file {dp}: expected a .npy array ({exc})") from None
+            raise FileFormatError(f"depth file {dp}: expected a .npy array of metres ({exc})") from None
+        if depth.ndim != 2 or depth.dtype.kind not in "fiu":
+            raise FileFormatError(f"depth file {dp}: expected a 2-D array of metres, found {depth.dtype} {depth.shape}")
+        depth = depth.astype(np.float32)
     else:
-        depth = cv2.imread(str(dp), cv2.IMREAD_UNCHANGED)
-    if depth is None or depth.ndim != 2 or depth.size == 0:
-        raise FileFormatError(
-            f"depth file {dp}: expected a 2-D depth image, found {'unreadable data' if depth is None else depth.shape}"
-        )
-    if depth.dtype.kind == "f":  # metres
-        depth = np.nan_to_num(depth * 1000.0, nan=0.0).clip(0, 65535).astype(np.uint16)
-    rgb = None
+        depth = layout.read_depth_png(dp)
     ip = _find(root / "images" / ref.split, ref.name, (".png", ".jpg", ".jpeg"))
-    if ip is not None:
-        bgr = cv2.imread(str(ip), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise FileFormatError(f"image file {ip}: expected a PNG/JPEG image, could not decode it")
-        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    rgb = layout.read_rgb(ip) if ip is not None else None
     truth = None
     tp = root / "truth" / ref.split / f"{ref.name}.json"
     if tp.exists():
@@ -596,7 +592,22 @@ def load_frame(ref: FrameRef) -> dict[str, Any]:
     ts = ref.timestamp
     if ts is None and truth is not None:
         ts = truth.get("timestamp")
-    return {"rgb": rgb, "depth_mm": depth, "truth": truth, "timestamp": ts}
+    rig = root / "rig.yaml"
+    return {"rgb": rgb, "depth_m": depth, "truth": truth, "timestamp": ts, "rig": str(rig) if rig.is_file() else None}
+
+
+_RIGS: dict[str, Any] = {}
+
+
+def _rig(path: str | None):
+    """A camera rig by file (cached per worker); None -> the thesis's D435i."""
+    key = path or ""
+    rig = _RIGS.get(key)
+    if rig is None:
+        from leafkit.camera import CameraRig
+
+        rig = _RIGS[key] = CameraRig.from_file(path) if path else CameraRig.thesis_d435i()
+    return rig
 
 
 _DETECTORS: dict[str, Any] = {}  # one loaded detector per worker process and weights file
@@ -623,7 +634,8 @@ class FusionStep:
     boxes : ``"truth"`` (the target leaves' boxes from the frame's truth or labels)
         or the path of detector weights (:meth:`leafkit.detect.Detector.load`).
     score_threshold : detector boxes below this score are dropped.
-    rig : a rig YAML file (:meth:`leafkit.camera.CameraRig.from_file`); default the thesis D435i.
+    rig : a rig YAML file (:meth:`leafkit.camera.CameraRig.from_file`); default the
+        dataset's ``rig.yaml``, else the thesis's D435i.
     """
 
     boxes: str = "truth"
@@ -648,13 +660,8 @@ class FusionStep:
             d["weights"] = str(Path(self.boxes).resolve())
             d["weights_sha1"] = hashlib.sha1(Path(self.boxes).read_bytes()).hexdigest()
             d["score_threshold"] = float(self.score_threshold)
-        d["rig"] = str(Path(self.rig).resolve()) if self.rig else "thesis_d435i"
+        d["rig"] = str(Path(self.rig).resolve()) if self.rig else "dataset rig.yaml, else thesis_d435i"
         return d
-
-    def _rig(self):
-        from leafkit.camera import CameraRig
-
-        return CameraRig.from_file(self.rig) if self.rig else CameraRig.thesis_d435i()
 
     def frame_boxes(self, frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | None]:
         """(N, 4) xyxy boxes and (N,) scores (None for truth boxes) of one loaded frame."""
@@ -678,7 +685,7 @@ class FusionStep:
         boxes, scores = self.frame_boxes(frame)
         if len(boxes) == 0:
             return []
-        estimates = fuse(frame["depth_mm"], boxes, self._rig())
+        estimates = fuse(frame["depth_m"], boxes, _rig(self.rig or frame.get("rig")))
         return [
             estimate_row(
                 ref,

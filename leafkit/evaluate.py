@@ -645,7 +645,7 @@ def default_detector_path() -> Path:
 def synthetic_field_evaluation(
     dataset_dir: str | Path | None = None,
     *,
-    split: str = "field",
+    split: str = "test",
     n_frames: int = 8,
     seed: int = 2021,
     detector: str | Path | bool | None = None,
@@ -662,7 +662,8 @@ def synthetic_field_evaluation(
     dataset_dir : a dataset in the synthetic layout; default a field data set
         rendered (once) under ``data/generated/field_eval_s<seed>_n<n_frames>``
         with a seed no training set uses.
-    split : the split to evaluate (default "field").
+    split : the split to evaluate (default "test"; a rendered field data set puts
+        every frame in it, so none of it can have been used in training).
     n_frames : frames to render / evaluate.
     detector : weights path; ``None`` takes :func:`default_detector_path` when it
         exists (else detector boxes are skipped and ``detector_boxes`` is reported as
@@ -675,6 +676,7 @@ def synthetic_field_evaluation(
     Both box sources go through :class:`leafkit.batch.FusionStep`, the same
     per-frame function ``leafkit batch`` runs.
     """
+    import json
     import tempfile
 
     from leafkit import batch, paths
@@ -685,15 +687,16 @@ def synthetic_field_evaluation(
         from leafkit import synth
 
         dataset_dir = paths.generated_dir() / f"field_eval_s{seed}_n{n_frames}"
-        synth.ensure_dataset(dataset_dir, n=int(n_frames), seed=int(seed), split=split)
+        synth.ensure_dataset(dataset_dir, n=int(n_frames), seed=int(seed), split=(0, int(n_frames)), progress=progress)
+        split = "test"
     dataset_dir = Path(dataset_dir)
     refs = batch.dataset_frames(dataset_dir, split)[: int(n_frames)]
     truths = {}
     for r in refs:
-        fr = batch.load_frame(r)
-        if fr["truth"] is None:
-            raise FileFormatError(f"frame {r.frame}: no truth file; the synthetic field test needs truth")
-        truths[r.frame] = fr["truth"]
+        tp = Path(r.source) / "truth" / str(r.split) / f"{r.name}.json"
+        if not tp.exists():
+            raise FileFormatError(f"frame {r.frame}: no truth file {tp}; the synthetic field test needs truth")
+        truths[r.frame] = json.loads(tp.read_text())
 
     weights: Path | None
     if detector is False:

@@ -195,3 +195,37 @@ def test_cli_errors_name_the_input(tmp_path, capsys):
     (tmp_path / "file.parquet").write_text("x")
     with pytest.raises(InvalidParameter, match="file.parquet"):
         batch.run_batch([], depth_stats, tmp_path / "file.parquet", config=CONFIG, progress=False)
+
+
+def load_only(ref):
+    """Per-frame function over the real frame reader: one row per truth box with the box's median depth."""
+    fr = batch.load_frame(ref)
+    rows = []
+    for i, leaf in enumerate(fr["truth"]["leaves"]):
+        x1, y1, x2, y2 = (int(v) for v in leaf["box"])
+        est = {"angles_deg": [float(np.median(fr["depth_m"][y1:y2, x1:x2]))]}
+        rows.append(batch.estimate_row(ref, i, leaf["box"], est, timestamp=fr["timestamp"], boxes_source="truth"))
+    return rows
+
+
+def test_corrupt_depth_png_is_a_failed_frame_naming_the_file(client, tmp_path):
+    import cv2
+
+    root = tmp_path / "png_ds"
+    for sub in ("depth", "truth"):
+        (root / sub / "test").mkdir(parents=True)
+    for i in range(4):
+        d = (np.full((48, 64), 500 + 100 * i)).astype(np.uint16)
+        cv2.imwrite(str(root / "depth" / "test" / f"f{i}.png"), d)
+        truth = {"synthetic": True, "timestamp": 10.0 + i, "leaves": [{"box": [0, 0, 8, 8], "segments": []}]}
+        (root / "truth" / "test" / f"f{i}.json").write_text(json.dumps(truth))
+    (root / "depth" / "test" / "f2.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    refs = batch.discover_frames([root])
+    s = batch.run_batch(refs, load_only, tmp_path / "o", client=client, config={"f": "load_only"}, progress=False)
+    got = batch.read_results(tmp_path / "o")
+    assert s.frames_failed == 1 and len(got) == 4
+    bad = got[got.status == "failed"].iloc[0]
+    assert bad.frame == "png_ds/test/f2" and "FileFormatError" in bad.error and "f2.png" in bad.error
+    ok = got[got.status == "ok"]
+    assert ok.angles_deg.map(lambda a: a[0]).tolist() == pytest.approx([0.5, 0.6, 0.8])  # millimetres -> metres
+    assert ok.timestamp.tolist() == [10.0, 11.0, 13.0]

@@ -22,7 +22,7 @@ def register(sub) -> None:
     s.add_argument(
         "--dataset", default=None, help="a synthetic dataset folder (default: render one under data/generated)"
     )
-    s.add_argument("--split", default="field", help="split to evaluate (default field; never used in training)")
+    s.add_argument("--split", default="test", help="split of --dataset to evaluate (default test)")
     s.add_argument("--frames", type=int, default=8, help="frames to render when the dataset is made (default 8)")
     s.add_argument("--seed", type=int, default=2021, help="scene seed (default 2021)")
     s.add_argument("--detector", default=None, help="detector weights (default reports/detection/model.pt if present)")
