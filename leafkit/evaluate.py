@@ -36,6 +36,8 @@ THESIS_RMSE_TABLE_DEG = 6.53
 THESIS_RMSE_CONCLUSION_DEG = 6.5535
 DEFAULT_SEED = 0
 DEFAULT_N_RESAMPLES = 9999
+#: Truth segments seen by fewer colour pixels than this are not evaluated (see match_frame).
+DEFAULT_MIN_SEGMENT_PIXELS = 100
 
 
 # --------------------------------------------------------------------------- metrics
@@ -472,6 +474,7 @@ class FrameMatch:
     n_truth_segments: int
     n_matched_segments: int
     n_extra_angles: int
+    n_hidden_segments: int = 0
 
     def counts(self) -> dict[str, int]:
         return {k: v for k, v in asdict(self).items() if k.startswith("n_")}
@@ -486,6 +489,7 @@ def match_frame(
     iou_threshold: float = 0.5,
     targets_only: bool = True,
     max_angle_error_deg: float | None = None,
+    min_segment_pixels: int = 0,
 ) -> FrameMatch:
     """Match one frame's leaf estimates to its truth leaves and their segments.
 
@@ -500,6 +504,9 @@ def match_frame(
     targets_only : evaluate only the truth leaves marked ``target`` (the leaves
         the detector is trained to find); others are ignored.
     max_angle_error_deg : optional gate on angle pairs (see :func:`match_angles`).
+    min_segment_pixels : truth segments that show fewer colour pixels than this
+        (their ``n_pixels``) are not evaluated: no camera can measure a part of a leaf
+        it does not see.  They are counted in ``n_hidden_segments``.
     """
     boxes = _boxes(boxes, "estimate boxes")
     if len(estimates) != boxes.shape[0]:
@@ -508,14 +515,20 @@ def match_frame(
     truth_boxes = np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4)
     bm = match_boxes(boxes, truth_boxes, iou_threshold)
     rows: list[dict[str, Any]] = []
-    n_truth_segments = sum(len(leaf["segments"]) for leaf in leaves)
+
+    def visible(seg: Mapping[str, Any]) -> bool:
+        return int(seg.get("n_pixels", min_segment_pixels)) >= min_segment_pixels
+
+    segments = [[s for s in leaf["segments"] if visible(s)] for leaf in leaves]
+    n_truth_segments = sum(len(s) for s in segments)
+    n_hidden = sum(len(leaf["segments"]) for leaf in leaves) - n_truth_segments
     n_matched_segments = n_extra = n_failed = 0
     for (bi, ti), iou in zip(bm.pairs, bm.scores, strict=True):
         est = estimates[bi]
         angles = np.asarray(_get(est, "angles_deg", []) or [], dtype=float).ravel()
         if angles.size == 0:  # fusion found no leaf surface in the box (status says why)
             n_failed += 1
-        segs = leaves[ti]["segments"]
+        segs = segments[ti]
         truth_deg = np.array([float(s["rolling_angle_deg"]) for s in segs])
         am = match_angles(angles, truth_deg, max_angle_error_deg)
         n_matched_segments += len(am.pairs)
@@ -526,7 +539,7 @@ def match_frame(
                     "frame": frame,
                     "truth_leaf": int(ti),
                     "box_index": int(bi),
-                    "segment": int(si),
+                    "segment": int(segs[si].get("index", si)),
                     "truth_deg": float(truth_deg[si]),
                     "computed_deg": float(angles[ai]),
                     "iou": float(iou),
@@ -544,6 +557,7 @@ def match_frame(
         n_truth_segments=n_truth_segments,
         n_matched_segments=n_matched_segments,
         n_extra_angles=n_extra,
+        n_hidden_segments=n_hidden,
     )
 
 
@@ -651,6 +665,7 @@ def synthetic_field_evaluation(
     detector: str | Path | bool | None = None,
     iou_threshold: float = 0.5,
     score_threshold: float = 0.5,
+    min_segment_pixels: int = DEFAULT_MIN_SEGMENT_PIXELS,
     n_resamples: int = 2000,
     client: Any = None,
     progress: bool = True,
@@ -670,6 +685,8 @@ def synthetic_field_evaluation(
         missing); ``False`` evaluates truth boxes only.
     iou_threshold : minimum IoU of a detection to match a truth leaf.
     score_threshold : detector score threshold.
+    min_segment_pixels : truth segments seen by fewer colour pixels are not evaluated
+        (counted as hidden), see :func:`match_frame`.
     client : a dask client to run the frames on (:func:`leafkit.batch.run_batch`
         semantics); default: one after another in this process.
 
@@ -725,6 +742,7 @@ def synthetic_field_evaluation(
         "n_frames": len(refs),
         "seed": int(seed),
         "iou_threshold": float(iou_threshold),
+        "min_segment_pixels": int(min_segment_pixels),
         "detector": None if weights is None else str(weights),
         "box_sources": list(steps),
     }
@@ -740,7 +758,16 @@ def synthetic_field_evaluation(
         fms = []
         for r in refs:
             boxes, ests = per_frame.get(r.frame, (np.zeros((0, 4)), []))
-            fms.append(match_frame(ests, boxes, truths[r.frame], frame=r.frame, iou_threshold=iou_threshold))
+            fms.append(
+                match_frame(
+                    ests,
+                    boxes,
+                    truths[r.frame],
+                    frame=r.frame,
+                    iou_threshold=iou_threshold,
+                    min_segment_pixels=min_segment_pixels,
+                )  # fmt: skip
+            )
         table, met = summarize_matches(fms, seed=seed, n_resamples=n_resamples)
         tables[source], matches[source] = table, fms
         metrics[f"rmse_deg_{source}"] = met.get("rmse_deg")

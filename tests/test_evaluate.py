@@ -254,3 +254,24 @@ def test_summary_of_nothing_matched():
     table, met = evaluate.summarize_matches([fm])
     assert len(table) == 0 and met["rmse_deg"] is None and met["recall"] == 0.0
     assert met["n_missed_leaves"] == 3
+
+
+def test_hidden_segments_are_counted_not_evaluated():
+    truth = {
+        "leaves": [
+            {
+                "box": [0, 0, 10, 10],
+                "target": True,
+                "segments": [
+                    {"index": 0, "rolling_angle_deg": 30.0, "n_pixels": 5},  # hidden behind another leaf
+                    {"index": 1, "rolling_angle_deg": 90.0, "n_pixels": 400},
+                ],
+            }
+        ]
+    }
+    est = [{"angles_deg": [35.0], "status": "ok"}]
+    all_segments = evaluate.match_frame(est, [[0, 0, 10, 10]], truth)
+    assert all_segments.rows[0]["truth_deg"] == 30.0  # nearest angle wins without visibility
+    seen = evaluate.match_frame(est, [[0, 0, 10, 10]], truth, min_segment_pixels=50)
+    assert seen.n_truth_segments == 1 and seen.n_hidden_segments == 1
+    assert seen.rows[0]["truth_deg"] == 90.0 and seen.rows[0]["segment"] == 1
