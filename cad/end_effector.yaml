@@ -53,6 +53,7 @@ hinge:  # Knuckle hinge between the bottom tray (two outer knuckles) and the lid
 lid:  # Round lid over the tray; carries the die and the punch bracket over one pocket.
   thickness: 4.0      # lid thickness, mm (holds thread-forming M3 screws)
   screw_pilot: 2.5      # pilot hole for thread-forming M3 screws, mm
+  pilot_depth: 3.2      # pilot hole depth, mm; blind, so the pockets under them stay closed (requirement e)
 
 die:  # Cutting plate: the leaf lies on it; the punch shears the disc through its hole.
   thickness: 4.0      # plate thickness, mm

@@ -115,6 +115,7 @@ class Lid:
 
     thickness: float = _f(4.0, "lid thickness, mm (holds thread-forming M3 screws)")
     screw_pilot: float = _f(2.5, "pilot hole for thread-forming M3 screws, mm")
+    pilot_depth: float = _f(3.2, "pilot hole depth, mm; blind, so the pockets under them stay closed (requirement e)")
 
 
 @dataclass(frozen=True)
@@ -633,6 +634,11 @@ class EndEffector:
                 f"die.length / bracket.window: the die screws reach {reach:.2f} mm from the axis but the lid's radius "
                 f"is {self.bottom_outer_radius:.2f} mm (over by {reach - self.bottom_outer_radius:.2f} mm); shorten "
                 f"die.length, narrow bracket.window or raise tray.radius"
+            )
+        if self.lid.pilot_depth >= self.lid.thickness:
+            raise InvalidParameter(
+                f"lid.pilot_depth {self.lid.pilot_depth:g} mm must be < lid.thickness {self.lid.thickness:g} mm: "
+                "through holes would open the pockets under the die screws"
             )
         h = self.hinge
         if h.pin_diameter + h.pin_clearance + 2 * 1.0 > 2 * h.knuckle_radius:

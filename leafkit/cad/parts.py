@@ -151,7 +151,7 @@ def lid(p: EndEffector):
     body = cq.Workplane("XY").circle(R).extrude(L.thickness)
     body = body.faces(">Z").workplane(origin=(0, 0, L.thickness)).center(P, 0).hole(p.hole_diameter)
     pilots = [(P + x, y) for x, y in p.die_screw_points()]
-    body = body.faces(">Z").workplane(origin=(0, 0, L.thickness)).pushPoints(pilots).hole(L.screw_pilot)
+    body = body.faces(">Z").workplane(origin=(0, 0, L.thickness)).pushPoints(pilots).hole(L.screw_pilot, L.pilot_depth)
     knuckle = _knuckle(p.hinge_axis_x, 0.0, 0.0, h, tab_x_end=-R + 1.0, tab_z=(0.0, L.thickness))
     return body.union(knuckle).cut(_pin_hole(p, 0.0))
 
@@ -178,7 +178,8 @@ def punch(p: EndEffector):
     stem = cq.Workplane("XY", origin=(0, 0, pu.length)).circle(p.solenoid.plunger_diameter / 2).extrude(stem_len)
     body = body.union(stem)
     if pu.relief_depth > 0:
-        cone = cq.Solid.makeCone(r - pu.land, 0.0, pu.relief_depth, pnt=cq.Vector(0, 0, 0), dir=cq.Vector(0, 0, 1))
+        # a truncated cone: a pointed apex meshes into a degenerate fan that is not closed
+        cone = cq.Solid.makeCone(r - pu.land, 1.0, pu.relief_depth, pnt=cq.Vector(0, 0, 0), dir=cq.Vector(0, 0, 1))
         body = body.cut(cq.Workplane("XY").add(cone))
     return body
 

@@ -1,0 +1,416 @@
+"""Requirement checks measured on the geometry (thesis 2.1 a-h, Eq. 2.2).
+
+Nothing here echoes a parameter back as a result: the hole count and diameter
+come from the tray solid's cylindrical faces, the envelope from the located
+solids' bounding box, the mass from each solid's volume and surface area.
+
+Mass model of a printed part (documented in docs/cad.md): a solid skin of
+``material.shell_mm`` over the surface (area x shell, capped at the volume) plus
+the interior at ``material.infill``, times the filament density (PLA 1.24 g/cm^3):
+``m = rho (min(V, A s) + infill max(0, V - A s))``.  Bought parts use their
+catalogue masses; screws, nuts and the hinge pin are one allowance.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from leafkit.cad import assembly as _assembly
+from leafkit.cad.params import EndEffector
+from leafkit.cad.parts import BUILDERS, BOUGHT, PRINTABLE, solid
+from leafkit.errors import InvalidParameter
+
+THESIS_TRAY_RADIUS_MM = 100.0
+THESIS_TRAY_SHAFT_MASS_KG = 0.71
+ENVELOPE_LIMIT_MM = 200.0
+MASS_LIMIT_KG = 2.0
+LEAF_EDGE_LIMIT_MM = 25.0
+
+
+# --------------------------------------------------------------------------- mass
+
+
+def printed_mass_kg(volume_mm3: float, area_mm2: float, material) -> float:
+    """Mass of a printed part, kg, from its volume and surface area (skin + infill model above)."""
+    skin = min(volume_mm3, area_mm2 * material.shell_mm)
+    effective = skin + material.infill * max(0.0, volume_mm3 - skin)
+    return effective * 1e-3 * material.density_g_cm3 * 1e-3  # mm^3 -> cm^3 -> g -> kg
+
+
+def part_report(name: str, p: EndEffector) -> dict[str, Any]:
+    """Volume, area, mass and bounding box of one part, measured on its solid."""
+    s = solid(name, p)
+    bb = s.BoundingBox()
+    vol, area = float(s.Volume()), float(s.Area())
+    printable = name in PRINTABLE
+    if printable:
+        mass = printed_mass_kg(vol, area, p.material)
+    else:
+        mass = p.solenoid.mass_kg if name == "solenoid" else p.stepper.mass_kg
+    return {
+        "printable": printable,
+        "valid": bool(s.isValid()),
+        "solids": len(s.Solids()),
+        "volume_mm3": vol,
+        "area_mm2": area,
+        "mass_kg": float(mass),
+        "bbox_mm": [bb.xlen, bb.ylen, bb.zlen],
+        "bbox_min_mm": [bb.xmin, bb.ymin, bb.zmin],
+        "bbox_max_mm": [bb.xmax, bb.ymax, bb.zmax],
+    }
+
+
+# --------------------------------------------------------------------------- measuring features
+
+
+def cylinders(shape) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    """Every cylindrical face of ``shape`` as (radius, axis point (3,), unit direction (3,))."""
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+    from OCP.GeomAbs import GeomAbs_Cylinder
+
+    out = []
+    for face in shape.Faces():
+        surf = BRepAdaptor_Surface(face.wrapped)
+        if surf.GetType() != GeomAbs_Cylinder:
+            continue
+        cyl = surf.Cylinder()
+        loc, d = cyl.Axis().Location(), cyl.Axis().Direction()
+        out.append((cyl.Radius(), np.array([loc.X(), loc.Y(), loc.Z()]), np.array([d.X(), d.Y(), d.Z()])))
+    return out
+
+
+def measure_holes(tray_shape, min_offset_mm: float = 1.0) -> dict[str, Any]:
+    """Pockets of a tray measured from its vertical cylindrical faces off the axis.
+
+    Faces sharing an axis (a pocket's wall and its drain hole) are one pocket, whose diameter
+    is the largest.  Returns count, diameters, centres (x, y), pitch radii and the thinnest wall
+    between angular neighbours, all in mm.
+    """
+    groups: dict[tuple[float, float], float] = {}
+    for r, loc, d in cylinders(tray_shape):
+        if abs(abs(d[2]) - 1.0) > 1e-6:
+            continue
+        # the axis crosses z = 0 at loc - loc_z / d_z * d; for vertical axes that is (loc_x, loc_y)
+        key = (round(float(loc[0]), 3), round(float(loc[1]), 3))
+        if math.hypot(*key) < min_offset_mm:
+            continue
+        groups[key] = max(groups.get(key, 0.0), r)
+    if not groups:
+        return {"count": 0, "diameters_mm": [], "centres_mm": [], "pitch_radii_mm": [], "min_wall_mm": None}
+    centres = np.array(list(groups))
+    diam = 2 * np.array(list(groups.values()))
+    order = np.argsort(np.arctan2(centres[:, 1], centres[:, 0]))
+    centres, diam = centres[order], diam[order]
+    if len(centres) > 1:
+        nxt = np.roll(np.arange(len(centres)), -1)
+        walls = np.linalg.norm(centres - centres[nxt], axis=1) - (diam + diam[nxt]) / 2
+        min_wall = float(walls.min())
+    else:
+        min_wall = None
+    return {
+        "count": int(len(centres)),
+        "diameters_mm": diam.tolist(),
+        "centres_mm": centres.tolist(),
+        "pitch_radii_mm": np.hypot(centres[:, 0], centres[:, 1]).tolist(),
+        "min_wall_mm": min_wall,
+    }
+
+
+def punch_axis(p: EndEffector) -> tuple[float, np.ndarray]:
+    """(diameter, axis (x, y)) of the punch's cutting body, measured on the located punch."""
+    shape = _assembly.located(p, ["punch"])["punch"]
+    r, loc, _ = max(cylinders(shape), key=lambda c: c[0])
+    return 2 * r, loc[:2]
+
+
+def _box(x0, x1, y0, y1, z0, z1):
+    import cadquery as cq
+
+    return cq.Solid.makeBox(x1 - x0, y1 - y0, z1 - z0, pnt=cq.Vector(x0, y0, z0))
+
+
+def leaf_slot_clear(p: EndEffector) -> float:
+    """Volume (mm^3) of solid in the leaf's path: the slot between die and punch, sample-wide,
+    from the punch axis out past the envelope along +x.  Zero when a leaf can slide in from outside."""
+    z = p.z
+    P = p.pitch_radius
+    half = p.sample.diameter / 2
+    slot = _box(P, P + 300.0, -half, half, z["die_top"] + 0.05, z["punch_tip"] - 0.05)
+    return float(sum(slot.intersect(s).Volume() for s in _assembly.located(p).values()))
+
+
+def tray_lift_clear(p: EndEffector, steps: int = 6) -> float:
+    """Largest overlap (mm^3) of the tray with the shaft and bottom tray while it is lifted straight
+    up off the shaft (lid open).  Zero means the tray comes out without tools (requirement h)."""
+    import cadquery as cq
+
+    tray = _assembly.located(p, ["tray"])["tray"]
+    others = [s for n, s in _assembly.located(p, ["shaft", "bottom_tray"]).items()]
+    worst = 0.0
+    lift = p.shaft_length + 1.0
+    for k in range(1, steps + 1):
+        moved = tray.moved(cq.Location(cq.Vector(0, 0, lift * k / steps)))
+        worst = max(worst, max(float(moved.intersect(o).Volume()) for o in others))
+    return worst
+
+
+def hinge_offset(p: EndEffector) -> float:
+    """Distance (mm) between the lid's and the bottom tray's pin-hole axes (0 = one hinge line)."""
+    r_pin = (p.hinge.pin_diameter + p.hinge.pin_clearance) / 2
+
+    def axes(name):
+        shape = _assembly.located(p, [name])[name]
+        return [(loc, d) for r, loc, d in cylinders(shape) if abs(r - r_pin) < 1e-6 and abs(abs(d[1]) - 1) < 1e-6]
+
+    lid, bottom = axes("lid"), axes("bottom_tray")
+    if not lid or not bottom:
+        return math.inf
+    # both axes run along y: compare their (x, z)
+    return float(min(np.hypot(a[0] - b[0], a[2] - b[2]) for a, _ in lid for b, _ in bottom))
+
+
+def pockets_covered(p: EndEffector, holes: dict[str, Any]) -> int:
+    """How many pockets the lid's underside closes completely (all but the one under the punch, when
+    isolated): the pocket's disc, 0.5 mm thick, at the lid's underside must lie wholly in the lid."""
+    import cadquery as cq
+
+    lid = _assembly.located(p, ["lid"])["lid"]
+    z0 = p.z["lid_bottom"]
+    z1 = z0 + min(0.5, p.lid.thickness - p.lid.pilot_depth)
+    covered = 0
+    for (x, y), d in zip(holes["centres_mm"], holes["diameters_mm"]):
+        cyl = cq.Solid.makeCylinder(d / 2, z1 - z0, pnt=cq.Vector(x, y, z0))
+        if lid.intersect(cyl).Volume() >= 0.999 * cyl.Volume():
+            covered += 1
+    return covered
+
+
+# --------------------------------------------------------------------------- the tray-radius tension
+
+
+def tray_radius_study(p: EndEffector, radii_mm=None) -> list[dict[str, Any]]:
+    """For each tray radius: can the holes fit (and why not), the wall between holes, the envelope
+    estimated from the parameters and whether it meets requirement f."""
+    if radii_mm is None:
+        lo = math.floor(p.smallest_tray_radius()) - 4
+        radii_mm = np.arange(lo, 106.0, 1.0)
+    out = []
+    for r in radii_mm:
+        q = p.with_overrides({"tray.radius": float(r)}, validate=False)
+        try:
+            q.validate()
+            reason = ""
+        except InvalidParameter as exc:
+            reason = str(exc)
+        env = q.envelope_estimate()
+        out.append(
+            {
+                "radius_mm": float(r),
+                "feasible": not reason,
+                "reason": reason,
+                "pitch_radius_mm": q.pitch_radius,
+                "hole_gap_mm": q.hole_gap,
+                "envelope_mm": list(env),
+                "f_ok": max(env) < ENVELOPE_LIMIT_MM,
+            }
+        )
+    return out
+
+
+# --------------------------------------------------------------------------- the report
+
+
+def _requirement_texts() -> dict[str, str]:
+    try:
+        from leafkit import sizing
+
+        df = sizing.load_requirements()
+        return {str(k): str(v) for k, v in df["text"].items()}
+    except Exception:  # noqa: BLE001 - the texts are decoration; the checks stand without them
+        return {}
+
+
+def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
+    """Measure every part and the assembly; check requirements b, c, e-h (a and d as far as the
+    geometry shows them) and the Eq. 2.2 torque.  Returns a JSON-ready dict (mm, kg, N m)."""
+    from leafkit import sizing
+
+    parts = {n: part_report(n, p) for n in BUILDERS}
+    lo, hi = _assembly.bounding_box(p)
+    envelope = [h - lo_ for lo_, h in zip(lo, hi)]
+    printed = sum(r["mass_kg"] for n, r in parts.items() if r["printable"])
+    bought = sum(parts[n]["mass_kg"] for n in BOUGHT)
+    total = printed + bought + p.hardware.mass_kg
+
+    holes = measure_holes(solid("tray", p))
+    hole_d = float(np.mean(holes["diameters_mm"])) if holes["count"] else 0.0
+    punch_d, punch_xy = punch_axis(p)
+    centres = np.array(holes["centres_mm"]) if holes["count"] else np.zeros((0, 2))
+    coax = float(np.min(np.linalg.norm(centres - punch_xy, axis=1))) if len(centres) else math.inf
+    slot = leaf_slot_clear(p)
+    lift = tray_lift_clear(p)
+    hinge = hinge_offset(p)
+    covered = pockets_covered(p, holes) if holes["count"] else 0
+    clashes = _assembly.interferences(p) if interference else None
+
+    # Eq. 2.2 with the modelled tray + shaft, beside the thesis's own figures
+    mat_full = type(p.material)(**{**p.material.__dict__, "infill": 1.0})
+    ts_mass = parts["tray"]["mass_kg"] + parts["shaft"]["mass_kg"]
+    ts_mass_solid = sum(printed_mass_kg(parts[n]["volume_mm3"], parts[n]["area_mm2"], mat_full) for n in ("tray", "shaft"))
+    radius_m = p.tray_radius * 1e-3
+    torque = {
+        "friction": sizing.FRICTION_PLA,
+        "tray_shaft_mass_kg": ts_mass,
+        "tray_shaft_mass_solid_kg": ts_mass_solid,
+        "thesis_mass_kg": THESIS_TRAY_SHAFT_MASS_KG,
+        "radius_m": radius_m,
+        "torque_Nm": sizing.tray_torque(sizing.FRICTION_PLA, ts_mass, radius_m),
+        "torque_solid_Nm": sizing.tray_torque(sizing.FRICTION_PLA, ts_mass_solid, radius_m),
+        "thesis_torque_Nm": sizing.tray_torque(sizing.FRICTION_PLA, THESIS_TRAY_SHAFT_MASS_KG, THESIS_TRAY_RADIUS_MM * 1e-3),
+        "thesis_reported_torque_Nm": sizing.THESIS["tray_torque_Nm"],
+        "stepper_torque_Nm": sizing.THESIS["stepper_torque_Nm"],
+    }
+    torque["stepper_margin"] = torque["stepper_torque_Nm"] / max(torque["torque_solid_Nm"], 1e-12)
+    try:
+        idx = sizing.stepper_indexing(holes["count"], p.stepper.step_angle_deg)
+        indexing = {"ok": True, "degrees_per_sample": idx.degrees_per_sample, "steps_per_sample": idx.steps_per_sample, "note": ""}
+    except InvalidParameter as exc:
+        indexing = {"ok": False, "degrees_per_sample": 360.0 / max(holes["count"], 1), "steps_per_sample": None, "note": str(exc)}
+
+    thesis_r = p.with_overrides({"tray.radius": THESIS_TRAY_RADIUS_MM}, validate=False)
+    thesis_env = thesis_r.envelope_estimate()
+    radius = {
+        "radius_mm": p.tray_radius,
+        "smallest_mm": p.smallest_tray_radius(),
+        "pitch_radius_mm": p.pitch_radius,
+        "thesis_radius_mm": THESIS_TRAY_RADIUS_MM,
+        "thesis_envelope_mm": list(thesis_env),
+        "thesis_f_ok": max(thesis_env) < ENVELOPE_LIMIT_MM,
+    }
+
+    texts = _requirement_texts()
+    slot_ok = slot < 1e-6
+    reqs = {
+        "a": {
+            "ok": slot_ok,
+            "figure": p.sample.diameter / 2 if slot_ok else None,
+            "limit": f"< {LEAF_EDGE_LIMIT_MM:g} mm",
+            "how": "leaf slot between die and punch is open to the outside (solid in the slot: "
+            f"{slot:.2f} mm^3), so the sample centre can be one sample radius from the leaf's edge; "
+            "the approach itself is checked in 05_fusion",
+        },
+        "b": {
+            "ok": abs(punch_d - 20.0) < 1e-6 and hole_d > punch_d,
+            "figure": punch_d,
+            "limit": "== 20 mm",
+            "how": f"punch diameter measured on the punch; pockets measured {hole_d:.2f} mm",
+        },
+        "c": {"ok": holes["count"] >= 20, "figure": holes["count"], "limit": ">= 20 samples", "how": "pockets counted on the tray solid"},
+        "d": {
+            "ok": None,
+            "figure": None,
+            "limit": "<= 90 deg",
+            "how": "not a geometric property: the solenoid mounts in any orientation (thesis 2.2.1); see 05_fusion",
+        },
+        "e": {
+            "ok": bool(holes["count"] and holes["min_wall_mm"] is not None and holes["min_wall_mm"] >= p.tray.min_wall - 1e-6
+                       and covered == holes["count"] - 1),
+            "figure": holes["min_wall_mm"],
+            "limit": f">= {p.tray.min_wall:g} mm wall, lid over every pocket but the punch's",
+            "how": f"thinnest wall between pockets, measured; lid covers {covered} of {holes['count']} pockets; "
+            "time + GPS labels: 07_end_effector_control",
+        },
+        "f": {
+            "ok": max(envelope) < ENVELOPE_LIMIT_MM,
+            "figure": envelope,
+            "limit": f"< {ENVELOPE_LIMIT_MM:g} mm each way",
+            "how": "bounding box of every located part, bought parts included",
+        },
+        "g": {
+            "ok": total < MASS_LIMIT_KG,
+            "figure": total,
+            "limit": f"< {MASS_LIMIT_KG:g} kg",
+            "how": f"printed {printed:.3f} kg (infill {p.material.infill:g}) + bought {bought:.3f} kg + hardware "
+            f"{p.hardware.mass_kg:.3f} kg",
+        },
+        "h": {
+            "ok": lift < 1e-6 and hinge < 1e-6,
+            "figure": lift,
+            "limit": "tray lifts out; lid hinged",
+            "how": f"overlap while lifting the tray off the shaft {lift:.3f} mm^3; lid and bottom-tray pin axes "
+            f"{hinge:.3f} mm apart",
+        },
+    }
+    for k, r in reqs.items():
+        r["text"] = texts.get(k, "")
+    return {
+        "params_digest": p.digest(),
+        "parts": parts,
+        "envelope_mm": envelope,
+        "envelope_estimate_mm": list(p.envelope_estimate()),
+        "mass_kg": total,
+        "mass_breakdown_kg": {"printed": printed, "bought": bought, "hardware": p.hardware.mass_kg},
+        "tray_holes": holes["count"],
+        "hole_diameter_mm": hole_d,
+        "hole_min_wall_mm": holes["min_wall_mm"],
+        "hole_pitch_radius_mm": float(np.mean(holes["pitch_radii_mm"])) if holes["count"] else None,
+        "punch_diameter_mm": punch_d,
+        "punch_to_hole_offset_mm": coax,
+        "tray_radius": radius,
+        "torque": torque,
+        "indexing": indexing,
+        "interferences": None if clashes is None else [{"a": a, "b": b, "volume_mm3": v} for a, b, v in clashes],
+        "requirements": reqs,
+        "ok": all(r["ok"] for r in reqs.values() if r["ok"] is not None)
+        and (not clashes)
+        and coax < 1e-6,
+    }
+
+
+def format_report(rep: dict[str, Any]) -> str:
+    """A human-readable table of :func:`check`'s report."""
+    lines = [f"{'part':<14}{'volume cm3':>11}{'mass kg':>9}  bbox mm (x y z)"]
+    for n, r in rep["parts"].items():
+        bb = " x ".join(f"{v:.1f}" for v in r["bbox_mm"])
+        tag = "" if r["printable"] else " (bought)"
+        lines.append(f"{n:<14}{r['volume_mm3'] / 1e3:>11.1f}{r['mass_kg']:>9.3f}  {bb}{tag}")
+    env = " x ".join(f"{v:.1f}" for v in rep["envelope_mm"])
+    lines += [
+        "",
+        f"envelope: {env} mm   mass: {rep['mass_kg']:.3f} kg",
+        f"tray: {rep['tray_holes']} pockets of {rep['hole_diameter_mm']:.2f} mm measured, thinnest wall "
+        f"{rep['hole_min_wall_mm']:.2f} mm; punch {rep['punch_diameter_mm']:.2f} mm, {rep['punch_to_hole_offset_mm']:.3f} mm off pocket 0",
+    ]
+    t = rep["torque"]
+    lines.append(
+        f"Eq 2.2: tray+shaft {t['tray_shaft_mass_kg']:.3f} kg (solid {t['tray_shaft_mass_solid_kg']:.3f}, thesis "
+        f"{t['thesis_mass_kg']:.2f}) at r = {t['radius_m']:.3f} m -> {t['torque_Nm']:.4f} N m (solid {t['torque_solid_Nm']:.4f}; "
+        f"thesis {t['thesis_torque_Nm']:.3f}); stepper {t['stepper_torque_Nm']:.2f} N m"
+    )
+    tr = rep["tray_radius"]
+    tenv = " x ".join(f"{v:.1f}" for v in tr["thesis_envelope_mm"])
+    lines.append(
+        f"tray radius {tr['radius_mm']:.1f} mm (smallest that fits: {tr['smallest_mm']:.2f} mm); the thesis's "
+        f"{tr['thesis_radius_mm']:.0f} mm gives {tenv} mm -> f {'ok' if tr['thesis_f_ok'] else 'FAILS'}"
+    )
+    ix = rep["indexing"]
+    lines.append(
+        f"indexing: {ix['degrees_per_sample']:.2f} deg per sample = "
+        + (f"{ix['steps_per_sample']} full steps" if ix["ok"] else f"not whole steps ({ix['note']})")
+    )
+    if rep["interferences"] is not None:
+        lines.append("interferences: " + (", ".join(f"{c['a']}/{c['b']} {c['volume_mm3']:.1f} mm3" for c in rep["interferences"]) or "none"))
+    lines += ["", "requirement  ok    figure"]
+    for k, r in rep["requirements"].items():
+        ok = {True: "yes", False: "NO", None: "-"}[r["ok"]]
+        fig = r["figure"]
+        if isinstance(fig, list):
+            fig = " x ".join(f"{v:.1f}" for v in fig)
+        elif isinstance(fig, float):
+            fig = f"{fig:.3f}"
+        lines.append(f"  {k}          {ok:<5} {fig}  ({r['limit']}; {r['how']})")
+    lines.append(f"\nall checks: {'ok' if rep['ok'] else 'NOT ok'}")
+    return "\n".join(lines)
