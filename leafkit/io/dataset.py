@@ -147,7 +147,11 @@ def read_yolo(path: str | PathLike, size: tuple[int, int]) -> tuple[np.ndarray, 
     if not rows:
         return np.zeros((0, 4)), np.zeros(0, int)
     a = np.array(rows, dtype=float)
-    return a[:, 1:5], a[:, 0].astype(int)
+    boxes = a[:, 1:5]
+    # six-decimal text rounds edge boxes a hair outside the image
+    boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, W)
+    boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, H)
+    return boxes, a[:, 0].astype(int)
 
 
 # ----------------------------------------------------------------------------- frames

@@ -176,6 +176,11 @@ def render_scene(
     else:
         raise InvalidParameter(f"noise must be True, False or a DepthNoise, got {noise!r}")
 
+    # independent streams, so that the depth noise does not change the picture (noise=False gives the same RGB)
+    try:
+        rng_noise, rng_light, rng_shade = rng.spawn(3)
+    except (TypeError, ValueError, AttributeError):  # a generator without a SeedSequence
+        rng_noise, rng_light, rng_shade = (np.random.default_rng(s) for s in rng.integers(0, 2**63, 3))
     rs = o3d.t.geometry.RaycastingScene()
     rs.add_triangles(o3d.core.Tensor(scene.vertices.astype(np.float32)), o3d.core.Tensor(scene.faces.astype(np.uint32)))
     T_cw = scene.T_color_to_world
@@ -220,7 +225,7 @@ def render_scene(
         z_d = np.where(occ, 0.0, z_d)
 
     if noise_model is not None:
-        depth = noise_model.apply(z_d, float(rig.depth.fx), rng)
+        depth = noise_model.apply(z_d, float(rig.depth.fx), rng_noise)
     else:
         ref = DepthNoise()
         depth = np.where((z_d >= ref.min_range_m) & (z_d <= ref.max_range_m), z_d, 0.0)
@@ -233,8 +238,8 @@ def render_scene(
     vis_half = np.bincount(sub[sub >= 0], minlength=len(scene.leaves))
 
     # ---- colour image
-    light = _sample_lighting(rng)
-    rgb = _shade(scene, rng, light, hit_c, prim_c, bary_c, pts_c, d_w, t_c, R_cw, c_w)
+    light = _sample_lighting(rng_light)
+    rgb = _shade(scene, rng_shade, light, hit_c, prim_c, bary_c, pts_c, d_w, t_c, R_cw, c_w)
 
     truth = _truth(scene, rig, color_leaf, color_seg, pts_c, unocc, vis_half, R_cw, light)
     return Frame(rgb, depth_mm, truth, color_leaf, color_seg, depth_leaf, depth_seg, scene)
