@@ -1,0 +1,197 @@
+"""Gaussian mixture fitted by EM (thesis Algorithm 4), initialised by k-means.
+
+E-step: responsibilities R_ij = pi_j N(x_i | mu_j, Sigma_j) / sum_l pi_l N(x_i | mu_l, Sigma_l)
+(computed in log space); M-step: pi_j = sum_i R_ij / n, mu_j = sum_i R_ij x_i / (n pi_j),
+Sigma_j = sum_i R_ij (x_i - mu_j)(x_i - mu_j)^T / (n pi_j) + reg_covar I.
+EM stops when the largest change of a mean is at most ``tol`` (Algorithm 4's
+"change > eps" test) or after ``max_iter`` iterations.
+
+Initialisation (what the thesis leaves open): the means come from k-means
+(Algorithm 2; from ``means_init`` when given, else from ``n_components``
+k-means++-style seeds drawn with ``random_state``).  Algorithm 4 starts every
+covariance at the identity, which depends on the data's unit (1 deg^2 for
+angles); we start weights and covariances from the k-means partition instead,
+as scikit-learn does, which gives the same fixed point and is unit-free.
+
+Why by hand: the model is small and the thesis's algorithm is the object of
+study; the tests check it against scikit-learn's GaussianMixture (means within
+0.1 degree on the same data and start).  On one leaf's angles this runs in well
+under a millisecond, where GaussianMixture's per-fit checks cost several.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.base import BaseEstimator, DensityMixin
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+from leafkit.errors import InvalidParameter
+from leafkit.fusion.gmeans import kmeans
+
+_LOG_2PI = np.log(2.0 * np.pi)
+
+
+def logsumexp(a, axis=1):
+    """log(sum(exp(a))) along ``axis``, stable (scipy's version costs more in checks than in work here)."""
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    return np.log(np.sum(np.exp(a - m), axis=axis)) + np.squeeze(m, axis=axis)
+
+
+def _kmeanspp(X, k, rng):
+    """k-means++ seeds."""
+    n = X.shape[0]
+    C = [X[rng.integers(n)]]
+    for _ in range(1, k):
+        d2 = np.min(((X[:, None, :] - np.asarray(C)[None]) ** 2).sum(axis=2), axis=1)
+        tot = d2.sum()
+        C.append(X[rng.choice(n, p=d2 / tot)] if tot > 0 else X[rng.integers(n)])
+    return np.asarray(C)
+
+
+class GaussianMixtureEM(DensityMixin, BaseEstimator):
+    """Full-covariance Gaussian mixture fitted by EM (scikit-learn API).
+
+    Parameters
+    ----------
+    n_components : int, default 1
+    tol : float, default 1e-6
+        EM stops when no mean moves more than this (data units).
+    max_iter : int, default 500
+    reg_covar : float, default 1e-6
+        Added to each covariance's diagonal.
+    means_init : (n_components, d) array or None
+        Start of k-means; None draws k-means++ seeds.
+    random_state : int, Generator or None
+
+    Attributes
+    ----------
+    weights_ : (k,)
+    means_ : (k, d)
+    covariances_ : (k, d, d)
+    converged_ : bool
+    n_iter_ : int
+    lower_bound_ : float
+        Mean log-likelihood per sample at the end.
+    n_features_in_ : int
+    """
+
+    def __init__(self, n_components=1, tol=1e-6, max_iter=500, reg_covar=1e-6, means_init=None, random_state=0):
+        self.n_components = n_components
+        self.tol = tol
+        self.max_iter = max_iter
+        self.reg_covar = reg_covar
+        self.means_init = means_init
+        self.random_state = random_state
+
+    # --- helpers -----------------------------------------------------------
+    def _check_params(self, X):
+        k = self.n_components
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
+            raise InvalidParameter(f"n_components must be an integer >= 1, got {k!r}")
+        if k > X.shape[0]:
+            raise InvalidParameter(f"n_components={k} must be at most the number of samples, got {X.shape[0]} samples")
+        for name in ("tol", "reg_covar"):
+            v = getattr(self, name)
+            if not isinstance(v, float | int) or v < 0:
+                raise InvalidParameter(f"{name} must be a number >= 0, got {v!r}")
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int | np.integer) or self.max_iter < 1:
+            raise InvalidParameter(f"max_iter must be an integer >= 1, got {self.max_iter!r}")
+
+    def _log_gauss(self, X):
+        """(n, k) log N(x_i | mu_j, Sigma_j)."""
+        n, d = X.shape
+        if d == 1:  # the pipeline's case (angles): no factorisation needed
+            var = self.covariances_[:, 0, 0]
+            return -0.5 * (_LOG_2PI + np.log(var) + (X - self.means_[:, 0]) ** 2 / var)
+        out = np.empty((n, self.means_.shape[0]))
+        for j, (mu, S) in enumerate(zip(self.means_, self.covariances_, strict=True)):
+            L = np.linalg.cholesky(S)
+            z = np.linalg.solve(L, (X - mu).T)
+            out[:, j] = -0.5 * (d * _LOG_2PI + (z * z).sum(axis=0)) - np.log(np.diag(L)).sum()
+        return out
+
+    def _m_step(self, X, R):
+        n, d = X.shape
+        nk = R.sum(axis=0) + 10 * np.finfo(float).eps
+        self.weights_ = nk / n
+        self.means_ = (R.T @ X) / nk[:, None]
+        if d == 1:
+            var = (R * (X - self.means_[:, 0]) ** 2).sum(axis=0) / nk + self.reg_covar
+            self.covariances_ = var[:, None, None]
+            return
+        cov = np.empty((R.shape[1], d, d))
+        for j in range(R.shape[1]):
+            D = X - self.means_[j]
+            cov[j] = (R[:, j, None] * D).T @ D / nk[j]
+            cov[j].flat[:: d + 1] += self.reg_covar
+        self.covariances_ = cov
+
+    # --- API -------------------------------------------------------------
+    def fit(self, X, y=None):
+        X = validate_data(self, X, dtype=np.float64, ensure_min_samples=2)
+        self._check_params(X)
+        k = int(self.n_components)
+        rng = np.random.default_rng(self.random_state)
+        if self.means_init is not None:
+            M0 = np.asarray(self.means_init, dtype=np.float64).reshape(k, -1)
+            if M0.shape[1] != X.shape[1]:
+                raise InvalidParameter(f"means_init must be ({k}, {X.shape[1]}), got {np.shape(self.means_init)}")
+        else:
+            M0 = _kmeanspp(X, k, rng)
+        _, labels = kmeans(X, M0)[:2]
+        R = np.zeros((X.shape[0], k))
+        R[np.arange(X.shape[0]), labels] = 1.0
+        self._m_step(X, R)
+        self.converged_ = False
+        ll = -np.inf
+        for it in range(1, int(self.max_iter) + 1):
+            logp = self._log_gauss(X) + np.log(self.weights_)
+            norm = logsumexp(logp, axis=1)
+            ll = float(norm.mean())
+            R = np.exp(logp - norm[:, None])
+            old = self.means_
+            self._m_step(X, R)
+            self.n_iter_ = it
+            if float(np.max(np.linalg.norm(self.means_ - old, axis=1))) <= self.tol:
+                self.converged_ = True
+                break
+        self.lower_bound_ = ll
+        return self
+
+    def score_samples(self, X):
+        """(n,) log density of each sample."""
+        check_is_fitted(self, "means_")
+        X = validate_data(self, X, dtype=np.float64, reset=False)
+        return logsumexp(self._log_gauss(X) + np.log(self.weights_), axis=1)
+
+    def predict_proba(self, X):
+        """(n, k) responsibilities."""
+        check_is_fitted(self, "means_")
+        X = validate_data(self, X, dtype=np.float64, reset=False)
+        logp = self._log_gauss(X) + np.log(self.weights_)
+        return np.exp(logp - logsumexp(logp, axis=1)[:, None])
+
+    def predict(self, X):
+        """(n,) most probable component."""
+        return np.argmax(self.predict_proba(X), axis=1)
+
+    def fit_predict(self, X, y=None):
+        return self.fit(X).predict(X)
+
+    def score(self, X, y=None):
+        """Mean log-likelihood per sample."""
+        return float(self.score_samples(X).mean())
+
+    def _n_parameters(self):
+        k, d = self.means_.shape
+        return int(k * d * (d + 1) / 2 + k * d + k - 1)
+
+    def bic(self, X):
+        """Bayesian information criterion on X (lower is better)."""
+        X = np.asarray(X, dtype=np.float64)
+        return -2 * self.score(X) * X.shape[0] + self._n_parameters() * np.log(X.shape[0])
+
+    def aic(self, X):
+        X = np.asarray(X, dtype=np.float64)
+        return -2 * self.score(X) * X.shape[0] + 2 * self._n_parameters()

@@ -1,0 +1,324 @@
+"""The fusion pipeline (thesis figure 4.1): depth + boxes + rig -> one LeafEstimate per box.
+
+Per box: points in the box (:mod:`~leafkit.fusion.points`), DBSCAN
+(:mod:`~leafkit.fusion.dbscan`), the cluster choice
+(:mod:`~leafkit.fusion.select`), then :func:`estimate_leaf`'s steps on the
+chosen cluster: PCA normals oriented to the viewpoint, rolling angles, G-means
+for k, EM for the mixture, classification, DBSCAN again per component and the
+grasp points (:mod:`~leafkit.fusion.grasp`).
+
+Frames of reference: points, normals and grasp points are in the colour
+camera's frame (the boxes' camera); the viewpoint is its origin.  DBSCAN and
+the normals run on the depth camera's organized pixel grid (same distances,
+since T_depth^cam is rigid), which is what makes a frame take milliseconds:
+the neighbours of a pixel are found in a small pixel window instead of a
+search structure.
+
+Subsampling: G-means and EM are fitted on at most ``fit_samples`` angles drawn
+with ``random_state`` (a leaf gives up to ~15k); every point is then classified
+by the fitted mixture.  The mixture's moments change by a fraction of a degree
+(tested against the full fit).
+
+Nothing here raises for an empty box: no depth in the box, only DBSCAN noise,
+or too few points with a normal give a LeafEstimate with ``status="empty"``
+and the ``reason``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from leafkit.errors import InvalidParameter
+from leafkit.fusion.angles import Y_AXIS, rolling_angles
+from leafkit.fusion.dbscan import dbscan, dbscan_organized
+from leafkit.fusion.gmeans import GMeans
+from leafkit.fusion.grasp import grasp_points
+from leafkit.fusion.mixture import GaussianMixtureEM
+from leafkit.fusion.normals import estimate_normals, estimate_normals_window
+from leafkit.fusion.points import BoxPoints, check_boxes, depth_in_metres, frame_points
+from leafkit.fusion.select import choose_cluster
+
+
+@dataclass(frozen=True)
+class FusionParams:
+    """Every setting of the pipeline (SI units), with the defaults we use.
+
+    The thesis gives none of these values; they are chosen for a D435i at
+    0.3-1 m (point spacing 1-3 mm, depth noise 1-4 mm) and documented in
+    docs/fusion.md.
+    """
+
+    max_depth: float = 1.0  # m, farther points are dropped (thesis 4.3)
+    eps: float = 0.006  # m, DBSCAN radius
+    min_samples: int = 10  # DBSCAN MinPts (the point included)
+    size_power: float = 1.0  # cluster score = size**a / distance**b
+    distance_power: float = 1.0
+    min_cluster_points: int = 50  # a chosen cluster needs this many points
+    normal_radius: float = 0.01  # m, PCA neighbourhood of estimate_leaf (unorganized points)
+    normal_window: int = 7  # px, PCA neighbourhood of fuse (organized pixels)
+    gmeans_alpha: float = 1e-6  # significance of the Anderson-Darling tests
+    max_components: int = 6
+    min_component_size: int = 25
+    test_samples: int = 400  # points per Anderson-Darling test
+    min_separation_deg: float = 4.0  # G-means does not split a cluster into children closer than this
+    em_tol_deg: float = 1e-3  # EM stops when no mean moves more than this
+    em_max_iter: int = 300
+    fit_samples: int = 3000  # angles G-means and EM are fitted on (at most)
+    component_eps: float | None = None  # DBSCAN radius per component; None = eps
+    component_min_samples: int | None = None  # None = min_samples
+    random_state: int = 0
+    reference: tuple[float, float, float] = (0.0, 1.0, 0.0)  # rolling-angle reference direction
+
+    def replace(self, **kw: Any) -> FusionParams:
+        d = asdict(self)
+        unknown = set(kw) - set(d)
+        if unknown:
+            raise InvalidParameter(f"unknown fusion parameter(s) {sorted(unknown)}; known: {sorted(d)}")
+        d.update(kw)
+        return FusionParams(**d)
+
+
+@dataclass
+class LeafEstimate:
+    """What fusion found for one leaf (one box).
+
+    Attributes
+    ----------
+    status : "ok" or "empty".
+    reason : why the estimate is empty ("" when ok).
+    angles_deg : (k,) mixture means (rolling angles, degrees), ascending.
+    variances : (k,) mixture variances (deg^2).
+    weights : (k,) mixture weights (sum 1).
+    grasp_points : (k, 3) grasp point of each component (m, colour camera frame); NaN if none.
+    cluster_sizes : (k,) points in each component's kept DBSCAN cluster.
+    best : index of the best component (biggest kept cluster), -1 when none.
+    best_grasp_point : (3,) or None.
+    n_points : points the estimate used (the chosen cluster).
+    box : (4,) or None.
+    intermediate : dict of arrays for plots (see :func:`fuse`); not serialised.
+    """
+
+    status: str = "empty"
+    reason: str = ""
+    angles_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    variances: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    grasp_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    cluster_sizes: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    best: int = -1
+    best_grasp_point: np.ndarray | None = None
+    n_points: int = 0
+    box: np.ndarray | None = None
+    intermediate: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def mean_angle_deg(self) -> float:
+        """Mixture-weighted mean rolling angle (NaN when empty)."""
+        if self.angles_deg.size == 0:
+            return float("nan")
+        return float(np.sum(self.weights * self.angles_deg))
+
+    def to_dict(self) -> dict:
+        """JSON-ready fields (no intermediate arrays)."""
+
+        def lst(a):
+            return None if a is None else np.asarray(a, dtype=float).tolist()
+
+        return {
+            "box": lst(self.box),
+            "status": self.status,
+            "reason": self.reason,
+            "angles_deg": lst(self.angles_deg),
+            "variances": lst(self.variances),
+            "weights": lst(self.weights),
+            "grasp_points": [[None if not np.isfinite(v) else float(v) for v in p] for p in np.asarray(self.grasp_points)],
+            "best_grasp_point": lst(self.best_grasp_point),
+            "cluster_sizes": [int(s) for s in self.cluster_sizes],
+            "n_points": int(self.n_points),
+        }
+
+
+def _empty(reason: str, box=None, n_points: int = 0, **inter) -> LeafEstimate:
+    return LeafEstimate(status="empty", reason=reason, box=box, n_points=n_points, intermediate=inter)
+
+
+def _params(params: FusionParams | None, overrides: dict) -> FusionParams:
+    p = params or FusionParams()
+    if overrides:
+        p = p.replace(**overrides)
+    return p
+
+
+def _estimate_from_normals(points, normals, p: FusionParams, cluster_fn, box=None, inter=None) -> LeafEstimate:
+    """Angles -> G-means -> EM -> classes -> per-component DBSCAN -> grasp points."""
+    inter = {} if inter is None else inter
+    angles = rolling_angles(normals, p.reference)
+    good = np.isfinite(angles)
+    inter.update(points=points, normals=normals, angles_deg=angles)
+    n_good = int(good.sum())
+    if n_good < max(p.min_component_size, 10):
+        return _empty(f"only {n_good} points have a normal (need {max(p.min_component_size, 10)})", box,
+                      points.shape[0], **inter)
+    a = angles[good]
+    rng = np.random.default_rng(p.random_state)
+    fit = a if a.size <= p.fit_samples else a[rng.choice(a.size, p.fit_samples, replace=False)]
+    gm = GMeans(alpha=p.gmeans_alpha, max_clusters=p.max_components, min_cluster_size=p.min_component_size,
+                max_test_samples=p.test_samples, min_separation=p.min_separation_deg,
+                random_state=p.random_state).fit(fit[:, None])
+    em = GaussianMixtureEM(n_components=gm.n_clusters_, means_init=gm.cluster_centers_, tol=p.em_tol_deg,
+                           max_iter=p.em_max_iter, random_state=p.random_state).fit(fit[:, None])
+    order = np.argsort(em.means_[:, 0])
+    means = em.means_[order, 0]
+    var = em.covariances_[order, 0, 0]
+    weights = em.weights_[order]
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    comp = np.full(points.shape[0], -1, np.int64)
+    comp[good] = rank[em.predict(a[:, None])]
+    grasp, sizes, kept, best = grasp_points(points, comp, means.size, cluster_fn)
+    inter.update(component=comp, kept=kept, gmeans_centers_deg=np.sort(gm.cluster_centers_[:, 0]),
+                 mixture=em, mixture_order=order)
+    return LeafEstimate(
+        status="ok", angles_deg=means, variances=var, weights=weights, grasp_points=grasp, cluster_sizes=sizes,
+        best=best, best_grasp_point=None if best < 0 else grasp[best].copy(), n_points=int(points.shape[0]),
+        box=box, intermediate=inter,
+    )
+
+
+def estimate_leaf(points, viewpoint=(0.0, 0.0, 0.0), params: FusionParams | None = None, normals=None,
+                  **overrides: Any) -> LeafEstimate:
+    """Everything after the cluster choice, on one leaf's points.
+
+    Parameters
+    ----------
+    points : (N, 3) float, one leaf's points (m), any frame.
+    viewpoint : (3,) the camera's position in that frame; normals point towards it.
+    params : FusionParams (keyword overrides allowed, e.g. ``normal_radius=0.008``).
+    normals : (N, 3) optional precomputed normals (then only oriented to the viewpoint).
+
+    Returns a LeafEstimate (status "empty" with a reason for too few points).
+    """
+    p = _params(params, overrides)
+    try:
+        P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    except (TypeError, ValueError):
+        raise InvalidParameter(f"points must be an (N, 3) array, got shape {np.shape(points)}") from None
+    vp = np.asarray(viewpoint, dtype=np.float64).reshape(-1)
+    if vp.shape != (3,) or not np.isfinite(vp).all():
+        raise InvalidParameter(f"viewpoint must be 3 finite coordinates, got {viewpoint!r}")
+    finite = np.isfinite(P).all(axis=1)
+    P = P[finite]
+    if P.shape[0] == 0:
+        return _empty("no points (or only NaN points)")
+    if normals is None:
+        N = estimate_normals(P, p.normal_radius, vp)
+    else:
+        N = np.asarray(normals, dtype=np.float64).reshape(-1, 3)[finite]
+        flip = np.einsum("ij,ij->i", N, vp - P) < 0
+        N = np.where(flip[:, None], -N, N)
+    ceps = p.component_eps or p.eps
+    cmin = p.component_min_samples or p.min_samples
+
+    def cluster_fn(mask):
+        return dbscan(P[mask], ceps, cmin)[0]
+
+    return _estimate_from_normals(P, N, p, cluster_fn)
+
+
+def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: float | None = None,
+         **overrides: Any) -> list[LeafEstimate]:
+    """One LeafEstimate per box, in box order.
+
+    Parameters
+    ----------
+    depth : (H, W) depth image of ``rig.depth`` (uint16 mm, or float m; 0/NaN = missing).
+    boxes : (N, 4) xyxy boxes in the colour image.
+    rig : :class:`leafkit.camera.CameraRig`.
+    params : FusionParams, or keyword overrides (``eps=0.005``...).
+
+    Each estimate's ``intermediate`` holds, for plots: ``box_points`` (in-box
+    points, colour frame), ``box_uv`` (their colour pixels), ``dbscan_labels``
+    (per in-box point), ``choice`` (:class:`~leafkit.fusion.select.ClusterChoice`),
+    ``points`` / ``normals`` / ``angles_deg`` of the chosen cluster,
+    ``component`` (mixture class per chosen point), ``kept`` (component whose
+    grasp cluster holds the point, -1 otherwise) and ``mixture`` (the fitted
+    :class:`~leafkit.fusion.mixture.GaussianMixtureEM`).
+    """
+    p = _params(params, overrides)
+    boxes = check_boxes(boxes)
+    d = depth_in_metres(depth, depth_scale)
+    idx, pts_d, pts_c = frame_points(d, rig, p.max_depth)
+    from leafkit.fusion.points import _select
+
+    selections = _select(idx, pts_c, boxes, rig)
+    organized = not rig.depth.has_distortion and abs(rig.depth.skew) < 1e-12
+    T = np.asarray(rig.T_depth_to_color)
+    R = T[:3, :3]
+    vp_d = -R.T @ T[:3, 3]  # colour camera origin in the depth frame
+    rays = None
+    if organized:
+        from leafkit.fusion.points import _depth_rays
+
+        rays = _depth_rays(rig.depth).reshape(rig.depth.height, rig.depth.width, 3)
+    out = []
+    for bp in selections:
+        out.append(_fuse_box(bp, d, rig, p, organized, rays, R, vp_d))
+    return out
+
+
+def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) -> LeafEstimate:
+    inter: dict[str, Any] = {"box_points": bp.points, "box_uv": bp.uv}
+    if bp.n == 0:
+        return _empty(f"no depth points inside the box nearer than max_depth = {p.max_depth} m", bp.box, **inter)
+    fx, fy = rig.depth.fx, rig.depth.fy
+    if organized:
+        v0, v1, u0, u1 = bp.region
+        Pd = rays[v0:v1, u0:u1] * d[v0:v1, u0:u1, None]
+        mask = bp.mask
+        lab_img, _ = dbscan_organized(Pd, mask, p.eps, p.min_samples, fx, fy)
+        rows, cols = np.nonzero(mask)  # raster order == bp.index order
+        labels = lab_img[rows, cols]
+    else:
+        labels = dbscan(bp.points, p.eps, p.min_samples)[0]
+    inter["dbscan_labels"] = labels
+    if not (labels >= 0).any():
+        return _empty(f"DBSCAN found only noise among {bp.n} points (eps = {p.eps} m, min_samples = {p.min_samples})",
+                      bp.box, bp.n, **inter)
+    choice = choose_cluster(bp.points, labels, (0.0, 0.0, 0.0), p.size_power, p.distance_power, p.min_cluster_points)
+    inter["choice"] = choice
+    if choice.label < 0:
+        return _empty(f"no DBSCAN cluster has min_cluster_points = {p.min_cluster_points} points "
+                      f"(largest {int(choice.sizes.max())})", bp.box, bp.n, **inter)
+    sel = labels == choice.label
+    P = bp.points[sel]
+    ceps = p.component_eps or p.eps
+    cmin = p.component_min_samples or p.min_samples
+    if organized:
+        r, c = rows[sel], cols[sel]
+        cl_mask = np.zeros_like(mask)
+        cl_mask[r, c] = True
+        Nd = estimate_normals_window(Pd, cl_mask, p.normal_window, vp_d)[r, c]
+        N = Nd @ R.T
+
+        def cluster_fn(m):
+            cm = np.zeros_like(mask)
+            cm[r[m], c[m]] = True
+            li, _ = dbscan_organized(Pd, cm, ceps, cmin, fx, fy)
+            return li[r[m], c[m]]
+    else:
+        N = estimate_normals(P, p.normal_radius, (0.0, 0.0, 0.0))
+
+        def cluster_fn(m):
+            return dbscan(P[m], ceps, cmin)[0]
+
+    return _estimate_from_normals(P, N, p, cluster_fn, bp.box, inter)
+
+
+__all__ = ["FusionParams", "LeafEstimate", "estimate_leaf", "fuse", "Y_AXIS"]

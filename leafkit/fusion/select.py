@@ -1,0 +1,60 @@
+"""Choosing the leaf's cluster in a box (thesis 4.4, figures 4.9-4.10).
+
+Among the DBSCAN clusters of a box's points, the thesis keeps the one whose
+score is "proportional to the quantity of points and inversely proportional to
+distance".  We score each cluster as
+
+    score = size ** size_power / distance ** distance_power
+
+with ``distance`` the distance from the viewpoint (camera origin) to the
+cluster's centroid and both powers 1 by default (the thesis's proportionality).
+Raise ``distance_power`` to favour the nearest leaf more strongly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from leafkit.errors import InvalidParameter
+
+
+@dataclass(frozen=True)
+class ClusterChoice:
+    """The chosen cluster and every cluster's statistics (index = label)."""
+
+    label: int  # -1 when there is no cluster
+    sizes: np.ndarray  # (n_clusters,) points per cluster
+    distances: np.ndarray  # (n_clusters,) m, viewpoint to centroid
+    scores: np.ndarray  # (n_clusters,)
+
+
+def choose_cluster(points, labels, viewpoint=(0.0, 0.0, 0.0), size_power: float = 1.0,
+                   distance_power: float = 1.0, min_size: int = 1) -> ClusterChoice:
+    """Score the clusters of ``points`` (N, 3) labelled ``labels`` (N,) (-1 = noise) and pick the best.
+
+    Clusters with fewer than ``min_size`` points are never chosen.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    lab = np.asarray(labels).ravel()
+    if lab.shape[0] != P.shape[0]:
+        raise InvalidParameter(f"labels must have one entry per point ({P.shape[0]}), got {lab.shape[0]}")
+    for name, v in (("size_power", size_power), ("distance_power", distance_power)):
+        if not np.isfinite(v) or v < 0:
+            raise InvalidParameter(f"{name} must be a number >= 0, got {v!r}")
+    vp = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+    good = lab >= 0
+    k = int(lab[good].max()) + 1 if good.any() else 0
+    if k == 0:
+        z = np.zeros(0)
+        return ClusterChoice(-1, z.astype(np.int64), z, z)
+    sizes = np.bincount(lab[good], minlength=k)
+    cent = np.stack([np.bincount(lab[good], weights=P[good, j], minlength=k) for j in range(3)], axis=1)
+    cent = cent / np.maximum(sizes, 1)[:, None]
+    dist = np.linalg.norm(cent - vp, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scores = sizes.astype(float) ** size_power / np.maximum(dist, 1e-9) ** distance_power
+    scores = np.where(sizes >= max(1, int(min_size)), scores, -np.inf)
+    label = int(np.argmax(scores)) if np.isfinite(scores).any() else -1
+    return ClusterChoice(label, sizes, dist, scores)
