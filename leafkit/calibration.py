@@ -1,0 +1,831 @@
+"""Chessboard calibration: detection, Zhang's intrinsics, synthetic boards, LiDAR-camera extrinsics (thesis 4.2).
+
+* :class:`Chessboard` -- the board model (inner corners as OpenCV counts them).
+* :func:`detect_chessboard` -- ``cv2.findChessboardCorners`` + ``cv2.cornerSubPix``.
+* :func:`calibrate_intrinsics` -- Zhang's method (Eq. 4.9) through
+  ``cv2.calibrateCameraExtended``: the camera model, per-view reprojection
+  errors, the overall RMS, and the views that were rejected with the reason.
+* :func:`render_chessboard` -- the image a camera with distortion would see of
+  a board at a known pose, so that calibration can be checked against truth.
+* :func:`calibrate_extrinsic` -- the rigid transform from a 3-D sensor (the
+  VLP-16 of the thesis, see :mod:`leafkit.lidar`) to the camera, from board
+  planes seen by both: rotation from the plane normals, translation from the
+  plane distances, then a joint point-to-plane refinement
+  (``scipy.optimize.least_squares``).
+
+The thesis used Autoware's camera-LiDAR toolkit, where an operator circles the
+board in the point cloud by hand; here the board's points per view are an
+input (:func:`leafkit.lidar.select_board_points` does the circling from a rough
+centre), and the rest is automatic.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from leafkit.camera import CameraModel, make_transform, transform_points
+from leafkit.errors import CalibrationError, DataNotFound, FileFormatError, InvalidParameter
+
+__all__ = [
+    "Chessboard",
+    "BoardDetection",
+    "IntrinsicResult",
+    "ExtrinsicResult",
+    "detect_chessboard",
+    "detect_chessboards",
+    "calibrate_intrinsics",
+    "render_chessboard",
+    "random_board_poses",
+    "board_pose",
+    "board_plane",
+    "fit_plane",
+    "calibrate_extrinsic",
+    "check_views_not_parallel",
+    "normal_spread_deg",
+    "distortion_displacement",
+    "parse_board",
+]
+
+
+# ---------------------------------------------------------------------- board model
+@dataclass(frozen=True)
+class Chessboard:
+    """A chessboard with ``cols x rows`` inner corners (OpenCV's pattern size) and ``square`` metres.
+
+    The board frame has its origin at the first inner corner, x along the
+    columns, y along the rows, z into the board (right-handed), so that the
+    board's corners are ``(i * square, j * square, 0)``.  ``margin`` is the white
+    border around the outer squares, in squares (OpenCV's detector needs one).
+    """
+
+    cols: int = 9
+    rows: int = 6
+    square: float = 0.025
+    margin: float = 1.0
+
+    def __post_init__(self) -> None:
+        for nm in ("cols", "rows"):
+            v = getattr(self, nm)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 2:
+                raise InvalidParameter(f"Chessboard {nm} (inner corners) must be an integer >= 2, got {v!r}")
+        if not (isinstance(self.square, int | float) and math.isfinite(self.square) and self.square > 0):
+            raise InvalidParameter(f"Chessboard square must be a positive size in metres, got {self.square!r}")
+        if not (math.isfinite(self.margin) and self.margin >= 0):
+            raise InvalidParameter(f"Chessboard margin must be >= 0 squares, got {self.margin!r}")
+
+    @property
+    def pattern_size(self) -> tuple[int, int]:
+        """(cols, rows) as ``cv2.findChessboardCorners`` wants it."""
+        return (int(self.cols), int(self.rows))
+
+    @property
+    def n_corners(self) -> int:
+        return int(self.cols * self.rows)
+
+    def object_points(self) -> np.ndarray:
+        """(cols*rows, 3) corner coordinates in the board frame (metres), in OpenCV's order."""
+        j, i = np.mgrid[0 : self.rows, 0 : self.cols]
+        return np.column_stack([i.ravel() * self.square, j.ravel() * self.square, np.zeros(self.n_corners)])
+
+    def extent(self, with_margin: bool = True) -> tuple[float, float, float, float]:
+        """(xmin, xmax, ymin, ymax) of the printed board in its own frame (metres)."""
+        m = (1.0 + (self.margin if with_margin else 0.0)) * self.square
+        return (-m, (self.cols - 1) * self.square + m, -m, (self.rows - 1) * self.square + m)
+
+    def outline(self, with_margin: bool = True) -> np.ndarray:
+        """(4, 3) board rectangle corners in the board frame."""
+        x0, x1, y0, y1 = self.extent(with_margin)
+        return np.array([[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0]], dtype=float)
+
+    def center(self) -> np.ndarray:
+        x0, x1, y0, y1 = self.extent()
+        return np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+
+
+def parse_board(text: str) -> tuple[int, int]:
+    """``"9x6"`` -> (9, 6): inner corners as OpenCV counts them."""
+    try:
+        c, r = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise InvalidParameter(f"--board must be COLSxROWS inner corners, e.g. 9x6, got {text!r}") from None
+    if c < 2 or r < 2:
+        raise InvalidParameter(f"--board needs at least 2x2 inner corners, got {text!r}")
+    return c, r
+
+
+# ---------------------------------------------------------------------- detection
+@dataclass
+class BoardDetection:
+    """Result of looking for the board in one image.
+
+    ``corners`` (cols*rows, 2) sub-pixel corners in OpenCV's order, or None;
+    ``reason`` says why not when the board was not found.
+    """
+
+    name: str
+    corners: np.ndarray | None
+    image_size: tuple[int, int] | None
+    reason: str = ""
+
+    @property
+    def found(self) -> bool:
+        return self.corners is not None
+
+
+def _gray(image: Any, name: str) -> np.ndarray:
+    import cv2
+
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        img = cv2.cvtColor(img[..., :3].astype(np.uint8) if img.dtype != np.uint8 else img[..., :3], cv2.COLOR_BGR2GRAY)
+    if img.ndim != 2:
+        raise InvalidParameter(f"image {name} must be (H, W) or (H, W, 3), got shape {img.shape}")
+    if img.dtype != np.uint8:
+        f = img.astype(float)
+        if f.size and np.nanmax(f) <= 1.0:
+            f = f * 255.0
+        img = np.clip(np.nan_to_num(f), 0, 255).astype(np.uint8)
+    return img
+
+
+def detect_chessboard(image: Any, board: Chessboard, name: str = "image", refine: bool = True) -> BoardDetection:
+    """Find ``board``'s inner corners in ``image`` and refine them to sub-pixel accuracy.
+
+    ``image`` (H, W) grey or (H, W, 3) BGR, uint8 (floats in 0..1 or 0..255 are converted).
+    The sub-pixel window is half the smallest corner spacing (at most 11 px), so
+    that it never reaches a neighbouring corner.
+    """
+    import cv2
+
+    gray = _gray(image, name)
+    h, w = gray.shape
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    ok, corners = cv2.findChessboardCorners(gray, board.pattern_size, flags=flags)
+    if not ok or corners is None:
+        return BoardDetection(name, None, (w, h), f"no {board.cols}x{board.rows} chessboard found")
+    corners = corners.reshape(-1, 2).astype(np.float32)
+    if refine:
+        grid = corners.reshape(board.rows, board.cols, 2)
+        spacing = min(
+            float(np.min(np.linalg.norm(np.diff(grid, axis=1), axis=2))),
+            float(np.min(np.linalg.norm(np.diff(grid, axis=0), axis=2))),
+        )
+        win = int(max(2, min(11, math.floor(spacing / 2) - 1)))
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+        corners = cv2.cornerSubPix(gray, corners.reshape(-1, 1, 2), (win, win), (-1, -1), crit).reshape(-1, 2)
+    return BoardDetection(name, corners.astype(float), (w, h))
+
+
+def _read_image(path: Path) -> np.ndarray:
+    import cv2
+
+    if not path.exists():
+        raise DataNotFound(f"image {path} does not exist")
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise FileFormatError(f"image {path}: not an image OpenCV can read")
+    return img
+
+
+def detect_chessboards(
+    images: Iterable[Any], board: Chessboard, names: Sequence[str] | None = None, progress: bool = True
+) -> list[BoardDetection]:
+    """:func:`detect_chessboard` over many images (arrays or file paths), with a progress bar."""
+    from tqdm.auto import tqdm
+
+    images = list(images)
+    if names is None:
+        names = [str(im) if isinstance(im, str | PathLike) else f"view {i}" for i, im in enumerate(images)]
+    out = []
+    for im, nm in tqdm(list(zip(images, names, strict=True)), desc="chessboards", disable=not progress, leave=False):
+        if isinstance(im, str | PathLike):
+            try:
+                arr = _read_image(Path(im))
+            except FileFormatError as exc:
+                out.append(BoardDetection(nm, None, None, str(exc)))
+                continue
+        else:
+            arr = im
+        out.append(detect_chessboard(arr, board, name=nm))
+    return out
+
+
+# ---------------------------------------------------------------------- intrinsics
+@dataclass
+class IntrinsicResult:
+    """Outcome of :func:`calibrate_intrinsics`.
+
+    Attributes
+    ----------
+    camera : the calibrated :class:`CameraModel`.
+    rms_px : overall RMS reprojection error (pixels), as cv2.calibrateCamera reports it.
+    per_view_rms_px : dict view name -> RMS reprojection error of that view (pixels).
+    views_used : names of the views used.
+    views_rejected : dict view name -> reason.
+    poses : dict view name -> (4, 4) board-to-camera transform.
+    std_intrinsics : standard deviations of (fx, fy, cx, cy, k1, k2, p1, p2, k3, ...) from OpenCV.
+    """
+
+    camera: CameraModel
+    rms_px: float
+    per_view_rms_px: dict[str, float]
+    views_used: list[str]
+    views_rejected: dict[str, str]
+    poses: dict[str, np.ndarray]
+    std_intrinsics: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    board: Chessboard | None = None
+
+    def summary(self) -> dict:
+        """JSON-ready summary (what ``leafkit calibrate intrinsics --json`` prints)."""
+        c = self.camera
+        return {
+            "fx": c.fx,
+            "fy": c.fy,
+            "cx": c.cx,
+            "cy": c.cy,
+            "dist": c.dist.tolist(),
+            "image_width": c.width,
+            "image_height": c.height,
+            "rms_px": self.rms_px,
+            "per_view_rms_px": self.per_view_rms_px,
+            "views_used": self.views_used,
+            "views_rejected": [{"view": k, "reason": v} for k, v in self.views_rejected.items()],
+        }
+
+
+def normal_spread_deg(poses: Iterable[Any]) -> float:
+    """Largest angle (deg) between the board planes of (4, 4) board-to-camera poses."""
+    N = np.array([np.asarray(T, float)[:3, 2] for T in poses])
+    if len(N) < 2:
+        return 0.0
+    return float(np.degrees(np.arccos(np.clip(np.abs(N @ N.T), 0.0, 1.0).min())))
+
+
+def check_views_not_parallel(poses: Iterable[Any], min_angle_deg: float = 3.0) -> float:
+    """Largest angle (deg) between board planes; raises CalibrationError if all are parallel.
+
+    Zhang's method has no unique solution when every view shows the board in
+    parallel planes (e.g. all fronto-parallel), whatever the in-plane rotation:
+    each view then adds the same two constraints on the intrinsics.  The poses
+    come from a first calibration; for parallel boards they stay parallel even
+    though the intrinsics are wrong.
+    """
+    spread = normal_spread_deg(list(poses))
+    if spread < min_angle_deg:
+        raise CalibrationError(
+            f"all chessboard views are (nearly) parallel: largest angle between board planes "
+            f"{spread:.2f} deg, expected at least {min_angle_deg} deg; tilt the board in different directions"
+        )
+    return spread
+
+
+def calibrate_intrinsics(
+    views: Sequence[Any],
+    board: Chessboard,
+    image_size: tuple[int, int] | None = None,
+    names: Sequence[str] | None = None,
+    rational: bool = False,
+    fix_k3: bool = False,
+    zero_tangent: bool = False,
+    min_views: int = 3,
+    max_view_rms_px: float | None = None,
+    min_parallel_angle_deg: float = 3.0,
+    progress: bool = True,
+) -> IntrinsicResult:
+    """Zhang's calibration (thesis Eq. 4.9) of a camera from chessboard views.
+
+    Parameters
+    ----------
+    views : images ((H, W[, 3]) arrays or paths) or :class:`BoardDetection` results.
+    board : the chessboard.
+    image_size : (width, height); taken from the images when omitted.
+    rational : also fit k4, k5, k6 (OpenCV's CALIB_RATIONAL_MODEL, 8 coefficients).
+    fix_k3, zero_tangent : OpenCV's CALIB_FIX_K3 and CALIB_ZERO_TANGENT_DIST.
+    min_views : fewest usable views accepted.
+    max_view_rms_px : views whose RMS exceeds this after a first pass are
+        rejected (with the reason) and the calibration is run again.
+    min_parallel_angle_deg : the board planes must differ by at least this angle.
+
+    Raises
+    ------
+    CalibrationError : the board is found nowhere, in too few views, or all views are parallel.
+    """
+    import cv2
+
+    if len(views) == 0:
+        raise CalibrationError("no calibration views given (expected images of the chessboard)")
+    if all(isinstance(v, BoardDetection) for v in views):
+        dets = list(views)
+    else:
+        dets = detect_chessboards(views, board, names=names, progress=progress)
+    sizes = {d.image_size for d in dets if d.image_size is not None}
+    if image_size is None:
+        if len(sizes) > 1:
+            raise CalibrationError(f"views have different image sizes {sorted(sizes)}; calibrate each size separately")
+        if not sizes:
+            raise CalibrationError(
+                "no readable image among the views: " + "; ".join(f"{d.name}: {d.reason}" for d in dets)
+            )
+        image_size = sizes.pop()
+    image_size = (int(image_size[0]), int(image_size[1]))
+    rejected: dict[str, str] = {}
+    used: list[BoardDetection] = []
+    for d in dets:
+        if not d.found:
+            rejected[d.name] = d.reason or "board not found"
+        elif d.image_size is not None and tuple(d.image_size) != image_size:
+            rejected[d.name] = f"image size {d.image_size} differs from {image_size}"
+        elif d.corners.shape != (board.n_corners, 2):
+            rejected[d.name] = f"expected {board.n_corners} corners, found {len(d.corners)}"
+        else:
+            used.append(d)
+    if not used:
+        raise CalibrationError(
+            f"the {board.cols}x{board.rows} chessboard was not found in any of the {len(dets)} views"
+            + (f" ({next(iter(rejected.values()))})" if rejected else "")
+        )
+    if len(used) < min_views:
+        raise CalibrationError(
+            f"too few views with the chessboard: {len(used)} usable of {len(dets)}, need at least {min_views}"
+        )
+    obj = board.object_points().astype(np.float32)
+
+    flags = 0
+    if rational:
+        flags |= cv2.CALIB_RATIONAL_MODEL
+    if fix_k3:
+        flags |= cv2.CALIB_FIX_K3
+    if zero_tangent:
+        flags |= cv2.CALIB_ZERO_TANGENT_DIST
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+
+    def run(ds):
+        try:
+            return cv2.calibrateCameraExtended(
+                [obj] * len(ds),
+                [d.corners.astype(np.float32).reshape(-1, 1, 2) for d in ds],
+                image_size,
+                None,
+                None,
+                flags=flags,
+                criteria=crit,
+            )
+        except cv2.error as exc:
+            msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "OpenCV error"
+            raise CalibrationError(f"cv2.calibrateCamera failed on {len(ds)} views: {msg}") from None
+
+    rms, K, dist, rvecs, tvecs, std_in, _std_ex, per_view = run(used)
+    if max_view_rms_px is not None:
+        per = np.ravel(per_view)
+        bad = [d for d, e in zip(used, per, strict=True) if e > max_view_rms_px]
+        if bad:
+            for d, e in zip(used, per, strict=True):
+                if e > max_view_rms_px:
+                    rejected[d.name] = f"reprojection RMS {e:.3f} px > {max_view_rms_px} px"
+            used = [d for d, e in zip(used, per, strict=True) if e <= max_view_rms_px]
+            if len(used) < min_views:
+                raise CalibrationError(
+                    f"too few views left after rejecting views with RMS > {max_view_rms_px} px: {len(used)}, "
+                    f"need at least {min_views}"
+                )
+            rms, K, dist, rvecs, tvecs, std_in, _std_ex, per_view = run(used)
+    check_views_not_parallel([_pose(rv, tv) for rv, tv in zip(rvecs, tvecs, strict=True)], min_parallel_angle_deg)
+    d = np.ravel(dist)
+    n_coef = 8 if rational else 5
+    if d.size > n_coef and np.all(d[n_coef:] == 0):
+        d = d[:n_coef]
+    camera = CameraModel(K, d, image_size, name="calibrated")
+    poses = {det.name: _pose(rv, tv) for det, rv, tv in zip(used, rvecs, tvecs, strict=True)}
+    return IntrinsicResult(
+        camera=camera,
+        rms_px=float(rms),
+        per_view_rms_px={det.name: float(e) for det, e in zip(used, np.ravel(per_view), strict=True)},
+        views_used=[det.name for det in used],
+        views_rejected=rejected,
+        poses=poses,
+        std_intrinsics=np.ravel(std_in),
+        board=board,
+    )
+
+
+def _pose(rvec: Any, tvec: Any) -> np.ndarray:
+    import cv2
+
+    R, _ = cv2.Rodrigues(np.asarray(rvec, float))
+    return make_transform(R, np.ravel(tvec), check=False)
+
+
+def board_pose(camera: CameraModel, board: Chessboard, corners: np.ndarray) -> np.ndarray:
+    """(4, 4) board-to-camera transform from detected corners (``cv2.solvePnP``, iterative refinement)."""
+    import cv2
+
+    c = np.asarray(corners, dtype=np.float64).reshape(-1, 1, 2)
+    if c.shape[0] != board.n_corners:
+        raise InvalidParameter(f"corners must have {board.n_corners} rows for this board, got {c.shape[0]}")
+    obj = board.object_points()
+    ok, rv, tv = cv2.solvePnP(obj, c, camera.K, camera.dist if camera.dist.size else None, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        raise CalibrationError("cv2.solvePnP found no board pose")
+    rv, tv = cv2.solvePnPRefineLM(obj, c, camera.K, camera.dist if camera.dist.size else None, rv, tv)
+    R, _ = cv2.Rodrigues(rv)
+    return make_transform(R, np.ravel(tv), check=False)
+
+
+# ---------------------------------------------------------------------- synthetic boards
+def _tri(q: np.ndarray) -> np.ndarray:
+    """Antiderivative of the square wave that is +1 on [2k, 2k+1) and -1 on [2k+1, 2k+2)."""
+    return 1.0 - np.abs(np.mod(q, 2.0) - 1.0)
+
+
+def _box_clip(x: np.ndarray, h: np.ndarray, lo: float, hi: float, antiderivative=None) -> np.ndarray:
+    """Box filter (half-width h) of f restricted to [lo, hi], from f's antiderivative F.
+
+    (F(clip(x + h)) - F(clip(x - h))) / 2h; F = identity gives the filtered indicator of [lo, hi].
+    """
+    F = antiderivative or (lambda q: q)
+    a = np.clip(x - h, lo, hi)
+    b = np.clip(x + h, lo, hi)
+    return (F(b) - F(a)) / (2.0 * h)
+
+
+def render_chessboard(
+    camera: CameraModel,
+    board: Chessboard,
+    T_board_to_cam: Any,
+    black: float = 25.0,
+    white: float = 230.0,
+    background: float = 110.0,
+    noise_sigma: float = 2.0,
+    rng: np.random.Generator | int | None = 0,
+) -> np.ndarray:
+    """The (H, W) uint8 grey image ``camera`` would take of ``board`` at pose ``T_board_to_cam``.
+
+    Each output pixel's ray is found by undistorting the pixel (exact inverse of
+    the camera's distortion) and intersected with the board plane, so the
+    distortion in the image is exactly the camera model's.  Edges are
+    anti-aliased with a box filter as wide as the pixel's footprint on the
+    board, separable in the board's axes, so that each corner stays an exact
+    saddle point of the intensity.  Gaussian noise of ``noise_sigma`` grey levels
+    is added (from ``rng``).
+    """
+    T = np.asarray(T_board_to_cam, dtype=float)
+    if T.shape != (4, 4):
+        raise InvalidParameter(f"T_board_to_cam must be a (4, 4) transform, got shape {T.shape}")
+    rays = camera._ray_grid(1)  # (H, W, 3), cached per camera; z = 1
+    R, t = T[:3, :3], T[:3, 3]
+    # into the board frame: origin o = -R^T t, direction d = R^T ray
+    o = -R.T @ t
+    d = rays @ R  # (R^T ray) for each ray, as row vectors
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = -o[2] / d[..., 2]
+        X = o[0] + s * d[..., 0]
+        Y = o[1] + s * d[..., 1]
+    hit = np.isfinite(s) & (s > 0)
+    X = np.where(hit, X, 1e9)
+    Y = np.where(hit, Y, 1e9)
+    # the pixel footprint on the board (half-widths, metres), from neighbouring pixels
+    gxu, gxv = np.gradient(X, axis=1), np.gradient(X, axis=0)
+    gyu, gyv = np.gradient(Y, axis=1), np.gradient(Y, axis=0)
+    hx = np.minimum(0.5 * (np.abs(gxu) + np.abs(gxv)), board.square * 0.45)
+    hy = np.minimum(0.5 * (np.abs(gyu) + np.abs(gyv)), board.square * 0.45)
+    sq = board.square
+    hx = np.maximum(hx, 1e-6 * sq)
+    hy = np.maximum(hy, 1e-6 * sq)
+    # Exact box filter of the printed pattern, separable in the board axes, through
+    # antiderivatives (so that the squares' outer edge leaves no dark seam).  Squares:
+    # inner corner (i, j) at (i sq, j sq); the square [0, sq) x [0, sq) is white.
+    x0, x1, y0, y1 = (v / sq for v in board.extent(with_margin=False))
+    qx, qy, ux, uy = X / sq, Y / sq, hx / sq, hy / sq
+    ax = _box_clip(qx, ux, x0, x1)
+    ay = _box_clip(qy, uy, y0, y1)
+    gx = _box_clip(qx, ux, x0, x1, _tri)
+    gy = _box_clip(qy, uy, y0, y1, _tri)
+    black_frac = 0.5 * (ax * ay - gx * gy)
+    bx0, bx1, by0, by1 = (v / sq for v in board.extent(with_margin=True))
+    on_board = _box_clip(qx, ux, bx0, bx1) * _box_clip(qy, uy, by0, by1)
+    board_val = white + (black - white) * black_frac
+    img = background + (board_val - background) * on_board
+    img = np.where(hit, img, background)
+    if noise_sigma:
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        img = img + gen.normal(0.0, noise_sigma, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def random_board_poses(
+    camera: CameraModel,
+    board: Chessboard,
+    n: int,
+    rng: np.random.Generator | int | None = 0,
+    distance: tuple[float, float] | None = None,
+    max_tilt_deg: float = 50.0,
+    min_tilt_deg: float = 8.0,
+    fill: tuple[float, float] = (0.35, 0.75),
+    border_px: float = 10.0,
+    max_tries: int = 10000,
+) -> list[np.ndarray]:
+    """``n`` varied board-to-camera poses with the whole printed board inside the image.
+
+    The board is tilted by ``min_tilt_deg..max_tilt_deg`` about a random in-plane
+    axis and turned by up to +-25 deg in its plane.  By default its distance makes
+    it fill ``fill`` of the image width.  Same ``rng`` -> same poses.
+    """
+    from leafkit.camera import rotation_about
+
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    if n < 0:
+        raise InvalidParameter(f"n must be >= 0, got {n}")
+    x0, x1, y0, y1 = board.extent()
+    width_m = x1 - x0
+    if distance is None:
+        distance = (camera.fx * width_m / (fill[1] * camera.width), camera.fx * width_m / (fill[0] * camera.width))
+    outline = board.outline()
+    c = board.center()
+    poses: list[np.ndarray] = []
+    for _ in range(max_tries):
+        if len(poses) == n:
+            break
+        z = gen.uniform(*distance)
+        phi = gen.uniform(0, 2 * np.pi)
+        tilt = gen.uniform(min_tilt_deg, max_tilt_deg)
+        R = rotation_about([math.cos(phi), math.sin(phi), 0.0], tilt) @ rotation_about("z", gen.uniform(-25, 25))
+        # the board centre somewhere in the middle of the view
+        u = gen.uniform(0.3, 0.7) * camera.width
+        v = gen.uniform(0.3, 0.7) * camera.height
+        ray = camera.rays(np.array([u, v]))
+        t = ray * z - R @ c
+        T = make_transform(R, t, check=False)
+        uv, ok = camera.project(transform_points(T, outline), return_valid=True)
+        if not ok.all():
+            continue
+        if (
+            uv[:, 0].min() < border_px
+            or uv[:, 1].min() < border_px
+            or uv[:, 0].max() > camera.width - 1 - border_px
+            or uv[:, 1].max() > camera.height - 1 - border_px
+        ):
+            continue
+        poses.append(T)
+    if len(poses) < n:
+        raise CalibrationError(f"found only {len(poses)} of {n} board poses that fit in the image; use a smaller board")
+    return poses
+
+
+def distortion_displacement(camera: CameraModel, step: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """Where a grid of ideal pixels lands after distortion (for a plot like thesis Fig. 4.2).
+
+    Returns (ideal (N, 2), distorted (N, 2)) pixels: ``ideal`` is a regular grid of
+    undistorted image positions, ``distorted`` where the lens puts them.
+    """
+    grid = camera.pixel_grid(step).reshape(-1, 2).astype(float)
+    K_ideal = camera.replace(dist=np.zeros(0))
+    rays = K_ideal.rays(grid)
+    return grid, camera.project(rays)
+
+
+# ---------------------------------------------------------------------- planes
+def fit_plane(points: Any, robust: bool = True, threshold: float | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+    """Least-squares plane through (N, 3) points: (unit normal n, d, inlier mask) with ``n . x = d``.
+
+    The normal is oriented away from the origin (d >= 0), i.e. the sensor looks
+    along +n at the plane.  With ``robust``, points farther than ``threshold``
+    (default 3 x the median absolute residual, at least 1 cm) from a first fit
+    are dropped and the plane refitted.
+    """
+    P = np.asarray(points, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise InvalidParameter(f"points must have shape (N, 3), got {P.shape}")
+    P = P[np.all(np.isfinite(P), axis=1)]
+    if len(P) < 3:
+        raise CalibrationError(f"a plane needs at least 3 points, got {len(P)}")
+    mask = np.ones(len(P), bool)
+    for _ in range(3 if robust else 1):
+        c = P[mask].mean(0)
+        _, sv, vt = np.linalg.svd(P[mask] - c, full_matrices=False)
+        n = vt[2]
+        if sv[1] < 1e-9:
+            raise CalibrationError("the points are collinear: no plane can be fitted")
+        r = (P - c) @ n
+        if not robust:
+            break
+        thr = threshold if threshold is not None else max(0.01, 3.0 * 1.4826 * np.median(np.abs(r[mask])))
+        new = np.abs(r) <= thr
+        if new.sum() < 3 or np.array_equal(new, mask):
+            break
+        mask = new
+    d = float(n @ c)
+    if d < 0:
+        n, d = -n, -d
+    return n, d, mask
+
+
+def board_plane(T_board_to_cam: Any) -> tuple[np.ndarray, float]:
+    """The board plane in the camera frame from its pose: (unit normal, d) with ``n . x = d``, d >= 0."""
+    T = np.asarray(T_board_to_cam, dtype=float)
+    n = T[:3, 2].copy()
+    d = float(n @ T[:3, 3])
+    if d < 0:
+        n, d = -n, -d
+    return n, d
+
+
+# ---------------------------------------------------------------------- extrinsics
+@dataclass
+class ExtrinsicResult:
+    """Outcome of :func:`calibrate_extrinsic`.
+
+    ``T_sensor_to_camera`` (4, 4) maps the 3-D sensor's points into the camera
+    frame (the thesis's ``T_velo^cam``, Eq. 4.3).  ``T_initial`` is the closed-form
+    estimate before refinement; residuals are point-to-plane distances in metres.
+    """
+
+    T_sensor_to_camera: np.ndarray
+    T_initial: np.ndarray
+    rms_m: float
+    per_view_rms_m: list[float]
+    n_points: int
+    n_views: int
+    min_normal_angle_deg: float
+
+    def summary(self) -> dict:
+        from scipy.spatial.transform import Rotation
+
+        T = self.T_sensor_to_camera
+        return {
+            "T_sensor_to_camera": T.tolist(),
+            "rotation_rpy_deg": Rotation.from_matrix(T[:3, :3]).as_euler("xyz", degrees=True).tolist(),
+            "translation_m": T[:3, 3].tolist(),
+            "rms_m": self.rms_m,
+            "per_view_rms_m": self.per_view_rms_m,
+            "n_points": self.n_points,
+            "n_views": self.n_views,
+        }
+
+
+def _kabsch(A: np.ndarray, B: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """Rotation R minimizing sum w |R a_i - b_i|^2 (Wahba's problem, SVD solution)."""
+    w = np.ones(len(A)) if w is None else w
+    H = (A * w[:, None]).T @ B
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    return Vt.T @ D @ U.T
+
+
+def calibrate_extrinsic(
+    camera_planes: Sequence[Any],
+    sensor_points: Sequence[Any],
+    refine: bool = True,
+    loss: str = "huber",
+    f_scale: float = 0.03,
+    min_views: int = 3,
+    min_normal_angle_deg: float = 10.0,
+) -> ExtrinsicResult:
+    """The rigid transform from a 3-D sensor to the camera from board planes seen by both.
+
+    Parameters
+    ----------
+    camera_planes : per view, the board pose in the camera frame -- a (4, 4)
+        board-to-camera transform (e.g. from :func:`board_pose`) -- or a plane
+        ``(normal (3,), d)`` with ``normal . x = d``.
+    sensor_points : per view, the (N_i, 3) sensor points on the board (in the sensor frame).
+    refine : run the joint point-to-plane refinement after the closed form.
+    loss, f_scale : robust loss of ``scipy.optimize.least_squares`` (f_scale in metres).
+    min_views : fewest views accepted (3 non-parallel planes fix a rigid transform).
+    min_normal_angle_deg : the board normals must span 3-D: the smallest singular
+        direction must be at least this far out of the plane of the others.
+
+    Method: (1) a plane is fitted to each view's sensor points (robust SVD);
+    (2) the rotation aligns the sensor normals with the camera normals (Kabsch);
+    (3) the translation solves ``n_c . t = d_c - d_s`` in least squares;
+    (4) all board points are refined jointly: minimize ``n_c,i . (R p_ij + t) - d_c,i``
+    over (R, t) with ``scipy.optimize.least_squares``.
+    """
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    if len(camera_planes) != len(sensor_points):
+        raise InvalidParameter(
+            f"camera_planes and sensor_points must have one entry per view, got {len(camera_planes)} and {len(sensor_points)}"
+        )
+    if len(camera_planes) < min_views:
+        raise CalibrationError(
+            f"too few views for the extrinsic calibration: {len(camera_planes)}, need at least {min_views}"
+        )
+    n_c, d_c = [], []
+    for i, pl in enumerate(camera_planes):
+        if isinstance(pl, tuple | list) and len(pl) == 2:
+            n = np.asarray(pl[0], float)
+            n = n / np.linalg.norm(n)
+            d = float(pl[1])
+            if d < 0:
+                n, d = -n, -d
+        else:
+            T = np.asarray(pl, float)
+            if T.shape != (4, 4):
+                raise InvalidParameter(f"camera_planes[{i}] must be a (4, 4) pose or (normal, d), got shape {T.shape}")
+            n, d = board_plane(T)
+        n_c.append(n)
+        d_c.append(d)
+    n_c = np.array(n_c)
+    d_c = np.array(d_c)
+    pts, n_s, d_s = [], [], []
+    for i, P in enumerate(sensor_points):
+        P = np.asarray(P, float)
+        if P.ndim != 2 or P.shape[1] != 3 or len(P) < 10:
+            raise CalibrationError(
+                f"view {i}: expected at least 10 sensor points (N, 3) on the board, got shape {P.shape}"
+            )
+        n, d, inl = fit_plane(P)
+        pts.append(P[inl])
+        n_s.append(n)
+        d_s.append(d)
+    n_s = np.array(n_s)
+    d_s = np.array(d_s)
+    # the normals must span 3-D, or the translation along the missing direction is free
+    sv = np.linalg.svd(n_c, compute_uv=False)
+    spread = float(np.degrees(np.arcsin(min(1.0, sv[2] / math.sqrt(len(n_c))))))
+    # angle of the worst direction: for unit normals, sv[2]^2 / n is the mean squared sine out of the best plane
+    if spread < min_normal_angle_deg * 0.5 or sv[2] < 1e-6:
+        raise CalibrationError(
+            f"the board planes are too similar (all nearly parallel or sharing one axis): their normals span "
+            f"only {spread:.2f} deg out of a plane; tilt the board in at least three different directions"
+        )
+    R0 = _kabsch(n_s, n_c)
+    t0, *_ = np.linalg.lstsq(n_c, d_c - d_s, rcond=None)
+    T0 = make_transform(R0, t0, check=False)
+    T = T0
+    if refine:
+        idx = np.concatenate([np.full(len(p), i) for i, p in enumerate(pts)])
+        allp = np.concatenate(pts)
+        # weight each view equally whatever its number of points
+        wv = 1.0 / np.sqrt(np.array([len(p) for p in pts], float))[idx]
+        wv = wv / wv.mean()
+        nn = n_c[idx]
+        dd = d_c[idx]
+
+        def resid(x):
+            R = Rotation.from_rotvec(x[:3]).as_matrix()
+            q = allp @ R.T + x[3:]
+            return wv * (np.einsum("ij,ij->i", nn, q) - dd)
+
+        x0 = np.concatenate([Rotation.from_matrix(R0).as_rotvec(), t0])
+        sol = least_squares(resid, x0, loss=loss, f_scale=f_scale, x_scale="jac", method="trf")
+        T = make_transform(Rotation.from_rotvec(sol.x[:3]).as_matrix(), sol.x[3:], check=False)
+    per_view = []
+    all_r = []
+    for i, P in enumerate(pts):
+        q = transform_points(T, P)
+        r = q @ n_c[i] - d_c[i]
+        per_view.append(float(np.sqrt(np.mean(r**2))))
+        all_r.append(r)
+    all_r = np.concatenate(all_r)
+    return ExtrinsicResult(
+        T_sensor_to_camera=T,
+        T_initial=T0,
+        rms_m=float(np.sqrt(np.mean(all_r**2))),
+        per_view_rms_m=per_view,
+        n_points=int(len(all_r)),
+        n_views=len(pts),
+        min_normal_angle_deg=spread,
+    )
+
+
+def transform_error(T_est: Any, T_true: Any) -> tuple[float, float]:
+    """(rotation error in degrees, translation error in metres) between two rigid transforms."""
+    from leafkit.camera import rotation_angle_deg
+
+    A = np.asarray(T_est, float)
+    B = np.asarray(T_true, float)
+    return rotation_angle_deg(A[:3, :3], B[:3, :3]), float(np.linalg.norm(A[:3, 3] - B[:3, 3]))
+
+
+def load_points(path: str | PathLike) -> np.ndarray:
+    """(N, 3) points from .npy, .txt/.csv/.xyz (x y z per line) or .pcd/.ply (open3d)."""
+    p = Path(path)
+    if not p.exists():
+        raise DataNotFound(f"point file {p} does not exist")
+    suffix = p.suffix.lower()
+    try:
+        if suffix == ".npy":
+            arr = np.load(p)
+        elif suffix in (".txt", ".csv", ".xyz"):
+            arr = np.loadtxt(p, delimiter="," if suffix == ".csv" else None, ndmin=2)
+        elif suffix in (".pcd", ".ply"):
+            import open3d as o3d
+
+            arr = np.asarray(o3d.io.read_point_cloud(str(p)).points)
+        else:
+            raise FileFormatError(f"point file {p}: expected .npy, .txt, .csv, .xyz, .pcd or .ply, found {suffix!r}")
+    except (ValueError, OSError) as exc:
+        raise FileFormatError(f"point file {p}: cannot read points ({exc})") from None
+    arr = np.asarray(arr, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise FileFormatError(f"point file {p}: expected N rows of x y z, found shape {arr.shape}")
+    return arr[:, :3]

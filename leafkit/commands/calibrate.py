@@ -1,0 +1,282 @@
+"""``leafkit calibrate``: camera intrinsics from chessboard images, LiDAR-camera extrinsics, synthetic boards."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"}
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="calibrate a camera (chessboard, Zhang) or a LiDAR-camera pair; render synthetic boards",
+        description="Camera calibration as in thesis section 4.2.",
+    )
+    cs = p.add_subparsers(dest="calibrate_command", metavar="WHAT")
+
+    pi = cs.add_parser(
+        "intrinsics",
+        help="camera matrix and distortion from chessboard images (cv2.calibrateCamera)",
+        description=(
+            "Detects the chessboard (inner corners COLSxROWS, as OpenCV counts them) in every image, refines "
+            "the corners to sub-pixel accuracy and runs Zhang's calibration. Writes an OpenCV FileStorage YAML "
+            "(or ROS camera_info YAML). Images where the board is not found are listed with the reason."
+        ),
+    )
+    pi.add_argument("images", nargs="+", metavar="IMAGE", help="chessboard images, or folders of images")
+    pi.add_argument("--board", required=True, metavar="COLSxROWS", help="inner corners, e.g. 9x6")
+    pi.add_argument("--square", required=True, type=float, metavar="METRES", help="square size in metres, e.g. 0.025")
+    pi.add_argument("--out", required=True, help="calibration file to write, e.g. cam.yaml")
+    pi.add_argument("--format", choices=("opencv", "ros"), default="opencv", help="file format (default opencv)")
+    pi.add_argument("--rational", action="store_true", help="fit k4, k5, k6 too (8 coefficients)")
+    pi.add_argument("--fix-k3", action="store_true", help="keep k3 = 0")
+    pi.add_argument("--min-views", type=int, default=3, help="fewest usable views (default 3)")
+    pi.add_argument(
+        "--max-view-rms",
+        type=float,
+        default=None,
+        metavar="PX",
+        help="reject views whose reprojection RMS exceeds PX pixels and calibrate again",
+    )
+    pi.add_argument("--json", action="store_true", help="print the result as JSON")
+    pi.set_defaults(func=run_intrinsics)
+
+    pe = cs.add_parser(
+        "extrinsic",
+        help="LiDAR (or any 3-D sensor) to camera transform from board views seen by both",
+        description=(
+            "For each view give the camera image and the sensor's points on the board (already cut out, "
+            "in the sensor frame; .npy, .txt/.xyz/.csv, .pcd or .ply), in the same order. The board pose in "
+            "each image gives a plane; a plane is fitted to each cloud; rotation from the normals, translation "
+            "from the plane distances, then a joint point-to-plane refinement. Writes T_sensor_to_camera "
+            "(p_camera = R p_sensor + t) as OpenCV FileStorage YAML."
+        ),
+    )
+    pe.add_argument("--camera", required=True, help="the camera's calibration file (OpenCV or ROS YAML)")
+    pe.add_argument("--images", nargs="+", required=True, metavar="IMAGE", help="one image per view")
+    pe.add_argument("--clouds", nargs="+", required=True, metavar="CLOUD", help="the board's points per view")
+    pe.add_argument("--board", required=True, metavar="COLSxROWS", help="inner corners, e.g. 7x5")
+    pe.add_argument("--square", required=True, type=float, metavar="METRES", help="square size in metres")
+    pe.add_argument("--out", required=True, help="transform file to write, e.g. T_lidar_to_camera.yaml")
+    pe.add_argument("--no-refine", action="store_true", help="closed form only, no joint refinement")
+    pe.add_argument("--json", action="store_true", help="print the result as JSON")
+    pe.set_defaults(func=run_extrinsic)
+
+    ps = cs.add_parser(
+        "synth",
+        help="render synthetic chessboard views (and VLP-16-like board scans) with known truth",
+        description=(
+            "Renders chessboard images through a camera model (default: the thesis's D435i colour camera "
+            "P2/D2), exactly distorted, and writes them with a truth.json (marked synthetic). With --lidar "
+            "also writes each view's simulated 16-ring LiDAR points on the board (.npy) and the true "
+            "LiDAR-to-camera transform."
+        ),
+    )
+    ps.add_argument("--out", required=True, help="folder to write into")
+    ps.add_argument("--n", type=int, default=15, help="number of views (default 15)")
+    ps.add_argument("--board", default=None, metavar="COLSxROWS", help="inner corners (default 9x6, 7x5 with --lidar)")
+    ps.add_argument(
+        "--square", type=float, default=None, help="square size in metres (default 0.025, 0.1 with --lidar)"
+    )
+    ps.add_argument("--camera", default=None, help="camera file to render through (default thesis P2/D2)")
+    ps.add_argument("--lidar", action="store_true", help="also simulate the LiDAR scans for the extrinsic")
+    ps.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    ps.add_argument("--json", action="store_true", help="print the summary as JSON")
+    ps.set_defaults(func=run_synth)
+    p.set_defaults(func=_usage(p))
+
+
+def _usage(parser):
+    def run(args) -> int:
+        parser.print_help()
+        return 2
+
+    return run
+
+
+def _board(args, default: str, default_square: float):
+    from leafkit.calibration import Chessboard, parse_board
+    from leafkit.errors import positive
+
+    cols, rows = parse_board(args.board or default)
+    square = positive("--square", args.square if args.square is not None else default_square, "m")
+    return Chessboard(cols, rows, square)
+
+
+def _expand_images(items: list[str]) -> list[Path]:
+    from leafkit.errors import DataNotFound
+
+    out: list[Path] = []
+    for it in items:
+        p = Path(it)
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+            if not found:
+                raise DataNotFound(f"folder {p} holds no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+            out.extend(found)
+        elif p.exists():
+            out.append(p)
+        else:
+            raise DataNotFound(f"image {p} does not exist")
+    return out
+
+
+def run_intrinsics(args) -> int:
+    import numpy as np
+
+    from leafkit import calib_io
+    from leafkit.calibration import calibrate_intrinsics
+    from leafkit.cli import print_json
+    from leafkit.errors import InvalidParameter
+
+    board = _board(args, "9x6", 0.025)
+    if args.min_views < 1:
+        raise InvalidParameter(f"--min-views must be >= 1, got {args.min_views}")
+    images = _expand_images(args.images)
+    res = calibrate_intrinsics(
+        [str(p) for p in images],
+        board,
+        rational=args.rational,
+        fix_k3=args.fix_k3,
+        min_views=args.min_views,
+        max_view_rms_px=args.max_view_rms,
+        progress=not args.json,
+    )
+    import time
+
+    extra = {
+        "calibration_time": time.strftime("%a %b %d %H:%M:%S %Y"),
+        "nframes": len(res.views_used),
+        "board_width": board.cols,
+        "board_height": board.rows,
+        "square_size": board.square,
+        "avg_reprojection_error": res.rms_px,
+        "per_view_reprojection_errors": np.array([res.per_view_rms_px[v] for v in res.views_used]),
+    }
+    cam = res.camera.replace(name=res.camera.name)
+    calib_io.write_camera(
+        args.out,
+        cam,
+        format=args.format,
+        extra=extra if args.format == "opencv" else None,
+        comment=f"leafkit calibrate intrinsics: {len(res.views_used)} views, RMS {res.rms_px:.4f} px",
+    )
+    summary = res.summary() | {"out": str(args.out)}
+    if args.json:
+        print_json(summary)
+    else:
+        c = res.camera
+        print(f"fx {c.fx:.3f}  fy {c.fy:.3f}  cx {c.cx:.3f}  cy {c.cy:.3f}  dist {np.round(c.dist, 6).tolist()}")
+        print(f"RMS {res.rms_px:.4f} px over {len(res.views_used)} views -> {args.out}")
+        for v, why in res.views_rejected.items():
+            print(f"rejected {v}: {why}")
+    return 0
+
+
+def run_extrinsic(args) -> int:
+    from leafkit import calib_io
+    from leafkit.calibration import _read_image, board_pose, calibrate_extrinsic, detect_chessboard, load_points
+    from leafkit.cli import print_json
+    from leafkit.errors import CalibrationError, InvalidParameter
+
+    board = _board(args, "7x5", 0.1)
+    cam = calib_io.read_camera(args.camera)
+    if len(args.images) != len(args.clouds):
+        raise InvalidParameter(
+            f"--images and --clouds must pair up one per view, got {len(args.images)} images and {len(args.clouds)} clouds"
+        )
+    planes, clouds, used, rejected = [], [], [], {}
+    for img_path, cloud_path in zip(args.images, args.clouds, strict=True):
+        img = _read_image(Path(img_path))
+        if img.shape[::-1] != cam.size:
+            rejected[img_path] = f"image size {img.shape[::-1]} differs from the camera's {cam.size}"
+            continue
+        det = detect_chessboard(img, board, name=img_path)
+        if not det.found:
+            rejected[img_path] = det.reason
+            continue
+        planes.append(board_pose(cam, board, det.corners))
+        clouds.append(load_points(cloud_path))
+        used.append(img_path)
+    if len(used) < 3:
+        raise CalibrationError(
+            f"too few views with the board found: {len(used)} of {len(args.images)}, need at least 3"
+            + ("".join(f"; {k}: {v}" for k, v in list(rejected.items())[:3]))
+        )
+    res = calibrate_extrinsic(planes, clouds, refine=not args.no_refine)
+    calib_io.write_transform(
+        args.out,
+        res.T_sensor_to_camera,
+        name="T_sensor_to_camera",
+        comment="leafkit calibrate extrinsic: p_camera = R p_sensor + t (metres)",
+        extra={"rms_point_to_plane_m": res.rms_m, "n_views": res.n_views, "n_points": res.n_points},
+    )
+    summary = res.summary() | {
+        "views_used": used,
+        "views_rejected": [{"view": k, "reason": v} for k, v in rejected.items()],
+        "out": str(args.out),
+    }
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"rotation (roll, pitch, yaw) {[round(a, 3) for a in summary['rotation_rpy_deg']]} deg")
+        print(f"translation {[round(a, 4) for a in summary['translation_m']]} m")
+        print(f"point-to-plane RMS {res.rms_m * 100:.2f} cm over {res.n_views} views -> {args.out}")
+        for v, why in rejected.items():
+            print(f"rejected {v}: {why}")
+    return 0
+
+
+def run_synth(args) -> int:
+    import cv2
+    import numpy as np
+
+    from leafkit import calib_io
+    from leafkit.calibration import random_board_poses, render_chessboard
+    from leafkit.cli import print_json
+    from leafkit.errors import InvalidParameter
+    from leafkit.fsutil import atomic_path, write_json
+
+    if args.n < 1:
+        raise InvalidParameter(f"--n must be >= 1, got {args.n}")
+    cam = calib_io.read_camera(args.camera) if args.camera else calib_io.thesis_p2_d2()
+    board = _board(args, "7x5" if args.lidar else "9x6", 0.1 if args.lidar else 0.025)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(args.seed)
+    truth = {
+        "synthetic": True,
+        "camera": cam.to_dict(),
+        "board": {"cols": board.cols, "rows": board.rows, "square": board.square},
+        "seed": args.seed,
+        "views": [],
+    }
+    if args.lidar:
+        from leafkit import lidar
+
+        T = lidar.default_T_lidar_to_camera()
+        views = lidar.simulate_board_views(cam, board, args.n, T_lidar_to_cam=T, rng=rng)
+        truth["T_lidar_to_camera"] = T.tolist()
+        items = [(v.image, v.T_board_to_cam, v.board_points) for v in views]
+    else:
+        poses = random_board_poses(cam, board, args.n, rng=rng)
+        items = [(render_chessboard(cam, board, T, rng=rng), T, None) for T in poses]
+    for i, (img, T, pts) in enumerate(items):
+        name = f"board_{i:03d}.png"
+        with atomic_path(out / name) as tmp:
+            cv2.imwrite(str(tmp), img)
+        entry = {"image": name, "T_board_to_camera": np.asarray(T).tolist()}
+        if pts is not None:
+            cname = f"board_{i:03d}_lidar.npy"
+            with atomic_path(out / cname) as tmp:
+                np.save(tmp, pts)
+            entry["cloud"] = cname
+        truth["views"].append(entry)
+    write_json(out / "truth.json", truth)
+    summary = {"out": str(out), "n": len(items), "synthetic": True, "lidar": bool(args.lidar)}
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"wrote {len(items)} synthetic views to {out} (truth in truth.json)")
+    return 0
