@@ -36,8 +36,8 @@ _VIS_STRIDE = 3  # visible fraction from every 3rd row and column
 #: horizontal (angle between the segment normal and the vertical)...
 TARGET_MAX_TILT_DEG = 30.0
 #: ...and enough of it is seen to label it: visible fraction and pixel count.
-TARGET_MIN_VISIBLE = 0.4
-TARGET_MIN_PIXELS = 600
+TARGET_MIN_VISIBLE = 0.5
+TARGET_MIN_PIXELS = 1200
 TARGET_MIN_BOX_PX = 16
 
 
@@ -428,15 +428,16 @@ def _shade(scene: Scene, rng, light, hit, prim, bary, pts_c, d_w, t, R_cw, c_w) 
     sun = 0.3 if light["overcast"] else 1.0
     amb = 0.45 if light["overcast"] else 0.28
 
-    # sky (linear light)
-    d32 = d_w.astype(np.float32)
-    dz = d32[..., 2] / np.sqrt(np.einsum("...i,...i->...", d32, d32))
+    # sky (linear light), only where no surface was hit
     if light["overcast"]:
         hor, zen = np.array([0.70, 0.72, 0.75], np.float32), np.array([0.50, 0.53, 0.58], np.float32)
     else:
         hor, zen = np.array([0.75, 0.80, 0.88], np.float32), np.array([0.18, 0.35, 0.80], np.float32)
-    a = (np.clip(dz, 0, 1) ** 0.6).astype(np.float32)[..., None]
-    img[:] = (1 - a) * hor + a * zen
+    d32 = d_w.astype(np.float32)
+    sky_idx = np.flatnonzero(~hit.ravel())
+    ds = d32.reshape(-1, 3)[sky_idx]
+    a = (np.clip(ds[:, 2] / np.sqrt(np.einsum("ij,ij->i", ds, ds)), 0, 1) ** 0.6)[:, None]
+    img.reshape(-1, 3)[sky_idx] = (1 - a) * hor + a * zen
 
     idx = np.flatnonzero(hit.ravel())
     pr = prim.ravel()[idx]
@@ -512,7 +513,10 @@ def _shade(scene: Scene, rng, light, hit, prim, bary, pts_c, d_w, t, R_cw, c_w) 
     # exposure, vignetting, gamma (sRGB-like), optics blur, sensor noise
     img *= (light["gain"] * _vignette(H, W))[..., None]
     np.clip(img, 0, 1, out=img)
-    img **= 1 / 2.2
+    img = cv2.pow(img, 1 / 2.2)
     img = cv2.GaussianBlur(img, (3, 3), 0.7)
-    img = img * 255 + rng.normal(0, 2.0, img.shape).astype(np.float32)
-    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+    img *= 255.0
+    img += rng.standard_normal(img.shape, dtype=np.float32) * 2.0
+    img += 0.5
+    np.clip(img, 0, 255, out=img)
+    return img.astype(np.uint8)

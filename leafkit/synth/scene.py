@@ -184,8 +184,9 @@ def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.eye(3)[None] + s * K[None] + (1 - c) * (K @ K)[None]
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v)
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross is slow on tiny arrays)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 # ----------------------------------------------------------------------------- leaf
@@ -225,11 +226,11 @@ def build_leaf(
     """
     t0 = np.array([np.cos(elevation) * np.cos(heading), np.cos(elevation) * np.sin(heading), np.sin(elevation)])
     b_h = np.array([-np.sin(heading), np.cos(heading), 0.0])
-    n_h = np.cross(t0, b_h)
+    n_h = _cross(t0, b_h)
     # roll about the midrib
     c, s = np.cos(roll), np.sin(roll)
     b0 = c * b_h + s * n_h
-    n0 = np.cross(t0, b0)
+    n0 = _cross(t0, b0)
     F = np.stack([t0, b0, n0], axis=1)  # columns t, b, n
 
     total = sum(p["length"] for p in pieces)
@@ -245,7 +246,7 @@ def build_leaf(
     s0 = 0.0
     seg_index = 0
     for pi, (p, k) in enumerate(zip(pieces, counts, strict=True)):
-        ds = np.linspace(0.0, p["length"], k + 1)
+        ds = np.arange(k + 1) * (p["length"] / k)
         if p["kind"] == "flat":
             axis_body = np.array([0.0, 0.0, 1.0])  # rotate about the normal: in-plane curve
             ang = p.get("curvature", 0.0) * ds
@@ -329,7 +330,7 @@ def camera_pose(rng: np.random.Generator, params: SceneParams) -> tuple[np.ndarr
     # looking along +y (across the row), pitched up by `pitch`
     z_c = np.array([0.0, np.cos(pitch), np.sin(pitch)])
     x_c = np.array([1.0, 0.0, 0.0])
-    y_c = np.cross(z_c, x_c)
+    y_c = _cross(z_c, x_c)
     R = np.stack([x_c, y_c, z_c], axis=1)
     Ryaw = _rodrigues(_Z, np.array([yaw]))[0]
     Rroll = _rodrigues(z_c, np.array([roll]))[0]
@@ -420,8 +421,12 @@ def build_scene(
                 k += 1
                 base = np.r_[bx, z]
                 z += rng.uniform(*p.node_step)
+                # cull leaves that cannot reach the view: a ball around the leaf's first half,
+                # centred along its heading (leaves run along their heading; they droop, not fold back)
                 Lh = leaf_params["length"]
-                if not _in_view(to_cam(base), Lh, *half_fov_tan):
+                hd = leaf_params["heading"]
+                reach = base + 0.45 * Lh * np.array([np.cos(hd), np.sin(hd), 0.0])
+                if not _in_view(to_cam(reach), 0.75 * Lh, *half_fov_tan):
                     continue
                 lid = len(leaves)
                 v, f, fs, uv, normals = build_leaf(base + _offset(leaf_params["heading"], r), **leaf_params)
