@@ -386,11 +386,42 @@ class EndEffector:
         pitch_hub = self.keyed_hole_max_radius + t.min_wall + d / 2
         return max(pitch_neighbours, pitch_hub) + d / 2 + t.rim
 
+    def _die_screw_excess(self, radius: float) -> float:
+        """How far (mm) the die screws' pilot holes, min_wall included, reach past the lid's edge
+        for a tray of ``radius`` (<= 0: they fit)."""
+        pitch = radius - self.tray.rim - self.hole_diameter / 2
+        lid_r = radius + self.bottom_tray.radial_clearance + self.bottom_tray.wall
+        worst = max(math.hypot(pitch + x, y) for x, y in self.die_screw_points())
+        return worst + self.lid.screw_pilot / 2 + self.tray.min_wall - lid_r
+
+    def smallest_buildable_radius(self) -> float:
+        """Smallest tray radius, mm, that also leaves the lid room for the die's screws (what 'auto' uses)."""
+        lo = self.smallest_tray_radius()
+        if self._die_screw_excess(lo) <= 0:
+            return lo
+        hi = lo
+        for _ in range(60):  # the excess falls as the radius grows; bracket it, then bisect
+            hi *= 2
+            if self._die_screw_excess(hi) <= 0:
+                break
+        else:
+            return math.inf
+        for _ in range(80):
+            mid = (lo + hi) / 2
+            lo, hi = (lo, mid) if self._die_screw_excess(mid) <= 0 else (mid, hi)
+        return hi
+
     @property
     def tray_radius(self) -> float:
-        """Resolved tray radius, mm ('auto' -> the smallest that fits, rounded up to 0.5 mm)."""
+        """Resolved tray radius, mm ('auto' -> the smallest buildable one, rounded up to 0.5 mm)."""
         if self.tray.radius == "auto":
-            return math.ceil(self.smallest_tray_radius() * 2 - 1e-9) / 2
+            r = self.smallest_buildable_radius()
+            if not math.isfinite(r):
+                raise InvalidParameter(
+                    "tray.radius=auto: no tray radius leaves the lid room for the die's screws; shorten die.length "
+                    "or narrow bracket.window"
+                )
+            return math.ceil(r * 2 - 1e-9) / 2
         return float(self.tray.radius)
 
     @property
@@ -552,8 +583,8 @@ class EndEffector:
         cap = self.shaft_length - self.shaft_bore_depth
         if cap < s.top_cap:
             raise InvalidParameter(
-                f"stepper.shaft_length {self.stepper.shaft_length:g} mm reaches {cap:.2f} mm below the tray's top, "
-                f"shaft.top_cap needs {s.top_cap:g} mm (short by {s.top_cap - cap:.2f} mm); raise "
+                f"stepper.shaft_length {self.stepper.shaft_length:g} mm leaves {cap:.2f} mm of the trilobe shaft above "
+                f"the bore, shaft.top_cap needs {s.top_cap:g} mm (short by {s.top_cap - cap:.2f} mm); raise "
                 f"stepper_mount.thickness or tray.thickness"
             )
         b = self.bottom_tray
@@ -627,13 +658,13 @@ class EndEffector:
                 f"die.length {self.die.length:g} mm is too short around the {self.die_hole_diameter:.2f} mm die hole"
             )
         # every die / bracket screw must land inside the lid, min_wall from its edge
-        worst = max(math.hypot(self.pitch_radius + x, y) for x, y in self.die_screw_points())
-        reach = worst + self.lid.screw_pilot / 2 + t.min_wall
-        if reach > self.bottom_outer_radius:
+        over = self._die_screw_excess(R)
+        if over > 1e-9:
+            reach = over + self.bottom_outer_radius
             raise InvalidParameter(
                 f"die.length / bracket.window: the die screws reach {reach:.2f} mm from the axis but the lid's radius "
-                f"is {self.bottom_outer_radius:.2f} mm (over by {reach - self.bottom_outer_radius:.2f} mm); shorten "
-                f"die.length, narrow bracket.window or raise tray.radius"
+                f"is {self.bottom_outer_radius:.2f} mm (over by {over:.2f} mm); shorten die.length, narrow "
+                f"bracket.window or raise tray.radius to >= {self.smallest_buildable_radius():.2f} mm"
             )
         if self.lid.pilot_depth >= self.lid.thickness:
             raise InvalidParameter(

@@ -207,8 +207,11 @@ def bracket(p: EndEffector):
     for sgn in (-1, 1):
         up_y = sgn * (w2 + br.upright / 2)
         parts.append(cq.Workplane("XY").box(depth, br.upright, H, centered=(True, True, False)).translate((0, up_y, 0)))
-        foot_y = sgn * (w2 + br.upright + br.foot / 2)
-        parts.append(cq.Workplane("XY").box(depth, br.foot + 0.01, br.plate, centered=(True, True, False)).translate((0, foot_y, 0)))
+        # the foot overlaps the upright so that the union is one solid
+        foot_y = sgn * (w2 + (br.upright + br.foot) / 2)
+        parts.append(
+            cq.Workplane("XY").box(depth, br.upright + br.foot, br.plate, centered=(True, True, False)).translate((0, foot_y, 0))
+        )
     parts.append(
         cq.Workplane("XY").box(depth, br.window + 2 * br.upright, br.plate, centered=(True, True, False)).translate((0, 0, H - br.plate))
     )
