@@ -59,6 +59,8 @@ COLUMNS = (
     "grasp_points",
     "best_grasp_point",
     "status",
+    "reason",
+    "n_points",
     "error",
     "boxes_source",
 )
@@ -81,6 +83,8 @@ def _schema():
             ("grasp_points", pa.list_(pa.list_(f64))),
             ("best_grasp_point", pa.list_(f64)),
             ("status", pa.string()),
+            ("reason", pa.string()),
+            ("n_points", pa.int64()),
             ("error", pa.string()),
             ("boxes_source", pa.string()),
         ]
@@ -177,6 +181,8 @@ def frame_row(ref: FrameRef, status: str, error: str | None = None, boxes_source
         "grasp_points": [],
         "best_grasp_point": [],
         "status": status,
+        "reason": None,
+        "n_points": None,
         "error": error,
         "boxes_source": boxes_source,
     }
@@ -219,6 +225,8 @@ def estimate_row(
         "grasp_points": gp,
         "best_grasp_point": _floats(get("best_grasp_point")),
         "status": str(get("status", "ok")),
+        "reason": get("reason") or None,
+        "n_points": None if get("n_points") is None else int(get("n_points")),
         "error": None,
         "boxes_source": boxes_source,
     }

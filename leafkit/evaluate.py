@@ -38,6 +38,8 @@ DEFAULT_SEED = 0
 DEFAULT_N_RESAMPLES = 9999
 #: Truth segments seen by fewer colour pixels than this are not evaluated (see match_frame).
 DEFAULT_MIN_SEGMENT_PIXELS = 100
+#: Mixture components lighter than this are stray points, not leaf parts (see match_frame).
+DEFAULT_MIN_WEIGHT = 0.1
 
 
 # --------------------------------------------------------------------------- metrics
@@ -475,6 +477,7 @@ class FrameMatch:
     n_matched_segments: int
     n_extra_angles: int
     n_hidden_segments: int = 0
+    n_minor_angles: int = 0
 
     def counts(self) -> dict[str, int]:
         return {k: v for k, v in asdict(self).items() if k.startswith("n_")}
@@ -490,6 +493,7 @@ def match_frame(
     targets_only: bool = True,
     max_angle_error_deg: float | None = None,
     min_segment_pixels: int = 0,
+    min_weight: float = 0.0,
 ) -> FrameMatch:
     """Match one frame's leaf estimates to its truth leaves and their segments.
 
@@ -507,6 +511,9 @@ def match_frame(
     min_segment_pixels : truth segments that show fewer colour pixels than this
         (their ``n_pixels``) are not evaluated: no camera can measure a part of a leaf
         it does not see.  They are counted in ``n_hidden_segments``.
+    min_weight : estimated angles whose mixture weight is below this are minor
+        components (a few stray points), not leaf parts; they are not matched and are
+        counted in ``n_minor_angles``.  Estimates without weights keep every angle.
     """
     boxes = _boxes(boxes, "estimate boxes")
     if len(estimates) != boxes.shape[0]:
@@ -522,14 +529,20 @@ def match_frame(
     segments = [[s for s in leaf["segments"] if visible(s)] for leaf in leaves]
     n_truth_segments = sum(len(s) for s in segments)
     n_hidden = sum(len(leaf["segments"]) for leaf in leaves) - n_truth_segments
-    n_matched_segments = n_extra = n_failed = 0
+    n_matched_segments = n_extra = n_failed = n_minor = 0
     for (bi, ti), iou in zip(bm.pairs, bm.scores, strict=True):
         est = estimates[bi]
-        angles = np.asarray(_get(est, "angles_deg", []) or [], dtype=float).ravel()
+        a = _get(est, "angles_deg", None)
+        w = _get(est, "weights", None)
+        angles = np.asarray(a if a is not None else [], dtype=float).ravel()
+        w = np.asarray(w if w is not None else [], dtype=float).ravel()
         if angles.size == 0:  # fusion found no leaf surface in the box (status says why)
             n_failed += 1
         segs = segments[ti]
         truth_deg = np.array([float(s["rolling_angle_deg"]) for s in segs])
+        if min_weight > 0 and w.size == angles.size:
+            n_minor += int(np.count_nonzero(w < min_weight))
+            angles = angles[w >= min_weight]
         am = match_angles(angles, truth_deg, max_angle_error_deg)
         n_matched_segments += len(am.pairs)
         n_extra += len(am.unmatched_a)
@@ -558,6 +571,7 @@ def match_frame(
         n_matched_segments=n_matched_segments,
         n_extra_angles=n_extra,
         n_hidden_segments=n_hidden,
+        n_minor_angles=n_minor,
     )
 
 
@@ -628,7 +642,10 @@ def estimates_from_rows(rows: Any) -> dict[str, tuple[np.ndarray, list[dict[str,
     for frame, g in df.groupby("frame", sort=False):
         g = g[g["box_index"] >= 0].sort_values("box_index")
         boxes = np.array([list(b) for b in g["box"]], dtype=float).reshape(-1, 4)
-        ests = [{"angles_deg": list(a), "status": s} for a, s in zip(g["angles_deg"], g["status"], strict=True)]
+        ests = [
+            {"angles_deg": list(a), "weights": list(w), "status": s}
+            for a, w, s in zip(g["angles_deg"], g["weights"], g["status"], strict=True)
+        ]
         out[str(frame)] = (boxes, ests)
     return out
 
@@ -666,6 +683,7 @@ def synthetic_field_evaluation(
     iou_threshold: float = 0.5,
     score_threshold: float = 0.5,
     min_segment_pixels: int = DEFAULT_MIN_SEGMENT_PIXELS,
+    min_weight: float = DEFAULT_MIN_WEIGHT,
     n_resamples: int = 2000,
     client: Any = None,
     progress: bool = True,
@@ -687,6 +705,8 @@ def synthetic_field_evaluation(
     score_threshold : detector score threshold.
     min_segment_pixels : truth segments seen by fewer colour pixels are not evaluated
         (counted as hidden), see :func:`match_frame`.
+    min_weight : mixture components lighter than this are not matched (counted as
+        minor), see :func:`match_frame`.
     client : a dask client to run the frames on (:func:`leafkit.batch.run_batch`
         semantics); default: one after another in this process.
 
@@ -743,6 +763,7 @@ def synthetic_field_evaluation(
         "seed": int(seed),
         "iou_threshold": float(iou_threshold),
         "min_segment_pixels": int(min_segment_pixels),
+        "min_weight": float(min_weight),
         "detector": None if weights is None else str(weights),
         "box_sources": list(steps),
     }
@@ -766,6 +787,7 @@ def synthetic_field_evaluation(
                     frame=r.frame,
                     iou_threshold=iou_threshold,
                     min_segment_pixels=min_segment_pixels,
+                    min_weight=min_weight,
                 )  # fmt: skip
             )
         table, met = summarize_matches(fms, seed=seed, n_resamples=n_resamples)

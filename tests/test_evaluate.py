@@ -275,3 +275,16 @@ def test_hidden_segments_are_counted_not_evaluated():
     seen = evaluate.match_frame(est, [[0, 0, 10, 10]], truth, min_segment_pixels=50)
     assert seen.n_truth_segments == 1 and seen.n_hidden_segments == 1
     assert seen.rows[0]["truth_deg"] == 90.0 and seen.rows[0]["segment"] == 1
+
+
+def test_minor_components_are_counted_not_matched():
+    truth = {
+        "leaves": [{"box": [0, 0, 10, 10], "segments": [{"rolling_angle_deg": 50.0}, {"rolling_angle_deg": 90.0}]}]
+    }
+    est = [{"angles_deg": [52.0, 88.0, 120.0], "weights": [0.6, 0.05, 0.35], "status": "ok"}]
+    fm = evaluate.match_frame(est, [[0, 0, 10, 10]], truth, min_weight=0.1)
+    assert fm.n_minor_angles == 1 and fm.n_extra_angles == 0 and fm.n_matched_segments == 2
+    assert sorted((r["truth_deg"], r["computed_deg"]) for r in fm.rows) == [(50.0, 52.0), (90.0, 120.0)]
+    every = evaluate.match_frame(est, [[0, 0, 10, 10]], truth)
+    assert every.n_minor_angles == 0 and every.n_extra_angles == 1
+    assert sorted((r["truth_deg"], r["computed_deg"]) for r in every.rows) == [(50.0, 52.0), (90.0, 88.0)]
