@@ -1,0 +1,249 @@
+"""GPS fixes from NMEA GGA/RMC sentences (u-blox ZED-F9P or any NMEA receiver).
+
+:class:`GpsReader` opens the receiver with :func:`serial.serial_for_url` (a
+real port, ``socket://`` for an NTRIP/ser2net bridge, or ``sim://gps?...``),
+parses sentences with pynmea2 and returns a :class:`Fix` per sample.  A
+position is ``ok`` only if the receiver reported a valid fix (GGA quality > 0)
+while the sample was being taken; otherwise the last valid position is kept
+but marked ``stale`` with its age, or the fix is ``none`` when there never was
+one.  A stale fix is never passed off as a fresh one.
+
+GGA fix quality: 0 no fix, 1 GPS, 2 DGPS/SBAS, 4 RTK fixed, 5 RTK float, 6 dead reckoning.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import time
+from dataclasses import dataclass
+
+from leafkit.errors import DeviceError, InvalidParameter
+
+QUALITY_NAMES = {0: "no fix", 1: "GPS", 2: "DGPS", 3: "PPS", 4: "RTK fixed", 5: "RTK float", 6: "dead reckoning",
+                 7: "manual", 8: "simulation"}
+GPS_STATES = ("ok", "stale", "none")
+
+
+@dataclass(frozen=True)
+class Fix:
+    """One GPS reading as recorded with a sample.
+
+    state : 'ok' (a valid fix arrived for this sample), 'stale' (lat/lon/alt are the
+        last valid fix, ``age_s`` old) or 'none' (no valid fix ever; lat/lon/alt None).
+    quality : the GGA fix quality of the latest sentence (None when nothing was heard).
+    """
+
+    state: str
+    quality: int | None = None
+    lat: float | None = None
+    lon: float | None = None
+    alt: float | None = None
+    age_s: float | None = None
+    gps_utc: str | None = None
+    sats: int | None = None
+    hdop: float | None = None
+
+    @classmethod
+    def missing(cls) -> Fix:
+        return cls(state="none")
+
+
+class GpsReader:
+    """Reads NMEA from a receiver and returns one :class:`Fix` per call to :meth:`fix`.
+
+    Parameters
+    ----------
+    url : str
+        Port or URL for :func:`serial.serial_for_url`.
+    wait_s : float
+        How long :meth:`fix` waits for a fresh GGA sentence (a receiver at 1 Hz sends one per second).
+    baudrate : int
+        The ZED-F9P's default UART speed is 38400.
+    """
+
+    def __init__(self, url: str, wait_s: float = 1.5, baudrate: int = 38400):
+        import serial
+
+        import leafkit.device  # noqa: F401 - registers sim://
+
+        if not wait_s > 0:
+            raise InvalidParameter(f"GPS wait_s must be > 0 s, got {wait_s!r}")
+        self.url, self.wait_s = url, float(wait_s)
+        try:
+            self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=min(0.25, self.wait_s))
+        except (serial.SerialException, OSError, ValueError) as exc:
+            if type(exc).__module__.startswith("leafkit"):
+                raise
+            raise DeviceError(f"cannot open GPS port {url!r}: {exc}") from None
+        self._clock = getattr(self.port, "sim_clock", time.monotonic)
+        self._buf = bytearray()
+        self._last_valid: tuple[float, object] | None = None  # (clock, GGA)
+        self._date: dt.date | None = None
+        self.bad_sentences = 0
+
+    def close(self) -> None:
+        self.port.close()
+
+    def _feed(self, line: bytes):
+        import pynmea2
+
+        try:
+            msg = pynmea2.parse(line.decode("ascii", errors="strict").strip(), check=True)
+        except (pynmea2.ParseError, UnicodeDecodeError, ValueError, AttributeError):
+            self.bad_sentences += 1
+            return None
+        kind = getattr(msg, "sentence_type", "")
+        if kind == "RMC" and getattr(msg, "datestamp", None):
+            self._date = msg.datestamp
+        return msg if kind == "GGA" else None
+
+    def fix(self) -> Fix:
+        """Wait up to ``wait_s`` for a GGA sentence and return the fix for a sample taken now."""
+        import serial
+
+        deadline = self._clock() + self.wait_s
+        latest = None
+        try:
+            self.port.reset_input_buffer()  # only sentences from now on describe this sample
+            while latest is None and self._clock() < deadline:
+                chunk = self.port.read(max(1, self.port.in_waiting))
+                self._buf += chunk
+                while b"\n" in self._buf:
+                    line, _, rest = bytes(self._buf).partition(b"\n")
+                    self._buf = bytearray(rest)
+                    gga = self._feed(line)
+                    if gga is not None:
+                        latest = gga
+                if len(self._buf) > 1024:
+                    self._buf.clear()
+        except serial.SerialException as exc:
+            raise DeviceError(f"GPS port {self.url!r} failed: {exc}") from None
+        now = self._clock()
+        quality = None
+        if latest is not None:
+            quality = int(latest.gps_qual or 0)
+            if quality > 0 and latest.latitude is not None:
+                self._last_valid = (now, latest)
+                return self._make("ok", quality, latest, 0.0)
+        if self._last_valid is not None:
+            t, gga = self._last_valid
+            return self._make("stale", quality, gga, now - t)
+        return Fix(state="none", quality=quality)
+
+    def _make(self, state: str, quality: int | None, gga, age: float) -> Fix:
+        utc = None
+        if gga.timestamp is not None:
+            day = self._date or dt.datetime.now(dt.UTC).date()
+            utc = dt.datetime.combine(day, gga.timestamp).replace(tzinfo=dt.UTC).isoformat()
+        alt = float(gga.altitude) if gga.altitude not in (None, "") else None
+        return Fix(state=state, quality=quality, lat=round(float(gga.latitude), 9), lon=round(float(gga.longitude), 9),
+                   alt=alt, age_s=round(age, 3), gps_utc=utc, sats=int(gga.num_sats) if gga.num_sats else None,
+                   hdop=float(gga.horizontal_dil) if gga.horizontal_dil else None)
+
+
+# ------------------------------------------------------------------------------------------
+# a simulated receiver
+# ------------------------------------------------------------------------------------------
+
+
+def _nmea_latlon(value: float, is_lat: bool) -> tuple[str, str]:
+    hemi = ("N" if value >= 0 else "S") if is_lat else ("E" if value >= 0 else "W")
+    v = abs(value)
+    deg = int(v)
+    minutes = (v - deg) * 60.0
+    return (f"{deg:02d}{minutes:010.7f}" if is_lat else f"{deg:03d}{minutes:010.7f}"), hemi
+
+
+class GpsSim:
+    """A simulated NMEA receiver on a virtual clock (``sim://gps?...``); its output is synthetic.
+
+    Options: ``seed``, ``lat``, ``lon``, ``alt`` (start position; default a field at
+    Urbana, IL), ``quality`` (fix quality when it has a fix, default 4 = RTK fixed),
+    ``rate_hz`` (default 1), ``outage`` (probability per epoch that a no-fix outage
+    of 1-10 epochs starts), ``silent`` (probability per epoch that nothing is sent),
+    ``garble`` (probability per sentence of a corrupted byte).
+    """
+
+    def __init__(self, seed: int = 0, lat: float = 40.0625, lon: float = -88.2467, alt: float = 222.0,
+                 quality: int = 4, rate_hz: float = 1.0, outage: float = 0.0, silent: float = 0.0,
+                 garble: float = 0.0):
+        import numpy as np
+
+        if not 0 < rate_hz <= 20:
+            raise InvalidParameter(f"sim://gps rate_hz must be in (0, 20], got {rate_hz!r}")
+        for name, p in (("outage", outage), ("silent", silent), ("garble", garble)):
+            if not 0 <= p <= 1:
+                raise InvalidParameter(f"sim://gps {name} must be a probability in [0, 1], got {p!r}")
+        self.rng = np.random.default_rng(seed)
+        self.lat, self.lon, self.alt = float(lat), float(lon), float(alt)
+        self.quality, self.period_ms = int(quality), 1000.0 / float(rate_hz)
+        self.p_outage, self.p_silent, self.p_garble = float(outage), float(silent), float(garble)
+        self.next_epoch = 0.0
+        self.outage_left = 0
+        self.faults = None
+
+    @classmethod
+    def from_options(cls, opts: dict[str, str]) -> GpsSim:
+        known = {"seed": int, "lat": float, "lon": float, "alt": float, "quality": int, "rate_hz": float,
+                 "outage": float, "silent": float, "garble": float}
+        unknown = sorted(set(opts) - set(known))
+        if unknown:
+            raise InvalidParameter(f"sim://gps option(s) {', '.join(unknown)} unknown; known: {', '.join(known)}")
+        try:
+            return cls(**{k: known[k](v) for k, v in opts.items()})
+        except ValueError as exc:
+            if isinstance(exc, InvalidParameter):
+                raise
+            raise InvalidParameter(f"sim://gps options {opts}: {exc}") from None
+
+    def _epoch(self) -> bytes:
+        import pynmea2
+
+        rng = self.rng
+        if self.outage_left == 0 and rng.random() < self.p_outage:
+            self.outage_left = int(rng.integers(1, 11))
+        q = 0 if self.outage_left > 0 else self.quality
+        self.outage_left = max(0, self.outage_left - 1)
+        if rng.random() < self.p_silent:
+            return b""
+        # a few centimetres of random walk (the robot creeping along a row)
+        self.lat += float(rng.normal(0, 2e-8))
+        self.lon += float(rng.normal(0, 2e-8))
+        now = dt.datetime.now(dt.UTC)
+        hhmmss = now.strftime("%H%M%S.") + f"{now.microsecond // 10000:02d}"
+        lat, ns = _nmea_latlon(self.lat, True)
+        lon, ew = _nmea_latlon(self.lon, False)
+        if q > 0:
+            gga = pynmea2.GGA("GN", "GGA", (hhmmss, lat, ns, lon, ew, str(q), "12", "0.6", f"{self.alt:.3f}", "M",
+                                            "-33.9", "M", "1.0" if q in (4, 5) else "", "0000" if q in (4, 5) else ""))
+            rmc = pynmea2.RMC("GN", "RMC", (hhmmss, "A", lat, ns, lon, ew, "0.02", "", now.strftime("%d%m%y"), "", "",
+                                            "R" if q in (4, 5) else "A", "V"))
+        else:
+            gga = pynmea2.GGA("GN", "GGA", (hhmmss, "", "", "", "", "0", "00", "99.99", "", "", "", "", "", ""))
+            rmc = pynmea2.RMC("GN", "RMC", (hhmmss, "V", "", "", "", "", "", "", now.strftime("%d%m%y"), "", "",
+                                            "N", "V"))
+        out = bytearray()
+        for s in (rmc, gga):
+            line = bytearray(str(s).encode("ascii") + b"\r\n")
+            if rng.random() < self.p_garble:
+                i = int(rng.integers(1, len(line) - 5))
+                line[i] ^= int(rng.integers(1, 128))
+            out += line
+        return bytes(out)
+
+    # the port interface used by protocol_sim.Serial
+    def read_ready(self, now_ms: int) -> bytes:
+        out = bytearray()
+        while self.next_epoch <= now_ms:
+            out += self._epoch()
+            self.next_epoch += self.period_ms
+        return bytes(out)
+
+    def next_arrival(self) -> float:
+        return self.next_epoch
+
+    def write(self, data: bytes, now_ms: int) -> None:
+        pass  # configuration messages (UBX) are ignored
+
+    def reset(self, now_ms: int) -> None:
+        pass

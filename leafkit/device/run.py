@@ -1,0 +1,237 @@
+"""The sampling loop: punch, label and store samples without losing or doubling one.
+
+Each turn of :func:`run_samples` asks the device for its state, settles the
+log with it, and does the one next thing: wait for the lid, home, move past a
+used hole, or take a sample::
+
+    status -> reconcile intents -> [lid open: wait] [not homed: HOME]
+           -> hole used? ADVANCE : (GPS fix, write intent, SAMPLE hole, confirm)
+
+The device's own state (which holes are filled or uncertain, where the tray
+is) is the truth; the log follows it.  Because the firmware refuses to punch
+a used hole and checks that the named hole is the one under the punch, no
+retry, restart or reset can put two discs in one hole.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field, replace
+
+from leafkit.device import protocol as P
+from leafkit.device.gps import Fix
+from leafkit.device.link import DeviceRefused, EndEffector, Status, TrayFull
+from leafkit.device.samplelog import SampleLog, utc_now
+from leafkit.errors import DeviceError, InvalidParameter
+
+TRAY_FULL_MESSAGE = "tray full: fit a new tray"
+
+
+@dataclass
+class Target:
+    """What the perception pipeline says about the leaf being sampled (optional)."""
+
+    leaf_angle_deg: float | None = None
+    grasp: tuple[float, float, float] | None = None  # m, camera frame
+
+
+@dataclass
+class RunResult:
+    run_id: int
+    tray: int
+    taken: list[dict] = field(default_factory=list)  # {"hole", "status", "id", "gps_state", "t"}
+    reconciled: list[dict] = field(default_factory=list)
+    reason: str = "done"  # done | tray_full
+    holes_used: int = 0
+    link: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"run": self.run_id, "tray": self.tray, "taken": self.taken, "reconciled": self.reconciled,
+                "reason": self.reason, "holes_used": self.holes_used, "link": self.link}
+
+
+def reconcile(log: SampleLog, run_id: int, st: Status, holes: int) -> list[dict]:
+    """Settle the run's ``intent`` rows with the device state; check stored rows against it."""
+    changes = []
+    for row in log.samples(run_id, statuses=("intent",)):
+        bit = 1 << (row["hole"] - 1)
+        if st.unc & bit:
+            log.flag(row["id"], "punch cut by a device reset: check this hole")
+            status = "flagged"
+        elif st.filled & bit:
+            log.confirm(row["id"], "confirmed from the device state")
+            status = "stored"
+        else:
+            log.abort(row["id"], "not punched (the device reports the hole empty)")
+            status = "aborted"
+        changes.append({"id": row["id"], "hole": row["hole"], "status": status})
+    used = st.filled | st.unc
+    bad = [r["hole"] for r in log.samples(run_id, statuses=("stored", "flagged")) if not used >> (r["hole"] - 1) & 1]
+    if bad:
+        raise DeviceError(f"sample log says hole(s) {bad} of tray {st.tray} hold samples but the device reports them "
+                          "empty: is this the log of this device and tray?")
+    return changes
+
+
+def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iterable[Target] | None = None,
+                synthetic: bool | None = None, lid_wait_s: float = 120.0, progress: bool = False,
+                on_event=None) -> RunResult:
+    """Take ``n`` samples into the device's current tray, logging each one.
+
+    Parameters
+    ----------
+    ee : EndEffector
+    log : SampleLog
+    n : int
+        Samples to take now (an interrupted sample of an earlier call is settled, not counted).
+    gps : GpsReader or None
+        Without one every sample is recorded with gps_state 'none'.
+    targets : iterable of Target, optional
+        Leaf angle and grasp point for each sample, in order.
+    synthetic : bool, optional
+        Mark the run synthetic (default: True for a ``sim://`` port).
+    on_event : callable(dict), optional
+        Called with every step (for timing charts).
+
+    Raises
+    ------
+    TrayFull
+        When the tray fills before ``n`` samples; the message starts with "tray full: fit a new tray".
+    DeviceError
+        When the device stops answering or keeps refusing.
+    """
+    n = int(n)
+    holes = ee.holes
+    if not 1 <= n <= holes:
+        raise InvalidParameter(f"samples must be 1..{holes} (holes in a tray), got {n}")
+    if synthetic is None:
+        synthetic = ee.url.lower().startswith("sim://")
+    it: Iterator[Target] = iter(targets) if targets is not None else iter(())
+    current: Target | None = None
+    emit = on_event or (lambda ev: None)
+
+    st = ee.status()
+    run = log.open_run(ee.url, st.tray, holes, synthetic)
+    result = RunResult(run_id=run["id"], tray=st.tray)
+    mine: set[int] = set()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, desc="samples", unit="sample")
+    budget = 40 * n + 200  # device turns before giving up (each turn is one command)
+    refusals: list[str] = []
+    fresh: Status | None = None
+    try:
+        while True:
+            budget -= 1
+            if budget < 0:
+                raise DeviceError(f"end effector at {ee.url!r} made no progress; last refusals: {refusals[-3:]}")
+            if fresh is not None:  # the last SAMPLE's reply already says where the tray is
+                st, fresh = fresh, None
+            else:
+                st = ee.status()
+            if st.tray != result.tray:
+                log.close_run(result.run_id, f"device reports tray {st.tray}")
+                run = log.open_run(ee.url, st.tray, holes, synthetic)
+                result = RunResult(run_id=run["id"], tray=st.tray, taken=result.taken)
+            for ch in reconcile(log, result.run_id, st, holes):
+                result.reconciled.append(ch)
+                if ch["id"] in mine and ch["status"] in ("stored", "flagged"):
+                    result.taken.append({"hole": ch["hole"], "status": ch["status"], "id": ch["id"], "t": ee.now()})
+                    current = None
+                    if bar:
+                        bar.update(1)
+            used = st.filled | st.unc
+            full = used == (1 << holes) - 1
+            if len(result.taken) >= n:
+                break
+            if full:
+                result.reason = "tray_full"
+                break
+            if not st.lid_closed:
+                _wait_lid(ee, lid_wait_s)
+                continue
+            if not st.homed:
+                emit({"t": ee.now(), "event": "home"})
+                _try(ee.command("HOME"), refusals)
+                continue
+            h = st.hole
+            if st.used(h):
+                emit({"t": ee.now(), "event": "advance", "hole": h})
+                _try(ee.advance(h), refusals)
+                continue
+            if current is None:
+                current = next(it, Target())
+            fix = gps.fix() if gps is not None else Fix.missing()
+            sid = log.intent(result.run_id, h, fix, utc=utc_now(), leaf_angle_deg=current.leaf_angle_deg,
+                             grasp=current.grasp)
+            mine.add(sid)
+            emit({"t": ee.now(), "event": "sample", "hole": h, "gps": fix.state})
+            r = ee.sample(h)
+            if r.ok and r.int("punched", 0) == h:
+                log.confirm(sid)
+                fresh = replace(st, hole=r.int("hole"), filled=st.filled | 1 << (h - 1))
+                result.taken.append({"hole": h, "status": "stored", "id": sid, "gps_state": fix.state, "t": ee.now()})
+                current = None
+                if bar:
+                    bar.update(1)
+            else:
+                _try(r, refusals)
+    finally:
+        if bar:
+            bar.close()
+    st = ee.status()
+    result.holes_used = bin(st.filled | st.unc).count("1")
+    if st.filled | st.unc == (1 << holes) - 1:
+        log.close_run(result.run_id, "tray full")
+    result.link = dict(ee.stats, boots_seen=ee.boots_seen)
+    if result.reason == "tray_full":
+        exc = TrayFull(f"{TRAY_FULL_MESSAGE} (tray {result.tray}: all {holes} holes used; took {len(result.taken)} "
+                       f"of {n} samples; run `leafkit device new-tray` after fitting it)")
+        exc.result = result
+        raise exc
+    return result
+
+
+def _try(reply: P.Reply, refusals: list[str]) -> None:
+    if not reply.ok:
+        refusals.append(f"{reply.code} {reply.name}")
+
+
+def _wait_lid(ee: EndEffector, limit_s: float) -> None:
+    deadline = ee.now() + limit_s
+    while ee.now() < deadline:
+        ee.wait(0.5)
+        if ee.status().lid_closed:
+            return
+    raise DeviceRefused(f"end effector lid is open (waited {limit_s:g} s): close the lid to go on",
+                        P.Reply(0, False, "LID_OPEN", int(P.ErrorCode.LID_OPEN)))
+
+
+__all__ = ["RunResult", "Target", "TrayFull", "TRAY_FULL_MESSAGE", "new_tray", "reconcile", "run_samples"]
+
+
+def new_tray(ee: EndEffector, log: SampleLog | None = None, lid_wait_s: float = 120.0, tries: int = 40) -> int:
+    """Tell the device a new tray is fitted (homing first if needed); close the log's open run.
+
+    Returns the new tray number.
+    """
+    refusals: list[str] = []
+    for _ in range(tries):
+        st = ee.status()
+        if not st.lid_closed:
+            _wait_lid(ee, lid_wait_s)
+            continue
+        if not st.homed:
+            _try(ee.command("HOME"), refusals)
+            continue
+        r = ee.command("NEWTRAY")
+        if r.ok:
+            tray = r.int("tray")
+            if log is not None:
+                for run in log.open_runs():
+                    log.close_run(run["id"], f"new tray {tray} fitted")
+            return tray
+        _try(r, refusals)
+    raise DeviceError(f"end effector at {ee.url!r} did not take the new tray after {tries} tries: {refusals[-3:]}")

@@ -1,0 +1,223 @@
+"""The sample log: an SQLite database (WAL) of runs and samples that loses nothing.
+
+Tables
+------
+``runs``: one row per tray (``id``, ``device``, ``tray`` - the device's tray
+counter, ``holes``, ``started_utc``, ``ended_utc``, ``end_reason``, ``synthetic``).
+
+``samples``: one row per punch (``run``, ``hole`` 1..holes, ``utc`` when the
+punch was commanded, ``confirmed_utc``, ``lat``, ``lon``, ``alt``,
+``fix_quality``, ``gps_state`` ok/stale/none, ``gps_age_s``, ``gps_utc``,
+``sats``, ``hdop``, ``leaf_angle_deg``, ``grasp_x``/``grasp_y``/``grasp_z``
+(m, camera frame), ``status``, ``note``).
+
+A sample row is written with status ``intent`` *before* the punch and turned
+into ``stored`` after the device confirms it.  If the host or the device dies
+in between, the next run asks the device: a hole it reports filled confirms
+the row (``stored``), a hole whose punch was cut by a reset flags it
+(``flagged``: the lab checks that hole), a hole still empty marks it
+``aborted`` (no punch happened; the hole is sampled again).  A partial unique
+index allows at most one intent/stored/flagged row per (run, hole), so a
+sample can never be logged twice.
+
+Every change is its own committed transaction with ``synchronous=FULL``, so a
+power cut loses nothing that was reported as written.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import os
+import sqlite3
+from pathlib import Path
+
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+
+SCHEMA_VERSION = 1
+STATUSES = ("intent", "stored", "flagged", "aborted")
+LIVE = ("intent", "stored", "flagged")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS runs(
+  id INTEGER PRIMARY KEY,
+  device TEXT NOT NULL,
+  tray INTEGER NOT NULL,
+  holes INTEGER NOT NULL CHECK (holes BETWEEN 1 AND 32),
+  started_utc TEXT NOT NULL,
+  ended_utc TEXT,
+  end_reason TEXT,
+  synthetic INTEGER NOT NULL DEFAULT 0
+);
+CREATE TABLE IF NOT EXISTS samples(
+  id INTEGER PRIMARY KEY,
+  run INTEGER NOT NULL REFERENCES runs(id),
+  hole INTEGER NOT NULL CHECK (hole BETWEEN 1 AND 32),
+  utc TEXT NOT NULL,
+  confirmed_utc TEXT,
+  lat REAL, lon REAL, alt REAL,
+  fix_quality INTEGER,
+  gps_state TEXT NOT NULL CHECK (gps_state IN ('ok', 'stale', 'none')),
+  gps_age_s REAL, gps_utc TEXT, sats INTEGER, hdop REAL,
+  leaf_angle_deg REAL, grasp_x REAL, grasp_y REAL, grasp_z REAL,
+  status TEXT NOT NULL CHECK (status IN ('intent', 'stored', 'flagged', 'aborted')),
+  note TEXT
+);
+CREATE UNIQUE INDEX IF NOT EXISTS one_live_sample_per_hole ON samples(run, hole)
+  WHERE status IN ('intent', 'stored', 'flagged');
+CREATE INDEX IF NOT EXISTS samples_by_run ON samples(run, status);
+"""
+
+EXPORT_COLUMNS = ("label", "run", "tray", "hole", "status", "utc", "lat", "lon", "alt", "fix_quality", "gps_state",
+                  "gps_age_s", "gps_utc", "sats", "hdop", "leaf_angle_deg", "grasp_x_m", "grasp_y_m", "grasp_z_m",
+                  "note", "synthetic")
+
+
+def utc_now() -> str:
+    """Current UTC time, ISO 8601 with milliseconds and 'Z'."""
+    return dt.datetime.now(dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+class SampleLog:
+    """An open sample log.
+
+    Parameters
+    ----------
+    path : path
+        The SQLite file (created when missing, with its folder).
+    durable : bool
+        ``synchronous=FULL`` (every commit reaches the disk; the default) or ``OFF``
+        (for simulations that need speed, not power-loss safety).
+    create : bool
+        If False, a missing file raises DataNotFound instead of being created.
+    """
+
+    def __init__(self, path: str | os.PathLike, durable: bool = True, create: bool = True):
+        self.path = Path(path)
+        if not create and not self.path.exists():
+            raise DataNotFound(f"sample log {self.path} does not exist")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.db = sqlite3.connect(self.path, isolation_level=None, timeout=10.0)
+            self.db.row_factory = sqlite3.Row
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute(f"PRAGMA synchronous={'FULL' if durable else 'OFF'}")
+            self.db.execute("PRAGMA foreign_keys=ON")
+            self.db.executescript(_SCHEMA)
+            row = self.db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
+            if row is None:
+                self.db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
+            elif int(row[0]) != SCHEMA_VERSION:
+                raise FileFormatError(f"sample log {self.path} has schema {row[0]}, expected {SCHEMA_VERSION}")
+        except sqlite3.DatabaseError as exc:
+            raise FileFormatError(f"sample log {self.path} is not a usable SQLite database: {exc}") from None
+
+    def close(self) -> None:
+        self.db.close()
+
+    def __enter__(self) -> SampleLog:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- runs ---------------------------------------------------------------------------
+    def open_run(self, device: str, tray: int, holes: int, synthetic: bool = False) -> sqlite3.Row:
+        """The open run of ``tray``, or a new one (an open run of another tray is closed first)."""
+        for run in self.db.execute("SELECT * FROM runs WHERE ended_utc IS NULL ORDER BY id").fetchall():
+            if run["tray"] == tray and run["holes"] == holes:
+                return run
+            self.close_run(run["id"], f"device reports tray {tray}")
+        cur = self.db.execute("INSERT INTO runs(device, tray, holes, started_utc, synthetic) VALUES (?, ?, ?, ?, ?)",
+                              (device, int(tray), int(holes), utc_now(), int(bool(synthetic))))
+        return self.run(cur.lastrowid)
+
+    def run(self, run_id: int) -> sqlite3.Row:
+        row = self.db.execute("SELECT * FROM runs WHERE id=?", (run_id,)).fetchone()
+        if row is None:
+            raise DataNotFound(f"sample log {self.path} has no run {run_id}")
+        return row
+
+    def runs(self) -> list[sqlite3.Row]:
+        return self.db.execute("SELECT * FROM runs ORDER BY id").fetchall()
+
+    def open_runs(self) -> list[sqlite3.Row]:
+        return self.db.execute("SELECT * FROM runs WHERE ended_utc IS NULL ORDER BY id").fetchall()
+
+    def close_run(self, run_id: int, reason: str) -> None:
+        self.db.execute("UPDATE runs SET ended_utc=?, end_reason=? WHERE id=? AND ended_utc IS NULL",
+                        (utc_now(), reason, run_id))
+
+    # -- samples -------------------------------------------------------------------------
+    def intent(self, run_id: int, hole: int, fix, utc: str | None = None, leaf_angle_deg: float | None = None,
+               grasp: tuple[float, float, float] | None = None) -> int:
+        """Write a sample about to be punched; returns its id.  ``fix`` is a :class:`~leafkit.device.gps.Fix`."""
+        holes = self.run(run_id)["holes"]
+        if not 1 <= int(hole) <= holes:
+            raise InvalidParameter(f"hole must be 1..{holes}, got {hole!r}")
+        g = (None, None, None) if grasp is None else tuple(float(v) for v in grasp)
+        if len(g) != 3:
+            raise InvalidParameter(f"grasp point must be (x, y, z) in metres, got {grasp!r}")
+        try:
+            cur = self.db.execute(
+                "INSERT INTO samples(run, hole, utc, lat, lon, alt, fix_quality, gps_state, gps_age_s, gps_utc, sats, hdop,"
+                " leaf_angle_deg, grasp_x, grasp_y, grasp_z, status) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?, 'intent')",
+                (run_id, int(hole), utc or utc_now(), fix.lat, fix.lon, fix.alt, fix.quality, fix.state, fix.age_s,
+                 fix.gps_utc, fix.sats, fix.hdop, None if leaf_angle_deg is None else float(leaf_angle_deg), *g))
+        except sqlite3.IntegrityError:
+            raise InvalidParameter(f"run {run_id} already has a sample at hole {hole}") from None
+        return int(cur.lastrowid)
+
+    def _set(self, sample_id: int, status: str, note: str | None, from_status: str = "intent") -> None:
+        cur = self.db.execute("UPDATE samples SET status=?, note=COALESCE(?, note), confirmed_utc=? "
+                              "WHERE id=? AND status=?", (status, note, utc_now(), sample_id, from_status))
+        if cur.rowcount != 1:
+            row = self.db.execute("SELECT status FROM samples WHERE id=?", (sample_id,)).fetchone()
+            raise InvalidParameter(f"sample {sample_id} cannot become {status}: it is "
+                                   f"{row['status'] if row else 'missing'}, expected {from_status}")
+
+    def confirm(self, sample_id: int, note: str | None = None) -> None:
+        self._set(sample_id, "stored", note)
+
+    def flag(self, sample_id: int, note: str) -> None:
+        self._set(sample_id, "flagged", note)
+
+    def abort(self, sample_id: int, note: str) -> None:
+        self._set(sample_id, "aborted", note)
+
+    def samples(self, run_id: int | None = None, statuses=STATUSES) -> list[sqlite3.Row]:
+        q = f"SELECT * FROM samples WHERE status IN ({','.join('?' * len(statuses))})"
+        args: list = list(statuses)
+        if run_id is not None:
+            q += " AND run=?"
+            args.append(run_id)
+        return self.db.execute(q + " ORDER BY run, hole, id", args).fetchall()
+
+    # -- export -----------------------------------------------------------------------
+    def export_rows(self) -> list[dict]:
+        """The label sheet: one row per sample in a tray (stored or flagged), by run and hole."""
+        rows = self.db.execute(
+            "SELECT s.*, r.tray, r.synthetic FROM samples s JOIN runs r ON r.id = s.run "
+            "WHERE s.status IN ('stored', 'flagged') ORDER BY s.run, s.hole").fetchall()
+        out = []
+        for s in rows:
+            out.append({"label": f"R{s['run']:04d}-T{s['tray']:04d}-H{s['hole']:02d}", "run": s["run"],
+                        "tray": s["tray"], "hole": s["hole"], "status": s["status"], "utc": s["utc"], "lat": s["lat"],
+                        "lon": s["lon"], "alt": s["alt"], "fix_quality": s["fix_quality"], "gps_state": s["gps_state"],
+                        "gps_age_s": s["gps_age_s"], "gps_utc": s["gps_utc"], "sats": s["sats"], "hdop": s["hdop"],
+                        "leaf_angle_deg": s["leaf_angle_deg"], "grasp_x_m": s["grasp_x"], "grasp_y_m": s["grasp_y"],
+                        "grasp_z_m": s["grasp_z"], "note": s["note"], "synthetic": bool(s["synthetic"])})
+        return out
+
+    def export_csv(self, out: str | os.PathLike) -> int:
+        """Write the label sheet as CSV (atomically); returns the number of samples."""
+        from leafkit.fsutil import atomic_write
+
+        rows = self.export_rows()
+        with atomic_write(out) as fh:
+            w = csv.DictWriter(fh, fieldnames=EXPORT_COLUMNS, lineterminator="\n")
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+        return len(rows)
