@@ -20,7 +20,7 @@ import numpy as np
 
 from leafkit.cad import assembly as _assembly
 from leafkit.cad.params import EndEffector
-from leafkit.cad.parts import BUILDERS, BOUGHT, PRINTABLE, solid
+from leafkit.cad.parts import BOUGHT, BUILDERS, PRINTABLE, solid
 from leafkit.errors import InvalidParameter
 
 THESIS_TRAY_RADIUS_MM = 100.0
@@ -89,19 +89,25 @@ def measure_holes(tray_shape, min_offset_mm: float = 1.0) -> dict[str, Any]:
     is the largest.  Returns count, diameters, centres (x, y), pitch radii and the thinnest wall
     between angular neighbours, all in mm.
     """
-    groups: dict[tuple[float, float], float] = {}
+    groups: list[list[float]] = []  # [radius, x, y] per pocket
     for r, loc, d in cylinders(tray_shape):
         if abs(abs(d[2]) - 1.0) > 1e-6:
             continue
-        # the axis crosses z = 0 at loc - loc_z / d_z * d; for vertical axes that is (loc_x, loc_y)
-        key = (round(float(loc[0]), 3), round(float(loc[1]), 3))
-        if math.hypot(*key) < min_offset_mm:
+        # a vertical axis is fixed by its (x, y); faces of one pocket share it to well under 0.01 mm
+        x, y = float(loc[0]), float(loc[1])
+        if math.hypot(x, y) < min_offset_mm:
             continue
-        groups[key] = max(groups.get(key, 0.0), r)
+        for g in groups:
+            if math.hypot(g[1] - x, g[2] - y) < 0.01:
+                g[0] = max(g[0], r)
+                break
+        else:
+            groups.append([r, x, y])
     if not groups:
         return {"count": 0, "diameters_mm": [], "centres_mm": [], "pitch_radii_mm": [], "min_wall_mm": None}
-    centres = np.array(list(groups))
-    diam = 2 * np.array(list(groups.values()))
+    vals = np.array(groups)
+    centres = vals[:, 1:]
+    diam = 2 * vals[:, 0]
     order = np.argsort(np.arctan2(centres[:, 1], centres[:, 0]))
     centres, diam = centres[order], diam[order]
     if len(centres) > 1:

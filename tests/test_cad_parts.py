@@ -1,0 +1,195 @@
+"""Part builders: valid solids, golden bounding boxes, volumes against closed-form references,
+pockets measured from the tray solid, keying, clashes in the assembly."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cadquery")
+
+from leafkit import cad  # noqa: E402
+from leafkit.cad import assembly, checks, parts  # noqa: E402
+from leafkit.cad.params import EndEffector  # noqa: E402
+
+# Golden bounding boxes (mm) of the default parameters, each part in its own frame.
+GOLDEN_BBOX = {
+    "tray": ((-88.0, -88.0, 0.0), (88.0, 88.0, 12.0)),
+    "shaft": ((-6.069, -7.812, 0.0), (8.5, 7.812, 23.5)),
+    "bottom_tray": ((-98.9, -91.5, -3.0), (91.5, 91.5, 16.0)),
+    "lid": ((-98.9, -91.5, -3.5), (91.5, 91.5, 4.0)),
+    "die": ((-14.0, -33.0, 0.0), (14.0, 33.0, 4.0)),
+    "punch": ((-10.0, -10.0, 0.0), (10.0, 10.0, 25.5)),
+    "collar": ((-10.0, -10.0, 0.0), (10.0, 10.0, 16.0)),
+    "bracket": ((-14.0, -33.0, 0.0), (14.0, 33.0, 53.5)),
+    "stepper_mount": ((-34.0, -34.0, 0.0), (34.0, 34.0, 11.0)),
+    "solenoid": ((-19.05, -19.05, -23.5), (19.05, 19.05, 50.8)),
+    "stepper": ((-21.15, -21.15, -40.0), (21.15, 21.15, 24.0)),
+}
+# Golden volumes (mm^3) where no short closed form exists (knuckles on curved edges, chamfers).
+GOLDEN_VOLUME = {"bottom_tray": 96806.6, "lid": 104126.6, "solenoid": 60795.3, "stepper": 71933.0}
+
+
+@pytest.fixture(scope="module")
+def p() -> EndEffector:
+    return cad.load()
+
+
+@pytest.fixture(scope="module")
+def solids(p):
+    return {n: cad.solid(n, p) for n in cad.BUILDERS}
+
+
+def _perimeter(a: float, b: float, k: int) -> float:
+    t = np.linspace(0, 2 * np.pi, 200001)
+    r = a + b * np.cos(k * t)
+    dr = -b * k * np.sin(k * t)
+    return float(np.trapezoid(np.hypot(r, dr), t))
+
+
+def _shoelace(xy: np.ndarray) -> float:
+    x, y = xy[:, 0], xy[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def keyed_hole_area(p: EndEffector) -> float:
+    """Area inside the lobed curve offset by the fit clearance: Steiner's A + L c + pi c^2."""
+    s = p.shaft
+    c = s.fit_clearance
+    return parts.lobed_area(s.mean_radius, s.lobe_amplitude) + _perimeter(s.mean_radius, s.lobe_amplitude, s.lobes) * c + math.pi * c**2
+
+
+def tray_volume(p: EndEffector) -> float:
+    t = p.tray
+    rh, rd = p.hole_diameter / 2, t.drain_diameter / 2
+    pockets = t.holes * (math.pi * rh**2 * (t.thickness - t.pocket_floor) + math.pi * rd**2 * t.pocket_floor)
+    return math.pi * p.tray_radius**2 * t.thickness - pockets - keyed_hole_area(p) * t.thickness
+
+
+def closed_form_volume(name: str, p: EndEffector) -> float:
+    pi = math.pi
+    if name == "tray":
+        return tray_volume(p)
+    if name == "shaft":
+        s = p.shaft
+        r = s.bore_diameter / 2
+        h = s.bore_flat - r
+        d_area = pi * r**2 - (r**2 * math.acos(h / r) - h * math.sqrt(r**2 - h**2))
+        return parts.lobed_area(s.mean_radius, s.lobe_amplitude) * p.shaft_length - d_area * p.shaft_bore_depth
+    if name == "punch":
+        r, pu = p.punch_diameter / 2, p.punch
+        r1, r2, h = r - pu.land, 1.0, pu.relief_depth
+        stem = pi * (p.solenoid.plunger_diameter / 2) ** 2 * (p.collar.length / 2 - 0.5)
+        return pi * r**2 * pu.length - pi * h * (r1**2 + r1 * r2 + r2**2) / 3 + stem
+    if name == "collar":
+        c = p.collar
+        R, r = c.outer_diameter / 2, (p.solenoid.plunger_diameter + c.bore_clearance) / 2
+        return pi * (R**2 - r**2) * c.length - 2 * pi * (c.set_screw / 2) ** 2 * (R - r)
+    if name == "die":
+        d = p.die
+        holes = pi * (p.die_hole_diameter / 2) ** 2 + 4 * pi * (p.bracket.screw_clearance / 2) ** 2
+        return (d.length * 2 * p.bracket_half_width - holes) * d.thickness
+    if name == "bracket":
+        b, H, L = p.bracket, p.bracket_height, p.die.length
+        solid_ = 2 * L * b.upright * H + 2 * L * b.foot * b.plate + L * b.window * b.plate
+        holes = pi * ((p.solenoid.bushing_diameter + b.bushing_clearance) / 2) ** 2 + 4 * pi * (b.screw_clearance / 2) ** 2
+        return solid_ - holes * b.plate
+    if name == "stepper_mount":
+        m, st, bt = p.stepper_mount, p.stepper, p.bottom_tray
+        rc = max(st.boss_diameter / 2 + m.boss_clearance, p.shaft_max_radius + bt.shaft_clearance)
+        rs, rcb = m.screw_clearance / 2, m.counterbore_diameter / 2
+        holes = pi * rc**2 * m.thickness + 4 * (pi * rs**2 * m.thickness + pi * (rcb**2 - rs**2) * m.counterbore_depth)
+        holes += 4 * pi * (bt.bolt_clearance / 2) ** 2 * m.thickness
+        return pi * (m.diameter / 2) ** 2 * m.thickness - holes
+    return GOLDEN_VOLUME[name]
+
+
+@pytest.mark.parametrize("name", list(GOLDEN_BBOX))
+def test_every_part_is_one_valid_solid_with_golden_bbox(solids, name):
+    s = solids[name]
+    assert s.isValid()
+    assert len(s.Solids()) == 1
+    bb = s.BoundingBox()
+    lo, hi = GOLDEN_BBOX[name]
+    assert (bb.xmin, bb.ymin, bb.zmin) == pytest.approx(lo, abs=0.01)
+    assert (bb.xmax, bb.ymax, bb.zmax) == pytest.approx(hi, abs=0.01)
+
+
+@pytest.mark.parametrize("name", list(GOLDEN_BBOX))
+def test_volumes_match_closed_forms(solids, p, name):
+    rel = 2e-3 if name in ("collar", "shaft", "tray") else 5e-4
+    assert solids[name].Volume() == pytest.approx(closed_form_volume(name, p), rel=rel)
+
+
+def test_offset_profile_follows_steiners_formula(p):
+    s = p.shaft
+    dense = parts.lobed_profile(s.mean_radius, s.lobe_amplitude, s.lobes, offset=0.0, n=20000)
+    assert _shoelace(dense) == pytest.approx(parts.lobed_area(s.mean_radius, s.lobe_amplitude), rel=1e-6)
+    off = parts.lobed_profile(s.mean_radius, s.lobe_amplitude, s.lobes, offset=0.4, n=20000)
+    steiner = parts.lobed_area(s.mean_radius, s.lobe_amplitude) + _perimeter(s.mean_radius, s.lobe_amplitude, 3) * 0.4 + math.pi * 0.16
+    assert _shoelace(off) == pytest.approx(steiner, rel=1e-5)
+    # every offset point is 0.4 mm from the curve (distance to the dense un-offset polygon)
+    d = np.min(np.linalg.norm(off[::200, None, :] - dense[None, :, :], axis=2), axis=1)
+    assert d == pytest.approx(np.full_like(d, 0.4), abs=2e-3)
+
+
+def test_pockets_measured_on_the_tray_solid(solids, p):
+    m = checks.measure_holes(solids["tray"])
+    assert m["count"] == 20
+    assert m["diameters_mm"] == pytest.approx([21.0] * 20, abs=1e-6)
+    assert m["pitch_radii_mm"] == pytest.approx([p.pitch_radius] * 20, abs=1e-6)
+    # thinnest wall, from the measured centres: chord - diameter
+    assert m["min_wall_mm"] == pytest.approx(2 * 75.0 * math.sin(math.pi / 20) - 21.0, abs=1e-6)
+
+
+def test_changed_parameters_regenerate_the_tray():
+    q = cad.load(overrides=["sample.diameter=15", "tray.holes=16", "tray.radius=auto"])
+    tray = cad.solid("tray", q)
+    assert tray.isValid()
+    m = checks.measure_holes(tray)
+    assert m["count"] == 16
+    assert m["diameters_mm"] == pytest.approx([16.0] * 16, abs=1e-6)
+    assert m["min_wall_mm"] >= q.tray.min_wall
+    assert tray.Volume() == pytest.approx(tray_volume(q), rel=2e-3)
+    assert tray.BoundingBox().xlen == pytest.approx(2 * q.tray_radius, abs=0.01)
+    punch = cad.solid("punch", q)
+    assert max(r for r, _, _ in checks.cylinders(punch)) == pytest.approx(7.5)
+
+
+def test_shaft_keys_the_tray(p):
+    import cadquery as cq
+
+    tray = assembly.located(p, ["tray"])["tray"]
+    shaft = assembly.located(p, ["shaft"])["shaft"]
+    assert tray.intersect(shaft).Volume() < 1e-6  # it slides in
+    for deg in (5.0, 60.0):  # but cannot turn inside the tray
+        turned = shaft.rotate(cq.Vector(0, 0, 0), cq.Vector(0, 0, 1), deg)
+        assert tray.intersect(turned).Volume() > 1.0
+    # a whole lobe period (120 deg) fits again: the key is three-fold
+    turned = shaft.rotate(cq.Vector(0, 0, 0), cq.Vector(0, 0, 1), 120.0)
+    assert tray.intersect(turned).Volume() < 1e-3
+
+
+def test_assembly_has_no_clash_and_punch_is_coaxial(p):
+    assert assembly.interferences(p) == []
+    d, xy = checks.punch_axis(p)
+    assert d == pytest.approx(20.0)
+    assert xy == pytest.approx([p.pitch_radius, 0.0], abs=1e-9)
+    (lo, hi) = assembly.bounding_box(p)
+    assert np.subtract(hi, lo) == pytest.approx(p.envelope_estimate(), abs=1e-6)
+
+
+def test_clash_is_found_when_the_bore_misses_the_flat(p):
+    bad = p.with_overrides({"shaft.bore_flat": 4.0}, validate=False)
+    clashes = {(a, b) for a, b, _ in assembly.interferences(bad)}
+    assert ("shaft", "stepper") in clashes
+
+
+def test_cadquery_assembly_places_every_part(p):
+    assy = assembly.assembly(p)
+    names = {c.name for c in assy.children}
+    assert names == set(cad.BUILDERS)
+    comp = assy.toCompound()
+    assert comp.Volume() == pytest.approx(sum(cad.solid(n, p).Volume() for n in cad.BUILDERS), rel=1e-4)
