@@ -35,6 +35,7 @@ __all__ = [
     "default_T_lidar_to_camera",
     "corn_row_standin",
     "cast_camera",
+    "project_scan",
     "samples_per_label",
     "LIDAR_TO_CAMERA_AXES",
 ]
@@ -200,6 +201,13 @@ def cast_camera(
     hit = np.isfinite(t)
     depth = np.where(hit, t * dirs[..., 2], 0.0)
     return depth, np.where(hit, face, -1)
+
+
+def project_scan(points: Any, camera: CameraModel, T_lidar_to_cam: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """LiDAR points into the image (thesis Eq. 4.1-4.8): (pixels (N, 2), in-image mask (N,), camera z (N,))."""
+    P = transform_points(np.asarray(T_lidar_to_cam, float), points)
+    uv, ok = camera.project(P, return_valid=True)
+    return uv, ok, P[..., 2]
 
 
 def samples_per_label(face_ids: Any, face_label: Any, labels: Any) -> np.ndarray:

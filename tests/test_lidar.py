@@ -94,3 +94,19 @@ def test_corn_row_standin_is_sparse_for_a_vlp16_next_to_a_depth_camera():
     # ... and gets more than 10x fewer samples on the leaves it does see
     hit = seen & (n_lidar > 0)
     assert np.median(n_cam[hit] / n_lidar[hit]) > 10
+
+
+def test_project_scan_matches_cv2():
+    import cv2
+
+    from leafkit import calib_io
+
+    cam = calib_io.thesis_p2_d2()
+    T = lidar.default_T_lidar_to_camera()
+    rng = np.random.default_rng(0)
+    P = np.column_stack([rng.uniform(1, 5, 200), rng.uniform(-1, 1, 200), rng.uniform(-0.5, 0.5, 200)])
+    uv, ok, z = lidar.project_scan(P, cam, T)
+    rvec, _ = cv2.Rodrigues(T[:3, :3])
+    ref, _ = cv2.projectPoints(P.reshape(-1, 1, 3), rvec, T[:3, 3], cam.K, cam.dist)
+    np.testing.assert_allclose(uv, ref.reshape(-1, 2), atol=1e-6)
+    assert np.all(z > 0) and ok.any() and not ok.all()
