@@ -1,0 +1,129 @@
+"""Requirement checks measured on the geometry, the Eq. 2.2 torque, the tray-radius tension."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cadquery")
+
+from leafkit import cad, sizing  # noqa: E402
+from leafkit.cad import assembly, checks  # noqa: E402
+from leafkit.cad.params import Material  # noqa: E402
+from leafkit.cli import main  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def p():
+    return cad.load()
+
+
+@pytest.fixture(scope="module")
+def report(p):
+    return checks.check(p)
+
+
+def test_default_design_meets_the_geometric_requirements(report):
+    reqs = report["requirements"]
+    for k in "abcefgh":
+        assert reqs[k]["ok"] is True, (k, reqs[k])
+    assert reqs["d"]["ok"] is None  # not a geometric property; said so, not faked
+    assert report["ok"] is True
+    assert report["interferences"] == []
+
+
+def test_measured_not_echoed(report, p):
+    assert report["tray_holes"] == 20
+    assert report["hole_diameter_mm"] == pytest.approx(21.0, abs=1e-6)
+    assert report["hole_pitch_radius_mm"] == pytest.approx(p.pitch_radius, abs=1e-6)
+    assert report["punch_diameter_mm"] == pytest.approx(20.0, abs=1e-6)
+    assert report["punch_to_hole_offset_mm"] < 1e-9
+    # the envelope is the located solids' bounding box, which the parameter formula must agree with
+    assert report["envelope_mm"] == pytest.approx(report["envelope_estimate_mm"], abs=1e-6)
+    assert all(v < 200 for v in report["envelope_mm"])
+    assert report["requirements"]["f"]["figure"] == report["envelope_mm"]
+
+
+def test_mass_is_volumes_times_density_plus_bought_parts(report, p):
+    parts = report["parts"]
+    printed = sum(r["mass_kg"] for r in parts.values() if r["printable"])
+    assert report["mass_kg"] == pytest.approx(printed + p.solenoid.mass_kg + p.stepper.mass_kg + p.hardware.mass_kg)
+    assert report["mass_kg"] < 2.0
+    for r in parts.values():
+        assert r["volume_mm3"] > 0 and r["valid"] and r["solids"] == 1
+
+
+def test_mass_model_limits():
+    solid = Material(infill=1.0)
+    # fully solid: density x volume, whatever the surface (1000 cm^3 of PLA = 1.24 kg)
+    assert checks.printed_mass_kg(1e6, 5e4, solid) == pytest.approx(1.24)
+    # a thin plate is all skin: infill does not matter
+    thin = checks.printed_mass_kg(1000.0, 2000.0, Material(infill=0.1, shell_mm=1.2))
+    assert thin == pytest.approx(1000.0 * 1.24e-6)
+    # a 100 mm cube at 30 % infill with a 1.2 mm skin, by hand
+    v, a = 1e6, 6e4
+    skin = a * 1.2
+    expect = (skin + 0.3 * (v - skin)) * 1.24e-6
+    assert checks.printed_mass_kg(v, a, Material()) == pytest.approx(expect)
+
+
+def test_eq_2_2_torque_from_the_modelled_tray(report, p):
+    t = report["torque"]
+    parts = report["parts"]
+    assert t["tray_shaft_mass_kg"] == pytest.approx(parts["tray"]["mass_kg"] + parts["shaft"]["mass_kg"])
+    assert t["torque_Nm"] == pytest.approx(sizing.tray_torque(0.492, t["tray_shaft_mass_kg"], p.tray_radius / 1000))
+    # the thesis's own figure: 0.71 kg on a 0.1 m tray -> 0.228 N m ("0.22")
+    assert t["thesis_torque_Nm"] == pytest.approx(2 / 3 * 0.492 * 0.71 * 9.80665 * 0.1, rel=1e-9)
+    assert t["thesis_torque_Nm"] == pytest.approx(0.22, abs=0.01)
+    # a solid PLA tray + shaft of this geometry weighs less than the thesis's 0.71 kg
+    rho = 1.24e-6
+    solid_mass = (parts["tray"]["volume_mm3"] + parts["shaft"]["volume_mm3"]) * rho
+    assert t["tray_shaft_mass_solid_kg"] == pytest.approx(solid_mass)
+    assert solid_mass < 0.71
+    assert t["torque_solid_Nm"] < t["stepper_torque_Nm"]
+
+
+def test_indexing_matches_the_thesis(report):
+    assert report["indexing"]["ok"] and report["indexing"]["steps_per_sample"] == 10
+
+
+def test_tray_radius_tension(report, p):
+    tr = report["tray_radius"]
+    assert tr["smallest_mm"] == pytest.approx(86.513, abs=1e-3)
+    assert tr["thesis_f_ok"] is False and max(tr["thesis_envelope_mm"]) > 200
+    study = checks.tray_radius_study(p, radii_mm=[86.0, 87.0, 95.0, 100.0])
+    assert [s["feasible"] for s in study] == [False, True, True, True]
+    assert "tray.holes" in study[0]["reason"] and "short by" in study[0]["reason"]
+    f_ok = {s["radius_mm"]: s["f_ok"] for s in study}
+    assert f_ok[87.0] and not f_ok[100.0]
+
+
+def test_thesis_radius_envelope_measured_on_geometry(p):
+    q = p.with_overrides({"tray.radius": 100.0})
+    lo, hi = assembly.bounding_box(q)
+    size = np.subtract(hi, lo)
+    assert size == pytest.approx(q.envelope_estimate(), abs=1e-6)
+    assert size[0] > 200.0  # requirement f fails with the thesis's tray radius
+    assert size[0] == pytest.approx(2 * (100 + 3.5) + 0.4 + 2 * 3.5 + max(0.0, q.pitch_radius + 19.05 - 103.5), abs=1e-6)
+
+
+def test_changed_parameters_check(capsys):
+    rc = main(["cad", "check", "--json", "--no-interference", "--set", "tray.holes=24", "--set", "tray.radius=auto"])
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["tray_holes"] == 24  # counted on the new solid
+    assert rep["requirements"]["c"]["ok"]
+    assert rep["indexing"]["ok"] is False and "whole number" in rep["indexing"]["note"]  # 15 deg = 8.33 steps
+    assert rep["requirements"]["f"]["ok"] is False  # 24 pockets of 21 mm do not fit in 200 mm
+    assert rc == 1
+    assert rep["interferences"] is None
+
+
+def test_check_cli_text(capsys, report):
+    assert main(["cad", "check", "--no-interference"]) == 0
+    out = capsys.readouterr().out
+    assert "20 pockets of 21.00 mm measured" in out
+    assert "all checks: ok" in out
+    assert math.isfinite(report["mass_kg"])

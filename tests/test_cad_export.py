@@ -1,0 +1,152 @@
+"""Export: binary STL + STEP per printable part, the assembly STEP, mesh checks with trimesh."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cadquery")
+trimesh = pytest.importorskip("trimesh")
+
+from leafkit import cad  # noqa: E402
+from leafkit.cad import export  # noqa: E402
+from leafkit.cli import main  # noqa: E402
+from leafkit.errors import InvalidParameter  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def p():
+    return cad.load()
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory, p):
+    out = tmp_path_factory.mktemp("cad_out")
+    manifest = export.export(p, out, progress=False)
+    return out, manifest
+
+
+def test_one_stl_and_one_step_per_printable_part_and_the_assembly(exported):
+    out, manifest = exported
+    names = sorted(f.name for f in out.iterdir())
+    assert len([n for n in names if n.endswith(".stl")]) == len(cad.PRINTABLE) == 9
+    assert len([n for n in names if n.endswith(".step")]) == 10
+    assert "manifest.json" in names
+    assert not [n for n in names if ".tmp" in n or n.startswith(".")]  # nothing half-written left
+    assert "tray_N20_d21_R88.stl" in names and "punch_d20.step" in names
+    assert any(n.startswith("end_effector_N20_d21_R88_") and n.endswith(".step") for n in names)
+    on_disk = json.loads((out / "manifest.json").read_text())
+    assert on_disk["params_digest"] == manifest["params_digest"]
+    assert {f["file"] for f in on_disk["files"]} == set(names) - {"manifest.json"}
+
+
+@pytest.mark.parametrize("name", cad.PRINTABLE)
+def test_stl_is_binary_closed_manifold_and_outward(exported, p, name):
+    out, _ = exported
+    path = out / f"{export.file_stem(name, p)}.stl"
+    raw = path.read_bytes()
+    (count,) = struct.unpack("<I", raw[80:84])
+    assert len(raw) == 84 + 50 * count  # binary STL layout
+    mesh = trimesh.load(path, file_type="stl", force="mesh")
+    assert mesh.is_watertight
+    assert mesh.is_winding_consistent
+    assert mesh.volume > 0  # normals point outwards
+    assert mesh.body_count == 1
+    assert mesh.volume == pytest.approx(cad.solid(name, p).Volume(), rel=5e-3)
+    assert mesh.bounds[0][2] == pytest.approx(0.0, abs=1e-6)  # on the bed
+
+
+def test_stl_chord_error_within_tolerance(exported, p):
+    # every edge along the tray's rim stays within 0.05 mm of the true circle
+    out, _ = exported
+    mesh = trimesh.load(out / f"{export.file_stem('tray', p)}.stl", file_type="stl", force="mesh")
+    v = mesh.vertices
+    R = p.tray_radius
+    e = mesh.edges_unique
+    r = np.hypot(v[:, 0], v[:, 1])
+    on_rim = (np.abs(r[e[:, 0]] - R) < 1e-3) & (np.abs(r[e[:, 1]] - R) < 1e-3)
+    mid = v[e[on_rim]].mean(axis=1)
+    sag = R - np.hypot(mid[:, 0], mid[:, 1])
+    assert on_rim.sum() > 100
+    assert sag.max() <= 0.05 + 1e-6
+    assert sag.max() > 0.01  # and the tolerance is not wasted on needless triangles
+
+
+def test_tray_topology_counts_the_pockets(exported, p):
+    # genus of the tray = drain holes + keyed hole, so Euler number 2 - 2 (N + 1)
+    out, _ = exported
+    mesh = trimesh.load(out / f"{export.file_stem('tray', p)}.stl", file_type="stl", force="mesh")
+    assert mesh.euler_number == 2 - 2 * (p.tray.holes + 1)
+
+
+def test_print_orientation(exported, p):
+    out, _ = exported
+    bracket = trimesh.load(out / f"{export.file_stem('bracket', p)}.stl", file_type="stl", force="mesh")
+    assert bracket.extents[2] == pytest.approx(p.die.length, abs=1e-3)  # lies on its side
+    lid = trimesh.load(out / f"{export.file_stem('lid', p)}.stl", file_type="stl", force="mesh")
+    # flipped: its flat top is on the bed, so the bed layer is a full disc
+    bed = lid.vertices[np.abs(lid.vertices[:, 2]) < 1e-6]
+    assert np.ptp(bed[:, 1]) == pytest.approx(2 * p.bottom_outer_radius, abs=0.1)
+
+
+def test_step_round_trip(exported, p):
+    import cadquery as cq
+
+    out, _ = exported
+    tray = cq.importers.importStep(str(out / f"{export.file_stem('tray', p)}.step")).val()
+    assert tray.Volume() == pytest.approx(cad.solid("tray", p).Volume(), rel=1e-6)
+    assy_file = next(out.glob("end_effector_*.step"))
+    assy = cq.importers.importStep(str(assy_file))
+    total = sum(s.Volume() for s in assy.solids().vals())
+    assert total == pytest.approx(sum(cad.solid(n, p).Volume() for n in cad.BUILDERS), rel=1e-4)
+
+
+def test_cli_export_with_changed_parameters(tmp_path, capsys):
+    out = tmp_path / "out16"
+    rc = main(["cad", "export", "--set", "tray.holes=16", "--set", "tray.radius=auto", "--parts", "tray,lid",
+               "--format", "stl", "--no-assembly", "--out", str(out), "--json"])
+    assert rc == 0
+    manifest = json.loads(capsys.readouterr().out)
+    q = cad.load(overrides=["tray.holes=16", "tray.radius=auto"])
+    files = sorted(f["file"] for f in manifest["files"])
+    assert files == sorted([f"lid_R{export._num(q.bottom_outer_radius)}_hole21_at{export._num(q.pitch_radius)}.stl",
+                            f"tray_N16_d21_R{export._num(q.tray_radius)}.stl"])
+    tray = trimesh.load(out / files[1], file_type="stl", force="mesh")
+    assert tray.is_watertight and tray.euler_number == 2 - 2 * 17
+    assert tray.extents[0] == pytest.approx(2 * q.tray_radius, abs=0.01)
+    assert manifest["params"]["tray"]["holes"] == 16
+
+
+def test_bad_export_options(tmp_path, capsys):
+    assert main(["cad", "export", "--format", "obj", "--out", str(tmp_path)]) == 2
+    assert "--format" in capsys.readouterr().err
+    assert main(["cad", "export", "--tolerance", "0.2", "--out", str(tmp_path), "--parts", "die"]) == 2
+    assert "0.05" in capsys.readouterr().err
+    assert main(["cad", "export", "--parts", "solenoid", "--out", str(tmp_path)]) == 2
+    assert "--parts" in capsys.readouterr().err
+    assert not list(tmp_path.glob("*.stl"))
+
+
+def test_a_broken_mesh_is_refused_and_not_written(tmp_path, p):
+    import cadquery as cq
+
+    # two touching cubes sharing one edge: not a manifold mesh
+    a = cq.Solid.makeBox(1, 1, 1)
+    b = cq.Solid.makeBox(1, 1, 1, pnt=cq.Vector(1, 1, 0))
+    target = tmp_path / "bad.stl"
+    with pytest.raises(InvalidParameter, match="bad.stl: mesh check failed"):
+        export.write_stl(cq.Compound.makeCompound([a, b]), target)
+    assert not list(tmp_path.iterdir())
+
+
+def test_file_names_encode_parameters(p):
+    assert export.file_stem("tray", p) == "tray_N20_d21_R88"
+    assert export.file_stem("die", p) == f"die_d{export._num(p.die_hole_diameter)}" == "die_d20p3"
+    q = p.with_overrides({"tray.radius": 92.25})
+    assert export.file_stem("tray", q) == "tray_N20_d21_R92p25"
+    assert export.file_stem("assembly", q) != export.file_stem("assembly", p)
+    assert not math.isnan(float(export._num(1.5).replace("p", ".")))
