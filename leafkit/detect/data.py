@@ -170,11 +170,13 @@ def split_dirs(root: str | Path, split: str) -> tuple[Path, Path]:
     if not root.is_dir():
         raise DataNotFound(f"dataset folder {root} does not exist")
     meta = read_data_yaml(root)
-    base = Path(meta["path"]) if meta.get("path") else root
-    if not base.is_absolute():
-        base = root / base
     rel = meta.get(split) or meta.get({"test": "val", "val": "test"}.get(split, ""), None) or f"images/{split}"
-    images = Path(rel) if Path(rel).is_absolute() else base / rel
+    images = Path(rel) if Path(rel).is_absolute() else root / rel
+    if not images.is_dir() and meta.get("path"):
+        # data.yaml's "path" (Ultralytics convention) is where the data lived when written; the folder
+        # itself wins when it holds the split, so a moved dataset still reads.
+        base = Path(meta["path"]) if Path(meta["path"]).is_absolute() else root / meta["path"]
+        images = Path(rel) if Path(rel).is_absolute() else base / rel
     if not images.is_dir():
         raise FileFormatError(
             f"dataset {root}: expected the YOLO layout with images in {images} "

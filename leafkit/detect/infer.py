@@ -184,6 +184,7 @@ class Detector:
         if len(images) == 0:
             return []
         conf = self.conf_threshold if conf_threshold is None else conf_threshold
+        self.model.eval()  # batch-norm running statistics, also when called from inside a training loop
         boxed = [letterbox(self._check(im), self.img_size) for im in images]
         x = torch.from_numpy(np.stack([b[0] for b in boxed])).to(self.device).permute(0, 3, 1, 2).float().div_(255.0)
         decoded = decode(self.model(x), self.model, self.img_size)
@@ -211,6 +212,7 @@ def evaluate_dataset(detector: Detector, dataset, batch_size: int = 8, score_thr
 
     from leafkit.detect.metrics import evaluate_detections
 
+    was_training = detector.model.training
     preds, scores, gts = [], [], []
     idx = range(0, len(dataset), batch_size)
     for start in tqdm(idx, desc="evaluate", disable=not progress, leave=False):
@@ -220,4 +222,31 @@ def evaluate_dataset(detector: Detector, dataset, batch_size: int = 8, score_thr
             preds.append(b)
             scores.append(s)
             gts.append(dataset.gt_boxes(i))
+    detector.model.train(was_training)
     return evaluate_detections(preds, scores, gts, 0.5, score_threshold)
+
+
+def draw_detections(
+    image: np.ndarray,
+    boxes: np.ndarray,
+    scores: np.ndarray | None = None,
+    color: tuple[int, int, int] = (255, 40, 40),
+    truth: np.ndarray | None = None,
+) -> np.ndarray:
+    """A copy of the (H, W, 3) RGB ``image`` with ``boxes`` (and their scores) drawn on it.
+
+    ``truth`` boxes, when given, are drawn in white underneath.
+    """
+    import cv2
+
+    out = np.ascontiguousarray(np.asarray(image, dtype=np.uint8).copy())
+    thick = max(1, round(max(out.shape[:2]) / 320))
+    for b in np.asarray(truth if truth is not None else np.zeros((0, 4))).reshape(-1, 4):
+        cv2.rectangle(out, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), (255, 255, 255), thick)
+    for k, b in enumerate(np.asarray(boxes).reshape(-1, 4)):
+        p1, p2 = (int(round(b[0])), int(round(b[1]))), (int(round(b[2])), int(round(b[3])))
+        cv2.rectangle(out, p1, p2, color, thick + 1)
+        if scores is not None:
+            cv2.putText(out, f"leaf {float(scores[k]):.2f}", (p1[0], max(p1[1] - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX,
+                        0.4 * thick, color, thick, cv2.LINE_AA)
+    return out

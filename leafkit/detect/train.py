@@ -246,7 +246,8 @@ def train(
     """Train a detector on the YOLO-layout dataset ``data`` (its train split; AP on its test split).
 
     Writes into ``out_dir``: ``model.pt`` (final weights, Detector.load reads it),
-    ``last.pt`` (weights + optimizer state after every epoch, for ``resume``),
+    ``last.pt`` (weights + optimizer state after every epoch, for ``resume``; a resumed run may
+    have more epochs than the interrupted one, nothing else may change),
     ``curves.csv`` (per epoch: lr, training loss and its parts, test AP@0.5 where evaluated)
     and ``metrics.json`` (final test AP@0.5, precision, recall, n_images).
 
@@ -286,7 +287,8 @@ def train(
     if resume and last_path.exists():
         state = load_checkpoint(last_path)
         saved = state.get("config", {})
-        if saved and TrainConfig.from_dict(saved).to_dict() != cfg.to_dict():
+        # Resuming may extend a run (more epochs); any other change would mix two experiments.
+        if saved and {**TrainConfig.from_dict(saved).to_dict(), "epochs": 0} != {**cfg.to_dict(), "epochs": 0}:
             raise InvalidParameter(f"cannot resume {last_path}: it was trained with a different configuration ({saved.get('name')!r})")
         anchors = [tuple(a) for a in state["anchors"]]
         start_epoch = int(state["epoch"]) + 1

@@ -1,0 +1,55 @@
+"""``leafkit detect``: find leaves in images with a trained detector."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("detect", help="detect leaves in images with a trained model")
+    p.add_argument("images", nargs="+", help="image files (PNG/JPEG)")
+    p.add_argument("--weights", required=True, help="checkpoint written by `leafkit train` (model.pt)")
+    p.add_argument("--conf", type=float, default=0.25, help="minimum score of a reported box (default 0.25)")
+    p.add_argument("--iou", type=float, default=0.45, help="NMS IoU threshold (default 0.45)")
+    p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
+    p.add_argument("--save-overlays", metavar="DIR", help="write each image with its boxes drawn to DIR")
+    p.add_argument("--json", action="store_true", help="print the boxes as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from leafkit.detect.data import read_image
+    from leafkit.detect.infer import Detector, draw_detections
+    from leafkit.errors import DataNotFound
+
+    det = Detector.load(args.weights, conf_threshold=args.conf, iou_threshold=args.iou, device=args.device)
+    paths = [Path(p) for p in args.images]
+    for p in paths:
+        if not p.is_file():
+            raise DataNotFound(f"image {p} does not exist")
+    results = []
+    for p in paths:
+        img = read_image(p)
+        boxes, scores = det.predict(img)
+        results.append({"path": str(p), "width": img.shape[1], "height": img.shape[0],
+                        "boxes": boxes.round(2).tolist(), "scores": scores.round(4).tolist()})
+        if args.save_overlays:
+            import cv2
+
+            from leafkit.fsutil import atomic_path
+
+            out = Path(args.save_overlays) / f"{p.stem}_detections.png"
+            with atomic_path(out) as tmp:
+                cv2.imwrite(str(tmp), cv2.cvtColor(draw_detections(img, boxes, scores), cv2.COLOR_RGB2BGR))
+            results[-1]["overlay"] = str(out)
+    if args.json:
+        from leafkit.cli import print_json
+
+        print_json({"weights": str(args.weights), "synthetic_model": bool(det.meta.get("synthetic", False)),
+                    "conf_threshold": args.conf, "images": results})
+    else:
+        for r in results:
+            print(f"{r['path']}: {len(r['boxes'])} leaves")
+            for b, s in zip(r["boxes"], r["scores"], strict=True):
+                print(f"  {s:.3f}  x1 {b[0]:.1f}  y1 {b[1]:.1f}  x2 {b[2]:.1f}  y2 {b[3]:.1f}")
+    return 0

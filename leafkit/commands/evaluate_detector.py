@@ -1,0 +1,33 @@
+"""``leafkit evaluate-detector``: AP@0.5 of a trained detector on a dataset's test split."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("evaluate-detector", help="AP@0.5 (all-point), precision and recall on a dataset's test split")
+    p.add_argument("--weights", required=True, help="checkpoint written by `leafkit train` (model.pt)")
+    p.add_argument("--data", required=True, help="dataset folder in the YOLO layout")
+    p.add_argument("--split", default="test", help="split to evaluate (default test)")
+    p.add_argument("--score-threshold", type=float, default=0.5, help="operating point for precision/recall (default 0.5)")
+    p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from leafkit.detect.data import YoloDataset, read_data_yaml
+    from leafkit.detect.infer import Detector, evaluate_dataset
+
+    det = Detector.load(args.weights, device=args.device)
+    ds = YoloDataset(args.data, args.split, det.img_size, cache=False)
+    m = evaluate_dataset(det, ds, score_threshold=args.score_threshold, progress=not args.json)
+    out = {**m.as_dict(), "split": args.split, "data": str(args.data), "weights": str(args.weights),
+           "synthetic": bool(read_data_yaml(ds.root).get("synthetic", False))}
+    if args.json:
+        from leafkit.cli import print_json
+
+        print_json(out)
+    else:
+        print(f"AP@0.5 {m.ap50:.4f}  precision {m.precision:.3f}  recall {m.recall:.3f}  "
+              f"({m.n_images} images, {m.n_ground_truth} boxes)")
+    return 0

@@ -1,0 +1,42 @@
+"""``leafkit train``: train the leaf detector on a YOLO-layout dataset."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("train", help="train the leaf detector (YOLOv3 family) on a YOLO-layout dataset")
+    p.add_argument("--data", required=True, help="dataset folder (DIR/images/train, DIR/labels/train, ...)")
+    p.add_argument("--config", default="quick", help="named configuration: quick (CPU minutes), thesis (Table 3.1, GPU), thesis-multistep, smoke")
+    p.add_argument("--out", required=True, help="run folder for model.pt, last.pt, curves.csv, metrics.json")
+    p.add_argument("--epochs", type=int, help="override the number of epochs")
+    p.add_argument("--img-size", type=int, help="override the network input size (multiple of 32)")
+    p.add_argument("--batch-size", type=int, help="override the batch size")
+    p.add_argument("--seed", type=int, help="override the seed")
+    p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
+    p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
+    p.add_argument("--json", action="store_true", help="print the final metrics as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import sys
+
+    from leafkit.detect.train import get_config, train
+
+    overrides = {}
+    for key in ("epochs", "img_size", "batch_size", "seed", "device"):
+        value = getattr(args, key)
+        if value is not None:
+            overrides[key] = value
+    cfg = get_config(args.config, **overrides)
+    result = train(args.data, cfg, args.out, resume=args.resume, progress=True,
+                   log=lambda msg: print(msg, file=sys.stderr))
+    if args.json:
+        from leafkit.cli import print_json
+
+        print_json({**result.metrics, "model": str(result.model_path), "curves": str(result.curves_path)})
+    else:
+        m = result.metrics
+        print(f"AP@0.5 {m['ap50']:.3f}  precision {m['precision']:.3f}  recall {m['recall']:.3f}  "
+              f"on {m['n_images']} test images; {result.seconds:.0f} s; model {result.model_path}")
+    return 0

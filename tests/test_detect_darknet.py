@@ -1,0 +1,323 @@
+"""Darknet .cfg / .weights interop: weights written in Darknet's layout load into the right tensors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from leafkit.detect.darknet import from_darknet, load_weights, parse_cfg, to_darknet, write_cfg
+from leafkit.detect.model import YOLO, build_model
+from leafkit.errors import DataNotFound, FileFormatError
+
+# Darknet's yolov3-tiny.cfg as published (comments, spacing and all), with the channel counts
+# divided by 8 and one class, so the test network is small.
+TINY_CFG = """
+[net]
+# Testing
+batch=1
+subdivisions=1
+# Training
+# batch=64
+# subdivisions=2
+width=64
+height=64
+channels=3
+momentum=0.9
+decay=0.0005
+angle=0
+saturation = 1.5
+exposure = 1.5
+hue=.1
+
+learning_rate=0.001
+burn_in=1000
+max_batches = 500200
+policy=steps
+steps=400000,450000
+scales=.1,.1
+
+[convolutional]
+batch_normalize=1
+filters=2
+size=3
+stride=1
+pad=1
+activation=leaky
+
+[maxpool]
+size=2
+stride=2
+
+[convolutional]
+batch_normalize=1
+filters=4
+size=3
+stride=1
+pad=1
+activation=leaky
+
+[maxpool]
+size=2
+stride=2
+
+[convolutional]
+batch_normalize=1
+filters=8
+size=3
+stride=1
+pad=1
+activation=leaky
+
+[maxpool]
+size=2
+stride=2
+
+[convolutional]
+batch_normalize=1
+filters=16
+size=3
+stride=1
+pad=1
+activation=leaky
+
+[maxpool]
+size=2
+stride=2
+
+[convolutional]
+batch_normalize=1
+filters=32
+size=3
+stride=1
+pad=1
+activation=leaky
+
+[maxpool]
+size=2
+stride=2
+
+[convolutional]
+batch_normalize=1
+filters=64
+size=3
+stride=1
+pad=1
+activation=leaky
+
+[maxpool]
+size=2
+stride=1
+
+[convolutional]
+batch_normalize=1
+filters=128
+size=3
+stride=1
+pad=1
+activation=leaky
+
+###########
+
+[convolutional]
+batch_normalize=1
+filters=32
+size=1
+stride=1
+pad=1
+activation=leaky
+
+[convolutional]
+batch_normalize=1
+filters=64
+size=3
+stride=1
+pad=1
+activation=leaky
+
+[convolutional]
+size=1
+stride=1
+pad=1
+filters=18
+activation=linear
+
+
+
+[yolo]
+mask = 3,4,5
+anchors = 10,14,  23,27,  37,58,  81,82,  135,169,  344,319
+classes=1
+num=6
+jitter=.3
+ignore_thresh = .7
+truth_thresh = 1
+random=1
+
+[route]
+layers = -4
+
+[convolutional]
+batch_normalize=1
+filters=16
+size=1
+stride=1
+pad=1
+activation=leaky
+
+[upsample]
+stride=2
+
+[route]
+layers = -1, 8
+
+[convolutional]
+batch_normalize=1
+filters=32
+size=3
+stride=1
+pad=1
+activation=leaky
+
+[convolutional]
+size=1
+stride=1
+pad=1
+filters=18
+activation=linear
+
+[yolo]
+mask = 0,1,2
+anchors = 10,14,  23,27,  37,58,  81,82,  135,169,  344,319
+classes=1
+num=6
+jitter=.3
+ignore_thresh = .7
+truth_thresh = 1
+random=1
+"""
+
+
+def _write_darknet_weights(path, sections, rng, version=(0, 2, 0)):
+    """Independent writer of Darknet's layout (src/parser.c save_convolutional_weights)."""
+    arrays = []
+    channels = [3]
+    outs = []
+    for i, sec in enumerate(sections[1:]):
+        t = sec["type"]
+        cin = outs[-1] if outs else channels[0]
+        if t == "convolutional":
+            f, k = sec["filters"], sec["size"]
+            layer = {}
+            if sec.get("batch_normalize"):
+                layer["beta"] = rng.normal(0, 0.1, f)
+                layer["gamma"] = rng.uniform(0.5, 1.5, f)
+                layer["mean"] = rng.normal(0, 0.1, f)
+                layer["var"] = rng.uniform(0.5, 2.0, f)
+            else:
+                layer["bias"] = rng.normal(0, 0.1, f)
+            layer["kernel"] = rng.normal(0, 0.2, (f, cin, k, k))
+            arrays.append((i, layer))
+            outs.append(f)
+        elif t == "route":
+            refs = [r if r >= 0 else i + r for r in sec["layers"]]
+            outs.append(sum(outs[r] for r in refs))
+        else:
+            outs.append(cin)
+    with open(path, "wb") as fh:
+        np.array(version, dtype="<i4").tofile(fh)
+        np.array([12345], dtype="<i8" if version[0] * 10 + version[1] >= 2 else "<i4").tofile(fh)
+        for _, layer in arrays:
+            for key in ("beta", "gamma", "mean", "var", "bias", "kernel"):
+                if key in layer:
+                    layer[key].astype("<f4").ravel().tofile(fh)
+    return arrays
+
+
+@pytest.mark.parametrize("version", [(0, 2, 0), (0, 1, 0)])
+def test_darknet_layout_lands_in_the_right_tensors(tmp_path, version):
+    sections = parse_cfg(TINY_CFG)
+    assert sections[0]["steps"] == [400000, 450000] and sections[0]["hue"] == pytest.approx(0.1)
+    arrays = _write_darknet_weights(tmp_path / "t.weights", sections, np.random.default_rng(0), version)
+    model = YOLO(sections)
+    header = load_weights(model, tmp_path / "t.weights")
+    assert header["seen"] == 12345 and (header["major"], header["minor"]) == version[:2]
+    for i, layer in arrays:
+        seq = model.layers[i]
+        np.testing.assert_allclose(seq.conv.weight.detach().numpy(), layer["kernel"], rtol=1e-6)
+        if "beta" in layer:
+            for key, t in (("beta", seq.bn.bias), ("gamma", seq.bn.weight), ("mean", seq.bn.running_mean), ("var", seq.bn.running_var)):
+                np.testing.assert_allclose(t.detach().numpy(), layer[key], rtol=1e-6)
+        else:
+            np.testing.assert_allclose(seq.conv.bias.detach().numpy(), layer["bias"], rtol=1e-6)
+
+
+def test_first_layer_output_matches_darknet_formula(tmp_path):
+    """Darknet's conv layer: leaky(gamma * (conv(x) - mean) / sqrt(var + eps) + beta), computed here in numpy."""
+    sections = parse_cfg(TINY_CFG)
+    arrays = _write_darknet_weights(tmp_path / "t.weights", sections, np.random.default_rng(1))
+    model = from_darknet_from_sections(sections, tmp_path / "t.weights")
+    x = np.random.default_rng(2).uniform(0, 1, (1, 3, 64, 64)).astype(np.float32)
+    with torch.no_grad():
+        got = model.layers[0](torch.from_numpy(x)).numpy()
+    layer = arrays[0][1]
+    k = layer["kernel"]
+    xp = np.pad(x[0], ((0, 0), (1, 1), (1, 1)))
+    conv = np.zeros((k.shape[0], 64, 64))
+    for dy in range(3):
+        for dx in range(3):
+            conv += np.einsum("oc,chw->ohw", k[:, :, dy, dx], xp[:, dy : dy + 64, dx : dx + 64])
+    y = layer["gamma"][:, None, None] * (conv - layer["mean"][:, None, None]) / np.sqrt(layer["var"][:, None, None] + 1e-5)
+    y = y + layer["beta"][:, None, None]
+    y = np.where(y > 0, y, 0.1 * y)
+    np.testing.assert_allclose(got[0], y, atol=1e-4)
+
+
+def from_darknet_from_sections(sections, weights):
+    model = YOLO(sections)
+    load_weights(model, weights)
+    return model.eval()
+
+
+def test_save_load_round_trip_gives_identical_outputs(tmp_path):
+    torch.manual_seed(0)
+    model = build_model("yolov3", 1, width=0.125, depth=0.2, img_size=64).eval()
+    for m in model.modules():  # non-trivial batch-norm statistics
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.1, 0.1)
+            m.running_var.uniform_(0.5, 2.0)
+    to_darknet(model, tmp_path / "m.cfg", tmp_path / "m.weights")
+    again = from_darknet(tmp_path / "m.cfg", tmp_path / "m.weights")
+    assert [s["type"] for s in again.sections] == [s["type"] for s in model.sections]
+    assert again.yolo_indices == model.yolo_indices
+    x = torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        for a, b in zip(model(x), again(x), strict=True):
+            torch.testing.assert_close(a, b)
+    torch.testing.assert_close(torch.cat(again.anchors), torch.cat(model.anchors))
+    assert write_cfg(parse_cfg(write_cfg(model.sections))) == write_cfg(model.sections)
+
+
+def test_full_yolov3_has_darknet_layer_numbering():
+    model = build_model("yolov3", 80, width=0.125, img_size=64)
+    assert model.yolo_indices == [82, 94, 106]
+    routes = [(i, m.sources) for i, m in enumerate(model.layers) if hasattr(m, "sources") and type(m).__name__ == "_Route"]
+    assert routes == [(83, [79]), (86, [85, 61]), (95, [91]), (98, [97, 36])]
+
+
+def test_bad_files(tmp_path):
+    model = YOLO(parse_cfg(TINY_CFG))
+    with pytest.raises(DataNotFound, match="nothere.weights"):
+        load_weights(model, tmp_path / "nothere.weights")
+    short = tmp_path / "short.weights"
+    _write_darknet_weights(short, parse_cfg(TINY_CFG), np.random.default_rng(0))
+    short.write_bytes(short.read_bytes()[:-8])
+    with pytest.raises(FileFormatError, match="short.weights.*needs"):
+        load_weights(model, short)
+    with pytest.raises(FileFormatError, match="key=value"):
+        parse_cfg("[net]\nwidth=64\nnonsense line\n")
+    with pytest.raises(FileFormatError, match=r"\[net\]"):
+        parse_cfg("[convolutional]\nfilters=2\n")
+    bad = TINY_CFG.replace("filters=18", "filters=17", 1)
+    with pytest.raises(FileFormatError, match="expects 18 input channels"):
+        YOLO(parse_cfg(bad))

@@ -1,0 +1,149 @@
+"""YOLO layout reading, letterboxing and the Table 3.1 augmentations."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from leafkit.detect.data import (
+    Augment,
+    YoloDataset,
+    boxes_from_letterbox,
+    boxes_to_letterbox,
+    letterbox,
+    read_labels,
+)
+from leafkit.detect.toy import make_shapes_dataset
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    return make_shapes_dataset(tmp_path_factory.mktemp("toy"), n_train=6, n_test=3, seed=1)
+
+
+@settings(max_examples=30, deadline=None)
+@given(w=st.integers(20, 300), h=st.integers(20, 300), size=st.sampled_from([64, 96, 320]), seed=st.integers(0, 999))
+def test_letterbox_round_trip_of_boxes(w, h, size, seed):
+    rng = np.random.default_rng(seed)
+    img = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+    out, r, pad = letterbox(img, size)
+    assert out.shape == (size, size, 3)
+    assert r == pytest.approx(min(size / w, size / h))
+    xy = rng.uniform(0, [w, h], (5, 2))
+    boxes = np.concatenate([xy, xy + 5], 1)
+    np.testing.assert_allclose(boxes_from_letterbox(boxes_to_letterbox(boxes, r, pad), r, pad), boxes, atol=1e-9)
+    # The image content sits where the box map says: its corners map into the non-grey region.
+    x0, y0 = boxes_to_letterbox(np.array([[0, 0, w, h]]), r, pad)[0, :2]
+    assert pad == (pytest.approx(x0), pytest.approx(y0))
+
+
+def test_letterbox_places_a_marked_pixel_where_boxes_map_it():
+    img = np.zeros((100, 200, 3), np.uint8)
+    img[40:60, 100:140] = 255  # a white rectangle at xyxy (100, 40, 140, 60)
+    out, r, pad = letterbox(img, 64)
+    ys, xs = np.nonzero(out[..., 0] > 127)
+    got = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)
+    np.testing.assert_allclose(got, boxes_to_letterbox(np.array([[100, 40, 140, 60]]), r, pad)[0], atol=1.0)
+
+
+def _white_box_image(size, box):
+    img = np.zeros((size, size, 3), np.uint8)
+    x1, y1, x2, y2 = (int(v) for v in box)
+    img[y1:y2, x1:x2] = 200
+    return img
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_augmentation_keeps_boxes_on_their_pixels(seed):
+    """Augment an image whose only content is a bright rectangle; the box must follow the pixels."""
+    rng = np.random.default_rng(seed)
+    size = 128
+    x1, y1 = rng.integers(20, 70, 2)
+    box = np.array([[x1, y1, x1 + rng.integers(15, 40), y1 + rng.integers(15, 40)]], float)
+    img = _white_box_image(size, box[0])
+    aug = Augment(brightness=0.18, translate=0.12, scale=0.16, flip=0.5)
+    out, boxes, keep = aug(img, box, np.random.default_rng(seed))
+    assert out.shape == img.shape and out.dtype == np.uint8
+    mask = out[..., 0] > 140  # the rectangle (200 x gain >= 164), not the grey 114 border
+    if not keep[0]:
+        assert mask.sum() < 0.2 * (box[0, 2] - box[0, 0]) * (box[0, 3] - box[0, 1]) + 4 * size
+        return
+    ys, xs = np.nonzero(mask)
+    got = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)
+    np.testing.assert_allclose(got, boxes[0], atol=1.6)
+
+
+def test_augmentation_changes_only_value_not_hue():
+    img = np.zeros((32, 32, 3), np.uint8)
+    img[:] = (40, 160, 60)  # leaf green, RGB
+    aug = Augment(brightness=0.18, translate=0.0, scale=0.0, flip=0.0)
+    gains = []
+    for s in range(20):
+        out, _, _ = aug(img, np.zeros((0, 4)), np.random.default_rng(s))
+        h0, s0, v0 = cv2.cvtColor(img[:1, :1], cv2.COLOR_RGB2HSV)[0, 0].astype(int)
+        h1, s1, v1 = cv2.cvtColor(out[:1, :1], cv2.COLOR_RGB2HSV)[0, 0].astype(int)
+        assert abs(h1 - h0) <= 1 and abs(s1 - s0) <= 3
+        gains.append(v1 / v0)
+    assert 1 - 0.18 - 0.01 <= min(gains) < 0.95 and 1.05 < max(gains) <= 1 + 0.18 + 0.01
+
+
+def test_flip_probability_and_box_mirror():
+    box = np.array([[10.0, 20, 30, 40]])
+    img = _white_box_image(64, box[0])
+    flips = 0
+    for s in range(200):
+        _, b, _ = Augment(0, 0, 0, 0.5)(img, box, np.random.default_rng(s))
+        if b[0, 0] != 10.0:
+            np.testing.assert_allclose(b[0], [34, 20, 54, 40])
+            flips += 1
+    assert 70 < flips < 130
+
+
+def test_dataset_reads_layout_and_batches(toy):
+    ds = YoloDataset(toy, "train", img_size=96)
+    assert len(ds) == 6 and ds.names == ["leaf"]
+    img = ds.image(0)
+    assert img.shape == (96, 128, 3)
+    cls, norm = read_labels(toy / "labels" / "train" / (ds.files[0].stem + ".txt"))
+    gt = ds.gt_boxes(0)
+    np.testing.assert_allclose((gt[:, 0] + gt[:, 2]) / 2 / 128, norm[:, 0], atol=1e-6)
+    x, t, idx = next(ds.batches(4))
+    assert x.shape == (4, 3, 96, 96) and 0 <= float(x.min()) and float(x.max()) <= 1
+    assert t.shape[1] == 6 and set(t[:, 0].long().tolist()) <= {0, 1, 2, 3}
+    n0 = len(ds.gt_boxes(0))
+    r = 96 / 128
+    np.testing.assert_allclose(t[t[:, 0] == 0, 4].numpy(), norm[:, 2] * 128 * r / 96, atol=1e-5)
+    assert (t[:, 0] == 0).sum() == n0
+
+
+def test_missing_folder_and_wrong_layout(tmp_path, toy):
+    with pytest.raises(DataNotFound, match="nowhere"):
+        YoloDataset(tmp_path / "nowhere")
+    (tmp_path / "flat").mkdir()
+    cv2.imwrite(str(tmp_path / "flat" / "a.png"), np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(FileFormatError, match=r"images[/\\]train"):
+        YoloDataset(tmp_path / "flat")
+    (tmp_path / "nolabels" / "images" / "train").mkdir(parents=True)
+    with pytest.raises(FileFormatError, match=r"labels[/\\]train"):
+        YoloDataset(tmp_path / "nolabels")
+
+
+def test_malformed_label_names_file_and_line(tmp_path):
+    bad = tmp_path / "x.txt"
+    bad.write_text("0 0.5 0.5 0.2 0.2\n0 0.5 0.5 1.2\n")
+    with pytest.raises(FileFormatError, match=r"x\.txt:2"):
+        read_labels(bad)
+    bad.write_text("0 0.5 0.5 1.5 0.2\n")
+    with pytest.raises(FileFormatError, match="normalised"):
+        read_labels(bad)
+    assert read_labels(tmp_path / "absent.txt")[1].shape == (0, 4)
+
+
+def test_augment_rejects_out_of_range():
+    with pytest.raises(InvalidParameter, match="brightness"):
+        Augment(brightness=1.5)

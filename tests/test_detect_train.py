@@ -1,0 +1,138 @@
+"""Training end to end on a tiny drawn-shapes set: the loss falls, AP is finite, runs are reproducible."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from leafkit.detect.data import YoloDataset
+from leafkit.detect.infer import Detector, evaluate_dataset
+from leafkit.detect.loss import LossConfig, yolo_loss
+from leafkit.detect.model import build_model
+from leafkit.detect.toy import make_shapes_dataset
+from leafkit.detect.train import CONFIGS, TrainConfig, get_config, train
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    return make_shapes_dataset(tmp_path_factory.mktemp("toyset"), n_train=24, n_test=6, seed=3)
+
+
+def _cfg(**kw):
+    base = dict(epochs=2, img_size=96, width=0.25, batch_size=8, lr=0.003, eval_every=1, threads=2)
+    base.update(kw)
+    return get_config("smoke", **base)
+
+
+@pytest.fixture(scope="module")
+def run2(toy, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run2")
+    return train(toy, _cfg(), out, progress=False), out
+
+
+def test_two_epochs_loss_falls_and_ap_is_finite(run2):
+    result, out = run2
+    rows = list(csv.DictReader(open(out / "curves.csv")))
+    assert [int(r["epoch"]) for r in rows] == [1, 2]
+    assert float(rows[1]["train_loss"]) < float(rows[0]["train_loss"])
+    for r in rows:
+        assert math.isfinite(float(r["test_ap50"])) and 0.0 <= float(r["test_ap50"]) <= 1.0
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("ap50", "precision", "recall", "n_images", "synthetic"):
+        assert key in metrics
+    assert metrics["n_images"] == 6 and metrics["synthetic"] is True
+    assert metrics["ap50"] == pytest.approx(result.metrics["ap50"])
+
+
+def test_checkpoint_loads_weights_only_and_predicts(run2, toy):
+    result, _ = run2
+    state = torch.load(result.model_path, weights_only=True)
+    assert {"state_dict", "config", "anchors", "sections"} <= set(state)
+    assert len(state["anchors"]) == 6 and state["config"]["name"] == "smoke"
+    det = Detector.load(result.model_path, conf_threshold=0.01)
+    img = YoloDataset(toy, "test", 96).image(0)
+    boxes, scores = det.predict(img)
+    assert boxes.shape == (len(scores), 4) and boxes.dtype == np.float32
+    assert np.all(np.diff(scores) <= 0)
+    if len(boxes):
+        assert np.all(boxes[:, 2] >= boxes[:, 0]) and boxes[:, 2].max() <= img.shape[1]
+    # Evaluating the loaded detector gives the AP written at the end of training.
+    m = evaluate_dataset(det, YoloDataset(toy, "test", 96, cache=False))
+    assert m.ap50 == pytest.approx(result.metrics["ap50"], abs=1e-9)
+
+
+def test_same_seed_same_model_and_resume_matches(toy, tmp_path, run2):
+    result, _ = run2
+    ref = torch.load(result.model_path, weights_only=True)["state_dict"]
+    # Interrupted after one epoch, then resumed to two: the same weights as the uninterrupted run.
+    train(toy, _cfg(epochs=1), tmp_path / "r", progress=False)
+    resumed = train(toy, _cfg(), tmp_path / "r", resume=True, progress=False)
+    got = torch.load(resumed.model_path, weights_only=True)["state_dict"]
+    for k in ref:
+        torch.testing.assert_close(got[k], ref[k], rtol=1e-5, atol=1e-6)
+    rows = list(csv.DictReader(open(tmp_path / "r" / "curves.csv")))
+    assert [int(r["epoch"]) for r in rows] == [1, 2]
+
+
+def test_resume_with_other_config_is_refused(toy, tmp_path):
+    train(toy, _cfg(epochs=1), tmp_path / "x", progress=False)
+    with pytest.raises(InvalidParameter, match="different configuration"):
+        train(toy, _cfg(epochs=1, lr=0.1), tmp_path / "x", resume=True, progress=False)
+
+
+def test_loss_is_lower_for_the_right_answer():
+    """The loss of a head that predicts the target box exactly is below that of one that does not."""
+    torch.manual_seed(0)
+    model = build_model("yolov3-tiny", 1, [(8, 8), (16, 16), (24, 24), (32, 32), (48, 48), (64, 64)], 0.25, img_size=64)
+    heads = [torch.zeros(1, 3, 2, 2, 6), torch.zeros(1, 3, 4, 4, 6)]
+    heads[0][..., 4] = -8.0
+    heads[1][..., 4] = -8.0
+    target = torch.tensor([[0, 0, 24 / 64, 24 / 64, 16 / 64, 16 / 64]])  # centre of cell (1, 1) at stride 16
+    for cfg in (LossConfig(box="mse"), LossConfig(box="giou")):
+        bad, _ = yolo_loss(heads, target, model.anchors, 64, cfg)
+        good_heads = [h.clone() for h in heads]
+        good_heads[1][0, 1, 1, 1, 4] = 8.0  # anchor 1 of the fine head is (16, 16): tw = th = 0, txy = 0.5
+        good, parts = yolo_loss(good_heads, target, model.anchors, 64, cfg)
+        assert good < bad and parts["box"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_configs_and_schedule():
+    thesis = CONFIGS["thesis"]()
+    assert (thesis.epochs, thesis.batch_size, thesis.img_size, thesis.optimizer) == (200, 16, 736, "sgd")
+    assert (thesis.lr, thesis.momentum, thesis.weight_decay, thesis.step_size, thesis.gamma) == (0.001, 0.9, 0.0005, 10, 0.1)
+    assert (thesis.brightness, thesis.translate, thesis.scale, thesis.flip) == (0.18, 0.12, 0.16, 0.5)
+    assert thesis.lr_at(0) == 0.001 and thesis.lr_at(10) == pytest.approx(1e-4)
+    assert thesis.lr_at(199) == pytest.approx(1e-22, rel=1e-6)
+    multi = CONFIGS["thesis-multistep"]()
+    assert multi.lr_at(100) == pytest.approx(1e-3) and multi.lr_at(185) == pytest.approx(1e-5)
+    quick = CONFIGS["quick"]()
+    assert quick.lr_at(quick.epochs) == pytest.approx(quick.lr * quick.min_lr_ratio)
+    with pytest.raises(InvalidParameter, match="img_size"):
+        TrainConfig(img_size=100)
+    with pytest.raises(InvalidParameter, match="quick"):
+        get_config("fast")
+
+
+def test_bad_checkpoints(tmp_path):
+    with pytest.raises(DataNotFound, match="absent.pt"):
+        Detector.load(tmp_path / "absent.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(FileFormatError, match="junk.pt"):
+        Detector.load(tmp_path / "junk.pt")
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
+    with pytest.raises(FileFormatError, match="other.pt.*leafkit-yolo"):
+        Detector.load(tmp_path / "other.pt")
+
+
+def test_detector_rejects_bad_images(run2):
+    det = Detector.load(run2[0].model_path)
+    with pytest.raises(InvalidParameter, match="shape"):
+        det.predict(np.zeros((10, 10, 5), np.uint8))
+    with pytest.raises(InvalidParameter, match="uint8"):
+        det.predict(np.zeros((10, 10, 3), np.float32))
