@@ -193,3 +193,21 @@ def test_cadquery_assembly_places_every_part(p):
     assert names == set(cad.BUILDERS)
     comp = assy.toCompound()
     assert comp.Volume() == pytest.approx(sum(cad.solid(n, p).Volume() for n in cad.BUILDERS), rel=1e-4)
+
+
+@pytest.mark.parametrize("name", list(cad.PRINTABLE) + ["assembly"])
+def test_cq_editor_scripts_show_their_part(p, name):
+    import runpy
+
+    from leafkit import paths
+
+    shown = []
+    runpy.run_path(str(paths.cad_dir() / f"{name}.py"), init_globals={"show_object": lambda obj, name=None: shown.append((obj, name))},
+                   run_name="__cq_editor__")
+    assert len(shown) == 1
+    obj, label = shown[0]
+    if name == "assembly":
+        assert label == "end_effector" and {c.name for c in obj.children} == set(cad.BUILDERS)
+    else:
+        assert label == name
+        assert obj.val().Volume() == pytest.approx(cad.solid(name, p).Volume(), rel=1e-9)
