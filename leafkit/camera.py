@@ -58,7 +58,7 @@ DIST_LENGTHS = (0, 4, 5, 8)
 # scheme and then polish with Newton steps so that unproject(project(X)) == X.
 _FIXED_POINT_ITERS = 5
 _NEWTON_ITERS = 20
-_NEWTON_TOL = 1e-14
+_NEWTON_TOL = 1e-13
 
 
 def _as_array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
@@ -221,7 +221,7 @@ class CameraModel:
         """Invert :meth:`distort`: (..., 2) distorted normalized -> (..., 2) ideal normalized.
 
         Uses OpenCV's fixed-point iteration (as ``cv2.undistortPoints``) followed
-        by Newton steps until the residual is below 1e-14; points where the
+        by Newton steps until the step is below 1e-13; points where the
         iteration does not converge (outside the lens's valid field) become NaN.
         """
         xy_d = _points("xy_distorted", xy_distorted, 2)
@@ -446,8 +446,9 @@ def _distort_jacobian(x: np.ndarray, y: np.ndarray, d: np.ndarray):
 
 def _undistort(xy_d: np.ndarray, d: np.ndarray) -> np.ndarray:
     k1, k2, p1, p2, k3, k4, k5, k6 = d
-    x0 = xy_d[..., 0]
-    y0 = xy_d[..., 1]
+    shape = xy_d.shape
+    x0 = xy_d[..., 0].ravel()
+    y0 = xy_d[..., 1].ravel()
     x = x0.copy()
     y = y0.copy()
     with np.errstate(all="ignore"):
@@ -462,27 +463,30 @@ def _undistort(xy_d: np.ndarray, d: np.ndarray) -> np.ndarray:
             good = np.isfinite(xn) & np.isfinite(yn) & (icdist > 0)
             x = np.where(good, xn, x)
             y = np.where(good, yn, y)
-        # Newton polish on F(x, y) = distort(x, y) - (x0, y0)
+        # Newton polish on F(x, y) = distort(x, y) - (x0, y0), on the points not yet converged
+        active = np.flatnonzero(np.isfinite(x0) & np.isfinite(y0))
         for _ in range(_NEWTON_ITERS):
-            f = _distort(np.stack([x, y], axis=-1), d)
-            ex = f[..., 0] - x0
-            ey = f[..., 1] - y0
-            a, b, c, e = _distort_jacobian(x, y, d)
+            if active.size == 0:
+                break
+            xa, ya = x[active], y[active]
+            f = _distort(np.stack([xa, ya], axis=-1), d)
+            ex = f[:, 0] - x0[active]
+            ey = f[:, 1] - y0[active]
+            a, b, c, e = _distort_jacobian(xa, ya, d)
             det = a * e - b * c
             sx = (e * ex - b * ey) / det
             sy = (a * ey - c * ex) / det
-            x = x - sx
-            y = y - sy
-            if np.nanmax(np.abs(np.concatenate([np.ravel(sx), np.ravel(sy), [0.0]]))) < _NEWTON_TOL:
-                break
+            x[active] = xa - sx
+            y[active] = ya - sy
+            step = np.maximum(np.abs(sx), np.abs(sy))
+            active = active[~(step < _NEWTON_TOL)]  # NaN steps stay active until the end, then fail
         f = _distort(np.stack([x, y], axis=-1), d)
-        resid = np.hypot(f[..., 0] - x0, f[..., 1] - y0)
+        resid = np.hypot(f[:, 0] - x0, f[:, 1] - y0)
         bad = ~(resid < 1e-9)
     out = np.stack([x, y], axis=-1)
     if np.any(bad):
-        out = out.copy()
         out[bad] = np.nan
-    return out
+    return out.reshape(shape)
 
 
 # ---------------------------------------------------------------------- rigid transforms
