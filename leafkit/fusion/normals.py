@@ -338,3 +338,22 @@ def estimate_normals_window(points_image, valid, window: int = 7, viewpoint=(0.0
         S[..., c] = cv2.boxFilter(ch[..., c], -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
     vp_shift = vp - centre
     return _sums_to_normals(S, np.ascontiguousarray(Q), valid, int(min_count), vp_shift)
+
+
+def auto_radius(points, neighbours: int = 20, sample: int = 500, seed: int = 0) -> float:
+    """Radius that holds about ``neighbours`` points: the median distance to the k-th nearest neighbour.
+
+    Measured on at most ``sample`` points (drawn with ``seed``) with scipy's
+    cKDTree.  This adapts the PCA scale to the cloud's density: ~1.5 mm on the
+    dense reference leaves, ~4 mm on a D435i cloud at 0.5 m.
+    """
+    from scipy.spatial import cKDTree
+
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if P.shape[0] < 4:
+        raise InvalidParameter(f"auto_radius needs at least 4 points, got {P.shape[0]}")
+    k = int(min(max(neighbours, 3), P.shape[0]))
+    rng = np.random.default_rng(seed)
+    q = P if P.shape[0] <= sample else P[rng.choice(P.shape[0], sample, replace=False)]
+    d, _ = cKDTree(P).query(q, k=k)
+    return float(np.median(d[:, -1]))

@@ -37,7 +37,7 @@ from leafkit.fusion.dbscan import dbscan, dbscan_organized
 from leafkit.fusion.gmeans import GMeans
 from leafkit.fusion.grasp import grasp_points
 from leafkit.fusion.mixture import GaussianMixtureEM
-from leafkit.fusion.normals import estimate_normals, estimate_normals_window
+from leafkit.fusion.normals import auto_radius, estimate_normals, estimate_normals_window
 from leafkit.fusion.points import BoxPoints, check_boxes, depth_in_metres, frame_points
 from leafkit.fusion.select import choose_cluster
 
@@ -52,12 +52,14 @@ class FusionParams:
     """
 
     max_depth: float = 1.0  # m, farther points are dropped (thesis 4.3)
-    eps: float = 0.006  # m, DBSCAN radius
+    eps: float = 0.012  # m, DBSCAN radius (grazing views of horizontal leaves space rows ~1 cm apart)
     min_samples: int = 10  # DBSCAN MinPts (the point included)
     size_power: float = 1.0  # cluster score = size**a / distance**b
     distance_power: float = 1.0
+    coverage_power: float = 2.0  # our addition: x (cluster bbox area / box area)**c; 0 = the thesis's score
     min_cluster_points: int = 50  # a chosen cluster needs this many points
-    normal_radius: float = 0.01  # m, PCA neighbourhood of estimate_leaf (unorganized points)
+    normal_radius: float | None = None  # m, PCA ball of estimate_leaf; None = auto (normal_neighbours)
+    normal_neighbours: int = 20  # auto radius: median distance to this many nearest neighbours
     normal_window: int = 7  # px, PCA neighbourhood of fuse (organized pixels)
     gmeans_alpha: float = 1e-6  # significance of the Anderson-Darling tests
     max_components: int = 6
@@ -218,7 +220,10 @@ def estimate_leaf(points, viewpoint=(0.0, 0.0, 0.0), params: FusionParams | None
     if P.shape[0] == 0:
         return _empty("no points (or only NaN points)")
     if normals is None:
-        N = estimate_normals(P, p.normal_radius, vp)
+        if P.shape[0] < 4:
+            return _empty(f"only {P.shape[0]} points", n_points=P.shape[0])
+        radius = p.normal_radius or auto_radius(P, p.normal_neighbours, seed=p.random_state)
+        N = estimate_normals(P, radius, vp)
     else:
         N = np.asarray(normals, dtype=np.float64).reshape(-1, 3)[finite]
         flip = np.einsum("ij,ij->i", N, vp - P) < 0
@@ -291,7 +296,8 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
     if not (labels >= 0).any():
         return _empty(f"DBSCAN found only noise among {bp.n} points (eps = {p.eps} m, min_samples = {p.min_samples})",
                       bp.box, bp.n, **inter)
-    choice = choose_cluster(bp.points, labels, (0.0, 0.0, 0.0), p.size_power, p.distance_power, p.min_cluster_points)
+    choice = choose_cluster(bp.points, labels, (0.0, 0.0, 0.0), p.size_power, p.distance_power, p.min_cluster_points,
+                            uv=bp.uv, box=bp.box, coverage_power=p.coverage_power)
     inter["choice"] = choice
     if choice.label < 0:
         return _empty(f"no DBSCAN cluster has min_cluster_points = {p.min_cluster_points} points "
@@ -313,7 +319,8 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
             li, _ = dbscan_organized(Pd, cm, ceps, cmin, fx, fy)
             return li[r[m], c[m]]
     else:
-        N = estimate_normals(P, p.normal_radius, (0.0, 0.0, 0.0))
+        radius = p.normal_radius or auto_radius(P, p.normal_neighbours, seed=p.random_state)
+        N = estimate_normals(P, radius, (0.0, 0.0, 0.0))
 
         def cluster_fn(m):
             return dbscan(P[m], ceps, cmin)[0]

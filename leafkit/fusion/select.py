@@ -9,6 +9,14 @@ distance".  We score each cluster as
 with ``distance`` the distance from the viewpoint (camera origin) to the
 cluster's centroid and both powers 1 by default (the thesis's proportionality).
 Raise ``distance_power`` to favour the nearest leaf more strongly.
+
+Our addition (``coverage_power``, default 0 here, 2 in the pipeline): the score
+is also multiplied by ``coverage ** coverage_power``, where ``coverage`` is the
+area of the cluster's pixel bounding box (in the image, clipped to the box) over
+the box's area.  A detection box is drawn around its leaf, so the leaf's cluster
+spans it, while a stalk or a neighbouring leaf crossing the box in front of it
+covers only a strip.  On synthetic corn rows this is the difference between a
+wrong cluster in about one box in three and one in ten (docs/fusion.md).
 """
 
 from __future__ import annotations
@@ -28,19 +36,24 @@ class ClusterChoice:
     sizes: np.ndarray  # (n_clusters,) points per cluster
     distances: np.ndarray  # (n_clusters,) m, viewpoint to centroid
     scores: np.ndarray  # (n_clusters,)
+    coverage: np.ndarray | None = None  # (n_clusters,) bbox area / box area, when uv and box are given
 
 
 def choose_cluster(points, labels, viewpoint=(0.0, 0.0, 0.0), size_power: float = 1.0,
-                   distance_power: float = 1.0, min_size: int = 1) -> ClusterChoice:
+                   distance_power: float = 1.0, min_size: int = 1, uv=None, box=None,
+                   coverage_power: float = 0.0) -> ClusterChoice:
     """Score the clusters of ``points`` (N, 3) labelled ``labels`` (N,) (-1 = noise) and pick the best.
 
-    Clusters with fewer than ``min_size`` points are never chosen.
+    Clusters with fewer than ``min_size`` points are never chosen.  With ``uv``
+    (N, 2) image pixels of the points and the xyxy ``box``, ``coverage_power`` > 0
+    adds the box-coverage factor (see the module text).
     """
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     lab = np.asarray(labels).ravel()
     if lab.shape[0] != P.shape[0]:
         raise InvalidParameter(f"labels must have one entry per point ({P.shape[0]}), got {lab.shape[0]}")
-    for name, v in (("size_power", size_power), ("distance_power", distance_power)):
+    for name, v in (("size_power", size_power), ("distance_power", distance_power),
+                    ("coverage_power", coverage_power)):
         if not np.isfinite(v) or v < 0:
             raise InvalidParameter(f"{name} must be a number >= 0, got {v!r}")
     vp = np.asarray(viewpoint, dtype=np.float64).reshape(3)
@@ -55,6 +68,20 @@ def choose_cluster(points, labels, viewpoint=(0.0, 0.0, 0.0), size_power: float 
     dist = np.linalg.norm(cent - vp, axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         scores = sizes.astype(float) ** size_power / np.maximum(dist, 1e-9) ** distance_power
+    coverage = None
+    if uv is not None and box is not None:
+        UV = np.asarray(uv, dtype=np.float64).reshape(-1, 2)[good]
+        lg = lab[good]
+        x1, y1, x2, y2 = np.asarray(box, dtype=np.float64).reshape(4)
+        lo = np.full((k, 2), np.inf)
+        hi = np.full((k, 2), -np.inf)
+        np.minimum.at(lo, lg, UV)
+        np.maximum.at(hi, lg, UV)
+        w = np.clip(np.minimum(hi[:, 0] + 0.5, x2) - np.maximum(lo[:, 0] - 0.5, x1), 0, None)
+        h = np.clip(np.minimum(hi[:, 1] + 0.5, y2) - np.maximum(lo[:, 1] - 0.5, y1), 0, None)
+        coverage = w * h / max((x2 - x1) * (y2 - y1), 1e-9)
+        if coverage_power > 0:
+            scores = scores * coverage**coverage_power
     scores = np.where(sizes >= max(1, int(min_size)), scores, -np.inf)
     label = int(np.argmax(scores)) if np.isfinite(scores).any() else -1
-    return ClusterChoice(label, sizes, dist, scores)
+    return ClusterChoice(label, sizes, dist, scores, coverage)

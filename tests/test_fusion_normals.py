@@ -1,0 +1,110 @@
+"""PCA normals (Eq. 4.10-4.11) against open3d, orientation, organized and window variants; rolling angles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from leafkit.errors import InvalidParameter
+from leafkit.fusion import (
+    estimate_normals,
+    estimate_normals_organized,
+    estimate_normals_window,
+    gravity_reference,
+    rolling_angles,
+)
+from leafkit.fusion.normals import auto_radius
+
+FX = FY = 385.0
+
+
+def _organized(rng, H=50, W=60, noise=0.0):
+    u, v = np.meshgrid(np.arange(W) + 280, np.arange(H) + 210)
+    z = 0.45 + 0.0008 * (u - 280) + 2e-5 * (v - 210) ** 2 + rng.normal(0, noise, u.shape)
+    return np.dstack([(u - 320) * z / FX, (v - 240) * z / FY, z])
+
+
+def test_matches_open3d_radius_normals():
+    o3d = pytest.importorskip("open3d")
+    rng = np.random.default_rng(0)
+    P = _organized(rng, noise=0.0005).reshape(-1, 3)
+    ours = estimate_normals(P, 0.006)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamRadius(0.006))
+    ref = np.asarray(pc.normals)
+    dot = np.abs(np.sum(ours * ref, axis=1))  # open3d's sign is arbitrary
+    assert np.nanmin(dot) > 0.99999
+
+
+def test_plane_normal_exact_and_oriented_to_viewpoint():
+    rng = np.random.default_rng(1)
+    n_true = np.array([0.2, -0.6, -0.77])
+    n_true /= np.linalg.norm(n_true)
+    a = np.cross(n_true, [1, 0, 0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n_true, a)
+    s, t = rng.uniform(-0.03, 0.03, (2, 800))
+    P = np.array([0, 0.1, 0.5]) + s[:, None] * a + t[:, None] * b
+    N = estimate_normals(P, 0.01)
+    assert np.allclose(N, n_true, atol=1e-9)  # the viewpoint (origin) is on this side
+    N2 = estimate_normals(P, 0.01, viewpoint=(0, 0, 2.0))  # from behind: flipped
+    assert np.allclose(N2, -n_true, atol=1e-9)
+    assert (np.einsum("ij,ij->i", N, -P) >= 0).all()
+
+
+def test_organized_equals_grid():
+    rng = np.random.default_rng(2)
+    P = _organized(rng, noise=0.0005)
+    valid = rng.random(P.shape[:2]) < 0.9
+    org = estimate_normals_organized(P, valid, 0.008, FX, FY)
+    grid = estimate_normals(P[valid], 0.008)
+    assert np.allclose(org[valid], grid, atol=1e-12, equal_nan=True)
+    assert np.isnan(org[~valid]).all()
+
+
+def test_window_normals_close_to_radius_normals():
+    rng = np.random.default_rng(3)
+    P = _organized(rng, noise=0.0002)
+    valid = np.ones(P.shape[:2], bool)
+    win = estimate_normals_window(P, valid, 7)
+    rad = estimate_normals(P.reshape(-1, 3), 0.006).reshape(P.shape)
+    inner = np.zeros_like(valid)
+    inner[5:-5, 5:-5] = True
+    dev = np.degrees(np.arccos(np.clip(np.sum(win * rad, axis=2)[inner], -1, 1)))
+    assert np.median(dev) < 1.5 and np.percentile(dev, 95) < 5
+
+
+def test_too_few_neighbours_give_nan_and_auto_radius():
+    P = np.array([[0, 0, 0.5], [1, 0, 0.5], [0, 1, 0.5]], float)
+    assert np.isnan(estimate_normals(P, 0.01)).all()
+    rng = np.random.default_rng(4)
+    grid = np.stack(np.meshgrid(np.arange(40), np.arange(40)), -1).reshape(-1, 2) * 0.001
+    Q = np.c_[grid, np.full(len(grid), 0.5)] + rng.normal(0, 1e-6, (len(grid), 3))
+    r = auto_radius(Q, 20)
+    assert 0.002 < r < 0.004  # 20 neighbours on a 1 mm lattice: about 2.5 mm
+
+
+def test_rolling_angles_and_gravity():
+    n = np.array([[0, 1, 0], [0, -1, 0], [1, 0, 0], [0, 1, 1], [np.nan, 0, 0]], float)
+    a = rolling_angles(n)
+    assert np.allclose(a[:4], [0, 180, 90, 45]) and np.isnan(a[4])
+    g = gravity_reference([0, -9.81, 0])  # a level D435i at rest
+    assert np.allclose(g, [0, 1, 0])
+    tilted = gravity_reference([0, -9.81 * np.cos(0.2), 9.81 * np.sin(0.2)])
+    assert np.isclose(rolling_angles([0, 1, 0], tilted), np.degrees(0.2))
+
+
+@pytest.mark.parametrize(
+    "call, word",
+    [
+        (lambda: estimate_normals(np.zeros((3, 2)), 0.01), "points"),
+        (lambda: estimate_normals(np.zeros((3, 3)), -1), "radius"),
+        (lambda: estimate_normals(np.zeros((3, 3)), 0.01, viewpoint=(0, 0)), "viewpoint"),
+        (lambda: estimate_normals_window(np.zeros((4, 4, 3)), np.ones((4, 4)), 4), "window"),
+        (lambda: rolling_angles(np.zeros((2, 3)), reference=(0, 0, 0)), "reference"),
+        (lambda: gravity_reference([0, 0]), "accel"),
+    ],
+)
+def test_bad_input_names_the_input(call, word):
+    with pytest.raises(InvalidParameter, match=word):
+        call()
