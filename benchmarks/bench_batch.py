@@ -98,13 +98,14 @@ def main(argv=None) -> int:
                 from leafkit import synth
 
                 ds = paths.generated_dir() / "bench_batch"
-                synth.ensure_dataset(ds, n=args.frames, seed=77, split="field")
-            refs = batch.dataset_frames(ds, "field")[: args.frames]
+                synth.ensure_dataset(ds, n=args.frames, seed=77, split=(0, args.frames), progress=False)
+            refs = batch.dataset_frames(ds, "test")[: args.frames]
             if args.work == "detector":
                 weights = args.weights or str(paths.reports_dir() / "detection" / "model.pt")
                 func = batch.FusionStep(boxes=weights)
             else:
                 func = batch.FusionStep(boxes="truth")
+        load_before = os.getloadavg()[0]
         times: dict[int, list[float]] = {1: [], 2: []}
         clusters = {}
         clients = {}
@@ -134,6 +135,7 @@ def main(argv=None) -> int:
             "frames": len(refs),
             "repeats": args.repeats,
             "cpu_count": os.cpu_count(),
+            "load_average_1m": [round(load_before, 2), round(os.getloadavg()[0], 2)],
             "seconds_1_worker": times[1],
             "seconds_2_workers": times[2],
             "fps_1_worker_median": fps[1],

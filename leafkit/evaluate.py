@@ -802,7 +802,11 @@ def synthetic_field_evaluation(
         metrics[source] = met
     if "detector_boxes" not in steps:
         metrics["rmse_deg_detector_boxes"] = None
-        metrics["detector_boxes_missing"] = f"no detector weights at {default_detector_path()}"
+        metrics["detector_boxes_missing"] = (
+            "not requested (detector=False)"
+            if detector is False
+            else f"no detector weights at {default_detector_path()}"
+        )
     tm = metrics["truth_boxes"]
     metrics["n_segments"] = tm["n_segments"]
     metrics["n_truth_segments"] = tm.get("n_truth_segments", 0)
