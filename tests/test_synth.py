@@ -43,7 +43,7 @@ def _files(root):
 
 def test_same_seed_gives_identical_files(tmp_path):
     a = ensure_dataset(tmp_path / "a", n=2, seed=7, split=(1, 1), progress=False)
-    b = ensure_dataset(tmp_path / "b", n=2, seed=7, split=(1, 1), progress=False)
+    b = ensure_dataset(tmp_path / "b", n=2, seed=7, split=(1, 1), progress=False, workers=2)  # 2 processes
     fa, fb = _files(a), _files(b)
     # everything but the folder path written into data.yaml is byte-identical
     fa.pop("data.yaml"), fb.pop("data.yaml")

@@ -17,7 +17,7 @@ def register(sub) -> None:
     p.add_argument("--split", default=None, help="TRAIN/TEST counts, e.g. 1000/100 (default 90%%/10%%)")
     p.add_argument("--no-noise", action="store_true", help="exact depth (no D435i error model)")
     p.add_argument("--rig", default=None, help="camera rig YAML (default: the thesis's D435i)")
-    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    p.add_argument("--workers", type=int, default=0, help="processes (default 0 = one per CPU core, at most 4)")
     p.add_argument("--force", action="store_true", help="regenerate even if OUT holds a matching dataset")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=run)
@@ -34,8 +34,8 @@ def run(args) -> int:
 
     if args.n < 1:
         raise InvalidParameter(f"--n must be >= 1, got {args.n}")
-    if args.workers < 1:
-        raise InvalidParameter(f"--workers must be >= 1, got {args.workers}")
+    if args.workers < 0:
+        raise InvalidParameter(f"--workers must be >= 0 (0 = one per CPU core), got {args.workers}")
     rig = None
     if args.rig:
         from leafkit.camera import CameraRig

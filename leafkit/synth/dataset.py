@@ -121,7 +121,7 @@ def ensure_dataset(
     noise: bool | DepthNoise = True,
     rig=None,
     progress: bool = True,
-    workers: int = 1,
+    workers: int = 0,
 ) -> Path:
     """Return ``out_dir`` holding a complete synthetic dataset; generate it unless a matching one is there.
 
@@ -134,7 +134,9 @@ def ensure_dataset(
     split : (train, test) counts or "TRAIN/TEST"; default 90 % / 10 %.
     params : :class:`SceneParams` (or its dict); noise : True / False / DepthNoise.
     rig : :class:`leafkit.camera.CameraRig`, default the thesis's D435i.
-    progress : show a tqdm bar.  workers : processes (1 = in this process).
+    progress : show a tqdm bar.
+    workers : processes rendering frames (1 = in this process, 0 = one per CPU core, at most 4).
+        The output does not depend on it: every frame has its own seed.
 
     Returns the dataset folder (with images/, depth/, labels/, truth/, data.yaml,
     rig.yaml, manifest.json).
@@ -178,7 +180,7 @@ def generate_dataset(
     noise: bool | DepthNoise = True,
     rig=None,
     progress: bool = True,
-    workers: int = 1,
+    workers: int = 0,
 ) -> Path:
     """Render ``n`` frames into ``out_dir`` (no manifest check; see :func:`ensure_dataset`)."""
     from tqdm.auto import tqdm
@@ -192,30 +194,111 @@ def generate_dataset(
         rig = default_rig()
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(i, "train" if i < sp[0] else "test") for i in range(int(n))]
+    workers = resolve_workers(workers, len(jobs))
     bar = tqdm(total=len(jobs), desc="synthetic frames", unit="frame", disable=not progress)
     if workers <= 1:
         for i, s in jobs:
-            _write_one(out, i, s, seed, params, noise, rig)
+            _write_one(out, i, s, seed, params, noise, rig, 0)
             bar.update(1)
     else:
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=int(workers)) as ex:
-            futs = [ex.submit(_write_one, out, i, s, seed, params, noise, rig) for i, s in jobs]
-            for f in futs:
-                f.result()
-                bar.update(1)
+        _run_workers(out, jobs, seed, params, noise, rig, workers, bar)
     bar.close()
     layout.write_data_yaml(out, synthetic=True, extra={"generator": "leafkit.synth", "seed": int(seed)})
     rig.to_file(out / "rig.yaml")
     return out
 
 
-def _write_one(out: Path, i: int, split: str, seed: int, params, noise, rig) -> None:
+def _run_workers(out: Path, jobs, seed, params, noise, rig, workers: int, bar) -> None:
+    """Render ``jobs`` in ``workers`` child processes (``python -m leafkit.synth.dataset``).
+
+    Plain subprocesses rather than multiprocessing: they need no ``if __name__ ==
+    "__main__"`` guard in the caller's script and never fork a ray caster's
+    thread pool.  Each child renders every ``workers``-th frame with one thread
+    and prints one line per finished frame.
+    """
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="leafkit-synth-") as tmp:
+        rig_path = Path(tmp) / "rig.yaml"
+        rig.to_file(rig_path)
+        spec = {
+            "out": str(out),
+            "seed": int(seed),
+            "params": params.to_dict(),
+            "noise": noise.to_dict() if isinstance(noise, DepthNoise) else bool(noise),
+            "rig": str(rig_path),
+            "jobs": jobs,
+        }
+        spec_path = Path(tmp) / "spec.json"
+        spec_path.write_text(json.dumps(spec))
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-m", "leafkit.synth.dataset", str(spec_path), str(k), str(workers)],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for k in range(workers)
+        ]
+        import threading
+
+        def pump(pr):
+            for line in pr.stdout:
+                if line.startswith("done "):
+                    bar.update(1)
+
+        threads = [threading.Thread(target=pump, args=(pr,), daemon=True) for pr in procs]
+        for t in threads:
+            t.start()
+        errors = []
+        for pr, t in zip(procs, threads, strict=True):
+            t.join()
+            err = pr.stderr.read()
+            if pr.wait() != 0:
+                errors.append(err.strip().splitlines()[-1] if err.strip() else f"exit status {pr.returncode}")
+        if errors:
+            raise RuntimeError(f"synthetic frame worker failed: {errors[0]}")
+
+
+def _worker_main(argv) -> int:
+    spec_path, k, workers = argv[0], int(argv[1]), int(argv[2])
+    spec = json.loads(Path(spec_path).read_text())
+    from leafkit.camera import CameraRig
+
+    rig = CameraRig.from_file(spec["rig"])
+    params = SceneParams.from_dict(spec["params"])
+    noise = DepthNoise(**spec["noise"]) if isinstance(spec["noise"], dict) else bool(spec["noise"])
+    for i, split in spec["jobs"][k::workers]:
+        _write_one(Path(spec["out"]), int(i), split, int(spec["seed"]), params, noise, rig, 1)
+        print(f"done {i}", flush=True)
+    return 0
+
+
+def resolve_workers(workers: int, n_jobs: int) -> int:
+    """Worker processes for ``n_jobs`` frames: ``workers`` or, when 0, one per core (at most 4)."""
+    import os
+
+    w = int(workers)
+    if w < 0:
+        raise InvalidParameter(f"workers must be >= 0 (0 = one per CPU core), got {workers}")
+    if w == 0:  # auto: not worth starting processes for a handful of frames
+        w = 1 if n_jobs < 8 else min(4, os.cpu_count() or 1)
+    return max(1, min(w, n_jobs))
+
+
+def _write_one(out: Path, i: int, split: str, seed: int, params, noise, rig, nthreads: int = 0) -> None:
     fs = frame_seed(seed, i)
-    frame = render_frame(fs, rig=rig, params=params, noise=noise)
+    frame = render_frame(fs, rig=rig, params=params, noise=noise, nthreads=nthreads)
     truth = frame.truth
     truth["dataset_seed"] = int(seed)
     truth["index"] = int(i)
     truth["split"] = split
     layout.write_frame(out, split, frame_name(i), frame.rgb, frame.depth_mm, frame.boxes(), truth)
+
+
+if __name__ == "__main__":  # a worker process of generate_dataset
+    import sys
+
+    sys.exit(_worker_main(sys.argv[1:]))
