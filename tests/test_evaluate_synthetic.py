@@ -94,3 +94,45 @@ def test_missing_detector_weights_are_named(field, tmp_path):
 
     with pytest.raises(DataNotFound, match="nope.pt"):
         evaluate.synthetic_field_evaluation(field, split="test", n_frames=1, detector=tmp_path / "nope.pt")
+
+
+class _ShiftedTruthDetector:
+    """Stands in for a trained detector: each target box moved by 2 px (score 0.9), one false box (0.8)
+    and one weak box (0.1) that the score threshold must drop."""
+
+    def __init__(self, field):
+        self.by_checksum = {}
+        self.truths = {p.stem: json.loads(p.read_text()) for p in sorted((field / "truth" / "test").glob("*.json"))}
+
+    def predict(self, rgb, conf_threshold=None):
+        key = int(rgb.astype(np.int64).sum())
+        truth = self.truths[self.by_checksum[key]]
+        boxes = [np.add(leaf["box"], [2, 2, 2, 2]) for leaf in truth["leaves"] if leaf["target"]]
+        boxes += [[600, 440, 639, 479], [0, 0, 30, 30]]
+        scores = [0.9] * (len(boxes) - 2) + [0.8, 0.1]
+        return np.array(boxes, dtype=float), np.array(scores)
+
+
+def test_detector_boxes_are_scored_and_counted(field, tmp_path, monkeypatch):
+    from leafkit.io import dataset as layout
+
+    weights = tmp_path / "model.pt"
+    weights.write_bytes(b"stand-in weights")
+    det = _ShiftedTruthDetector(field)
+    for name in det.truths:
+        det.by_checksum[int(layout.read_rgb(field / "images" / "test" / f"{name}.png").astype(np.int64).sum())] = name
+    monkeypatch.setitem(batch._DETECTORS, str(weights), det)
+    res = evaluate.synthetic_field_evaluation(
+        field, split="test", n_frames=2, detector=weights, score_threshold=0.5, progress=False, n_resamples=200
+    )
+    d = res.metrics["detector_boxes"]
+    t = res.metrics["truth_boxes"]
+    assert d["n_estimates"] == t["n_truth_leaves"] + 2  # the weak boxes were dropped, the false ones kept
+    assert d["n_matched_leaves"] == t["n_truth_leaves"] and d["n_false_positives"] == 2
+    assert res.metrics["recall"] == 1.0 and res.metrics["precision"] == pytest.approx(
+        d["n_matched_leaves"] / d["n_estimates"]
+    )
+    assert res.metrics["rmse_deg_detector_boxes"] is not None and res.metrics["detector"] == str(weights)
+    assert (res.tables["detector_boxes"].iou < 1.0).all() and (res.tables["detector_boxes"].iou > 0.5).all()
+    rows = batch.run_sequential(batch.dataset_frames(field, "test"), batch.FusionStep(boxes=str(weights)))
+    assert (rows.boxes_source == "detector").all() and set(rows.score.round(3)) == {0.9, 0.8}
