@@ -296,6 +296,8 @@ def calibrate_intrinsics(
     zero_tangent: bool = False,
     min_views: int = 3,
     max_view_rms_px: float | None = None,
+    outlier_factor: float | None = 3.0,
+    min_outlier_px: float = 0.5,
     min_parallel_angle_deg: float = 3.0,
     progress: bool = True,
 ) -> IntrinsicResult:
@@ -311,6 +313,10 @@ def calibrate_intrinsics(
     min_views : fewest usable views accepted.
     max_view_rms_px : views whose RMS exceeds this after a first pass are
         rejected (with the reason) and the calibration is run again.
+    outlier_factor, min_outlier_px : also reject, the same way, views whose RMS exceeds
+        ``outlier_factor`` x the median view's RMS and ``min_outlier_px`` (a wrongly
+        detected or mismatched view; one such view can move the principal point by
+        tens of pixels).  ``outlier_factor=None`` turns this off.
     min_parallel_angle_deg : the board planes must differ by at least this angle.
 
     Raises
@@ -382,20 +388,24 @@ def calibrate_intrinsics(
             raise CalibrationError(f"cv2.calibrateCamera failed on {len(ds)} views: {msg}") from None
 
     rms, K, dist, rvecs, tvecs, std_in, _std_ex, per_view = run(used)
-    if max_view_rms_px is not None:
-        per = np.ravel(per_view)
-        bad = [d for d, e in zip(used, per, strict=True) if e > max_view_rms_px]
-        if bad:
-            for d, e in zip(used, per, strict=True):
-                if e > max_view_rms_px:
-                    rejected[d.name] = f"reprojection RMS {e:.3f} px > {max_view_rms_px} px"
-            used = [d for d, e in zip(used, per, strict=True) if e <= max_view_rms_px]
-            if len(used) < min_views:
-                raise CalibrationError(
-                    f"too few views left after rejecting views with RMS > {max_view_rms_px} px: {len(used)}, "
-                    f"need at least {min_views}"
-                )
-            rms, K, dist, rvecs, tvecs, std_in, _std_ex, per_view = run(used)
+    per = np.ravel(per_view)
+    limit = np.inf if max_view_rms_px is None else float(max_view_rms_px)
+    why = f"> max_view_rms_px = {max_view_rms_px} px"
+    if outlier_factor is not None and len(used) > min_views:
+        auto = max(float(outlier_factor) * float(np.median(per)), min_outlier_px)
+        if auto < limit:
+            limit, why = auto, f"> {outlier_factor} x the median view ({np.median(per):.3f} px), an outlier"
+    if np.any(per > limit):
+        for d, e in zip(used, per, strict=True):
+            if e > limit:
+                rejected[d.name] = f"reprojection RMS {e:.3f} px {why}"
+        used = [d for d, e in zip(used, per, strict=True) if e <= limit]
+        if len(used) < min_views:
+            raise CalibrationError(
+                f"too few views left after rejecting views with reprojection RMS above {limit:.3f} px: "
+                f"{len(used)}, need at least {min_views}"
+            )
+        rms, K, dist, rvecs, tvecs, std_in, _std_ex, per_view = run(used)
     check_views_not_parallel([_pose(rv, tv) for rv, tv in zip(rvecs, tvecs, strict=True)], min_parallel_angle_deg)
     d = np.ravel(dist)
     n_coef = 8 if rational else 5

@@ -110,7 +110,7 @@ class CameraModel:
 
     def __post_init__(self) -> None:
         K = _as_array("K", self.K, (3, 3))
-        if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-12) or K[1, 0] != 0.0:
+        if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-12) or abs(K[1, 0]) > 1e-9:
             raise InvalidParameter(f"K must be [[fx, skew, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
         if K[0, 0] <= 0 or K[1, 1] <= 0:
             raise InvalidParameter(f"K focal lengths fx, fy must be > 0, got fx={K[0, 0]}, fy={K[1, 1]}")

@@ -109,6 +109,20 @@ def test_max_view_rms_rejects_a_bad_view(boards):
     assert "board03" not in res.views_used and res.rms_px < 0.3
 
 
+def test_inconsistent_view_is_rejected_as_outlier(boards, p2):
+    """A view from a rectified (undistorted) stream mixed in by mistake: found, but rejected as an outlier."""
+    poses, _, dets = boards
+    img = cal.render_chessboard(p2.replace(dist=np.zeros(0)), BOARD, poses[1], rng=3)
+    wrong = cal.detect_chessboard(img, BOARD, name="rectified")
+    assert wrong.found
+    res = cal.calibrate_intrinsics(list(dets) + [wrong], BOARD, progress=False)
+    assert "rectified" in res.views_rejected and "outlier" in res.views_rejected["rectified"]
+    assert abs(res.camera.cx - p2.cx) < 2.0 and res.rms_px < 0.3
+    # without the outlier test the one bad view drags the principal point by several pixels
+    off = cal.calibrate_intrinsics(list(dets) + [wrong], BOARD, outlier_factor=None, progress=False)
+    assert "rectified" in off.views_used and abs(off.camera.cx - p2.cx) > 4.0 and off.rms_px > 0.3
+
+
 def test_board_not_found_anywhere(p2):
     blank = [np.full((480, 640), v, np.uint8) for v in (0, 128, 255)]
     with pytest.raises(CalibrationError, match="not found in any of the 3 views"):

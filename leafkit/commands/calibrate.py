@@ -39,6 +39,13 @@ def register(sub) -> None:
         metavar="PX",
         help="reject views whose reprojection RMS exceeds PX pixels and calibrate again",
     )
+    pi.add_argument(
+        "--outlier-factor",
+        type=float,
+        default=3.0,
+        metavar="F",
+        help="reject views whose RMS exceeds F x the median view (and 0.5 px); 0 turns it off (default 3)",
+    )
     pi.add_argument("--json", action="store_true", help="print the result as JSON")
     pi.set_defaults(func=run_intrinsics)
 
@@ -141,6 +148,7 @@ def run_intrinsics(args) -> int:
         fix_k3=args.fix_k3,
         min_views=args.min_views,
         max_view_rms_px=args.max_view_rms,
+        outlier_factor=args.outlier_factor if args.outlier_factor > 0 else None,
         progress=not args.json,
     )
     import time
