@@ -1,0 +1,87 @@
+"""Inference time per 640 x 480 frame: the quick detector beside the full YOLOv3, on 2 CPU threads.
+
+    .venv/bin/python benchmarks/bench_detector.py --json [--weights reports/detection/model.pt]
+
+Times the whole of :meth:`leafkit.detect.infer.Detector.predict` (letterbox, network,
+decoding, NMS) on one 640 x 480 RGB frame, median of ``--repeat`` runs after warm-up.
+The quick model is the ``quick`` training configuration's network (trained weights when
+``--weights`` is given; the time does not depend on the weight values); the baseline is
+the full YOLOv3 (Darknet-53, three scales) at the same input size, and also at the
+thesis's 736 px.  Goal: quick model <= 40 ms per frame.  The machine may be shared:
+the load average is printed beside the times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+
+
+def _median_ms(det, frame, repeat: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        det.predict(frame)
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        det.predict(frame)
+        times.append((time.perf_counter() - t0) * 1000)
+    return statistics.median(times)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", help="trained quick model (default: the quick network, freshly initialised)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=15)
+    ap.add_argument("--no-thesis-size", action="store_true", help="skip YOLOv3 at 736 px (slow on a CPU)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+
+    import numpy as np
+    import torch
+
+    from leafkit.detect.infer import Detector
+    from leafkit.detect.model import build_model, count_parameters
+    from leafkit.detect.train import get_config
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    frame = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    quick = get_config("quick")
+    if args.weights:
+        q = Detector.load(args.weights, device="cpu")
+    else:
+        q = Detector(build_model(quick.arch, 1, None, quick.width, quick.depth, quick.img_size), quick.img_size, device="cpu")
+    size = q.img_size
+    full = Detector(build_model("yolov3", 1, None, 1.0, 1.0, size), size, device="cpu")
+    res = {
+        "benchmark": "detector inference per 640x480 frame (letterbox + network + NMS), median",
+        "threads": args.threads,
+        "repeat": args.repeat,
+        "load_average_1min": os.getloadavg()[0],
+        "quick": {"arch": quick.arch, "width": quick.width, "img_size": size, "parameters": count_parameters(q.model),
+                  "weights": args.weights or "initialised"},
+        "baseline": {"arch": "yolov3", "width": 1.0, "img_size": size, "parameters": count_parameters(full.model)},
+    }
+    with torch.inference_mode():
+        res["quick_ms"] = _median_ms(q, frame, args.repeat)
+        res["yolov3_ms"] = _median_ms(full, frame, max(3, args.repeat // 3))
+        if not args.no_thesis_size:
+            thesis = Detector(build_model("yolov3", 1, None, 1.0, 1.0, 736), 736, device="cpu")
+            res["yolov3_736_ms"] = _median_ms(thesis, frame, 3, warmup=1)
+    res["speedup_vs_yolov3"] = res["yolov3_ms"] / res["quick_ms"]
+    res["goal_ms"] = 40.0
+    res["meets_goal"] = res["quick_ms"] <= 40.0
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(f"quick {res['quick_ms']:.1f} ms, YOLOv3 at {size} px {res['yolov3_ms']:.1f} ms "
+              f"(x{res['speedup_vs_yolov3']:.1f}), goal <= 40 ms: {'met' if res['meets_goal'] else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
