@@ -177,7 +177,7 @@ def test_cpp_core_passes_vectors(runner):
     chunks = run_cpp(runner, directives)
     assert len(chunks) == len(directives)
     failures = []
-    for case, first, n in spans:
+    for case, first, _n in spans:
         steps = chunks[first - 0: first + len(case["steps"])]
         for step, want, lines in zip(case["steps"], _expected(case), steps, strict=True):
             if _bodies(lines) != want:
@@ -199,7 +199,7 @@ def test_cpp_and_python_agree_on_random_lines(runner):
     rng = np.random.default_rng(7)
     words = ["HELLO", "STATUS", "HOME", "PUNCH", "ADVANCE", "SAMPLE", "NEWTRAY", "STOP", "1", "20", "21", "x", ""]
     steps = [{"boot": True}]
-    for i in range(300):
+    for _ in range(300):
         body = " ".join([str(int(rng.integers(0, 70000)))] + [str(rng.choice(words)) for _ in range(rng.integers(1, 4))])
         line = bytearray(_frame(body))
         if rng.random() < 0.3:

@@ -253,7 +253,8 @@ class Core:
             code, extra = refusal
             return self._err(seq, code, extra)
         reply = getattr(self, "_do_" + name.lower())(seq)
-        self.nv.last_seq, self.nv.last_cmd, self.nv.last_reply = seq, cmd.text, reply.decode("ascii")
+        if seq:  # typed commands (seq 0) are not kept: they must not evict the host's last command
+            self.nv.last_seq, self.nv.last_cmd, self.nv.last_reply = seq, cmd.text, reply.decode("ascii")
         self.hw.save(self.nv)
         return reply
 
@@ -595,6 +596,7 @@ class SimDevice:
         self.busy_until = 0
         self.disconnected = False
         self.counts = {n: 0 for n in Faults.NAMES}
+        self._gap: int | None = None  # bytes until the next lost or garbled one
         self.commands = 0
         self._boot(0)
 
@@ -616,24 +618,35 @@ class SimDevice:
 
     # -- the serial line ------------------------------------------------------------
     def _corrupt(self, data: bytes) -> bytes:
-        f = self.faults
-        if (f.lost <= 0 and f.garble <= 0) or not data:
-            return data
-        import numpy as np
+        """Drop or flip bytes, each with its probability (independently per byte).
 
-        r = self.rng.random(len(data))
-        hit = r < f.lost + f.garble
-        if not hit.any():
+        The gap to the next faulty byte is drawn from the geometric distribution, which is
+        the same process as a coin per byte and lets clean stretches pass untouched.
+        """
+        f = self.faults
+        p = f.lost + f.garble
+        if p <= 0 or not data:
             return data
-        arr = np.frombuffer(data, dtype=np.uint8).copy()
-        garbled = hit & (r >= f.lost)
-        ng = int(garbled.sum())
-        if ng:
-            arr[garbled] ^= self.rng.integers(1, 256, size=ng).astype(np.uint8)
-        keep = ~(r < f.lost)
-        self.counts["lost"] += int((~keep).sum())
-        self.counts["garble"] += ng
-        return arr[keep].tobytes()
+        if self._gap is None:
+            self._gap = int(self.rng.geometric(p))
+        if self._gap > len(data):
+            self._gap -= len(data)
+            return data
+        out = bytearray(data)
+        i = self._gap - 1  # index of the faulty byte
+        drop = []
+        while i < len(out):
+            if self.rng.random() < f.lost / p:
+                drop.append(i)
+                self.counts["lost"] += 1
+            else:
+                out[i] ^= int(self.rng.integers(1, 256))
+                self.counts["garble"] += 1
+            i += int(self.rng.geometric(p))
+        self._gap = i - len(out) + 1
+        for j in reversed(drop):
+            del out[j]
+        return bytes(out)
 
     def _send(self, line: bytes, t: int) -> None:
         self.outbox.append((t, self._corrupt(line)))

@@ -53,7 +53,8 @@ class RunResult:
 def reconcile(log: SampleLog, run_id: int, st: Status, holes: int) -> list[dict]:
     """Settle the run's ``intent`` rows with the device state; check stored rows against it."""
     changes = []
-    for row in log.samples(run_id, statuses=("intent",)):
+    live = log.samples(run_id, statuses=("intent", "stored", "flagged"))
+    for row in (r for r in live if r["status"] == "intent"):
         bit = 1 << (row["hole"] - 1)
         if st.unc & bit:
             log.flag(row["id"], "punch cut by a device reset: check this hole")
@@ -66,7 +67,7 @@ def reconcile(log: SampleLog, run_id: int, st: Status, holes: int) -> list[dict]
             status = "aborted"
         changes.append({"id": row["id"], "hole": row["hole"], "status": status})
     used = st.filled | st.unc
-    bad = [r["hole"] for r in log.samples(run_id, statuses=("stored", "flagged")) if not used >> (r["hole"] - 1) & 1]
+    bad = [r["hole"] for r in live if r["status"] != "intent" and not used >> (r["hole"] - 1) & 1]
     if bad:
         raise DeviceError(f"sample log says hole(s) {bad} of tray {st.tray} hold samples but the device reports them "
                           "empty: is this the log of this device and tray?")

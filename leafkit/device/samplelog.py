@@ -85,7 +85,7 @@ class SampleLog:
     Parameters
     ----------
     path : path
-        The SQLite file (created when missing, with its folder).
+        The SQLite file (created when missing, with its folder), or ``":memory:"``.
     durable : bool
         ``synchronous=FULL`` (every commit reaches the disk; the default) or ``OFF``
         (for simulations that need speed, not power-loss safety).
@@ -95,9 +95,12 @@ class SampleLog:
 
     def __init__(self, path: str | os.PathLike, durable: bool = True, create: bool = True):
         self.path = Path(path)
-        if not create and not self.path.exists():
+        self._holes: dict[int, int] = {}
+        memory = str(path) == ":memory:"
+        if not create and not memory and not self.path.exists():
             raise DataNotFound(f"sample log {self.path} does not exist")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not memory:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             self.db = sqlite3.connect(self.path, isolation_level=None, timeout=10.0)
             self.db.row_factory = sqlite3.Row
@@ -153,7 +156,9 @@ class SampleLog:
     def intent(self, run_id: int, hole: int, fix, utc: str | None = None, leaf_angle_deg: float | None = None,
                grasp: tuple[float, float, float] | None = None) -> int:
         """Write a sample about to be punched; returns its id.  ``fix`` is a :class:`~leafkit.device.gps.Fix`."""
-        holes = self.run(run_id)["holes"]
+        holes = self._holes.get(run_id)
+        if holes is None:
+            holes = self._holes[run_id] = self.run(run_id)["holes"]
         if not 1 <= int(hole) <= holes:
             raise InvalidParameter(f"hole must be 1..{holes}, got {hole!r}")
         g = (None, None, None) if grasp is None else tuple(float(v) for v in grasp)

@@ -1,0 +1,171 @@
+"""``leafkit device``: drive the end effector (run, status, new-tray).
+
+Exit status: 0 done, 2 bad input or a device error (one line on stderr),
+3 the tray is full ("tray full: fit a new tray"), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import sys
+
+EXIT_TRAY_FULL = 3
+
+_PORT_HELP = ("serial port or URL: /dev/ttyACM0, COM3, socket://host:port, loop://, or sim://?faults=...&seed=..."
+              "&delay_ms=...&state=FILE for the simulated end effector")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("device", help="drive the leaf-sampling end effector over serial (run, status, new-tray)",
+                       description=__doc__.splitlines()[0] + " See docs/device.md for the protocol and wiring.")
+    dsub = p.add_subparsers(dest="device_command", metavar="ACTION", required=True)
+
+    r = dsub.add_parser("run", help="take samples into the current tray, labelling each with time and GPS",
+                        description="Takes N samples: for each, the GPS fix and time are written to the log, "
+                        "the punch fires, the tray turns one hole and the sample is confirmed. Restarting the "
+                        "same command after a crash settles the interrupted sample and goes on at the right hole. "
+                        f"Exits {EXIT_TRAY_FULL} with 'tray full: fit a new tray' when the tray fills first.")
+    r.add_argument("--port", required=True, help=_PORT_HELP)
+    r.add_argument("--gps", default=None, help="GPS receiver port or URL (NMEA; sim://gps?... simulates one); "
+                   "without it every sample is logged with gps_state 'none'")
+    r.add_argument("--log", required=True, help="sample log (SQLite), created when missing")
+    r.add_argument("--samples", type=int, required=True, help="samples to take now (1..holes)")
+    r.add_argument("--targets", default=None, help="JSON list of {\"leaf_angle_deg\": A, \"grasp\": [x, y, z]} "
+                   "(metres, camera frame), one per sample, logged with it")
+    r.add_argument("--timeout", type=float, default=0.5, help="seconds to wait for a reply (default 0.5)")
+    r.add_argument("--retries", type=int, default=12, help="tries of a command with a lost reply (default 12)")
+    r.add_argument("--gps-wait", type=float, default=1.5, help="seconds to wait for a fresh GPS fix (default 1.5)")
+    r.add_argument("--json", action="store_true", help="print the run summary as JSON")
+    r.set_defaults(func=_run)
+
+    s = dsub.add_parser("status", help="show the device's tray, hole, switches and counters")
+    s.add_argument("--port", required=True, help=_PORT_HELP)
+    s.add_argument("--json", action="store_true", help="print as JSON")
+    s.set_defaults(func=_status)
+
+    n = dsub.add_parser("new-tray", help="after fitting an empty tray: turn to hole 1 and start a new run")
+    n.add_argument("--port", required=True, help=_PORT_HELP)
+    n.add_argument("--log", default=None, help="sample log whose open run is closed")
+    n.add_argument("--json", action="store_true", help="print as JSON")
+    n.set_defaults(func=_new_tray)
+
+
+def _holes(mask: int) -> str:
+    from leafkit.device.protocol import mask_to_holes
+
+    holes = mask_to_holes(mask)
+    return ",".join(map(str, holes)) if holes else "-"
+
+
+def _load_targets(path):
+    import json
+    from pathlib import Path
+
+    from leafkit.device.run import Target
+    from leafkit.errors import DataNotFound, FileFormatError
+
+    p = Path(path)
+    if not p.is_file():
+        raise DataNotFound(f"targets file {p} does not exist")
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+        out = []
+        for i, t in enumerate(doc):
+            grasp = t.get("grasp")
+            if grasp is not None and len(grasp) != 3:
+                raise ValueError(f"item {i}: grasp must be [x, y, z]")
+            out.append(Target(leaf_angle_deg=t.get("leaf_angle_deg"),
+                              grasp=None if grasp is None else tuple(float(v) for v in grasp)))
+        return out
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise FileFormatError(f"targets file {p}: expected a JSON list of {{\"leaf_angle_deg\", \"grasp\"}} "
+                              f"objects ({exc})") from None
+
+
+def _run(args) -> int:
+    from leafkit.cli import print_json
+    from leafkit.device.gps import GpsReader
+    from leafkit.device.link import EndEffector
+    from leafkit.device.run import TrayFull, run_samples
+    from leafkit.device.samplelog import SampleLog
+    from leafkit.errors import positive
+
+    positive("--timeout", args.timeout, "s")
+    positive("--gps-wait", args.gps_wait, "s")
+    targets = _load_targets(args.targets) if args.targets else None
+    log = SampleLog(args.log)
+    ee = gps = None
+    try:
+        ee = EndEffector(args.port, timeout=args.timeout, retries=max(0, args.retries))
+        gps = GpsReader(args.gps, wait_s=args.gps_wait) if args.gps else None
+        try:
+            result = run_samples(ee, log, args.samples, gps=gps, targets=targets, progress=not args.json)
+            code = 0
+        except TrayFull as exc:
+            result = exc.result
+            print(f"leafkit device run: {exc}", file=sys.stderr)
+            code = EXIT_TRAY_FULL
+        summary = result.as_dict()
+        summary["log"] = str(log.path)
+        summary["exit"] = code
+        if args.json:
+            print_json(summary)
+        else:
+            stored = sum(1 for t in result.taken if t["status"] == "stored")
+            flagged = [t["hole"] for t in result.taken if t["status"] == "flagged"]
+            holes = ",".join(str(t["hole"]) for t in result.taken) or "-"
+            print(f"run {result.run_id} (tray {result.tray}): took {len(result.taken)} sample(s) at hole(s) {holes}: "
+                  f"{stored} stored, {len(flagged)} flagged{' ' + str(flagged) if flagged else ''}; "
+                  f"{result.holes_used} of {ee.holes} holes used; log {log.path}")
+            for ch in result.reconciled:
+                print(f"  settled from the device state: hole {ch['hole']} {ch['status']}")
+        return code
+    finally:
+        if gps is not None:
+            gps.close()
+        if ee is not None:
+            ee.close()
+        log.close()
+
+
+def _status(args) -> int:
+    from leafkit.cli import print_json
+    from leafkit.device.link import EndEffector
+
+    with EndEffector(args.port) as ee:
+        st = ee.status()
+        info = ee.info
+    doc = {"port": args.port, "firmware": info.get("fw"), "protocol": int(info.get("proto", 0)),
+           "holes": int(info["holes"]), "steps_per_hole": int(info["sph"]), "tray": st.tray, "hole": st.hole,
+           "filled": _holes(st.filled), "uncertain": _holes(st.unc),
+           "used": bin(st.filled | st.unc).count("1"), "homed": st.homed, "lid_closed": st.lid_closed,
+           "coil_cooling_ms": st.cool_ms, "boots": st.boots}
+    if args.json:
+        print_json(doc)
+    else:
+        print(f"end effector at {args.port}: firmware {doc['firmware']}, protocol {doc['protocol']}, {doc['holes']} "
+              f"holes, {doc['steps_per_hole']} steps per hole")
+        print(f"tray {st.tray}: hole {st.hole} under the punch; {doc['used']} of {doc['holes']} used "
+              f"(filled {doc['filled']}; uncertain {doc['uncertain']})")
+        print(f"homed {'yes' if st.homed else 'no'}, lid {'closed' if st.lid_closed else 'OPEN'}, "
+              f"coil cooling {st.cool_ms} ms, {st.boots} boot(s)")
+    return 0
+
+
+def _new_tray(args) -> int:
+    from leafkit.cli import print_json
+    from leafkit.device.link import EndEffector
+    from leafkit.device.run import new_tray
+    from leafkit.device.samplelog import SampleLog
+
+    log = SampleLog(args.log) if args.log else None
+    try:
+        with EndEffector(args.port) as ee:
+            tray = new_tray(ee, log)
+    finally:
+        if log is not None:
+            log.close()
+    if args.json:
+        print_json({"port": args.port, "tray": tray, "hole": 1})
+    else:
+        print(f"new tray {tray} at hole 1; ready to sample")
+    return 0
