@@ -58,8 +58,9 @@ def kmeans(X, centers, max_iter: int = 100, tol: float = 1e-9):
     X = np.asarray(X, dtype=np.float64)
     C = np.array(centers, dtype=np.float64, copy=True)
     labels = np.zeros(X.shape[0], np.int64)
-    it = 0
-    for it in range(1, max_iter + 1):
+    n_iter = 0
+    for _ in range(max_iter):
+        n_iter += 1
         d2 = ((X[:, None, :] - C[None, :, :]) ** 2).sum(axis=2)
         labels = np.argmin(d2, axis=1)
         k = C.shape[0]
@@ -73,7 +74,7 @@ def kmeans(X, centers, max_iter: int = 100, tol: float = 1e-9):
             break
     if X.shape[0]:
         labels = np.argmin(((X[:, None, :] - C[None, :, :]) ** 2).sum(axis=2), axis=1)
-    return C, labels, it
+    return C, labels, n_iter
 
 
 def anderson_darling_pvalue(x) -> tuple[float, float]:

@@ -251,6 +251,8 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
     Each estimate's ``intermediate`` holds, for plots: ``box_points`` (in-box
     points, colour frame), ``box_uv`` (their colour pixels), ``dbscan_labels``
     (per in-box point), ``choice`` (:class:`~leafkit.fusion.select.ClusterChoice`),
+    ``box_depth_index`` (flat depth-image index per in-box point), ``chosen``
+    (bool per in-box point: in the chosen cluster),
     ``points`` / ``normals`` / ``angles_deg`` of the chosen cluster,
     ``component`` (mixture class per chosen point), ``kept`` (component whose
     grasp cluster holds the point, -1 otherwise) and ``mixture`` (the fitted
@@ -279,7 +281,7 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
 
 
 def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) -> LeafEstimate:
-    inter: dict[str, Any] = {"box_points": bp.points, "box_uv": bp.uv}
+    inter: dict[str, Any] = {"box_points": bp.points, "box_uv": bp.uv, "box_depth_index": bp.index}
     if bp.n == 0:
         return _empty(f"no depth points inside the box nearer than max_depth = {p.max_depth} m", bp.box, **inter)
     fx, fy = rig.depth.fx, rig.depth.fy
@@ -303,6 +305,7 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
         return _empty(f"no DBSCAN cluster has min_cluster_points = {p.min_cluster_points} points "
                       f"(largest {int(choice.sizes.max())})", bp.box, bp.n, **inter)
     sel = labels == choice.label
+    inter["chosen"] = sel
     P = bp.points[sel]
     ceps = p.component_eps or p.eps
     cmin = p.component_min_samples or p.min_samples

@@ -1,0 +1,197 @@
+"""estimate_leaf and fuse on analytic surfaces, boxes through the camera model, empty boxes, cluster choice."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from leafkit.camera import CameraRig
+from leafkit.errors import InvalidParameter
+from leafkit.fusion import FusionParams, choose_cluster, estimate_leaf, fuse, grasp_points, points_in_boxes
+from leafkit.fusion.dbscan import dbscan
+
+
+def fold_normal(theta_deg):
+    """Unit normal at rolling angle theta to [0, 1, 0], facing a camera at the origin looking along +z."""
+    t = np.radians(theta_deg)
+    return np.array([0.0, np.cos(t), -np.sin(t)])
+
+
+def folded_sheet(angles=(40.0, 75.0), centre=(0.0, 0.02, 0.45), half=(0.03, 0.035), n=4000, seed=0):
+    """Two flat parts meeting on a fold line along x: points (2n, 3) and the part of each point."""
+    rng = np.random.default_rng(seed)
+    c = np.asarray(centre)
+    pts, part = [], []
+    for i, (a, sign) in enumerate(zip(angles, (1.0, -1.0), strict=True)):
+        nrm = fold_normal(a)
+        d = np.cross(nrm, [1.0, 0.0, 0.0])  # in the part, perpendicular to the fold
+        s = rng.uniform(-half[0], half[0], n)
+        t = sign * rng.uniform(0, half[1], n)
+        pts.append(c + s[:, None] * [1.0, 0, 0] + t[:, None] * d)
+        part.append(np.full(n, i))
+    return np.concatenate(pts), np.concatenate(part)
+
+
+def test_estimate_leaf_folded_sheet_recovers_both_angles():
+    P, part = folded_sheet()
+    est = estimate_leaf(P)
+    assert est.ok, est.reason
+    for truth in (40.0, 75.0):
+        j = int(np.argmin(np.abs(est.angles_deg - truth)))
+        assert abs(est.angles_deg[j] - truth) < 0.5
+        assert est.weights[j] > 0.3
+        # the grasp point lies on that part's plane, inside its half of the sheet
+        g = est.grasp_points[j]
+        on = part == (0 if truth == 40.0 else 1)
+        assert abs((g - P[on].mean(0)) @ fold_normal(truth)) < 1e-3
+    assert abs(est.mean_angle_deg - 57.5) < 1.0
+    assert np.isclose(est.weights.sum(), 1.0)
+    assert est.best_grasp_point is not None and est.cluster_sizes[est.best] == est.cluster_sizes.max()
+
+
+def test_rotation_about_camera_y_leaves_angles_unchanged():
+    from leafkit.camera import rotation_about
+
+    P, _ = folded_sheet(angles=(30.0, 60.0), seed=1)
+    a = estimate_leaf(P)
+    R = rotation_about([0, 1, 0], 25.0)
+    b = estimate_leaf(P @ R.T)
+    assert np.allclose(a.angles_deg, b.angles_deg, atol=1e-6)
+    assert np.allclose(b.grasp_points, a.grasp_points @ R.T, atol=1e-9)
+
+
+def test_best_grasp_point_is_the_biggest_cluster_not_the_biggest_weight():
+    """As in the thesis's example: the winning component need not have the largest weight."""
+    rng = np.random.default_rng(2)
+    pts = []
+    comp = []
+    # component 0: 60 % of the points, but in two separate patches of 30 % each
+    for x0 in (-0.06, 0.06):
+        pts.append(np.c_[rng.uniform(x0 - 0.01, x0 + 0.01, 300), rng.uniform(0, 0.02, 300), np.full(300, 0.5)])
+        comp.append(np.zeros(300, int))
+    # component 1: 40 % in one patch
+    pts.append(np.c_[rng.uniform(-0.01, 0.01, 400), rng.uniform(0.04, 0.06, 400), np.full(400, 0.5)])
+    comp.append(np.ones(400, int))
+    P, c = np.concatenate(pts), np.concatenate(comp)
+    grasp, sizes, kept, best = grasp_points(P, c, 2, lambda m: dbscan(P[m], 0.005, 5)[0])
+    assert best == 1 and sizes.tolist() == [300, 400]
+    assert np.allclose(grasp[1], P[c == 1].mean(0))
+    assert (kept[c == 1] == 1).all() and (kept == 0).sum() == 300
+
+
+def test_choose_cluster_score():
+    P = np.r_[np.tile([0, 0, 0.5], (1000, 1)), np.tile([0, 0, 1.0], (1500, 1))]
+    lab = np.r_[np.zeros(1000, int), np.ones(1500, int)]
+    ch = choose_cluster(P, lab)
+    assert ch.label == 0 and np.allclose(ch.scores, [2000, 1500])
+    assert choose_cluster(P, lab, distance_power=0).label == 1
+    assert choose_cluster(P, lab, min_size=1200).label == 1
+    assert choose_cluster(P, np.full(2500, -1)).label == -1
+    # coverage: a strip across the box loses against the leaf that fills it
+    uv = np.r_[np.c_[np.full(1000, 50.0), np.linspace(0, 99, 1000)], np.c_[np.linspace(0, 99, 1500), np.linspace(0, 99, 1500)]]
+    ch = choose_cluster(P, lab, uv=uv, box=[0, 0, 100, 100], coverage_power=2)
+    assert ch.label == 1 and ch.coverage[0] < 0.05 < 0.9 < ch.coverage[1]
+
+
+# ----------------------------------------------------------------------------- through the camera
+
+
+def sheet_depth(rig, angles=(40.0, 75.0), centre=(0.0, 0.02, 0.45), half=(0.03, 0.035)):
+    """Exact depth image of the folded sheet (colour frame geometry) seen by the rig's depth camera."""
+    T = np.asarray(rig.T_depth_to_color)
+    R, t = T[:3, :3], T[:3, 3]
+    cam = rig.depth
+    rays_d = cam.rays(cam.pixel_grid(1).reshape(-1, 2).astype(float))  # z = 1
+    o_c = t  # depth origin in the colour frame
+    r_c = rays_d @ R.T
+    best = np.full(len(rays_d), np.inf)
+    c = np.asarray(centre)
+    for a, sign in zip(angles, (1.0, -1.0), strict=True):
+        n = fold_normal(a)
+        d = np.cross(n, [1.0, 0.0, 0.0])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = ((c - o_c) @ n) / (r_c @ n)  # depth-frame z of the hit (rays have z = 1)
+        hit = o_c + lam[:, None] * r_c
+        s = (hit - c) @ [1.0, 0, 0]
+        tt = sign * ((hit - c) @ d)
+        ok = (lam > 0) & (np.abs(s) <= half[0]) & (tt >= 0) & (tt <= half[1])
+        best = np.where(ok & (lam < best), lam, best)
+    depth = np.where(np.isfinite(best), best, 0.0).reshape(cam.height, cam.width)
+    return depth
+
+
+def sheet_box(rig, depth):
+    P = rig.depth_points_in_color(depth)
+    uv = rig.color.project(P)
+    return np.array([uv[:, 0].min() - 3, uv[:, 1].min() - 3, uv[:, 0].max() + 4, uv[:, 1].max() + 4])
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return CameraRig.thesis_d435i()
+
+
+def test_points_in_boxes_equals_brute_force_projection(rig):
+    depth = sheet_depth(rig)
+    box = sheet_box(rig, depth)
+    half = box.copy()
+    half[2] = (box[0] + box[2]) / 2
+    bps = points_in_boxes((depth * 1000).round().astype(np.uint16), [box, half], rig)
+    d_mm = np.round(depth * 1000) / 1000  # the uint16 image's depth
+    pts, px = rig.depth_points_in_color(d_mm, return_pixels=True)
+    uv = rig.color.project(pts)
+    for bp, b in zip(bps, [box, half], strict=True):
+        inside = (uv[:, 0] >= b[0] - 0.5) & (uv[:, 0] < b[2] - 0.5) & (uv[:, 1] >= b[1] - 0.5) & (uv[:, 1] < b[3] - 0.5)
+        inside &= pts[:, 2] <= 1.0
+        want = np.sort(px[inside, 1] * rig.depth.width + px[inside, 0])
+        assert np.array_equal(bp.index, want)
+        assert np.allclose(bp.points, pts[inside][np.argsort(px[inside, 1] * rig.depth.width + px[inside, 0])])
+    assert bps[1].n < bps[0].n
+
+
+def test_fuse_folded_sheet_through_the_rig(rig):
+    depth = sheet_depth(rig)
+    box = sheet_box(rig, depth)
+    est = fuse(depth, [box], rig)[0]  # float depth in metres
+    assert est.ok, est.reason
+    for truth in (40.0, 75.0):
+        assert np.min(np.abs(est.angles_deg - truth)) < 1.0
+    inter = est.intermediate
+    assert inter["chosen"].sum() == est.n_points
+    assert len(inter["dbscan_labels"]) == len(inter["box_points"])
+    # the same through uint16 millimetres
+    est2 = fuse((depth * 1000).round().astype(np.uint16), [box], rig)[0]
+    assert est2.ok and np.allclose(np.sort(est2.angles_deg)[[0, -1]], np.sort(est.angles_deg)[[0, -1]], atol=1.0)
+
+
+def test_empty_boxes_give_a_reason_not_an_exception(rig):
+    H, W = rig.depth.height, rig.depth.width
+    box = [100, 100, 200, 200]
+    e = fuse(np.zeros((H, W), np.uint16), [box], rig)[0]
+    assert e.status == "empty" and "no depth points" in e.reason and e.angles_deg.size == 0
+    e = fuse(np.full((H, W), np.nan), [box], rig)[0]
+    assert e.status == "empty" and "no depth points" in e.reason
+    # a few scattered points: only noise
+    rng = np.random.default_rng(0)
+    d = np.zeros((H, W))
+    d[rng.integers(0, H, 40), rng.integers(0, W, 40)] = rng.uniform(0.3, 0.9, 40)
+    e = fuse(d, [[0, 0, W, H]], rig)[0]
+    assert e.status == "empty" and "only noise" in e.reason
+    assert e.to_dict()["status"] == "empty" and e.to_dict()["best_grasp_point"] is None
+    # far points are dropped by max_depth
+    depth = sheet_depth(rig, centre=(0.0, 0.02, 0.45))
+    box2 = sheet_box(rig, depth)
+    assert fuse(depth, [box2], rig, max_depth=0.3)[0].status == "empty"
+    assert estimate_leaf(np.zeros((0, 3))).status == "empty"
+
+
+def test_bad_input_names_the_input(rig):
+    H, W = rig.depth.height, rig.depth.width
+    with pytest.raises(InvalidParameter, match="boxes"):
+        fuse(np.zeros((H, W)), [[10, 10, 5, 20]], rig)
+    with pytest.raises(InvalidParameter, match="depth"):
+        fuse(np.zeros((10, 10)), [[0, 0, 5, 5]], rig)
+    with pytest.raises(InvalidParameter, match="unknown fusion parameter"):
+        FusionParams().replace(epsilon=1)
+    with pytest.raises(InvalidParameter, match="viewpoint"):
+        estimate_leaf(np.zeros((10, 3)), viewpoint=(0, 0))
