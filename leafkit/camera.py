@@ -264,12 +264,40 @@ class CameraModel:
         front = z > 0
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = P[..., :2] / np.where(front, z, np.nan)[..., None]
+        r2 = xy[..., 0] ** 2 + xy[..., 1] ** 2
         if self.has_distortion:
             xy = _distort(xy, self.dist8)
         uv = self.normalized_to_pixels(xy)
         if not return_valid:
             return uv
-        return uv, self.in_image(uv) & front
+        with np.errstate(invalid="ignore"):
+            # beyond the radius where the lens polynomial turns back, a far-off-axis point would be
+            # folded into the image by the model (a real lens never shows it there)
+            in_field = r2 < self.max_valid_r2
+        return uv, self.in_image(uv) & front & in_field
+
+    @property
+    def max_valid_r2(self) -> float:
+        """Largest ``r^2 = (x/z)^2 + (y/z)^2`` up to which the radial distortion is monotonic.
+
+        Past it the distortion polynomial folds back and :meth:`project` would map
+        points from outside the field of view into the image; ``project(...,
+        return_valid=True)`` marks them invalid.  ``inf`` when the model never folds
+        (within r = 10, i.e. 84 deg off-axis).
+        """
+        cache = self._cache  # type: ignore[attr-defined]
+        if "max_r2" not in cache:
+            if not self.has_distortion:
+                cache["max_r2"] = math.inf
+            else:
+                k1, k2, _, _, k3, k4, k5, k6 = self.dist8
+                r = np.linspace(0.0, 10.0, 20001)
+                r2 = r * r
+                with np.errstate(all="ignore"):
+                    g = r * (1 + k1 * r2 + k2 * r2**2 + k3 * r2**3) / (1 + k4 * r2 + k5 * r2**2 + k6 * r2**3)
+                    bad = ~(np.diff(g) > 0) | ~np.isfinite(g[1:])
+                cache["max_r2"] = float(r2[int(np.argmax(bad))]) if bad.any() else math.inf
+        return cache["max_r2"]
 
     def in_image(self, pixels: Any) -> np.ndarray:
         """(..., 2) pixels -> (...) bool: inside the image (NaN -> False)."""
@@ -344,9 +372,9 @@ class CameraModel:
                 f"for this camera, got shape {depth.shape}"
             )
         d = depth[::stride, ::stride]
-        with np.errstate(invalid="ignore"):
-            keep = np.isfinite(d) & (d > 0)
         rays = self._ray_grid(stride)
+        with np.errstate(invalid="ignore"):
+            keep = np.isfinite(d) & (d > 0) & np.isfinite(rays[..., 0])
         pts = rays[keep] * d[keep][:, None]
         if not return_pixels:
             return pts

@@ -103,6 +103,17 @@ def test_points_behind_camera_are_nan_and_invalid():
     np.testing.assert_allclose(uv[0], [cam.cx, cam.cy])
 
 
+def test_points_where_the_lens_model_folds_are_invalid():
+    # k1 < 0 alone: r (1 + k1 r^2) turns back at r^2 = -1 / (3 k1)
+    cam = CameraModel(P2, [-0.4, 0.0, 0.0, 0.0], (640, 480))
+    assert cam.max_valid_r2 == pytest.approx(1 / 1.2, abs=1e-3)
+    far = np.array([[1.5, 0.0, 1.0]])  # 56 deg off-axis: the model maps it back into the image
+    uv, ok = cam.project(far, return_valid=True)
+    assert cam.in_image(uv)[0] and not ok[0]
+    assert CameraModel(P2, D2, (640, 480)).max_valid_r2 == np.inf  # D2 never folds
+    assert CameraModel(P2, None, (640, 480)).max_valid_r2 == np.inf
+
+
 def test_in_image_bounds_follow_pixel_rounding():
     cam = CameraModel(P2, None, (640, 480))
     uv = np.array([[-0.5, 0], [-0.51, 0], [639.49, 479.49], [639.5, 0], [0, 479.5]])
