@@ -472,22 +472,23 @@ def _shade(scene: Scene, rng, light, hit, prim, bary, pts_c, d_w, t, R_cw, c_w) 
         val = rng.uniform(0.22, 0.42, nl)
         base = np.stack([_hsv(h, s_, v) for h, s_, v in zip(hue, sat, val, strict=True)]).astype(np.float32)
         pale = np.stack([_hsv(h, s_ * 0.6, min(1.0, v * 1.3)) for h, s_, v in zip(hue, sat, val, strict=True)])
-        base, pale = base**2.2, pale.astype(np.float32) ** 2.2  # to linear light
+        table = np.concatenate([base, pale.astype(np.float32)]) ** 2.2  # to linear light
         fm = facing[m]
-        under = (fm < 0)[:, None]  # the build frame's normal is the upper (adaxial) side
-        col = np.where(under, pale[lid], base[lid])
+        # the build frame's normal is the upper (adaxial) side: the camera sees the paler underside when fm < 0
+        col = table[lid + nl * (fm < 0)]
         nfm = nf[m]
         trans = np.clip(-(nfm @ L), 0, None)
         inten = amb * (0.55 + 0.45 * (0.5 + 0.5 * nfm[:, 2])) + sun * 0.9 * lam[m]
         u, v = uv[:, 0], uv[:, 1]
         phase = ((lid * 1.7) % (2 * np.pi)).astype(np.float32)
-        tex = 1.0 + 0.08 * np.sin(v * (np.pi * 9) + phase) + 0.04 * np.sin(u * 90 + phase)
-        midrib = np.exp(-((v / 0.08) ** 2))
+        tex = 1.0 + 0.08 * np.sin(v * np.float32(np.pi * 9) + phase) + 0.04 * np.sin(u * np.float32(90) + phase)
+        midrib = np.exp(-((v * np.float32(12.5)) ** 2))
         edge = np.clip((np.abs(v) - 0.85) / 0.15, 0, 1)
-        c = col * (inten * tex * (1 + 0.5 * midrib) * (1 - 0.25 * edge))[:, None]
-        c += (sun * 0.35 * trans)[:, None] * np.array([0.30, 0.45, 0.04], np.float32)  # light through the blade
-        dry = np.clip((u - 0.85) / 0.15, 0, 1) * (lid % 3 == 0)
-        c = c * (1 - 0.5 * dry)[:, None] + (0.5 * dry * inten)[:, None] * np.array([0.30, 0.20, 0.05], np.float32)
+        dry = np.clip((u - 0.85) / 0.15, 0, 1) * (lid % 3 == 0)  # some tips dry out
+        scal = inten * tex * (1 + 0.5 * midrib) * (1 - 0.25 * edge) * (1 - 0.5 * dry)
+        c = col * scal[:, None]
+        c += np.outer(sun * 0.35 * trans, np.array([0.30, 0.45, 0.04], np.float32))  # light through the blade
+        c += np.outer(0.5 * dry * inten, np.array([0.30, 0.20, 0.05], np.float32))
         out[m] = c
 
     # --- stalks
@@ -516,7 +517,7 @@ def _shade(scene: Scene, rng, light, hit, prim, bary, pts_c, d_w, t, R_cw, c_w) 
     img = cv2.pow(img, 1 / 2.2)
     img = cv2.GaussianBlur(img, (3, 3), 0.7)
     img *= 255.0
-    img += rng.standard_normal(img.shape, dtype=np.float32) * 2.0
+    img += rng.standard_normal((H, W, 1), dtype=np.float32) * 2.0  # sensor (luminance) noise
     img += 0.5
     np.clip(img, 0, 255, out=img)
     return img.astype(np.uint8)

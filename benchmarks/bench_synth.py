@@ -1,0 +1,135 @@
+"""Benchmark: synthetic RGB-D frames per second, and the thesis-sized dataset.
+
+Prints one JSON object:
+
+* ``frame_s_1thread`` / ``frame_s_all_threads``: median seconds to render one
+  640x480 RGB-D frame with truth (``render_frame``), ray caster on one thread
+  and on all threads; ``frames_per_s_1thread`` is the issue's ">= 2 frames/s on one core";
+* ``write_frame_s``: median seconds per frame of ``ensure_dataset`` (render +
+  four files), one process;
+* the ray-casting baseline measured in the same run: a first-hit Moller-Trumbore
+  ray/triangle test in plain numpy (no acceleration structure: what one writes
+  without a ray-casting library) on a sample of the same frame's colour rays,
+  against open3d's ``RaycastingScene``; ``raycast_speedup`` is the ratio of
+  rays per second, and ``raycast_agreement`` the share of sampled rays on which
+  both hit the same triangle (a correctness check);
+* with ``--full``: ``leafkit synth --n 1100 --split 1000/100`` timed end to end
+  (``full_1100_s``) against the issue's 600 s budget.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_synth.py [--frames 12] [--full] [--workers 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _median_time(fn, n: int) -> float:
+    ts = []
+    for i in range(n):
+        t = time.perf_counter()
+        fn(i)
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def _numpy_first_hit(orig: np.ndarray, dirs: np.ndarray, V: np.ndarray, F: np.ndarray, chunk: int = 64) -> np.ndarray:
+    """Brute-force Moller-Trumbore: index of the nearest triangle hit by each ray (-1 = none)."""
+    v0, v1, v2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = v1 - v0, v2 - v0
+    out = np.full(len(dirs), -1)
+    for s in range(0, len(dirs), chunk):
+        d = dirs[s : s + chunk][:, None, :]
+        p = np.cross(d, e2[None])
+        det = np.einsum("ij,rij->ri", e1, p)
+        ok = np.abs(det) > 1e-12
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        tv = orig[s : s + chunk][:, None, :] - v0[None]
+        u = np.einsum("rij,rij->ri", tv, p) * inv
+        q = np.cross(tv, e1[None])
+        v = np.einsum("rij,rij->ri", d, q) * inv
+        t = np.einsum("ij,rij->ri", e2, q) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9)
+        t = np.where(hit, t, np.inf)
+        k = np.argmin(t, axis=1)
+        out[s : s + chunk] = np.where(np.isfinite(t[np.arange(len(k)), k]), k, -1)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=12)
+    ap.add_argument("--rays", type=int, default=1500, help="rays for the numpy baseline")
+    ap.add_argument("--full", action="store_true", help="also time the 1100-frame thesis-sized dataset")
+    ap.add_argument("--workers", type=int, default=0, help="processes for --full (0 = one per core)")
+    args = ap.parse_args(argv)
+
+    import open3d as o3d
+
+    from leafkit.camera import CameraRig
+    from leafkit.synth import ensure_dataset, render_frame
+    from leafkit.synth.render import _ray_grid
+
+    rig = CameraRig.thesis_d435i()
+    render_frame(0)  # warm-up: imports, ray grids
+    res: dict = {"synthetic": True, "image": list(rig.color.size), "frames_timed": args.frames}
+    res["frame_s_1thread"] = _median_time(lambda i: render_frame(1000 + i, nthreads=1), args.frames)
+    res["frame_s_all_threads"] = _median_time(lambda i: render_frame(2000 + i, nthreads=0), args.frames)
+    res["frames_per_s_1thread"] = 1.0 / res["frame_s_1thread"]
+    res["frames_per_s_all_threads"] = 1.0 / res["frame_s_all_threads"]
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        ensure_dataset(Path(tmp) / "d", n=args.frames, seed=1, workers=1, progress=False)
+        res["write_frame_s"] = (time.perf_counter() - t) / args.frames
+
+    # ray casting: open3d (Embree BVH) vs brute-force numpy on the same scene and rays
+    f = render_frame(3)
+    V, F = f.scene.mesh("color")
+    rays = _ray_grid(rig.color).reshape(-1, 3)
+    rs = o3d.t.geometry.RaycastingScene()
+    rs.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
+    full = np.concatenate([np.zeros_like(rays), rays], 1).astype(np.float32)
+    t = time.perf_counter()
+    out = rs.cast_rays(o3d.core.Tensor(full), nthreads=1)
+    t_o3d = time.perf_counter() - t
+    prim = np.where(np.isfinite(out["t_hit"].numpy()), out["primitive_ids"].numpy().astype(int), -1)
+    pick = np.random.default_rng(0).choice(len(rays), args.rays, replace=False)
+    t = time.perf_counter()
+    ref = _numpy_first_hit(np.zeros((len(pick), 3)), rays[pick], V, F)
+    t_np = time.perf_counter() - t
+    res["raycast_baseline"] = "numpy brute-force Moller-Trumbore first hit (no BVH), one thread"
+    res["rays_per_s_open3d_1thread"] = len(rays) / t_o3d
+    res["rays_per_s_numpy_baseline"] = len(pick) / t_np
+    res["raycast_speedup"] = res["rays_per_s_open3d_1thread"] / res["rays_per_s_numpy_baseline"]
+    res["raycast_agreement"] = float(np.mean(ref == prim[pick]))
+    res["triangles"] = int(len(F))
+
+    if args.full:
+        from leafkit.cli import main as cli
+
+        with tempfile.TemporaryDirectory() as tmp:
+            t = time.perf_counter()
+            rc = cli(["synth", "--n", "1100", "--split", "1000/100", "--out", str(Path(tmp) / "thesis"),
+                      "--workers", str(args.workers)])  # fmt: skip
+            res["full_1100_s"] = time.perf_counter() - t
+            res["full_1100_rc"] = rc
+            res["full_budget_s"] = 600.0
+            res["full_ratio_to_budget"] = res["full_1100_s"] / 600.0
+    json.dump({k: (round(v, 4) if isinstance(v, float) else v) for k, v in res.items()}, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
