@@ -32,14 +32,14 @@ EXPLODE_LEVEL = {
     "stepper": -2.0,
     "stepper_mount": -1.0,
     "bottom_tray": 0.0,
-    "shaft": 0.6,
-    "tray": 1.2,
-    "lid": 2.0,
-    "die": 2.6,
-    "bracket": 3.2,
-    "punch": 3.2,
-    "collar": 3.2,
-    "solenoid": 4.0,
+    "shaft": 1.0,
+    "tray": 1.8,
+    "lid": 2.8,
+    "die": 3.4,
+    "bracket": 4.0,
+    "punch": 4.0,
+    "collar": 4.0,
+    "solenoid": 4.8,
 }
 
 STORAGE = ("stepper", "stepper_mount", "bottom_tray", "shaft", "tray", "lid")  # Fig 2.3

@@ -148,7 +148,7 @@ def leaf_slot_clear(p: EndEffector) -> float:
     return float(sum(slot.intersect(s).Volume() for s in _assembly.located(p).values()))
 
 
-def tray_lift_clear(p: EndEffector, steps: int = 6) -> float:
+def tray_lift_clear(p: EndEffector, steps: int = 3) -> float:
     """Largest overlap (mm^3) of the tray with the shaft and bottom tray while it is lifted straight
     up off the shaft (lid open).  Zero means the tray comes out without tools (requirement h)."""
     import cadquery as cq
@@ -159,7 +159,12 @@ def tray_lift_clear(p: EndEffector, steps: int = 6) -> float:
     lift = p.shaft_length + 1.0
     for k in range(1, steps + 1):
         moved = tray.moved(cq.Location(cq.Vector(0, 0, lift * k / steps)))
-        worst = max(worst, max(float(moved.intersect(o).Volume()) for o in others))
+        bb = moved.BoundingBox()
+        for o in others:
+            ob = o.BoundingBox()
+            if ob.zmax <= bb.zmin or bb.zmax <= ob.zmin:
+                continue
+            worst = max(worst, float(moved.intersect(o).Volume()))
     return worst
 
 

@@ -21,19 +21,19 @@ LIGHT = np.array([0.4, -0.5, 0.75])
 
 
 def tessellate(shape, tolerance: float = 0.3, angular_tolerance: float = 0.4) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (n, 3) and triangles (m, 3) of a cadquery Shape, mm."""
-    verts, tris = shape.tessellate(tolerance, angular_tolerance)
+    """Vertices (n, 3) and triangles (m, 3) of a cadquery Shape, mm (coarser tolerance, coarser angles too)."""
+    verts, tris = shape.tessellate(tolerance, max(angular_tolerance, min(tolerance, 0.8)))
     v = np.array([[p.x, p.y, p.z] for p in verts], dtype=float)
     return v, np.array(tris, dtype=np.int64).reshape(-1, 3)
 
 
 def draw(ax, items: Iterable[tuple[object, tuple[float, float, float]]], *, elev: float = 28, azim: float = -55,
-         tolerance: float = 0.3, max_edge: float | None = None, axes: bool = True) -> None:
+         tolerance: float = 0.3, detail: int = 14, axes: bool = True) -> None:
     """Draw ``(shape, rgb)`` items on a 3-D axes, shaded, with equal scale on every axis.
 
     matplotlib orders polygons by their mean depth (painter's algorithm), which fails for the long
     thin triangles of large flat faces; triangles are therefore split until no edge exceeds
-    ``max_edge`` mm (default: 1/25 of the scene's size) with trimesh.
+    1/``detail`` of the scene's size with trimesh (more detail: better ordering, slower).
     """
     import trimesh
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
@@ -42,8 +42,7 @@ def draw(ax, items: Iterable[tuple[object, tuple[float, float, float]]], *, elev
     light = LIGHT / np.linalg.norm(LIGHT)
     meshes = [(tessellate(shape, tolerance), rgb) for shape, rgb in items]
     allv = np.concatenate([v for (v, f), _ in meshes if len(f)])
-    if max_edge is None:
-        max_edge = float(np.max(allv.max(0) - allv.min(0))) / 25
+    max_edge = float(np.max(allv.max(0) - allv.min(0))) / max(int(detail), 1)
     for (v, f), rgb in meshes:
         if not len(f):
             continue
@@ -81,7 +80,7 @@ def _save(fig, path: str | Path | None):
 
 
 def parts_figure(p: EndEffector, names: Iterable[str] | None = None, path: str | Path | None = None,
-                 tolerance: float = 0.3, ncols: int = 4):
+                 tolerance: float = 0.3, ncols: int = 4, detail: int = 14):
     """One panel per part in its own frame, titled with its name and bounding box."""
     from leafkit.plots import figure
 
@@ -91,7 +90,7 @@ def parts_figure(p: EndEffector, names: Iterable[str] | None = None, path: str |
     axes = np.atleast_1d(axes).ravel()
     for ax, name in zip(axes, names):
         s = solid(name, p)
-        draw(ax, [(s, _assembly.COLORS[name])], tolerance=tolerance, axes=False)
+        draw(ax, [(s, _assembly.COLORS[name])], tolerance=tolerance, detail=detail, axes=False)
         bb = s.BoundingBox()
         ax.set_title(f"{TITLES[name]}\n{bb.xlen:.0f} x {bb.ylen:.0f} x {bb.zlen:.0f} mm", fontsize=9)
     for ax in axes[len(names):]:
@@ -101,13 +100,14 @@ def parts_figure(p: EndEffector, names: Iterable[str] | None = None, path: str |
 
 def assembly_figure(p: EndEffector, names: Iterable[str] | None = None, path: str | Path | None = None,
                     explode: float = 0.0, title: str = "", tolerance: float = 0.4, elev: float = 24, azim: float = -60,
-                    figsize=(6.5, 6.0)):
+                    figsize=(6.5, 6.0), detail: int = 14):
     """The located parts (``explode`` mm per stack level spreads them along z)."""
     from leafkit.plots import figure
 
     solids = _assembly.located(p, names, explode=explode)
     fig, ax = figure(figsize=figsize, subplot_kw={"projection": "3d"})
-    draw(ax, [(s, _assembly.COLORS[n]) for n, s in solids.items()], elev=elev, azim=azim, tolerance=tolerance)
+    draw(ax, [(s, _assembly.COLORS[n]) for n, s in solids.items()], elev=elev, azim=azim, tolerance=tolerance,
+         detail=detail)
     if title:
         ax.set_title(title)
     return _save(fig, path)
@@ -155,23 +155,25 @@ def solenoid_drawing(p: EndEffector, path: str | Path | None = None):
     return _save(fig, path)
 
 
-def save_all(p: EndEffector, out_dir: str | Path, tolerance: float = 0.4) -> dict[str, Path]:
+def save_all(p: EndEffector, out_dir: str | Path, tolerance: float = 0.4, detail: int = 14) -> dict[str, Path]:
     """Every figure of the CAD notebook as PNG under ``out_dir``; returns {name: path}."""
     import matplotlib.pyplot as plt
 
     out = Path(out_dir)
     jobs = {
         "fig_2_1_solenoid.png": lambda path: solenoid_drawing(p, path),
-        "parts.png": lambda path: parts_figure(p, path=path, tolerance=tolerance),
+        "parts.png": lambda path: parts_figure(p, path=path, tolerance=tolerance, detail=detail),
         "fig_2_2_punch_mechanism.png": lambda path: assembly_figure(
             p, _assembly.PUNCH_MECHANISM, path, explode=12.0, title="punch, shaft collar, bracket, die, solenoid",
-            tolerance=tolerance, figsize=(5, 6)),
+            tolerance=tolerance, figsize=(5, 6), detail=detail),
         "fig_2_3_storage_exploded.png": lambda path: assembly_figure(
-            p, _assembly.STORAGE, path, explode=22.0, title="storage: lid, tray, trilobe shaft, bottom tray, stepper",
-            tolerance=tolerance),
-        "fig_2_4_assembly.png": lambda path: assembly_figure(p, None, path, title="end effector", tolerance=tolerance),
+            p, _assembly.STORAGE, path, explode=30.0, title="storage: lid, tray, trilobe shaft, bottom tray, stepper",
+            tolerance=tolerance, elev=30, detail=detail),
+        "fig_2_4_assembly.png": lambda path: assembly_figure(p, None, path, title="end effector", tolerance=tolerance,
+                                                             detail=detail),
         "assembly_exploded.png": lambda path: assembly_figure(
-            p, None, path, explode=30.0, title="end effector, exploded", tolerance=tolerance, figsize=(6, 8)),
+            p, None, path, explode=30.0, title="end effector, exploded", tolerance=tolerance, figsize=(6, 8),
+            detail=detail),
     }
     written = {}
     for name, job in jobs.items():
