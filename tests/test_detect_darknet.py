@@ -279,9 +279,10 @@ def from_darknet_from_sections(sections, weights):
     return model.eval()
 
 
-def test_save_load_round_trip_gives_identical_outputs(tmp_path):
+@pytest.mark.parametrize("arch", ["yolov3", "yolov3-tiny", "yolov3-tiny-3l"])
+def test_save_load_round_trip_gives_identical_outputs(tmp_path, arch):
     torch.manual_seed(0)
-    model = build_model("yolov3", 1, width=0.125, depth=0.2, img_size=64).eval()
+    model = build_model(arch, 1, width=0.125, depth=0.2, img_size=64).eval()
     for m in model.modules():  # non-trivial batch-norm statistics
         if isinstance(m, torch.nn.BatchNorm2d):
             m.running_mean.uniform_(-0.1, 0.1)
@@ -296,6 +297,12 @@ def test_save_load_round_trip_gives_identical_outputs(tmp_path):
             torch.testing.assert_close(a, b)
     torch.testing.assert_close(torch.cat(again.anchors), torch.cat(model.anchors))
     assert write_cfg(parse_cfg(write_cfg(model.sections))) == write_cfg(model.sections)
+
+
+def test_tiny_3l_heads_and_strides():
+    model = build_model("yolov3-tiny-3l", 1, width=0.25, img_size=64)
+    assert model.yolo_indices == [16, 23, 30] and model.strides() == [32, 16, 8]
+    assert [len(a) for a in model.anchors] == [3, 3, 3]
 
 
 def test_full_yolov3_has_darknet_layer_numbering():

@@ -149,13 +149,48 @@ def yolov3_tiny_sections(
     return s
 
 
+def yolov3_tiny_3l_sections(
+    num_classes: int = 1,
+    anchors: Sequence[tuple[float, float]] = YOLOV3_ANCHORS,
+    width: float = 1.0,
+    img_size: int = 416,
+) -> list[Section]:
+    """Sections of Darknet's ``yolov3-tiny_3l.cfg``: YOLOv3-tiny with a third, stride-8 head.
+
+    The extra head (route back, 1x1 conv, upsample, join the stride-8 backbone layer 6) finds
+    small boxes that the stride-16 head of YOLOv3-tiny misses.  Needs 9 anchors.
+    """
+    if len(anchors) != 9:
+        raise InvalidParameter(f"YOLOv3-tiny-3l needs 9 anchors (3 per scale), got {len(anchors)}")
+    c = lambda n: _ch(n, width)  # noqa: E731
+    out = 3 * (5 + num_classes)
+    s = yolov3_tiny_sections(num_classes, anchors[:6], width, img_size)
+    s[16 + 1] = _yolo((6, 7, 8), anchors, num_classes)
+    s[23 + 1] = _yolo((3, 4, 5), anchors, num_classes)
+    s.append({"type": "route", "layers": [-3]})
+    s.append(_conv(c(128), 1))
+    s.append({"type": "upsample", "stride": 2})
+    s.append({"type": "route", "layers": [-1, 6]})
+    s.append(_conv(c(128), 3))
+    s.append(_conv(out, 1, bn=False, activation="linear"))
+    s.append(_yolo((0, 1, 2), anchors, num_classes))
+    return s
+
+
 def build_sections(arch: str, num_classes: int, anchors, width: float = 1.0, depth: float = 1.0, img_size: int = 416):
-    """Sections for ``arch`` in {"yolov3", "yolov3-tiny"} (``"tiny"`` is an alias)."""
+    """Sections for ``arch`` in {"yolov3", "yolov3-tiny", "yolov3-tiny-3l"} (``"tiny"`` is an alias)."""
     if arch == "yolov3":
         return yolov3_sections(num_classes, anchors, width, depth, img_size)
     if arch in ("yolov3-tiny", "tiny"):
         return yolov3_tiny_sections(num_classes, anchors, width, img_size)
-    raise InvalidParameter(f"model architecture must be 'yolov3' or 'yolov3-tiny', got {arch!r}")
+    if arch == "yolov3-tiny-3l":
+        return yolov3_tiny_3l_sections(num_classes, anchors, width, img_size)
+    raise InvalidParameter(f"model architecture must be 'yolov3', 'yolov3-tiny' or 'yolov3-tiny-3l', got {arch!r}")
+
+
+def num_anchors(arch: str) -> int:
+    """Anchors an architecture needs (3 per head)."""
+    return 6 if arch in ("yolov3-tiny", "tiny") else 9
 
 
 class _Shortcut(nn.Module):
@@ -367,7 +402,7 @@ def build_model(
     code bases: without it the first iterations are spent unlearning "object everywhere".
     """
     if anchors is None:
-        anchors = YOLOV3_ANCHORS if arch == "yolov3" else YOLOV3_TINY_ANCHORS
+        anchors = YOLOV3_TINY_ANCHORS if num_anchors(arch) == 6 else YOLOV3_ANCHORS
     model = YOLO(build_sections(arch, num_classes, anchors, width, depth, img_size))
     init_heads(model)
     return model

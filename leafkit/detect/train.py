@@ -47,7 +47,7 @@ class TrainConfig:
 
     name: str = "custom"
     # model
-    arch: str = "yolov3"  # "yolov3" or "yolov3-tiny"
+    arch: str = "yolov3"  # "yolov3", "yolov3-tiny" or "yolov3-tiny-3l"
     width: float = 1.0
     depth: float = 1.0
     img_size: int = 736
@@ -261,7 +261,7 @@ def train(
     from leafkit.detect.data import Augment, YoloDataset, read_data_yaml
     from leafkit.detect.infer import Detector, evaluate_dataset, load_checkpoint, save_checkpoint
     from leafkit.detect.loss import LossConfig, yolo_loss
-    from leafkit.detect.model import YOLOV3_ANCHORS, YOLOV3_TINY_ANCHORS, build_model
+    from leafkit.detect.model import YOLOV3_ANCHORS, YOLOV3_TINY_ANCHORS, build_model, num_anchors
     from leafkit.fsutil import atomic_write, write_json
 
     cfg = get_config(config) if isinstance(config, str) else config
@@ -279,7 +279,7 @@ def train(
     train_set = YoloDataset(data, "train", cfg.img_size, Augment(cfg.brightness, cfg.translate, cfg.scale, cfg.flip), limit=cfg.max_train_images)
     test_set = YoloDataset(data, "test", cfg.img_size, None, cache=False, limit=cfg.max_test_images)
     names = train_set.names
-    k = 9 if cfg.arch == "yolov3" else 6
+    k = num_anchors(cfg.arch)
 
     start_epoch = 0
     last_path = out / "last.pt"
@@ -297,7 +297,7 @@ def train(
         if cfg.fit_anchors and len(wh) >= k:
             anchors = [tuple(map(float, a)) for a in kmeans_anchors(wh, k, seed=cfg.seed)]
         else:
-            default = YOLOV3_ANCHORS if cfg.arch == "yolov3" else YOLOV3_TINY_ANCHORS
+            default = YOLOV3_ANCHORS if k == 9 else YOLOV3_TINY_ANCHORS
             anchors = [(w * cfg.img_size / 416, h * cfg.img_size / 416) for w, h in default]
 
     torch.manual_seed(cfg.seed)
