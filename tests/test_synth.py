@@ -273,3 +273,24 @@ def test_cli_synth(tmp_path, capsys):
     assert main(["synth", "--n", "2", "--out", str(out), "--split", "2/1"]) == 2
     err = capsys.readouterr().err
     assert "split" in err and "n=2" in err and "Traceback" not in err
+
+
+def test_aligned_depth_matches_the_colour_camera_surface(clean_frames):
+    from leafkit.synth import aligned_depth, depth_in_boxes
+
+    f = clean_frames[0]
+    a = aligned_depth(RIG, f.depth_m)
+    both = (a > 0) & (f.color_depth_m > 0)
+    assert both.mean() > 0.4
+    err = np.abs(a[both] - f.color_depth_m[both])
+    assert np.median(err) < 0.003 and np.mean(err < 0.01) > 0.9  # the rest: occlusion edges, 15 mm parallax
+    boxes = f.boxes()
+    v = depth_in_boxes(a, boxes, max_depth=1.0)
+    x1, y1, x2, y2 = boxes[0].astype(int)
+    assert np.isfinite(v[y1:y2, x1:x2]).all()
+    inside = np.zeros(a.shape, bool)
+    for b in boxes.astype(int):
+        inside[b[1] : b[3], b[0] : b[2]] = True
+    assert np.isnan(v[~inside]).all() and np.nanmax(v) <= 1.0
+    with pytest.raises(InvalidParameter, match="depth_m"):
+        aligned_depth(RIG, np.zeros((10, 10)))

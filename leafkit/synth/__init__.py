@@ -19,6 +19,7 @@ from leafkit.synth.render import (
     render_scene,
 )
 from leafkit.synth.scene import GROUND, LEAF, STALK, Scene, SceneParams, build_scene
+from leafkit.synth.views import aligned_depth, depth_in_boxes
 
 __all__ = [
     "DepthNoise",
@@ -29,6 +30,8 @@ __all__ = [
     "Scene",
     "SceneParams",
     "build_scene",
+    "aligned_depth",
+    "depth_in_boxes",
     "GROUND",
     "LEAF",
     "STALK",

@@ -53,6 +53,8 @@ class Frame:
     color_leaf, color_segment : (H, W) int32 / int16 label maps of the colour image
         (leaf id, segment index; -1 = none / transition).
     depth_leaf, depth_segment : the same on the depth grid.
+    color_depth_m : (H, W) float32, exact z (m) of the surface each colour pixel sees, in the
+        colour frame (0 = sky); the aligned depth a perfect sensor would give.
     scene : the :class:`~leafkit.synth.scene.Scene` (mesh with per-face labels).
     """
 
@@ -63,6 +65,7 @@ class Frame:
     color_segment: np.ndarray
     depth_leaf: np.ndarray
     depth_segment: np.ndarray
+    color_depth_m: np.ndarray = field(repr=False)
     scene: Scene = field(repr=False)
 
     @property
@@ -242,7 +245,8 @@ def render_scene(
     rgb = _shade(scene, rng_shade, light, hit_c, prim_c, bary_c, pts_c, d_w, t_c, R_cw, c_w)
 
     truth = _truth(scene, rig, color_leaf, color_seg, pts_c, unocc, vis_half, R_cw, light)
-    return Frame(rgb, depth_mm, truth, color_leaf, color_seg, depth_leaf, depth_seg, scene)
+    color_z = np.where(hit_c, t_c, 0.0).astype(np.float32)  # the colour ray has z = 1
+    return Frame(rgb, depth_mm, truth, color_leaf, color_seg, depth_leaf, depth_seg, color_z, scene)
 
 
 def _unoccluded_counts(rs, origin, dirs, face_leaf, n_leaves, nthreads) -> np.ndarray:
