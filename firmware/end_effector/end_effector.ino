@@ -19,6 +19,7 @@
 #include <Arduino.h>
 #include <EEPROM.h>
 #include <avr/wdt.h>
+#include <stddef.h>
 
 #include "ee_config.h"
 #include "ee_core.h"

@@ -59,16 +59,19 @@ class GpsReader:
         How long :meth:`fix` waits for a fresh GGA sentence (a receiver at 1 Hz sends one per second).
     baudrate : int
         The ZED-F9P's default UART speed is 38400.
+    flush : bool
+        Drop what the port buffered before each :meth:`fix`, so that only sentences sent while
+        the sample is taken count (default True).
     """
 
-    def __init__(self, url: str, wait_s: float = 1.5, baudrate: int = 38400):
+    def __init__(self, url: str, wait_s: float = 1.5, baudrate: int = 38400, flush: bool = True):
         import serial
 
         import leafkit.device  # noqa: F401 - registers sim://
 
         if not wait_s > 0:
             raise InvalidParameter(f"GPS wait_s must be > 0 s, got {wait_s!r}")
-        self.url, self.wait_s = url, float(wait_s)
+        self.url, self.wait_s, self.flush = url, float(wait_s), bool(flush)
         try:
             self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=min(0.25, self.wait_s))
         except (serial.SerialException, OSError, ValueError) as exc:
@@ -104,7 +107,8 @@ class GpsReader:
         deadline = self._clock() + self.wait_s
         latest = None
         try:
-            self.port.reset_input_buffer()  # only sentences from now on describe this sample
+            if self.flush:
+                self.port.reset_input_buffer()  # only sentences from now on describe this sample
             while latest is None and self._clock() < deadline:
                 chunk = self.port.read(max(1, self.port.in_waiting))
                 self._buf += chunk

@@ -1,0 +1,95 @@
+"""The sample log: WAL, intent before the punch, one live sample per hole, settling, export."""
+
+from __future__ import annotations
+
+import csv
+import sqlite3
+
+import pytest
+
+from leafkit.device.gps import Fix
+from leafkit.device.link import Status
+from leafkit.device.run import reconcile
+from leafkit.device.samplelog import EXPORT_COLUMNS, SampleLog
+from leafkit.errors import DataNotFound, DeviceError, FileFormatError, InvalidParameter
+
+OK = Fix(state="ok", quality=4, lat=40.1, lon=-88.2, alt=220.0, age_s=0.0, gps_utc="2021-06-01T15:00:00+00:00")
+
+
+def _st(filled=0, unc=0, hole=1):
+    return Status(tray=1, hole=hole, filled=filled, unc=unc, homed=True, lid_closed=True, cool_ms=0, boots=1)
+
+
+def test_wal_and_schema(tmp_path):
+    log = SampleLog(tmp_path / "s.sqlite")
+    assert log.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert log.db.execute("PRAGMA synchronous").fetchone()[0] == 2  # FULL
+    cols = {r[1] for r in log.db.execute("PRAGMA table_info(samples)")}
+    assert {"run", "hole", "utc", "lat", "lon", "alt", "fix_quality", "leaf_angle_deg", "grasp_x", "status"} <= cols
+
+
+def test_one_live_sample_per_hole(tmp_path):
+    log = SampleLog(tmp_path / "s.sqlite")
+    run = log.open_run("sim://", 1, 20)["id"]
+    sid = log.intent(run, 3, OK)
+    with pytest.raises(InvalidParameter, match="hole 3"):
+        log.intent(run, 3, OK)
+    log.abort(sid, "not punched")
+    sid2 = log.intent(run, 3, OK)  # the hole may be sampled again once the first try is aborted
+    log.confirm(sid2)
+    with pytest.raises(InvalidParameter, match="stored"):
+        log.confirm(sid2)
+    with pytest.raises(InvalidParameter, match="hole must be 1..20"):
+        log.intent(run, 21, OK)
+    # the database itself refuses a duplicate, whoever writes it
+    with pytest.raises(sqlite3.IntegrityError):
+        log.db.execute("INSERT INTO samples(run, hole, utc, gps_state, status) VALUES (?, 3, 'x', 'none', 'stored')",
+                       (run,))
+
+
+def test_open_run_follows_the_device_tray(tmp_path):
+    log = SampleLog(tmp_path / "s.sqlite")
+    a = log.open_run("sim://", 1, 20)["id"]
+    assert log.open_run("sim://", 1, 20)["id"] == a
+    b = log.open_run("sim://", 2, 20)["id"]
+    assert b != a and log.run(a)["ended_utc"] is not None and "tray 2" in log.run(a)["end_reason"]
+
+
+def test_reconcile_settles_intents_from_the_device_state(tmp_path):
+    log = SampleLog(tmp_path / "s.sqlite")
+    run = log.open_run("sim://", 1, 20)["id"]
+    ids = {h: log.intent(run, h, OK) for h in (1, 2, 3)}
+    changes = reconcile(log, run, _st(filled=0b001, unc=0b010, hole=3), 20)
+    assert {c["hole"]: c["status"] for c in changes} == {1: "stored", 2: "flagged", 3: "aborted"}
+    rows = {r["id"]: r for r in log.samples(run)}
+    assert rows[ids[1]]["status"] == "stored" and "device state" in rows[ids[1]]["note"]
+    assert rows[ids[2]]["status"] == "flagged" and "check this hole" in rows[ids[2]]["note"]
+    # a log that claims a sample the device does not have is not silently accepted
+    with pytest.raises(DeviceError, match=r"hole\(s\) \[1\]"):
+        reconcile(log, run, _st(filled=0, unc=0b010), 20)
+
+
+def test_export_label_sheet(tmp_path):
+    log = SampleLog(tmp_path / "s.sqlite")
+    run = log.open_run("sim://", 7, 20, synthetic=True)["id"]
+    log.confirm(log.intent(run, 1, OK, leaf_angle_deg=36.0, grasp=(0.01, -0.02, 0.35)))
+    log.flag(log.intent(run, 2, Fix(state="stale", quality=0, lat=40.1, lon=-88.2, age_s=4.0)), "check")
+    log.abort(log.intent(run, 3, Fix.missing()), "not punched")
+    n = log.export_csv(tmp_path / "labels.csv")
+    assert n == 2
+    with open(tmp_path / "labels.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert tuple(rows[0]) == EXPORT_COLUMNS
+    assert [r["label"] for r in rows] == ["R0001-T0007-H01", "R0001-T0007-H02"]
+    assert rows[0]["leaf_angle_deg"] == "36.0" and rows[0]["grasp_z_m"] == "0.35" and rows[0]["gps_state"] == "ok"
+    assert rows[1]["status"] == "flagged" and rows[1]["gps_state"] == "stale" and rows[1]["gps_age_s"] == "4.0"
+    assert all(r["synthetic"] == "True" for r in rows)
+
+
+def test_bad_files(tmp_path):
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(b"this is not a database" * 100)
+    with pytest.raises(FileFormatError, match="junk.sqlite"):
+        SampleLog(junk)
+    with pytest.raises(DataNotFound, match="missing.sqlite"):
+        SampleLog(tmp_path / "missing.sqlite", create=False)
