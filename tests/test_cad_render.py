@@ -40,3 +40,12 @@ def test_figures_are_drawn(p, tmp_path):
     # the solenoid drawing is dimensioned with the modelled body
     texts = [t.get_text() for t in fig.axes[0].texts]
     assert any(f"{p.solenoid.body_diameter:.1f}" in t for t in texts)
+
+
+def test_rendering_does_not_change_measured_sizes(p):
+    from leafkit.cad import assembly
+
+    for name in cad.BUILDERS:  # leave coarse meshes on every cached solid
+        render.tessellate(assembly.located(p, [name])[name], tolerance=2.0)
+    lo, hi = assembly.bounding_box(p)
+    assert np.subtract(hi, lo) == pytest.approx(p.envelope_estimate(), abs=1e-6)

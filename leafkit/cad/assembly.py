@@ -10,7 +10,7 @@ import functools
 import itertools
 
 from leafkit.cad.params import EndEffector
-from leafkit.cad.parts import BUILDERS, solid
+from leafkit.cad.parts import BUILDERS, bbox, solid
 
 # Colours (r, g, b) for the assembly and renders.
 COLORS: dict[str, tuple[float, float, float]] = {
@@ -96,7 +96,7 @@ def bounding_box(p: EndEffector, names=None) -> tuple[tuple[float, float, float]
     import cadquery as cq
 
     comp = cq.Compound.makeCompound(list(located(p, names).values()))
-    bb = comp.BoundingBox()
+    bb = bbox(comp)
     return (bb.xmin, bb.ymin, bb.zmin), (bb.xmax, bb.ymax, bb.zmax)
 
 
@@ -107,7 +107,7 @@ def interferences(p: EndEffector, tolerance_mm3: float = 1.0) -> list[tuple[str,
     volume is zero.  Bounding boxes are compared first so that only nearby pairs are intersected.
     """
     solids = located(p)
-    boxes = {n: s.BoundingBox() for n, s in solids.items()}
+    boxes = {n: bbox(s) for n, s in solids.items()}
     out = []
     for a, b in itertools.combinations(solids, 2):
         ba, bb = boxes[a], boxes[b]

@@ -20,7 +20,7 @@ import numpy as np
 
 from leafkit.cad import assembly as _assembly
 from leafkit.cad.params import EndEffector
-from leafkit.cad.parts import BOUGHT, BUILDERS, PRINTABLE, solid
+from leafkit.cad.parts import BOUGHT, BUILDERS, PRINTABLE, bbox, solid
 from leafkit.errors import InvalidParameter
 
 THESIS_TRAY_RADIUS_MM = 100.0
@@ -43,7 +43,7 @@ def printed_mass_kg(volume_mm3: float, area_mm2: float, material) -> float:
 def part_report(name: str, p: EndEffector) -> dict[str, Any]:
     """Volume, area, mass and bounding box of one part, measured on its solid."""
     s = solid(name, p)
-    bb = s.BoundingBox()
+    bb = bbox(s)
     vol, area = float(s.Volume()), float(s.Area())
     printable = name in PRINTABLE
     if printable:
@@ -159,9 +159,9 @@ def tray_lift_clear(p: EndEffector, steps: int = 3) -> float:
     lift = p.shaft_length + 1.0
     for k in range(1, steps + 1):
         moved = tray.moved(cq.Location(cq.Vector(0, 0, lift * k / steps)))
-        bb = moved.BoundingBox()
+        bb = bbox(moved)
         for o in others:
-            ob = o.BoundingBox()
+            ob = bbox(o)
             if ob.zmax <= bb.zmin or bb.zmax <= ob.zmin:
                 continue
             worst = max(worst, float(moved.intersect(o).Volume()))

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from leafkit.cad.params import EndEffector
-from leafkit.cad.parts import PRINTABLE, solid
+from leafkit.cad.parts import PRINTABLE, bbox, solid
 from leafkit.errors import InvalidParameter
 
 DEFAULT_TOLERANCE_MM = 0.05
@@ -69,7 +69,7 @@ def print_oriented(name: str, p: EndEffector):
     if name in PRINT_ROTATION:
         axis, deg = PRINT_ROTATION[name]
         s = s.rotate(cq.Vector(0, 0, 0), cq.Vector(*axis), deg)
-    bb = s.BoundingBox()
+    bb = bbox(s)
     return s.translate(cq.Vector(-(bb.xmin + bb.xmax) / 2, -(bb.ymin + bb.ymax) / 2, -bb.zmin))
 
 

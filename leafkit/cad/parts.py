@@ -302,6 +302,21 @@ TITLES = {
 }
 
 
+def bbox(shape):
+    """Exact bounding box (cadquery BoundBox) of a Shape, from its geometry only.
+
+    cadquery's ``Shape.BoundingBox()`` uses a triangulation when the shape carries one (after an STL
+    export or a render), which inflates the box by the mesh's deflection; this never does.
+    """
+    import cadquery as cq
+    from OCP.Bnd import Bnd_Box
+    from OCP.BRepBndLib import BRepBndLib
+
+    box = Bnd_Box()
+    BRepBndLib.AddOptimal_s(shape.wrapped, box, False, False)
+    return cq.occ_impl.geom.BoundBox(box)
+
+
 @functools.lru_cache(maxsize=128)
 def _build_cached(name: str, params: EndEffector):
     return BUILDERS[name](params)

@@ -15,7 +15,7 @@ import numpy as np
 
 from leafkit.cad import assembly as _assembly
 from leafkit.cad.params import EndEffector
-from leafkit.cad.parts import BOUGHT, PRINTABLE, TITLES, solid
+from leafkit.cad.parts import BOUGHT, PRINTABLE, TITLES, bbox, solid
 
 LIGHT = np.array([0.4, -0.5, 0.75])
 
@@ -91,7 +91,7 @@ def parts_figure(p: EndEffector, names: Iterable[str] | None = None, path: str |
     for ax, name in zip(axes, names):
         s = solid(name, p)
         draw(ax, [(s, _assembly.COLORS[name])], tolerance=tolerance, detail=detail, axes=False)
-        bb = s.BoundingBox()
+        bb = bbox(s)
         ax.set_title(f"{TITLES[name]}\n{bb.xlen:.0f} x {bb.ylen:.0f} x {bb.zlen:.0f} mm", fontsize=9)
     for ax in axes[len(names):]:
         ax.set_axis_off()
