@@ -21,6 +21,7 @@ under a millisecond, where GaussianMixture's per-fit checks cost several.
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 from sklearn.base import BaseEstimator, DensityMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
@@ -36,6 +37,65 @@ def logsumexp(a, axis=1):
     m = np.max(a, axis=axis, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
     return np.log(np.sum(np.exp(a - m), axis=axis)) + np.squeeze(m, axis=axis)
+
+
+@nb.njit(cache=True)
+def _em_1d(x, w, mu, var, tol, max_iter, reg):
+    """EM for a 1-D mixture, in place on (w, mu, var); returns (n_iter, converged, mean log-likelihood).
+
+    The pipeline fits one per leaf; a compiled loop over n x k keeps each
+    iteration in microseconds (the numpy version of fit() does the same steps).
+    """
+    n = x.shape[0]
+    k = mu.shape[0]
+    logp = np.empty(k)
+    rsum = np.empty(k)
+    rx = np.empty(k)
+    rxx = np.empty(k)
+    ll = -np.inf
+    c0 = np.empty(k)
+    iv = np.empty(k)
+    for it in range(1, max_iter + 1):
+        for j in range(k):
+            rsum[j] = 0.0
+            rx[j] = 0.0
+            rxx[j] = 0.0
+            c0[j] = np.log(w[j]) - 0.5 * np.log(2.0 * np.pi * var[j])
+            iv[j] = 0.5 / var[j]
+        tot = 0.0
+        for i in range(n):
+            m = -np.inf
+            for j in range(k):
+                d = x[i] - mu[j]
+                logp[j] = c0[j] - d * d * iv[j]
+                if logp[j] > m:
+                    m = logp[j]
+            s = 0.0
+            for j in range(k):
+                logp[j] = np.exp(logp[j] - m)
+                s += logp[j]
+            tot += m + np.log(s)
+            for j in range(k):
+                r = logp[j] / s
+                rsum[j] += r
+                rx[j] += r * x[i]
+                rxx[j] += r * x[i] * x[i]
+        ll = tot / n
+        shift = 0.0
+        for j in range(k):
+            nk = rsum[j] + 10 * 2.220446049250313e-16
+            new_mu = rx[j] / nk
+            v = rxx[j] / nk - new_mu * new_mu
+            if v < 0.0:
+                v = 0.0
+            var[j] = v + reg
+            w[j] = nk / n
+            if abs(new_mu - mu[j]) > shift:
+                shift = abs(new_mu - mu[j])
+            mu[j] = new_mu
+        if shift <= tol:
+            return it, True, ll
+    return max_iter, False, ll
 
 
 def _kmeanspp(X, k, rng):
@@ -145,6 +205,14 @@ class GaussianMixtureEM(DensityMixin, BaseEstimator):
         self._m_step(X, R)
         self.converged_ = False
         ll = -np.inf
+        if X.shape[1] == 1:
+            w = self.weights_.copy()
+            mu = self.means_[:, 0].copy()
+            var = self.covariances_[:, 0, 0].copy()
+            n_iter, conv, ll = _em_1d(X[:, 0], w, mu, var, float(self.tol), int(self.max_iter), float(self.reg_covar))
+            self.weights_, self.means_, self.covariances_ = w, mu[:, None], var[:, None, None]
+            self.n_iter_, self.converged_, self.lower_bound_ = int(n_iter), bool(conv), float(ll)
+            return self
         for it in range(1, int(self.max_iter) + 1):
             logp = self._log_gauss(X) + np.log(self.weights_)
             norm = logsumexp(logp, axis=1)

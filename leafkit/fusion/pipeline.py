@@ -52,7 +52,7 @@ class FusionParams:
     """
 
     max_depth: float = 1.0  # m, farther points are dropped (thesis 4.3)
-    eps: float = 0.012  # m, DBSCAN radius (grazing views of horizontal leaves space rows ~1 cm apart)
+    eps: float = 0.008  # m, DBSCAN radius (grazing views of horizontal leaves space rows several mm apart)
     min_samples: int = 10  # DBSCAN MinPts (the point included)
     size_power: float = 1.0  # cluster score = size**a / distance**b
     distance_power: float = 1.0
@@ -65,10 +65,10 @@ class FusionParams:
     max_components: int = 6
     min_component_size: int = 25
     test_samples: int = 400  # points per Anderson-Darling test
-    min_separation_deg: float = 4.0  # G-means does not split a cluster into children closer than this
-    em_tol_deg: float = 1e-3  # EM stops when no mean moves more than this
-    em_max_iter: int = 300
-    fit_samples: int = 3000  # angles G-means and EM are fitted on (at most)
+    min_separation_deg: float = 6.0  # G-means does not split a cluster into children closer than this
+    em_tol_deg: float = 0.01  # EM stops when no mean moves more than this
+    em_max_iter: int = 200
+    fit_samples: int = 2000  # angles G-means and EM are fitted on (at most)
     component_eps: float | None = None  # DBSCAN radius per component; None = eps
     component_min_samples: int | None = None  # None = min_samples
     random_state: int = 0
@@ -317,10 +317,12 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
         N = Nd @ R.T
 
         def cluster_fn(m):
-            cm = np.zeros_like(mask)
-            cm[r[m], c[m]] = True
-            li, _ = dbscan_organized(Pd, cm, ceps, cmin, fx, fy)
-            return li[r[m], c[m]]
+            rr, cc = r[m], c[m]
+            ra, rb, ca, cb = rr.min(), rr.max() + 1, cc.min(), cc.max() + 1  # only the component's rows/columns
+            cm = np.zeros((rb - ra, cb - ca), bool)
+            cm[rr - ra, cc - ca] = True
+            li, _ = dbscan_organized(Pd[ra:rb, ca:cb], cm, ceps, cmin, fx, fy)
+            return li[rr - ra, cc - ca]
     else:
         radius = p.normal_radius or auto_radius(P, p.normal_neighbours, seed=p.random_state)
         N = estimate_normals(P, radius, (0.0, 0.0, 0.0))

@@ -1,0 +1,179 @@
+"""Time fusion per 640x480 frame with 3 target boxes against a library baseline, in one run.
+
+The frame (SYNTHETIC, analytic, made here so that every run times the same
+work): the thesis's D435i rig looks at three folded leaf-like sheets at
+0.40-0.55 m, each filling a box with ~15k depth points, in front of a
+background plane at 1.6 m (beyond ``max_depth``, so it is dropped as the
+thesis drops far points).  Depth noise follows the D435i model
+rms = z^2 * 0.08 / (f * 0.05 m), and the depth is rounded to millimetres.
+
+* ``ms_per_frame``: :func:`leafkit.fusion.fuse` (median of ``--repeats``).
+* ``baseline_ms_per_frame``: the same steps composed from libraries: the same
+  points in boxes, open3d ``cluster_dbscan`` on each box, the same cluster
+  choice, open3d ``estimate_normals`` (radius 8 mm, max 30 neighbours) oriented
+  to the camera, scikit-learn ``GaussianMixture`` with k from 1..6 by BIC on the
+  angles, classification, open3d ``cluster_dbscan`` per component and the mean
+  of the biggest cluster.
+* ``dbscan_growth_1e5_to_1e6``: time of :func:`leafkit.fusion.dbscan` on 1e6
+  points over 1e5 points at the same density (points on a plane, 1.5 mm
+  apart, eps 4 mm): 10 means linear.
+
+Usage: ``python benchmarks/bench_fusion.py --json [--repeats 15] [--baseline-repeats 3]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+
+def _fold_normal(theta_deg):
+    t = np.radians(theta_deg)
+    return np.array([0.0, np.cos(t), -np.sin(t)])
+
+
+def make_frame(seed: int = 0, noise: bool = True):
+    """(depth uint16 mm, boxes (3, 4), rig, truth angles per box)."""
+    from leafkit.camera import CameraRig
+
+    rig = CameraRig.thesis_d435i()
+    cam = rig.depth
+    T = np.asarray(rig.T_depth_to_color)
+    R, t = T[:3, :3], T[:3, 3]
+    rays_c = cam.rays(cam.pixel_grid(1).reshape(-1, 2).astype(float)) @ R.T
+    depth = np.full(rays_c.shape[0], 1.6)  # background plane z_depth = 1.6 m
+    sheets = [  # centre (colour frame), angles of the two parts, half sizes (m)
+        ((-0.20, -0.10, 0.45), (35.0, 70.0), (0.085, 0.075)),
+        ((0.19, -0.08, 0.47), (120.0, 150.0), (0.085, 0.08)),
+        ((0.0, 0.12, 0.45), (20.0, 55.0), (0.09, 0.07)),
+    ]
+    boxes, truth = [], []
+    for c, angles, half in sheets:
+        c = np.asarray(c)
+        hit_any = np.zeros(len(depth), bool)
+        for a, sign in zip(angles, (1.0, -1.0), strict=True):
+            n = _fold_normal(a)
+            d = np.cross(n, [1.0, 0.0, 0.0])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lam = ((c - t) @ n) / (rays_c @ n)
+            hit = t + lam[:, None] * rays_c
+            s = (hit - c)[:, 0]
+            tt = sign * ((hit - c) @ d)
+            ok = (lam > 0) & (np.abs(s) <= half[0]) & (tt >= 0) & (tt <= half[1]) & (lam < depth)
+            depth = np.where(ok, lam, depth)
+            hit_any |= ok
+        pts = t + depth[hit_any, None] * rays_c[hit_any]
+        uv = rig.color.project(pts)
+        boxes.append([uv[:, 0].min() - 2, uv[:, 1].min() - 2, uv[:, 0].max() + 3, uv[:, 1].max() + 3])
+        truth.append(angles)
+    depth = depth.reshape(cam.height, cam.width)
+    if noise:
+        rng = np.random.default_rng(seed)
+        depth = depth + rng.normal(0, 1, depth.shape) * depth**2 * 0.08 / (cam.fx * 0.05)
+    return np.round(depth * 1000).astype(np.uint16), np.array(boxes), rig, truth
+
+
+def baseline_fuse(depth, boxes, rig, eps=0.012, min_samples=10, max_depth=1.0):
+    """The same steps composed from open3d and scikit-learn (see the module text)."""
+    import open3d as o3d
+    from sklearn.mixture import GaussianMixture
+
+    from leafkit.fusion.angles import rolling_angles
+    from leafkit.fusion.points import points_in_boxes
+    from leafkit.fusion.select import choose_cluster
+
+    out = []
+    for bp in points_in_boxes(depth, boxes, rig, max_depth=max_depth):
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(bp.points))
+        labels = np.asarray(pc.cluster_dbscan(eps=eps, min_points=min_samples))
+        ch = choose_cluster(bp.points, labels, uv=bp.uv, box=bp.box, coverage_power=2.0, min_size=50)
+        P = bp.points[labels == ch.label]
+        cl = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+        cl.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.008, max_nn=30))
+        cl.orient_normals_towards_camera_location(np.zeros(3))
+        a = rolling_angles(np.asarray(cl.normals))[:, None]
+        fits = [GaussianMixture(k, random_state=0).fit(a) for k in range(1, 7)]
+        gm = min(fits, key=lambda g: g.bic(a))
+        comp = gm.predict(a)
+        grasp = []
+        for j in range(gm.n_components):
+            Q = P[comp == j]
+            if len(Q) == 0:
+                grasp.append(np.full(3, np.nan))
+                continue
+            lab = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(Q)).cluster_dbscan(eps, min_samples))
+            good = lab[lab >= 0]
+            grasp.append(Q[lab == np.argmax(np.bincount(good))].mean(0) if good.size else np.full(3, np.nan))
+        out.append((gm.means_.ravel(), np.array(grasp)))
+    return out
+
+
+def _median_ms(fn, repeats):
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(ts))
+
+
+def _plane(n, rng, spacing=0.0015):
+    side = np.sqrt(n) * spacing
+    xy = rng.uniform(0, side, (n, 2))
+    return np.c_[xy, 0.5 + 0.002 * rng.standard_normal(n)]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--baseline-repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+
+    from leafkit.fusion import dbscan, fuse
+
+    depth, boxes, rig, truth = make_frame()
+    est = fuse(depth, boxes, rig)  # warm-up (numba compiles or loads its cache)
+    points_per_box = [int(e.intermediate["box_points"].shape[0]) for e in est]
+    ms = _median_ms(lambda: fuse(depth, boxes, rig), args.repeats)
+    baseline_fuse(depth, boxes, rig)
+    base = _median_ms(lambda: baseline_fuse(depth, boxes, rig), args.baseline_repeats)
+
+    rng = np.random.default_rng(0)
+    small, large = _plane(100_000, rng), _plane(1_000_000, rng)
+    dbscan(small, 0.004, 10)
+    t_small = _median_ms(lambda: dbscan(small, 0.004, 10), 5)
+    t_large = _median_ms(lambda: dbscan(large, 0.004, 10), 3)
+
+    errors = []
+    for e, ang in zip(est, truth, strict=True):
+        errors += [float(np.min(np.abs(e.angles_deg - a))) for a in ang]
+    result = {
+        "synthetic": True,
+        "frame": "640x480 D435i depth, 3 target boxes (analytic folded sheets, D435i noise)",
+        "points_per_box": points_per_box,
+        "ms_per_frame": round(ms, 2),
+        "baseline_ms_per_frame": round(base, 1),
+        "baseline": "open3d cluster_dbscan + estimate_normals, sklearn GaussianMixture (k by BIC 1..6)",
+        "speedup_vs_baseline": round(base / ms, 1),
+        "dbscan_ms_1e5": round(t_small, 1),
+        "dbscan_ms_1e6": round(t_large, 1),
+        "dbscan_growth_1e5_to_1e6": round(t_large / t_small, 2),
+        "angle_errors_deg": [round(x, 3) for x in errors],
+        "goals": {"ms_per_frame": 33.0, "speedup_vs_baseline": 10.0, "dbscan_growth_1e5_to_1e6": 12.0},
+    }
+    if args.json:
+        json.dump(result, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        for k, v in result.items():
+            print(f"{k}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
