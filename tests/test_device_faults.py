@@ -21,6 +21,7 @@ def _assert_clean(report):
     assert t["duplicated"] == 0
     assert t["double_punches"] == 0 and t["misplaced"] == 0
     assert t["unlabelled"] == 0
+    assert t["coil_violations"] == 0, [a["coil_violations"] for a in report["audits"] if a["coil_violations"]][:3]
     assert t["open_intents"] == 0
     assert t["samples"] == runs * per  # every tray filled, every sample labelled once
     assert t["gps_ok"] + t.get("gps_stale", 0) + t.get("gps_none", 0) == t["samples"]

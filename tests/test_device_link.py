@@ -121,3 +121,9 @@ def test_socket_url_with_real_timeouts():
         free = s.getsockname()[1]
     with pytest.raises(DeviceError, match="cannot open end-effector port"):
         EndEffector(f"socket://127.0.0.1:{free}")
+
+
+def test_steps_per_hole_agree_with_the_sizing_module():
+    sizing = pytest.importorskip("leafkit.sizing", reason="the sizing module is not in this checkout")
+    for holes, angle in ((20, 1.8), (10, 1.8), (8, 0.9)):
+        assert sizing.stepper_indexing(holes, angle).steps_per_sample == steps_per_hole(holes, angle)

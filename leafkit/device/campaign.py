@@ -12,6 +12,7 @@ software never sees:
 * double punches: a hole that received more than one disc; misplaced: a punch between holes
 * unlabelled: a sample without its time, or whose GPS state is not recorded
   (an "ok" fix without a position counts too)
+* coil violations: a solenoid pulse over its limit, or too short a rest before one
 
 An operator restart (a run that stopped with a DeviceError and is started
 again, as a field team would) is counted, not hidden.  Everything is synthetic.
@@ -24,11 +25,16 @@ from collections import Counter
 from pathlib import Path
 
 from leafkit.device.samplelog import SampleLog
+from leafkit.device.timing import coil_violations
 from leafkit.errors import DeviceError, InvalidParameter
 
 
-def audit_run(log: SampleLog, run_id: int, discs: list[int], misplaced: int = 0) -> dict:
-    """Compare one run's log with the physical tray ``discs`` (discs per hole, index 0 = hole 1)."""
+def audit_run(log: SampleLog, run_id: int, discs: list[int], misplaced: int = 0, coil: list[str] | None = None) -> dict:
+    """Compare one run's log with the physical tray ``discs`` (discs per hole, index 0 = hole 1).
+
+    ``coil`` lists violations of the solenoid's pulse limit or duty-cycle guard
+    (:func:`leafkit.device.timing.coil_violations`).
+    """
     rows = log.samples(run_id, statuses=("stored", "flagged"))
     intents = log.samples(run_id, statuses=("intent",))
     per_hole = Counter(r["hole"] for r in rows)
@@ -41,7 +47,7 @@ def audit_run(log: SampleLog, run_id: int, discs: list[int], misplaced: int = 0)
             "flagged": sum(r["status"] == "flagged" for r in rows), "open_intents": len(intents),
             "lost": lost, "phantom": phantom, "duplicated": dup, "double_punches": [h for h, d in
                                                                                     enumerate(discs, 1) if d > 1],
-            "misplaced": misplaced, "unlabelled": unlabelled,
+            "misplaced": misplaced, "unlabelled": unlabelled, "coil_violations": list(coil or []),
             "gps": dict(Counter(r["gps_state"] for r in rows))}
 
 
@@ -87,13 +93,14 @@ def simulate_campaign(runs: int = 100, faults: str = "default", seed: int = 0, l
                     if restarts > max_restarts:
                         raise
             run_id = log.runs()[-1]["id"]
-            world = ee.port.sim.world
-            a = audit_run(log, run_id, world.discs, world.misplaced)
+            world, cfg = ee.port.sim.world, ee.port.sim.cfg
+            coil = coil_violations(world.pulses, cfg.max_pulse_ms, cfg.duty_pct)
+            a = audit_run(log, run_id, world.discs, world.misplaced, coil)
             a.update(run=run_id, seed=s, restarts=restarts)
             audits.append(a)
             for k in ("samples", "stored", "flagged", "open_intents", "restarts", "misplaced"):
                 totals[k] += a[k]
-            for k in ("lost", "phantom", "duplicated", "double_punches", "unlabelled"):
+            for k in ("lost", "phantom", "duplicated", "double_punches", "unlabelled", "coil_violations"):
                 totals[k] += len(a[k])
             for k, v in a["gps"].items():
                 totals["gps_" + k] += v
