@@ -284,6 +284,8 @@ def test_aligned_depth_matches_the_colour_camera_surface(clean_frames):
     assert both.mean() > 0.4
     err = np.abs(a[both] - f.color_depth_m[both])
     assert np.median(err) < 0.003 and np.mean(err < 0.01) > 0.9  # the rest: occlusion edges, 15 mm parallax
+    near = (f.color_depth_m > 0.3) & (f.color_depth_m < 1.5)
+    assert np.mean(a[near] > 0) > 0.9  # no sampling holes from the depth camera's coarser grid
     boxes = f.boxes()
     v = depth_in_boxes(a, boxes, max_depth=1.0)
     x1, y1, x2, y2 = boxes[0].astype(int)

@@ -5,7 +5,10 @@ look at it beside the colour image (as the thesis's figure 4.7 does) every
 depth pixel is turned into a point (:meth:`leafkit.camera.CameraRig.project_depth_to_color`),
 projected through the colour camera's lens model, and the nearest point per
 colour pixel is kept (a z-buffer).  Colour pixels that no depth pixel reaches
-stay 0: the black "missed points" of figure 4.7 (b).
+stay 0: the black "missed points" of figure 4.7 (b).  The depth camera has a
+shorter focal length than the colour camera (385 vs 612 px), so one depth pixel
+covers about 1.6 x 1.6 colour pixels: each point is written to the 2 x 2 colour
+pixels around its projection, which closes that sampling gap.
 """
 
 from __future__ import annotations
@@ -27,8 +30,10 @@ def aligned_depth(rig, depth_m: np.ndarray, stride: int = 1) -> np.ndarray:
         )
     pts, uv, ok = rig.project_depth_to_color(d, stride=stride)
     W, H = rig.color.size
-    iu = np.round(uv[ok]).astype(np.int64)
-    z = pts[ok, 2]
+    z0 = pts[ok, 2]
+    base = np.floor(uv[ok]).astype(np.int64)
+    iu = np.concatenate([base + off for off in ((0, 0), (1, 0), (0, 1), (1, 1))])
+    z = np.tile(z0, 4)
     keep = (iu[:, 0] >= 0) & (iu[:, 0] < W) & (iu[:, 1] >= 0) & (iu[:, 1] < H) & (z > 0)
     iu, z = iu[keep], z[keep]
     flat = iu[:, 1] * W + iu[:, 0]
