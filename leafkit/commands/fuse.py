@@ -1,0 +1,137 @@
+"""``leafkit fuse``: leaf rolling angles and grasp points of one RGB-D frame (thesis 4.3-4.5)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "fuse",
+        help="rolling angles and grasp points of the leaves in one RGB-D frame",
+        description=(
+            "Fuse one frame's depth with leaf boxes.  FRAME is a colour image in the dataset layout "
+            "(DIR/images/SPLIT/NAME.png; its depth DIR/depth/SPLIT/NAME.png and truth DIR/truth/SPLIT/NAME.json "
+            "are found beside it, and DIR/rig.yaml when present) or a RealSense/ROS recording (.bag, .db3) "
+            "with --index.  --boxes truth takes the target leaves' boxes from the truth file, in its order; "
+            "--boxes WEIGHTS runs the detector on the colour image."
+        ),
+    )
+    p.add_argument("frame", metavar="FRAME", help="colour image in the dataset layout, or a recording file")
+    p.add_argument("--boxes", required=True, metavar="truth|WEIGHTS", help="'truth' or a detector weights file")
+    p.add_argument("--index", type=int, default=0, help="frame index in a recording (default 0)")
+    p.add_argument("--rig", metavar="YAML", help="camera rig file (default: the dataset's rig.yaml, else the thesis D435i)")
+    p.add_argument("--score-threshold", type=float, default=0.5, help="detector boxes below this score are dropped")
+    p.add_argument("--max-depth", type=float, default=None, help="drop points farther than this (m); default 1.0")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run)
+
+
+def _dataset_frame(path: Path):
+    """(rgb, depth_mm, truth, rig_path) of a colour image in the dataset layout."""
+    import json
+
+    from leafkit.errors import DataNotFound, FileFormatError
+    from leafkit.io import dataset
+
+    if path.parent.parent.name != "images":
+        raise DataNotFound(f"FRAME {path}: expected DIR/images/SPLIT/NAME.png (the dataset layout) or a recording")
+    root, split, name = path.parent.parent.parent, path.parent.name, path.stem
+    paths = {
+        "depth": root / "depth" / split / f"{name}.png",
+        "truth": root / "truth" / split / f"{name}.json",
+    }
+    if not paths["depth"].exists():
+        raise DataNotFound(f"FRAME {path}: its depth image {paths['depth']} does not exist")
+    depth_m = dataset.read_depth_png(paths["depth"])
+    truth = None
+    if paths["truth"].exists():
+        try:
+            truth = json.loads(paths["truth"].read_text())
+        except json.JSONDecodeError as exc:
+            raise FileFormatError(f"truth file {paths['truth']} is not valid JSON: {exc}") from None
+    rig_path = root / "rig.yaml"
+    return dataset.read_rgb(path), depth_m, truth, (rig_path if rig_path.exists() else None), str(path)
+
+
+def _recording_frame(path: Path, index: int):
+    from leafkit.errors import DataNotFound
+    from leafkit.io.recordings import open_recording
+
+    rec = open_recording(path)
+    for fr in rec.frames():
+        if fr.index == index:
+            return fr.rgb, fr.depth_m, None, rec.rig(), f"{path}#{index}"
+    raise DataNotFound(f"recording {path}: no frame with index {index}")
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from leafkit.camera import CameraRig
+    from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+    from leafkit.fusion import FusionParams, fuse
+
+    path = Path(args.frame)
+    if not path.exists():
+        raise DataNotFound(f"FRAME {path} does not exist")
+    if path.suffix.lower() in (".bag", ".db3") or path.is_dir():
+        rgb, depth_m, truth, rig, label = _recording_frame(path, args.index)
+    else:
+        rgb, depth_m, truth, rig, label = _dataset_frame(path)
+    if args.rig:
+        if not Path(args.rig).is_file():
+            raise DataNotFound(f"--rig {args.rig} does not exist")
+        rig = CameraRig.from_file(args.rig)
+    elif rig is None:
+        rig = CameraRig.thesis_d435i()
+    elif isinstance(rig, Path):
+        rig = CameraRig.from_file(rig)
+
+    scores = None
+    if args.boxes == "truth":
+        if truth is None:
+            raise DataNotFound(f"--boxes truth: FRAME {label} has no truth file beside it")
+        try:
+            leaves = [lf for lf in truth["leaves"] if lf.get("target", True)]
+            boxes = np.array([lf["box"] for lf in leaves], dtype=float).reshape(-1, 4)
+        except (KeyError, TypeError, ValueError):
+            raise FileFormatError(f"truth of {label}: expected 'leaves' with 'box' entries") from None
+    else:
+        weights = Path(args.boxes)
+        if not weights.is_file():
+            raise DataNotFound(f"--boxes {args.boxes!r}: expected 'truth' or a detector weights file, found neither")
+        if not 0 <= args.score_threshold <= 1:
+            raise InvalidParameter(f"--score-threshold must be in [0, 1], got {args.score_threshold}")
+        from leafkit.detect import Detector  # lazily: torch is heavy
+
+        boxes, scores = Detector.load(weights).predict(rgb, conf_threshold=args.score_threshold)
+        boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
+        scores = np.asarray(scores, dtype=float).ravel()
+    params = FusionParams() if args.max_depth is None else FusionParams(max_depth=args.max_depth)
+    estimates = fuse(depth_m, boxes, rig, params) if len(boxes) else []
+    leaves_out = []
+    for i, est in enumerate(estimates):
+        d = est.to_dict()
+        d["box"] = boxes[i].tolist()
+        if scores is not None:
+            d["score"] = float(scores[i])
+        leaves_out.append(d)
+    result = {"frame": label, "boxes": "truth" if args.boxes == "truth" else "detector",
+              "synthetic": bool(truth.get("synthetic", False)) if truth else False, "leaves": leaves_out}
+    if args.json:
+        from leafkit.cli import print_json
+
+        print_json(result)
+        return 0
+    print(f"{label}: {len(leaves_out)} box(es) from {result['boxes']}" + (" (synthetic)" if result["synthetic"] else ""))
+    for i, d in enumerate(leaves_out):
+        if d["status"] != "ok":
+            print(f"  [{i}] empty: {d['reason']}")
+            continue
+        angles = ", ".join(f"{a:.1f}" for a in d["angles_deg"])
+        weights_ = ", ".join(f"{w:.2f}" for w in d["weights"])
+        g = d["best_grasp_point"]
+        print(f"  [{i}] angles {angles} deg, weights {weights_}, best grasp point "
+              f"({g[0]:.3f}, {g[1]:.3f}, {g[2]:.3f}) m")
+    return 0

@@ -1,0 +1,73 @@
+"""``leafkit fuse FRAME --boxes truth|WEIGHTS [--json]``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from leafkit.cli import main
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    synth = pytest.importorskip("leafkit.synth")
+    from leafkit.io.dataset import write_frame
+
+    root = tmp_path_factory.mktemp("ds")
+    f = synth.render_frame(9201)
+    write_frame(root, "test", "f0", f.rgb, f.depth_mm, f.boxes(), truth=f.truth)
+    write_frame(root, "test", "nodepth", f.rgb)
+    return root, f
+
+
+def test_truth_boxes_json(dataset, capsys):
+    root, f = dataset
+    assert main(["fuse", str(root / "images" / "test" / "f0.png"), "--boxes", "truth", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    targets = [lf for lf in f.truth["leaves"] if lf["target"]]
+    assert out["synthetic"] is True and out["frame"].endswith("f0.png")
+    assert [lf["box"] for lf in out["leaves"]] == [list(map(float, t["box"])) for t in targets]  # truth order
+    from leafkit.camera import CameraRig
+    from leafkit.fusion import fuse
+
+    ref = fuse(f.depth_mm, f.boxes(), CameraRig.thesis_d435i())
+    for got, want in zip(out["leaves"], ref, strict=True):
+        assert set(got) >= {"box", "status", "angles_deg", "variances", "weights", "grasp_points", "best_grasp_point"}
+        assert got["status"] == want.status
+        if want.ok:
+            assert np.allclose(got["angles_deg"], want.angles_deg)
+            assert np.allclose(got["best_grasp_point"], want.best_grasp_point)
+
+
+def test_text_output(dataset, capsys):
+    root, _ = dataset
+    assert main(["fuse", str(root / "images" / "test" / "f0.png"), "--boxes", "truth"]) == 0
+    text = capsys.readouterr().out
+    assert "box(es) from truth (synthetic)" in text and "deg" in text
+
+
+def test_bad_input_exits_2_with_one_line(dataset, capsys, tmp_path):
+    root, _ = dataset
+    cases = [
+        ([str(tmp_path / "missing.png"), "--boxes", "truth"], "does not exist"),
+        ([str(root / "images" / "test" / "nodepth.png"), "--boxes", "truth"], "depth image"),
+        ([str(root / "images" / "test" / "f0.png"), "--boxes", str(tmp_path / "w.pt")], "weights"),
+    ]
+    for argv, word in cases:
+        assert main(["fuse", *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and word in err and err.startswith("leafkit fuse: error:")
+
+
+def test_console_script(dataset):
+    root, _ = dataset
+    r = subprocess.run(
+        [sys.executable, "-m", "leafkit", "fuse", str(root / "images" / "test" / "f0.png"), "--boxes", "truth", "--json"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["leaves"]
