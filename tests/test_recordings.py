@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from leafkit.camera import CameraRig
-from leafkit.errors import DataNotFound, FileFormatError
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
 from leafkit.io import dataset as layout
 from leafkit.io.recordings import extract, open_recording, recording_info
 
@@ -298,3 +298,24 @@ def test_console_script_recording_info(db3):
     )
     assert r.returncode == 0, r.stderr
     assert "depth" in r.stdout and f"{N_FRAMES} frames" in r.stdout and "T_depth_to_color" in r.stdout
+
+
+@pytest.mark.parametrize("kind", ["db3", "bag"])
+def test_per_frame_access(kind, db3, tmp_path):
+    from leafkit.io import recording  # the singular alias batch processing uses
+
+    if kind == "db3":
+        path, depths, colors = db3
+    else:
+        path = tmp_path / "row.bag"
+        depths, colors = _ros1_bag(path)
+    stamps = recording.frame_timestamps(path)
+    assert len(stamps) == N_FRAMES and all(a < b for a, b in zip(stamps, stamps[1:], strict=False))
+    for i in (2, 0):  # random access, out of order
+        fr = recording.read_frame(path, i)
+        np.testing.assert_array_equal(fr["depth_mm"], depths[i])
+        np.testing.assert_array_equal(fr["rgb"], colors[i])
+        assert fr["timestamp"] == pytest.approx(stamps[i])
+        assert fr["rig"].depth.size == (W, H)
+    with pytest.raises(InvalidParameter, match="frame index"):
+        recording.read_frame(path, N_FRAMES)

@@ -17,6 +17,8 @@ __all__ = ["dataset", "recordings", "pointclouds"]
 
 
 def __getattr__(name: str):
+    if name == "recording":  # singular alias
+        return importlib.import_module("leafkit.io.recordings")
     if name in __all__:
         return importlib.import_module(f"leafkit.io.{name}")
     raise AttributeError(f"module 'leafkit.io' has no attribute {name!r}")

@@ -197,6 +197,32 @@ class _Source:
             for c, ts, raw in r.messages(connections=conns):
                 yield c.topic, int(ts), raw
 
+    def message_at(self, topic: str, log_ns: int, nth: int = 0) -> bytes:
+        """Raw bytes of the ``nth`` message of ``topic`` logged at ``log_ns`` (random access)."""
+        if self.format == "realsense-db3":
+            con = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
+            try:
+                rows = con.execute(
+                    "SELECT m.data FROM messages m JOIN topics t ON m.topic_id = t.id "
+                    "WHERE t.name = ? AND m.timestamp = ? ORDER BY m.id",
+                    (topic, int(log_ns)),
+                ).fetchall()
+            finally:
+                con.close()
+        else:
+            if self.format == "ros1-bag":
+                from rosbags.rosbag1 import Reader
+            else:
+                from rosbags.rosbag2 import Reader
+            with Reader(self.path) as r:
+                conns = [c for c in r.connections if c.topic == topic]
+                rows = [
+                    (raw,) for _c, _t, raw in r.messages(connections=conns, start=int(log_ns), stop=int(log_ns) + 1)
+                ]
+        if len(rows) <= nth:
+            raise FileFormatError(f"recording {self.path}: no message of {topic} at log time {log_ns} ns")
+        return rows[nth][0]
+
     def _register(self, conns) -> None:
         """ROS 1 bags carry their message definitions: register types the store lacks."""
         from rosbags.typesys import get_types_from_msg
@@ -325,6 +351,7 @@ class Recording:
     extrinsic_source: str | None = None
     _src: _Source | None = field(default=None, repr=False)
     _stamps: dict = field(default_factory=dict, repr=False)
+    _logs: dict = field(default_factory=dict, repr=False)  # topic -> [(log ns, nth at that log time)]
 
     @property
     def depth_stream(self) -> StreamInfo | None:
@@ -401,6 +428,20 @@ class Recording:
                 out.append((i, j, int(td[i]), int(tc[j])))
         return sorted(out, key=lambda p: p[2])
 
+    def frame(self, index: int, max_dt: float = 0.02) -> RecordedFrame:
+        """The ``index``-th depth/colour pair (random access; see :meth:`pairs`)."""
+        pairs = self.pairs(max_dt)
+        if not 0 <= int(index) < len(pairs):
+            raise InvalidParameter(f"frame index must be in [0, {len(pairs)}) for recording {self.path}, got {index}")
+        i, j, td, tc = pairs[int(index)]
+        d, c = self.depth_stream, self.color_stream
+        src = self._src
+        raw_d = src.message_at(d.topic, *self._logs[d.topic][i])
+        raw_c = src.message_at(c.topic, *self._logs[c.topic][j])
+        depth = decode_depth(src.decode(raw_d, d.msgtype), d.msgtype, self.depth_unit_m)
+        bgr = decode_color(src.decode(raw_c, c.msgtype), c.msgtype)
+        return RecordedFrame(int(index), np.ascontiguousarray(bgr[..., ::-1]), depth, tc, td)
+
     def frames(self, max_dt: float = 0.02, every: int = 1, limit: int | None = None) -> Iterator[RecordedFrame]:
         """Decode the paired frames (every ``every``-th pair, at most ``limit``), in time order."""
         if every < 1:
@@ -453,6 +494,7 @@ def open_recording(path: str | PathLike) -> Recording:
 
     streams = {t: StreamInfo(t, "other", src.topics[t], 0) for t in image_topics}
     stamps: dict[str, list[int]] = {t: [] for t in image_topics}
+    logs: dict[str, list[tuple[int, int]]] = {t: [] for t in image_topics}
     infos: dict[str, object] = {}
     strings: dict[str, str] = {}
     tfs: list[tuple[str, object]] = []
@@ -464,6 +506,8 @@ def open_recording(path: str | PathLike) -> Recording:
             msg = src.decode(raw, ty)
             t = _stamp_ns(msg, ts)
             stamps[topic].append(t)
+            prev = logs[topic][-1] if logs[topic] else None
+            logs[topic].append((ts, prev[1] + 1 if prev and prev[0] == ts else 0))
             s.count += 1
             s.first_ns = t if s.first_ns is None else min(s.first_ns, t)
             s.last_ns = t if s.last_ns is None else max(s.last_ns, t)
@@ -517,7 +561,9 @@ def open_recording(path: str | PathLike) -> Recording:
                 unit = float(v)
             except ValueError:
                 pass
-    rec = Recording(path, src.format, sorted(streams.values(), key=lambda s: s.topic), unit, _src=src, _stamps=stamps)
+    rec = Recording(
+        path, src.format, sorted(streams.values(), key=lambda s: s.topic), unit, _src=src, _stamps=stamps, _logs=logs
+    )
     rec.T_depth_to_color, rec.extrinsic_source = _extrinsic(rec, strings, tfs)
     return rec
 
@@ -623,6 +669,50 @@ def _quat_to_R(x: float, y: float, z: float, w: float) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- convenience
+
+
+_OPEN: dict = {}
+
+
+def _cached(path: str | PathLike) -> Recording:
+    """open_recording, cached per (path, size, mtime) for per-frame access."""
+    p = Path(path)
+    if not p.exists():
+        raise DataNotFound(f"recording {p} does not exist")
+    st = p.stat()
+    key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _OPEN:
+        if len(_OPEN) >= 4:
+            _OPEN.clear()
+        _OPEN[key] = open_recording(p)
+    return _OPEN[key]
+
+
+def frame_timestamps(path: str | PathLike, max_dt: float = 0.02) -> list[float]:
+    """Depth timestamps (s) of the recording's depth/colour pairs; frame ``i`` is :func:`read_frame` ``(path, i)``."""
+    return [p[2] * 1e-9 for p in _cached(path).pairs(max_dt)]
+
+
+def read_frame(path: str | PathLike, index: int, max_dt: float = 0.02) -> dict:
+    """One pair as plain data: {"rgb" (H, W, 3) RGB, "depth_m", "depth_mm", "timestamp" (s), "rig"}.
+
+    ``rig`` is the recording's :class:`~leafkit.camera.CameraRig` (None without camera_info).
+    """
+    rec = _cached(path)
+    fr = rec.frame(index, max_dt)
+    try:
+        rig = rec.rig()
+    except FileFormatError:
+        rig = None
+    return {
+        "rgb": fr.rgb,
+        "depth_m": fr.depth_m,
+        "depth_mm": fr.depth_mm,
+        "timestamp": fr.t_depth_ns * 1e-9,
+        "t_color_ns": fr.t_color_ns,
+        "t_depth_ns": fr.t_depth_ns,
+        "rig": rig,
+    }
 
 
 def recording_info(path: str | PathLike) -> dict:
