@@ -71,3 +71,25 @@ def test_console_script(dataset):
     )
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["leaves"]
+
+
+def test_detector_boxes_go_through_fusion(dataset, capsys, monkeypatch, tmp_path):
+    """--boxes WEIGHTS: Detector.load(path).predict(image) gives the boxes (a stand-in detector here)."""
+    infer = pytest.importorskip("leafkit.detect.infer")
+    root, f = dataset
+    weights = tmp_path / "model.pt"
+    weights.write_bytes(b"stand-in")
+    calls = {}
+
+    class StandIn:
+        def predict(self, image, conf_threshold=None):
+            calls["shape"], calls["conf"] = image.shape, conf_threshold
+            b = f.boxes()[:2]
+            return b, np.array([0.9, 0.7])
+
+    monkeypatch.setattr(infer.Detector, "load", classmethod(lambda cls, path, **kw: StandIn()))
+    argv = ["fuse", str(root / "images" / "test" / "f0.png"), "--boxes", str(weights), "--score-threshold", "0.6", "--json"]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["boxes"] == "detector" and [lf["score"] for lf in out["leaves"]] == [0.9, 0.7]
+    assert calls == {"shape": f.rgb.shape, "conf": 0.6}

@@ -103,7 +103,7 @@ def run(args) -> int:
             raise DataNotFound(f"--boxes {args.boxes!r}: expected 'truth' or a detector weights file, found neither")
         if not 0 <= args.score_threshold <= 1:
             raise InvalidParameter(f"--score-threshold must be in [0, 1], got {args.score_threshold}")
-        from leafkit.detect import Detector  # lazily: torch is heavy
+        from leafkit.detect.infer import Detector  # lazily: torch is heavy
 
         boxes, scores = Detector.load(weights).predict(rgb, conf_threshold=args.score_threshold)
         boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
