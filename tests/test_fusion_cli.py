@@ -84,7 +84,7 @@ def test_detector_boxes_go_through_fusion(dataset, capsys, monkeypatch, tmp_path
     class StandIn:
         def predict(self, image, conf_threshold=None):
             calls["shape"], calls["conf"] = image.shape, conf_threshold
-            b = f.boxes()[:2]
+            b = f.boxes(targets_only=False)[:2]
             return b, np.array([0.9, 0.7])
 
     monkeypatch.setattr(infer.Detector, "load", classmethod(lambda cls, path, **kw: StandIn()))
