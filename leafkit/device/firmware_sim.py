@@ -710,6 +710,10 @@ class SimDevice:
     def next_arrival(self) -> int | None:
         return min((t for t, _ in self.outbox), default=None)
 
+    def cut_power_after(self, calls: int) -> None:
+        """Reset the board at its ``calls``-th next hardware call (save, coil, step): a power cut."""
+        self.hw.reboot_in = int(calls)
+
     # -- ground truth for tests -----------------------------------------------------------
     def fit_new_tray(self) -> None:
         """The operator takes the full tray out and fits an empty one."""

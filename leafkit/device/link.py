@@ -72,9 +72,12 @@ class EndEffector:
         Extra tries of a command whose reply is lost, corrupted or late.
     baudrate : int
         Serial speed (the sketch uses 115200).
+    transcript : bool
+        Keep every line sent and received in :attr:`transcript` as (time, ">" or "<", bytes).
     """
 
-    def __init__(self, url: str, timeout: float = 0.5, retries: int = 12, baudrate: int = 115200):
+    def __init__(self, url: str, timeout: float = 0.5, retries: int = 12, baudrate: int = 115200,
+                 transcript: bool = False):
         import serial
 
         import leafkit.device  # noqa: F401 - registers sim://
@@ -97,6 +100,7 @@ class EndEffector:
         self.boots_seen = 0
         self.stats = {"sent": 0, "retries": 0, "timeouts": 0, "garbled": 0, "reopened": 0, "busy": 0, "stale": 0}
         self.info: dict[str, str] = {}
+        self.transcript: list[tuple[float, str, bytes]] | None = [] if transcript else None
         self.hello()
 
     # -- plumbing ---------------------------------------------------------------------
@@ -147,6 +151,8 @@ class EndEffector:
             while b"\n" in self._buf:
                 line, _, rest = bytes(self._buf).partition(b"\n")
                 self._buf = bytearray(rest)
+                if self.transcript is not None:
+                    self.transcript.append((self.now(), "<", line))
                 start = line.rfind(b"$")  # a frame starts at its '$': drop noise before it
                 if start > 0:
                     self.stats["garbled"] += 1
@@ -190,6 +196,8 @@ class EndEffector:
                 self.stats["retries"] += 1
             tries += 1
             try:
+                if self.transcript is not None:
+                    self.transcript.append((self.now(), ">", line.rstrip(b"\n")))
                 self.port.write(line)
                 self.stats["sent"] += 1
                 resend = False
@@ -199,8 +207,10 @@ class EndEffector:
                             why = "the device received a corrupted line"
                             resend = True
                             break
-                        if reply.name == "BOOT":
+                        if reply.name == "BOOT":  # it reset while we waited: ask again at once
                             why = "the device restarted"
+                            resend = True
+                            break
                         continue
                     if reply.seq != seq or (reply.ok and reply.name != name):
                         self.stats["stale"] += 1
