@@ -57,7 +57,7 @@ lid:  # Round lid over the tray; carries the die and the punch bracket over one 
 
 die:  # Cutting plate: the leaf lies on it; the punch shears the disc through its hole.
   thickness: 4.0      # plate thickness, mm
-  length: 28.0     # plate length along the radius (leaf entry direction), mm
+  margin: 3.85     # plate on each side of the die hole along the radius, mm (length = die hole + 2 margin)
   clearance: 0.15     # radial clearance between punch and die hole, mm
   screw_inset: 6.0      # screw hole distance from the plate's radial ends, mm
 

@@ -86,7 +86,7 @@ def test_tray_topology_counts_the_pockets(exported, p):
 def test_print_orientation(exported, p):
     out, _ = exported
     bracket = trimesh.load(out / f"{export.file_stem('bracket', p)}.stl", file_type="stl", force="mesh")
-    assert bracket.extents[2] == pytest.approx(p.die.length, abs=1e-3)  # lies on its side
+    assert bracket.extents[2] == pytest.approx(p.die_length, abs=1e-3)  # lies on its side
     lid = trimesh.load(out / f"{export.file_stem('lid', p)}.stl", file_type="stl", force="mesh")
     # flipped: its flat top is on the bed, so the bed layer is a full disc
     bed = lid.vertices[np.abs(lid.vertices[:, 2]) < 1e-6]

@@ -102,7 +102,7 @@ def test_tray_too_small_refused():
         ("stepper.shaft_length=30", r"stepper\.shaft_length 30 mm.*short by"),
         ("solenoid.plunger_extension=5", r"solenoid\.plunger_extension 5 mm.*short by 7\.00 mm"),
         ("shaft.mean_radius=4", r"shaft\.mean_radius 4 mm"),
-        ("die.length=40", r"die screws reach.*over by"),
+        ("die.margin=10", r"die screws reach.*over by"),
         ("lid.pilot_depth=4", r"lid\.pilot_depth"),
         ("tray.rim=1", r"tray\.rim 1 mm is thinner than tray\.min_wall"),
     ],

@@ -90,9 +90,9 @@ def closed_form_volume(name: str, p: EndEffector) -> float:
     if name == "die":
         d = p.die
         holes = pi * (p.die_hole_diameter / 2) ** 2 + 4 * pi * (p.bracket.screw_clearance / 2) ** 2
-        return (d.length * 2 * p.bracket_half_width - holes) * d.thickness
+        return (p.die_length * 2 * p.bracket_half_width - holes) * d.thickness
     if name == "bracket":
-        b, H, L = p.bracket, p.bracket_height, p.die.length
+        b, H, L = p.bracket, p.bracket_height, p.die_length
         solid_ = 2 * L * b.upright * H + 2 * L * b.foot * b.plate + L * b.window * b.plate
         holes = pi * ((p.solenoid.bushing_diameter + b.bushing_clearance) / 2) ** 2 + 4 * pi * (b.screw_clearance / 2) ** 2
         return solid_ - holes * b.plate

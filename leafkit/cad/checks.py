@@ -381,6 +381,10 @@ def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
     }
 
 
+def _mm(v) -> str:
+    return "-" if v is None else f"{v:.2f} mm"
+
+
 def format_report(rep: dict[str, Any]) -> str:
     """A human-readable table of :func:`check`'s report."""
     lines = [f"{'part':<14}{'volume cm3':>11}{'mass kg':>9}  bbox mm (x y z)"]
@@ -393,7 +397,7 @@ def format_report(rep: dict[str, Any]) -> str:
         "",
         f"envelope: {env} mm   mass: {rep['mass_kg']:.3f} kg",
         f"tray: {rep['tray_holes']} pockets of {rep['hole_diameter_mm']:.2f} mm measured, thinnest wall "
-        f"{rep['hole_min_wall_mm']:.2f} mm; punch {rep['punch_diameter_mm']:.2f} mm, {rep['punch_to_hole_offset_mm']:.3f} mm off pocket 0",
+        f"{_mm(rep['hole_min_wall_mm'])}; punch {rep['punch_diameter_mm']:.2f} mm, {rep['punch_to_hole_offset_mm']:.3f} mm off pocket 0",
     ]
     t = rep["torque"]
     lines.append(

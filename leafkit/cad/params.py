@@ -123,7 +123,7 @@ class Die:
     """Cutting plate: the leaf lies on it; the punch shears the disc through its hole."""
 
     thickness: float = _f(4.0, "plate thickness, mm")
-    length: float = _f(28.0, "plate length along the radius (leaf entry direction), mm")
+    margin: float = _f(3.85, "plate on each side of the die hole along the radius, mm (length = die hole + 2 margin)")
     clearance: float = _f(0.15, "radial clearance between punch and die hole, mm")
     screw_inset: float = _f(6.0, "screw hole distance from the plate's radial ends, mm")
 
@@ -363,6 +363,11 @@ class EndEffector:
         return self.punch_diameter + 2 * self.die.clearance
 
     @property
+    def die_length(self) -> float:
+        """Die plate (and bracket) length along the radius, mm: it grows with the die hole."""
+        return self.die_hole_diameter + 2 * self.die.margin
+
+    @property
     def shaft_max_radius(self) -> float:
         return self.shaft.mean_radius + self.shaft.lobe_amplitude
 
@@ -418,7 +423,7 @@ class EndEffector:
             r = self.smallest_buildable_radius()
             if not math.isfinite(r):
                 raise InvalidParameter(
-                    "tray.radius=auto: no tray radius leaves the lid room for the die's screws; shorten die.length "
+                    "tray.radius=auto: no tray radius leaves the lid room for the die's screws; shorten die.margin "
                     "or narrow bracket.window"
                 )
             return math.ceil(r * 2 - 1e-9) / 2
@@ -470,7 +475,7 @@ class EndEffector:
 
     def die_screw_points(self) -> list[tuple[float, float]]:
         """Die / bracket screw positions relative to the punch axis (x radial, y tangential), mm."""
-        dx = self.die.length / 2 - self.die.screw_inset
+        dx = self.die_length / 2 - self.die.screw_inset
         dy = self.bracket.window / 2 + self.bracket.upright + self.bracket.foot / 2
         return [(sx * dx, sy * dy) for sx in (-1, 1) for sy in (-1, 1)]
 
@@ -518,7 +523,7 @@ class EndEffector:
         x_min = p.hinge_axis_x - h.knuckle_radius
         x_max = max(
             p.bottom_outer_radius,
-            p.pitch_radius + p.die.length / 2,
+            p.pitch_radius + p.die_length / 2,
             p.pitch_radius + p.solenoid.body_diameter / 2,
         )
         y_half = max(p.bottom_outer_radius, p.stepper_mount.diameter / 2, p.stepper.face / 2)
@@ -653,17 +658,18 @@ class EndEffector:
                 f"bracket.window {br.window:g} mm is too narrow for the punch, collar and bushing nut "
                 f"(needs >= {widest + 2:.1f} mm, short by {widest + 2 - br.window:.2f} mm)"
             )
-        if self.die.length < self.die_hole_diameter + 2 * 1.5:
+        if self.die.screw_inset + self.bracket.screw_clearance / 2 + 1.0 > self.die_length / 2:
             raise InvalidParameter(
-                f"die.length {self.die.length:g} mm is too short around the {self.die_hole_diameter:.2f} mm die hole"
+                f"die.screw_inset {self.die.screw_inset:g} mm puts the screws past the middle of a "
+                f"{self.die_length:.2f} mm die plate; lower it or raise die.margin"
             )
         # every die / bracket screw must land inside the lid, min_wall from its edge
         over = self._die_screw_excess(R)
         if over > 1e-9:
             reach = over + self.bottom_outer_radius
             raise InvalidParameter(
-                f"die.length / bracket.window: the die screws reach {reach:.2f} mm from the axis but the lid's radius "
-                f"is {self.bottom_outer_radius:.2f} mm (over by {over:.2f} mm); shorten die.length, narrow "
+                f"die.margin / bracket.window: the die screws reach {reach:.2f} mm from the axis but the lid's radius "
+                f"is {self.bottom_outer_radius:.2f} mm (over by {over:.2f} mm); shorten die.margin, narrow "
                 f"bracket.window or raise tray.radius to >= {self.smallest_buildable_radius():.2f} mm"
             )
         if self.lid.pilot_depth >= self.lid.thickness:

@@ -161,7 +161,7 @@ def die(p: EndEffector):
     cq = _cq()
     d = p.die
     width = 2 * p.bracket_half_width
-    body = cq.Workplane("XY").box(d.length, width, d.thickness, centered=(True, True, False))
+    body = cq.Workplane("XY").box(p.die_length, width, d.thickness, centered=(True, True, False))
     body = body.faces(">Z").workplane(origin=(0, 0, d.thickness)).hole(p.die_hole_diameter)
     return body.faces(">Z").workplane(origin=(0, 0, d.thickness)).pushPoints(p.die_screw_points()).hole(
         p.bracket.screw_clearance
@@ -201,7 +201,7 @@ def bracket(p: EndEffector):
     cq = _cq()
     br = p.bracket
     H = p.bracket_height
-    depth = p.die.length
+    depth = p.die_length
     w2 = br.window / 2
     parts = []
     for sgn in (-1, 1):
