@@ -69,6 +69,7 @@ def simulate_campaign(runs: int = 100, faults: str = "default", seed: int = 0, l
     totals: Counter = Counter()
     fault_counts: Counter = Counter()
     link: Counter = Counter()
+    refusals: Counter = Counter()
     audits = []
     t0 = time.perf_counter()
     it = range(int(runs))
@@ -107,6 +108,7 @@ def simulate_campaign(runs: int = 100, faults: str = "default", seed: int = 0, l
             fault_counts.update(ee.port.sim.counts)
             link.update({k: v for k, v in ee.stats.items()})
             link["boots_seen"] += ee.boots_seen
+            refusals.update(ee.refusals)
             log.close_run(run_id, "campaign")
             reader.close()
             ee.close()
@@ -114,4 +116,4 @@ def simulate_campaign(runs: int = 100, faults: str = "default", seed: int = 0, l
         log.close()
     return {"synthetic": True, "runs": int(runs), "samples_per_run": samples, "faults": faults,
             "seconds": round(time.perf_counter() - t0, 3), "totals": dict(totals), "faults_injected": dict(fault_counts),
-            "link": dict(link), "audits": audits}
+            "link": dict(link), "refusals": dict(refusals), "audits": audits}

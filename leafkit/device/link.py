@@ -99,6 +99,7 @@ class EndEffector:
         self._seq = 0
         self.boots_seen = 0
         self.stats = {"sent": 0, "retries": 0, "timeouts": 0, "garbled": 0, "reopened": 0, "busy": 0, "stale": 0}
+        self.refusals: dict[str, int] = {}  # error replies by name (STALL, LID_OPEN, ...)
         self.info: dict[str, str] = {}
         self.transcript: list[tuple[float, str, bytes]] | None = [] if transcript else None
         self.hello()
@@ -223,6 +224,8 @@ class EndEffector:
                         tries -= 1  # a cooling coil is not a failed try
                         resend = True
                         break
+                    if not reply.ok:
+                        self.refusals[reply.name] = self.refusals.get(reply.name, 0) + 1
                     return reply
                 if not resend:
                     self.stats["timeouts"] += 1
