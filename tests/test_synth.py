@@ -296,3 +296,16 @@ def test_aligned_depth_matches_the_colour_camera_surface(clean_frames):
     assert np.isnan(v[~inside]).all() and np.nanmax(v) <= 1.0
     with pytest.raises(InvalidParameter, match="depth_m"):
         aligned_depth(RIG, np.zeros((10, 10)))
+
+
+def test_other_rig_sizes():
+    small = CameraRig(
+        color=RIG.color.scaled((320, 240)), depth=RIG.depth.scaled((424, 240)), T_depth_to_color=RIG.T_depth_to_color
+    )
+    f = render_frame(3, rig=small)
+    assert f.rgb.shape == (240, 320, 3) and f.depth_mm.shape == (240, 424)
+    assert f.truth["camera"]["depth"]["size"] == [424, 240]
+    assert f.truth["target_rule"]["min_pixels"] == 300  # the 1200-pixel rule at a quarter of the area
+    for lf in f.truth["leaves"]:
+        x1, y1, x2, y2 = lf["box"]
+        assert 0 <= x1 < x2 <= 320 and 0 <= y1 < y2 <= 240

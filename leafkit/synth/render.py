@@ -35,7 +35,8 @@ _VIS_STRIDE = 3  # visible fraction from every 3rd row and column
 #: horizontal level") when its largest visible segment is within this angle of
 #: horizontal (angle between the segment normal and the vertical)...
 TARGET_MAX_TILT_DEG = 30.0
-#: ...and enough of it is seen to label it: visible fraction and pixel count.
+#: ...and enough of it is seen to label it: visible fraction and pixel count
+#: (pixel counts at 640x480; scaled with the image area for other sizes).
 TARGET_MIN_VISIBLE = 0.5
 TARGET_MIN_PIXELS = 1200
 TARGET_MIN_BOX_PX = 16
@@ -295,6 +296,9 @@ def _truth(scene: Scene, rig, color_leaf, color_seg, pts_c, unocc, vis_half, R_c
     sx = [np.bincount(key, weights=P[:, j], minlength=8 * n) for j in range(3)]
 
     R_wc = R_cw.T
+    area_scale = (H * W) / (640 * 480)
+    min_pixels = int(round(TARGET_MIN_PIXELS * area_scale))
+    min_box = max(4, int(round(TARGET_MIN_BOX_PX * np.sqrt(area_scale))))
     leaves = []
     for leaf in scene.leaves:
         i = leaf.id
@@ -335,8 +339,8 @@ def _truth(scene: Scene, rig, color_leaf, color_seg, pts_c, unocc, vis_half, R_c
             main["n_pixels"] > 0
             and main["tilt_deg"] <= TARGET_MAX_TILT_DEG
             and vis_frac >= TARGET_MIN_VISIBLE
-            and counts[i] >= TARGET_MIN_PIXELS
-            and min(bw, bh) >= TARGET_MIN_BOX_PX
+            and counts[i] >= min_pixels
+            and min(bw, bh) >= min_box
         )
         zs = [s["center"][2] for s in segs if s["n_pixels"] > 0]
         leaves.append(
@@ -371,8 +375,8 @@ def _truth(scene: Scene, rig, color_leaf, color_seg, pts_c, unocc, vis_half, R_c
         "target_rule": {
             "max_tilt_deg": TARGET_MAX_TILT_DEG,
             "min_visible_fraction": TARGET_MIN_VISIBLE,
-            "min_pixels": TARGET_MIN_PIXELS,
-            "min_box_px": TARGET_MIN_BOX_PX,
+            "min_pixels": min_pixels,
+            "min_box_px": min_box,
         },
         "brightness": light["gain"],
         "high_brightness": light["high"],
