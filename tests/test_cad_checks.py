@@ -127,3 +127,8 @@ def test_check_cli_text(capsys, report):
     assert "20 pockets of 21.00 mm measured" in out
     assert "all checks: ok" in out
     assert math.isfinite(report["mass_kg"])
+
+
+def test_lid_swings_open_clear_but_not_through_the_tray(p, report):
+    assert "swung open 95 deg 0.000 mm^3" in report["requirements"]["h"]["how"]
+    assert checks.lid_open_clear(p, degrees=-3.0) > 1.0  # closing it further runs into the bottom tray

@@ -168,6 +168,28 @@ def tray_lift_clear(p: EndEffector, steps: int = 3) -> float:
     return worst
 
 
+LID_GROUP = ("lid", "die", "bracket", "punch", "collar", "solenoid")  # what swings open with the lid
+
+
+def lid_open_clear(p: EndEffector, degrees: float = 95.0) -> float:
+    """Largest overlap (mm^3) of the lid and everything it carries with the rest, once swung open by
+    ``degrees`` about the hinge pin.  Zero means the lid opens clear and the tray can come out."""
+    import cadquery as cq
+
+    axis_pt = cq.Vector(p.hinge_axis_x, 0.0, p.z["lid_bottom"])
+    moving = [s.rotate(axis_pt, axis_pt + cq.Vector(0, -1, 0), degrees) for s in _assembly.located(p, LID_GROUP).values()]
+    static = [s for n, s in _assembly.located(p).items() if n not in LID_GROUP]
+    worst = 0.0
+    for m in moving:
+        mb = bbox(m)
+        for s in static:
+            sb = bbox(s)
+            if mb.xmax <= sb.xmin or sb.xmax <= mb.xmin or mb.zmax <= sb.zmin or sb.zmax <= mb.zmin:
+                continue
+            worst = max(worst, float(m.intersect(s).Volume()))
+    return worst
+
+
 def hinge_offset(p: EndEffector) -> float:
     """Distance (mm) between the lid's and the bottom tray's pin-hole axes (0 = one hinge line)."""
     r_pin = (p.hinge.pin_diameter + p.hinge.pin_clearance) / 2
@@ -264,6 +286,7 @@ def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
     slot = leaf_slot_clear(p)
     lift = tray_lift_clear(p)
     hinge = hinge_offset(p)
+    lid_open = lid_open_clear(p)
     covered = pockets_covered(p, holes) if holes["count"] else 0
     clashes = _assembly.interferences(p) if interference else None
 
@@ -348,11 +371,11 @@ def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
             f"{p.hardware.mass_kg:.3f} kg",
         },
         "h": {
-            "ok": lift < 1e-6 and hinge < 1e-6,
-            "figure": lift,
-            "limit": "tray lifts out; lid hinged",
-            "how": f"overlap while lifting the tray off the shaft {lift:.3f} mm^3; lid and bottom-tray pin axes "
-            f"{hinge:.3f} mm apart",
+            "ok": lift < 1e-6 and hinge < 1e-6 and lid_open < 1e-6,
+            "figure": lift + lid_open,
+            "limit": "lid opens, tray lifts out",
+            "how": f"lid and bottom-tray pin axes {hinge:.3f} mm apart; overlap with the lid (and the punch on it) "
+            f"swung open 95 deg {lid_open:.3f} mm^3; overlap while lifting the tray off the shaft {lift:.3f} mm^3",
         },
     }
     for k, r in reqs.items():
