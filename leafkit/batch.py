@@ -133,12 +133,23 @@ def dataset_frames(root: str | os.PathLike, split: str | None = None) -> list[Fr
 
 
 def recording_frames(path: str | os.PathLike) -> list[FrameRef]:
-    """The frames of a recording file (RealSense .bag, ROS bag), through :mod:`leafkit.io`."""
+    """The frames of a recording (RealSense .db3, ROS 2 bag folder, ROS 1 .bag), via :mod:`leafkit.io.recordings`.
+
+    Uses ``leafkit.io.recordings.frame_timestamps(path)`` and ``read_frame(path, index)``;
+    where those are not available, extract the recording into the dataset layout first
+    (``leafkit recording extract``) and give the folder.
+    """
     path = Path(path)
     try:
-        from leafkit.io import recording
-    except ImportError as exc:  # pragma: no cover - depends on the io package
-        raise FileFormatError(f"recording {path}: reading recordings needs leafkit.io.recording ({exc})") from None
+        from leafkit.io import recordings as recording
+    except ImportError:
+        recording = None
+    if recording is None or not hasattr(recording, "frame_timestamps") or not hasattr(recording, "read_frame"):
+        raise FileFormatError(
+            f"batch input {path}: expected a dataset folder; reading recording files directly needs "
+            "leafkit.io.recordings.frame_timestamps/read_frame, which this installation lacks "
+            "(extract the recording into a dataset folder first: leafkit recording extract)"
+        )
     stamps = recording.frame_timestamps(path)
     return [
         FrameRef(frame=f"{path.name}/{i:06d}", source=str(path), kind="recording", index=i, timestamp=float(t))
@@ -151,7 +162,9 @@ def discover_frames(inputs: Iterable[str | os.PathLike], split: str | None = Non
     refs: list[FrameRef] = []
     for inp in inputs:
         p = Path(inp)
-        if p.is_dir():
+        if p.is_dir() and not (p / "depth").is_dir() and (any(p.glob("*.db3")) or (p / "metadata.yaml").exists()):
+            refs += recording_frames(p)  # a ROS 2 bag folder
+        elif p.is_dir():
             refs += dataset_frames(p, split)
         elif p.is_file():
             refs += recording_frames(p)
@@ -562,10 +575,10 @@ def load_frame(ref: FrameRef) -> dict[str, Any]:
     Dataset frames follow :mod:`leafkit.io.dataset` (depth as a 16-bit PNG in
     millimetres, or a ``.npy`` array in metres; truth as JSON; the dataset's
     ``rig.yaml`` when there is one); recording frames come from
-    :mod:`leafkit.io.recording`.  A malformed file raises FileFormatError naming it.
+    :mod:`leafkit.io.recordings` (with the recording's own rig).  A malformed file raises FileFormatError naming it.
     """
     if ref.kind == "recording":
-        from leafkit.io import recording
+        from leafkit.io import recordings as recording
 
         fr = recording.read_frame(ref.source, ref.index)
         return {
@@ -607,14 +620,16 @@ def load_frame(ref: FrameRef) -> dict[str, Any]:
 _RIGS: dict[str, Any] = {}
 
 
-def _rig(path: str | None):
-    """A camera rig by file (cached per worker); None -> the thesis's D435i."""
-    key = path or ""
+def _rig(path: Any):
+    """A camera rig: a CameraRig as is, a rig file (cached per worker), or None -> the thesis's D435i."""
+    if path is not None and not isinstance(path, str | os.PathLike):
+        return path  # already a CameraRig (a recording's own)
+    key = str(path or "")
     rig = _RIGS.get(key)
     if rig is None:
         from leafkit.camera import CameraRig
 
-        rig = _RIGS[key] = CameraRig.from_file(path) if path else CameraRig.thesis_d435i()
+        rig = _RIGS[key] = CameraRig.from_file(key) if key else CameraRig.thesis_d435i()
     return rig
 
 

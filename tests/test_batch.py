@@ -229,3 +229,80 @@ def test_corrupt_depth_png_is_a_failed_frame_naming_the_file(client, tmp_path):
     ok = got[got.status == "ok"]
     assert ok.angles_deg.map(lambda a: a[0]).tolist() == pytest.approx([0.5, 0.6, 0.8])  # millimetres -> metres
     assert ok.timestamp.tolist() == [10.0, 11.0, 13.0]
+
+
+def _record_db3(path, depths, colors):
+    """A RealSense .db3 with known frames, written by pyrealsense2's software device and recorder."""
+    rs = pytest.importorskip("pyrealsense2")
+    h, w = depths[0].shape
+    sd = rs.software_device()
+    depth_s, color_s = sd.add_sensor("Depth"), sd.add_sensor("Color")
+
+    def stream(kind, uid, bpp, fmt, k):
+        i = rs.intrinsics()
+        i.width, i.height = w, h
+        i.fx, i.fy, i.ppx, i.ppy = k
+        i.model, i.coeffs = rs.distortion.brown_conrady, [0.0] * 5
+        v = rs.video_stream()
+        v.type, v.index, v.uid, v.width, v.height, v.fps, v.bpp, v.fmt = kind, 0, uid, w, h, 30, bpp, fmt
+        v.intrinsics = i
+        return v
+
+    k = (100.0, 100.0, w / 2, h / 2)
+    dprof = depth_s.add_video_stream(stream(rs.stream.depth, 0, 2, rs.format.z16, k))
+    cprof = color_s.add_video_stream(stream(rs.stream.color, 1, 3, rs.format.rgb8, k))
+    depth_s.add_read_only_option(rs.option.depth_units, 0.001)
+    ext = rs.extrinsics()
+    ext.rotation, ext.translation = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], [0.0, 0.0, 0.0]
+    dprof.register_extrinsics_to(cprof, ext)
+    recorder = rs.recorder(str(path), sd)
+    q = rs.frame_queue(16)
+    depth_s.open(dprof)
+    color_s.open(cprof)
+    depth_s.start(q)
+    color_s.start(q)
+    for n, (d, c) in enumerate(zip(depths, colors, strict=True)):
+        for sensor, prof, img, bpp in ((depth_s, dprof, d, 2), (color_s, cprof, c, 3)):
+            f = rs.software_video_frame()
+            f.pixels, f.bpp, f.stride = img, bpp, bpp * w
+            f.timestamp, f.domain, f.frame_number = n * 33.3, rs.timestamp_domain.hardware_clock, n
+            f.profile = prof.as_video_stream_profile()
+            sensor.on_video_frame(f)
+        time.sleep(0.04)
+    for sensor in (depth_s, color_s):
+        sensor.stop()
+        sensor.close()
+    del recorder  # flushes and closes the file
+
+
+def centre_depth(ref):
+    """Per-frame function over recordings: the median depth of a fixed box."""
+    fr = batch.load_frame(ref)
+    est = {"angles_deg": [float(np.median(fr["depth_m"][10:30, 10:30]))]}
+    return [batch.estimate_row(ref, 0, [10, 10, 30, 30], est, timestamp=fr["timestamp"], boxes_source="fixed")]
+
+
+def test_batch_reads_recordings_directly(client, tmp_path):
+    depths = [np.full((48, 64), 400 + 100 * i, np.uint16) for i in range(3)]
+    colors = [np.full((48, 64, 3), 50 * i, np.uint8) for i in range(3)]
+    rec = tmp_path / "run1.db3"
+    _record_db3(rec, depths, colors)
+    refs = batch.discover_frames([rec])
+    assert [r.frame for r in refs] == ["run1.db3/000000", "run1.db3/000001", "run1.db3/000002"]
+    batch.run_batch(refs, centre_depth, tmp_path / "o", client=client, config={"f": "centre"}, progress=False)
+    got = batch.read_results(tmp_path / "o")
+    assert got.angles_deg.map(lambda a: a[0]).tolist() == pytest.approx([0.4, 0.5, 0.6])
+    assert got.timestamp.is_monotonic_increasing and got.timestamp.notna().all()
+    # truth boxes on a recording: each frame is recorded as failed, with the reason
+    s = batch.run_batch(refs, batch.FusionStep(boxes="truth"), tmp_path / "f", client=client, progress=False)
+    bad = batch.read_results(tmp_path / "f")
+    assert s.frames_failed == 3 and bad.error.str.contains("no truth").all()
+
+
+def test_a_broken_recording_file_is_named(tmp_path):
+    from leafkit.errors import LeafkitError
+
+    rec = tmp_path / "run1.bag"
+    rec.write_bytes(b"not a bag")
+    with pytest.raises(LeafkitError, match=r"run1\.bag"):
+        batch.discover_frames([rec])
