@@ -47,9 +47,9 @@ def make_frame(seed: int = 0, noise: bool = True):
     rays_c = cam.rays(cam.pixel_grid(1).reshape(-1, 2).astype(float)) @ R.T
     depth = np.full(rays_c.shape[0], 1.6)  # background plane z_depth = 1.6 m
     sheets = [  # centre (colour frame), angles of the two parts, half sizes (m)
-        ((-0.20, -0.10, 0.45), (35.0, 70.0), (0.085, 0.075)),
-        ((0.19, -0.08, 0.47), (120.0, 150.0), (0.085, 0.08)),
-        ((0.0, 0.12, 0.45), (20.0, 55.0), (0.09, 0.07)),
+        ((-0.19, -0.10, 0.45), (35.0, 70.0), (0.075, 0.07)),
+        ((0.17, -0.09, 0.45), (110.0, 145.0), (0.08, 0.07)),
+        ((0.0, 0.11, 0.42), (45.0, 80.0), (0.08, 0.06)),
     ]
     boxes, truth = [], []
     for c, angles, half in sheets:

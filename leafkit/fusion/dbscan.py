@@ -71,6 +71,14 @@ def _find(parent, i):
 
 
 @nb.njit(cache=True)
+def _find32(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@nb.njit(cache=True)
 def _union_cores(spts, start, nbr, cell_of, eps, core, order):
     """Union-find over core pairs within eps; roots are the lowest original index."""
     n = spts.shape[0]
@@ -266,6 +274,8 @@ def _org_count(P, valid, eps, fx, fy, cap):
                         dz = P[vv, uu, 2] - z
                         if dx * dx + dy * dy + dz * dz <= e2:
                             c += 1
+                            if c >= cap:
+                                break
                 if c >= cap:
                     break
             cnt[v, u] = c
@@ -277,14 +287,14 @@ def _org_label(P, valid, core, eps, fx, fy):
     h, w = valid.shape
     n = h * w
     e2 = eps * eps
-    parent = np.arange(n)
+    parent = np.arange(n).astype(np.int32)
     # union of core pairs: each pair is seen from its earlier (raster) pixel
     for v in range(h):
         for u in range(w):
             if not core[v, u]:
                 continue
             i = v * w + u
-            a = _find(parent, i)
+            a = _find32(parent, i)
             x = P[v, u, 0]
             y = P[v, u, 1]
             z = P[v, u, 2]
@@ -299,7 +309,7 @@ def _org_label(P, valid, core, eps, fx, fy):
                         dy = P[vv, uu, 1] - y
                         dz = P[vv, uu, 2] - z
                         if dx * dx + dy * dy + dz * dz <= e2:
-                            b = _find(parent, vv * w + uu)
+                            b = _find32(parent, vv * w + uu)
                             if a != b:
                                 if a < b:
                                     parent[b] = a
@@ -313,7 +323,7 @@ def _org_label(P, valid, core, eps, fx, fy):
     for v in range(h):
         for u in range(w):
             if core[v, u]:
-                r = _find(parent, v * w + u)
+                r = _find32(parent, v * w + u)
                 if root_label[r] < 0:
                     root_label[r] = nxt
                     nxt += 1

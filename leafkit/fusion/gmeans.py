@@ -32,12 +32,58 @@ input checks and thread-pool set-up, more than the clustering itself.
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 from scipy import stats
 from sklearn.base import BaseEstimator, ClusterMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from leafkit.errors import InvalidParameter
+
+
+@nb.njit(cache=True)
+def _kmeans_1d(x, C, max_iter, tol):
+    n = x.shape[0]
+    k = C.shape[0]
+    labels = np.zeros(n, np.int64)
+    sums = np.zeros(k)
+    counts = np.zeros(k, np.int64)
+    it = 0
+    while it < max_iter:
+        it += 1
+        for j in range(k):
+            sums[j] = 0.0
+            counts[j] = 0
+        for i in range(n):
+            best = 0
+            bd = (x[i] - C[0]) ** 2
+            for j in range(1, k):
+                d = (x[i] - C[j]) ** 2
+                if d < bd:
+                    bd = d
+                    best = j
+            labels[i] = best
+            sums[best] += x[i]
+            counts[best] += 1
+        shift = 0.0
+        for j in range(k):
+            if counts[j] > 0:
+                c = sums[j] / counts[j]
+                if abs(c - C[j]) > shift:
+                    shift = abs(c - C[j])
+                C[j] = c
+        if shift <= tol:
+            break
+    for i in range(n):
+        best = 0
+        bd = (x[i] - C[0]) ** 2
+        for j in range(1, k):
+            d = (x[i] - C[j]) ** 2
+            if d < bd:
+                bd = d
+                best = j
+        labels[i] = best
+    return C, labels, it
 
 
 def kmeans(X, centers, max_iter: int = 100, tol: float = 1e-9):
@@ -57,6 +103,9 @@ def kmeans(X, centers, max_iter: int = 100, tol: float = 1e-9):
     """
     X = np.asarray(X, dtype=np.float64)
     C = np.array(centers, dtype=np.float64, copy=True)
+    if X.ndim == 2 and X.shape[1] == 1 and X.shape[0] > 0 and C.shape[0] > 0:
+        c1, labels, it = _kmeans_1d(np.ascontiguousarray(X[:, 0]), np.ascontiguousarray(C[:, 0]), int(max_iter), float(tol))
+        return c1[:, None], labels, int(it)
     labels = np.zeros(X.shape[0], np.int64)
     n_iter = 0
     for _ in range(max_iter):

@@ -282,21 +282,71 @@ def estimate_normals_organized(points_image, valid, radius: float, fx: float, fy
 
 
 @nb.njit(cache=True)
-def _sums_to_normals(S, P, valid, min_count, vp):
+def _window_normals(P, valid, half, min_count, vp):
+    """Summed-area tables of the ten covariance sums, then each pixel's window in O(1)."""
     h, w = valid.shape
-    out = np.full((h, w, 3), np.nan)
+    # shift by the mean valid point for numerical range
+    cx = cy = cz = 0.0
+    n = 0
     for v in range(h):
+        for u in range(w):
+            if valid[v, u]:
+                cx += P[v, u, 0]
+                cy += P[v, u, 1]
+                cz += P[v, u, 2]
+                n += 1
+    out = np.full((h, w, 3), np.nan)
+    if n == 0:
+        return out
+    cx /= n
+    cy /= n
+    cz /= n
+    S = np.zeros((h + 1, w + 1, 10))
+    for v in range(h):
+        for c in range(10):
+            acc = 0.0
+            for u in range(w):
+                if valid[v, u]:
+                    x = P[v, u, 0] - cx
+                    y = P[v, u, 1] - cy
+                    z = P[v, u, 2] - cz
+                    if c == 0:
+                        acc += 1.0
+                    elif c == 1:
+                        acc += x
+                    elif c == 2:
+                        acc += y
+                    elif c == 3:
+                        acc += z
+                    elif c == 4:
+                        acc += x * x
+                    elif c == 5:
+                        acc += x * y
+                    elif c == 6:
+                        acc += x * z
+                    elif c == 7:
+                        acc += y * y
+                    elif c == 8:
+                        acc += y * z
+                    else:
+                        acc += z * z
+                S[v + 1, u + 1, c] = S[v, u + 1, c] + acc
+    t = np.empty(10)
+    for v in range(h):
+        v0 = max(0, v - half)
+        v1 = min(h, v + half + 1)
         for u in range(w):
             if not valid[v, u]:
                 continue
-            cnt = S[v, u, 0]
-            if cnt < min_count - 0.5:
+            u0 = max(0, u - half)
+            u1 = min(w, u + half + 1)
+            for c in range(10):
+                t[c] = S[v1, u1, c] - S[v0, u1, c] - S[v1, u0, c] + S[v0, u0, c]
+            cnt = int(t[0] + 0.5)
+            if cnt < min_count:
                 continue
-            x = P[v, u, 0]
-            y = P[v, u, 1]
-            z = P[v, u, 2]
-            _finish(S[v, u, 1], S[v, u, 2], S[v, u, 3], S[v, u, 4], S[v, u, 5], S[v, u, 6], S[v, u, 7],
-                    S[v, u, 8], S[v, u, 9], max(3, int(round(cnt))), x, y, z, vp[0], vp[1], vp[2], out[v, u])
+            _finish(t[1], t[2], t[3], t[4], t[5], t[6], t[7], t[8], t[9], cnt,
+                    P[v, u, 0] - cx, P[v, u, 1] - cy, P[v, u, 2] - cz, vp[0] - cx, vp[1] - cy, vp[2] - cz, out[v, u])
     return out
 
 
@@ -304,19 +354,17 @@ def estimate_normals_window(points_image, valid, window: int = 7, viewpoint=(0.0
     """PCA normals from each valid pixel's ``window`` x ``window`` pixel neighbourhood of valid pixels.
 
     The real-time variant used by :func:`leafkit.fusion.pipeline.fuse`: the
-    covariance sums of Eq. 4.11 over a pixel window are ten box filters (summed
-    area tables, OpenCV), so the cost does not grow with the window.  The
-    neighbourhood is the valid pixels in the window, not a 3-D ball: pass as
-    ``valid`` the pixels of one cluster so that a window never mixes a leaf with
-    what lies behind it.  At 0.5 m a 7-pixel window of a D435i (fx ~ 385) spans
-    about 9 mm.  Normals agree with the radius ones of :func:`estimate_normals`
-    to about a degree inside a smooth surface (tested).
+    covariance sums of Eq. 4.11 over a pixel window come from ten summed-area
+    tables, so the cost does not grow with the window.  The neighbourhood is the
+    valid pixels in the window, not a 3-D ball: pass as ``valid`` the pixels of
+    one cluster so that a window never mixes a leaf with what lies behind it.  At
+    0.5 m a 7-pixel window of a D435i (fx ~ 385) spans about 9 mm.  Normals agree
+    with the radius ones of :func:`estimate_normals` to about a degree inside a
+    smooth surface (tested).
 
     Returns (H, W, 3), NaN where not valid or with fewer than ``min_count``
     valid pixels in the window.
     """
-    import cv2
-
     if isinstance(window, bool) or not isinstance(window, int | np.integer) or window < 3 or window % 2 == 0:
         raise InvalidParameter(f"window must be an odd integer >= 3 (pixels), got {window!r}")
     vp = _viewpoint(viewpoint)
@@ -324,20 +372,8 @@ def estimate_normals_window(points_image, valid, window: int = 7, viewpoint=(0.0
     valid = np.asarray(valid, dtype=bool)
     if P.ndim != 3 or P.shape[2] != 3 or valid.shape != P.shape[:2]:
         raise InvalidParameter(f"points_image must be (H, W, 3) with valid (H, W), got {P.shape} and {valid.shape}")
-    valid = valid & np.isfinite(P).all(axis=2)
-    if not valid.any():
-        return np.full(P.shape, np.nan)
-    centre = P[valid].mean(axis=0)  # shift for numerical range
-    Q = np.where(valid[..., None], P - centre, 0.0)
-    m = valid.astype(np.float64)
-    x, y, z = Q[..., 0], Q[..., 1], Q[..., 2]
-    ch = np.stack([m, x, y, z, x * x, x * y, x * z, y * y, y * z, z * z], axis=-1)
-    S = np.empty_like(ch)
-    k = (int(window), int(window))
-    for c in range(ch.shape[2]):
-        S[..., c] = cv2.boxFilter(ch[..., c], -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    vp_shift = vp - centre
-    return _sums_to_normals(S, np.ascontiguousarray(Q), valid, int(min_count), vp_shift)
+    valid = np.ascontiguousarray(valid & np.isfinite(P).all(axis=2))
+    return _window_normals(P, valid, int(window) // 2, max(3, int(min_count)), vp)
 
 
 def auto_radius(points, neighbours: int = 20, sample: int = 500, seed: int = 0) -> float:

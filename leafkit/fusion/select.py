@@ -23,9 +23,36 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from leafkit.errors import InvalidParameter
+
+
+@nb.njit(cache=True)
+def _stats(P, lab, UV, k, with_uv):
+    sizes = np.zeros(k, np.int64)
+    cent = np.zeros((k, 3))
+    lo = np.full((k, 2), np.inf)
+    hi = np.full((k, 2), -np.inf)
+    for i in range(lab.shape[0]):
+        c = lab[i]
+        if c < 0:
+            continue
+        sizes[c] += 1
+        for d in range(3):
+            cent[c, d] += P[i, d]
+        if with_uv:
+            for d in range(2):
+                if UV[i, d] < lo[c, d]:
+                    lo[c, d] = UV[i, d]
+                if UV[i, d] > hi[c, d]:
+                    hi[c, d] = UV[i, d]
+    for c in range(k):
+        if sizes[c] > 0:
+            for d in range(3):
+                cent[c, d] /= sizes[c]
+    return sizes, cent, lo, hi
 
 
 @dataclass(frozen=True)
@@ -62,21 +89,15 @@ def choose_cluster(points, labels, viewpoint=(0.0, 0.0, 0.0), size_power: float 
     if k == 0:
         z = np.zeros(0)
         return ClusterChoice(-1, z.astype(np.int64), z, z)
-    sizes = np.bincount(lab[good], minlength=k)
-    cent = np.stack([np.bincount(lab[good], weights=P[good, j], minlength=k) for j in range(3)], axis=1)
-    cent = cent / np.maximum(sizes, 1)[:, None]
+    with_uv = uv is not None and box is not None
+    UV = np.ascontiguousarray(np.asarray(uv, dtype=np.float64).reshape(-1, 2)) if with_uv else np.zeros((1, 2))
+    sizes, cent, lo, hi = _stats(np.ascontiguousarray(P), np.ascontiguousarray(lab, dtype=np.int64), UV, k, with_uv)
     dist = np.linalg.norm(cent - vp, axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         scores = sizes.astype(float) ** size_power / np.maximum(dist, 1e-9) ** distance_power
     coverage = None
-    if uv is not None and box is not None:
-        UV = np.asarray(uv, dtype=np.float64).reshape(-1, 2)[good]
-        lg = lab[good]
+    if with_uv:
         x1, y1, x2, y2 = np.asarray(box, dtype=np.float64).reshape(4)
-        lo = np.full((k, 2), np.inf)
-        hi = np.full((k, 2), -np.inf)
-        np.minimum.at(lo, lg, UV)
-        np.maximum.at(hi, lg, UV)
         w = np.clip(np.minimum(hi[:, 0] + 0.5, x2) - np.maximum(lo[:, 0] - 0.5, x1), 0, None)
         h = np.clip(np.minimum(hi[:, 1] + 0.5, y2) - np.maximum(lo[:, 1] - 0.5, y1), 0, None)
         coverage = w * h / max((x2 - x1) * (y2 - y1), 1e-9)
