@@ -170,6 +170,14 @@ def test_cli_params_in_process(capsys):
     assert len(err) == 1 and "tray.holes" in err[0] and "short by" in err[0]
 
 
+def test_cli_params_save(tmp_path, capsys):
+    target = tmp_path / "mine.yaml"
+    assert main(["cad", "params", "--set", "sample.diameter=15", "--set", "tray.radius=auto", "--save", str(target)]) == 0
+    assert str(target) in capsys.readouterr().out
+    q = P.load(target)
+    assert q.sample.diameter == 15.0 and q.tray.radius == "auto" and q.hole_diameter == 16.0
+
+
 def test_console_script_refuses_in_one_line():
     proc = subprocess.run(
         [sys.executable, "-m", "leafkit", "cad", "check", "--set", "sample.diameter=25"],

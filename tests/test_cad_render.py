@@ -31,9 +31,13 @@ def test_figures_are_drawn(p, tmp_path):
 
     fig = render.assembly_figure(p, ["tray", "shaft", "lid"], tmp_path / "a.png", explode=20.0, tolerance=1.0, detail=4)
     plt.close(fig)
+    fig = render.parts_figure(p, ["die", "collar"], tmp_path / "p.png", tolerance=1.0, ncols=2, detail=3)
+    assert [ax.get_title().split("\n")[0] for ax in fig.axes] == ["die / cutting plate", "shaft collar"]
+    assert fig.axes[0].get_title().split("\n")[1] == "28 x 66 x 4 mm"  # measured box in the title
+    plt.close(fig)
     fig = render.solenoid_drawing(p, tmp_path / "s.png")
     plt.close(fig)
-    for name in ("a.png", "s.png"):
+    for name in ("a.png", "p.png", "s.png"):
         img = mpimg.imread(tmp_path / name)
         assert img.shape[0] > 200 and img.shape[1] > 200
         assert np.std(img[..., :3]) > 0.05  # something was drawn
