@@ -78,3 +78,13 @@ def test_full_tray_at_start(dev, capsys):
     assert main(["device", "run", "--port", url, "--log", str(log), "--samples", "1", "--json"]) == EXIT_TRAY_FULL
     out = capsys.readouterr()
     assert json.loads(out.out)["taken"] == [] and "tray full: fit a new tray" in out.err
+
+
+def test_unwritable_state_file_is_one_line(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    (ro / "dev.json").mkdir()  # a folder where the state file should be: cannot be written
+    rc = main(["device", "run", "--port", f"sim://?state={ro / 'dev.json'}", "--log", str(tmp_path / "s.sqlite"),
+               "--samples", "1"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "Traceback" not in err

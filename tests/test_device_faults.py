@@ -37,7 +37,7 @@ def test_thousand_randomized_runs_with_faults(tmp_path):
     # ... and the GPS was sometimes stale or missing, and recorded so
     assert report["totals"]["gps_stale"] > 0 and report["totals"]["gps_none"] > 0
     assert report["totals"]["restarts"] == 0, "the link rode out every fault without an operator restart"
-    print({"seconds": report["seconds"], **report["totals"], **f})
+    print({"seconds": report["seconds"], "totals": report["totals"], "faults_injected": f})
 
 
 @pytest.mark.parametrize("spec", ["lost:0.005", "garble:0.005", "delay:0.3", "disconnect:0.2", "reboot:0.3",

@@ -35,18 +35,38 @@ def register(sub) -> None:
     r.add_argument("--retries", type=int, default=12, help="tries of a command with a lost reply (default 12)")
     r.add_argument("--gps-wait", type=float, default=1.5, help="seconds to wait for a fresh GPS fix (default 1.5)")
     r.add_argument("--json", action="store_true", help="print the run summary as JSON")
-    r.set_defaults(func=_run)
+    r.set_defaults(func=_guard(_run))
 
     s = dsub.add_parser("status", help="show the device's tray, hole, switches and counters")
     s.add_argument("--port", required=True, help=_PORT_HELP)
     s.add_argument("--json", action="store_true", help="print as JSON")
-    s.set_defaults(func=_status)
+    s.set_defaults(func=_guard(_status))
 
     n = dsub.add_parser("new-tray", help="after fitting an empty tray: turn to hole 1 and start a new run")
     n.add_argument("--port", required=True, help=_PORT_HELP)
     n.add_argument("--log", default=None, help="sample log whose open run is closed")
     n.add_argument("--json", action="store_true", help="print as JSON")
-    n.set_defaults(func=_new_tray)
+    n.set_defaults(func=_guard(_new_tray))
+
+
+def _guard(handler):
+    """Turn a failing disk or database under a command into one leafkit error line."""
+    import functools
+
+    @functools.wraps(handler)
+    def wrapped(args) -> int:
+        import sqlite3
+
+        from leafkit.errors import DeviceError, FileFormatError
+
+        try:
+            return handler(args)
+        except sqlite3.Error as exc:
+            raise FileFormatError(f"sample log {getattr(args, 'log', None)}: {exc}") from None
+        except OSError as exc:
+            raise DeviceError(f"{exc.__class__.__name__}: {exc}") from None
+
+    return wrapped
 
 
 def _holes(mask: int) -> str:
