@@ -80,15 +80,19 @@ def run_synthetic(args) -> int:
         print_json(res.metrics)
         return 0
     m = res.metrics
-    print(f"Synthetic field ({m['n_frames']} frames, SYNTHETIC DATA)")
-    for kind in ("truth_boxes", "detector_boxes"):
-        r = m.get(f"rmse_deg_{kind}")
-        if r is None and kind not in m.get("box_sources", []):
+    print(f"Synthetic field: {m['n_frames']} frames of {m['dataset']} (SYNTHETIC DATA)")
+
+    def f(x, spec=".3f"):
+        return "n/a" if x is None else format(x, spec)
+
+    for src in ("truth_boxes", "detector_boxes"):
+        name = src.replace("_", " ")
+        if src not in m["box_sources"]:
+            print(f"  {name:15s} missing: {m.get('detector_boxes_missing')}")
             continue
+        sm = m[src]
         print(
-            f"  {kind.replace('_', ' '):15s} RMSE {r if r is None else f'{r:.3f}'} deg over "
-            f"{m.get(f'n_segments_{kind}')} segments; segment recall {m.get(f'segment_recall_{kind}')}"
+            f"  {name:15s} RMSE {f(sm.get('rmse_deg'))} deg, MAE {f(sm.get('mae_deg'))}, bias {f(sm.get('bias_deg'))} "
+            f"over {sm['n_segments']} segments; leaf recall {f(sm['recall'])}, segment recall {f(sm['segment_recall'])}"
         )
-    if m.get("recall") is not None:
-        print(f"  detection recall {m['recall']:.3f}, precision {m.get('precision')}")
     return 0
