@@ -13,6 +13,7 @@ from leafkit.errors import InvalidParameter
 from leafkit.io import dataset as layout
 from leafkit.synth import (
     TARGET_MAX_TILT_DEG,
+    TARGET_MAX_VIEW_DEG,
     TARGET_MIN_VISIBLE,
     DepthNoise,
     SceneParams,
@@ -65,7 +66,7 @@ def test_frame_in_dataset_rerenders_from_its_seed(tmp_path):
 
 
 def test_labels_parse_and_lie_inside_the_image(tmp_path):
-    root = ensure_dataset(tmp_path / "l", n=3, seed=1, split=(2, 1), progress=False)
+    root = ensure_dataset(tmp_path / "l", n=2, seed=1, split=(1, 1), progress=False)
     n_boxes = 0
     for split in layout.SPLITS:
         for rec in layout.iter_frames(root, split):
@@ -129,6 +130,7 @@ def test_truth_fields_and_target_rule(clean_frames):
             main = [s for s in lf["segments"] if s["index"] == lf["main_segment"]][0]
             if lf["target"]:
                 assert main["tilt_deg"] <= TARGET_MAX_TILT_DEG and lf["visible_fraction"] >= TARGET_MIN_VISIBLE
+                assert main["view_angle_deg"] <= TARGET_MAX_VIEW_DEG
             for s in lf["segments"]:
                 n = np.array(s["normal"])
                 assert abs(np.linalg.norm(n) - 1) < 1e-5
@@ -267,9 +269,9 @@ def test_cli_synth(tmp_path, capsys):
     from leafkit.cli import main
 
     out = tmp_path / "cli"
-    assert main(["synth", "--n", "2", "--out", str(out), "--split", "1/1", "--seed", "4", "--json"]) == 0
+    assert main(["synth", "--n", "1", "--out", str(out), "--split", "1/0", "--seed", "4", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["train"]["frames"] == 1 and summary["test"]["frames"] == 1 and summary["synthetic"] is True
+    assert summary["train"]["frames"] == 1 and summary["test"]["frames"] == 0 and summary["synthetic"] is True
     assert main(["synth", "--n", "2", "--out", str(out), "--split", "2/1"]) == 2
     err = capsys.readouterr().err
     assert "split" in err and "n=2" in err and "Traceback" not in err

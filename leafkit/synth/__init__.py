@@ -12,6 +12,7 @@ See docs/synthetic.md for the scene model, the depth model and the file formats.
 from leafkit.synth.noise import DepthNoise, depth_rms
 from leafkit.synth.render import (
     TARGET_MAX_TILT_DEG,
+    TARGET_MAX_VIEW_DEG,
     TARGET_MIN_PIXELS,
     TARGET_MIN_VISIBLE,
     Frame,
@@ -36,6 +37,7 @@ __all__ = [
     "LEAF",
     "STALK",
     "TARGET_MAX_TILT_DEG",
+    "TARGET_MAX_VIEW_DEG",
     "TARGET_MIN_PIXELS",
     "TARGET_MIN_VISIBLE",
     "ensure_dataset",

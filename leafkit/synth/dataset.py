@@ -28,7 +28,8 @@ from leafkit.synth.render import TRUTH_VERSION, render_frame
 from leafkit.synth.scene import SceneParams
 
 #: Bump when the renderer's output changes for the same seed: old datasets are regenerated.
-GENERATOR_VERSION = f"1.{TRUTH_VERSION}"
+RENDER_VERSION = 2
+GENERATOR_VERSION = f"{RENDER_VERSION}.{TRUTH_VERSION}"
 MANIFEST = "manifest.json"
 _MANAGED = ("images", "depth", "labels", "truth")
 

@@ -40,6 +40,9 @@ TARGET_MAX_TILT_DEG = 30.0
 TARGET_MIN_VISIBLE = 0.5
 TARGET_MIN_PIXELS = 1200
 TARGET_MIN_BOX_PX = 16
+#: ...and the camera must see that segment's face, not its edge: the angle between its normal and
+#: the line of sight at most this (beyond it a blade is a sliver whose orientation nobody can judge).
+TARGET_MAX_VIEW_DEG = 75.0
 
 
 @dataclass
@@ -319,12 +322,15 @@ def _truth(scene: Scene, rig, color_leaf, color_seg, pts_c, unocc, vis_half, R_c
                 nc = -nc
             nc = nc / np.linalg.norm(nc)
             angle = float(np.degrees(np.arccos(np.clip(nc[1], -1.0, 1.0))))
+            dist = float(np.linalg.norm(center))
+            view = float(np.degrees(np.arccos(np.clip(nc @ (-center) / dist, -1.0, 1.0)))) if dist > 0 else 90.0
             tilt = float(np.degrees(np.arccos(np.clip(abs(s.normal_w[2]), 0.0, 1.0))))
             segs.append(
                 {
                     "index": s.index,
                     "rolling_angle_deg": round(angle, 4),
                     "tilt_deg": round(tilt, 4),
+                    "view_angle_deg": round(view, 4),
                     "center": [round(float(c), 6) for c in center],
                     "normal": [round(float(c), 6) for c in nc],
                     "n_pixels": npx,
@@ -338,6 +344,7 @@ def _truth(scene: Scene, rig, color_leaf, color_seg, pts_c, unocc, vis_half, R_c
         target = bool(
             main["n_pixels"] > 0
             and main["tilt_deg"] <= TARGET_MAX_TILT_DEG
+            and main["view_angle_deg"] <= TARGET_MAX_VIEW_DEG
             and vis_frac >= TARGET_MIN_VISIBLE
             and counts[i] >= min_pixels
             and min(bw, bh) >= min_box
@@ -374,6 +381,7 @@ def _truth(scene: Scene, rig, color_leaf, color_seg, pts_c, unocc, vis_half, R_c
         "depth_units_m": 0.001,
         "target_rule": {
             "max_tilt_deg": TARGET_MAX_TILT_DEG,
+            "max_view_angle_deg": TARGET_MAX_VIEW_DEG,
             "min_visible_fraction": TARGET_MIN_VISIBLE,
             "min_pixels": min_pixels,
             "min_box_px": min_box,
