@@ -102,7 +102,11 @@ class EndEffector:
         self.refusals: dict[str, int] = {}  # error replies by name (STALL, LID_OPEN, ...)
         self.info: dict[str, str] = {}
         self.transcript: list[tuple[float, str, bytes]] | None = [] if transcript else None
-        self.hello()
+        try:
+            self.hello()
+        except BaseException:
+            self.close()
+            raise
 
     # -- plumbing ---------------------------------------------------------------------
     def close(self) -> None:
