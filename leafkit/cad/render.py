@@ -165,10 +165,10 @@ def save_all(p: EndEffector, out_dir: str | Path, tolerance: float = 0.4, detail
         "parts.png": lambda path: parts_figure(p, path=path, tolerance=tolerance, detail=detail),
         "fig_2_2_punch_mechanism.png": lambda path: assembly_figure(
             p, _assembly.PUNCH_MECHANISM, path, explode=12.0, title="punch, shaft collar, bracket, die, solenoid",
-            tolerance=tolerance, figsize=(5, 6), detail=detail),
+            tolerance=tolerance, elev=18, azim=-25, figsize=(5, 6), detail=detail),
         "fig_2_3_storage_exploded.png": lambda path: assembly_figure(
-            p, _assembly.STORAGE, path, explode=30.0, title="storage: lid, tray, trilobe shaft, bottom tray, stepper",
-            tolerance=tolerance, elev=30, detail=detail),
+            p, _assembly.STORAGE, path, explode=45.0, title="storage: lid, tray, trilobe shaft, bottom tray, stepper",
+            tolerance=tolerance, elev=25, figsize=(6.5, 7.5), detail=detail),
         "fig_2_4_assembly.png": lambda path: assembly_figure(p, None, path, title="end effector", tolerance=tolerance,
                                                              detail=detail),
         "assembly_exploded.png": lambda path: assembly_figure(
