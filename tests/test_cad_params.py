@@ -186,3 +186,18 @@ def test_console_script_refuses_in_one_line():
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "sample.diameter" in lines[0] and "Traceback" not in proc.stderr
+
+
+@settings(max_examples=60, deadline=None)
+@given(holes=st.integers(1, 40), diameter=st.floats(10.0, 32.0))  # below the 9.5 mm plunger: refused
+def test_auto_radius_always_gives_a_buildable_set(holes, diameter):
+    p = P.load(overrides={"tray.holes": holes, "sample.diameter": diameter, "tray.radius": "auto"})
+    assert p.hole_gap >= p.tray.min_wall - 1e-9
+    assert p.hub_wall >= p.tray.min_wall - 1e-9
+    assert p._die_screw_excess(p.tray_radius) <= 1e-9
+    assert p.die_hole_diameter < p.hole_diameter  # the disc is guided into its pocket
+    assert p.die_length > p.die_hole_diameter
+    # half a millimetre less is either refused or no longer the smallest
+    smaller = p.with_overrides({"tray.radius": p.tray_radius - 0.5}, validate=False)
+    with pytest.raises(InvalidParameter):
+        smaller.validate()
