@@ -136,7 +136,7 @@ def ensure_dataset(
     params : :class:`SceneParams` (or its dict); noise : True / False / DepthNoise.
     rig : :class:`leafkit.camera.CameraRig`, default the thesis's D435i.
     progress : show a tqdm bar.
-    workers : processes rendering frames (1 = in this process, 0 = one per CPU core, at most 4).
+    workers : processes rendering frames (1 = in this process, 0 = cores + 1, at most 4).
         The output does not depend on it: every frame has its own seed.
 
     Returns the dataset folder (with images/, depth/, labels/, truth/, data.yaml,
@@ -278,14 +278,18 @@ def _worker_main(argv) -> int:
 
 
 def resolve_workers(workers: int, n_jobs: int) -> int:
-    """Worker processes for ``n_jobs`` frames: ``workers`` or, when 0, one per core (at most 4)."""
+    """Worker processes for ``n_jobs`` frames: ``workers`` or, when 0, one more than the cores (at most 4).
+
+    The extra process keeps the cores busy while the others wait for their files to reach the disk
+    (every file is fsync'ed before it is renamed into place).
+    """
     import os
 
     w = int(workers)
     if w < 0:
         raise InvalidParameter(f"workers must be >= 0 (0 = one per CPU core), got {workers}")
     if w == 0:  # auto: not worth starting processes for a handful of frames
-        w = 1 if n_jobs < 8 else min(4, os.cpu_count() or 1)
+        w = 1 if n_jobs < 8 else min(4, (os.cpu_count() or 1) + 1)
     return max(1, min(w, n_jobs))
 
 
