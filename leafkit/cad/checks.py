@@ -381,6 +381,7 @@ def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
     for k, r in reqs.items():
         r["text"] = texts.get(k, "")
     return {
+        "units": {"length": "mm", "volume": "mm^3", "mass": "kg", "torque": "N m"},
         "params_digest": p.digest(),
         "parts": parts,
         "envelope_mm": envelope,
