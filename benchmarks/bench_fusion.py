@@ -7,7 +7,10 @@ background plane at 1.6 m (beyond ``max_depth``, so it is dropped as the
 thesis drops far points).  Depth noise follows the D435i model
 rms = z^2 * 0.08 / (f * 0.05 m), and the depth is rounded to millimetres.
 
-* ``ms_per_frame``: :func:`leafkit.fusion.fuse` (median of ``--repeats``).
+* ``ms_per_frame``: :func:`leafkit.fusion.fuse`, wall clock (median of
+  ``--repeats``); ``cpu_ms_per_frame`` is this process's CPU time for the same
+  call, which tells the work apart from waiting on a loaded machine (the load
+  average is printed too).
 * ``baseline_ms_per_frame``: the same steps composed from libraries: the same
   points in boxes, open3d ``cluster_dbscan`` on each box, the same cluster
   choice, open3d ``estimate_normals`` (radius 8 mm, max 30 neighbours) oriented
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 
@@ -112,12 +116,14 @@ def baseline_fuse(depth, boxes, rig, eps=0.012, min_samples=10, max_depth=1.0):
     return out
 
 
-def _median_ms(fn, repeats):
+def _median_ms(fn, repeats, cpu=False):
+    """Median wall-clock (or, with cpu=True, this process's CPU) milliseconds of fn()."""
+    clock = time.process_time if cpu else time.perf_counter
     ts = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        ts.append(time.perf_counter() - t0)
+        ts.append(clock() - t0)
     return 1e3 * float(np.median(ts))
 
 
@@ -140,6 +146,7 @@ def main(argv=None) -> int:
     est = fuse(depth, boxes, rig)  # warm-up (numba compiles or loads its cache)
     points_per_box = [int(e.intermediate["box_points"].shape[0]) for e in est]
     ms = _median_ms(lambda: fuse(depth, boxes, rig), args.repeats)
+    cpu_ms = _median_ms(lambda: fuse(depth, boxes, rig), args.repeats, cpu=True)
     baseline_fuse(depth, boxes, rig)
     base = _median_ms(lambda: baseline_fuse(depth, boxes, rig), args.baseline_repeats)
 
@@ -157,6 +164,9 @@ def main(argv=None) -> int:
         "frame": "640x480 D435i depth, 3 target boxes (analytic folded sheets, D435i noise)",
         "points_per_box": points_per_box,
         "ms_per_frame": round(ms, 2),
+        "cpu_ms_per_frame": round(cpu_ms, 2),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "cpus": os.cpu_count(),
         "baseline_ms_per_frame": round(base, 1),
         "baseline": "open3d cluster_dbscan + estimate_normals, sklearn GaussianMixture (k by BIC 1..6)",
         "speedup_vs_baseline": round(base / ms, 1),

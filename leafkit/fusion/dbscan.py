@@ -6,9 +6,12 @@ each core point join the cluster of an already classified core neighbour
 (``getfirstcoreId``) or open a new one.  That is a union of core points whose
 distance is at most eps, which is what :func:`dbscan` computes:
 
-1. sort the points by grid cell (cell side eps; :mod:`leafkit.fusion._grid`),
-2. count each point's eps-neighbours, stopping at MinPts: the core points,
-3. union-find over pairs of core points within eps (each pair visited once),
+1. sort the points into cells of side eps/sqrt(3) (:mod:`leafkit.fusion._cells`):
+   two points of a cell are always within eps;
+2. core points: every point of a cell with at least MinPts points, else those
+   whose count of eps-neighbours (over the 5x5x5 cells around) reaches MinPts;
+3. union-find: the core points of a cell together, and two neighbouring cells
+   as soon as one core pair between them is within eps (skipped when already joined);
 4. a border point (not core, but within eps of a core point) joins the cluster
    of its neighbouring core point with the lowest label; the rest is noise (-1).
 
@@ -21,7 +24,7 @@ but DBSCAN itself does not define it (Ester et al. 1996), so do not rely on it.
 
 Why by hand: scikit-learn's DBSCAN keeps every neighbourhood in memory at once
 (O(n k) integers) and open3d's cluster_dbscan does the same; this one keeps O(n)
-state and is about 10x faster on a leaf cloud (benchmarks/bench_fusion.py).
+state and, on a leaf cloud, skips nearly all distance tests (benchmarks/bench_fusion.py).
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClusterMixin
 
 from leafkit.errors import InvalidParameter
-from leafkit.fusion._grid import Grid, count_within, window_radius
+from leafkit.fusion._cells import dbscan_cells
+from leafkit.fusion._grid import window_radius
 
 NOISE = -1
 
@@ -78,76 +82,6 @@ def _find32(parent, i):
     return i
 
 
-@nb.njit(cache=True)
-def _union_cores(spts, start, nbr, cell_of, eps, core, order):
-    """Union-find over core pairs within eps; roots are the lowest original index."""
-    n = spts.shape[0]
-    e2 = eps * eps
-    parent = np.arange(n)
-    for i in range(n):
-        if not core[i]:
-            continue
-        c = cell_of[i]
-        x = spts[i, 0]
-        y = spts[i, 1]
-        z = spts[i, 2]
-        a = _find(parent, i)
-        for k in range(27):
-            cc = nbr[c, k]
-            if cc < 0:
-                break
-            for j in range(max(start[cc], i + 1), start[cc + 1]):
-                if not core[j]:
-                    continue
-                dx = spts[j, 0] - x
-                dy = spts[j, 1] - y
-                dz = spts[j, 2] - z
-                if dx * dx + dy * dy + dz * dz <= e2:
-                    b = _find(parent, j)
-                    if a != b:
-                        # keep the root with the lower original index
-                        if order[a] < order[b]:
-                            parent[b] = a
-                        else:
-                            parent[a] = b
-                            a = b
-    for i in range(n):
-        parent[i] = _find(parent, i)
-    return parent
-
-
-@nb.njit(cache=True)
-def _assign_border(spts, start, nbr, cell_of, eps, core, core_label):
-    """Label of each point: its own cluster if core, else the lowest label of a core neighbour, else -1."""
-    n = spts.shape[0]
-    e2 = eps * eps
-    lab = np.full(n, -1, np.int64)
-    for i in range(n):
-        if core[i]:
-            lab[i] = core_label[i]
-            continue
-        c = cell_of[i]
-        x = spts[i, 0]
-        y = spts[i, 1]
-        z = spts[i, 2]
-        best = -1
-        for k in range(27):
-            cc = nbr[c, k]
-            if cc < 0:
-                break
-            for j in range(start[cc], start[cc + 1]):
-                if not core[j]:
-                    continue
-                dx = spts[j, 0] - x
-                dy = spts[j, 1] - y
-                dz = spts[j, 2] - z
-                if dx * dx + dy * dy + dz * dz <= e2:
-                    if best < 0 or core_label[j] < best:
-                        best = core_label[j]
-        lab[i] = best
-    return lab
-
-
 def dbscan(points, eps: float, min_samples: int = 10) -> tuple[np.ndarray, np.ndarray]:
     """Cluster ``points`` with DBSCAN (Algorithm 1).
 
@@ -174,22 +108,7 @@ def dbscan(points, eps: float, min_samples: int = 10) -> tuple[np.ndarray, np.nd
     n = pts.shape[0]
     if n == 0:
         return np.zeros(0, np.int64), np.zeros(0, bool)
-    g = Grid(pts, eps)
-    counts = count_within(g.points, g.start, g.neighbours, g.cell_of, eps, min_samples)
-    score = counts >= min_samples
-    root = _union_cores(g.points, g.start, g.neighbours, g.cell_of, eps, score, g.order)
-    # clusters numbered by the lowest original index of their core points
-    core_label = np.full(n, -1, np.int64)
-    if score.any():
-        roots_orig = g.order[root[score]]
-        uniq, inv = np.unique(roots_orig, return_inverse=True)
-        core_label[score] = inv
-    lab_sorted = _assign_border(g.points, g.start, g.neighbours, g.cell_of, eps, score, core_label)
-    labels = np.empty(n, np.int64)
-    labels[g.order] = lab_sorted
-    core = np.empty(n, bool)
-    core[g.order] = score
-    return labels, core
+    return dbscan_cells(pts, eps, min_samples)
 
 
 class FDBSCAN(ClusterMixin, BaseEstimator):

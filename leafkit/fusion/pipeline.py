@@ -8,11 +8,10 @@ for k, EM for the mixture, classification, DBSCAN again per component and the
 grasp points (:mod:`~leafkit.fusion.grasp`).
 
 Frames of reference: points, normals and grasp points are in the colour
-camera's frame (the boxes' camera); the viewpoint is its origin.  DBSCAN and
-the normals run on the depth camera's organized pixel grid (same distances,
-since T_depth^cam is rigid), which is what makes a frame take milliseconds:
-the neighbours of a pixel are found in a small pixel window instead of a
-search structure.
+camera's frame (the boxes' camera); the viewpoint is its origin.  The normals
+run on the depth camera's organized pixel grid (7x7 windows of the chosen
+cluster's pixels, summed-area tables), which with the cell-based DBSCAN is what
+makes a frame take milliseconds.
 
 Subsampling: G-means and EM are fitted on at most ``fit_samples`` angles drawn
 with ``random_state`` (a leaf gives up to ~15k); every point is then classified
@@ -33,7 +32,7 @@ import numpy as np
 
 from leafkit.errors import InvalidParameter
 from leafkit.fusion.angles import Y_AXIS, rolling_angles
-from leafkit.fusion.dbscan import dbscan, dbscan_organized
+from leafkit.fusion.dbscan import dbscan
 from leafkit.fusion.gmeans import GMeans
 from leafkit.fusion.grasp import grasp_points
 from leafkit.fusion.mixture import GaussianMixtureEM
@@ -265,7 +264,8 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
     from leafkit.fusion.points import _select
 
     selections = _select(idx, pts_c, boxes, rig)
-    organized = not rig.depth.has_distortion and abs(rig.depth.skew) < 1e-12
+    # the pixel-window normals need the depth image's pixel grid: any depth camera will do
+    organized = True
     T = np.asarray(rig.T_depth_to_color)
     R = T[:3, :3]
     vp_d = -R.T @ T[:3, 3]  # colour camera origin in the depth frame
@@ -284,16 +284,7 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
     inter: dict[str, Any] = {"box_points": bp.points, "box_uv": bp.uv, "box_depth_index": bp.index}
     if bp.n == 0:
         return _empty(f"no depth points inside the box nearer than max_depth = {p.max_depth} m", bp.box, **inter)
-    fx, fy = rig.depth.fx, rig.depth.fy
-    if organized:
-        v0, v1, u0, u1 = bp.region
-        Pd = rays[v0:v1, u0:u1] * d[v0:v1, u0:u1, None]
-        mask = bp.mask
-        lab_img, _ = dbscan_organized(Pd, mask, p.eps, p.min_samples, fx, fy)
-        rows, cols = np.nonzero(mask)  # raster order == bp.index order
-        labels = lab_img[rows, cols]
-    else:
-        labels = dbscan(bp.points, p.eps, p.min_samples)[0]
+    labels = dbscan(bp.points, p.eps, p.min_samples)[0]
     inter["dbscan_labels"] = labels
     if not (labels >= 0).any():
         return _empty(f"DBSCAN found only noise among {bp.n} points (eps = {p.eps} m, min_samples = {p.min_samples})",
@@ -310,25 +301,19 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
     ceps = p.component_eps or p.eps
     cmin = p.component_min_samples or p.min_samples
     if organized:
+        v0, v1, u0, u1 = bp.region
+        Pd = rays[v0:v1, u0:u1] * d[v0:v1, u0:u1, None]
+        rows, cols = np.nonzero(bp.mask)  # raster order == bp.index order
         r, c = rows[sel], cols[sel]
-        cl_mask = np.zeros_like(mask)
+        cl_mask = np.zeros_like(bp.mask)
         cl_mask[r, c] = True
-        Nd = estimate_normals_window(Pd, cl_mask, p.normal_window, vp_d)[r, c]
-        N = Nd @ R.T
-
-        def cluster_fn(m):
-            rr, cc = r[m], c[m]
-            ra, rb, ca, cb = rr.min(), rr.max() + 1, cc.min(), cc.max() + 1  # only the component's rows/columns
-            cm = np.zeros((rb - ra, cb - ca), bool)
-            cm[rr - ra, cc - ca] = True
-            li, _ = dbscan_organized(Pd[ra:rb, ca:cb], cm, ceps, cmin, fx, fy)
-            return li[rr - ra, cc - ca]
+        N = estimate_normals_window(Pd, cl_mask, p.normal_window, vp_d)[r, c] @ R.T
     else:
         radius = p.normal_radius or auto_radius(P, p.normal_neighbours, seed=p.random_state)
         N = estimate_normals(P, radius, (0.0, 0.0, 0.0))
 
-        def cluster_fn(m):
-            return dbscan(P[m], ceps, cmin)[0]
+    def cluster_fn(m):
+        return dbscan(P[m], ceps, cmin)[0]
 
     return _estimate_from_normals(P, N, p, cluster_fn, bp.box, inter)
 
