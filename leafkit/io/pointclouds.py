@@ -43,9 +43,7 @@ class PointCloud:
 def _suffix(path: Path) -> str:
     s = path.suffix.lower()
     if s not in SUFFIXES:
-        raise InvalidParameter(
-            f"point-cloud file {path}: expected a .ply or .pcd name, got {path.suffix or 'no suffix'!r}"
-        )
+        raise InvalidParameter(f"point-cloud file {path}: expected a .ply or .pcd name, got {path.suffix or 'no suffix'!r}")
     return s
 
 
@@ -79,9 +77,7 @@ def read_point_cloud(path: str | PathLike) -> PointCloud:
         raise FileFormatError(f"point-cloud file {path}: no points could be read (malformed or unsupported fields)")
     normals = np.asarray(pc.normals, dtype=np.float64) if pc.has_normals() else None
     colors = np.asarray(pc.colors, dtype=np.float64) if pc.has_colors() else None
-    return PointCloud(
-        pts.copy(), None if normals is None else normals.copy(), None if colors is None else colors.copy()
-    )
+    return PointCloud(pts.copy(), None if normals is None else normals.copy(), None if colors is None else colors.copy())
 
 
 def write_point_cloud(path: str | PathLike, points, normals=None, colors=None, binary: bool = True) -> Path:
