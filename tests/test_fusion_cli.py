@@ -18,7 +18,10 @@ def dataset(tmp_path_factory):
     from leafkit.io.dataset import write_frame
 
     root = tmp_path_factory.mktemp("ds")
-    f = synth.render_frame(9201)
+    for seed in range(9201, 9231):  # the first frame with at least two target leaves
+        f = synth.render_frame(seed)
+        if len(f.boxes()) >= 2:
+            break
     write_frame(root, "test", "f0", f.rgb, f.depth_mm, f.boxes(), truth=f.truth)
     write_frame(root, "test", "nodepth", f.rgb)
     return root, f

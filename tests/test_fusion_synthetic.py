@@ -15,7 +15,7 @@ from leafkit.camera import CameraRig
 from leafkit.fusion import fuse
 from leafkit.fusion.synthetic import segment_errors, select_leaves, summarize
 
-SEEDS = (9101, 9102, 9103, 9104)
+SEEDS = (9101, 9102, 9103, 9104, 9105, 9106)
 
 
 def _rows(noise):
