@@ -34,6 +34,23 @@ def _find(parent, i):
 
 
 @nb.njit(cache=True)
+def _bounds(P):
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for d in range(3):
+        lo[d] = P[0, d]
+        hi[d] = P[0, d]
+    for i in range(1, P.shape[0]):
+        for d in range(3):
+            v = P[i, d]
+            if v < lo[d]:
+                lo[d] = v
+            elif v > hi[d]:
+                hi[d] = v
+    return lo, hi
+
+
+@nb.njit(cache=True)
 def _keys(P, lo, s, dims):
     n = P.shape[0]
     key = np.empty(n, np.int64)
@@ -79,12 +96,16 @@ def _run(P, key, order, dims, eps, minpts, dense):
             index[ukey[c]] = c
     # neighbour cells (offsets -2..2 on each axis)
     offs = np.empty(125, np.int64)
+    gap = np.empty(125, np.int64)
     k = 0
     for dz in range(-2, 3):
         for dy in range(-2, 3):
             for dx in range(-2, 3):
                 offs[k] = dx + dy * sy + dz * sz
+                # nearest cells first, so that counting stops at MinPts sooner
+                gap[k] = 4 * (max(abs(dx) - 1, 0) + max(abs(dy) - 1, 0) + max(abs(dz) - 1, 0)) + abs(dx) + abs(dy) + abs(dz)
                 k += 1
+    offs = offs[np.argsort(gap, kind="mergesort")]
     nbr = np.full((m, 125), -1, np.int64)
     for c in range(m):
         kk = 0
@@ -216,11 +237,14 @@ def _border(Ps, start, nbr, core, core_label, cell_of, eps):
 
 
 def dbscan_cells(pts: np.ndarray, eps: float, min_samples: int):
-    """(labels, core) for (n, 3) float64 points; clusters numbered by their lowest-indexed core point."""
+    """(labels, core) for (n, 3) finite float64 points; clusters numbered by their lowest-indexed core point."""
+    pts = np.ascontiguousarray(pts, dtype=np.float64)
     n = pts.shape[0]
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(0, bool)
     s = eps / np.sqrt(3.0) * (1.0 - 1e-12)  # a hair under eps/sqrt(3): rounding never puts a pair > eps in one cell
-    lo = pts.min(axis=0)
-    dims = np.floor((pts.max(axis=0) - lo) / s).astype(np.int64) + 5
+    lo, hi = _bounds(pts)
+    dims = np.floor((hi - lo) / s).astype(np.int64) + 5
     total = float(dims[0]) * float(dims[1]) * float(dims[2])
     if total > 2.0**62:
         raise InvalidParameter(f"eps {eps!r} is too small for the extent of the points: the grid would need {total:.3g} cells")

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
-from scipy import stats
+from scipy import special
 from sklearn.base import BaseEstimator, ClusterMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
@@ -139,7 +139,8 @@ def anderson_darling_pvalue(x) -> tuple[float, float]:
     # A^2 of the standardised sample, as scipy.stats.anderson(x, "norm") computes it
     z = np.sort((x - x.mean()) / x.std(ddof=1))
     i = np.arange(1, n + 1)
-    a2 = float(-n - np.sum((2 * i - 1) * (stats.norm.logcdf(z) + stats.norm.logsf(z[::-1]))) / n)
+    # log Phi(z) and log(1 - Phi(z)) = log Phi(-z), by scipy.special.log_ndtr (what scipy.stats.norm uses)
+    a2 = float(-n - np.sum((2 * i - 1) * (special.log_ndtr(z) + special.log_ndtr(-z[::-1]))) / n)
     a = a2 * (1.0 + 4.0 / n + 25.0 / n**2)
     if a >= 0.6:
         p = np.exp(1.2937 - 5.709 * a + 0.0186 * a * a)

@@ -302,35 +302,26 @@ def _window_normals(P, valid, half, min_count, vp):
     cy /= n
     cz /= n
     S = np.zeros((h + 1, w + 1, 10))
+    acc = np.empty(10)
     for v in range(h):
-        for c in range(10):
-            acc = 0.0
-            for u in range(w):
-                if valid[v, u]:
-                    x = P[v, u, 0] - cx
-                    y = P[v, u, 1] - cy
-                    z = P[v, u, 2] - cz
-                    if c == 0:
-                        acc += 1.0
-                    elif c == 1:
-                        acc += x
-                    elif c == 2:
-                        acc += y
-                    elif c == 3:
-                        acc += z
-                    elif c == 4:
-                        acc += x * x
-                    elif c == 5:
-                        acc += x * y
-                    elif c == 6:
-                        acc += x * z
-                    elif c == 7:
-                        acc += y * y
-                    elif c == 8:
-                        acc += y * z
-                    else:
-                        acc += z * z
-                S[v + 1, u + 1, c] = S[v, u + 1, c] + acc
+        acc[:] = 0.0
+        for u in range(w):
+            if valid[v, u]:
+                x = P[v, u, 0] - cx
+                y = P[v, u, 1] - cy
+                z = P[v, u, 2] - cz
+                acc[0] += 1.0
+                acc[1] += x
+                acc[2] += y
+                acc[3] += z
+                acc[4] += x * x
+                acc[5] += x * y
+                acc[6] += x * z
+                acc[7] += y * y
+                acc[8] += y * z
+                acc[9] += z * z
+            for c in range(10):
+                S[v + 1, u + 1, c] = S[v, u + 1, c] + acc[c]
     t = np.empty(10)
     for v in range(h):
         v0 = max(0, v - half)

@@ -31,8 +31,9 @@ from typing import Any
 import numpy as np
 
 from leafkit.errors import InvalidParameter
+from leafkit.fusion._cells import dbscan_cells
 from leafkit.fusion.angles import Y_AXIS, rolling_angles
-from leafkit.fusion.dbscan import dbscan
+from leafkit.fusion.dbscan import _check_params, dbscan
 from leafkit.fusion.gmeans import GMeans
 from leafkit.fusion.grasp import grasp_points
 from leafkit.fusion.mixture import GaussianMixtureEM
@@ -179,10 +180,10 @@ def _estimate_from_normals(points, normals, p: FusionParams, cluster_fn, box=Non
     means = em.means_[order, 0]
     var = em.covariances_[order, 0, 0]
     weights = em.weights_[order]
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
     comp = np.full(points.shape[0], -1, np.int64)
-    comp[good] = rank[em.predict(a[:, None])]
+    # classification: the most probable component (GaussianMixtureEM.predict without its input checks)
+    logp = np.log(weights) - 0.5 * np.log(var) - 0.5 * (a[:, None] - means) ** 2 / var
+    comp[good] = np.argmax(logp, axis=1)
     grasp, sizes, kept, best = grasp_points(points, comp, means.size, cluster_fn)
     inter.update(component=comp, kept=kept, gmeans_centers_deg=np.sort(gm.cluster_centers_[:, 0]),
                  mixture=em, mixture_order=order)
@@ -258,6 +259,8 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
     :class:`~leafkit.fusion.mixture.GaussianMixtureEM`).
     """
     p = _params(params, overrides)
+    _check_params(p.eps, p.min_samples)
+    _check_params(p.component_eps or p.eps, p.component_min_samples or p.min_samples)
     boxes = check_boxes(boxes)
     d = depth_in_metres(depth, depth_scale)
     idx, pts_d, pts_c = frame_points(d, rig, p.max_depth)
@@ -284,7 +287,7 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
     inter: dict[str, Any] = {"box_points": bp.points, "box_uv": bp.uv, "box_depth_index": bp.index}
     if bp.n == 0:
         return _empty(f"no depth points inside the box nearer than max_depth = {p.max_depth} m", bp.box, **inter)
-    labels = dbscan(bp.points, p.eps, p.min_samples)[0]
+    labels = dbscan_cells(bp.points, p.eps, p.min_samples)[0]  # finite by construction: no input checks
     inter["dbscan_labels"] = labels
     if not (labels >= 0).any():
         return _empty(f"DBSCAN found only noise among {bp.n} points (eps = {p.eps} m, min_samples = {p.min_samples})",
@@ -313,7 +316,7 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
         N = estimate_normals(P, radius, (0.0, 0.0, 0.0))
 
     def cluster_fn(m):
-        return dbscan(P[m], ceps, cmin)[0]
+        return dbscan_cells(P[m], ceps, cmin)[0]
 
     return _estimate_from_normals(P, N, p, cluster_fn, bp.box, inter)
 
