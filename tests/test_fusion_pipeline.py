@@ -159,6 +159,10 @@ def test_fuse_folded_sheet_through_the_rig(rig):
     inter = est.intermediate
     assert inter["chosen"].sum() == est.n_points
     assert len(inter["dbscan_labels"]) == len(inter["box_points"])
+    # radius normals (3-D balls) instead of pixel windows: the same angles
+    est_r = fuse(depth, [box], rig, normals="radius")[0]
+    for truth in (40.0, 75.0):
+        assert np.min(np.abs(est_r.angles_deg - truth)) < 1.0
     # the same through uint16 millimetres
     est2 = fuse((depth * 1000).round().astype(np.uint16), [box], rig)[0]
     assert est2.ok and np.allclose(np.sort(est2.angles_deg)[[0, -1]], np.sort(est.angles_deg)[[0, -1]], atol=1.0)
@@ -191,6 +195,8 @@ def test_bad_input_names_the_input(rig):
         fuse(np.zeros((H, W)), [[10, 10, 5, 20]], rig)
     with pytest.raises(InvalidParameter, match="depth"):
         fuse(np.zeros((10, 10)), [[0, 0, 5, 5]], rig)
+    with pytest.raises(InvalidParameter, match="normals"):
+        fuse(np.zeros((H, W)), [[0, 0, 5, 5]], rig, normals="knn")
     with pytest.raises(InvalidParameter, match="unknown fusion parameter"):
         FusionParams().replace(epsilon=1)
     with pytest.raises(InvalidParameter, match="viewpoint"):

@@ -61,6 +61,7 @@ class FusionParams:
     normal_radius: float | None = None  # m, PCA ball of estimate_leaf; None = auto (normal_neighbours)
     normal_neighbours: int = 20  # auto radius: median distance to this many nearest neighbours
     normal_window: int = 7  # px, PCA neighbourhood of fuse (organized pixels)
+    normals: str = "window"  # fuse: "window" (pixel windows, real time) or "radius" (3-D ball, as estimate_leaf)
     gmeans_alpha: float = 1e-6  # significance of the Anderson-Darling tests
     max_components: int = 6
     min_component_size: int = 25
@@ -267,8 +268,9 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
     from leafkit.fusion.points import _select
 
     selections = _select(idx, pts_c, boxes, rig)
-    # the pixel-window normals need the depth image's pixel grid: any depth camera will do
-    organized = True
+    if p.normals not in ("window", "radius"):
+        raise InvalidParameter(f"normals must be 'window' or 'radius', got {p.normals!r}")
+    organized = p.normals == "window"  # pixel windows of the depth image's grid (any depth camera)
     T = np.asarray(rig.T_depth_to_color)
     R = T[:3, :3]
     vp_d = -R.T @ T[:3, 3]  # colour camera origin in the depth frame
