@@ -10,7 +10,8 @@ rms = z^2 * 0.08 / (f * 0.05 m), and the depth is rounded to millimetres.
 * ``ms_per_frame``: :func:`leafkit.fusion.fuse`, wall clock (median of
   ``--repeats``); ``cpu_ms_per_frame`` is this process's CPU time for the same
   call, which tells the work apart from waiting on a loaded machine (the load
-  average is printed too).
+  average is printed too); ``ms_per_frame_one_thread_per_box`` is
+  ``fuse(..., workers=None)`` (boxes in parallel threads, up to the CPU count).
 * ``baseline_ms_per_frame``: the same steps composed from libraries: the same
   points in boxes, open3d ``cluster_dbscan`` on each box, the same cluster
   choice, open3d ``estimate_normals`` (radius 8 mm, max 30 neighbours) oriented
@@ -147,6 +148,7 @@ def main(argv=None) -> int:
     points_per_box = [int(e.intermediate["box_points"].shape[0]) for e in est]
     ms = _median_ms(lambda: fuse(depth, boxes, rig), args.repeats)
     cpu_ms = _median_ms(lambda: fuse(depth, boxes, rig), args.repeats, cpu=True)
+    ms_threads = _median_ms(lambda: fuse(depth, boxes, rig, workers=None), args.repeats)
     baseline_fuse(depth, boxes, rig)
     base = _median_ms(lambda: baseline_fuse(depth, boxes, rig), args.baseline_repeats)
 
@@ -165,6 +167,7 @@ def main(argv=None) -> int:
         "points_per_box": points_per_box,
         "ms_per_frame": round(ms, 2),
         "cpu_ms_per_frame": round(cpu_ms, 2),
+        "ms_per_frame_one_thread_per_box": round(ms_threads, 2),
         "load_average_1min": round(os.getloadavg()[0], 2),
         "cpus": os.cpu_count(),
         "baseline_ms_per_frame": round(base, 1),

@@ -159,6 +159,11 @@ def test_fuse_folded_sheet_through_the_rig(rig):
     inter = est.intermediate
     assert inter["chosen"].sum() == est.n_points
     assert len(inter["dbscan_labels"]) == len(inter["box_points"])
+    # threads do not change the result
+    two = fuse(depth, [box, box], rig, workers=2)
+    one = fuse(depth, [box, box], rig, workers=1)
+    assert all(np.array_equal(a.angles_deg, b.angles_deg) for a, b in zip(two, one, strict=True))
+    assert np.array_equal(two[0].angles_deg, est.angles_deg)
     # radius normals (3-D balls) instead of pixel windows: the same angles
     est_r = fuse(depth, [box], rig, normals="radius")[0]
     for truth in (40.0, 75.0):

@@ -25,7 +25,7 @@ from leafkit.errors import InvalidParameter
 _DENSE_LIMIT = 1 << 23  # cells of the bounding grid for a dense index (32 MB of int32)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _find(parent, i):
     while parent[i] != i:
         parent[i] = parent[parent[i]]
@@ -33,7 +33,7 @@ def _find(parent, i):
     return i
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _bounds(P):
     lo = np.empty(3)
     hi = np.empty(3)
@@ -50,7 +50,7 @@ def _bounds(P):
     return lo, hi
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _keys(P, lo, s, dims):
     n = P.shape[0]
     key = np.empty(n, np.int64)
@@ -62,7 +62,7 @@ def _keys(P, lo, s, dims):
     return key
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _run(P, key, order, dims, eps, minpts, dense):
     n = P.shape[0]
     e2 = eps * eps
@@ -205,7 +205,7 @@ def _run(P, key, order, dims, eps, minpts, dense):
     return Ps, start, nbr, core, root, border_of
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _border(Ps, start, nbr, core, core_label, cell_of, eps):
     n = Ps.shape[0]
     e2 = eps * eps

@@ -68,7 +68,7 @@ class Grid:
         self.points, self.start, self.neighbours, self.cell_of = _build(pts, key, order, dims)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _keys(pts, lo, cell, dims):
     n = pts.shape[0]
     key = np.empty(n, np.int64)
@@ -82,7 +82,7 @@ def _keys(pts, lo, cell, dims):
     return key
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _build(pts, key, order, dims):
     n = pts.shape[0]
     sy = dims[0]
@@ -124,7 +124,7 @@ def _build(pts, key, order, dims):
     return spts, start, nbr, cell_of
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def count_within(spts, start, nbr, cell_of, radius, cap):
     """Neighbours within ``radius`` (self included) of each sorted point, counting stops at ``cap``."""
     n = spts.shape[0]
@@ -150,7 +150,7 @@ def count_within(spts, start, nbr, cell_of, radius, cap):
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def window_radius(x, y, z, radius, fx, fy):
     """Pixel half-widths (ru, rv) that hold every point within ``radius`` of (x, y, z).
 

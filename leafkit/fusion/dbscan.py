@@ -66,7 +66,7 @@ def _check_params(eps, min_samples) -> tuple[float, int]:
     return e, int(min_samples)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _find(parent, i):
     while parent[i] != i:
         parent[i] = parent[parent[i]]
@@ -74,7 +74,7 @@ def _find(parent, i):
     return i
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _find32(parent, i):
     while parent[i] != i:
         parent[i] = parent[parent[i]]
@@ -169,7 +169,7 @@ def largest_cluster(labels: np.ndarray) -> int:
 # ---------------------------------------------------------------------------
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _org_count(P, valid, eps, fx, fy, cap):
     h, w = valid.shape
     e2 = eps * eps
@@ -201,7 +201,7 @@ def _org_count(P, valid, eps, fx, fy, cap):
     return cnt
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _org_label(P, valid, core, eps, fx, fy):
     h, w = valid.shape
     n = h * w

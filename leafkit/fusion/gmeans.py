@@ -41,7 +41,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 from leafkit.errors import InvalidParameter
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _kmeans_1d(x, C, max_iter, tol):
     n = x.shape[0]
     k = C.shape[0]

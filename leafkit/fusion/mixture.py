@@ -39,7 +39,7 @@ def logsumexp(a, axis=1):
     return np.log(np.sum(np.exp(a - m), axis=axis)) + np.squeeze(m, axis=axis)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _em_1d(x, w, mu, var, tol, max_iter, reg):
     """EM for a 1-D mixture, in place on (w, mu, var); returns (n_iter, converged, mean log-likelihood).
 

@@ -33,7 +33,7 @@ from leafkit.errors import InvalidParameter
 from leafkit.fusion._grid import Grid, window_radius
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _smallest_eigvec(a00, a01, a02, a11, a12, a22, out):
     """Unit eigenvector of the symmetric 3x3 matrix for its smallest eigenvalue, into out[0:3]."""
     scale = max(abs(a00), abs(a01), abs(a02), abs(a11), abs(a12), abs(a22))
@@ -107,7 +107,7 @@ def _smallest_eigvec(a00, a01, a02, a11, a12, a22, out):
     out[2] = nz * s
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _finish(sx, sy, sz, sxx, sxy, sxz, syy, syz, szz, cnt, px, py, pz, vx, vy, vz, out):
     if cnt < 3:
         out[0] = np.nan
@@ -129,7 +129,7 @@ def _finish(sx, sy, sz, sxx, sxy, sxz, syy, syz, szz, cnt, px, py, pz, vx, vy, v
         out[2] = -out[2]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _grid_normals(spts, start, nbr, cell_of, radius, vp):
     n = spts.shape[0]
     r2 = radius * radius
@@ -166,7 +166,7 @@ def _grid_normals(spts, start, nbr, cell_of, radius, vp):
     return out, counts
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _org_normals(P, valid, radius, fx, fy, vp):
     h, w = valid.shape
     r2 = radius * radius
@@ -281,7 +281,7 @@ def estimate_normals_organized(points_image, valid, radius: float, fx: float, fy
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _window_normals(P, valid, half, min_count, vp):
     """Summed-area tables of the ten covariance sums, then each pixel's window in O(1)."""
     h, w = valid.shape

@@ -25,6 +25,7 @@ and the ``reason``.
 
 from __future__ import annotations
 
+import os
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -239,7 +240,7 @@ def estimate_leaf(points, viewpoint=(0.0, 0.0, 0.0), params: FusionParams | None
 
 
 def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: float | None = None,
-         **overrides: Any) -> list[LeafEstimate]:
+         workers: int = 1, **overrides: Any) -> list[LeafEstimate]:
     """One LeafEstimate per box, in box order.
 
     Parameters
@@ -248,6 +249,10 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
     boxes : (N, 4) xyxy boxes in the colour image.
     rig : :class:`leafkit.camera.CameraRig`.
     params : FusionParams, or keyword overrides (``eps=0.005``...).
+    workers : threads that fuse boxes in parallel (the compiled kernels release
+        the GIL); default 1.  ``None`` = one per box up to the CPU count; keep 1
+        when frames are already spread over processes (leafkit.batch).  The
+        result does not depend on it.
 
     Each estimate's ``intermediate`` holds, for plots: ``box_points`` (in-box
     points, colour frame), ``box_uv`` (their colour pixels), ``dbscan_labels``
@@ -279,10 +284,15 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
         from leafkit.fusion.points import _depth_rays
 
         rays = _depth_rays(rig.depth).reshape(rig.depth.height, rig.depth.width, 3)
-    out = []
-    for bp in selections:
-        out.append(_fuse_box(bp, d, rig, p, organized, rays, R, vp_d))
-    return out
+    n_workers = min(len(selections), os.cpu_count() or 1) if workers is None else int(workers)
+    if n_workers < 1:
+        raise InvalidParameter(f"workers must be >= 1, got {workers!r}")
+    if n_workers == 1 or len(selections) < 2:
+        return [_fuse_box(bp, d, rig, p, organized, rays, R, vp_d) for bp in selections]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=n_workers) as pool:
+        return list(pool.map(lambda bp: _fuse_box(bp, d, rig, p, organized, rays, R, vp_d), selections))
 
 
 def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) -> LeafEstimate:

@@ -29,7 +29,7 @@ import numpy as np
 from leafkit.errors import InvalidParameter
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _stats(P, lab, UV, k, with_uv):
     sizes = np.zeros(k, np.int64)
     cent = np.zeros((k, 3))
