@@ -1,4 +1,4 @@
-"""Uniform-grid (spatial hash) neighbour search shared by DBSCAN and the PCA normals.
+"""Uniform-grid (spatial hash) neighbour search for the radius PCA normals, and the pixel-window bound.
 
 Why by hand: scikit-learn's DBSCAN computes and keeps every point's neighbourhood
 list at once (memory O(n * k)), open3d's cluster_dbscan does the same, and
@@ -122,32 +122,6 @@ def _build(pts, key, order, dims):
         for d in range(3):
             spts[i, d] = pts[order[i], d]
     return spts, start, nbr, cell_of
-
-
-@nb.njit(cache=True, nogil=True)
-def count_within(spts, start, nbr, cell_of, radius, cap):
-    """Neighbours within ``radius`` (self included) of each sorted point, counting stops at ``cap``."""
-    n = spts.shape[0]
-    r2 = radius * radius
-    out = np.zeros(n, np.int64)
-    for i in range(n):
-        c = cell_of[i]
-        x = spts[i, 0]
-        y = spts[i, 1]
-        z = spts[i, 2]
-        cnt = 0
-        for k in range(27):
-            cc = nbr[c, k]
-            if cc < 0 or cnt >= cap:
-                break
-            for j in range(start[cc], start[cc + 1]):
-                dx = spts[j, 0] - x
-                dy = spts[j, 1] - y
-                dz = spts[j, 2] - z
-                if dx * dx + dy * dy + dz * dz <= r2:
-                    cnt += 1
-        out[i] = cnt
-    return out
 
 
 @nb.njit(cache=True, nogil=True)
