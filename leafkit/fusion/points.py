@@ -23,9 +23,31 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from leafkit.errors import InvalidParameter
+
+
+@nb.njit(cache=True, nogil=True)
+def _candidates(P, fx, fy, skew, cx, cy, boxes, margin):
+    """Per box, the indices of points whose pinhole pixel lies within ``margin`` of it (one pass)."""
+    n = P.shape[0]
+    k = boxes.shape[0]
+    hit = np.zeros((k, n), np.bool_)
+    counts = np.zeros(k, np.int64)
+    for i in range(n):
+        z = P[i, 2]
+        if not z > 0:
+            continue
+        u = fx * P[i, 0] / z + skew * P[i, 1] / z + cx
+        v = fy * P[i, 1] / z + cy
+        for b in range(k):
+            if (u >= boxes[b, 0] - 0.5 - margin and u < boxes[b, 2] - 0.5 + margin
+                    and v >= boxes[b, 1] - 0.5 - margin and v < boxes[b, 3] - 0.5 + margin):
+                hit[b, i] = True
+                counts[b] += 1
+    return hit, counts
 
 
 @dataclass
@@ -151,17 +173,14 @@ def points_in_boxes(depth, boxes, rig, max_depth: float = 1.0, depth_scale: floa
 def _select(idx, pts_c, boxes, rig) -> list[BoxPoints]:
     cam = rig.color
     W = rig.depth.width
-    z = pts_c[:, 2]
-    front = z > 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u0 = cam.fx * pts_c[:, 0] / z + cam.skew * pts_c[:, 1] / z + cam.cx
-        v0 = cam.fy * pts_c[:, 1] / z + cam.cy
     m = _distortion_margin(cam)
+    hit, _ = _candidates(np.ascontiguousarray(pts_c, dtype=np.float64), cam.fx, cam.fy, cam.skew, cam.cx, cam.cy,
+                         np.ascontiguousarray(boxes, dtype=np.float64), m)
     out = []
-    for b in boxes:
+    for bi, b in enumerate(boxes):
         x1, y1, x2, y2 = b
-        cand = np.flatnonzero(front & (u0 >= x1 - 0.5 - m) & (u0 < x2 - 0.5 + m) & (v0 >= y1 - 0.5 - m) & (v0 < y2 - 0.5 + m))
-        uv = cam.project(pts_c[cand]) if cam.has_distortion else np.stack([u0[cand], v0[cand]], axis=1)
+        cand = np.flatnonzero(hit[bi])
+        uv = cam.project(pts_c[cand])
         with np.errstate(invalid="ignore"):
             inside = (uv[:, 0] >= x1 - 0.5) & (uv[:, 0] < x2 - 0.5) & (uv[:, 1] >= y1 - 0.5) & (uv[:, 1] < y2 - 0.5)
         sel = cand[inside]
