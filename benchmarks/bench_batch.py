@@ -57,6 +57,14 @@ def cpu_frame(ref):
     return rows
 
 
+def _cpu_seconds() -> float:
+    """CPU seconds (user + system) this worker process has used so far."""
+    import psutil
+
+    t = psutil.Process().cpu_times()
+    return t.user + t.system
+
+
 def make_cpu_dataset(root: Path, n: int) -> Path:
     """Depth frames (float32 metres .npy) with 4 tilted planar 'leaves' each, and truth boxes."""
     rng = np.random.default_rng(0)
@@ -107,6 +115,7 @@ def main(argv=None) -> int:
                 func = batch.FusionStep(boxes="truth")
         load_before = os.getloadavg()[0]
         times: dict[int, list[float]] = {1: [], 2: []}
+        cores: dict[int, list[float]] = {1: [], 2: []}
         clusters = {}
         clients = {}
         for n in (1, 2):
@@ -119,9 +128,11 @@ def main(argv=None) -> int:
         for r in range(args.repeats):
             for n in (1, 2) if r % 2 == 0 else (2, 1):
                 out = tmp / f"out{n}_{r}"
+                cpu0 = sum(clients[n].run(_cpu_seconds).values())
                 t0 = time.perf_counter()
                 s = batch.run_batch(refs, func, out, client=clients[n], config={"w": n}, progress=False)
                 times[n].append(time.perf_counter() - t0)
+                cores[n].append((sum(clients[n].run(_cpu_seconds).values()) - cpu0) / times[n][-1])
                 assert s.frames_processed == len(refs) and s.frames_failed == 0, s
         for n in (1, 2):
             clients[n].close()
@@ -142,6 +153,10 @@ def main(argv=None) -> int:
             "fps_2_workers_median": fps[2],
             "baseline": "1 worker process",
             "speedup_2_vs_1_workers": fps[2] / fps[1],
+            # CPU the workers got per second of wall time: on a shared machine this, not the engine,
+            # caps the speedup (2 workers can only go 2x faster if they get 2 cores).
+            "worker_cores_used_1_worker_median": statistics.median(cores[1]),
+            "worker_cores_used_2_workers_median": statistics.median(cores[2]),
             "rows_identical_1_vs_2_workers": bool(same),
         }
     finally:

@@ -569,12 +569,12 @@ def _find(folder: Path, name: str, suffixes: Sequence[str]) -> Path | None:
     return None
 
 
-def load_frame(ref: FrameRef) -> dict[str, Any]:
+def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
     """Read one frame: ``{"rgb", "depth_m", "truth", "timestamp", "rig"}`` (rgb, truth, rig may be None).
 
     Dataset frames follow :mod:`leafkit.io.dataset` (depth as a 16-bit PNG in
     millimetres, or a ``.npy`` array in metres; truth as JSON; the dataset's
-    ``rig.yaml`` when there is one); recording frames come from
+    ``rig.yaml`` when there is one; ``rgb=False`` skips the colour image); recording frames come from
     :mod:`leafkit.io.recordings` (with the recording's own rig).  A malformed file raises FileFormatError naming it.
     """
     if ref.kind == "recording":
@@ -601,8 +601,8 @@ def load_frame(ref: FrameRef) -> dict[str, Any]:
         depth = depth.astype(np.float32)
     else:
         depth = layout.read_depth_png(dp)
-    ip = _find(root / "images" / ref.split, ref.name, (".png", ".jpg", ".jpeg"))
-    rgb = layout.read_rgb(ip) if ip is not None else None
+    ip = _find(root / "images" / ref.split, ref.name, (".png", ".jpg", ".jpeg")) if rgb else None
+    image = layout.read_rgb(ip) if ip is not None else None
     truth = None
     tp = root / "truth" / ref.split / f"{ref.name}.json"
     if tp.exists():
@@ -614,7 +614,7 @@ def load_frame(ref: FrameRef) -> dict[str, Any]:
     if ts is None and truth is not None:
         ts = truth.get("timestamp")
     rig = root / "rig.yaml"
-    return {"rgb": rgb, "depth_m": depth, "truth": truth, "timestamp": ts, "rig": str(rig) if rig.is_file() else None}
+    return {"rgb": image, "depth_m": depth, "truth": truth, "timestamp": ts, "rig": str(rig) if rig.is_file() else None}
 
 
 _RIGS: dict[str, Any] = {}
@@ -704,7 +704,7 @@ class FusionStep:
     def __call__(self, ref: FrameRef) -> list[dict[str, Any]]:
         from leafkit.fusion import fuse
 
-        frame = load_frame(ref)
+        frame = load_frame(ref, rgb=self.boxes != "truth")
         boxes, scores = self.frame_boxes(frame)
         if len(boxes) == 0:
             return []
