@@ -573,7 +573,8 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
     """Read one frame: ``{"rgb", "depth_m", "truth", "timestamp", "rig"}`` (rgb, truth, rig may be None).
 
     Dataset frames follow :mod:`leafkit.io.dataset` (depth as a 16-bit PNG in
-    millimetres, or a ``.npy`` array in metres; truth as JSON; the dataset's
+    millimetres, returned as float64 metres equal to ``mm * 0.001`` -- the values fusion gets from
+    the uint16 image itself -- or a ``.npy`` array in metres; truth as JSON; the dataset's
     ``rig.yaml`` when there is one; ``rgb=False`` skips the colour image); recording frames come from
     :mod:`leafkit.io.recordings` (with the recording's own rig).  A malformed file raises FileFormatError naming it.
     """
@@ -600,7 +601,11 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
             raise FileFormatError(f"depth file {dp}: expected a 2-D array of metres, found {depth.dtype} {depth.shape}")
         depth = depth.astype(np.float32)
     else:
-        depth = layout.read_depth_png(dp)
+        # millimetres -> metres in float64, exactly as fusion converts an in-memory uint16 image
+        # (leafkit.fusion.points.depth_in_metres); read_depth_png's float32 metres differ by up to
+        # 5e-7 m, which is enough to move DBSCAN borders and make disk and memory disagree.
+        mm = np.rint(np.asarray(layout.read_depth_png(dp), dtype=np.float64) / layout.DEPTH_SCALE_M)
+        depth = mm * layout.DEPTH_SCALE_M
     ip = _find(root / "images" / ref.split, ref.name, (".png", ".jpg", ".jpeg")) if rgb else None
     image = layout.read_rgb(ip) if ip is not None else None
     truth = None

@@ -306,3 +306,22 @@ def test_a_broken_recording_file_is_named(tmp_path):
     rec.write_bytes(b"not a bag")
     with pytest.raises(LeafkitError, match=r"run1\.bag"):
         batch.discover_frames([rec])
+
+
+def test_png_depth_reads_back_as_fusion_converts_the_uint16_image(tmp_path):
+    """A frame on disk must give fusion the same metres as the frame in memory (uint16 mm -> float64 m);
+    float32 metres differ in the last bits, which moves DBSCAN borders."""
+    import cv2
+
+    from leafkit.fusion.points import depth_in_metres
+
+    rng = np.random.default_rng(11)
+    mm = rng.integers(250, 4000, size=(48, 64)).astype(np.uint16)
+    mm[rng.random(mm.shape) < 0.1] = 0  # missing measurements
+    (tmp_path / "depth" / "test").mkdir(parents=True)
+    assert cv2.imwrite(str(tmp_path / "depth" / "test" / "f.png"), mm)
+    (ref,) = batch.dataset_frames(tmp_path, "test")
+    got = batch.load_frame(ref, rgb=False)["depth_m"]
+    want = depth_in_metres(mm)
+    assert got.dtype == np.float64 and np.array_equal(got == 0, mm == 0)
+    assert np.array_equal(np.where(mm == 0, np.nan, got), want, equal_nan=True)
