@@ -10,9 +10,13 @@ limits of agreement.
 For synthetic scenes, where every leaf's true rolling angles are known, it
 matches the pipeline's :class:`~leafkit.fusion.LeafEstimate` s to the truth
 leaves (box IoU, optimal assignment) and each leaf's estimated angles to its
-truth segments (optimal assignment on the angle difference).  Nothing is
-dropped silently: unmatched detections, missed leaves, estimates that failed
-and truth segments without an estimate are all counted.
+truth segments (optimal assignment on the angle difference).  The field test
+scores what a person with a protractor would measure -- target leaves within
+0.8 m and at least 80 % visible, their parts of at least 400 colour pixels
+(:func:`leaf_exclusion`, the population of :mod:`leafkit.fusion.synthetic`) --
+with the same rule for truth and detector boxes.  Nothing is dropped silently:
+leaves outside the rule, boxes on them, unmatched detections, missed leaves,
+estimates that failed and truth segments without an estimate are all counted.
 
 Sign convention: an error is ``computed - measured`` (the pipeline's error),
 in degrees.
@@ -36,10 +40,20 @@ THESIS_RMSE_TABLE_DEG = 6.53
 THESIS_RMSE_CONCLUSION_DEG = 6.5535
 DEFAULT_SEED = 0
 DEFAULT_N_RESAMPLES = 9999
-#: Truth segments seen by fewer colour pixels than this are not evaluated (see match_frame).
-DEFAULT_MIN_SEGMENT_PIXELS = 100
-#: Mixture components lighter than this are stray points, not leaf parts (see match_frame).
-DEFAULT_MIN_WEIGHT = 0.1
+# Which truth leaves and segments the synthetic field evaluation scores (docs/evaluation.md, "What is
+# counted"): what a person with a protractor would measure, the population of
+# leafkit.fusion.synthetic.select_leaves / segment_errors.  Everything else is counted, not scored.
+#: Target leaves farther than this (m, median depth of their visible parts) are not scored: beyond the
+#: row beside the robot (rows 0.76 m apart), and near fusion's max_depth (1 m), past which a box holds
+#: only whatever is in front of the leaf.
+DEFAULT_MAX_DISTANCE_M = 0.8
+#: Target leaves less visible than this (share not hidden by other leaves) are not scored.
+DEFAULT_MIN_VISIBLE_FRACTION = 0.8
+#: Truth segments of a scored leaf seen by fewer colour pixels than this are not scored (see match_frame).
+DEFAULT_MIN_SEGMENT_PIXELS = 400
+#: Estimated angles with a mixture weight below this are not matched; 0 keeps every mixture mean, as
+#: leafkit.fusion.synthetic.segment_errors does (a 400-pixel part of a 8000-pixel leaf weighs 0.05).
+DEFAULT_MIN_WEIGHT = 0.0
 
 
 # --------------------------------------------------------------------------- metrics
@@ -461,8 +475,15 @@ class FrameMatch:
     """The comparison of one frame's estimates with its truth.
 
     ``rows`` has one dict per matched (truth segment, estimated angle) pair:
-    frame, truth_leaf (index among the frame's evaluated truth leaves), box_index
+    frame, truth_leaf (index among the frame's target truth leaves), box_index
     (the estimate's box), segment, truth_deg, computed_deg, iou.
+
+    Counts: ``n_truth_leaves`` are the scored leaves (the recall's denominator);
+    target leaves outside the scoring rule are ``n_excluded_far`` /
+    ``n_excluded_occluded``, and an estimate whose box matches one of them is
+    ``n_estimates_on_excluded`` (a right detection that is not scored, neither a
+    match nor a false positive).  ``n_truth_segments`` / ``n_hidden_segments`` are
+    the scored leaves' segments with enough / too few pixels.
     """
 
     frame: str
@@ -478,9 +499,32 @@ class FrameMatch:
     n_extra_angles: int
     n_hidden_segments: int = 0
     n_minor_angles: int = 0
+    n_excluded_far: int = 0
+    n_excluded_occluded: int = 0
+    n_estimates_on_excluded: int = 0
 
     def counts(self) -> dict[str, int]:
         return {k: v for k, v in asdict(self).items() if k.startswith("n_")}
+
+
+def leaf_exclusion(
+    leaf: Mapping[str, Any], max_distance_m: float | None = None, min_visible_fraction: float | None = None
+) -> str | None:
+    """Why a truth leaf is not scored: ``"far"``, ``"occluded"``, or ``None`` (it is scored).
+
+    ``"far"``: its ``distance_m`` (median depth of its visible parts) is above
+    ``max_distance_m``, or unknown; ``"occluded"``: its ``visible_fraction`` is
+    below ``min_visible_fraction``.  ``None`` limits skip the test; a leaf without
+    the key passes it.  With the defaults of :func:`synthetic_field_evaluation`
+    the scored target leaves are those of :func:`leafkit.fusion.synthetic.select_leaves`.
+    """
+    if max_distance_m is not None:
+        d = leaf.get("distance_m", 0.0)
+        if d is None or float(d) > float(max_distance_m):
+            return "far"
+    if min_visible_fraction is not None and float(leaf.get("visible_fraction", 1.0)) < float(min_visible_fraction):
+        return "occluded"
+    return None
 
 
 def match_frame(
@@ -494,6 +538,8 @@ def match_frame(
     max_angle_error_deg: float | None = None,
     min_segment_pixels: int = 0,
     min_weight: float = 0.0,
+    max_distance_m: float | None = None,
+    min_visible_fraction: float | None = None,
 ) -> FrameMatch:
     """Match one frame's leaf estimates to its truth leaves and their segments.
 
@@ -514,11 +560,18 @@ def match_frame(
     min_weight : estimated angles whose mixture weight is below this are minor
         components (a few stray points), not leaf parts; they are not matched and are
         counted in ``n_minor_angles``.  Estimates without weights keep every angle.
+    max_distance_m, min_visible_fraction : the leaves scored (:func:`leaf_exclusion`).
+        Boxes are matched to every target leaf, so a box on an excluded leaf is
+        neither a false positive nor scored: it is counted in ``n_estimates_on_excluded``,
+        the leaf in ``n_excluded_far`` / ``n_excluded_occluded``.  The same rule holds
+        for truth and detector boxes.  Default: every target leaf is scored.
     """
     boxes = _boxes(boxes, "estimate boxes")
     if len(estimates) != boxes.shape[0]:
         raise InvalidParameter(f"estimates: expected one per box ({boxes.shape[0]}), got {len(estimates)}")
     leaves = _truth_leaves(truth, targets_only)
+    why = [leaf_exclusion(leaf, max_distance_m, min_visible_fraction) for leaf in leaves]
+    scored = [w is None for w in why]
     truth_boxes = np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4)
     bm = match_boxes(boxes, truth_boxes, iou_threshold)
     rows: list[dict[str, Any]] = []
@@ -526,11 +579,17 @@ def match_frame(
     def visible(seg: Mapping[str, Any]) -> bool:
         return int(seg.get("n_pixels", min_segment_pixels)) >= min_segment_pixels
 
-    segments = [[s for s in leaf["segments"] if visible(s)] for leaf in leaves]
+    segments = [[s for s in leaf["segments"] if visible(s)] if ok else [] for leaf, ok in zip(leaves, scored)]
     n_truth_segments = sum(len(s) for s in segments)
-    n_hidden = sum(len(leaf["segments"]) for leaf in leaves) - n_truth_segments
-    n_matched_segments = n_extra = n_failed = n_minor = 0
+    n_hidden = sum(len(leaf["segments"]) for leaf, ok in zip(leaves, scored) if ok) - n_truth_segments
+    n_matched_segments = n_extra = n_failed = n_minor = n_on_excluded = n_matched_leaves = 0
+    matched_truth = set()
     for (bi, ti), iou in zip(bm.pairs, bm.scores, strict=True):
+        matched_truth.add(int(ti))
+        if not scored[ti]:
+            n_on_excluded += 1
+            continue
+        n_matched_leaves += 1
         est = estimates[bi]
         a = _get(est, "angles_deg", None)
         w = _get(est, "weights", None)
@@ -561,17 +620,20 @@ def match_frame(
     return FrameMatch(
         frame=frame,
         rows=rows,
-        n_truth_leaves=len(leaves),
+        n_truth_leaves=int(sum(scored)),
         n_estimates=int(boxes.shape[0]),
-        n_matched_leaves=len(bm.pairs),
+        n_matched_leaves=n_matched_leaves,
         n_false_positives=len(bm.unmatched_a),
-        n_missed_leaves=len(bm.unmatched_b),
+        n_missed_leaves=sum(1 for i, ok in enumerate(scored) if ok and i not in matched_truth),
         n_failed_estimates=n_failed,
         n_truth_segments=n_truth_segments,
         n_matched_segments=n_matched_segments,
         n_extra_angles=n_extra,
         n_hidden_segments=n_hidden,
         n_minor_angles=n_minor,
+        n_excluded_far=why.count("far"),
+        n_excluded_occluded=why.count("occluded"),
+        n_estimates_on_excluded=n_on_excluded,
     )
 
 
@@ -582,9 +644,11 @@ def summarize_matches(
 
     Returns ``(table, metrics)``: ``table`` is a DataFrame with columns leaf
     (1.. over matched truth leaves, as in Table 5.1), frame, segment, truth_deg,
-    computed_deg, error_deg; ``metrics`` has the counts, recall (matched truth
-    leaves / truth leaves), precision, segment_recall (matched truth segments /
-    all truth segments, missed leaves included), and the angle metrics
+    computed_deg, error_deg; ``metrics`` has the counts, recall (matched scored
+    truth leaves / scored truth leaves), recall_all_targets (every target leaf,
+    excluded ones included), precision (estimates whose box matches a target leaf,
+    scored or not / estimates), segment_recall (matched truth segments / all
+    scored truth segments, missed leaves included), and the angle metrics
     (``None`` where no angle was matched).
     """
     import pandas as pd
@@ -606,8 +670,16 @@ def summarize_matches(
             counts[k] = counts.get(k, 0) + v
     counts.setdefault("n_truth_leaves", 0)
     metrics: dict[str, Any] = {"n_frames": len(matches), **counts}
+    n_excluded = counts.get("n_excluded_far", 0) + counts.get("n_excluded_occluded", 0)
+    metrics["n_excluded_leaves"] = n_excluded
     metrics["recall"] = _ratio(counts.get("n_matched_leaves", 0), counts.get("n_truth_leaves", 0))
-    metrics["precision"] = _ratio(counts.get("n_matched_leaves", 0), counts.get("n_estimates", 0))
+    metrics["recall_all_targets"] = _ratio(
+        counts.get("n_matched_leaves", 0) + counts.get("n_estimates_on_excluded", 0),
+        counts.get("n_truth_leaves", 0) + n_excluded,
+    )
+    metrics["precision"] = _ratio(
+        counts.get("n_estimates", 0) - counts.get("n_false_positives", 0), counts.get("n_estimates", 0)
+    )
     metrics["segment_recall"] = _ratio(counts.get("n_matched_segments", 0), counts.get("n_truth_segments", 0))
     metrics["n_segments"] = int(len(table))
     if len(table) >= 1:
@@ -684,6 +756,8 @@ def synthetic_field_evaluation(
     score_threshold: float = 0.5,
     min_segment_pixels: int = DEFAULT_MIN_SEGMENT_PIXELS,
     min_weight: float = DEFAULT_MIN_WEIGHT,
+    max_distance_m: float | None = DEFAULT_MAX_DISTANCE_M,
+    min_visible_fraction: float | None = DEFAULT_MIN_VISIBLE_FRACTION,
     n_resamples: int = 2000,
     client: Any = None,
     progress: bool = True,
@@ -703,10 +777,14 @@ def synthetic_field_evaluation(
         missing); ``False`` evaluates truth boxes only.
     iou_threshold : minimum IoU of a detection to match a truth leaf.
     score_threshold : detector score threshold.
-    min_segment_pixels : truth segments seen by fewer colour pixels are not evaluated
-        (counted as hidden), see :func:`match_frame`.
+    min_segment_pixels : segments of a scored leaf seen by fewer colour pixels are not
+        scored (counted as hidden), see :func:`match_frame`.
     min_weight : mixture components lighter than this are not matched (counted as
-        minor), see :func:`match_frame`.
+        minor), see :func:`match_frame`; default 0, every mixture mean.
+    max_distance_m, min_visible_fraction : target leaves farther or less visible are
+        not scored, only counted (:func:`leaf_exclusion`); ``None`` scores them all.
+        The defaults (0.8 m, 0.8, with ``min_segment_pixels`` 400) are the population
+        of :func:`leafkit.fusion.synthetic.select_leaves` / ``segment_errors``.
     client : a dask client to run the frames on (:func:`leafkit.batch.run_batch`
         semantics); default: one after another in this process.
 
@@ -764,6 +842,8 @@ def synthetic_field_evaluation(
         "iou_threshold": float(iou_threshold),
         "min_segment_pixels": int(min_segment_pixels),
         "min_weight": float(min_weight),
+        "max_distance_m": None if max_distance_m is None else float(max_distance_m),
+        "min_visible_fraction": None if min_visible_fraction is None else float(min_visible_fraction),
         "detector": None if weights is None else str(weights),
         "box_sources": list(steps),
     }
@@ -788,6 +868,8 @@ def synthetic_field_evaluation(
                     iou_threshold=iou_threshold,
                     min_segment_pixels=min_segment_pixels,
                     min_weight=min_weight,
+                    max_distance_m=max_distance_m,
+                    min_visible_fraction=min_visible_fraction,
                 )  # fmt: skip
             )
         table, met = summarize_matches(fms, seed=seed, n_resamples=n_resamples)
@@ -811,7 +893,12 @@ def synthetic_field_evaluation(
     metrics["n_segments"] = tm["n_segments"]
     metrics["n_truth_segments"] = tm.get("n_truth_segments", 0)
     metrics["n_truth_leaves"] = tm.get("n_truth_leaves", 0)
+    metrics["n_excluded_leaves"] = tm.get("n_excluded_leaves", 0)
+    metrics["n_excluded_far"] = tm.get("n_excluded_far", 0)
+    metrics["n_excluded_occluded"] = tm.get("n_excluded_occluded", 0)
+    metrics["n_hidden_segments"] = tm.get("n_hidden_segments", 0)
     dm = metrics.get("detector_boxes")
     metrics["recall"] = dm["recall"] if dm else None
+    metrics["recall_all_targets"] = dm["recall_all_targets"] if dm else None
     metrics["precision"] = dm["precision"] if dm else None
     return FieldEvaluation(tables=tables, metrics=metrics, matches=matches, failed=failed)

@@ -288,3 +288,34 @@ def test_minor_components_are_counted_not_matched():
     every = evaluate.match_frame(est, [[0, 0, 10, 10]], truth)
     assert every.n_minor_angles == 0 and every.n_extra_angles == 1
     assert sorted((r["truth_deg"], r["computed_deg"]) for r in every.rows) == [(50.0, 52.0), (90.0, 88.0)]
+
+
+def test_far_and_occluded_leaves_are_counted_not_scored():
+    seg = [{"index": 0, "rolling_angle_deg": 30.0, "n_pixels": 900}]
+    truth = {
+        "leaves": [
+            {"box": [0, 0, 10, 10], "target": True, "distance_m": 0.5, "visible_fraction": 0.9, "segments": seg},
+            {"box": [20, 0, 30, 10], "target": True, "distance_m": 1.2, "visible_fraction": 1.0, "segments": seg},
+            {"box": [40, 0, 50, 10], "target": True, "distance_m": 0.6, "visible_fraction": 0.5, "segments": seg},
+            {"box": [60, 0, 70, 10], "target": True, "distance_m": None, "visible_fraction": 0.0, "segments": seg},
+        ]
+    }
+    boxes = [[0, 0, 10, 10], [20, 0, 30, 10], [40, 0, 50, 10], [90, 90, 99, 99]]
+    est = [{"angles_deg": [31.0], "status": "ok"}, {"angles_deg": [95.0], "status": "ok"},
+           {"angles_deg": [80.0], "status": "ok"}, {"angles_deg": [10.0], "status": "ok"}]  # fmt: skip
+    fm = evaluate.match_frame(est, boxes, truth, max_distance_m=0.8, min_visible_fraction=0.8)
+    # only the near, visible leaf is scored; the far one (and the one of unknown distance) and the
+    # occluded one are counted; boxes on them are neither matches nor false positives
+    assert [(r["truth_deg"], r["computed_deg"]) for r in fm.rows] == [(30.0, 31.0)]
+    assert fm.n_truth_leaves == 1 and fm.n_matched_leaves == 1 and fm.n_missed_leaves == 0
+    assert fm.n_excluded_far == 2 and fm.n_excluded_occluded == 1 and fm.n_estimates_on_excluded == 2
+    assert fm.n_false_positives == 1 and fm.n_truth_segments == 1
+    _, met = evaluate.summarize_matches([fm], n_resamples=200)
+    assert met["recall"] == 1.0 and met["recall_all_targets"] == pytest.approx(3 / 4)
+    assert met["precision"] == pytest.approx(3 / 4) and met["n_excluded_leaves"] == 3
+    # without a rule every target leaf is scored (the defaults of match_frame)
+    every = evaluate.match_frame(est, boxes, truth)
+    assert every.n_truth_leaves == 4 and every.n_matched_segments == 3 and every.n_excluded_far == 0
+    assert evaluate.leaf_exclusion(truth["leaves"][1], 0.8, 0.8) == "far"
+    assert evaluate.leaf_exclusion(truth["leaves"][2], 0.8, 0.8) == "occluded"
+    assert evaluate.leaf_exclusion(truth["leaves"][0], 0.8, 0.8) is None

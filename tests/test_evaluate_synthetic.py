@@ -14,10 +14,17 @@ synth = pytest.importorskip("leafkit.synth")
 pytest.importorskip("leafkit.fusion")
 
 
+N_FRAMES = 6  # seed 4242: frames 2, 4 and 5 hold near, visible target leaves (frames 0, 1 and 3 none)
+
+
 @pytest.fixture(scope="module")
 def field(tmp_path_factory):
     root = tmp_path_factory.mktemp("field") / "field_ds"
-    return synth.ensure_dataset(root, n=2, seed=4242, split=(0, 2), progress=False)
+    return synth.ensure_dataset(root, n=N_FRAMES, seed=4242, split=(0, N_FRAMES), progress=False)
+
+
+def _truths(field):
+    return [json.loads(p.read_text()) for p in sorted((field / "truth" / "test").glob("*.json"))]
 
 
 @pytest.fixture(scope="module")
@@ -26,38 +33,69 @@ def truth_rows(field):
 
 
 def test_truth_boxes_end_to_end_counts_are_consistent(field, truth_rows):
-    res = evaluate.synthetic_field_evaluation(field, split="test", n_frames=2, detector=False, progress=False)
+    from leafkit.fusion.synthetic import select_leaves
+
+    res = evaluate.synthetic_field_evaluation(field, split="test", n_frames=N_FRAMES, detector=False, progress=False)
     m = res.metrics
     tm = m["truth_boxes"]
-    truths = [json.loads(p.read_text()) for p in sorted((field / "truth" / "test").glob("*.json"))]
+    truths = _truths(field)
     n_targets = sum(leaf["target"] for t in truths for leaf in t["leaves"])
-    # truth boxes find every target leaf with IoU 1, and nothing else
-    assert tm["n_truth_leaves"] == tm["n_estimates"] == tm["n_matched_leaves"] == n_targets > 0
-    assert tm["n_false_positives"] == 0 and tm["n_missed_leaves"] == 0 and tm["recall"] == 1.0
+    # the leaves scored are fusion's candidate leaves (leafkit.fusion.synthetic.select_leaves)
+    scored = [leaf for t in truths for leaf in select_leaves(t)]
+    assert tm["n_truth_leaves"] == tm["n_matched_leaves"] == len(scored) > 0
+    # truth boxes find every target leaf with IoU 1, and nothing else; the others are counted
+    assert tm["n_estimates"] == n_targets == len(scored) + m["n_excluded_leaves"]
+    assert m["n_excluded_leaves"] == m["n_excluded_far"] + m["n_excluded_occluded"] > 0
+    assert tm["n_estimates_on_excluded"] == m["n_excluded_leaves"] and tm["n_false_positives"] == 0
+    assert tm["n_missed_leaves"] == 0 and tm["recall"] == 1.0 and tm["recall_all_targets"] == 1.0
     table = res.tables["truth_boxes"]
     assert (table.iou == 1.0).all() and len(table) == m["n_segments"] == tm["n_matched_segments"]
-    # every visible truth segment is either matched or counted as not found; nothing vanishes
-    visible = sum(
-        sum(s["n_pixels"] >= evaluate.DEFAULT_MIN_SEGMENT_PIXELS for s in leaf["segments"])
-        for t in truths
-        for leaf in t["leaves"]
-        if leaf["target"]
-    )
+    # every visible part of a scored leaf is either matched or counted as not found; nothing vanishes
+    visible = sum(s["n_pixels"] >= evaluate.DEFAULT_MIN_SEGMENT_PIXELS for leaf in scored for s in leaf["segments"])
     assert tm["n_truth_segments"] == visible and tm["n_matched_segments"] <= visible
+    assert tm["n_hidden_segments"] == sum(len(leaf["segments"]) for leaf in scored) - visible
     assert tm["segment_recall"] == pytest.approx(tm["n_matched_segments"] / visible)
     # the table's truth angles are the truth file's, and the RMSE is the table's
-    ref = {
-        (leaf["id"], s["index"]): s["rolling_angle_deg"]
-        for t in truths
-        for leaf in t["leaves"]
-        for s in leaf["segments"]
-    }
-    assert set(np.round(table.truth_deg, 6)) <= {round(v, 6) for v in ref.values()}
+    ref = {round(s["rolling_angle_deg"], 6) for t in truths for leaf in t["leaves"] for s in leaf["segments"]}
+    assert set(np.round(table.truth_deg, 6)) <= ref
     assert m["rmse_deg_truth_boxes"] == pytest.approx(float(np.sqrt(np.mean(table.error_deg**2))))
     assert m["synthetic"] is True and m["rmse_deg_detector_boxes"] is None
     assert m["detector_boxes_missing"].startswith("not requested")
     # the evaluation scores exactly the rows `leafkit batch` would write
-    assert int((truth_rows.status == "ok").sum()) == tm["n_estimates"] - tm["n_failed_estimates"]
+    assert int((truth_rows.box_index >= 0).sum()) == tm["n_estimates"]
+    assert tm["n_failed_estimates"] <= int((truth_rows.status == "empty").sum())
+
+
+def test_dataset_on_disk_scores_like_frames_in_memory(field):
+    """The evaluation path (files -> FusionStep -> match_frame) and fusion's own synthetic check
+    (render_frame -> fuse -> select_leaves -> segment_errors) give the same pairs, to the bit."""
+    from leafkit.camera import CameraRig
+    from leafkit.fusion import fuse
+    from leafkit.fusion.synthetic import segment_errors, select_leaves
+    from leafkit.synth.dataset import frame_seed
+
+    res = evaluate.synthetic_field_evaluation(field, split="test", n_frames=N_FRAMES, detector=False, progress=False)
+    table = res.tables["truth_boxes"]
+    truths = dict(zip((f"{field.name}/test/synth_{i:05d}" for i in range(N_FRAMES)), _truths(field), strict=True))
+    got = set()
+    for r in table.itertuples():
+        leaf = [lf for lf in truths[r.frame]["leaves"] if lf["target"]][r.truth_leaf]
+        got.add((r.frame, leaf["id"], r.segment, r.truth_deg, r.computed_deg))
+    want, n_unmatched = set(), 0
+    for i in range(N_FRAMES):
+        fr = synth.render_frame(frame_seed(4242, i), rig=CameraRig.thesis_d435i(), noise=True)
+        leaves = select_leaves(fr.truth)
+        if not leaves:
+            continue
+        ests = fuse(fr.depth_mm, np.array([lf["box"] for lf in leaves], float), CameraRig.thesis_d435i())
+        for row in segment_errors(fr.depth_leaf, leaves, ests, evaluate.DEFAULT_MIN_SEGMENT_PIXELS, frame=i):
+            if np.isfinite(row["estimate_deg"]):
+                key = (f"{field.name}/test/synth_{i:05d}", row["leaf"], row["segment"], row["truth_deg"])
+                want.add((*key, row["estimate_deg"]))
+            else:
+                n_unmatched += 1
+    assert got == want and len(got) > 0
+    assert res.metrics["n_truth_segments"] == len(want) + n_unmatched
 
 
 def test_batch_on_localcluster_equals_sequential_with_fusion(field, truth_rows, tmp_path):
@@ -70,7 +108,7 @@ def test_batch_on_localcluster_equals_sequential_with_fusion(field, truth_rows, 
     ):
         s = batch.run_batch(refs, batch.FusionStep(boxes="truth"), tmp_path / "rows", client=c, progress=False)
     got = batch.read_results(tmp_path / "rows")
-    assert s.frames_processed == 2 and s.frames_failed == 0
+    assert s.frames_processed == N_FRAMES and s.frames_failed == 0
     pd.testing.assert_frame_equal(got, truth_rows)
     assert (got.boxes_source == "truth").all() and got.score.isna().all()
     ok = got[got.status == "ok"]
@@ -82,11 +120,20 @@ def test_batch_on_localcluster_equals_sequential_with_fusion(field, truth_rows, 
 
 
 def test_cli_synthetic_json(field, capsys):
-    code = cli.main(["evaluate", "synthetic", "--dataset", str(field), "--frames", "1", "--no-detector", "--json"])
+    code = cli.main(["evaluate", "synthetic", "--dataset", str(field), "--frames", "3", "--no-detector", "--json"])
     assert code == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["synthetic"] is True and out["n_frames"] == 1 and out["box_sources"] == ["truth_boxes"]
+    assert out["synthetic"] is True and out["n_frames"] == 3 and out["box_sources"] == ["truth_boxes"]
     assert out["rmse_deg_truth_boxes"] is not None and out["n_segments"] > 0
+    assert out["max_distance_m"] == 0.8 and out["min_visible_fraction"] == 0.8
+    code = cli.main(["evaluate", "synthetic", "--dataset", str(field), "--frames", "3", "--no-detector",
+                     "--all-leaves", "--json"])  # fmt: skip
+    every = json.loads(capsys.readouterr().out)
+    assert (
+        every["n_excluded_leaves"] == 0 and every["n_truth_leaves"] == out["n_truth_leaves"] + out["n_excluded_leaves"]
+    )
+    assert cli.main(["evaluate", "synthetic", "--dataset", str(field), "--frames", "3", "--no-detector"]) == 0
+    assert "not scored" in capsys.readouterr().out
 
 
 def test_missing_detector_weights_are_named(field, tmp_path):
@@ -123,14 +170,18 @@ def test_detector_boxes_are_scored_and_counted(field, tmp_path, monkeypatch):
         det.by_checksum[int(layout.read_rgb(field / "images" / "test" / f"{name}.png").astype(np.int64).sum())] = name
     monkeypatch.setitem(batch._DETECTORS, str(weights), det)
     res = evaluate.synthetic_field_evaluation(
-        field, split="test", n_frames=2, detector=weights, score_threshold=0.5, progress=False, n_resamples=200
+        field, split="test", n_frames=N_FRAMES, detector=weights, score_threshold=0.5, progress=False, n_resamples=200
     )
     d = res.metrics["detector_boxes"]
     t = res.metrics["truth_boxes"]
-    assert d["n_estimates"] == t["n_truth_leaves"] + 2  # the weak boxes were dropped, the false ones kept
-    assert d["n_matched_leaves"] == t["n_truth_leaves"] and d["n_false_positives"] == 2
+    # the weak boxes were dropped, the false ones kept (one per frame)
+    assert d["n_estimates"] == t["n_estimates"] + N_FRAMES
+    assert d["n_matched_leaves"] == t["n_truth_leaves"] and d["n_false_positives"] == N_FRAMES
+    # the same leaves are scored and counted with detector boxes as with truth boxes
+    for k in ("n_truth_leaves", "n_excluded_far", "n_excluded_occluded", "n_estimates_on_excluded", "n_truth_segments"):
+        assert d[k] == t[k], k
     assert res.metrics["recall"] == 1.0 and res.metrics["precision"] == pytest.approx(
-        d["n_matched_leaves"] / d["n_estimates"]
+        (d["n_matched_leaves"] + d["n_estimates_on_excluded"]) / d["n_estimates"]
     )
     assert res.metrics["rmse_deg_detector_boxes"] is not None and res.metrics["detector"] == str(weights)
     assert (res.tables["detector_boxes"].iou < 1.0).all() and (res.tables["detector_boxes"].iou > 0.5).all()

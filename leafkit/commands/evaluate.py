@@ -28,6 +28,23 @@ def register(sub) -> None:
     s.add_argument("--detector", default=None, help="detector weights (default reports/detection/model.pt if present)")
     s.add_argument("--no-detector", action="store_true", help="evaluate with truth boxes only")
     s.add_argument("--iou", type=float, default=0.5, help="IoU threshold of a box match (default 0.5)")
+    s.add_argument(
+        "--max-distance", type=float, default=0.8,
+        help="score target leaves up to this distance, m (default 0.8); farther ones are counted, not scored",
+    )  # fmt: skip
+    s.add_argument(
+        "--min-visible", type=float, default=0.8,
+        help="score target leaves at least this visible (default 0.8); others are counted, not scored",
+    )  # fmt: skip
+    s.add_argument(
+        "--min-segment-pixels", type=int, default=400,
+        help="score leaf parts with at least this many colour pixels (default 400)",
+    )  # fmt: skip
+    s.add_argument(
+        "--min-weight", type=float, default=0.0,
+        help="match only mixture means with at least this weight (default 0: all)",
+    )  # fmt: skip
+    s.add_argument("--all-leaves", action="store_true", help="score every target leaf (no distance/visibility rule)")
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=run_synthetic)
     p.set_defaults(func=_usage(p))
@@ -75,12 +92,26 @@ def run_synthetic(args) -> int:
         seed=args.seed,
         detector=False if args.no_detector else args.detector,
         iou_threshold=args.iou,
+        max_distance_m=None if args.all_leaves else args.max_distance,
+        min_visible_fraction=None if args.all_leaves else args.min_visible,
+        min_segment_pixels=args.min_segment_pixels,
+        min_weight=args.min_weight,
     )
     if args.json:
         print_json(res.metrics)
         return 0
     m = res.metrics
     print(f"Synthetic field: {m['n_frames']} frames of {m['dataset']} (SYNTHETIC DATA)")
+    rule = (
+        "every target leaf"
+        if m["max_distance_m"] is None and m["min_visible_fraction"] is None
+        else f"target leaves <= {m['max_distance_m']} m, >= {m['min_visible_fraction']} visible"
+    )
+    print(
+        f"  scored: {m['n_truth_leaves']} {rule}, their {m['n_truth_segments']} parts of >= "
+        f"{m['min_segment_pixels']} px; not scored: {m['n_excluded_far']} far and "
+        f"{m['n_excluded_occluded']} occluded target leaves, {m['n_hidden_segments']} smaller parts"
+    )
 
     def f(x, spec=".3f"):
         return "n/a" if x is None else format(x, spec)
