@@ -604,8 +604,7 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
         # millimetres -> metres in float64, exactly as fusion converts an in-memory uint16 image
         # (leafkit.fusion.points.depth_in_metres); read_depth_png's float32 metres differ by up to
         # 5e-7 m, which is enough to move DBSCAN borders and make disk and memory disagree.
-        mm = np.rint(np.asarray(layout.read_depth_png(dp), dtype=np.float64) / layout.DEPTH_SCALE_M)
-        depth = mm * layout.DEPTH_SCALE_M
+        depth = _read_depth_mm(dp).astype(np.float64) * layout.DEPTH_SCALE_M
     ip = _find(root / "images" / ref.split, ref.name, (".png", ".jpg", ".jpeg")) if rgb else None
     image = layout.read_rgb(ip) if ip is not None else None
     truth = None
@@ -620,6 +619,17 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
         ts = truth.get("timestamp")
     rig = root / "rig.yaml"
     return {"rgb": image, "depth_m": depth, "truth": truth, "timestamp": ts, "rig": str(rig) if rig.is_file() else None}
+
+
+def _read_depth_mm(path: Path) -> np.ndarray:
+    """A one-channel 16-bit depth PNG as its uint16 millimetres (leafkit.io.dataset.read_depth_png's checks)."""
+    import cv2
+
+    d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if d is None or d.dtype != np.uint16 or d.ndim != 2:
+        found = "unreadable" if d is None else f"{d.dtype} {d.shape}"
+        raise FileFormatError(f"depth image {path}: expected a one-channel 16-bit PNG (millimetres), found {found}")
+    return d
 
 
 _RIGS: dict[str, Any] = {}
