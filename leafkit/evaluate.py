@@ -435,6 +435,12 @@ def match_angles(estimated_deg: Any, truth_deg: Any, max_error_deg: float | None
     periodic, so the cost is the plain absolute difference.  Every estimate is
     paired when N <= M (and every truth when N >= M); ``max_error_deg``, if
     given, turns pairs further apart than that into unmatched items.
+
+    The total |difference| often has several optimal assignments (two estimates
+    both below two truths: either pairing gives the same sum); the one with the
+    smaller sum of squared differences is taken -- in one dimension the
+    order-preserving one -- so the pairs, and the RMSE computed from them, do not
+    depend on the order the angles are given in.
     """
     e = np.asarray(estimated_deg, dtype=float).ravel()
     t = np.asarray(truth_deg, dtype=float).ravel()
@@ -442,9 +448,11 @@ def match_angles(estimated_deg: Any, truth_deg: Any, max_error_deg: float | None
         raise InvalidParameter("angles to match: expected finite values, got NaN or infinity")
     if max_error_deg is not None and not float(max_error_deg) > 0:
         raise InvalidParameter(f"max_error_deg must be > 0, got {max_error_deg!r}")
-    cost = np.abs(e[:, None] - t[None, :])
-    keep = None if max_error_deg is None else cost <= float(max_error_deg)
-    return _assign(cost, keep, cost)
+    diff = np.abs(e[:, None] - t[None, :])
+    keep = None if max_error_deg is None else diff <= float(max_error_deg)
+    # ties of the total |difference| broken by the sum of squares (at most 180^2 * 1e-9 = 3e-5 deg per
+    # pair, far below any real difference between two assignments' totals)
+    return _assign(diff + 1e-9 * diff**2, keep, diff)
 
 
 # --------------------------------------------------------------------------- frames
@@ -540,6 +548,7 @@ def match_frame(
     min_weight: float = 0.0,
     max_distance_m: float | None = None,
     min_visible_fraction: float | None = None,
+    pairing: str = "all",
 ) -> FrameMatch:
     """Match one frame's leaf estimates to its truth leaves and their segments.
 
@@ -565,7 +574,13 @@ def match_frame(
         neither a false positive nor scored: it is counted in ``n_estimates_on_excluded``,
         the leaf in ``n_excluded_far`` / ``n_excluded_occluded``.  The same rule holds
         for truth and detector boxes.  Default: every target leaf is scored.
+    pairing : ``"all"`` (default) pairs a leaf's parts with any of its estimated angles
+        (minimum total difference); ``"heaviest"`` only with its k heaviest mixture means,
+        k = its number of scored parts (the others count as extra angles).  With more
+        means than parts, "all" lets each part take its nearest mean.
     """
+    if pairing not in ("all", "heaviest"):
+        raise InvalidParameter(f"pairing must be 'all' or 'heaviest', got {pairing!r}")
     boxes = _boxes(boxes, "estimate boxes")
     if len(estimates) != boxes.shape[0]:
         raise InvalidParameter(f"estimates: expected one per box ({boxes.shape[0]}), got {len(estimates)}")
@@ -601,7 +616,12 @@ def match_frame(
         truth_deg = np.array([float(s["rolling_angle_deg"]) for s in segs])
         if min_weight > 0 and w.size == angles.size:
             n_minor += int(np.count_nonzero(w < min_weight))
-            angles = angles[w >= min_weight]
+            keep = w >= min_weight
+            angles, w = angles[keep], w[keep]
+        if pairing == "heaviest" and w.size == angles.size and angles.size > truth_deg.size:
+            heavy = np.sort(np.argsort(-w, kind="stable")[: truth_deg.size])
+            n_extra += angles.size - heavy.size
+            angles = angles[heavy]
         am = match_angles(angles, truth_deg, max_angle_error_deg)
         n_matched_segments += len(am.pairs)
         n_extra += len(am.unmatched_a)
@@ -758,6 +778,7 @@ def synthetic_field_evaluation(
     min_weight: float = DEFAULT_MIN_WEIGHT,
     max_distance_m: float | None = DEFAULT_MAX_DISTANCE_M,
     min_visible_fraction: float | None = DEFAULT_MIN_VISIBLE_FRACTION,
+    pairing: str = "all",
     n_resamples: int = 2000,
     client: Any = None,
     progress: bool = True,
@@ -785,6 +806,7 @@ def synthetic_field_evaluation(
         not scored, only counted (:func:`leaf_exclusion`); ``None`` scores them all.
         The defaults (0.8 m, 0.8, with ``min_segment_pixels`` 400) are the population
         of :func:`leafkit.fusion.synthetic.select_leaves` / ``segment_errors``.
+    pairing : ``"all"`` or ``"heaviest"`` mixture means per leaf, see :func:`match_frame`.
     client : a dask client to run the frames on (:func:`leafkit.batch.run_batch`
         semantics); default: one after another in this process.
 
@@ -844,6 +866,7 @@ def synthetic_field_evaluation(
         "min_weight": float(min_weight),
         "max_distance_m": None if max_distance_m is None else float(max_distance_m),
         "min_visible_fraction": None if min_visible_fraction is None else float(min_visible_fraction),
+        "pairing": pairing,
         "detector": None if weights is None else str(weights),
         "box_sources": list(steps),
     }
@@ -870,6 +893,7 @@ def synthetic_field_evaluation(
                     min_weight=min_weight,
                     max_distance_m=max_distance_m,
                     min_visible_fraction=min_visible_fraction,
+                    pairing=pairing,
                 )  # fmt: skip
             )
         table, met = summarize_matches(fms, seed=seed, n_resamples=n_resamples)

@@ -319,3 +319,27 @@ def test_far_and_occluded_leaves_are_counted_not_scored():
     assert evaluate.leaf_exclusion(truth["leaves"][1], 0.8, 0.8) == "far"
     assert evaluate.leaf_exclusion(truth["leaves"][2], 0.8, 0.8) == "occluded"
     assert evaluate.leaf_exclusion(truth["leaves"][0], 0.8, 0.8) is None
+
+
+def test_pairing_with_the_heaviest_means_only():
+    truth = {"leaves": [{"box": [0, 0, 10, 10], "segments": [{"rolling_angle_deg": 30.0}]}]}
+    # a heavy mean far from the part and a light one right on it
+    est = [{"angles_deg": [31.0, 80.0, 120.0], "weights": [0.1, 0.6, 0.3], "status": "ok"}]
+    every = evaluate.match_frame(est, [[0, 0, 10, 10]], truth)
+    assert [r["computed_deg"] for r in every.rows] == [31.0] and every.n_extra_angles == 2
+    heavy = evaluate.match_frame(est, [[0, 0, 10, 10]], truth, pairing="heaviest")
+    assert [r["computed_deg"] for r in heavy.rows] == [80.0] and heavy.n_extra_angles == 2
+    with pytest.raises(InvalidParameter, match="pairing"):
+        evaluate.match_frame(est, [[0, 0, 10, 10]], truth, pairing="best")
+
+
+def test_match_angles_does_not_depend_on_input_order():
+    # two estimates below two truths: either pairing has total |difference| 120; the order-preserving
+    # one (smallest sum of squares) is taken whatever the order of the inputs
+    for est, truth in [([10.0, 20.0], [70.0, 80.0]), ([20.0, 10.0], [70.0, 80.0]), ([10.0, 20.0], [80.0, 70.0])]:
+        m = evaluate.match_angles(est, truth)
+        assert sorted((est[a], truth[b]) for a, b in m.pairs) == [(10.0, 70.0), (20.0, 80.0)]
+        assert m.scores.sum() == pytest.approx(120.0)
+    # with more estimates than truths the chosen subset is the L1-optimal one
+    m = evaluate.match_angles([5.0, 31.0, 90.0], [30.0])
+    assert m.pairs.tolist() == [[1, 0]]

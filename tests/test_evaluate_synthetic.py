@@ -80,7 +80,7 @@ def test_dataset_on_disk_scores_like_frames_in_memory(field):
     got = set()
     for r in table.itertuples():
         leaf = [lf for lf in truths[r.frame]["leaves"] if lf["target"]][r.truth_leaf]
-        got.add((r.frame, leaf["id"], r.segment, r.truth_deg, r.computed_deg))
+        got.add((r.frame, leaf["id"], r.segment, round(r.truth_deg, 6), r.computed_deg))
     want, n_unmatched = set(), 0
     for i in range(N_FRAMES):
         fr = synth.render_frame(frame_seed(4242, i), rig=CameraRig.thesis_d435i(), noise=True)
@@ -90,7 +90,8 @@ def test_dataset_on_disk_scores_like_frames_in_memory(field):
         ests = fuse(fr.depth_mm, np.array([lf["box"] for lf in leaves], float), CameraRig.thesis_d435i())
         for row in segment_errors(fr.depth_leaf, leaves, ests, evaluate.DEFAULT_MIN_SEGMENT_PIXELS, frame=i):
             if np.isfinite(row["estimate_deg"]):
-                key = (f"{field.name}/test/synth_{i:05d}", row["leaf"], row["segment"], row["truth_deg"])
+                # truth angles: the file's 4-decimal JSON vs the in-memory float (last bit may differ)
+                key = (f"{field.name}/test/synth_{i:05d}", row["leaf"], row["segment"], round(row["truth_deg"], 6))
                 want.add((*key, row["estimate_deg"]))
             else:
                 n_unmatched += 1

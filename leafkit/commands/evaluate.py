@@ -44,6 +44,10 @@ def register(sub) -> None:
         "--min-weight", type=float, default=0.0,
         help="match only mixture means with at least this weight (default 0: all)",
     )  # fmt: skip
+    s.add_argument(
+        "--pairing", choices=("all", "heaviest"), default="all",
+        help="pair a leaf's parts with all its mixture means (default) or only its k heaviest (k = parts)",
+    )  # fmt: skip
     s.add_argument("--all-leaves", action="store_true", help="score every target leaf (no distance/visibility rule)")
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=run_synthetic)
@@ -96,6 +100,7 @@ def run_synthetic(args) -> int:
         min_visible_fraction=None if args.all_leaves else args.min_visible,
         min_segment_pixels=args.min_segment_pixels,
         min_weight=args.min_weight,
+        pairing=args.pairing,
     )
     if args.json:
         print_json(res.metrics)
