@@ -12,8 +12,9 @@ matches the pipeline's :class:`~leafkit.fusion.LeafEstimate` s to the truth
 leaves (box IoU, optimal assignment) and each leaf's estimated angles to its
 truth segments (optimal assignment on the angle difference).  The field test
 scores what a person with a protractor would measure -- target leaves within
-0.8 m and at least 80 % visible, their parts of at least 400 colour pixels
-(:func:`leaf_exclusion`, the population of :mod:`leafkit.fusion.synthetic`) --
+0.8 m and at least 80 % visible, their parts (segments within 6° merged) of at
+least 400 colour pixels seen at most 75° from face-on (:func:`leaf_exclusion`,
+:func:`merge_parts`; the population of :mod:`leafkit.fusion.synthetic`) --
 with the same rule for truth and detector boxes.  Nothing is dropped silently:
 leaves outside the rule, boxes on them, unmatched detections, missed leaves,
 estimates that failed and truth segments without an estimate are all counted.
@@ -54,6 +55,12 @@ DEFAULT_MIN_SEGMENT_PIXELS = 400
 #: Estimated angles with a mixture weight below this are not matched; 0 keeps every mixture mean, as
 #: leafkit.fusion.synthetic.segment_errors does (a 400-pixel part of a 8000-pixel leaf weighs 0.05).
 DEFAULT_MIN_WEIGHT = 0.0
+#: Parts of a leaf whose truth angles chain within this (deg) are one part: fusion's G-means does not
+#: split closer modes (FusionParams.min_separation_deg), and a protractor would read them as one.
+DEFAULT_MERGE_WITHIN_DEG = 6.0
+#: Parts seen more edge-on than this (deg between normal and line of sight) are not scored: the
+#: renderer's own limit for a target leaf's main part.
+DEFAULT_MAX_VIEW_DEG = 75.0
 
 
 # --------------------------------------------------------------------------- metrics
@@ -490,8 +497,10 @@ class FrameMatch:
     target leaves outside the scoring rule are ``n_excluded_far`` /
     ``n_excluded_occluded``, and an estimate whose box matches one of them is
     ``n_estimates_on_excluded`` (a right detection that is not scored, neither a
-    match nor a false positive).  ``n_truth_segments`` / ``n_hidden_segments`` are
-    the scored leaves' segments with enough / too few pixels.
+    match nor a false positive).  The scored leaves' truth segments are
+    ``n_truth_segments`` (scored parts, after merging) + ``n_hidden_segments``
+    (too few pixels) + ``n_edge_on_segments`` (seen edge-on) + ``n_merged_segments``
+    (merged into another part of the same leaf).
     """
 
     frame: str
@@ -506,6 +515,8 @@ class FrameMatch:
     n_matched_segments: int
     n_extra_angles: int
     n_hidden_segments: int = 0
+    n_merged_segments: int = 0
+    n_edge_on_segments: int = 0
     n_minor_angles: int = 0
     n_excluded_far: int = 0
     n_excluded_occluded: int = 0
@@ -513,6 +524,40 @@ class FrameMatch:
 
     def counts(self) -> dict[str, int]:
         return {k: v for k, v in asdict(self).items() if k.startswith("n_")}
+
+
+def merge_parts(segments: Sequence[Mapping[str, Any]], within_deg: float = 0.0) -> list[dict[str, Any]]:
+    """Truth segments of one leaf whose rolling angles chain within ``within_deg`` as one part.
+
+    A method that reads angles cannot tell apart two parts a few degrees apart, and
+    any angle between them is right for both; a person with a protractor would
+    measure them as one.  The part keeps the largest segment's fields (``index``,
+    ``view_angle_deg``...) with ``n_pixels`` summed, ``rolling_angle_deg`` the
+    pixel-weighted mean and ``merged`` the indices it holds.  ``within_deg = 0``
+    merges nothing.  The rule of :func:`leafkit.fusion.synthetic.segment_errors`'s
+    ``merge_within_deg``.
+    """
+    if within_deg < 0:
+        raise InvalidParameter(f"merge_within_deg must be >= 0, got {within_deg!r}")
+    order = sorted(range(len(segments)), key=lambda i: float(segments[i]["rolling_angle_deg"]))
+    groups: list[list[int]] = []
+    for i in order:
+        a = float(segments[i]["rolling_angle_deg"])
+        if groups and within_deg > 0 and a - float(segments[groups[-1][-1]]["rolling_angle_deg"]) < within_deg:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    out: list[tuple[int, dict[str, Any]]] = []
+    for g in groups:
+        px = [int(segments[i].get("n_pixels", 1)) for i in g]
+        main = g[int(np.argmax(px))]
+        part = {**segments[main], "merged": [segments[i].get("index", i) for i in g]}
+        if len(g) > 1:
+            part["n_pixels"] = sum(px)
+            angles = [float(segments[i]["rolling_angle_deg"]) for i in g]
+            part["rolling_angle_deg"] = float(np.dot(angles, px) / sum(px))
+        out.append((main, part))
+    return [part for _, part in sorted(out, key=lambda t: t[0])]
 
 
 def leaf_exclusion(
@@ -549,6 +594,8 @@ def match_frame(
     max_distance_m: float | None = None,
     min_visible_fraction: float | None = None,
     pairing: str = "all",
+    merge_within_deg: float = 0.0,
+    max_view_deg: float | None = None,
 ) -> FrameMatch:
     """Match one frame's leaf estimates to its truth leaves and their segments.
 
@@ -578,6 +625,11 @@ def match_frame(
         (minimum total difference); ``"heaviest"`` only with its k heaviest mixture means,
         k = its number of scored parts (the others count as extra angles).  With more
         means than parts, "all" lets each part take its nearest mean.
+    merge_within_deg : a scored leaf's segments whose angles chain within this are one
+        part (:func:`merge_parts`), counted in ``n_merged_segments``; 0 merges nothing.
+    max_view_deg : parts whose normal is more than this from the line of sight
+        (``view_angle_deg``, seen edge-on) are not scored, counted in
+        ``n_edge_on_segments``; ``None`` scores them.
     """
     if pairing not in ("all", "heaviest"):
         raise InvalidParameter(f"pairing must be 'all' or 'heaviest', got {pairing!r}")
@@ -591,12 +643,25 @@ def match_frame(
     bm = match_boxes(boxes, truth_boxes, iou_threshold)
     rows: list[dict[str, Any]] = []
 
-    def visible(seg: Mapping[str, Any]) -> bool:
-        return int(seg.get("n_pixels", min_segment_pixels)) >= min_segment_pixels
-
-    segments = [[s for s in leaf["segments"] if visible(s)] if ok else [] for leaf, ok in zip(leaves, scored)]
-    n_truth_segments = sum(len(s) for s in segments)
-    n_hidden = sum(len(leaf["segments"]) for leaf, ok in zip(leaves, scored) if ok) - n_truth_segments
+    segments: list[list[Mapping[str, Any]]] = []
+    n_hidden = n_merged = n_edge_on = 0
+    for leaf, ok in zip(leaves, scored, strict=True):
+        if not ok:
+            segments.append([])
+            continue
+        seen = [sg for sg in leaf["segments"] if int(sg.get("n_pixels", 1)) > 0]
+        parts = merge_parts(seen, merge_within_deg)
+        n_merged += len(seen) - len(parts)
+        big = [sg for sg in parts if int(sg.get("n_pixels", min_segment_pixels)) >= min_segment_pixels]
+        n_hidden += len(leaf["segments"]) - len(seen) + len(parts) - len(big)
+        keep = [
+            sg
+            for sg in big
+            if max_view_deg is None or sg.get("view_angle_deg") is None or sg["view_angle_deg"] <= max_view_deg
+        ]
+        n_edge_on += len(big) - len(keep)
+        segments.append(keep)
+    n_truth_segments = sum(len(sg) for sg in segments)
     n_matched_segments = n_extra = n_failed = n_minor = n_on_excluded = n_matched_leaves = 0
     matched_truth = set()
     for (bi, ti), iou in zip(bm.pairs, bm.scores, strict=True):
@@ -650,6 +715,8 @@ def match_frame(
         n_matched_segments=n_matched_segments,
         n_extra_angles=n_extra,
         n_hidden_segments=n_hidden,
+        n_merged_segments=n_merged,
+        n_edge_on_segments=n_edge_on,
         n_minor_angles=n_minor,
         n_excluded_far=why.count("far"),
         n_excluded_occluded=why.count("occluded"),
@@ -779,6 +846,8 @@ def synthetic_field_evaluation(
     max_distance_m: float | None = DEFAULT_MAX_DISTANCE_M,
     min_visible_fraction: float | None = DEFAULT_MIN_VISIBLE_FRACTION,
     pairing: str = "all",
+    merge_within_deg: float = DEFAULT_MERGE_WITHIN_DEG,
+    max_view_deg: float | None = DEFAULT_MAX_VIEW_DEG,
     n_resamples: int = 2000,
     client: Any = None,
     progress: bool = True,
@@ -807,6 +876,8 @@ def synthetic_field_evaluation(
         The defaults (0.8 m, 0.8, with ``min_segment_pixels`` 400) are the population
         of :func:`leafkit.fusion.synthetic.select_leaves` / ``segment_errors``.
     pairing : ``"all"`` or ``"heaviest"`` mixture means per leaf, see :func:`match_frame`.
+    merge_within_deg, max_view_deg : parts a few degrees apart are one part; parts seen
+        edge-on are not scored (counted), see :func:`match_frame`.
     client : a dask client to run the frames on (:func:`leafkit.batch.run_batch`
         semantics); default: one after another in this process.
 
@@ -867,6 +938,8 @@ def synthetic_field_evaluation(
         "max_distance_m": None if max_distance_m is None else float(max_distance_m),
         "min_visible_fraction": None if min_visible_fraction is None else float(min_visible_fraction),
         "pairing": pairing,
+        "merge_within_deg": float(merge_within_deg),
+        "max_view_deg": None if max_view_deg is None else float(max_view_deg),
         "detector": None if weights is None else str(weights),
         "box_sources": list(steps),
     }
@@ -894,6 +967,8 @@ def synthetic_field_evaluation(
                     max_distance_m=max_distance_m,
                     min_visible_fraction=min_visible_fraction,
                     pairing=pairing,
+                    merge_within_deg=merge_within_deg,
+                    max_view_deg=max_view_deg,
                 )  # fmt: skip
             )
         table, met = summarize_matches(fms, seed=seed, n_resamples=n_resamples)
@@ -921,6 +996,8 @@ def synthetic_field_evaluation(
     metrics["n_excluded_far"] = tm.get("n_excluded_far", 0)
     metrics["n_excluded_occluded"] = tm.get("n_excluded_occluded", 0)
     metrics["n_hidden_segments"] = tm.get("n_hidden_segments", 0)
+    metrics["n_merged_segments"] = tm.get("n_merged_segments", 0)
+    metrics["n_edge_on_segments"] = tm.get("n_edge_on_segments", 0)
     dm = metrics.get("detector_boxes")
     metrics["recall"] = dm["recall"] if dm else None
     metrics["recall_all_targets"] = dm["recall_all_targets"] if dm else None

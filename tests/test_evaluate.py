@@ -343,3 +343,28 @@ def test_match_angles_does_not_depend_on_input_order():
     # with more estimates than truths the chosen subset is the L1-optimal one
     m = evaluate.match_angles([5.0, 31.0, 90.0], [30.0])
     assert m.pairs.tolist() == [[1, 0]]
+
+
+def test_parts_a_few_degrees_apart_are_one_part_and_edge_on_parts_are_counted():
+    segs = [
+        {"index": 0, "rolling_angle_deg": 20.0, "n_pixels": 300, "view_angle_deg": 30.0},
+        {"index": 1, "rolling_angle_deg": 24.0, "n_pixels": 900, "view_angle_deg": 40.0},  # chains with 0 and 2
+        {"index": 2, "rolling_angle_deg": 29.0, "n_pixels": 600, "view_angle_deg": 50.0},
+        {"index": 3, "rolling_angle_deg": 60.0, "n_pixels": 800, "view_angle_deg": 80.0},  # edge-on
+        {"index": 4, "rolling_angle_deg": 90.0, "n_pixels": 0, "view_angle_deg": 10.0},  # not seen at all
+    ]
+    parts = evaluate.merge_parts([s for s in segs if s["n_pixels"] > 0], 6.0)
+    assert [p["index"] for p in parts] == [1, 3] and parts[0]["merged"] == [0, 1, 2]
+    assert parts[0]["n_pixels"] == 1800
+    assert parts[0]["rolling_angle_deg"] == pytest.approx((20 * 300 + 24 * 900 + 29 * 600) / 1800)
+    assert evaluate.merge_parts(segs[:3], 0.0) == [{**s, "merged": [s["index"]]} for s in segs[:3]]
+    truth = {"leaves": [{"box": [0, 0, 10, 10], "target": True, "segments": segs}]}
+    est = [{"angles_deg": [25.0, 61.0], "status": "ok"}]
+    fm = evaluate.match_frame(est, [[0, 0, 10, 10]], truth, min_segment_pixels=400, merge_within_deg=6.0,
+                              max_view_deg=75.0)  # fmt: skip
+    assert [(r["segment"], r["computed_deg"]) for r in fm.rows] == [(1, 25.0)]
+    assert fm.n_truth_segments == 1 and fm.n_merged_segments == 2 and fm.n_edge_on_segments == 1
+    assert fm.n_hidden_segments == 1 and fm.n_extra_angles == 1
+    assert fm.n_truth_segments + fm.n_merged_segments + fm.n_edge_on_segments + fm.n_hidden_segments == len(segs)
+    plain = evaluate.match_frame(est, [[0, 0, 10, 10]], truth, min_segment_pixels=400)
+    assert plain.n_truth_segments == 3 and plain.n_hidden_segments == 2  # 20 deg (300 px) and 90 deg (0 px)

@@ -50,11 +50,18 @@ def test_truth_boxes_end_to_end_counts_are_consistent(field, truth_rows):
     assert tm["n_missed_leaves"] == 0 and tm["recall"] == 1.0 and tm["recall_all_targets"] == 1.0
     table = res.tables["truth_boxes"]
     assert (table.iou == 1.0).all() and len(table) == m["n_segments"] == tm["n_matched_segments"]
-    # every visible part of a scored leaf is either matched or counted as not found; nothing vanishes
+    # every segment of a scored leaf is scored, or counted as hidden, edge-on or merged; nothing vanishes
+    n_seg = sum(len(leaf["segments"]) for leaf in scored)
+    parts = tm["n_truth_segments"]
+    assert parts + tm["n_hidden_segments"] + tm["n_edge_on_segments"] + tm["n_merged_segments"] == n_seg
+    assert 0 < tm["n_matched_segments"] <= parts
+    assert tm["segment_recall"] == pytest.approx(tm["n_matched_segments"] / parts)
+    # without merging and the view limit, the scored parts are the segments of >= 400 px
+    plain = evaluate.synthetic_field_evaluation(
+        field, split="test", n_frames=N_FRAMES, detector=False, progress=False, merge_within_deg=0, max_view_deg=None
+    ).metrics["truth_boxes"]
     visible = sum(s["n_pixels"] >= evaluate.DEFAULT_MIN_SEGMENT_PIXELS for leaf in scored for s in leaf["segments"])
-    assert tm["n_truth_segments"] == visible and tm["n_matched_segments"] <= visible
-    assert tm["n_hidden_segments"] == sum(len(leaf["segments"]) for leaf in scored) - visible
-    assert tm["segment_recall"] == pytest.approx(tm["n_matched_segments"] / visible)
+    assert plain["n_truth_segments"] == visible and plain["n_hidden_segments"] == n_seg - visible
     # the table's truth angles are the truth file's, and the RMSE is the table's
     ref = {round(s["rolling_angle_deg"], 6) for t in truths for leaf in t["leaves"] for s in leaf["segments"]}
     assert set(np.round(table.truth_deg, 6)) <= ref
@@ -74,7 +81,9 @@ def test_dataset_on_disk_scores_like_frames_in_memory(field):
     from leafkit.fusion.synthetic import segment_errors, select_leaves
     from leafkit.synth.dataset import frame_seed
 
-    res = evaluate.synthetic_field_evaluation(field, split="test", n_frames=N_FRAMES, detector=False, progress=False)
+    res = evaluate.synthetic_field_evaluation(
+        field, split="test", n_frames=N_FRAMES, detector=False, progress=False, merge_within_deg=0, max_view_deg=None
+    )  # segment_errors' defaults: every segment of >= 400 px
     table = res.tables["truth_boxes"]
     truths = dict(zip((f"{field.name}/test/synth_{i:05d}" for i in range(N_FRAMES)), _truths(field), strict=True))
     got = set()
@@ -118,6 +127,15 @@ def test_batch_on_localcluster_equals_sequential_with_fusion(field, truth_rows, 
     assert all(((0 <= np.asarray(a)) & (np.asarray(a) <= 180)).all() for a in ok.angles_deg)
     empty = got[got.status == "empty"]
     assert empty.reason.notna().all()
+
+
+def test_scoring_rule_is_fusions_measurable_parts():
+    from leafkit.fusion import synthetic as fs
+
+    if not hasattr(fs, "MEASURABLE"):
+        pytest.skip("leafkit.fusion.synthetic has no MEASURABLE rules")
+    assert evaluate.DEFAULT_MERGE_WITHIN_DEG == fs.MEASURABLE["merge_within_deg"]
+    assert evaluate.DEFAULT_MAX_VIEW_DEG == fs.MEASURABLE["max_view_deg"]
 
 
 def test_cli_synthetic_json(field, capsys):

@@ -48,6 +48,14 @@ def register(sub) -> None:
         "--pairing", choices=("all", "heaviest"), default="all",
         help="pair a leaf's parts with all its mixture means (default) or only its k heaviest (k = parts)",
     )  # fmt: skip
+    s.add_argument(
+        "--merge-within", type=float, default=None,
+        help="a leaf's parts whose angles chain within this many degrees are one part (default %(default)s: the library's)",
+    )  # fmt: skip
+    s.add_argument(
+        "--max-view", type=float, default=None,
+        help="do not score parts seen more edge-on than this, deg (default: the library's)",
+    )  # fmt: skip
     s.add_argument("--all-leaves", action="store_true", help="score every target leaf (no distance/visibility rule)")
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=run_synthetic)
@@ -101,6 +109,8 @@ def run_synthetic(args) -> int:
         min_segment_pixels=args.min_segment_pixels,
         min_weight=args.min_weight,
         pairing=args.pairing,
+        **({} if args.merge_within is None else {"merge_within_deg": args.merge_within}),
+        **({} if args.max_view is None else {"max_view_deg": args.max_view}),
     )
     if args.json:
         print_json(res.metrics)
