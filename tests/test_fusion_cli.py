@@ -36,8 +36,13 @@ def test_truth_boxes_json(dataset, capsys):
     assert [lf["box"] for lf in out["leaves"]] == [list(map(float, t["box"])) for t in targets]  # truth order
     from leafkit.camera import CameraRig
     from leafkit.fusion import fuse
+    from leafkit.io.dataset import read_depth_png
 
-    ref = fuse(f.depth_mm, f.boxes(), CameraRig.thesis_d435i())
+    # the depth as the command reads it (float32 metres): float64 millimetres would move points by ~1e-9 m,
+    # enough to move a border point of DBSCAN and so the fitted subsample
+    depth = read_depth_png(root / "depth" / "test" / "f0.png")
+    assert np.array_equal(np.round(depth * 1000).astype(np.uint16), f.depth_mm)
+    ref = fuse(depth, f.boxes(), CameraRig.thesis_d435i())
     for got, want in zip(out["leaves"], ref, strict=True):
         assert set(got) >= {"box", "status", "angles_deg", "variances", "weights", "grasp_points", "best_grasp_point"}
         assert got["status"] == want.status

@@ -79,6 +79,30 @@ def test_best_grasp_point_is_the_biggest_cluster_not_the_biggest_weight():
     assert (kept[c == 1] == 1).all() and (kept == 0).sum() == 300
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_components_in_one_dbscan_pass_equal_one_dbscan_per_component(seed):
+    """The pipeline clusters all mixture components in one DBSCAN call (components moved apart):
+    the same core points, noise and partition as one call per component (scikit-learn's DBSCAN)."""
+    from sklearn.cluster import DBSCAN
+
+    from leafkit.fusion.pipeline import _component_dbscan
+
+    rng = np.random.default_rng(seed)
+    P = np.c_[rng.uniform(-0.05, 0.05, (3000, 2)), 0.5 + 0.004 * rng.standard_normal(3000)]
+    comp = rng.integers(-1, 4, 3000)
+    comp[np.abs(P[:, 0]) < 0.01] = 2  # components overlap in space: only the shift keeps them apart
+    lab = _component_dbscan(0.006, 8)(P, comp)
+    assert (lab[comp < 0] == -1).all()
+    for j in range(4):
+        m = comp == j
+        ref = DBSCAN(eps=0.006, min_samples=8).fit(P[m]).labels_
+        got = lab[m]
+        assert np.array_equal(got == -1, ref == -1)
+        # same partition: a one-to-one map between the two labelings
+        pairs = set(zip(got[got >= 0].tolist(), ref[ref >= 0].tolist(), strict=True))
+        assert len(pairs) == len({a for a, _ in pairs}) == len({b for _, b in pairs})
+
+
 def test_choose_cluster_score():
     P = np.r_[np.tile([0, 0, 0.5], (1000, 1)), np.tile([0, 0, 1.0], (1500, 1))]
     lab = np.r_[np.zeros(1000, int), np.ones(1500, int)]

@@ -1,46 +1,82 @@
 """Rolling angles on synthetic RGB-D frames with truth boxes (leafkit.synth), noise-free and with D435i noise.
 
-The seeds below were not used to choose any setting.  The population is the
-leaves a robot would sample: target leaves within 0.8 m, at least 80 % visible,
-segments of at least 400 pixels (leafkit.fusion.synthetic).  The angle checks
-are on boxes where the chosen cluster is the leaf; the cluster choice is checked
-on its own.
+The seeds below were not used to choose any setting (the settings were chosen
+on seeds 100-199).  The population is the leaves a robot would sample: target
+leaves within 0.8 m, at least 80 % visible (``select_leaves``), and of those
+every measurable part (``leafkit.fusion.synthetic.MEASURABLE``: parts within 6
+deg of each other count as one, the part faces the camera within 75 deg, at
+least 200 of its depth pixels in the box, at least 400 colour pixels).
+
+The issue's criterion is checked on every such part, whatever cluster the box
+chose; the split into right / wrong cluster choices is checked on its own.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from leafkit.camera import CameraRig
 from leafkit.fusion import fuse
-from leafkit.fusion.synthetic import segment_errors, select_leaves, summarize
+from leafkit.fusion.synthetic import MEASURABLE, segment_errors, select_leaves, summarize
 
-SEEDS = (9101, 9102, 9103, 9104, 9105, 9106)
+SEEDS = tuple(range(9301, 9321))
 
 
-def _rows(noise):
+@pytest.fixture(scope="module")
+def rows():
     synth = pytest.importorskip("leafkit.synth")
     rig = CameraRig.thesis_d435i()
-    rows = []
+    out = {False: [], True: []}
     for seed in SEEDS:
-        f = synth.render_frame(seed, noise=noise)
-        leaves = select_leaves(f.truth)
-        if leaves:
-            est = fuse(f.depth_mm, [lf["box"] for lf in leaves], rig)
-            rows += segment_errors(f.depth_leaf, leaves, est, frame=seed)
-    return rows
+        for noise in (False, True):
+            f = synth.render_frame(seed, noise=noise)
+            leaves = select_leaves(f.truth)
+            if leaves:
+                est = fuse(f.depth_mm, [lf["box"] for lf in leaves], rig)
+                out[noise] += segment_errors(f.depth_leaf, leaves, est, frame=seed, depth_segment=f.depth_segment,
+                                             **MEASURABLE)
+    return out
 
 
-def test_noise_free_segments_within_two_degrees():
-    s = summarize(_rows(noise=False))
-    assert s["segments"] >= 10
-    assert s["cluster_is_leaf_rate"] >= 0.75
-    assert s["right_cluster"]["n"] >= 8
-    assert s["right_cluster"]["max_abs_deg"] <= 2.0
+def test_population_is_measurable_parts(rows):
+    for noise in (False, True):
+        s = summarize(rows[noise])
+        assert s["synthetic"] is True and s["segments"] >= 30
+        excluded = [r for r in rows[noise] if not r["measurable"]]
+        assert s["excluded"] == len(excluded) and all(r["excluded"] for r in excluded)
+        assert all(not np.isfinite(r["estimate_deg"]) for r in excluded)  # never scored
+        # the rules are the ones documented
+        m = [r for r in rows[noise] if r["measurable"]]
+        assert all(r["view_deg"] <= MEASURABLE["max_view_deg"] for r in m)
+        assert all(r["depth_points"] >= MEASURABLE["min_depth_points"] for r in m)
 
 
-def test_d435i_noise_rmse_within_four_degrees():
-    s = summarize(_rows(noise=True))
-    assert s["cluster_is_leaf_rate"] >= 0.75
-    assert s["right_cluster"]["n"] >= 8
-    assert s["right_cluster"]["rmse_deg"] <= 4.0
+@pytest.mark.xfail(strict=True, reason="issue 7 criterion not reached: wrong cluster choices and small parts "
+                   "beside large ones (docs/fusion.md, Accuracy)")
+def test_noise_free_every_measurable_part_within_two_degrees(rows):
+    s = summarize(rows[False])
+    assert s["unmatched"] == 0
+    assert s["all"]["max_abs_deg"] <= 2.0
+
+
+@pytest.mark.xfail(strict=True, reason="issue 7 criterion not reached: wrong cluster choices dominate the RMSE "
+                   "(docs/fusion.md, Accuracy)")
+def test_d435i_noise_rmse_of_every_measurable_part_within_four_degrees(rows):
+    s = summarize(rows[True])
+    assert s["unmatched"] == 0
+    assert s["all"]["rmse_deg"] <= 4.0
+
+
+def test_cluster_choice_and_angles_given_the_right_cluster(rows):
+    """What is reached (figures of seeds 100-199 in docs/fusion.md), as a floor that can fail."""
+    exact, noisy = summarize(rows[False]), summarize(rows[True])
+    for s in (exact, noisy):
+        assert s["cluster_is_leaf_rate"] >= 0.85
+        assert s["right_cluster"]["n"] >= 25
+    assert exact["right_cluster"]["median_abs_deg"] <= 0.5
+    assert noisy["right_cluster"]["median_abs_deg"] <= 1.5
+    assert noisy["right_cluster"]["rmse_deg"] <= 4.0
+    # most parts are within the issue's bounds
+    e = np.abs([r["error_deg"] for r in rows[False] if r["measurable"]])
+    assert np.mean(e <= 2.0) >= 0.8

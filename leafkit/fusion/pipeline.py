@@ -13,6 +13,16 @@ run on the depth camera's organized pixel grid (7x7 windows of the chosen
 cluster's pixels, summed-area tables), which with the cell-based DBSCAN is what
 makes a frame take milliseconds.
 
+Depth stretch (``depth_stretch``, default 2): both DBSCANs of :func:`fuse`
+run on (x, y, z / 2), i.e. two points are neighbours when their lateral
+distance is within eps and their depth difference within 2 eps.  A leaf part
+seen at a grazing angle has its depth pixels spread along the line of sight
+(at 75 deg from face-on, rows 0.5 m away lie ~6 mm apart in depth), and the
+D435i's error is along the line of sight too; with the plain metric such a
+part, or the edge-on fold between two parts, falls apart into its own cluster
+and the box keeps only one part of the leaf.  ``depth_stretch=1`` is the
+plain metric (:func:`estimate_leaf` on a bare cloud always uses it).
+
 Subsampling: G-means and EM are fitted on at most ``fit_samples`` angles drawn
 with ``random_state`` (a leaf gives up to ~15k); every point is then classified
 by the fitted mixture.  The mixture's moments change by a fraction of a degree
@@ -34,7 +44,7 @@ import numpy as np
 from leafkit.errors import InvalidParameter
 from leafkit.fusion._cells import dbscan_cells
 from leafkit.fusion.angles import Y_AXIS, rolling_angles
-from leafkit.fusion.dbscan import _check_params, dbscan
+from leafkit.fusion.dbscan import _check_params
 from leafkit.fusion.gmeans import GMeans
 from leafkit.fusion.grasp import grasp_points
 from leafkit.fusion.mixture import GaussianMixtureEM
@@ -73,6 +83,7 @@ class FusionParams:
     fit_samples: int = 2000  # angles G-means and EM are fitted on (at most)
     component_eps: float | None = None  # DBSCAN radius per component; None = eps
     component_min_samples: int | None = None  # None = min_samples
+    depth_stretch: float = 2.0  # first DBSCAN on (x, y, z / this): eps along the depth axis x this (docs/fusion.md)
     random_state: int = 0
     reference: tuple[float, float, float] = (0.0, 1.0, 0.0)  # rolling-angle reference direction
 
@@ -160,7 +171,33 @@ def _params(params: FusionParams | None, overrides: dict) -> FusionParams:
     return p
 
 
-def _estimate_from_normals(points, normals, p: FusionParams, cluster_fn, box=None, inter=None) -> LeafEstimate:
+def _component_dbscan(eps: float, min_samples: int, depth_stretch: float = 1.0):
+    """DBSCAN of each mixture component's points, all components in one pass.
+
+    Returns ``f(points, component) -> labels`` (-1 = noise or unclassified).
+    Each component's points are moved along x, apart from the others by more
+    than eps, so no neighbourhood spans two components: core points, noise and
+    clusters are those of one DBSCAN per component (tested), with one sort and
+    one cell index instead of k.  ``depth_stretch`` divides z first, as for the
+    first DBSCAN of :func:`fuse`.
+    """
+
+    def run(points, component):
+        lab = np.full(points.shape[0], -1, np.int64)
+        m = component >= 0
+        if not m.any():
+            return lab
+        Q = points[m] * np.array([1.0, 1.0, 1.0 / depth_stretch])
+        c = component[m]
+        lo, hi = Q[:, 0].min(), Q[:, 0].max()
+        Q[:, 0] += c * (hi - lo + 3.0 * eps)
+        lab[m] = dbscan_cells(Q, eps, min_samples)[0]
+        return lab
+
+    return run
+
+
+def _estimate_from_normals(points, normals, p: FusionParams, component_dbscan, box=None, inter=None) -> LeafEstimate:
     """Angles -> G-means -> EM -> classes -> per-component DBSCAN -> grasp points."""
     inter = {} if inter is None else inter
     angles = rolling_angles(normals, p.reference)
@@ -186,7 +223,8 @@ def _estimate_from_normals(points, normals, p: FusionParams, cluster_fn, box=Non
     # classification: the most probable component (GaussianMixtureEM.predict without its input checks)
     logp = np.log(weights) - 0.5 * np.log(var) - 0.5 * (a[:, None] - means) ** 2 / var
     comp[good] = np.argmax(logp, axis=1)
-    grasp, sizes, kept, best = grasp_points(points, comp, means.size, cluster_fn)
+    lab_all = component_dbscan(points, comp)
+    grasp, sizes, kept, best = grasp_points(points, comp, means.size, lambda mask: lab_all[mask])
     inter.update(component=comp, kept=kept, gmeans_centers_deg=np.sort(gm.cluster_centers_[:, 0]),
                  mixture=em, mixture_order=order)
     return LeafEstimate(
@@ -233,10 +271,7 @@ def estimate_leaf(points, viewpoint=(0.0, 0.0, 0.0), params: FusionParams | None
     ceps = p.component_eps or p.eps
     cmin = p.component_min_samples or p.min_samples
 
-    def cluster_fn(mask):
-        return dbscan(P[mask], ceps, cmin)[0]
-
-    return _estimate_from_normals(P, N, p, cluster_fn)
+    return _estimate_from_normals(P, N, p, _component_dbscan(ceps, cmin))
 
 
 def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: float | None = None,
@@ -267,6 +302,8 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
     p = _params(params, overrides)
     _check_params(p.eps, p.min_samples)
     _check_params(p.component_eps or p.eps, p.component_min_samples or p.min_samples)
+    if not (isinstance(p.depth_stretch, float | int) and np.isfinite(p.depth_stretch) and p.depth_stretch > 0):
+        raise InvalidParameter(f"depth_stretch must be a positive number, got {p.depth_stretch!r}")
     boxes = check_boxes(boxes)
     d = depth_in_metres(depth, depth_scale)
     idx, pts_d, pts_c = frame_points(d, rig, p.max_depth)
@@ -299,7 +336,8 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
     inter: dict[str, Any] = {"box_points": bp.points, "box_uv": bp.uv, "box_depth_index": bp.index}
     if bp.n == 0:
         return _empty(f"no depth points inside the box nearer than max_depth = {p.max_depth} m", bp.box, **inter)
-    labels = dbscan_cells(bp.points, p.eps, p.min_samples)[0]  # finite by construction: no input checks
+    Q = bp.points if p.depth_stretch == 1.0 else bp.points * np.array([1.0, 1.0, 1.0 / p.depth_stretch])
+    labels = dbscan_cells(Q, p.eps, p.min_samples)[0]  # finite by construction: no input checks
     inter["dbscan_labels"] = labels
     if not (labels >= 0).any():
         return _empty(f"DBSCAN found only noise among {bp.n} points (eps = {p.eps} m, min_samples = {p.min_samples})",
@@ -327,10 +365,7 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
         radius = p.normal_radius or auto_radius(P, p.normal_neighbours, seed=p.random_state)
         N = estimate_normals(P, radius, (0.0, 0.0, 0.0))
 
-    def cluster_fn(m):
-        return dbscan_cells(P[m], ceps, cmin)[0]
-
-    return _estimate_from_normals(P, N, p, cluster_fn, bp.box, inter)
+    return _estimate_from_normals(P, N, p, _component_dbscan(ceps, cmin, p.depth_stretch), bp.box, inter)
 
 
 __all__ = ["FusionParams", "LeafEstimate", "estimate_leaf", "fuse", "Y_AXIS"]

@@ -7,6 +7,23 @@ matches each box's mixture means to its leaf's truth segments (minimum total
 cluster is that leaf (from the renderer's per-pixel leaf ids), so that a wrong
 cluster choice and an inaccurate angle are told apart.  All figures are
 synthetic.
+
+Which truth segments can be measured (:data:`MEASURABLE`, the accuracy
+checks' definition; by default :func:`segment_errors` scores every segment of
+at least ``min_segment_pixels`` colour pixels, as :mod:`leafkit.evaluate` does):
+
+* parts of one leaf whose rolling angles lie within ``merge_within_deg`` (6 deg,
+  G-means' ``min_separation_deg``) of each other are one part: a method that
+  reads angles cannot tell them apart, and any angle between them is right for
+  both; the part's truth is their pixel-weighted mean angle;
+* the part must face the camera: the angle between its normal and the line of
+  sight at most ``max_view_deg`` (75 deg, the renderer's own rule for a target
+  leaf's main segment); beyond that the part is an edge-on sliver;
+* the depth camera must see it: at least ``min_depth_points`` (200) of its
+  depth pixels project into the box (``depth_segment`` needed).
+
+Segments that fail a rule are kept as rows with ``measurable = False`` and the
+``excluded`` reason; they are not matched and not scored.
 """
 
 from __future__ import annotations
@@ -26,8 +43,31 @@ def select_leaves(truth: dict, max_distance: float = 0.8, min_visible: float = 0
     return out
 
 
+def _merge_close(segments: list[dict], within_deg: float) -> list[dict]:
+    """Segments of one leaf whose rolling angles chain within ``within_deg`` as one part (pixel-weighted angle)."""
+    segs = sorted((s for s in segments if s["n_pixels"] > 0), key=lambda s: s["rolling_angle_deg"])
+    groups: list[list[dict]] = []
+    for s in segs:
+        if groups and within_deg > 0 and s["rolling_angle_deg"] - groups[-1][-1]["rolling_angle_deg"] < within_deg:
+            groups[-1].append(s)
+        else:
+            groups.append([s])
+    out = []
+    for g in groups:
+        n = sum(s["n_pixels"] for s in g)
+        main = max(g, key=lambda s: s["n_pixels"])
+        angle = float(sum(s["rolling_angle_deg"] * s["n_pixels"] for s in g) / n) if len(g) > 1 else main["rolling_angle_deg"]
+        out.append({**main, "n_pixels": n, "merged": [s["index"] for s in g], "rolling_angle_deg": angle})
+    return sorted(out, key=lambda s: s["index"])
+
+
+#: The accuracy checks' definition of a measurable segment (see the module text).
+MEASURABLE = {"merge_within_deg": 6.0, "max_view_deg": 75.0, "min_depth_points": 200}
+
+
 def segment_errors(depth_leaf: np.ndarray, leaves: list[dict], estimates: list, min_segment_pixels: int = 400,
-                   frame: Any = None) -> list[dict]:
+                   frame: Any = None, depth_segment: np.ndarray | None = None, merge_within_deg: float = 0.0,
+                   max_view_deg: float | None = None, min_depth_points: int = 0) -> list[dict]:
     """One row per truth segment (with at least ``min_segment_pixels`` colour pixels) of each leaf.
 
     Parameters
@@ -35,17 +75,29 @@ def segment_errors(depth_leaf: np.ndarray, leaves: list[dict], estimates: list, 
     depth_leaf : (Hd, Wd) leaf id of each depth pixel (``Frame.depth_leaf``).
     leaves : truth leaves, in the order of ``estimates`` (their boxes were fused).
     estimates : LeafEstimate per leaf.
+    depth_segment : (Hd, Wd) segment index of each depth pixel (``Frame.depth_segment``),
+        needed by ``min_depth_points``.
+    merge_within_deg, max_view_deg, min_depth_points : the measurability rules
+        (module text); the defaults score every segment (``**MEASURABLE`` for the
+        accuracy checks' rules).
 
-    Row keys: frame, leaf, distance_m, visible_fraction, segment, truth_deg,
-    estimate_deg (NaN when unmatched or empty), error_deg, cluster_is_leaf
-    (the chosen cluster's points are mostly this leaf), status.
+    Row keys: frame, leaf, distance_m, visible_fraction, segment, merged (segment
+    indices of the part), truth_deg, estimate_deg (NaN when unmatched, empty or
+    not measurable), error_deg, cluster_is_leaf (the chosen cluster's points are
+    mostly this leaf), status, view_deg, depth_points (None without
+    ``depth_segment``), measurable, excluded (the reason, "" when measurable).
     """
     from leafkit.evaluate import match_angles
 
+    if min_depth_points and depth_segment is None:
+        from leafkit.errors import InvalidParameter
+
+        raise InvalidParameter("min_depth_points needs depth_segment (Frame.depth_segment)")
     ids = np.asarray(depth_leaf).ravel()
+    sids = None if depth_segment is None else np.asarray(depth_segment).ravel()
     rows = []
     for leaf, est in zip(leaves, estimates, strict=True):
-        segs = [s for s in leaf["segments"] if s["n_pixels"] >= min_segment_pixels]
+        segs = [s for s in _merge_close(leaf["segments"], merge_within_deg) if s["n_pixels"] >= min_segment_pixels]
         if not segs:
             continue
         inter = est.intermediate
@@ -53,26 +105,49 @@ def segment_errors(depth_leaf: np.ndarray, leaves: list[dict], estimates: list, 
         if est.ok and "chosen" in inter:
             chosen_ids = ids[inter["box_depth_index"][inter["chosen"]]]
             right = bool(np.mean(chosen_ids == leaf["id"]) >= 0.5)
-        t = np.array([s["rolling_angle_deg"] for s in segs], dtype=float)
+        box_idx = inter.get("box_depth_index")
+        excluded = []
+        for s in segs:
+            why = []
+            view = s.get("view_angle_deg")
+            if max_view_deg is not None and view is not None and view > max_view_deg:
+                why.append(f"seen edge-on (view {view:.0f} deg > {max_view_deg:g})")
+            npts = None
+            if sids is not None:
+                idx = np.zeros(0, np.int64) if box_idx is None else np.asarray(box_idx)
+                npts = int(np.sum((ids[idx] == leaf["id"]) & np.isin(sids[idx], s.get("merged", [s["index"]]))))
+                if npts < min_depth_points:
+                    why.append(f"{npts} depth points in the box < {min_depth_points}")
+            excluded.append((npts, "; ".join(why)))
+        keep = [i for i, (_, why) in enumerate(excluded) if not why]
+        t = np.array([segs[i]["rolling_angle_deg"] for i in keep], dtype=float)
         matched = {}
-        if est.ok and est.angles_deg.size:
+        if est.ok and est.angles_deg.size and keep:
             am = match_angles(est.angles_deg, t)
-            matched = {si: float(est.angles_deg[ai]) for ai, si in am.pairs}
+            matched = {keep[si]: float(est.angles_deg[ai]) for ai, si in am.pairs}
         for si, s in enumerate(segs):
             e = matched.get(si, float("nan"))
+            npts, why = excluded[si]
             rows.append({
                 "frame": frame, "leaf": int(leaf["id"]), "distance_m": leaf.get("distance_m"),
                 "visible_fraction": leaf.get("visible_fraction"), "segment": int(s["index"]),
+                "merged": list(s.get("merged", [s["index"]])),
                 "truth_deg": float(s["rolling_angle_deg"]), "estimate_deg": e, "error_deg": e - float(s["rolling_angle_deg"]),
-                "cluster_is_leaf": right, "status": est.status,
+                "cluster_is_leaf": right, "status": est.status, "view_deg": s.get("view_angle_deg"),
+                "depth_points": npts, "measurable": not why, "excluded": why,
             })
     return rows
 
 
 def summarize(rows: list[dict]) -> dict:
-    """Counts, the cluster-choice rate and the angle errors (all rows and right-cluster rows)."""
-    err = np.array([r["error_deg"] for r in rows], dtype=float)
-    right = np.array([r["cluster_is_leaf"] for r in rows], dtype=bool)
+    """Counts, the cluster-choice rate and the angle errors of the measurable rows (all and right-cluster ones).
+
+    ``unmatched``: measurable segments without an estimate (fewer mixture
+    components than parts, or an empty estimate); ``excluded``: rows not measurable.
+    """
+    meas = [r for r in rows if r.get("measurable", True)]
+    err = np.array([r["error_deg"] for r in meas], dtype=float)
+    right = np.array([r["cluster_is_leaf"] for r in meas], dtype=bool)
     good = right & np.isfinite(err)
 
     def stats(e):
@@ -83,9 +158,11 @@ def summarize(rows: list[dict]) -> dict:
 
     return {
         "synthetic": True,
-        "segments": len(rows),
-        "cluster_is_leaf_rate": float(right.mean()) if rows else None,
+        "segments": len(meas),
+        "excluded": len(rows) - len(meas),
+        "cluster_is_leaf_rate": float(right.mean()) if meas else None,
         "all": stats(err[np.isfinite(err)]),
         "right_cluster": stats(err[good]),
+        "wrong_cluster": stats(err[~right & np.isfinite(err)]),
         "unmatched": int((~np.isfinite(err)).sum()),
     }
