@@ -166,3 +166,38 @@ def summarize(rows: list[dict]) -> dict:
         "wrong_cluster": stats(err[~right & np.isfinite(err)]),
         "unmatched": int((~np.isfinite(err)).sum()),
     }
+
+
+def main(argv=None) -> int:
+    """``python -m leafkit.fusion.synthetic --seeds 9301-9320 [--noise] [--set depth_stretch=1]``: summary JSON."""
+    import argparse
+    import json
+
+    from leafkit.camera import CameraRig
+    from leafkit.fusion import fuse
+    from leafkit.synth import render_frame
+
+    ap = argparse.ArgumentParser(description="fusion against synthetic truth (measurable parts, truth boxes)")
+    ap.add_argument("--seeds", default="9301-9320", help="first-last (inclusive)")
+    ap.add_argument("--noise", action="store_true", help="D435i noise model (default: exact depth)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a FusionParams override")
+    args = ap.parse_args(argv)
+    a, _, b = args.seeds.partition("-")
+    overrides = {k: float(v) for k, _, v in (s.partition("=") for s in args.set)}
+    rig = CameraRig.thesis_d435i()
+    rows = []
+    for seed in range(int(a), int(b or a) + 1):
+        f = render_frame(seed, noise=args.noise)
+        leaves = select_leaves(f.truth)
+        if leaves:
+            est = fuse(f.depth_mm, [lf["box"] for lf in leaves], rig, **overrides)
+            rows += segment_errors(f.depth_leaf, leaves, est, frame=seed, depth_segment=f.depth_segment, **MEASURABLE)
+    s = summarize(rows)
+    e = np.abs([r["error_deg"] for r in rows if r["measurable"]])
+    s.update(seeds=args.seeds, noise=args.noise, overrides=overrides, within_2_deg=float(np.mean(e <= 2.0)) if e.size else None)
+    print(json.dumps(s, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
