@@ -235,6 +235,16 @@ class GMeans(ClusterMixin, BaseEstimator):
     def fit(self, X, y=None):
         self._check_params()
         X = validate_data(self, X, dtype=np.float64, ensure_min_samples=1)
+        return self._fit(X)
+
+    def _fit(self, X):
+        """:meth:`fit` on a finite (n, d) float64 array, without scikit-learn's input checks.
+
+        The pipeline fits one G-means per leaf on angles it made itself; the
+        checks cost more than the clustering there.
+        """
+        self._check_params()
+        self.n_features_in_ = int(X.shape[1])
         rng = np.random.default_rng(self.random_state)
         C = X.mean(axis=0, keepdims=True)
         C, labels, n_iter = kmeans(X, C, self.max_iter)

@@ -190,6 +190,11 @@ class GaussianMixtureEM(DensityMixin, BaseEstimator):
     # --- API -------------------------------------------------------------
     def fit(self, X, y=None):
         X = validate_data(self, X, dtype=np.float64, ensure_min_samples=2)
+        return self._fit(X)
+
+    def _fit(self, X):
+        """:meth:`fit` on a finite (n, d) float64 array (n >= 2), without scikit-learn's input checks."""
+        self.n_features_in_ = int(X.shape[1])
         self._check_params(X)
         k = int(self.n_components)
         rng = np.random.default_rng(self.random_state)

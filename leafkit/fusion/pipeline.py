@@ -212,9 +212,9 @@ def _estimate_from_normals(points, normals, p: FusionParams, component_dbscan, b
     fit = a if a.size <= p.fit_samples else a[rng.choice(a.size, p.fit_samples, replace=False)]
     gm = GMeans(alpha=p.gmeans_alpha, max_clusters=p.max_components, min_cluster_size=p.min_component_size,
                 max_test_samples=p.test_samples, min_separation=p.min_separation_deg,
-                random_state=p.random_state).fit(fit[:, None])
+                random_state=p.random_state)._fit(fit[:, None])  # finite float64 angles: no input checks
     em = GaussianMixtureEM(n_components=gm.n_clusters_, means_init=gm.cluster_centers_, tol=p.em_tol_deg,
-                           max_iter=p.em_max_iter, random_state=p.random_state).fit(fit[:, None])
+                           max_iter=p.em_max_iter, random_state=p.random_state)._fit(fit[:, None])
     order = np.argsort(em.means_[:, 0])
     means = em.means_[order, 0]
     var = em.covariances_[order, 0, 0]
