@@ -17,7 +17,7 @@ Depth stretch (``depth_stretch``, default 2): both DBSCANs of :func:`fuse`
 run on (x, y, z / 2), i.e. two points are neighbours when their lateral
 distance is within eps and their depth difference within 2 eps.  A leaf part
 seen at a grazing angle has its depth pixels spread along the line of sight
-(at 75 deg from face-on, rows 0.5 m away lie ~6 mm apart in depth), and the
+(75 deg from face-on at 0.5 m: ~5 mm between neighbouring pixels), and the
 D435i's error is along the line of sight too; with the plain metric such a
 part, or the edge-on fold between two parts, falls apart into its own cluster
 and the box keeps only one part of the leaf.  ``depth_stretch=1`` is the
