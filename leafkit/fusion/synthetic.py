@@ -183,7 +183,15 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a FusionParams override")
     args = ap.parse_args(argv)
     a, _, b = args.seeds.partition("-")
-    overrides = {k: float(v) for k, _, v in (s.partition("=") for s in args.set)}
+    from dataclasses import asdict
+
+    from leafkit.fusion import FusionParams
+
+    defaults = asdict(FusionParams())
+    overrides = {}
+    for item in args.set:
+        k, _, v = item.partition("=")
+        overrides[k] = int(v) if isinstance(defaults.get(k), int) and not isinstance(defaults.get(k), bool) else float(v)
     rig = CameraRig.thesis_d435i()
     rows = []
     for seed in range(int(a), int(b or a) + 1):
