@@ -136,3 +136,65 @@ def test_detector_rejects_bad_images(run2):
         det.predict(np.zeros((10, 10, 5), np.uint8))
     with pytest.raises(InvalidParameter, match="uint8"):
         det.predict(np.zeros((10, 10, 3), np.float32))
+
+
+def test_weight_ema_follows_its_formula():
+    """After each update the average is d * average + (1 - d) * weights, d = decay (1 - exp(-n / ramp))."""
+    from leafkit.detect.train import WeightEMA
+
+    torch.manual_seed(1)
+    model = torch.nn.Sequential(torch.nn.Conv2d(3, 4, 3), torch.nn.BatchNorm2d(4))
+    ema = WeightEMA(model, decay=0.9, ramp=2.0)
+    start = {k: v.clone() for k, v in model.state_dict().items()}
+    expected = {k: v.clone().double() for k, v in start.items()}
+    for n in (1, 2, 3):
+        with torch.no_grad():
+            for p in model.parameters():
+                p.add_(torch.randn_like(p))
+        model.train()(torch.randn(2, 3, 8, 8))  # moves the batch-norm statistics too
+        ema.update(model)
+        d = 0.9 * (1 - math.exp(-n / 2.0))
+        for k, v in model.state_dict().items():
+            if v.dtype.is_floating_point:
+                expected[k] = d * expected[k] + (1 - d) * v.double()
+            else:
+                expected[k] = v.clone().double()
+    for k, v in ema.model.state_dict().items():
+        torch.testing.assert_close(v.double(), expected[k], rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(ema.model[0].weight, model[0].weight)
+    assert not any(p.requires_grad for p in ema.model.parameters())
+
+
+def test_resume_with_weight_ema_matches(toy, tmp_path):
+    """The averaged weights are part of the resume state: interrupted + resumed == uninterrupted."""
+    kw = dict(ema_decay=0.99, ema_ramp=5.0, eval_every=0)
+    ref = train(toy, _cfg(**kw), tmp_path / "a", progress=False)
+    train(toy, _cfg(epochs=1, **kw), tmp_path / "b", progress=False)
+    resumed = train(toy, _cfg(**kw), tmp_path / "b", resume=True, progress=False)
+    a = torch.load(ref.model_path, weights_only=True)["state_dict"]
+    b = torch.load(resumed.model_path, weights_only=True)["state_dict"]
+    for k in a:
+        torch.testing.assert_close(b[k], a[k], rtol=1e-5, atol=1e-6)
+    last = torch.load(tmp_path / "a" / "last.pt", weights_only=True)
+    # model.pt holds the average, last.pt the raw weights beside it.
+    assert any(not torch.equal(last["state_dict"][k], a[k]) for k in a if a[k].dtype.is_floating_point)
+    torch.testing.assert_close(last["ema_state_dict"]["layers.0.conv.weight"], a["layers.0.conv.weight"])
+
+
+def test_objectness_target_iou_option():
+    """With obj_iou_target the responsible cell's objectness target is the IoU of its box, not 1."""
+    model = build_model("yolov3-tiny", 1, [(8, 8), (16, 16), (24, 24), (32, 32), (48, 48), (64, 64)], 0.25, img_size=64)
+    heads = [torch.zeros(1, 3, 2, 2, 6), torch.zeros(1, 3, 4, 4, 6)]
+    heads[0][..., 4] = -8.0
+    heads[1][..., 4] = -8.0
+    target = torch.tensor([[0, 0, 24 / 64, 24 / 64, 8 / 64, 16 / 64]])  # (8, 16) box, anchor (16, 16): IoU 0.5
+    base = dict(box="giou", ignore_thresh=1.0)
+    for logit in (-2.0, 0.0, 3.0):
+        h = [x.clone() for x in heads]
+        h[1][0, :, 1, 1, 4] = logit
+        _, one = yolo_loss(h, target, model.anchors, 64, LossConfig(**base))
+        _, iou = yolo_loss(h, target, model.anchors, 64, LossConfig(**base, obj_iou_target=True))
+        p = torch.sigmoid(torch.tensor(logit))
+        # The only positive is anchor 1 of the fine head; all other terms are the same in both runs.
+        bce = lambda t: float(-(t * torch.log(p) + (1 - t) * torch.log(1 - p)))  # noqa: E731
+        assert iou["obj"] - one["obj"] == pytest.approx(bce(0.5) - bce(1.0), abs=1e-4)

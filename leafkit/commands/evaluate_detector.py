@@ -8,7 +8,8 @@ def register(sub) -> None:
     p.add_argument("--weights", required=True, help="checkpoint written by `leafkit train` (model.pt)")
     p.add_argument("--data", required=True, help="dataset folder in the YOLO layout")
     p.add_argument("--split", default="test", help="split to evaluate (default test)")
-    p.add_argument("--score-threshold", type=float, default=0.5, help="operating point for precision/recall (default 0.5)")
+    p.add_argument("--score-threshold", type=float,
+                   help="operating point for precision/recall (default: the training configuration's, else 0.5)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=run)
@@ -20,7 +21,10 @@ def run(args) -> int:
 
     det = Detector.load(args.weights, device=args.device)
     ds = YoloDataset(args.data, args.split, det.img_size, cache=False)
-    m = evaluate_dataset(det, ds, score_threshold=args.score_threshold, progress=not args.json)
+    threshold = args.score_threshold
+    if threshold is None:
+        threshold = float(det.meta.get("config", {}).get("score_threshold", 0.5))
+    m = evaluate_dataset(det, ds, score_threshold=threshold, progress=not args.json)
     out = {**m.as_dict(), "split": args.split, "data": str(args.data), "weights": str(args.weights),
            "synthetic": bool(read_data_yaml(ds.root).get("synthetic", False))}
     if args.json:

@@ -42,6 +42,7 @@ class LossConfig:
     lambda_cls: float = 1.0
     ignore_thresh: float = 0.7  # Darknet's yolov3.cfg value (the paper's text says 0.5)
     multi_anchor_iou: float | None = None
+    obj_iou_target: bool = False  # objectness target = IoU of the responsible prediction (else 1)
 
 
 def yolo_loss(
@@ -117,8 +118,8 @@ def yolo_loss(
             gi = (gxy[tj, 0] / stride).long().clamp(0, ww - 1)
             gj = (gxy[tj, 1] / stride).long().clamp(0, hh - 1)
             p = raw[bi, ai, gj, gi]  # (M, 5 + nc)
+            pb = pbox[bi, ai, gj, gi]
             if cfg.box == "giou":
-                pb = pbox[bi, ai, gj, gi]
                 box_l = box_l + (1.0 - elementwise_iou(pb, gt_xyxy[tj], giou=True)).sum()
             else:
                 txy = gxy[tj] / stride - torch.stack((gi, gj), 1).to(raw.dtype)
@@ -129,7 +130,10 @@ def yolo_loss(
             if p.shape[1] > 5:
                 cls_t = F.one_hot(cls_idx[tj], p.shape[1] - 5).to(raw.dtype)
                 cls_l = cls_l + F.binary_cross_entropy_with_logits(p[:, 5:], cls_t, reduction="sum")
-            obj_target[bi, ai, gj, gi] = 1.0
+            if cfg.obj_iou_target:
+                obj_target[bi, ai, gj, gi] = elementwise_iou(pb.detach(), gt_xyxy[tj]).clamp(0.0, 1.0)
+            else:
+                obj_target[bi, ai, gj, gi] = 1.0
             weight[bi, ai, gj, gi] = cfg.lambda_obj
         obj_l = obj_l + (F.binary_cross_entropy_with_logits(raw[..., 4], obj_target, reduction="none") * weight).sum()
 

@@ -17,8 +17,9 @@ Named configurations (:data:`CONFIGS`):
     Use it when you want the 200 epochs to count.
 ``quick``
     What runs on a 2-core laptop CPU in under 15 minutes on 600 synthetic images:
-    YOLOv3-tiny at width 0.5, image size 320, AdamW with a cosine schedule, GIoU box
-    loss, and the Table 3.1 augmentations.
+    YOLOv3-tiny at width 0.5, image size 320, 45 epochs of batch 8, AdamW with a cosine
+    schedule, an exponential moving average of the weights, GIoU box loss weighted x5,
+    objectness target = IoU of the predicted box, and the Table 3.1 augmentations.
 ``smoke``
     Seconds: a tiny network on a handful of images, to check that everything runs.
 
@@ -65,6 +66,8 @@ class TrainConfig:
     milestones: tuple[int, ...] = ()
     warmup_epochs: float = 0.0
     min_lr_ratio: float = 0.01  # cosine floor, as a fraction of lr
+    ema_decay: float | None = None  # exponential moving average of the weights (None: off)
+    ema_ramp: float = 200.0  # EMA warm-up: decay x (1 - exp(-updates / ramp))
     # augmentation (Table 3.1)
     brightness: float = 0.18
     translate: float = 0.12
@@ -74,6 +77,7 @@ class TrainConfig:
     box_loss: str = "mse"
     ignore_thresh: float = 0.7
     multi_anchor_iou: float | None = None
+    obj_iou_target: bool = False
     lambda_box: float = 1.0
     lambda_noobj: float = 1.0
     # evaluation
@@ -97,6 +101,8 @@ class TrainConfig:
             raise InvalidParameter(f"optimizer must be sgd, adam or adamw, got {self.optimizer!r}")
         if self.lr_schedule not in ("step", "multistep", "cosine", "constant"):
             raise InvalidParameter(f"lr_schedule must be step, multistep, cosine or constant, got {self.lr_schedule!r}")
+        if self.ema_decay is not None and not 0.0 < float(self.ema_decay) < 1.0:
+            raise InvalidParameter(f"ema_decay must be in (0, 1) or None, got {self.ema_decay!r}")
         if self.box_loss not in ("mse", "giou"):
             raise InvalidParameter(f"box_loss must be mse or giou, got {self.box_loss!r}")
         self.milestones = tuple(int(m) for m in self.milestones)
@@ -147,17 +153,20 @@ def quick_config() -> TrainConfig:
         arch="yolov3-tiny",
         width=0.5,
         img_size=320,
-        epochs=30,
-        batch_size=16,
+        epochs=45,
+        batch_size=8,
         optimizer="adamw",
         lr=0.002,
         weight_decay=0.0005,
         lr_schedule="cosine",
         warmup_epochs=1.0,
+        ema_decay=0.998,
         box_loss="giou",
-        lambda_box=2.0,
+        lambda_box=5.0,
         multi_anchor_iou=0.3,
+        obj_iou_target=True,
         eval_every=5,
+        score_threshold=0.25,  # scores are IoU estimates here, not probabilities: 0.5 would be strict
         threads=2,
     )
 
@@ -234,6 +243,37 @@ def _make_optimizer(model, cfg: TrainConfig):
     return torch.optim.AdamW(groups, lr=cfg.lr, betas=(cfg.momentum, 0.999))
 
 
+class WeightEMA:
+    """Exponential moving average of a model's weights (and batch-norm statistics).
+
+    After every optimiser step ``ema = d * ema + (1 - d) * weights`` with
+    ``d = decay * (1 - exp(-updates / ramp))``, so early, still random weights fade quickly.
+    Evaluating the average instead of the last weights smooths out the noise of the last
+    updates, which matters most in short runs.
+    """
+
+    def __init__(self, model, decay: float, ramp: float = 200.0, updates: int = 0):
+        import copy
+
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.decay, self.ramp, self.updates = float(decay), float(ramp), int(updates)
+
+    def update(self, model) -> None:
+        import torch
+
+        self.updates += 1
+        d = self.decay * (1.0 - math.exp(-self.updates / self.ramp))
+        with torch.no_grad():
+            current = model.state_dict()
+            for k, v in self.model.state_dict().items():
+                if v.dtype.is_floating_point:
+                    v.mul_(d).add_(current[k].detach(), alpha=1.0 - d)
+                else:
+                    v.copy_(current[k])
+
+
 def train(
     data: str | Path,
     config: TrainConfig | str = "quick",
@@ -302,6 +342,8 @@ def train(
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, len(names), anchors, cfg.width, cfg.depth, cfg.img_size).to(device)
+    # NHWC tensors: the CPU convolutions of these thin networks run ~1.5x faster (same results).
+    model = model.to(memory_format=torch.channels_last)
     optimizer = _make_optimizer(model, cfg)
     rows: list[dict] = []
     if state is not None:
@@ -309,11 +351,18 @@ def train(
         optimizer.load_state_dict(state["optimizer"])
         rows = [dict(r) for r in state.get("curves", [])]
         torch.set_rng_state(state["torch_rng"])
+    ema = None
+    if cfg.ema_decay is not None:
+        ema = WeightEMA(model, cfg.ema_decay, cfg.ema_ramp)
+        if state is not None and "ema_state_dict" in state:
+            ema.model.load_state_dict(state["ema_state_dict"])
+            ema.updates = int(state.get("ema_updates", 0))
+    evaluated = ema.model if ema is not None else model
     loss_cfg = LossConfig(
         box=cfg.box_loss, lambda_box=cfg.lambda_box, lambda_noobj=cfg.lambda_noobj,
-        ignore_thresh=cfg.ignore_thresh, multi_anchor_iou=cfg.multi_anchor_iou,
+        ignore_thresh=cfg.ignore_thresh, multi_anchor_iou=cfg.multi_anchor_iou, obj_iou_target=cfg.obj_iou_target,
     )
-    detector = Detector(model, cfg.img_size, conf_threshold=0.001, iou_threshold=cfg.nms_iou, device=device, names=names)
+    detector = Detector(evaluated, cfg.img_size, conf_threshold=0.001, iou_threshold=cfg.nms_iou, device=device, names=names)
     n_batches = math.ceil(len(train_set) / cfg.batch_size)
     extra_base = {"config": cfg.to_dict(), "names": names, "synthetic": synthetic}
     t0 = time.perf_counter()
@@ -330,12 +379,14 @@ def train(
             lr = cfg.lr_at(epoch + it / n_batches)
             for g in optimizer.param_groups:
                 g["lr"] = lr
-            x = x.to(device)
+            x = x.to(device).contiguous(memory_format=torch.channels_last)
             loss, parts = yolo_loss(model(x), t, model.anchors, cfg.img_size, loss_cfg)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
             optimizer.step()
+            if ema is not None:
+                ema.update(model)
             for key in sums:
                 sums[key] += parts[key]
             bar.set_postfix(loss=f"{parts['total']:.3f}", lr=f"{lr:.2g}")
@@ -363,8 +414,12 @@ def train(
             w = csv.DictWriter(fh, fieldnames=CURVE_FIELDS)
             w.writeheader()
             w.writerows(rows)
-        save_checkpoint(last_path, model, {**extra_base, "epoch": epoch, "optimizer": optimizer.state_dict(),
-                                           "curves": rows, "torch_rng": torch.get_rng_state()})
+        resume_state = {**extra_base, "epoch": epoch, "optimizer": optimizer.state_dict(),
+                        "curves": rows, "torch_rng": torch.get_rng_state()}
+        if ema is not None:
+            resume_state.update(ema_state_dict={k: v.detach().cpu() for k, v in ema.model.state_dict().items()},
+                                ema_updates=ema.updates)
+        save_checkpoint(last_path, model, resume_state)
     seconds = time.perf_counter() - t0
     final = evaluate_dataset(detector, test_set, score_threshold=cfg.score_threshold)
     metrics = {
@@ -377,6 +432,6 @@ def train(
         "device": str(device),
         "data": str(data),
     }
-    model_path = save_checkpoint(out / "model.pt", model, {**extra_base, "epoch": cfg.epochs - 1, "metrics": metrics})
+    model_path = save_checkpoint(out / "model.pt", evaluated, {**extra_base, "epoch": cfg.epochs - 1, "metrics": metrics})
     write_json(out / "metrics.json", metrics)
     return TrainResult(model_path, out / "curves.csv", metrics, seconds)
