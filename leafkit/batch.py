@@ -663,6 +663,21 @@ def _detector(weights: str):
     return det
 
 
+def detector_operating_point(weights: str | os.PathLike) -> float:
+    """The score threshold a detector is meant to be used at: its training configuration's
+    ``score_threshold`` (``leafkit train`` stores it in the checkpoint), else 0.5."""
+    det = _DETECTORS.get(str(weights))
+    if det is not None:
+        meta = getattr(det, "meta", None) or {}
+    else:
+        from leafkit.detect.infer import load_checkpoint
+
+        meta = load_checkpoint(weights)
+    cfg = meta.get("config") if isinstance(meta, dict) else None
+    value = cfg.get("score_threshold") if isinstance(cfg, dict) else None
+    return 0.5 if value is None else float(value)
+
+
 @dataclass
 class FusionStep:
     """The default per-frame function: boxes, then :func:`leafkit.fusion.fuse`, one row per box.
@@ -671,19 +686,20 @@ class FusionStep:
     ----------
     boxes : ``"truth"`` (the target leaves' boxes from the frame's truth or labels)
         or the path of detector weights (:meth:`leafkit.detect.Detector.load`).
-    score_threshold : detector boxes below this score are dropped.
+    score_threshold : detector boxes below this score are dropped; ``None`` (default):
+        the detector's own operating point (:func:`detector_operating_point`).
     rig : a rig YAML file (:meth:`leafkit.camera.CameraRig.from_file`); default the
         dataset's ``rig.yaml``, else the thesis's D435i.
     """
 
     boxes: str = "truth"
-    score_threshold: float = 0.5
+    score_threshold: float | None = None
     rig: str | None = None
 
     def __post_init__(self) -> None:
         if self.boxes != "truth" and not Path(self.boxes).is_file():
             raise DataNotFound(f"--boxes {self.boxes!r}: expected 'truth' or a detector weights file, found neither")
-        if not 0 <= float(self.score_threshold) <= 1:
+        if self.score_threshold is not None and not 0 <= float(self.score_threshold) <= 1:
             raise InvalidParameter(f"score_threshold must be in [0, 1], got {self.score_threshold!r}")
         if self.rig is not None and not Path(self.rig).is_file():
             raise DataNotFound(f"rig file {self.rig} does not exist")
@@ -697,9 +713,15 @@ class FusionStep:
         if self.boxes != "truth":
             d["weights"] = str(Path(self.boxes).resolve())
             d["weights_sha1"] = hashlib.sha1(Path(self.boxes).read_bytes()).hexdigest()
-            d["score_threshold"] = float(self.score_threshold)
+            d["score_threshold"] = self.threshold()
         d["rig"] = str(Path(self.rig).resolve()) if self.rig else "dataset rig.yaml, else thesis_d435i"
         return d
+
+    def threshold(self) -> float:
+        """The detector score threshold in use (the given one, else the detector's operating point)."""
+        if self.score_threshold is not None:
+            return float(self.score_threshold)
+        return detector_operating_point(self.boxes) if self.boxes != "truth" else 0.5
 
     def frame_boxes(self, frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | None]:
         """(N, 4) xyxy boxes and (N,) scores (None for truth boxes) of one loaded frame."""
@@ -711,9 +733,11 @@ class FusionStep:
             return np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4), None
         if frame.get("rgb") is None:
             raise DataNotFound("detector boxes requested but the frame has no colour image")
-        boxes, scores = _detector(self.boxes).predict(frame["rgb"], conf_threshold=float(self.score_threshold))
+        det = _detector(self.boxes)
+        threshold = self.threshold()
+        boxes, scores = det.predict(frame["rgb"], conf_threshold=threshold)
         boxes, scores = np.asarray(boxes, float).reshape(-1, 4), np.asarray(scores, float).ravel()
-        keep = scores >= float(self.score_threshold)
+        keep = scores >= threshold
         return boxes[keep], scores[keep]
 
     def __call__(self, ref: FrameRef) -> list[dict[str, Any]]:

@@ -840,7 +840,7 @@ def synthetic_field_evaluation(
     seed: int = 2021,
     detector: str | Path | bool | None = None,
     iou_threshold: float = 0.5,
-    score_threshold: float = 0.5,
+    score_threshold: float | None = None,
     min_segment_pixels: int = DEFAULT_MIN_SEGMENT_PIXELS,
     min_weight: float = DEFAULT_MIN_WEIGHT,
     max_distance_m: float | None = DEFAULT_MAX_DISTANCE_M,
@@ -866,7 +866,8 @@ def synthetic_field_evaluation(
         exists (else detector boxes are skipped and ``detector_boxes`` is reported as
         missing); ``False`` evaluates truth boxes only.
     iou_threshold : minimum IoU of a detection to match a truth leaf.
-    score_threshold : detector score threshold.
+    score_threshold : detector score threshold; ``None``: the detector's operating point
+        (:func:`leafkit.batch.detector_operating_point`, 0.5 for checkpoints without one).
     min_segment_pixels : segments of a scored leaf seen by fewer colour pixels are not
         scored (counted as hidden), see :func:`match_frame`.
     min_weight : mixture components lighter than this are not matched (counted as
@@ -922,6 +923,7 @@ def synthetic_field_evaluation(
     steps = {"truth_boxes": batch.FusionStep(boxes="truth")}
     if weights is not None:
         steps["detector_boxes"] = batch.FusionStep(boxes=str(weights), score_threshold=score_threshold)
+        score_threshold = steps["detector_boxes"].threshold()
 
     tables: dict[str, Any] = {}
     matches: dict[str, list[FrameMatch]] = {}
@@ -941,6 +943,7 @@ def synthetic_field_evaluation(
         "merge_within_deg": float(merge_within_deg),
         "max_view_deg": None if max_view_deg is None else float(max_view_deg),
         "detector": None if weights is None else str(weights),
+        "score_threshold": None if weights is None else float(score_threshold),
         "box_sources": list(steps),
     }
     for source, step in steps.items():

@@ -325,3 +325,34 @@ def test_png_depth_reads_back_as_fusion_converts_the_uint16_image(tmp_path):
     want = depth_in_metres(mm)
     assert got.dtype == np.float64 and np.array_equal(got == 0, mm == 0)
     assert np.array_equal(np.where(mm == 0, np.nan, got), want, equal_nan=True)
+
+
+class _StandInDetector:
+    """Three boxes scored 0.9, 0.3 and 0.1; trained (meta) to be used at 0.25."""
+
+    def __init__(self, meta):
+        self.meta = meta
+
+    def predict(self, rgb, conf_threshold=None):
+        return np.array([[0, 0, 10, 10], [20, 0, 30, 10], [40, 0, 50, 10]], float), np.array([0.9, 0.3, 0.1])
+
+
+def test_detector_boxes_use_the_detectors_operating_point(tmp_path, monkeypatch):
+    import torch
+
+    from leafkit.detect.infer import CHECKPOINT_FORMAT
+
+    weights = tmp_path / "model.pt"
+    torch.save({"format": CHECKPOINT_FORMAT, "state_dict": {}, "sections": [], "config": {"score_threshold": 0.25}},
+               weights)  # fmt: skip
+    assert batch.detector_operating_point(weights) == 0.25  # read from the checkpoint itself
+    monkeypatch.setitem(batch._DETECTORS, str(weights), _StandInDetector({"config": {"score_threshold": 0.25}}))
+    frame = {"rgb": np.zeros((20, 60, 3), np.uint8)}
+    own = batch.FusionStep(boxes=str(weights))
+    assert own.threshold() == 0.25 and own.describe()["score_threshold"] == 0.25
+    boxes, scores = own.frame_boxes(frame)
+    assert scores.tolist() == [0.9, 0.3] and boxes.shape == (2, 4)
+    given = batch.FusionStep(boxes=str(weights), score_threshold=0.5)
+    assert given.frame_boxes(frame)[1].tolist() == [0.9] and given.describe()["score_threshold"] == 0.5
+    monkeypatch.setitem(batch._DETECTORS, str(weights), _StandInDetector({}))  # a checkpoint without one
+    assert batch.FusionStep(boxes=str(weights)).threshold() == 0.5

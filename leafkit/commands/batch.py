@@ -23,7 +23,10 @@ def register(sub) -> None:
     p.add_argument("--split", default=None, help="only this split of each dataset (default: every split)")
     p.add_argument("--scheduler", default=None, help="address of an existing dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: CPU count)")
-    p.add_argument("--score", type=float, default=0.5, help="detector score threshold (default 0.5)")
+    p.add_argument(
+        "--score", type=float, default=None,
+        help="detector score threshold (default: the detector's operating point from training, else 0.5)",
+    )  # fmt: skip
     p.add_argument("--no-resume", action="store_true", help="start over instead of skipping frames already written")
     p.add_argument("--retry-failed", action="store_true", help="process frames recorded as failed again")
     p.add_argument(

@@ -29,6 +29,10 @@ def register(sub) -> None:
     s.add_argument("--no-detector", action="store_true", help="evaluate with truth boxes only")
     s.add_argument("--iou", type=float, default=0.5, help="IoU threshold of a box match (default 0.5)")
     s.add_argument(
+        "--score-threshold", type=float, default=None,
+        help="detector score threshold (default: the detector's operating point from training, else 0.5)",
+    )  # fmt: skip
+    s.add_argument(
         "--max-distance", type=float, default=0.8,
         help="score target leaves up to this distance, m (default 0.8); farther ones are counted, not scored",
     )  # fmt: skip
@@ -104,6 +108,7 @@ def run_synthetic(args) -> int:
         seed=args.seed,
         detector=False if args.no_detector else args.detector,
         iou_threshold=args.iou,
+        score_threshold=args.score_threshold,
         max_distance_m=None if args.all_leaves else args.max_distance,
         min_visible_fraction=None if args.all_leaves else args.min_visible,
         min_segment_pixels=args.min_segment_pixels,
