@@ -153,7 +153,7 @@ def quick_config() -> TrainConfig:
         arch="yolov3-tiny",
         width=0.5,
         img_size=320,
-        epochs=45,
+        epochs=30,  # 45 reached the same AP (0.197 vs 0.19-0.20 at epochs 30-40) but ran past 15 minutes
         batch_size=8,
         optimizer="adamw",
         lr=0.002,
