@@ -17,7 +17,7 @@ Named configurations (:data:`CONFIGS`):
     Use it when you want the 200 epochs to count.
 ``quick``
     What runs on a 2-core laptop CPU in under 15 minutes on 600 synthetic images:
-    YOLOv3-tiny at width 0.5, image size 320, 45 epochs of batch 8, AdamW with a cosine
+    YOLOv3-tiny at width 0.5, image size 320, 30 epochs of batch 8, AdamW with a cosine
     schedule, an exponential moving average of the weights, GIoU box loss weighted x5,
     objectness target = IoU of the predicted box, and the Table 3.1 augmentations.
 ``smoke``
@@ -153,7 +153,7 @@ def quick_config() -> TrainConfig:
         arch="yolov3-tiny",
         width=0.5,
         img_size=320,
-        epochs=30,  # 45 reached the same AP (0.197 vs 0.19-0.20 at epochs 30-40) but ran past 15 minutes
+        epochs=30,  # 45 epochs: AP 0.197 against 0.176, but 16 min of training (docs/detection.md)
         batch_size=8,
         optimizer="adamw",
         lr=0.002,

@@ -43,24 +43,6 @@ def select_leaves(truth: dict, max_distance: float = 0.8, min_visible: float = 0
     return out
 
 
-def _merge_close(segments: list[dict], within_deg: float) -> list[dict]:
-    """Segments of one leaf whose rolling angles chain within ``within_deg`` as one part (pixel-weighted angle)."""
-    segs = sorted((s for s in segments if s["n_pixels"] > 0), key=lambda s: s["rolling_angle_deg"])
-    groups: list[list[dict]] = []
-    for s in segs:
-        if groups and within_deg > 0 and s["rolling_angle_deg"] - groups[-1][-1]["rolling_angle_deg"] < within_deg:
-            groups[-1].append(s)
-        else:
-            groups.append([s])
-    out = []
-    for g in groups:
-        n = sum(s["n_pixels"] for s in g)
-        main = max(g, key=lambda s: s["n_pixels"])
-        angle = float(sum(s["rolling_angle_deg"] * s["n_pixels"] for s in g) / n) if len(g) > 1 else main["rolling_angle_deg"]
-        out.append({**main, "n_pixels": n, "merged": [s["index"] for s in g], "rolling_angle_deg": angle})
-    return sorted(out, key=lambda s: s["index"])
-
-
 #: The accuracy checks' definition of a measurable segment (see the module text).
 MEASURABLE = {"merge_within_deg": 6.0, "max_view_deg": 75.0, "min_depth_points": 200}
 
@@ -87,7 +69,7 @@ def segment_errors(depth_leaf: np.ndarray, leaves: list[dict], estimates: list, 
     mostly this leaf), status, view_deg, depth_points (None without
     ``depth_segment``), measurable, excluded (the reason, "" when measurable).
     """
-    from leafkit.evaluate import match_angles
+    from leafkit.evaluate import match_angles, merge_parts
 
     if min_depth_points and depth_segment is None:
         from leafkit.errors import InvalidParameter
@@ -97,7 +79,8 @@ def segment_errors(depth_leaf: np.ndarray, leaves: list[dict], estimates: list, 
     sids = None if depth_segment is None else np.asarray(depth_segment).ravel()
     rows = []
     for leaf, est in zip(leaves, estimates, strict=True):
-        segs = [s for s in _merge_close(leaf["segments"], merge_within_deg) if s["n_pixels"] >= min_segment_pixels]
+        seen = [s for s in leaf["segments"] if s["n_pixels"] > 0]
+        segs = [s for s in merge_parts(seen, merge_within_deg) if s["n_pixels"] >= min_segment_pixels]
         if not segs:
             continue
         inter = est.intermediate
