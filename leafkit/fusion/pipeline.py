@@ -47,6 +47,7 @@ from leafkit.fusion.angles import Y_AXIS, rolling_angles
 from leafkit.fusion.dbscan import _check_params
 from leafkit.fusion.gmeans import GMeans
 from leafkit.fusion.grasp import grasp_points
+from leafkit.fusion.fragments import join_fragments
 from leafkit.fusion.mixture import GaussianMixtureEM
 from leafkit.fusion.normals import auto_radius, estimate_normals, estimate_normals_window
 from leafkit.fusion.points import BoxPoints, check_boxes, depth_in_metres, frame_points
@@ -83,6 +84,10 @@ class FusionParams:
     fit_samples: int = 2000  # angles G-means and EM are fitted on (at most)
     component_eps: float | None = None  # DBSCAN radius per component; None = eps
     component_min_samples: int | None = None  # None = min_samples
+    fragment_gap_px: int = 30  # depth px: join pieces of a leaf cut apart by a nearer occluder (fusion.fragments); 0 = off
+    fragment_depth_tol: float = 0.04  # m
+    fragment_slope: float = 1.0
+    fragment_max_behind_share: float = 0.2
     depth_stretch: float = 2.0  # first DBSCAN on (x, y, z / this): eps along the depth axis x this (docs/fusion.md)
     random_state: int = 0
     reference: tuple[float, float, float] = (0.0, 1.0, 0.0)  # rolling-angle reference direction
@@ -304,6 +309,7 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
     _check_params(p.component_eps or p.eps, p.component_min_samples or p.min_samples)
     if not (isinstance(p.depth_stretch, float | int) and np.isfinite(p.depth_stretch) and p.depth_stretch > 0):
         raise InvalidParameter(f"depth_stretch must be a positive number, got {p.depth_stretch!r}")
+    _check_fragment_params(p)
     boxes = check_boxes(boxes)
     d = depth_in_metres(depth, depth_scale)
     idx, pts_d, pts_c = frame_points(d, rig, p.max_depth)
@@ -332,12 +338,29 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
         return list(pool.map(lambda bp: _fuse_box(bp, d, rig, p, organized, rays, R, vp_d), selections))
 
 
+def _check_fragment_params(p: FusionParams) -> None:
+    g = p.fragment_gap_px
+    if isinstance(g, bool) or not isinstance(g, int | np.integer) or g < 0:
+        raise InvalidParameter(f"fragment_gap_px must be an integer >= 0 (depth pixels; 0 = off), got {g!r}")
+    for name in ("fragment_depth_tol", "fragment_slope"):
+        v = getattr(p, name)
+        if not (isinstance(v, float | int) and np.isfinite(v) and v >= 0):
+            raise InvalidParameter(f"{name} must be a number >= 0, got {v!r}")
+    v = p.fragment_max_behind_share
+    if not (isinstance(v, float | int) and 0 <= v <= 1):
+        raise InvalidParameter(f"fragment_max_behind_share must be within [0, 1], got {v!r}")
+
+
 def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) -> LeafEstimate:
     inter: dict[str, Any] = {"box_points": bp.points, "box_uv": bp.uv, "box_depth_index": bp.index}
     if bp.n == 0:
         return _empty(f"no depth points inside the box nearer than max_depth = {p.max_depth} m", bp.box, **inter)
     Q = bp.points if p.depth_stretch == 1.0 else bp.points * np.array([1.0, 1.0, 1.0 / p.depth_stretch])
     labels = dbscan_cells(Q, p.eps, p.min_samples)[0]  # finite by construction: no input checks
+    if p.fragment_gap_px > 0:
+        labels = join_fragments(labels, bp.mask, bp.points[:, 2], 1.0 / rig.depth.fx, int(p.fragment_gap_px),
+                                p.min_cluster_points, p.fragment_max_behind_share, depth_tol=p.fragment_depth_tol,
+                                slope=p.fragment_slope)
     inter["dbscan_labels"] = labels
     if not (labels >= 0).any():
         return _empty(f"DBSCAN found only noise among {bp.n} points (eps = {p.eps} m, min_samples = {p.min_samples})",
