@@ -108,3 +108,32 @@ def test_rolling_angles_and_gravity():
 def test_bad_input_names_the_input(call, word):
     with pytest.raises(InvalidParameter, match=word):
         call()
+
+
+def test_cluster_window_normals_equal_the_image_version():
+    """fuse's compiled path (points made from depth and rays on the fly, rotated) = estimate_normals_window."""
+    from leafkit.camera import CameraRig
+    from leafkit.fusion import estimate_normals_window
+    from leafkit.fusion.normals import _cluster_window_normals
+    from leafkit.fusion.points import _depth_rays
+
+    rig = CameraRig.thesis_d435i()
+    H, W = rig.depth.height, rig.depth.width
+    rng = np.random.default_rng(3)
+    vv, uu = np.mgrid[0:H, 0:W]
+    d = 0.5 + 0.0004 * (uu - 320) + 0.0007 * (vv - 240) + 0.0005 * rng.standard_normal((H, W))
+    d[rng.random((H, W)) < 0.1] = np.nan  # holes
+    rays = _depth_rays(rig.depth)
+    v0, v1, u0, u1 = 100, 220, 250, 420
+    cluster = np.zeros((H, W), bool)
+    cluster[v0:v1, u0:u1] = np.isfinite(d[v0:v1, u0:u1]) & (rng.random((v1 - v0, u1 - u0)) < 0.8)
+    idx = np.flatnonzero(cluster)
+    R = np.asarray(rig.T_depth_to_color, float)[:3, :3].copy()
+    vp = np.array([0.015, 0.0, 0.0])
+    got = _cluster_window_normals(d.ravel(), rays, W, v0, v1, u0, u1, idx, 3, 6, vp, R)
+    P = (rays * d.ravel()[:, None]).reshape(H, W, 3)[v0:v1, u0:u1]
+    ref = estimate_normals_window(P, cluster[v0:v1, u0:u1], 7, vp)
+    r, c = np.nonzero(cluster[v0:v1, u0:u1])
+    ref = ref[r, c] @ R.T
+    assert np.array_equal(np.isnan(got), np.isnan(ref)) and np.isfinite(got).mean() > 0.9
+    np.testing.assert_allclose(got[np.isfinite(got)], ref[np.isfinite(ref)], atol=1e-9)

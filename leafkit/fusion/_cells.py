@@ -236,6 +236,43 @@ def _border(Ps, start, nbr, core, core_label, cell_of, eps):
     return lab
 
 
+@nb.njit(cache=True, nogil=True)
+def _number(order, core_s, root_s, start):
+    """Cluster ids of the core points (sorted order), numbered by each cluster's lowest original index; cell of each point."""
+    n = order.shape[0]
+    first = np.full(n, n, np.int64)
+    for j in range(n):
+        if core_s[j]:
+            r = root_s[j]
+            if order[j] < first[r]:
+                first[r] = order[j]
+    m = 0
+    for r in range(n):
+        if first[r] < n:
+            m += 1
+    roots = np.empty(m, np.int64)
+    keys = np.empty(m, np.int64)
+    m = 0
+    for r in range(n):
+        if first[r] < n:
+            roots[m] = r
+            keys[m] = first[r]
+            m += 1
+    rank = np.full(n, -1, np.int64)
+    srt = np.argsort(keys)
+    for q in range(m):
+        rank[roots[srt[q]]] = q
+    core_label = np.full(n, -1, np.int64)
+    for j in range(n):
+        if core_s[j]:
+            core_label[j] = rank[root_s[j]]
+    cell_of = np.empty(n, np.int64)
+    for c in range(start.shape[0] - 1):
+        for j in range(start[c], start[c + 1]):
+            cell_of[j] = c
+    return core_label, cell_of
+
+
 def dbscan_cells(pts: np.ndarray, eps: float, min_samples: int):
     """(labels, core) for (n, 3) finite float64 points; clusters numbered by their lowest-indexed core point."""
     pts = np.ascontiguousarray(pts, dtype=np.float64)
@@ -252,15 +289,7 @@ def dbscan_cells(pts: np.ndarray, eps: float, min_samples: int):
     order = np.argsort(key, kind="quicksort")
     Ps, start, nbr, core_s, root_s, _ = _run(pts, key, order, dims, float(eps), int(min_samples), bool(total <= _DENSE_LIMIT))
     # clusters numbered by the lowest original index of their core points (as scikit-learn numbers them)
-    core_label = np.full(n, -1, np.int64)
-    if core_s.any():
-        orig = order[np.flatnonzero(core_s)]
-        r = root_s[core_s]
-        first = np.full(n, n, np.int64)
-        np.minimum.at(first, r, orig)
-        uniq, inv = np.unique(first[r], return_inverse=True)
-        core_label[core_s] = inv
-    cell_of = np.repeat(np.arange(start.size - 1), np.diff(start))
+    core_label, cell_of = _number(order, core_s, root_s, start)
     lab_s = _border(Ps, start, nbr, core_s, core_label, cell_of, float(eps))
     labels = np.empty(n, np.int64)
     labels[order] = lab_s

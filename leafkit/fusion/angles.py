@@ -14,6 +14,7 @@ angle against the true vertical instead of the camera's y axis.
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from leafkit.errors import InvalidParameter
@@ -29,6 +30,21 @@ def _unit(v, name: str) -> np.ndarray:
     if n < 1e-12:
         raise InvalidParameter(f"{name} must not be the zero vector, got {v!r}")
     return a / n
+
+
+@nb.njit(cache=True, nogil=True)
+def _angles_2d(N, ref):
+    n = N.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        x, y, z = N[i, 0], N[i, 1], N[i, 2]
+        c = (x * ref[0] + y * ref[1] + z * ref[2]) / np.sqrt(x * x + y * y + z * z)
+        if c > 1.0:
+            c = 1.0
+        elif c < -1.0:
+            c = -1.0
+        out[i] = np.degrees(np.arccos(c))  # NaN normals (and zero ones) give NaN
+    return out
 
 
 def rolling_angles(normals, reference=Y_AXIS) -> np.ndarray:
@@ -49,6 +65,8 @@ def rolling_angles(normals, reference=Y_AXIS) -> np.ndarray:
     n = np.asarray(normals, dtype=np.float64)
     if n.shape[-1:] != (3,):
         raise InvalidParameter(f"normals must be a (..., 3) array, got shape {n.shape}")
+    if n.ndim == 2:  # the pipeline's case, compiled (one pass, no temporaries)
+        return _angles_2d(np.ascontiguousarray(n), ref)
     norm = np.linalg.norm(n, axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         c = (n @ ref) / norm

@@ -341,6 +341,84 @@ def _window_normals(P, valid, half, min_count, vp):
     return out
 
 
+@nb.njit(cache=True, nogil=True)
+def _cluster_window_normals(d, rays, W, v0, v1, u0, u1, flat_idx, half, min_count, vp, R):
+    """:func:`_window_normals` for one cluster of a depth image, straight from depth and rays.
+
+    ``flat_idx`` are the cluster's flat depth-image indices (raster order) inside the
+    rows v0:v1 and columns u0:u1; the points are ``rays[i] * d[i]`` (depth frame),
+    the normals are oriented to ``vp`` (depth frame) and returned rotated by ``R``
+    (one row per index), NaN where the window holds fewer than ``min_count`` pixels.
+    Same sums and order as :func:`_window_normals`, without the (h, w, 3) images.
+    """
+    h = v1 - v0
+    w = u1 - u0
+    m = flat_idx.shape[0]
+    valid = np.zeros((h, w), np.bool_)
+    for j in range(m):
+        f = flat_idx[j]
+        valid[f // W - v0, f % W - u0] = True
+    cx = cy = cz = 0.0
+    n = 0
+    for v in range(h):
+        for u in range(w):
+            if valid[v, u]:
+                f = (v + v0) * W + u + u0
+                cx += rays[f, 0] * d[f]
+                cy += rays[f, 1] * d[f]
+                cz += rays[f, 2] * d[f]
+                n += 1
+    out = np.full((m, 3), np.nan)
+    if n == 0:
+        return out
+    cx /= n
+    cy /= n
+    cz /= n
+    S = np.zeros((h + 1, w + 1, 10))
+    acc = np.empty(10)
+    for v in range(h):
+        acc[:] = 0.0
+        for u in range(w):
+            if valid[v, u]:
+                f = (v + v0) * W + u + u0
+                x = rays[f, 0] * d[f] - cx
+                y = rays[f, 1] * d[f] - cy
+                z = rays[f, 2] * d[f] - cz
+                acc[0] += 1.0
+                acc[1] += x
+                acc[2] += y
+                acc[3] += z
+                acc[4] += x * x
+                acc[5] += x * y
+                acc[6] += x * z
+                acc[7] += y * y
+                acc[8] += y * z
+                acc[9] += z * z
+            for c in range(10):
+                S[v + 1, u + 1, c] = S[v, u + 1, c] + acc[c]
+    t = np.empty(10)
+    nd = np.empty(3)
+    for j in range(m):
+        f = flat_idx[j]
+        v = f // W - v0
+        u = f % W - u0
+        va = max(0, v - half)
+        vb = min(h, v + half + 1)
+        ua = max(0, u - half)
+        ub = min(w, u + half + 1)
+        for c in range(10):
+            t[c] = S[vb, ub, c] - S[va, ub, c] - S[vb, ua, c] + S[va, ua, c]
+        cnt = int(t[0] + 0.5)
+        if cnt < min_count:
+            continue
+        _finish(t[1], t[2], t[3], t[4], t[5], t[6], t[7], t[8], t[9], cnt,
+                rays[f, 0] * d[f] - cx, rays[f, 1] * d[f] - cy, rays[f, 2] * d[f] - cz,
+                vp[0] - cx, vp[1] - cy, vp[2] - cz, nd)
+        for a in range(3):
+            out[j, a] = R[a, 0] * nd[0] + R[a, 1] * nd[1] + R[a, 2] * nd[2]
+    return out
+
+
 def estimate_normals_window(points_image, valid, window: int = 7, viewpoint=(0.0, 0.0, 0.0), min_count: int = 6):
     """PCA normals from each valid pixel's ``window`` x ``window`` pixel neighbourhood of valid pixels.
 

@@ -39,6 +39,7 @@ import os
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import numba as nb
 import numpy as np
 
 from leafkit.errors import InvalidParameter
@@ -49,8 +50,8 @@ from leafkit.fusion.gmeans import GMeans
 from leafkit.fusion.grasp import grasp_points
 from leafkit.fusion.fragments import join_fragments
 from leafkit.fusion.mixture import GaussianMixtureEM
-from leafkit.fusion.normals import auto_radius, estimate_normals, estimate_normals_window
-from leafkit.fusion.points import BoxPoints, check_boxes, depth_in_metres, frame_points
+from leafkit.fusion.normals import _cluster_window_normals, auto_radius, estimate_normals
+from leafkit.fusion.points import BoxPoints, check_boxes, depth_in_metres, select_points
 from leafkit.fusion.select import choose_cluster
 
 
@@ -202,6 +203,25 @@ def _component_dbscan(eps: float, min_samples: int, depth_stretch: float = 1.0):
     return run
 
 
+@nb.njit(cache=True, nogil=True)
+def _classify(angles, means, var, weights):
+    """Most probable mixture component of each angle (-1 for NaN): argmax of log w - log(var) / 2 - (a - m)^2 / 2 var."""
+    k = means.shape[0]
+    c0 = np.log(weights) - 0.5 * np.log(var)
+    out = np.full(angles.shape[0], -1, np.int64)
+    for i in range(angles.shape[0]):
+        a = angles[i]
+        if not np.isfinite(a):
+            continue
+        best, arg = -np.inf, 0
+        for j in range(k):
+            v = c0[j] - 0.5 * (a - means[j]) ** 2 / var[j]
+            if v > best:
+                best, arg = v, j
+        out[i] = arg
+    return out
+
+
 def _estimate_from_normals(points, normals, p: FusionParams, component_dbscan, box=None, inter=None) -> LeafEstimate:
     """Angles -> G-means -> EM -> classes -> per-component DBSCAN -> grasp points."""
     inter = {} if inter is None else inter
@@ -224,10 +244,8 @@ def _estimate_from_normals(points, normals, p: FusionParams, component_dbscan, b
     means = em.means_[order, 0]
     var = em.covariances_[order, 0, 0]
     weights = em.weights_[order]
-    comp = np.full(points.shape[0], -1, np.int64)
     # classification: the most probable component (GaussianMixtureEM.predict without its input checks)
-    logp = np.log(weights) - 0.5 * np.log(var) - 0.5 * (a[:, None] - means) ** 2 / var
-    comp[good] = np.argmax(logp, axis=1)
+    comp = _classify(angles, means, var, weights)
     lab_all = component_dbscan(points, comp)
     grasp, sizes, kept, best = grasp_points(points, comp, means.size, lambda mask: lab_all[mask])
     inter.update(component=comp, kept=kept, gmeans_centers_deg=np.sort(gm.cluster_centers_[:, 0]),
@@ -310,23 +328,23 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
     if not (isinstance(p.depth_stretch, float | int) and np.isfinite(p.depth_stretch) and p.depth_stretch > 0):
         raise InvalidParameter(f"depth_stretch must be a positive number, got {p.depth_stretch!r}")
     _check_fragment_params(p)
+    w = p.normal_window
+    if isinstance(w, bool) or not isinstance(w, int | np.integer) or w < 3 or w % 2 == 0:
+        raise InvalidParameter(f"normal_window must be an odd integer >= 3 (pixels), got {w!r}")
     boxes = check_boxes(boxes)
     d = depth_in_metres(depth, depth_scale)
-    idx, pts_d, pts_c = frame_points(d, rig, p.max_depth)
-    from leafkit.fusion.points import _select
-
-    selections = _select(idx, pts_c, boxes, rig)
+    selections = select_points(d, boxes, rig, p.max_depth)
     if p.normals not in ("window", "radius"):
         raise InvalidParameter(f"normals must be 'window' or 'radius', got {p.normals!r}")
     organized = p.normals == "window"  # pixel windows of the depth image's grid (any depth camera)
-    T = np.asarray(rig.T_depth_to_color)
-    R = T[:3, :3]
-    vp_d = -R.T @ T[:3, 3]  # colour camera origin in the depth frame
+    T = np.asarray(rig.T_depth_to_color, dtype=np.float64)
+    R = np.ascontiguousarray(T[:3, :3])
+    vp_d = np.ascontiguousarray(-R.T @ T[:3, 3])  # colour camera origin in the depth frame
     rays = None
     if organized:
         from leafkit.fusion.points import _depth_rays
 
-        rays = _depth_rays(rig.depth).reshape(rig.depth.height, rig.depth.width, 3)
+        rays = _depth_rays(rig.depth)
     n_workers = min(len(selections), os.cpu_count() or 1) if workers is None else int(workers)
     if n_workers < 1:
         raise InvalidParameter(f"workers must be >= 1, got {workers!r}")
@@ -377,13 +395,10 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
     ceps = p.component_eps or p.eps
     cmin = p.component_min_samples or p.min_samples
     if organized:
+        # estimate_normals_window on the chosen cluster's pixels, straight from the depth image
         v0, v1, u0, u1 = bp.region
-        Pd = rays[v0:v1, u0:u1] * d[v0:v1, u0:u1, None]
-        rows, cols = np.nonzero(bp.mask)  # raster order == bp.index order
-        r, c = rows[sel], cols[sel]
-        cl_mask = np.zeros_like(bp.mask)
-        cl_mask[r, c] = True
-        N = estimate_normals_window(Pd, cl_mask, p.normal_window, vp_d)[r, c] @ R.T
+        N = _cluster_window_normals(d.reshape(-1), rays, rig.depth.width, v0, v1, u0, u1, bp.index[sel],
+                                    int(p.normal_window) // 2, 6, vp_d, R)
     else:
         radius = p.normal_radius or auto_radius(P, p.normal_neighbours, seed=p.random_state)
         N = estimate_normals(P, radius, (0.0, 0.0, 0.0))
