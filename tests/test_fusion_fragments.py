@@ -57,8 +57,14 @@ def test_a_gap_wider_than_gap_px_keeps_pieces_apart():
 
 
 def test_a_piece_far_behind_is_not_joined():
-    lab, mask, z = scene(between=0.3, right_depth=0.8)  # 20 cm behind at ~1 cm lateral distance
+    # touching, 20 cm behind: 0.04 m + 4 x (1 px at 0.7 m = 1.8 mm) is far less than 0.2 m
+    lab, mask, z = scene(between=0.7, right_depth=0.8, width=0)
     assert np.array_equal(join_fragments(lab, mask, z, PIX, gap_px=30), lab)
+    # behind a 10 px strip (1.8 cm at 0.7 m): 0.04 + 4 x 0.018 < 0.2, apart; a slope of 20 joins them
+    lab, mask, z = scene(between=0.3, right_depth=0.8, width=10)
+    assert np.array_equal(join_fragments(lab, mask, z, PIX, gap_px=30), lab)
+    out = join_fragments(lab, mask, z, PIX, gap_px=30, slope=20.0)
+    assert set(np.unique(out[lab == 1])) == {0}
 
 
 def test_no_points_between_counts_as_unknown_and_joins():
@@ -103,3 +109,53 @@ def test_a_leaf_cut_by_a_nearer_one_is_chosen_whole(seed, leaf_id):
     assert np.mean(before == leaf_id) < 0.5  # the thesis's score picks the occluder
     assert np.mean(after == leaf_id) > 0.8  # the joined pieces win
     assert np.sum(after == leaf_id) > 0.6 * np.sum(ids == leaf_id)  # and hold most of its points in the box
+
+
+def _cylinder(radius, length, axis, n=3000, seed=0):
+    """Front half of a cylinder (the part a camera on -z sees) at 0.6 m, along ``axis`` ("y" or "x")."""
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(-length / 2, length / 2, n)
+    phi = rng.uniform(np.pi, 2 * np.pi, n)  # facing the camera
+    a, b = radius * np.cos(phi), radius * np.sin(phi)
+    if axis == "y":
+        return np.c_[a, t, 0.6 + b]
+    return np.c_[t, a, 0.6 + b]
+
+
+def test_stalk_like_finds_thin_upright_cylinders_only():
+    from leafkit.fusion.select import stalk_like
+
+    stalk = _cylinder(0.012, 0.3, "y")
+    lying = _cylinder(0.012, 0.3, "x")  # a horizontal cylinder (e.g. a midrib seen end-on would not be upright)
+    rng = np.random.default_rng(1)
+    leaf = np.c_[rng.uniform(-0.04, 0.04, 3000), rng.uniform(-0.15, 0.15, 3000), 0.6 + rng.normal(0, 0.001, 3000)]
+    thick = _cylinder(0.04, 0.3, "y")  # 8 cm across: not a corn stalk
+    short = _cylinder(0.012, 0.03, "y")  # a stub about as long as wide
+    P = np.r_[stalk, lying, leaf, thick, short]
+    labels = np.repeat(np.arange(5), 3000)
+    assert stalk_like(P, labels, 0.035).tolist() == [True, False, False, False, False]
+    assert not stalk_like(P, labels, 0.0).any()  # off
+    # tilted by 40 deg about z: beyond the default 25 deg from upright
+    c, s = np.cos(np.radians(40)), np.sin(np.radians(40))
+    tilted = (stalk - [0, 0, 0.6]) @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T + [0, 0, 0.6]
+    assert stalk_like(tilted, np.zeros(3000, int), 0.035).tolist() == [False]
+    assert stalk_like(tilted, np.zeros(3000, int), 0.035, max_axis_deg=45).tolist() == [True]
+
+
+def test_a_stalk_in_front_of_a_grazing_leaf_is_not_chosen():
+    """Tuning seed 276: a stalk at 0.40 m crosses the box of a leaf seen at 74 deg, 0.79 m away."""
+    synth = pytest.importorskip("leafkit.synth")
+    rig = CameraRig.thesis_d435i()
+    f = synth.render_frame(276, noise=True)
+    leaf = next(lf for lf in f.truth["leaves"] if lf["id"] == 122)
+
+    def chosen_ids(**kw):
+        e = fuse(f.depth_mm, [leaf["box"]], rig, **kw)[0]
+        return f.depth_leaf.ravel()[e.intermediate["box_depth_index"]][e.intermediate["chosen"]], e
+
+    before, _ = chosen_ids(stalk_max_width=0.0)
+    after, est = chosen_ids()
+    assert np.mean(before == -1) > 0.9  # the stalk (no leaf id) wins the thesis's score
+    assert np.mean(after == 122) > 0.9
+    truth = [s["rolling_angle_deg"] for s in leaf["segments"] if s["n_pixels"] > 400]
+    assert min(abs(a - truth[0]) for a in est.angles_deg) < 3.0

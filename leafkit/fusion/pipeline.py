@@ -52,7 +52,7 @@ from leafkit.fusion.fragments import join_fragments
 from leafkit.fusion.mixture import GaussianMixtureEM
 from leafkit.fusion.normals import _cluster_window_normals, auto_radius, estimate_normals
 from leafkit.fusion.points import BoxPoints, check_boxes, depth_in_metres, select_points
-from leafkit.fusion.select import choose_cluster
+from leafkit.fusion.select import choose_cluster, stalk_like
 
 
 @dataclass(frozen=True)
@@ -87,8 +87,9 @@ class FusionParams:
     component_min_samples: int | None = None  # None = min_samples
     fragment_gap_px: int = 30  # depth px: join pieces of a leaf cut apart by a nearer occluder (fusion.fragments); 0 = off
     fragment_depth_tol: float = 0.04  # m
-    fragment_slope: float = 1.0
+    fragment_slope: float = 4.0  # depth difference allowed per metre of gap between the pieces (fragments.py)
     fragment_max_behind_share: float = 0.2
+    stalk_max_width: float = 0.035  # m: thin upright clusters (stalks, select.stalk_like) are never chosen or joined; 0 = off
     depth_stretch: float = 2.0  # first DBSCAN on (x, y, z / this): eps along the depth axis x this (docs/fusion.md)
     random_state: int = 0
     reference: tuple[float, float, float] = (0.0, 1.0, 0.0)  # rolling-angle reference direction
@@ -360,7 +361,7 @@ def _check_fragment_params(p: FusionParams) -> None:
     g = p.fragment_gap_px
     if isinstance(g, bool) or not isinstance(g, int | np.integer) or g < 0:
         raise InvalidParameter(f"fragment_gap_px must be an integer >= 0 (depth pixels; 0 = off), got {g!r}")
-    for name in ("fragment_depth_tol", "fragment_slope"):
+    for name in ("fragment_depth_tol", "fragment_slope", "stalk_max_width"):
         v = getattr(p, name)
         if not (isinstance(v, float | int) and np.isfinite(v) and v >= 0):
             raise InvalidParameter(f"{name} must be a number >= 0, got {v!r}")
@@ -375,17 +376,20 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
         return _empty(f"no depth points inside the box nearer than max_depth = {p.max_depth} m", bp.box, **inter)
     Q = bp.points if p.depth_stretch == 1.0 else bp.points * np.array([1.0, 1.0, 1.0 / p.depth_stretch])
     labels = dbscan_cells(Q, p.eps, p.min_samples)[0]  # finite by construction: no input checks
+    stalks = stalk_like(bp.points, labels, p.stalk_max_width, min_size=p.min_cluster_points) \
+        if p.stalk_max_width > 0 else None
     if p.fragment_gap_px > 0:
         labels = join_fragments(labels, bp.mask, bp.points[:, 2], 1.0 / rig.depth.fx, int(p.fragment_gap_px),
                                 p.min_cluster_points, p.fragment_max_behind_share, depth_tol=p.fragment_depth_tol,
-                                slope=p.fragment_slope)
+                                slope=p.fragment_slope, exclude=stalks)
     inter["dbscan_labels"] = labels
     if not (labels >= 0).any():
         return _empty(f"DBSCAN found only noise among {bp.n} points (eps = {p.eps} m, min_samples = {p.min_samples})",
                       bp.box, bp.n, **inter)
     choice = choose_cluster(bp.points, labels, (0.0, 0.0, 0.0), p.size_power, p.distance_power, p.min_cluster_points,
-                            uv=bp.uv, box=bp.box, coverage_power=p.coverage_power)
+                            uv=bp.uv, box=bp.box, coverage_power=p.coverage_power, exclude=stalks)
     inter["choice"] = choice
+    inter["stalk_like"] = stalks
     if choice.label < 0:
         return _empty(f"no DBSCAN cluster has min_cluster_points = {p.min_cluster_points} points "
                       f"(largest {int(choice.sizes.max())})", bp.box, bp.n, **inter)

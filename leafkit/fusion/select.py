@@ -17,6 +17,10 @@ the box's area.  A detection box is drawn around its leaf, so the leaf's cluster
 spans it, while a stalk or a neighbouring leaf crossing the box in front of it
 covers only a strip.  On synthetic corn rows this is the difference between a
 wrong cluster in about one box in three and one in ten (docs/fusion.md).
+
+Also ours: :func:`stalk_like` finds clusters that are thin upright cylinders; the
+pipeline never chooses them (``exclude``), since a stalk crossing the box in front
+of a leaf seen at a grazing angle has more points than the leaf.
 """
 
 from __future__ import annotations
@@ -68,12 +72,13 @@ class ClusterChoice:
 
 def choose_cluster(points, labels, viewpoint=(0.0, 0.0, 0.0), size_power: float = 1.0,
                    distance_power: float = 1.0, min_size: int = 1, uv=None, box=None,
-                   coverage_power: float = 0.0) -> ClusterChoice:
+                   coverage_power: float = 0.0, exclude=None) -> ClusterChoice:
     """Score the clusters of ``points`` (N, 3) labelled ``labels`` (N,) (-1 = noise) and pick the best.
 
     Clusters with fewer than ``min_size`` points are never chosen.  With ``uv``
     (N, 2) image pixels of the points and the xyxy ``box``, ``coverage_power`` > 0
-    adds the box-coverage factor (see the module text).
+    adds the box-coverage factor (see the module text).  ``exclude`` (bool per
+    label, e.g. :func:`stalk_like`) marks clusters that are never chosen.
     """
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     lab = np.asarray(labels).ravel()
@@ -103,6 +108,52 @@ def choose_cluster(points, labels, viewpoint=(0.0, 0.0, 0.0), size_power: float 
         coverage = w * h / max((x2 - x1) * (y2 - y1), 1e-9)
         if coverage_power > 0:
             scores = scores * coverage**coverage_power
-    scores = np.where(sizes >= max(1, int(min_size)), scores, -np.inf)
+    ok = sizes >= max(1, int(min_size))
+    if exclude is not None:
+        e = np.asarray(exclude, bool).ravel()[:k]
+        ok[:e.size] &= ~e
+    scores = np.where(ok, scores, -np.inf)
     label = int(np.argmax(scores)) if np.isfinite(scores).any() else -1
     return ClusterChoice(label, sizes, dist, scores, coverage)
+
+
+def stalk_like(points, labels, max_width: float = 0.035, axis=(0.0, 1.0, 0.0), max_axis_deg: float = 25.0,
+               min_size: int = 1) -> np.ndarray:
+    """(n_clusters,) bool: the cluster is a thin upright cylinder, i.e. a stalk, not a leaf (our addition).
+
+    A cluster is stalk-like when the main axis of its points (PCA) lies within
+    ``max_axis_deg`` of ``axis`` (the camera's y axis: stalks stand upright in
+    front of a level camera), its width across that axis (the 2nd-98th
+    percentile range along the second PCA axis) is at most ``max_width`` metres
+    (corn stalks are 2-3 cm thick, leaves 5-10 cm wide), and it is at least
+    twice as long as it is wide.  Clusters of fewer than ``min_size`` points are
+    not tested (False).
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    lab = np.asarray(labels).ravel()
+    k = int(lab.max()) + 1 if lab.size and lab.max() >= 0 else 0
+    out = np.zeros(k, bool)
+    if k == 0 or max_width <= 0:
+        return out
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    cos_max = np.cos(np.radians(max_axis_deg))
+    order = np.argsort(lab, kind="stable")
+    ls = lab[order]
+    starts = np.searchsorted(ls, np.arange(k))
+    ends = np.searchsorted(ls, np.arange(k), side="right")
+    for c in range(k):
+        n = ends[c] - starts[c]
+        if n < max(int(min_size), 10):
+            continue
+        Q = P[order[starts[c]:ends[c]]]
+        Q = Q - Q.mean(axis=0)
+        _, vec = np.linalg.eigh(Q.T @ Q)
+        v1, v2 = vec[:, 2], vec[:, 1]
+        if abs(v1 @ a) < cos_max:
+            continue
+        lo1, hi1 = np.percentile(Q @ v1, [2, 98])
+        lo2, hi2 = np.percentile(Q @ v2, [2, 98])
+        width, length = hi2 - lo2, hi1 - lo1
+        out[c] = width <= max_width and length >= 2 * width
+    return out
