@@ -117,6 +117,43 @@ def choose_cluster(points, labels, viewpoint=(0.0, 0.0, 0.0), size_power: float 
     return ClusterChoice(label, sizes, dist, scores, coverage)
 
 
+@nb.njit(cache=True, nogil=True)
+def _moments(P, lab, k):
+    """Points, mean and covariance (unnormalised scatter) of each cluster, one pass plus one."""
+    n = np.zeros(k, np.int64)
+    mean = np.zeros((k, 3))
+    for i in range(lab.shape[0]):
+        c = lab[i]
+        if c < 0:
+            continue
+        n[c] += 1
+        for d in range(3):
+            mean[c, d] += P[i, d]
+    for c in range(k):
+        if n[c] > 0:
+            for d in range(3):
+                mean[c, d] /= n[c]
+    cov = np.zeros((k, 3, 3))
+    for i in range(lab.shape[0]):
+        c = lab[i]
+        if c < 0:
+            continue
+        x = P[i, 0] - mean[c, 0]
+        y = P[i, 1] - mean[c, 1]
+        z = P[i, 2] - mean[c, 2]
+        cov[c, 0, 0] += x * x
+        cov[c, 0, 1] += x * y
+        cov[c, 0, 2] += x * z
+        cov[c, 1, 1] += y * y
+        cov[c, 1, 2] += y * z
+        cov[c, 2, 2] += z * z
+    for c in range(k):
+        cov[c, 1, 0] = cov[c, 0, 1]
+        cov[c, 2, 0] = cov[c, 0, 2]
+        cov[c, 2, 1] = cov[c, 1, 2]
+    return n, mean, cov
+
+
 def stalk_like(points, labels, max_width: float = 0.035, axis=(0.0, 1.0, 0.0), max_axis_deg: float = 25.0,
                min_size: int = 1) -> np.ndarray:
     """(n_clusters,) bool: the cluster is a thin upright cylinder, i.e. a stalk, not a leaf (our addition).
@@ -138,22 +175,18 @@ def stalk_like(points, labels, max_width: float = 0.035, axis=(0.0, 1.0, 0.0), m
     a = np.asarray(axis, dtype=np.float64)
     a = a / np.linalg.norm(a)
     cos_max = np.cos(np.radians(max_axis_deg))
-    order = np.argsort(lab, kind="stable")
-    ls = lab[order]
-    starts = np.searchsorted(ls, np.arange(k))
-    ends = np.searchsorted(ls, np.arange(k), side="right")
+    n, mean, cov = _moments(np.ascontiguousarray(P), np.ascontiguousarray(lab, dtype=np.int64), k)
     for c in range(k):
-        n = ends[c] - starts[c]
-        if n < max(int(min_size), 10):
+        if n[c] < max(int(min_size), 10):
             continue
-        Q = P[order[starts[c]:ends[c]]]
-        Q = Q - Q.mean(axis=0)
-        _, vec = np.linalg.eigh(Q.T @ Q)
+        lam, vec = np.linalg.eigh(cov[c])
         v1, v2 = vec[:, 2], vec[:, 1]
-        if abs(v1 @ a) < cos_max:
-            continue
-        lo1, hi1 = np.percentile(Q @ v1, [2, 98])
-        lo2, hi2 = np.percentile(Q @ v2, [2, 98])
+        if abs(v1 @ a) < cos_max or np.sqrt(max(lam[1], 0.0) / n[c]) > max_width:
+            continue  # not upright, or far wider than a stalk (a standard deviation across > max_width)
+        idx = np.flatnonzero(lab == c)
+        q = P[idx[:: max(1, idx.size // 2000)]] - mean[c]  # percentiles from ~2000-4000 of its points
+        lo1, hi1 = np.percentile(q @ v1, [2, 98])
+        lo2, hi2 = np.percentile(q @ v2, [2, 98])
         width, length = hi2 - lo2, hi1 - lo1
         out[c] = width <= max_width and length >= 2 * width
     return out
