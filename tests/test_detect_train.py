@@ -198,3 +198,23 @@ def test_objectness_target_iou_option():
         # The only positive is anchor 1 of the fine head; all other terms are the same in both runs.
         bce = lambda t: float(-(t * torch.log(p) + (1 - t) * torch.log(1 - p)))  # noqa: E731
         assert iou["obj"] - one["obj"] == pytest.approx(bce(0.5) - bce(1.0), abs=1e-4)
+
+
+def test_bfloat16_autocast_trains_like_float32(toy, tmp_path, run2):
+    """amp="bf16": the same first-epoch loss to bfloat16's precision, the loss falls, weights stay float32."""
+    from leafkit.detect.train import amp_enabled
+
+    dev = torch.device("cpu")
+    assert amp_enabled("off", dev) is False and amp_enabled("bf16", dev) is True
+    assert amp_enabled("auto", dev) in (True, False)
+    with pytest.raises(InvalidParameter, match="amp"):
+        _cfg(amp="fp8")
+    result, out = train(toy, _cfg(amp="bf16"), tmp_path / "bf16", progress=False), tmp_path / "bf16"
+    rows = list(csv.DictReader(open(out / "curves.csv")))
+    ref = list(csv.DictReader(open(run2[1] / "curves.csv")))
+    assert float(rows[1]["train_loss"]) < float(rows[0]["train_loss"])
+    assert float(rows[0]["train_loss"]) == pytest.approx(float(ref[0]["train_loss"]), rel=0.05)
+    assert float(rows[0]["train_loss"]) != float(ref[0]["train_loss"])  # it did run in bfloat16
+    state = torch.load(result.model_path, weights_only=True)
+    assert all(v.dtype in (torch.float32, torch.int64) for v in state["state_dict"].values())
+    assert math.isfinite(result.metrics["ap50"])

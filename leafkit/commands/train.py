@@ -14,6 +14,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, help="override the seed")
     p.add_argument("--threads", type=int, help="override the CPU threads (1 is faster when other jobs share the cores)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
+    p.add_argument("--amp", choices=("off", "bf16", "auto"),
+                   help="bfloat16 autocast of the forward pass (auto: where the hardware has it; quick's default)")
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
     p.add_argument("--json", action="store_true", help="print the final metrics as JSON")
     p.set_defaults(func=run)
@@ -25,7 +27,7 @@ def run(args) -> int:
     from leafkit.detect.train import get_config, train
 
     overrides = {}
-    for key in ("epochs", "img_size", "batch_size", "seed", "threads", "device"):
+    for key in ("epochs", "img_size", "batch_size", "seed", "threads", "device", "amp"):
         value = getattr(args, key)
         if value is not None:
             overrides[key] = value

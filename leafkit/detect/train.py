@@ -17,9 +17,11 @@ Named configurations (:data:`CONFIGS`):
     Use it when you want the 200 epochs to count.
 ``quick``
     What runs on a 2-core laptop CPU in under 15 minutes on 600 synthetic images:
-    YOLOv3-tiny at width 0.5, image size 320, 30 epochs of batch 8, AdamW with a cosine
+    YOLOv3-tiny at width 0.5, image size 320, 45 epochs of batch 8, AdamW with a cosine
     schedule, an exponential moving average of the weights, GIoU box loss weighted x5,
-    objectness target = IoU of the predicted box, and the Table 3.1 augmentations.
+    objectness target = IoU of the predicted box, the Table 3.1 augmentations, and
+    bfloat16 autocast where the CPU runs it natively (``amp="auto"``; AVX512-BF16 or
+    AMX; without it the same 45 epochs take ~1.45x as long).
 ``smoke``
     Seconds: a tiny network on a handful of images, to check that everything runs.
 
@@ -85,6 +87,7 @@ class TrainConfig:
     score_threshold: float = 0.5
     nms_iou: float = 0.45
     # run
+    amp: str = "off"  # "off", "bf16" or "auto": bfloat16 autocast of the forward pass where the hardware runs it fast
     seed: int = 0
     threads: int | None = None
     device: str = "auto"
@@ -103,6 +106,8 @@ class TrainConfig:
             raise InvalidParameter(f"lr_schedule must be step, multistep, cosine or constant, got {self.lr_schedule!r}")
         if self.ema_decay is not None and not 0.0 < float(self.ema_decay) < 1.0:
             raise InvalidParameter(f"ema_decay must be in (0, 1) or None, got {self.ema_decay!r}")
+        if self.amp not in ("off", "bf16", "auto"):
+            raise InvalidParameter(f"amp must be off, bf16 or auto, got {self.amp!r}")
         if self.box_loss not in ("mse", "giou"):
             raise InvalidParameter(f"box_loss must be mse or giou, got {self.box_loss!r}")
         self.milestones = tuple(int(m) for m in self.milestones)
@@ -153,7 +158,7 @@ def quick_config() -> TrainConfig:
         arch="yolov3-tiny",
         width=0.5,
         img_size=320,
-        epochs=30,  # 45 epochs: AP 0.197 against 0.176, but 16 min of training (docs/detection.md)
+        epochs=45,  # with bfloat16 autocast ~11-12 min on the 2-core Xeon (30 epochs in float32: 10 min)
         batch_size=8,
         optimizer="adamw",
         lr=0.002,
@@ -168,6 +173,7 @@ def quick_config() -> TrainConfig:
         eval_every=5,
         score_threshold=0.25,  # scores are IoU estimates here, not probabilities: 0.5 would be strict
         threads=2,
+        amp="auto",  # bfloat16 where the CPU has it: 1.45x faster epochs (docs/detection.md)
     )
 
 
@@ -274,6 +280,32 @@ class WeightEMA:
                     v.copy_(current[k])
 
 
+def amp_enabled(amp: str, device) -> bool:
+    """Whether ``amp`` ("off", "bf16", "auto") turns on bfloat16 autocast on ``device``.
+
+    "auto" does where bfloat16 is native: CUDA devices that support it, and CPUs
+    with AVX512-BF16 or AMX (oneDNN's bfloat16 kernels; elsewhere PyTorch emulates
+    bfloat16 and training would be slower).  Convolutions and matrix products then
+    run in bfloat16, batch norm and the loss in float32; on the 2-core Xeon this
+    project is measured on, a training step of the quick model takes 0.6-0.8 times
+    as long (docs/detection.md).
+    """
+    import torch
+
+    if amp == "off":
+        return False
+    if amp == "bf16":
+        return True
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if device.type == "cpu":
+        try:
+            return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        except (AttributeError, RuntimeError):  # private probe; absent in some builds
+            return False
+    return False
+
+
 def train(
     data: str | Path,
     config: TrainConfig | str = "quick",
@@ -364,6 +396,7 @@ def train(
     )
     detector = Detector(evaluated, cfg.img_size, conf_threshold=0.001, iou_threshold=cfg.nms_iou, device=device, names=names)
     n_batches = math.ceil(len(train_set) / cfg.batch_size)
+    use_amp = amp_enabled(cfg.amp, device)
     extra_base = {"config": cfg.to_dict(), "names": names, "synthetic": synthetic}
     t0 = time.perf_counter()
     log(f"training {cfg.name}: {cfg.arch} width {cfg.width} at {cfg.img_size}px on {len(train_set)} images, "
@@ -380,7 +413,11 @@ def train(
             for g in optimizer.param_groups:
                 g["lr"] = lr
             x = x.to(device).contiguous(memory_format=torch.channels_last)
-            loss, parts = yolo_loss(model(x), t, model.anchors, cfg.img_size, loss_cfg)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
+                pred = model(x)
+            # the loss in float32 (bfloat16 keeps 8 bits of mantissa: too few for IoUs and sums)
+            pred = [o.float() for o in pred] if isinstance(pred, list | tuple) else pred.float()
+            loss, parts = yolo_loss(pred, t, model.anchors, cfg.img_size, loss_cfg)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
