@@ -350,6 +350,9 @@ def _cluster_window_normals(d, rays, W, v0, v1, u0, u1, flat_idx, half, min_coun
     the normals are oriented to ``vp`` (depth frame) and returned rotated by ``R``
     (one row per index), NaN where the window holds fewer than ``min_count`` pixels.
     Same sums and order as :func:`_window_normals`, without the (h, w, 3) images.
+    The summed-area loops are written out again rather than shared with
+    :func:`_window_normals`: building the point image first and calling a shared
+    kernel measured 1-1.5 ms slower per frame (3 boxes), a twentieth of fuse's budget.
     """
     h = v1 - v0
     w = u1 - u0
