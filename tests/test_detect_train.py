@@ -196,7 +196,7 @@ def test_objectness_target_iou_option():
         _, iou = yolo_loss(h, target, model.anchors, 64, LossConfig(**base, obj_iou_target=True))
         p = torch.sigmoid(torch.tensor(logit))
         # The only positive is anchor 1 of the fine head; all other terms are the same in both runs.
-        bce = lambda t: float(-(t * torch.log(p) + (1 - t) * torch.log(1 - p)))  # noqa: E731
+        bce = lambda t, p=p: float(-(t * torch.log(p) + (1 - t) * torch.log(1 - p)))  # noqa: E731
         assert iou["obj"] - one["obj"] == pytest.approx(bce(0.5) - bce(1.0), abs=1e-4)
 
 

@@ -159,3 +159,20 @@ def test_a_stalk_in_front_of_a_grazing_leaf_is_not_chosen():
     assert np.mean(after == 122) > 0.9
     truth = [s["rolling_angle_deg"] for s in leaf["segments"] if s["n_pixels"] > 400]
     assert min(abs(a - truth[0]) for a in est.angles_deg) < 3.0
+
+
+def test_a_box_holding_only_a_stalk_is_empty_and_says_why():
+    rig = CameraRig.thesis_d435i()
+    H, W = rig.depth.height, rig.depth.width
+    depth = np.zeros((H, W), np.uint16)
+    # an upright cylinder of radius 12 mm at 0.5 m in front of nothing: columns 300-340 of rows 100-400
+    u = np.arange(W)
+    x = (u - 320) / 385.0 * 0.5
+    inside = np.abs(x) < 0.012
+    z = 0.5 - np.sqrt(np.clip(0.012**2 - x**2, 0, None))
+    depth[100:400, inside] = np.round(z[inside] * 1000).astype(np.uint16)
+    box = [250, 80, 420, 420]
+    e = fuse(depth, [box], rig)[0]
+    assert e.status == "empty" and "stalk-like" in e.reason
+    e0 = fuse(depth, [box], rig, stalk_max_width=0.0)[0]
+    assert e0.status == "ok"

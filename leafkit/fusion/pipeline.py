@@ -46,9 +46,9 @@ from leafkit.errors import InvalidParameter
 from leafkit.fusion._cells import dbscan_cells
 from leafkit.fusion.angles import Y_AXIS, rolling_angles
 from leafkit.fusion.dbscan import _check_params
+from leafkit.fusion.fragments import join_fragments
 from leafkit.fusion.gmeans import GMeans
 from leafkit.fusion.grasp import grasp_points
-from leafkit.fusion.fragments import join_fragments
 from leafkit.fusion.mixture import GaussianMixtureEM
 from leafkit.fusion.normals import _cluster_window_normals, auto_radius, estimate_normals
 from leafkit.fusion.points import BoxPoints, check_boxes, depth_in_metres, select_points
@@ -315,7 +315,9 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
 
     Each estimate's ``intermediate`` holds, for plots: ``box_points`` (in-box
     points, colour frame), ``box_uv`` (their colour pixels), ``dbscan_labels``
-    (per in-box point), ``choice`` (:class:`~leafkit.fusion.select.ClusterChoice`),
+    (per in-box point, after the joining of pieces: a joined group carries its
+    smallest member's label), ``stalk_like`` (bool per label, None when off),
+    ``choice`` (:class:`~leafkit.fusion.select.ClusterChoice`),
     ``box_depth_index`` (flat depth-image index per in-box point), ``chosen``
     (bool per in-box point: in the chosen cluster),
     ``points`` / ``normals`` / ``angles_deg`` of the chosen cluster,
@@ -390,6 +392,10 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
                             uv=bp.uv, box=bp.box, coverage_power=p.coverage_power, exclude=stalks)
     inter["choice"] = choice
     inter["stalk_like"] = stalks
+    if choice.label < 0 and stalks is not None and stalks.any() and \
+            not np.any((choice.sizes >= p.min_cluster_points) & ~stalks[:choice.sizes.size]):
+        return _empty(f"every DBSCAN cluster of min_cluster_points = {p.min_cluster_points} points is stalk-like "
+                      f"(thin and upright, stalk_max_width = {p.stalk_max_width} m)", bp.box, bp.n, **inter)
     if choice.label < 0:
         return _empty(f"no DBSCAN cluster has min_cluster_points = {p.min_cluster_points} points "
                       f"(largest {int(choice.sizes.max())})", bp.box, bp.n, **inter)
