@@ -206,7 +206,7 @@ def test_bfloat16_autocast_trains_like_float32(toy, tmp_path, run2):
 
     dev = torch.device("cpu")
     assert amp_enabled("off", dev) is False and amp_enabled("bf16", dev) is True
-    assert amp_enabled("auto", dev) in (True, False)
+    assert amp_enabled("auto", dev) is bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
     with pytest.raises(InvalidParameter, match="amp"):
         _cfg(amp="fp8")
     result, out = train(toy, _cfg(amp="bf16"), tmp_path / "bf16", progress=False), tmp_path / "bf16"

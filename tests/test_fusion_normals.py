@@ -85,9 +85,13 @@ def test_too_few_neighbours_give_nan_and_auto_radius():
 
 
 def test_rolling_angles_and_gravity():
-    n = np.array([[0, 1, 0], [0, -1, 0], [1, 0, 0], [0, 1, 1], [np.nan, 0, 0]], float)
+    n = np.array([[0, 1, 0], [0, -1, 0], [1, 0, 0], [0, 1, 1], [np.nan, 0, 0], [0, 0, 0]], float)
     a = rolling_angles(n)
-    assert np.allclose(a[:4], [0, 180, 90, 45]) and np.isnan(a[4])
+    assert np.allclose(a[:4], [0, 180, 90, 45]) and np.isnan(a[4]) and np.isnan(a[5])  # NaN and zero normals
+    # any (..., 3) shape, the same angles
+    img = rolling_angles(n[:4].reshape(2, 2, 3))
+    assert img.shape == (2, 2) and np.allclose(img.ravel(), [0, 180, 90, 45])
+    assert rolling_angles([0.0, 0.0, -1.0]).shape == ()
     g = gravity_reference([0, -9.81, 0])  # a level D435i at rest
     assert np.allclose(g, [0, 1, 0])
     tilted = gravity_reference([0, -9.81 * np.cos(0.2), 9.81 * np.sin(0.2)])

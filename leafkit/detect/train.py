@@ -416,7 +416,7 @@ def train(
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
                 pred = model(x)
             # the loss in float32 (bfloat16 keeps 8 bits of mantissa: too few for IoUs and sums)
-            pred = [o.float() for o in pred] if isinstance(pred, list | tuple) else pred.float()
+            pred = [o.float() for o in pred]
             loss, parts = yolo_loss(pred, t, model.anchors, cfg.img_size, loss_cfg)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()

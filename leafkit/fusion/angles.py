@@ -38,12 +38,16 @@ def _angles_2d(N, ref):
     out = np.empty(n)
     for i in range(n):
         x, y, z = N[i, 0], N[i, 1], N[i, 2]
-        c = (x * ref[0] + y * ref[1] + z * ref[2]) / np.sqrt(x * x + y * y + z * z)
+        norm = np.sqrt(x * x + y * y + z * z)
+        if not norm > 0.0:  # zero or NaN normal (numba's float division would raise on zero)
+            out[i] = np.nan
+            continue
+        c = (x * ref[0] + y * ref[1] + z * ref[2]) / norm
         if c > 1.0:
             c = 1.0
         elif c < -1.0:
             c = -1.0
-        out[i] = np.degrees(np.arccos(c))  # NaN normals (and zero ones) give NaN
+        out[i] = np.degrees(np.arccos(c))
     return out
 
 
@@ -53,7 +57,7 @@ def rolling_angles(normals, reference=Y_AXIS) -> np.ndarray:
     Parameters
     ----------
     normals : (..., 3) float
-        Normals (need not be unit length); NaN rows give NaN.
+        Normals (need not be unit length); NaN or zero rows give NaN.
     reference : (3,) float
         Reference direction, [0, 1, 0] by default (the thesis's choice).
 
@@ -65,12 +69,8 @@ def rolling_angles(normals, reference=Y_AXIS) -> np.ndarray:
     n = np.asarray(normals, dtype=np.float64)
     if n.shape[-1:] != (3,):
         raise InvalidParameter(f"normals must be a (..., 3) array, got shape {n.shape}")
-    if n.ndim == 2:  # the pipeline's case, compiled (one pass, no temporaries)
-        return _angles_2d(np.ascontiguousarray(n), ref)
-    norm = np.linalg.norm(n, axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        c = (n @ ref) / norm
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+    # compiled: one pass, no temporaries (fuse calls it on every chosen point)
+    return _angles_2d(np.ascontiguousarray(n.reshape(-1, 3)), ref).reshape(n.shape[:-1])
 
 
 def gravity_reference(accel) -> np.ndarray:

@@ -19,8 +19,9 @@ image's pixel grid,
   100-299 they lower the error of the best-matching mixture means but leave more
   stray components in each estimate (docs/fusion.md);
 * no background shows between them: of the in-between pixels (the band where
-  the distances to A and to B add up to at most g + 2, in neither, holding a point) at most ``max_behind_share``
-  lie more than ``behind_margin`` beyond both edges.  What is between two pieces
+  the distances to A and to B add up to at most g + 2, in neither, holding a
+  point) at most ``max_behind_share`` lie more than ``behind_margin`` beyond
+  both edges.  What is between two pieces
   of one leaf is the occluder in front of it (or the leaf itself, when DBSCAN
   cut it at sparse or noisy points); two leaves side by side show what is
   behind them.

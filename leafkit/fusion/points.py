@@ -156,7 +156,8 @@ def _box_kernel(d, rays, R, t, fx, fy, skew, cx, cy, dist, has_dist, boxes, marg
                 cp[m, 2] = z
                 m += 1
                 break
-    # exact (distorted) pixels of the candidates, as CameraModel.project computes them
+    # exact (distorted) pixels of the candidates: the formula of leafkit.camera._distort, written out
+    # here to run inside the pass (test_points_in_boxes_equals_brute_force_projection keeps them equal)
     uv = np.empty((m, 2))
     k1, k2, p1, p2, k3, k4, k5, k6 = dist[0], dist[1], dist[2], dist[3], dist[4], dist[5], dist[6], dist[7]
     for j in range(m):

@@ -163,8 +163,10 @@ def stalk_like(points, labels, max_width: float = 0.035, axis=(0.0, 1.0, 0.0), m
     front of a level camera), its width across that axis (the 2nd-98th
     percentile range along the second PCA axis) is at most ``max_width`` metres
     (corn stalks are 2-3 cm thick, leaves 5-10 cm wide), and it is at least
-    twice as long as it is wide.  Clusters of fewer than ``min_size`` points are
-    not tested (False).
+    twice as long as it is wide.  A cluster whose standard deviation across the
+    axis exceeds ``max_width`` is wider than a stalk without computing the
+    percentiles (the test is then False even if a narrow core holds 96 % of it).
+    Clusters of fewer than ``min_size`` points are not tested (False).
     """
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     lab = np.asarray(labels).ravel()
