@@ -82,8 +82,31 @@ def test_same_seed_same_model_and_resume_matches(toy, tmp_path, run2):
 
 def test_resume_with_other_config_is_refused(toy, tmp_path):
     train(toy, _cfg(epochs=1), tmp_path / "x", progress=False)
-    with pytest.raises(InvalidParameter, match="different configuration"):
+    with pytest.raises(InvalidParameter, match="different configuration.*changed: lr"):
         train(toy, _cfg(epochs=1, lr=0.1), tmp_path / "x", resume=True, progress=False)
+    # where it runs is not part of the experiment: another device or thread count resumes
+    resumed = train(toy, _cfg(epochs=2, device="cpu", threads=1), tmp_path / "x", resume=True, progress=False)
+    rows = list(csv.DictReader(open(resumed.curves_path)))
+    assert [int(r["epoch"]) for r in rows] == [1, 2]
+
+
+def test_bad_device_names_are_clear_errors(toy, tmp_path):
+    from leafkit.detect.infer import resolve_device
+    from leafkit.errors import DeviceError
+
+    assert resolve_device("cpu") == torch.device("cpu")
+    assert resolve_device(None) == resolve_device("auto")
+    for bad in ("gpu", "cuda:x", "tpu:0"):
+        with pytest.raises(InvalidParameter, match="device must be"):
+            resolve_device(bad)
+    if not torch.cuda.is_available():
+        with pytest.raises(DeviceError, match="no CUDA GPU"):
+            resolve_device("cuda")
+        with pytest.raises(DeviceError, match="no CUDA GPU"):
+            train(toy, _cfg(epochs=1, device="cuda"), tmp_path / "c", progress=False)
+    else:
+        with pytest.raises(DeviceError, match="CUDA device"):
+            resolve_device(f"cuda:{torch.cuda.device_count()}")
 
 
 def test_loss_is_lower_for_the_right_answer():
@@ -110,7 +133,14 @@ def test_configs_and_schedule():
     assert thesis.lr_at(0) == 0.001 and thesis.lr_at(10) == pytest.approx(1e-4)
     assert thesis.lr_at(199) == pytest.approx(1e-22, rel=1e-6)
     multi = CONFIGS["thesis-multistep"]()
+    assert multi.milestones == (160, 180)
     assert multi.lr_at(100) == pytest.approx(1e-3) and multi.lr_at(185) == pytest.approx(1e-5)
+    # fewer epochs move the drops with them (80 % and 90 %), so the rate still falls
+    short = get_config("thesis-multistep", epochs=50)
+    assert short.milestones == (40, 45) and short.lr_at(49) == pytest.approx(1e-5)
+    assert get_config("thesis-multistep", epochs=50, milestones=(10, 20)).milestones == (10, 20)
+    with pytest.raises(InvalidParameter, match="never drop"):
+        TrainConfig(epochs=50, lr_schedule="multistep", milestones=(160, 180))
     quick = CONFIGS["quick"]()
     assert quick.lr_at(quick.epochs) == pytest.approx(quick.lr * quick.min_lr_ratio)
     with pytest.raises(InvalidParameter, match="img_size"):

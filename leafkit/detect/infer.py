@@ -33,6 +33,30 @@ def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
+def resolve_device(name: str | torch.device | None = None) -> torch.device:
+    """``None`` or ``"auto"`` -> :func:`default_device`; otherwise the named device, checked.
+
+    InvalidParameter for a name torch does not know, DeviceError for a CUDA device this
+    machine (or this torch build) does not have.
+    """
+    from leafkit.errors import DeviceError
+
+    if name is None or (isinstance(name, str) and name == "auto"):
+        return default_device()
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, TypeError, ValueError):
+        raise InvalidParameter(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {name!r}") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise DeviceError(f"device {name!r}: no CUDA GPU is available to this torch build ({torch.__version__})")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise DeviceError(f"device {name!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    elif dev.type not in ("cpu", "mps"):
+        raise InvalidParameter(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {name!r}")
+    return dev
+
+
 def postprocess(
     decoded: torch.Tensor, conf_threshold: float = 0.25, iou_threshold: float = 0.45, max_det: int = 300
 ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
@@ -144,7 +168,7 @@ class Detector:
             raise InvalidParameter(f"conf_threshold must be in [0, 1), got {conf_threshold!r}")
         if not 0.0 < iou_threshold <= 1.0:
             raise InvalidParameter(f"iou_threshold must be in (0, 1], got {iou_threshold!r}")
-        self.device = torch.device(device) if device is not None else default_device()
+        self.device = resolve_device(device)
         # Channels-last (NHWC) layout: the letterboxed images already are NHWC, and the CPU
         # convolutions of the thin networks run ~1.5x faster in it.
         self.model = model.to(self.device).to(memory_format=torch.channels_last).eval()

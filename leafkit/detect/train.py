@@ -111,6 +111,11 @@ class TrainConfig:
         if self.box_loss not in ("mse", "giou"):
             raise InvalidParameter(f"box_loss must be mse or giou, got {self.box_loss!r}")
         self.milestones = tuple(int(m) for m in self.milestones)
+        if self.lr_schedule == "multistep" and self.epochs > 1 and not any(0 < m < self.epochs for m in self.milestones):
+            raise InvalidParameter(
+                f"multistep milestones {list(self.milestones)} lie outside epochs 1..{self.epochs - 1}: "
+                "the learning rate would never drop (give milestones inside the run)"
+            )
 
     def lr_at(self, epoch: float) -> float:
         """Learning rate at (fractional) ``epoch``, warm-up included."""
@@ -146,9 +151,20 @@ def thesis_config() -> TrainConfig:
     return TrainConfig(name="thesis")
 
 
-def thesis_multistep_config() -> TrainConfig:
-    """Table 3.1 with Darknet's yolov3.cfg step schedule (drops at 80 % and 90 %)."""
-    return TrainConfig(name="thesis-multistep", lr_schedule="multistep", milestones=(160, 180), warmup_epochs=1.0)
+#: Darknet's yolov3.cfg lowers the rate at 80 % and 90 % of its batches (steps=400000,450000 of 500200).
+MULTISTEP_FRACTIONS = (0.8, 0.9)
+
+
+def _multistep_milestones(epochs: int) -> tuple[int, ...]:
+    return tuple(max(1, min(epochs - 1, round(f * epochs))) for f in MULTISTEP_FRACTIONS)
+
+
+def thesis_multistep_config(epochs: int = 200) -> TrainConfig:
+    """Table 3.1 with Darknet's yolov3.cfg step schedule (drops at 80 % and 90 % of the epochs)."""
+    return TrainConfig(
+        name="thesis-multistep", epochs=epochs, lr_schedule="multistep",
+        milestones=_multistep_milestones(epochs), warmup_epochs=1.0,
+    )
 
 
 def quick_config() -> TrainConfig:
@@ -207,6 +223,9 @@ def get_config(name: str, **overrides) -> TrainConfig:
     """A named configuration with some fields replaced."""
     if name not in CONFIGS:
         raise InvalidParameter(f"training config must be one of {', '.join(CONFIGS)}, got {name!r}")
+    if name == "thesis-multistep" and "epochs" in overrides and "milestones" not in overrides:
+        # the drops stay at 80 % and 90 % of however many epochs are asked for
+        return replace(thesis_multistep_config(int(overrides["epochs"])), **overrides)
     cfg = CONFIGS[name]()
     return replace(cfg, **overrides) if overrides else cfg
 
@@ -225,13 +244,10 @@ class TrainResult:
 
 
 def _device(name: str):
-    import torch
 
-    if name == "auto":
-        from leafkit.detect.infer import default_device
+    from leafkit.detect.infer import resolve_device
 
-        return default_device()
-    return torch.device(name)
+    return resolve_device(name)
 
 
 def _make_optimizer(model, cfg: TrainConfig):
@@ -359,9 +375,16 @@ def train(
     if resume and last_path.exists():
         state = load_checkpoint(last_path)
         saved = state.get("config", {})
-        # Resuming may extend a run (more epochs); any other change would mix two experiments.
-        if saved and {**TrainConfig.from_dict(saved).to_dict(), "epochs": 0} != {**cfg.to_dict(), "epochs": 0}:
-            raise InvalidParameter(f"cannot resume {last_path}: it was trained with a different configuration ({saved.get('name')!r})")
+        # Resuming may extend a run (more epochs) and may run elsewhere (device, threads); any other
+        # change would mix two experiments.
+        run_only = {"epochs": 0, "device": None, "threads": None}
+        old, new = {**TrainConfig.from_dict(saved).to_dict(), **run_only}, {**cfg.to_dict(), **run_only}
+        if saved and old != new:
+            changed = ", ".join(sorted(k for k in new if old.get(k) != new[k]))
+            raise InvalidParameter(
+                f"cannot resume {last_path}: it was trained with a different configuration "
+                f"({saved.get('name')!r}; changed: {changed})"
+            )
         anchors = [tuple(a) for a in state["anchors"]]
         start_epoch = int(state["epoch"]) + 1
     else:
