@@ -30,7 +30,12 @@ class CalibrationError(LeafkitError):
 
 
 class DeviceError(LeafkitError):
-    """The end effector or GPS did not answer, answered with an error, or is in a bad state."""
+    """Hardware that did not answer or is not there: the end effector, the GPS, a named GPU."""
+
+
+class OutputError(LeafkitError, OSError):
+    """An output cannot be written where it was asked for (a folder in the way, a file where a
+    folder should be, no permission)."""
 
 
 def check(condition: bool, message: str, exc: type[LeafkitError] = InvalidParameter) -> None:
