@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from leafkit.commands._args import unit_float
+
 
 def register(sub) -> None:
     p = sub.add_parser("detect", help="detect leaves in images with a trained model")
     p.add_argument("images", nargs="+", help="image files (PNG/JPEG)")
     p.add_argument("--weights", required=True, help="checkpoint written by `leafkit train` (model.pt)")
-    p.add_argument("--conf", type=float, default=0.25, help="minimum score of a reported box (default 0.25)")
-    p.add_argument("--iou", type=float, default=0.45, help="NMS IoU threshold (default 0.45)")
+    p.add_argument("--conf", type=unit_float, default=0.25, help="minimum score of a reported box (default 0.25)")
+    p.add_argument("--iou", type=unit_float, default=0.45, help="NMS IoU threshold (default 0.45)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--save-overlays", metavar="DIR", help="write each image with its boxes drawn to DIR")
     p.add_argument("--json", action="store_true", help="print the boxes as JSON")
@@ -25,11 +27,19 @@ def run(args) -> int:
     det = Detector.load(args.weights, conf_threshold=args.conf, iou_threshold=args.iou, device=args.device)
     paths = [Path(p) for p in args.images]
     for p in paths:
+        if p.is_dir():
+            raise DataNotFound(f"image {p} is a folder; name the image files (e.g. {p}/*.png)")
         if not p.is_file():
             raise DataNotFound(f"image {p} does not exist")
+    # Decode (and check) every image before anything is written, so that a bad one among
+    # many leaves no overlays of the others behind.
+    images = [det.check_image(read_image(p), name=str(p)) for p in paths]
+    if args.save_overlays:
+        from leafkit.fsutil import make_dir
+
+        make_dir(args.save_overlays, "overlay folder")
     results = []
-    for p in paths:
-        img = read_image(p)
+    for p, img in zip(paths, images, strict=True):
         boxes, scores = det.predict(img)
         results.append({"path": str(p), "width": img.shape[1], "height": img.shape[0],
                         "boxes": boxes.round(2).tolist(), "scores": scores.round(4).tolist()})

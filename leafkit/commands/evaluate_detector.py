@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from leafkit.commands._args import unit_float
+
 
 def register(sub) -> None:
     p = sub.add_parser("evaluate-detector", help="AP@0.5 (all-point), precision and recall on a dataset's test split")
     p.add_argument("--weights", required=True, help="checkpoint written by `leafkit train` (model.pt)")
     p.add_argument("--data", required=True, help="dataset folder in the YOLO layout")
     p.add_argument("--split", default="test", help="split to evaluate (default test)")
-    p.add_argument("--score-threshold", type=float,
+    p.add_argument("--score-threshold", type=unit_float,
                    help="operating point for precision/recall (default: the training configuration's, else 0.5)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from leafkit.commands._args import nonneg_int, positive_float, unit_float
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -19,10 +21,10 @@ def register(sub) -> None:
     )
     p.add_argument("frame", metavar="FRAME", help="colour image in the dataset layout, or a recording file")
     p.add_argument("--boxes", required=True, metavar="truth|WEIGHTS", help="'truth' or a detector weights file")
-    p.add_argument("--index", type=int, default=0, help="frame index in a recording (default 0)")
+    p.add_argument("--index", type=nonneg_int, default=None, help="frame index in a recording (default 0)")
     p.add_argument("--rig", metavar="YAML", help="camera rig file (default: the dataset's rig.yaml, else the thesis D435i)")
-    p.add_argument("--score-threshold", type=float, default=0.5, help="detector boxes below this score are dropped")
-    p.add_argument("--max-depth", type=float, default=None, help="drop points farther than this (m); default 1.0")
+    p.add_argument("--score-threshold", type=unit_float, default=0.5, help="detector boxes below this score are dropped")
+    p.add_argument("--max-depth", type=positive_float, default=None, help="drop points farther than this (m); default 1.0")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
@@ -76,10 +78,14 @@ def run(args) -> int:
     if not path.exists():
         raise DataNotFound(f"FRAME {path} does not exist")
     if path.suffix.lower() in (".bag", ".db3") or path.is_dir():
-        rgb, depth_m, truth, rig, label = _recording_frame(path, args.index)
+        rgb, depth_m, truth, rig, label = _recording_frame(path, args.index or 0)
     else:
+        if args.index is not None:
+            raise InvalidParameter(f"--index picks a frame of a recording; FRAME {path} is one image of a dataset")
         rgb, depth_m, truth, rig, label = _dataset_frame(path)
     if args.rig:
+        if Path(args.rig).is_dir():
+            raise DataNotFound(f"--rig {args.rig} is a folder; name the rig YAML file")
         if not Path(args.rig).is_file():
             raise DataNotFound(f"--rig {args.rig} does not exist")
         rig = CameraRig.from_file(args.rig)
@@ -95,10 +101,12 @@ def run(args) -> int:
         try:
             leaves = [lf for lf in truth["leaves"] if lf.get("target", True)]
             boxes = np.array([lf["box"] for lf in leaves], dtype=float).reshape(-1, 4)
-        except (KeyError, TypeError, ValueError):
+        except (AttributeError, KeyError, TypeError, ValueError):
             raise FileFormatError(f"truth of {label}: expected 'leaves' with 'box' entries") from None
     else:
         weights = Path(args.boxes)
+        if weights.is_dir():
+            raise DataNotFound(f"--boxes {args.boxes!r} is a folder; name the detector weights file in it (model.pt)")
         if not weights.is_file():
             raise DataNotFound(f"--boxes {args.boxes!r}: expected 'truth' or a detector weights file, found neither")
         if not 0 <= args.score_threshold <= 1:

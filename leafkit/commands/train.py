@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
+from leafkit.commands._args import positive_int, seed
+
 
 def register(sub) -> None:
     p = sub.add_parser("train", help="train the leaf detector (YOLOv3 family) on a YOLO-layout dataset")
     p.add_argument("--data", required=True, help="dataset folder (DIR/images/train, DIR/labels/train, ...)")
     p.add_argument("--config", default="quick", help="named configuration: quick (CPU minutes), thesis (Table 3.1, GPU), thesis-multistep, smoke")
     p.add_argument("--out", required=True, help="run folder for model.pt, last.pt, curves.csv, metrics.json")
-    p.add_argument("--epochs", type=int, help="override the number of epochs")
-    p.add_argument("--img-size", type=int, help="override the network input size (multiple of 32)")
-    p.add_argument("--batch-size", type=int, help="override the batch size")
-    p.add_argument("--seed", type=int, help="override the seed")
-    p.add_argument("--threads", type=int, help="override the CPU threads (1 is faster when other jobs share the cores)")
+    p.add_argument("--epochs", type=positive_int, help="override the number of epochs")
+    p.add_argument("--img-size", type=positive_int, help="override the network input size (multiple of 32)")
+    p.add_argument("--batch-size", type=positive_int, help="override the batch size")
+    p.add_argument("--seed", type=seed, help="override the seed")
+    p.add_argument("--threads", type=positive_int, help="override the CPU threads (1 is faster when other jobs share the cores)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--amp", choices=("off", "bf16", "auto"),
                    help="bfloat16 autocast of the forward pass (auto: where the hardware has it; quick's default)")

@@ -56,7 +56,7 @@ def letterbox(image: np.ndarray, size: int, pad_value: int = PAD_VALUE) -> tuple
 
     h, w = image.shape[:2]
     r = min(size / h, size / w)
-    nw, nh = int(round(w * r)), int(round(h * r))
+    nw, nh = max(1, int(round(w * r))), max(1, int(round(h * r)))
     interp = cv2.INTER_AREA if r < 1 else cv2.INTER_LINEAR
     resized = cv2.resize(image, (nw, nh), interpolation=interp) if (nw, nh) != (w, h) else image
     px, py = (size - nw) // 2, (size - nh) // 2
@@ -158,7 +158,9 @@ def read_data_yaml(root: Path) -> dict:
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        raise FileFormatError(f"{path}: not valid YAML ({exc})") from None
+        where = getattr(exc, "problem_mark", None)
+        at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
+        raise FileFormatError(f"{path}: not valid YAML{at} ({getattr(exc, 'problem', None) or type(exc).__name__})") from None
     if not isinstance(data, dict):
         raise FileFormatError(f"{path}: expected a mapping with train/test/nc/names, found {type(data).__name__}")
     return data
@@ -167,6 +169,8 @@ def read_data_yaml(root: Path) -> dict:
 def split_dirs(root: str | Path, split: str) -> tuple[Path, Path]:
     """The images and labels folders of ``split`` in a YOLO-layout dataset at ``root``."""
     root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise DataNotFound(f"dataset {root} is a file; name the dataset folder (the one holding data.yaml, images/ and labels/)")
     if not root.is_dir():
         raise DataNotFound(f"dataset folder {root} does not exist")
     meta = read_data_yaml(root)
@@ -201,8 +205,12 @@ def read_labels(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """
     if not path.exists():
         return np.zeros(0, dtype=int), np.zeros((0, 4))
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise FileFormatError(f"{path}: not a text file (expected 'class cx cy w h' lines)") from None
     rows = []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    for lineno, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line:
             continue
@@ -268,6 +276,12 @@ class YoloDataset:
         self.files = files
         self.names = list(read_data_yaml(self.root).get("names", ["leaf"]))
         self._labels = [read_labels(self.labels_dir / (p.stem + ".txt")) for p in files]
+        for p, (cls, _) in zip(files, self._labels, strict=True):
+            if len(cls) and cls.max() >= len(self.names):
+                raise FileFormatError(
+                    f"{self.labels_dir / (p.stem + '.txt')}: class {int(cls.max())} but {self.root / 'data.yaml'} "
+                    f"names {len(self.names)} class(es) ({', '.join(map(str, self.names))}); classes count from 0"
+                )
         self._shapes: list[tuple[int, int] | None] = [None] * len(files)
         self._cache: list[tuple[np.ndarray, float, tuple[float, float]] | None] = [None] * len(files)
         self.cache = cache

@@ -22,7 +22,7 @@ import torch
 
 from leafkit.detect.boxes import batched_nms, cxcywh_to_xyxy
 from leafkit.detect.model import YOLO, decode
-from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, LeafkitError
 
 CHECKPOINT_FORMAT = "leafkit-yolo"
 CHECKPOINT_VERSION = 1
@@ -104,6 +104,8 @@ def save_checkpoint(path: str | Path, model: YOLO, extra: dict | None = None) ->
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
     """Read a checkpoint safely (``weights_only=True``); DataNotFound / FileFormatError on bad input."""
     path = Path(path)
+    if path.is_dir():
+        raise DataNotFound(f"weights file {path} is a folder; name the checkpoint in it (e.g. {path}/model.pt)")
     if not path.is_file():
         raise DataNotFound(f"weights file {path} does not exist")
     try:
@@ -121,10 +123,15 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
 
 def model_from_checkpoint(state: dict, path: str | Path = "checkpoint") -> YOLO:
     """Rebuild the network of a loaded checkpoint and load its weights."""
-    model = YOLO(state["sections"])
+    try:
+        model = YOLO(state["sections"])
+    except LeafkitError as exc:
+        raise FileFormatError(f"weights file {path}: {exc}") from None
+    except (AttributeError, KeyError, TypeError, ValueError, IndexError) as exc:
+        raise FileFormatError(f"weights file {path}: its network description is malformed ({type(exc).__name__}: {exc})") from None
     try:
         model.load_state_dict(state["state_dict"])
-    except RuntimeError as exc:
+    except (RuntimeError, TypeError, AttributeError) as exc:
         raise FileFormatError(f"weights file {path}: weights do not match its network description ({str(exc).splitlines()[0]})") from None
     return model
 
@@ -186,21 +193,39 @@ class Detector:
         """A Detector from a leafkit checkpoint (``model.pt`` written by training)."""
         state = load_checkpoint(path)
         model = model_from_checkpoint(state, path)
-        kwargs.setdefault("img_size", int(state.get("img_size", model.img_size)))
+        try:
+            kwargs.setdefault("img_size", int(state.get("img_size", model.img_size)))
+        except (TypeError, ValueError):
+            raise FileFormatError(f"weights file {path}: img_size {state.get('img_size')!r} is not an integer") from None
         kwargs.setdefault("names", state.get("names", ["leaf"]))
         det = cls(model, **kwargs)
         det.meta = {k: v for k, v in state.items() if k not in ("state_dict", "sections", "optimizer")}
         return det
 
-    def _check(self, image: np.ndarray) -> np.ndarray:
+    #: the smallest side an image may have: below it letterboxing to the input square would
+    #: shrink the other side to nothing (a 2 x 4000 strip at 320 px is 0.16 px tall)
+    MIN_SIDE = 8
+
+    def check_image(self, image: np.ndarray, name: str = "image") -> np.ndarray:
+        """The (H, W, 3) uint8 RGB view the network takes; InvalidParameter naming ``name`` otherwise.
+
+        A grey (H, W) image is repeated into three channels and an alpha channel dropped.
+        """
         image = np.asarray(image)
         if image.ndim == 2:
             image = np.repeat(image[..., None], 3, axis=2)
-        if image.ndim != 3 or image.shape[2] not in (3, 4) or image.shape[0] < 2 or image.shape[1] < 2:
-            raise InvalidParameter(f"image must be (H, W, 3) RGB, got shape {image.shape}")
+        if image.ndim != 3 or image.shape[2] not in (3, 4):
+            raise InvalidParameter(f"{name} must be (H, W, 3) RGB, got shape {image.shape}")
         if image.dtype != np.uint8:
-            raise InvalidParameter(f"image must be uint8 RGB, got dtype {image.dtype}")
+            raise InvalidParameter(f"{name} must be uint8 RGB, got dtype {image.dtype}")
+        if min(image.shape[:2]) < self.MIN_SIDE:
+            raise InvalidParameter(
+                f"{name} is {image.shape[1]} x {image.shape[0]} pixels; the detector needs at least "
+                f"{self.MIN_SIDE} pixels on each side"
+            )
         return image[..., :3]
+
+    _check = check_image
 
     @torch.no_grad()
     def predict_batch(self, images: Sequence[np.ndarray], conf_threshold: float | None = None):

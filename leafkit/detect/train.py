@@ -106,6 +106,10 @@ class TrainConfig:
             raise InvalidParameter(f"lr_schedule must be step, multistep, cosine or constant, got {self.lr_schedule!r}")
         if self.ema_decay is not None and not 0.0 < float(self.ema_decay) < 1.0:
             raise InvalidParameter(f"ema_decay must be in (0, 1) or None, got {self.ema_decay!r}")
+        if self.threads is not None and int(self.threads) < 1:
+            raise InvalidParameter(f"threads must be >= 1 (or None for torch's default), got {self.threads!r}")
+        if int(self.seed) < 0:
+            raise InvalidParameter(f"seed must be an integer >= 0, got {self.seed!r}")
         if self.amp not in ("off", "bf16", "auto"):
             raise InvalidParameter(f"amp must be off, bf16 or auto, got {self.amp!r}")
         if self.box_loss not in ("mse", "giou"):
@@ -355,7 +359,6 @@ def train(
     cfg = get_config(config) if isinstance(config, str) else config
     log = log or (lambda msg: None)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     data = Path(data)
     meta = read_data_yaml(data) if data.is_dir() else {}
     if synthetic is None:
@@ -368,10 +371,15 @@ def train(
     test_set = YoloDataset(data, "test", cfg.img_size, None, cache=False, limit=cfg.max_test_images)
     names = train_set.names
     k = num_anchors(cfg.arch)
+    from leafkit.fsutil import make_dir
+
+    make_dir(out, "run folder")  # only once the data has been found and read
 
     start_epoch = 0
     last_path = out / "last.pt"
     state = None
+    if resume and not last_path.exists():
+        log(f"no {last_path} to resume from: starting a new run")
     if resume and last_path.exists():
         state = load_checkpoint(last_path)
         saved = state.get("config", {})

@@ -94,6 +94,35 @@ class FusionParams:
     random_state: int = 0
     reference: tuple[float, float, float] = (0.0, 1.0, 0.0)  # rolling-angle reference direction
 
+    def __post_init__(self):
+        import math
+
+        def num(name, low=0.0, strict=True, high=math.inf, optional=False):
+            v = getattr(self, name)
+            if v is None and optional:
+                return
+            ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
+            ok = ok and (v > low if strict else v >= low) and v <= high
+            if not ok:
+                rng = f"{'>' if strict else '>='} {low:g}" + (f" and <= {high:g}" if high < math.inf else "")
+                raise InvalidParameter(f"fusion parameter {name} must be a finite number {rng}, got {v!r}")
+
+        for name in ("max_depth", "eps", "fragment_depth_tol", "depth_stretch", "em_tol_deg"):
+            num(name)
+        for name in ("size_power", "distance_power", "coverage_power", "fragment_slope", "stalk_max_width",
+                     "fragment_gap_px", "min_separation_deg"):
+            num(name, strict=False)
+        for name in ("min_samples", "min_cluster_points", "normal_neighbours", "normal_window", "max_components",
+                     "min_component_size", "test_samples", "em_max_iter", "fit_samples"):
+            num(name, 1, strict=False)
+        num("gmeans_alpha", 0.0, high=1.0)
+        num("fragment_max_behind_share", 0.0, strict=False, high=1.0)
+        num("normal_radius", optional=True)
+        num("component_eps", optional=True)
+        num("component_min_samples", 1, strict=False, optional=True)
+        if self.normals not in ("window", "radius"):
+            raise InvalidParameter(f"fusion parameter normals must be 'window' or 'radius', got {self.normals!r}")
+
     def replace(self, **kw: Any) -> FusionParams:
         d = asdict(self)
         unknown = set(kw) - set(d)
