@@ -146,6 +146,10 @@ def _fill_dist(known: Mapping[str, Any], fill: Mapping[str, Any]) -> tuple[list[
 
 
 # ---------------------------------------------------------------------- YAML loading
+#: More values than any calibration matrix has (rows x cols beyond this is a corrupt header).
+_MAX_MATRIX_VALUES = 10_000
+
+
 class _Loader(__import__("yaml").SafeLoader):
     """SafeLoader that understands OpenCV's !!opencv-matrix tag."""
 
@@ -170,6 +174,8 @@ def _load_yaml(path: Path) -> tuple[Any, str]:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:
         raise FileFormatError(f"{path}: expected a YAML text file, found binary content") from None
+    except OSError as exc:  # no permission, a socket or device in the way
+        raise FileFormatError(f"calibration file {path}: cannot read it ({exc.strerror or exc})") from None
     body = text
     if body.startswith("%YAML"):
         # OpenCV writes "%YAML:1.0", which PyYAML does not accept as a directive
@@ -179,6 +185,8 @@ def _load_yaml(path: Path) -> tuple[Any, str]:
     except yaml.YAMLError as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise FileFormatError(f"{path}: not valid YAML ({first})") from None
+    except RecursionError:  # PyYAML builds nested lists recursively: "[[[[..." thousands deep
+        raise FileFormatError(f"{path}: not a calibration file (YAML nested too deeply)") from None
     return data, text
 
 
@@ -245,6 +253,11 @@ def _matrix(path: Path, data: Mapping, field: str, shapes: list[tuple[int, int]]
         cols = _number(path, f"{field}.cols", node["cols"])
         if rows != int(rows) or cols != int(cols) or rows < 0 or cols < 0:
             raise FileFormatError(f"{path}: field '{field}': rows and cols must be non-negative integers")
+        if rows * cols > _MAX_MATRIX_VALUES:
+            # a calibration matrix has a handful of values; keep the message one readable line
+            raise FileFormatError(
+                f"{path}: field '{field}': rows x cols = {rows:g} x {cols:g} is far too large for a calibration matrix"
+            )
         rows, cols = int(rows), int(cols)
         values = node["data"]
         if not isinstance(values, list):

@@ -21,8 +21,10 @@ centre), and the rest is automatic.
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Iterable, Sequence
+import os
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
@@ -51,7 +53,23 @@ __all__ = [
     "normal_spread_deg",
     "distortion_displacement",
     "parse_board",
+    "MAX_INNER_CORNERS",
+    "SQUARE_RANGE_M",
 ]
+
+#: Most inner corners along either side of a board.  Real calibration boards have
+#: a few dozen at most; far larger counts are typing errors, and OpenCV cannot even
+#: take a count beyond an int (``--board 99999999999x6`` failed inside cv2).
+MAX_INNER_CORNERS = 100
+#: Accepted square sizes in metres: 10 micrometres (microscope targets) to 10 m.
+#: Outside this range the pose computations lose all precision (a 1e300 m square
+#: gives NaN rotations) and the value is almost certainly in the wrong unit.
+SQUARE_RANGE_M = (1e-5, 10.0)
+#: Fewest pixels per square an image needs to hold the board at all; below this no
+#: corner can be resolved, and OpenCV's adaptive threshold asserts on images whose
+#: smaller side is under 15 px.
+_MIN_SQUARE_PX = 3
+_MIN_IMAGE_SIDE_PX = 15
 
 
 # ---------------------------------------------------------------------- board model
@@ -73,10 +91,17 @@ class Chessboard:
     def __post_init__(self) -> None:
         for nm in ("cols", "rows"):
             v = getattr(self, nm)
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 2:
-                raise InvalidParameter(f"Chessboard {nm} (inner corners) must be an integer >= 2, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or not 2 <= v <= MAX_INNER_CORNERS:
+                raise InvalidParameter(
+                    f"Chessboard {nm} (inner corners) must be an integer from 2 to {MAX_INNER_CORNERS}, got {v!r}"
+                )
         if not (isinstance(self.square, int | float) and math.isfinite(self.square) and self.square > 0):
             raise InvalidParameter(f"Chessboard square must be a positive size in metres, got {self.square!r}")
+        lo, hi = SQUARE_RANGE_M
+        if not lo <= self.square <= hi:
+            raise InvalidParameter(
+                f"Chessboard square must be between {lo:g} and {hi:g} metres, got {self.square!r} (metres, not mm?)"
+            )
         if not (math.isfinite(self.margin) and self.margin >= 0):
             raise InvalidParameter(f"Chessboard margin must be >= 0 squares, got {self.margin!r}")
 
@@ -110,13 +135,18 @@ class Chessboard:
 
 
 def parse_board(text: str) -> tuple[int, int]:
-    """``"9x6"`` -> (9, 6): inner corners as OpenCV counts them."""
+    """``"9x6"`` -> (9, 6): inner corners as OpenCV counts them, each from 2 to :data:`MAX_INNER_CORNERS`."""
     try:
         c, r = (int(v) for v in str(text).lower().split("x"))
     except ValueError:
         raise InvalidParameter(f"--board must be COLSxROWS inner corners, e.g. 9x6, got {text!r}") from None
     if c < 2 or r < 2:
         raise InvalidParameter(f"--board needs at least 2x2 inner corners, got {text!r}")
+    if c > MAX_INNER_CORNERS or r > MAX_INNER_CORNERS:
+        raise InvalidParameter(
+            f"--board allows at most {MAX_INNER_CORNERS} inner corners per side, got {text!r} "
+            "(count the inner corners, where four squares meet)"
+        )
     return c, r
 
 
@@ -166,8 +196,15 @@ def detect_chessboard(image: Any, board: Chessboard, name: str = "image", refine
 
     gray = _gray(image, name)
     h, w = gray.shape
+    small = _too_small(w, h, board)
+    if small:
+        return BoardDetection(name, None, (w, h), small)
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-    ok, corners = cv2.findChessboardCorners(gray, board.pattern_size, flags=flags)
+    try:
+        ok, corners = cv2.findChessboardCorners(gray, board.pattern_size, flags=flags)
+    except cv2.error as exc:
+        # one image OpenCV cannot search is a rejected view, not the end of the whole calibration
+        return BoardDetection(name, None, (w, h), f"OpenCV could not search this image ({_cv2_message(exc)})")
     if not ok or corners is None:
         return BoardDetection(name, None, (w, h), f"no {board.cols}x{board.rows} chessboard found")
     corners = corners.reshape(-1, 2).astype(np.float32)
@@ -179,8 +216,34 @@ def detect_chessboard(image: Any, board: Chessboard, name: str = "image", refine
         )
         win = int(max(2, min(11, math.floor(spacing / 2) - 1)))
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
-        corners = cv2.cornerSubPix(gray, corners.reshape(-1, 1, 2), (win, win), (-1, -1), crit).reshape(-1, 2)
+        try:
+            corners = cv2.cornerSubPix(gray, corners.reshape(-1, 1, 2), (win, win), (-1, -1), crit).reshape(-1, 2)
+        except cv2.error as exc:
+            return BoardDetection(name, None, (w, h), f"OpenCV could not refine the corners ({_cv2_message(exc)})")
     return BoardDetection(name, corners.astype(float), (w, h))
+
+
+def _too_small(w: int, h: int, board: Chessboard) -> str:
+    """Why an image of ``w x h`` pixels cannot show ``board`` ("" if it can).
+
+    Lower bounds that hold whatever the board's pose: its (cols+1) x (rows+1) squares of at
+    least :data:`_MIN_SQUARE_PX` pixels must fit, so the image's smaller side must hold the
+    board's shorter side and its area the board's area.
+    """
+    short = max(_MIN_IMAGE_SIDE_PX, _MIN_SQUARE_PX * (min(board.cols, board.rows) + 1))
+    area = _MIN_SQUARE_PX**2 * (board.cols + 1) * (board.rows + 1)
+    if min(w, h) < short or w * h < area:
+        return (
+            f"image {w}x{h} px is too small for a {board.cols}x{board.rows} board "
+            f"(needs at least {short} px on its shorter side and {area} px in all)"
+        )
+    return ""
+
+
+def _cv2_message(exc: Exception) -> str:
+    """The last line of a cv2.error (the rest is OpenCV's source location)."""
+    text = str(exc).strip()
+    return text.splitlines()[-1].strip() if text else "OpenCV error"
 
 
 def _read_image(path: Path) -> np.ndarray:
@@ -325,21 +388,27 @@ def calibrate_intrinsics(
     """
     import cv2
 
+    _check_calibration_options(min_views, max_view_rms_px, outlier_factor, min_outlier_px)
     if len(views) == 0:
         raise CalibrationError("no calibration views given (expected images of the chessboard)")
     if all(isinstance(v, BoardDetection) for v in views):
         dets = list(views)
     else:
         dets = detect_chessboards(views, board, names=names, progress=progress)
+    # The image size comes from the views where the board was found: a blank or tiny image
+    # of another size is a rejected view, not a reason to stop.
     sizes = {d.image_size for d in dets if d.image_size is not None}
+    found_sizes = {d.image_size for d in dets if d.found and d.image_size is not None}
     if image_size is None:
-        if len(sizes) > 1:
-            raise CalibrationError(f"views have different image sizes {sorted(sizes)}; calibrate each size separately")
+        if len(found_sizes) > 1:
+            raise CalibrationError(
+                f"views have different image sizes {sorted(found_sizes)}; calibrate each size separately"
+            )
         if not sizes:
             raise CalibrationError(
                 "no readable image among the views: " + "; ".join(f"{d.name}: {d.reason}" for d in dets)
             )
-        image_size = sizes.pop()
+        image_size = found_sizes.pop() if found_sizes else sorted(sizes)[0]
     image_size = (int(image_size[0]), int(image_size[1]))
     rejected: dict[str, str] = {}
     used: list[BoardDetection] = []
@@ -423,6 +492,23 @@ def calibrate_intrinsics(
         std_intrinsics=np.ravel(std_in),
         board=board,
     )
+
+
+def _check_calibration_options(min_views: Any, max_view_rms_px: Any, outlier_factor: Any, min_outlier_px: Any) -> None:
+    """Refuse option values that would silently change what is rejected (every comparison with NaN is False)."""
+    if isinstance(min_views, bool) or not isinstance(min_views, int | np.integer) or min_views < 1:
+        raise InvalidParameter(f"min_views must be an integer >= 1, got {min_views!r}")
+    for nm, v, strict in (
+        ("max_view_rms_px", max_view_rms_px, True),
+        ("outlier_factor", outlier_factor, True),
+        ("min_outlier_px", min_outlier_px, False),
+    ):
+        if v is None and strict:  # None turns the first two off
+            continue
+        number = isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+        if not number or not math.isfinite(v) or v < 0 or (strict and v == 0):
+            want = "a finite number > 0 or None" if strict else "a finite number >= 0"
+            raise InvalidParameter(f"{nm} must be {want}, got {v!r}")
 
 
 def _pose(rvec: Any, tvec: Any) -> np.ndarray:
@@ -607,14 +693,23 @@ def fit_plane(points: Any, robust: bool = True, threshold: float | None = None) 
     The normal is oriented away from the origin (d >= 0), i.e. the sensor looks
     along +n at the plane.  With ``robust``, points farther than ``threshold``
     (default 3 x the median absolute residual, at least 1 cm) from a first fit
-    are dropped and the plane refitted.
+    are dropped and the plane refitted.  Non-finite points (NaN, inf: a LiDAR's
+    missing returns) are ignored; the mask has one entry per input point, False
+    for them, so that ``points[mask]`` is always valid.
     """
-    P = np.asarray(points, dtype=float)
-    if P.ndim != 2 or P.shape[1] != 3:
-        raise InvalidParameter(f"points must have shape (N, 3), got {P.shape}")
-    P = P[np.all(np.isfinite(P), axis=1)]
+    try:
+        P_all = np.asarray(points, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidParameter("points must be numbers, shape (N, 3)") from None
+    if P_all.ndim != 2 or P_all.shape[1] != 3:
+        raise InvalidParameter(f"points must have shape (N, 3), got {P_all.shape}")
+    finite = np.all(np.isfinite(P_all), axis=1)
+    P = P_all[finite]
     if len(P) < 3:
-        raise CalibrationError(f"a plane needs at least 3 points, got {len(P)}")
+        raise CalibrationError(
+            f"a plane needs at least 3 points, got {len(P)}"
+            + (f" ({int((~finite).sum())} non-finite points ignored)" if not finite.all() else "")
+        )
     mask = np.ones(len(P), bool)
     for _ in range(3 if robust else 1):
         c = P[mask].mean(0)
@@ -633,7 +728,9 @@ def fit_plane(points: Any, robust: bool = True, threshold: float | None = None) 
     d = float(n @ c)
     if d < 0:
         n, d = -n, -d
-    return n, d, mask
+    full = np.zeros(len(P_all), bool)
+    full[finite] = mask
+    return n, d, full
 
 
 def board_plane(T_board_to_cam: Any) -> tuple[np.ndarray, float]:
@@ -663,6 +760,8 @@ class ExtrinsicResult:
     n_points: int
     n_views: int
     min_normal_angle_deg: float
+    #: per view, how many non-finite (NaN, inf) sensor points were dropped before fitting
+    n_nonfinite_dropped: list[int] = field(default_factory=list)
 
     def summary(self) -> dict:
         from scipy.spatial.transform import Rotation
@@ -676,6 +775,7 @@ class ExtrinsicResult:
             "per_view_rms_m": self.per_view_rms_m,
             "n_points": self.n_points,
             "n_views": self.n_views,
+            "n_nonfinite_dropped": self.n_nonfinite_dropped,
         }
 
 
@@ -696,6 +796,7 @@ def calibrate_extrinsic(
     f_scale: float = 0.03,
     min_views: int = 3,
     min_normal_angle_deg: float = 10.0,
+    names: Sequence[str] | None = None,
 ) -> ExtrinsicResult:
     """The rigid transform from a 3-D sensor to the camera from board planes seen by both.
 
@@ -705,11 +806,14 @@ def calibrate_extrinsic(
         board-to-camera transform (e.g. from :func:`board_pose`) -- or a plane
         ``(normal (3,), d)`` with ``normal . x = d``.
     sensor_points : per view, the (N_i, 3) sensor points on the board (in the sensor frame).
+        Non-finite points (NaN, inf: missing returns) are dropped and counted in
+        ``n_nonfinite_dropped``; at least 10 finite points per view are needed.
     refine : run the joint point-to-plane refinement after the closed form.
     loss, f_scale : robust loss of ``scipy.optimize.least_squares`` (f_scale in metres).
     min_views : fewest views accepted (3 non-parallel planes fix a rigid transform).
     min_normal_angle_deg : the board normals must span 3-D: the smallest singular
         direction must be at least this far out of the plane of the others.
+    names : per view, a name for error messages (e.g. the cloud's file); default ``view i``.
 
     Method: (1) a plane is fitted to each view's sensor points (robust SVD);
     (2) the rotation aligns the sensor normals with the camera normals (Kabsch);
@@ -745,14 +849,31 @@ def calibrate_extrinsic(
         d_c.append(d)
     n_c = np.array(n_c)
     d_c = np.array(d_c)
-    pts, n_s, d_s = [], [], []
+    if names is not None and len(names) != len(sensor_points):
+        raise InvalidParameter(f"names must have one entry per view, got {len(names)} for {len(sensor_points)} views")
+    pts, n_s, d_s, dropped = [], [], [], []
     for i, P in enumerate(sensor_points):
-        P = np.asarray(P, float)
+        label = f"view {i}" if names is None else f"view {i} ({names[i]})"
+        try:
+            P = np.asarray(P, float)
+        except (TypeError, ValueError):
+            raise InvalidParameter(f"{label}: sensor points must be numbers, shape (N, 3)") from None
         if P.ndim != 2 or P.shape[1] != 3 or len(P) < 10:
             raise CalibrationError(
-                f"view {i}: expected at least 10 sensor points (N, 3) on the board, got shape {P.shape}"
+                f"{label}: expected at least 10 sensor points (N, 3) on the board, got shape {P.shape}"
             )
-        n, d, inl = fit_plane(P)
+        finite = np.all(np.isfinite(P), axis=1)
+        dropped.append(int((~finite).sum()))
+        P = P[finite]
+        if len(P) < 10:
+            raise CalibrationError(
+                f"{label}: expected at least 10 finite sensor points on the board, got {len(P)} "
+                f"({dropped[-1]} NaN or infinite points dropped)"
+            )
+        try:
+            n, d, inl = fit_plane(P)
+        except CalibrationError as exc:
+            raise CalibrationError(f"{label}: {exc}") from None
         pts.append(P[inl])
         n_s.append(n)
         d_s.append(d)
@@ -804,6 +925,7 @@ def calibrate_extrinsic(
         n_points=int(len(all_r)),
         n_views=len(pts),
         min_normal_angle_deg=spread,
+        n_nonfinite_dropped=dropped,
     )
 
 
@@ -816,25 +938,79 @@ def transform_error(T_est: Any, T_true: Any) -> tuple[float, float]:
     return rotation_angle_deg(A[:3, :3], B[:3, :3]), float(np.linalg.norm(A[:3, 3] - B[:3, 3]))
 
 
+@contextlib.contextmanager
+def _c_stderr() -> Iterator[list[str]]:
+    """Collect what C code writes to file descriptor 2 inside the block (the lines are in the
+    yielded list once the block ends), instead of letting it reach the terminal."""
+    import sys
+    import tempfile
+
+    said: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield said
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            said.extend(ln.strip() for ln in tmp.read().decode(errors="replace").splitlines() if ln.strip())
+
+
 def load_points(path: str | PathLike) -> np.ndarray:
-    """(N, 3) points from .npy, .txt/.csv/.xyz (x y z per line) or .pcd/.ply (open3d)."""
+    """(N, 3) points from .npy, .txt/.csv/.xyz (x y z per line) or .pcd/.ply (open3d).
+
+    Extra columns (intensity, ring...) are ignored.  Rows with NaN or inf are kept
+    (:func:`calibrate_extrinsic` drops and counts them).  Raises
+    :class:`~leafkit.errors.DataNotFound` for a missing file and
+    :class:`~leafkit.errors.FileFormatError` naming the file for anything that is
+    not a table of numbers: strings, complex or object arrays, an ``.npz`` archive,
+    an empty or unparsable file.
+    """
     p = Path(path)
     if not p.exists():
         raise DataNotFound(f"point file {p} does not exist")
+    if p.is_dir():
+        raise FileFormatError(f"point file {p} is a folder, expected a file of points")
     suffix = p.suffix.lower()
     try:
         if suffix == ".npy":
             arr = np.load(p)
+            if not isinstance(arr, np.ndarray):  # np.load opens an .npz archive whatever the name
+                raise FileFormatError(f"point file {p}: expected one .npy array, found an .npz archive")
         elif suffix in (".txt", ".csv", ".xyz"):
-            arr = np.loadtxt(p, delimiter="," if suffix == ".csv" else None, ndmin=2)
+            import warnings
+
+            with warnings.catch_warnings():
+                # an empty file is reported below, in the one error line, not as a UserWarning too
+                warnings.simplefilter("ignore", UserWarning)
+                arr = np.loadtxt(p, delimiter="," if suffix == ".csv" else None, ndmin=2)
         elif suffix in (".pcd", ".ply"):
             import open3d as o3d
 
-            arr = np.asarray(o3d.io.read_point_cloud(str(p)).points)
+            # open3d prints a warning for a file it cannot parse and returns no points, and its
+            # PLY reader (RPly) writes to the C stderr and may return zeros for a truncated file:
+            # keep both quiet and say what went wrong in the one error line instead
+            with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error), _c_stderr() as said:
+                arr = np.asarray(o3d.io.read_point_cloud(str(p)).points)
+            if said:
+                raise FileFormatError(f"point file {p}: open3d cannot read it ({said[0]})")
+            if arr.size == 0:
+                raise FileFormatError(
+                    f"point file {p}: no points read (empty, or not a {suffix} file open3d can parse)"
+                )
         else:
             raise FileFormatError(f"point file {p}: expected .npy, .txt, .csv, .xyz, .pcd or .ply, found {suffix!r}")
-    except (ValueError, OSError) as exc:
-        raise FileFormatError(f"point file {p}: cannot read points ({exc})") from None
+    except (ValueError, OSError, EOFError) as exc:
+        # EOFError: an empty .npy; ValueError: pickled or malformed data, text that is not numbers
+        raise FileFormatError(f"point file {p}: cannot read points ({exc or type(exc).__name__})") from None
+    if arr.dtype.kind not in "iuf":
+        # strings, complex, booleans or records: np.asarray(..., float) would fail or silently drop parts
+        raise FileFormatError(f"point file {p}: expected numbers (x y z), found dtype {arr.dtype}")
+    if arr.size == 0:
+        raise FileFormatError(f"point file {p}: holds no points")
     arr = np.asarray(arr, dtype=float)
     if arr.ndim != 2 or arr.shape[1] < 3:
         raise FileFormatError(f"point file {p}: expected N rows of x y z, found shape {arr.shape}")

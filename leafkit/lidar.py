@@ -229,12 +229,24 @@ def select_board_points(points: Any, center: Any, radius: float, threshold: floa
     """The board's points from a scan: inside a sphere around ``center``, then the dominant plane.
 
     The automatic version of circling the board by hand in Autoware's toolkit
-    (thesis Fig. 4.4).  Returns the (M, 3) selected points.
+    (thesis Fig. 4.4).  Returns the (M, 3) selected points.  Non-finite points (a
+    scanner's missing returns) are never selected.
     """
     from leafkit.calibration import fit_plane
 
-    P = np.asarray(points, float)
-    c = np.asarray(center, float).reshape(3)
+    try:
+        P = np.asarray(points, float)
+        c = np.asarray(center, float)
+    except (TypeError, ValueError):
+        raise InvalidParameter("points and center must be numbers: (N, 3) points and a 3-vector") from None
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise InvalidParameter(f"points must have shape (N, 3), got {P.shape}")
+    if c.size != 3 or not np.all(np.isfinite(c)):
+        raise InvalidParameter(f"center must be 3 finite coordinates (m), got {np.ravel(c).tolist()}")
+    c = c.reshape(3)
+    if not (isinstance(radius, int | float | np.integer | np.floating) and math.isfinite(radius) and radius > 0):
+        raise InvalidParameter(f"radius must be a positive distance in metres, got {radius!r}")
+    # NaN rows compare False here, so they never count as near the board
     near = P[np.linalg.norm(P - c, axis=1) <= radius]
     if len(near) < 10:
         raise CalibrationError(f"only {len(near)} points within {radius} m of {c.tolist()}; is the board there?")

@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
+import os
+import re
 from pathlib import Path
 
+from leafkit.commands._args import nonneg_float, positive_float, positive_int, seed
+
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"}
+#: Largest image ``synth`` renders: rendering takes about 220 bytes of memory per pixel,
+#: so a camera file with a mistyped image size (100000 x 100000) would exhaust memory.
+MAX_SYNTH_PIXELS = 40_000_000
+#: Most views ``synth`` renders in one run: every view is rendered (and held in memory)
+#: before anything is written, so that a failure leaves no half-written folder.
+MAX_SYNTH_VIEWS = 1000
 
 
 def register(sub) -> None:
@@ -31,17 +41,17 @@ def register(sub) -> None:
     pi.add_argument("--format", choices=("opencv", "ros"), default="opencv", help="file format (default opencv)")
     pi.add_argument("--rational", action="store_true", help="fit k4, k5, k6 too (8 coefficients)")
     pi.add_argument("--fix-k3", action="store_true", help="keep k3 = 0")
-    pi.add_argument("--min-views", type=int, default=3, help="fewest usable views (default 3)")
+    pi.add_argument("--min-views", type=positive_int, default=3, help="fewest usable views (default 3)")
     pi.add_argument(
         "--max-view-rms",
-        type=float,
+        type=positive_float,
         default=None,
         metavar="PX",
         help="reject views whose reprojection RMS exceeds PX pixels and calibrate again",
     )
     pi.add_argument(
         "--outlier-factor",
-        type=float,
+        type=nonneg_float,
         default=3.0,
         metavar="F",
         help="reject views whose RMS exceeds F x the median view (and 0.5 px); 0 turns it off (default 3)",
@@ -81,14 +91,14 @@ def register(sub) -> None:
         ),
     )
     ps.add_argument("--out", required=True, help="folder to write into")
-    ps.add_argument("--n", type=int, default=15, help="number of views (default 15)")
+    ps.add_argument("--n", type=positive_int, default=15, help="number of views, at most 1000 (default 15)")
     ps.add_argument("--board", default=None, metavar="COLSxROWS", help="inner corners (default 9x6, 7x5 with --lidar)")
     ps.add_argument(
         "--square", type=float, default=None, help="square size in metres (default 0.025, 0.1 with --lidar)"
     )
     ps.add_argument("--camera", default=None, help="camera file to render through (default thesis P2/D2)")
     ps.add_argument("--lidar", action="store_true", help="also simulate the LiDAR scans for the extrinsic")
-    ps.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    ps.add_argument("--seed", type=seed, default=0, help="random seed, an integer >= 0 (default 0)")
     ps.add_argument("--json", action="store_true", help="print the summary as JSON")
     ps.set_defaults(func=run_synth)
     p.set_defaults(func=_usage(p))
@@ -103,12 +113,54 @@ def _usage(parser):
 
 
 def _board(args, default: str, default_square: float):
-    from leafkit.calibration import Chessboard, parse_board
-    from leafkit.errors import positive
+    from leafkit.calibration import SQUARE_RANGE_M, Chessboard, parse_board
+    from leafkit.errors import InvalidParameter, positive
 
     cols, rows = parse_board(args.board or default)
+    # --square keeps type=float and is checked here, so that a bad value is an error line
+    # from the command (exit 2) like a bad --board, whatever the value
     square = positive("--square", args.square if args.square is not None else default_square, "m")
+    lo, hi = SQUARE_RANGE_M
+    if not lo <= square <= hi:
+        raise InvalidParameter(
+            f"--square must be between {lo:g} and {hi:g} metres, got {args.square!r} (metres, not mm?)"
+        )
     return Chessboard(cols, rows, square)
+
+
+def _check_out_file(out: str, example: str) -> Path:
+    """Refuse an ``--out`` that cannot become a file, before any work is done.
+
+    ``atomic_path`` would refuse it too, but only after the whole calibration ran; a folder
+    named as the output, or a file where one of its folders should be, is a typing error
+    worth one line at once.  Nothing is created here.
+    """
+    from leafkit.errors import OutputError
+
+    p = Path(out)
+    if not out or out.endswith(("/", os.sep)) or p.is_dir():
+        raise OutputError(f"cannot write {p}: it names a folder (name a file inside it, e.g. {p / example})")
+    for q in p.parents:
+        if q.exists() and not q.is_dir():
+            raise OutputError(f"cannot write {p}: {q} is a file, not a folder")
+    return p
+
+
+def _check_out_dir(out: str, will_write) -> Path:
+    """Refuse an output folder that is a file (or lies under one), or that holds a folder named
+    like a file about to be written (``will_write(name)``), before anything is rendered or
+    written: otherwise the run would fail half-way, with some files written.  Nothing is created."""
+    from leafkit.errors import OutputError
+
+    p = Path(out)
+    for q in (p, *p.parents):
+        if q.exists() and not q.is_dir():
+            raise OutputError(f"cannot use {p} as the output folder: {q} is a file, not a folder")
+    if p.is_dir():
+        for q in p.iterdir():
+            if q.is_dir() and will_write(q.name):
+                raise OutputError(f"cannot write {q}: it is a folder")
+    return p
 
 
 def _expand_images(items: list[str]) -> list[Path]:
@@ -140,6 +192,7 @@ def run_intrinsics(args) -> int:
     board = _board(args, "9x6", 0.025)
     if args.min_views < 1:
         raise InvalidParameter(f"--min-views must be >= 1, got {args.min_views}")
+    _check_out_file(args.out, "cam.yaml")
     images = _expand_images(args.images)
     res = calibrate_intrinsics(
         [str(p) for p in images],
@@ -186,7 +239,7 @@ def run_extrinsic(args) -> int:
     from leafkit import calib_io
     from leafkit.calibration import _read_image, board_pose, calibrate_extrinsic, detect_chessboard, load_points
     from leafkit.cli import print_json
-    from leafkit.errors import CalibrationError, InvalidParameter
+    from leafkit.errors import CalibrationError, DataNotFound, FileFormatError, InvalidParameter
 
     board = _board(args, "7x5", 0.1)
     cam = calib_io.read_camera(args.camera)
@@ -194,9 +247,19 @@ def run_extrinsic(args) -> int:
         raise InvalidParameter(
             f"--images and --clouds must pair up one per view, got {len(args.images)} images and {len(args.clouds)} clouds"
         )
-    planes, clouds, used, rejected = [], [], [], {}
+    _check_out_file(args.out, "T_lidar_to_camera.yaml")
+    # a missing file is a typing error: say so before detecting anything
+    for what, items in (("image", args.images), ("point file", args.clouds)):
+        for it in items:
+            if not Path(it).exists():
+                raise DataNotFound(f"{what} {it} does not exist")
+    planes, clouds, used, used_clouds, rejected = [], [], [], [], {}
     for img_path, cloud_path in zip(args.images, args.clouds, strict=True):
-        img = _read_image(Path(img_path))
+        try:
+            img = _read_image(Path(img_path))
+        except FileFormatError as exc:  # an unreadable image is a rejected view, as in `intrinsics`
+            rejected[img_path] = str(exc)
+            continue
         if img.shape[::-1] != cam.size:
             rejected[img_path] = f"image size {img.shape[::-1]} differs from the camera's {cam.size}"
             continue
@@ -207,12 +270,14 @@ def run_extrinsic(args) -> int:
         planes.append(board_pose(cam, board, det.corners))
         clouds.append(load_points(cloud_path))
         used.append(img_path)
+        used_clouds.append(cloud_path)
     if len(used) < 3:
         raise CalibrationError(
             f"too few views with the board found: {len(used)} of {len(args.images)}, need at least 3"
             + ("".join(f"; {k}: {v}" for k, v in list(rejected.items())[:3]))
         )
-    res = calibrate_extrinsic(planes, clouds, refine=not args.no_refine)
+    res = calibrate_extrinsic(planes, clouds, refine=not args.no_refine, names=used_clouds)
+    dropped = {c: k for c, k in zip(used_clouds, res.n_nonfinite_dropped, strict=True) if k}
     calib_io.write_transform(
         args.out,
         res.T_sensor_to_camera,
@@ -233,6 +298,8 @@ def run_extrinsic(args) -> int:
         print(f"point-to-plane RMS {res.rms_m * 100:.2f} cm over {res.n_views} views -> {args.out}")
         for v, why in rejected.items():
             print(f"rejected {v}: {why}")
+        for c, k in dropped.items():
+            print(f"dropped {k} NaN or infinite points from {c}")
     return 0
 
 
@@ -243,15 +310,24 @@ def run_synth(args) -> int:
     from leafkit import calib_io
     from leafkit.calibration import random_board_poses, render_chessboard
     from leafkit.cli import print_json
-    from leafkit.errors import InvalidParameter
-    from leafkit.fsutil import atomic_path, write_json
+    from leafkit.errors import InvalidParameter, OutputError
+    from leafkit.fsutil import atomic_path, make_dir, write_json
 
-    if args.n < 1:
-        raise InvalidParameter(f"--n must be >= 1, got {args.n}")
+    if not 1 <= args.n <= MAX_SYNTH_VIEWS:
+        raise InvalidParameter(f"--n must be from 1 to {MAX_SYNTH_VIEWS} views, got {args.n}")
     cam = calib_io.read_camera(args.camera) if args.camera else calib_io.thesis_p2_d2()
+    if cam.width * cam.height > MAX_SYNTH_PIXELS:
+        raise InvalidParameter(
+            f"camera {args.camera}: {cam.width}x{cam.height} px is too large to render "
+            f"(at most {MAX_SYNTH_PIXELS / 1e6:g} megapixels)"
+        )
     board = _board(args, "7x5" if args.lidar else "9x6", 0.1 if args.lidar else 0.025)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+
+    def will_write(name: str) -> bool:
+        m = re.fullmatch(r"board_(\d{3,})(\.png|_lidar\.npy)", name)
+        return name == "truth.json" or (m is not None and int(m.group(1)) < args.n)
+
+    out = _check_out_dir(args.out, will_write)
     rng = np.random.default_rng(args.seed)
     truth = {
         "synthetic": True,
@@ -270,10 +346,15 @@ def run_synth(args) -> int:
     else:
         poses = random_board_poses(cam, board, args.n, rng=rng)
         items = [(render_chessboard(cam, board, T, rng=rng), T, None) for T in poses]
+    # created only now, so that a run that fails above (no pose fits, bad camera) leaves no folder
+    make_dir(out)
     for i, (img, T, pts) in enumerate(items):
         name = f"board_{i:03d}.png"
         with atomic_path(out / name) as tmp:
-            cv2.imwrite(str(tmp), img)
+            # imwrite reports failure (disk full...) by returning False: raise, so that
+            # atomic_path drops the temporary file instead of renaming an empty PNG into place
+            if not cv2.imwrite(str(tmp), img):
+                raise OutputError(f"cannot write {out / name}: OpenCV could not write the image")
         entry = {"image": name, "T_board_to_camera": np.asarray(T).tolist()}
         if pts is not None:
             cname = f"board_{i:03d}_lidar.npy"
