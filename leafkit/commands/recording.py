@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from leafkit.commands._args import positive_float, positive_int
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -21,11 +23,18 @@ def register(sub) -> None:
         "DIR/camera/*.yaml, DIR/rig.yaml, DIR/frames.csv and DIR/data.yaml.",
     )
     e.add_argument("file", help="recording (.db3, .bag or a ROS 2 bag folder)")
-    e.add_argument("--out", required=True, help="output folder")
+    e.add_argument(
+        "--out",
+        required=True,
+        help="output folder: new or empty (an earlier extraction of the same recording with the same options "
+        "is reused; any other content is refused, never overwritten)",
+    )
     e.add_argument("--split", default="test", choices=["train", "test"], help="split to write into (default test)")
-    e.add_argument("--max-dt-ms", type=float, default=20.0, help="largest depth/colour time difference of a pair (ms)")
-    e.add_argument("--every", type=int, default=1, help="keep every N-th pair (default 1)")
-    e.add_argument("--limit", type=int, default=None, help="at most this many pairs")
+    e.add_argument(
+        "--max-dt-ms", type=positive_float, default=20.0, help="largest depth/colour time difference of a pair (ms)"
+    )
+    e.add_argument("--every", type=positive_int, default=1, help="keep every N-th pair (default 1)")
+    e.add_argument("--limit", type=positive_int, default=None, help="at most this many pairs")
     e.add_argument("--json", action="store_true", help="print a JSON summary")
     e.set_defaults(func=run_extract)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -46,6 +55,8 @@ def run_info(args) -> int:
         if cam:
             K = cam["K"]
             intr = f"  fx={K[0][0]:.2f} fy={K[1][1]:.2f} cx={K[0][2]:.2f} cy={K[1][2]:.2f} dist={[round(x, 5) for x in cam['dist']]}"
+        elif s["kind"] in ("depth", "color") and s.get("camera_note"):
+            intr = f"  no intrinsics: {s['camera_note']}"
         print(
             f"  {s['kind']:5s} {s['topic']}  {s['count']} frames  {s['width']}x{s['height']} {s['encoding']}  fps={s['fps']}{intr}"
         )
@@ -58,21 +69,26 @@ def run_info(args) -> int:
 
 
 def run_extract(args) -> int:
+    import sys
+
     from leafkit.cli import print_json
-    from leafkit.errors import InvalidParameter
     from leafkit.io.recordings import extract
 
-    if args.every < 1:
-        raise InvalidParameter(f"--every must be >= 1, got {args.every}")
-    if args.max_dt_ms <= 0:
-        raise InvalidParameter(f"--max-dt-ms must be > 0, got {args.max_dt_ms}")
-    if args.limit is not None and args.limit < 1:
-        raise InvalidParameter(f"--limit must be >= 1, got {args.limit}")
+    # --every, --limit and --max-dt-ms are checked by their argparse types (a NaN or 0 is a usage error)
     summary = extract(
         args.file, args.out, split=args.split, max_dt=args.max_dt_ms / 1000.0, every=args.every, limit=args.limit
     )
     if args.json:
         print_json(summary)
+        return 0
+    if summary.get("reused"):
+        print(
+            f"{summary['out']} already holds this extraction of {args.file}: {summary['frames']} frames "
+            f"(split {summary['split']}); nothing was written"
+        )
     else:
         print(f"extracted {summary['frames']} frames from {args.file} into {summary['out']} (split {summary['split']})")
+    if summary.get("rig") is None and summary.get("note"):
+        # the frames are usable without cameras, but fusion needs them: say so where it is seen, not only in --json
+        print(f"leafkit recording: warning: no rig.yaml or camera/ written: {summary['note']}", file=sys.stderr)
     return 0

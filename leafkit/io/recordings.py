@@ -62,6 +62,7 @@ class StreamInfo:
     frame_id: str = ""
     camera_info_topic: str | None = None
     camera: object | None = None  # leafkit.camera.CameraModel
+    camera_note: str | None = None  # why ``camera`` is None (no camera_info, an unusable K...)
     first_ns: int | None = None
     last_ns: int | None = None
 
@@ -84,6 +85,8 @@ class StreamInfo:
                 "dist": self.camera.dist.tolist(),
                 "size": list(self.camera.size),
             }
+        elif self.camera_note:
+            d["camera_note"] = self.camera_note
         return d
 
     @property
@@ -127,11 +130,25 @@ class _Source:
 
         self.path = path
         if path.is_dir():
+            # rosbags' own message ("Expected metadata file 'x' does not exist") reads as if a file were
+            # missing; a folder without metadata.yaml is simply not a bag
+            if not (path / "metadata.yaml").is_file():
+                raise FileFormatError(
+                    f"recording {path}: a folder that is not a ROS 2 bag (it has no metadata.yaml); "
+                    "expected a ROS 2 bag folder, a RealSense .db3 or a ROS 1 .bag file"
+                )
             self.format = "ros2-bag"
             self.typestore = get_typestore(Stores.ROS2_HUMBLE)
         else:
-            with open(path, "rb") as fh:
-                head = fh.read(16)
+            try:
+                with open(path, "rb") as fh:
+                    head = fh.read(16)
+            except OSError as exc:
+                raise FileFormatError(f"recording {path}: cannot be read ({exc.strerror or exc})") from None
+            if not head:
+                raise FileFormatError(
+                    f"recording {path}: the file is empty; expected a RealSense .db3 (SQLite) or a ROS 1 .bag"
+                )
             if head.startswith(_SQLITE_MAGIC):
                 self.format = "realsense-db3"
                 self.typestore = get_typestore(Stores.ROS2_HUMBLE)
@@ -153,7 +170,9 @@ class _Source:
                 rows = con.execute("SELECT name, type FROM topics").fetchall()
                 con.close()
             except sqlite3.DatabaseError as exc:
-                raise FileFormatError(f"recording {self.path}: not a readable ROS 2 SQLite bag ({exc})") from None
+                raise FileFormatError(
+                    f"recording {self.path}: not a readable ROS 2 SQLite bag ({_one_line(exc)})"
+                ) from None
             return {n: t for n, t in rows}
         if self.format == "ros1-bag":
             from rosbags.rosbag1 import Reader
@@ -162,17 +181,33 @@ class _Source:
                 with Reader(self.path) as r:
                     return {c.topic: c.msgtype for c in r.connections}
             except Exception as exc:  # rosbags raises its own ReaderError types
-                raise FileFormatError(f"recording {self.path}: not a readable ROS 1 bag ({exc})") from None
+                raise FileFormatError(f"recording {self.path}: not a readable ROS 1 bag ({_one_line(exc)})") from None
         from rosbags.rosbag2 import Reader
 
         try:
             with Reader(self.path) as r:
                 return {c.topic: c.msgtype for c in r.connections}
         except Exception as exc:
-            raise FileFormatError(f"recording {self.path}: not a readable ROS 2 bag folder ({exc})") from None
+            raise FileFormatError(
+                f"recording {self.path}: not a readable ROS 2 bag folder ({_one_line(exc)})"
+            ) from None
 
     def messages(self, topics) -> Iterator[tuple[str, int, bytes]]:
-        """(topic, log time ns, raw bytes) of the given topics, in log-time order."""
+        """(topic, log time ns, raw bytes) of the given topics, in log-time order.
+
+        A file that is damaged after its index (a truncated copy, a bad chunk) fails here, part-way
+        through: that is a :class:`FileFormatError` naming the file, not the reader's own exception.
+        """
+        try:
+            yield from self._messages(topics)
+        except FileFormatError:
+            raise
+        except Exception as exc:  # sqlite3.DatabaseError, rosbags' ReaderError, struct/zlib/lz4 errors
+            raise FileFormatError(
+                f"recording {self.path}: the file is damaged, reading its messages failed ({type(exc).__name__}: {_one_line(exc)})"
+            ) from None
+
+    def _messages(self, topics) -> Iterator[tuple[str, int, bytes]]:
         topics = set(topics)
         if not topics:
             return
@@ -199,6 +234,17 @@ class _Source:
 
     def message_at(self, topic: str, log_ns: int, nth: int = 0) -> bytes:
         """Raw bytes of the ``nth`` message of ``topic`` logged at ``log_ns`` (random access)."""
+        try:
+            rows = self._rows_at(topic, log_ns)
+        except Exception as exc:  # the file changed or is damaged since it was indexed
+            raise FileFormatError(
+                f"recording {self.path}: the file is damaged, reading {topic} failed ({type(exc).__name__}: {_one_line(exc)})"
+            ) from None
+        if len(rows) <= nth:
+            raise FileFormatError(f"recording {self.path}: no message of {topic} at log time {log_ns} ns")
+        return rows[nth][0]
+
+    def _rows_at(self, topic: str, log_ns: int) -> list[tuple[bytes]]:
         if self.format == "realsense-db3":
             con = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
             try:
@@ -219,9 +265,7 @@ class _Source:
                 rows = [
                     (raw,) for _c, _t, raw in r.messages(connections=conns, start=int(log_ns), stop=int(log_ns) + 1)
                 ]
-        if len(rows) <= nth:
-            raise FileFormatError(f"recording {self.path}: no message of {topic} at log time {log_ns} ns")
-        return rows[nth][0]
+        return rows
 
     def _register(self, conns) -> None:
         """ROS 1 bags carry their message definitions: register types the store lacks."""
@@ -234,13 +278,21 @@ class _Source:
                 except Exception:  # a definition we cannot parse: that topic is skipped
                     pass
 
-    def decode(self, raw: bytes, msgtype: str):
+    def decode(self, raw: bytes, msgtype: str, where: str | None = None):
+        """Deserialize one message; ``where`` ("<topic> message <k>") names it in the error."""
         try:
             if self.format == "ros1-bag":
                 return self.typestore.deserialize_ros1(raw, msgtype)
             return self.typestore.deserialize_cdr(raw, msgtype)
         except Exception as exc:
-            raise FileFormatError(f"recording {self.path}: cannot decode a {msgtype} message ({exc})") from None
+            what = f"{where} ({msgtype})" if where else f"a {msgtype} message"
+            raise FileFormatError(f"recording {self.path}: cannot decode {what} ({_one_line(exc)})") from None
+
+
+def _one_line(exc: BaseException, limit: int = 300) -> str:
+    """A reader's exception text on one line (YAML and rosbags messages span several), cut to ``limit``."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _stamp_ns(msg, fallback: int) -> int:
@@ -257,8 +309,29 @@ def _stamp_ns(msg, fallback: int) -> int:
 # ----------------------------------------------------------------------------- image decoding
 
 
+def _raw_pixels(msg, bytes_per_pixel: int, what: str) -> np.ndarray:
+    """The (H, W * bytes_per_pixel) pixel bytes of a raw ``sensor_msgs/Image``.
+
+    The size fields are checked against the data first: a message cut short (a dropped USB
+    packet, a truncated bag) must be an error naming the sizes, not a numpy reshape failure
+    or, when only ``step`` is wrong, an image of garbage that is written as if it were good.
+    """
+    H, W, step = int(msg.height), int(msg.width), int(msg.step)
+    raw = np.frombuffer(bytes(msg.data), np.uint8)
+    desc = f"{what} image ({msg.encoding}, {W}x{H}, step {step})"
+    if H < 1 or W < 1:
+        raise FileFormatError(f"{desc}: expected a width and a height of at least 1 pixel")
+    if step < W * bytes_per_pixel:
+        raise FileFormatError(
+            f"{desc}: the row step is shorter than width x {bytes_per_pixel} bytes per pixel = {W * bytes_per_pixel}"
+        )
+    if raw.size != H * step:
+        raise FileFormatError(f"{desc}: has {raw.size} bytes of data, expected height x step = {H * step}")
+    return raw.reshape(H, step)[:, : W * bytes_per_pixel]
+
+
 def decode_depth(msg, msgtype: str, depth_unit_m: float = 0.001) -> np.ndarray:
-    """A depth Image / CompressedImage message -> (H, W) uint16 millimetres."""
+    """A depth Image / CompressedImage message -> (H, W) uint16 millimetres (FileFormatError if malformed)."""
     import cv2
 
     if msgtype.endswith("CompressedImage"):
@@ -267,29 +340,35 @@ def decode_depth(msg, msgtype: str, depth_unit_m: float = 0.001) -> np.ndarray:
         if "compresseddepth" in fmt:
             # image_transport compressed_depth: ConfigHeader {int32 format; float depthParam[2]} then PNG
             header, png = data[:12], data[12:]
-            img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)
+            img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED) if len(data) > 12 else None
             if img is None:
-                raise FileFormatError("compressedDepth message: the PNG after the 12-byte header does not decode")
+                raise FileFormatError(
+                    f"compressedDepth message of {len(data)} bytes: the PNG after the 12-byte header does not decode"
+                )
+            if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
+                raise FileFormatError(
+                    f"compressedDepth message: expected a one-channel 16-bit PNG, found {img.dtype} {img.shape}"
+                )
             if "32fc1" in fmt:
                 qa, qb = np.frombuffer(header[4:12], "<f4")
                 with np.errstate(divide="ignore", invalid="ignore"):
                     z = np.where(img > 0, qa / (img.astype(np.float64) - qb), 0.0)
                 return _m_to_mm(z)
             return _unit_to_mm(img.astype(np.uint16), depth_unit_m)
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-        if img is None or img.dtype != np.uint16:
-            raise FileFormatError(f"compressed depth message with format {msg.format!r}: expected a 16-bit PNG")
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+        if img is None or img.dtype != np.uint16 or img.ndim != 2:
+            raise FileFormatError(
+                f"compressed depth message with format {msg.format!r}: expected a one-channel 16-bit PNG"
+            )
         return _unit_to_mm(img, depth_unit_m)
     enc = msg.encoding.lower()
-    H, W, step = int(msg.height), int(msg.width), int(msg.step)
-    raw = np.frombuffer(bytes(msg.data), np.uint8)
     if enc in ("16uc1", "mono16", "z16"):
         dt = ">u2" if msg.is_bigendian else "<u2"
-        img = raw.reshape(H, step)[:, : 2 * W].copy().view(dt).astype(np.uint16)
+        img = _raw_pixels(msg, 2, "depth").copy().view(dt).astype(np.uint16)
         return _unit_to_mm(img, depth_unit_m)
     if enc == "32fc1":
         dt = ">f4" if msg.is_bigendian else "<f4"
-        z = raw.reshape(H, step)[:, : 4 * W].copy().view(dt).astype(np.float64)
+        z = _raw_pixels(msg, 4, "depth").copy().view(dt).astype(np.float64)
         return _m_to_mm(z)
     raise FileFormatError(f"depth image encoding {msg.encoding!r} is not supported (expected 16UC1, mono16 or 32FC1)")
 
@@ -306,17 +385,17 @@ def _m_to_mm(z: np.ndarray) -> np.ndarray:
 
 
 def decode_color(msg, msgtype: str) -> np.ndarray:
-    """A colour Image / CompressedImage message -> (H, W, 3) uint8 BGR (as OpenCV holds images)."""
+    """A colour Image / CompressedImage message -> (H, W, 3) uint8 BGR (FileFormatError if malformed)."""
     import cv2
 
     if msgtype.endswith("CompressedImage"):
-        img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
+        data = bytes(msg.data)
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
         if img is None:
             raise FileFormatError(f"compressed colour message with format {msg.format!r} does not decode")
         return img  # PNG/JPEG decode to BGR
     enc = msg.encoding.lower()
-    H, W, step = int(msg.height), int(msg.width), int(msg.step)
-    raw = np.frombuffer(bytes(msg.data), np.uint8).reshape(H, step)
+    H, W = int(msg.height), int(msg.width)
     conv = {
         "rgb8": (3, cv2.COLOR_RGB2BGR),
         "bgr8": (3, None),
@@ -331,7 +410,8 @@ def decode_color(msg, msgtype: str) -> np.ndarray:
     if enc not in conv:
         raise FileFormatError(f"colour image encoding {msg.encoding!r} is not supported (expected rgb8, bgr8, ...)")
     ch, code = conv[enc]
-    img = raw[:, : W * ch].reshape(H, W, ch) if ch > 1 else raw[:, :W]
+    raw = _raw_pixels(msg, ch, "colour")
+    img = raw.reshape(H, W, ch) if ch > 1 else raw
     img = np.ascontiguousarray(img)
     return img if code is None else cv2.cvtColor(img, code)
 
@@ -369,12 +449,21 @@ class Recording:
 
         d, c = self.depth_stream, self.color_stream
         if d is None or c is None or d.camera is None or c.camera is None:
+            why = []
+            for kind, st in (("depth", d), ("colour", c)):
+                if st is None:
+                    why.append(f"no {kind} image stream")
+                elif st.camera is None:
+                    why.append(f"{kind} stream {st.topic}: {st.camera_note or 'no camera_info'}")
             raise FileFormatError(
-                f"recording {self.path}: needs a depth and a colour stream with camera_info to build a rig, "
-                f"found streams {[(s.topic, s.kind, s.camera is not None) for s in self.streams]}"
+                f"recording {self.path}: no camera rig (needs camera_info for both the depth and the colour "
+                f"stream): {'; '.join(why)}"
             )
         T = self.T_depth_to_color if self.T_depth_to_color is not None else np.eye(4)
-        return CameraRig(color=c.camera, depth=d.camera, T_depth_to_color=T)
+        try:
+            return CameraRig(color=c.camera, depth=d.camera, T_depth_to_color=T)
+        except InvalidParameter as exc:  # a damaged extrinsic (NaN quaternion...) is the file's fault
+            raise FileFormatError(f"recording {self.path}: no camera rig: {exc} ({self.extrinsic_source})") from None
 
     def info(self) -> dict:
         """Streams, frame counts, intrinsics, extrinsic, duration and pairable frames (plain data)."""
@@ -401,6 +490,7 @@ class Recording:
         Each depth frame takes the nearest colour frame within ``max_dt`` s;
         a colour frame goes to the depth frame nearest to it only.
         """
+        max_dt = _check_max_dt(max_dt)
         d, c = self.depth_stream, self.color_stream
         if d is None or c is None:
             return []
@@ -436,11 +526,31 @@ class Recording:
         i, j, td, tc = pairs[int(index)]
         d, c = self.depth_stream, self.color_stream
         src = self._src
-        raw_d = src.message_at(d.topic, *self._logs[d.topic][i])
-        raw_c = src.message_at(c.topic, *self._logs[c.topic][j])
-        depth = decode_depth(src.decode(raw_d, d.msgtype), d.msgtype, self.depth_unit_m)
-        bgr = decode_color(src.decode(raw_c, c.msgtype), c.msgtype)
+        depth = self._decode_image(d, src.message_at(d.topic, *self._logs[d.topic][i]), i)
+        bgr = self._decode_image(c, src.message_at(c.topic, *self._logs[c.topic][j]), j)
         return RecordedFrame(int(index), np.ascontiguousarray(bgr[..., ::-1]), depth, tc, td)
+
+    def _decode_image(self, s: StreamInfo, raw: bytes, k: int) -> np.ndarray:
+        """Message ``k`` of image stream ``s`` -> uint16 mm (depth) or BGR (colour); errors name both.
+
+        A frame whose size differs from the stream's first one is refused too: it does not fit the
+        stream's camera_info and would be written as a frame of another camera.
+        """
+        where = f"{s.topic} message {k}"
+        msg = self._src.decode(raw, s.msgtype, where)
+        try:
+            if s.kind == "depth":
+                img = decode_depth(msg, s.msgtype, self.depth_unit_m)
+            else:
+                img = decode_color(msg, s.msgtype)
+        except FileFormatError as exc:
+            raise FileFormatError(f"recording {self.path}: {where}: {exc}") from None
+        if s.width and s.height and img.shape[:2] != (s.height, s.width):
+            raise FileFormatError(
+                f"recording {self.path}: {where}: the image is {img.shape[1]}x{img.shape[0]} pixels, "
+                f"the stream's first is {s.width}x{s.height}"
+            )
+        return img
 
     def frames(self, max_dt: float = 0.02, every: int = 1, limit: int | None = None) -> Iterator[RecordedFrame]:
         """Decode the paired frames (every ``every``-th pair, at most ``limit``), in time order."""
@@ -465,11 +575,11 @@ class Recording:
         for topic, _ts, raw in src.messages([d.topic, c.topic]):
             if topic == d.topic:
                 if n_d in want_d:
-                    got_d[want_d[n_d]] = decode_depth(src.decode(raw, d.msgtype), d.msgtype, self.depth_unit_m)
+                    got_d[want_d[n_d]] = self._decode_image(d, raw, n_d)
                 n_d += 1
             else:
                 if n_c in want_c:
-                    got_c[want_c[n_c]] = decode_color(src.decode(raw, c.msgtype), c.msgtype)
+                    got_c[want_c[n_c]] = self._decode_image(c, raw, n_c)
                 n_c += 1
             while nxt in got_d and nxt in got_c:
                 p = pairs[nxt]
@@ -503,7 +613,7 @@ def open_recording(path: str | PathLike) -> Recording:
         ty = src.topics[topic]
         if topic in streams:
             s = streams[topic]
-            msg = src.decode(raw, ty)
+            msg = src.decode(raw, ty, f"{topic} message {s.count}")
             t = _stamp_ns(msg, ts)
             stamps[topic].append(t)
             prev = logs[topic][-1] if logs[topic] else None
@@ -525,47 +635,70 @@ def open_recording(path: str | PathLike) -> Recording:
                     except FileFormatError:
                         pass
         elif topic in info_topics and topic not in infos:
-            infos[topic] = src.decode(raw, ty)
+            infos[topic] = src.decode(raw, ty, f"{topic} message 0")
         elif topic in string_topics and topic not in strings:
             if "/tf/" in topic or topic.endswith("Depth_Units/value") or topic.endswith("/info"):
-                strings[topic] = src.decode(raw, ty).data
+                strings[topic] = src.decode(raw, ty, f"{topic} message 0").data
         elif topic in tf_topics:
-            tfs.append((topic, src.decode(raw, ty)))
+            tfs.append((topic, src.decode(raw, ty, f"{topic} message")))
 
-    # camera_info: the one sharing the longest topic prefix with the image topic (or its frame_id)
+    # camera_info: the one sharing the longest topic prefix with the image topic (or its frame_id).
+    # A stream left without a camera keeps the reason in camera_note: `info` shows it and `extract`
+    # warns with it, instead of silently writing no rig.
     for s in streams.values():
         best, score = None, -1
-        for it in info_topics:
+        for it, ci in infos.items():
             sc = _common_prefix(s.topic, it)
-            if infos.get(it) is not None and infos[it].header.frame_id == s.frame_id and s.frame_id:
+            if ci.header.frame_id == s.frame_id and s.frame_id:
                 sc += 1000
             if sc > score:
                 best, score = it, sc
-        if best is not None and score > 1:
-            ci = infos[best]
-            K = np.asarray(ci.k if hasattr(ci, "k") else ci.K, dtype=float).reshape(3, 3)
-            D = np.asarray(ci.d if hasattr(ci, "d") else ci.D, dtype=float).ravel()
-            if D.size not in (0, 4, 5, 8):
-                D = np.r_[D, np.zeros(8)][: 8 if D.size > 5 else 5]
-            if K[0, 0] > 0 and K[1, 1] > 0:
-                try:
-                    s.camera = CameraModel(K=K, dist=D, size=(int(ci.width), int(ci.height)), name=s.topic)
-                    s.camera_info_topic = best
-                except InvalidParameter:
-                    s.camera = None
+        if best is None or score <= 1:
+            s.camera_note = "no camera_info message found for it" + (
+                f" (camera_info topics: {sorted(infos)})" if infos else ""
+            )
+            continue
+        s.camera, s.camera_note = _camera_from_info(infos[best], best, s.topic, CameraModel)
+        if s.camera is not None:
+            s.camera_info_topic = best
 
     unit = 0.001
     for t, v in strings.items():
         if t.endswith("Depth_Units/value"):
+            # a wrong unit scales every depth pixel: an unreadable one is an error, not a silent 1 mm
             try:
                 unit = float(v)
             except ValueError:
-                pass
+                unit = float("nan")
+            if not np.isfinite(unit) or unit <= 0:
+                raise FileFormatError(
+                    f"recording {path}: {t} holds {v!r}, expected the depth unit as a positive number of metres"
+                )
     rec = Recording(
         path, src.format, sorted(streams.values(), key=lambda s: s.topic), unit, _src=src, _stamps=stamps, _logs=logs
     )
     rec.T_depth_to_color, rec.extrinsic_source = _extrinsic(rec, strings, tfs)
     return rec
+
+
+def _camera_from_info(ci, info_topic: str, image_topic: str, CameraModel) -> tuple[object | None, str | None]:
+    """(CameraModel, None) from a camera_info message, or (None, why it is unusable)."""
+    K = np.asarray(ci.k if hasattr(ci, "k") else ci.K, dtype=float).ravel()
+    D = np.asarray(ci.d if hasattr(ci, "d") else ci.D, dtype=float).ravel()
+    if K.size != 9:
+        return None, f"camera_info {info_topic} has a K of {K.size} values, expected 9"
+    K = K.reshape(3, 3)
+    if not (np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0):
+        return None, (
+            f"camera_info {info_topic} has an unusable K (fx={K[0, 0]:g}, fy={K[1, 1]:g}, cx={K[0, 2]:g}, "
+            f"cy={K[1, 2]:g}; expected finite values and fx, fy > 0)"
+        )
+    if D.size not in (0, 4, 5, 8):
+        D = np.r_[D, np.zeros(8)][: 8 if D.size > 5 else 5]
+    try:
+        return CameraModel(K=K, dist=D, size=(int(ci.width), int(ci.height)), name=image_topic), None
+    except InvalidParameter as exc:
+        return None, f"camera_info {info_topic} is unusable: {exc}"
 
 
 def _classify(topic: str, encoding: str) -> str:
@@ -615,10 +748,15 @@ def _extrinsic(rec: Recording, strings: dict[str, str], tfs) -> tuple[np.ndarray
     for t, v in strings.items():
         m = _RS_TF.search(v) if "/tf/" in t else None
         if m:
-            R = np.array([float(x) for x in m.group(1).split(",")]).reshape(3, 3).T
+            try:
+                R = np.array([float(x) for x in m.group(1).split(",")]).reshape(3, 3).T
+                tr = np.array([float(x) for x in m.group(2).split(",")]).reshape(3)
+            except ValueError:  # a malformed extrinsic string: as if it were not there
+                continue
+            if not (np.all(np.isfinite(R)) and np.all(np.isfinite(tr))):
+                continue
             U, _, Vt = np.linalg.svd(R)  # the text keeps 6 decimals: make it exactly orthonormal
             R = U @ Vt
-            tr = np.array([float(x) for x in m.group(2).split(",")])
             T = np.eye(4)
             T[:3, :3], T[:3, 3] = R, tr
             sdk[(_stream_ns(t), t.rsplit("/", 1)[-1])] = T
@@ -734,57 +872,218 @@ def extract(
 
     Writes images/<split>/, depth/<split>/ (no labels: recordings are not
     annotated), camera/color.yaml, camera/depth.yaml, camera/T_depth_to_color.yaml,
-    rig.yaml, frames.csv and data.yaml (``synthetic: false``).
+    rig.yaml, frames.csv and data.yaml (``synthetic: false``, with the
+    extraction's options under ``extraction``).
+
+    ``out_dir`` must not exist or be empty, or hold a complete extraction of the
+    same recording (same size and modification time) with the same options: that
+    one is returned as it is (``"reused": True`` in the summary).  Any other
+    non-empty folder is refused with :class:`~leafkit.errors.OutputError`; nothing
+    in it is changed.  The frames are written into a hidden folder beside
+    ``out_dir`` and renamed to ``out_dir`` only when everything is written, so a
+    recording that fails half-way (a truncated message) leaves no partial dataset.
+    A recording without usable camera_info still gives the frames, without
+    rig.yaml and camera/; the summary's ``"note"`` says why.
     """
     import csv
     import io
+    import os
+    import shutil
+    import tempfile
 
     from tqdm.auto import tqdm
 
     from leafkit import calib_io
-    from leafkit.fsutil import atomic_write
+    from leafkit.errors import OutputError
+    from leafkit.fsutil import atomic_write, make_dir
     from leafkit.io import dataset as layout
 
-    rec = open_recording(path)
-    out = Path(out_dir)
+    # every parameter and the output folder are checked before the (possibly long) indexing of the recording
+    path = Path(path)
     layout._check_split(split)
+    max_dt = _check_max_dt(max_dt)
+    every = _check_count("every", every)
+    limit = None if limit is None else _check_count("limit", limit)
+    if prefix is None:
+        prefix = re.sub(r"[^A-Za-z0-9_-]+", "_", path.stem)
+    elif not isinstance(prefix, str) or not re.fullmatch(r"[A-Za-z0-9_.-]*", prefix) or prefix.startswith("."):
+        raise InvalidParameter(f"prefix must be letters, digits, '_', '-' or '.' (not first), got {prefix!r}")
+    if not path.exists():
+        raise DataNotFound(f"recording {path} does not exist")
+    out = Path(out_dir)
+    options = _extraction_options(path, split, max_dt, every, limit, prefix)
+    previous = _check_extract_out(out, options)
+    if previous is not None:
+        return previous
+
+    rec = open_recording(path)
     pairs = rec.pairs(max_dt)[::every]
-    n = len(pairs) if limit is None else min(len(pairs), int(limit))
+    n = len(pairs) if limit is None else min(len(pairs), limit)
     if n == 0:
         raise FileFormatError(
-            f"recording {rec.path}: no depth/colour pairs within {max_dt * 1000:.0f} ms "
+            f"recording {rec.path}: no depth/colour pairs within {max_dt * 1000:g} ms "
             f"(depth: {rec.depth_stream.topic if rec.depth_stream else None}, "
             f"colour: {rec.color_stream.topic if rec.color_stream else None})"
         )
-    prefix = prefix if prefix is not None else re.sub(r"[^A-Za-z0-9_-]+", "_", rec.path.stem)
-    rows = []
-    bar = tqdm(total=n, desc="extracting", unit="frame", disable=not progress)
-    for fr in rec.frames(max_dt=max_dt, every=every, limit=limit):
-        name = f"{prefix}_{fr.index:05d}"
-        p = layout.frame_paths(out, split, name)
-        layout._imwrite(p["image"], fr.bgr, [])
-        layout._imwrite(p["depth"], fr.depth_mm, [])
-        rows.append([name, fr.t_color_ns, fr.t_depth_ns, round((fr.t_color_ns - fr.t_depth_ns) * 1e-6, 3)])
-        bar.update(1)
-    bar.close()
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["name", "t_color_ns", "t_depth_ns", "dt_ms"])
-    w.writerows(rows)
-    with atomic_write(out / "frames.csv") as fh:
-        fh.write(buf.getvalue())
-    cams = {}
+    target = out.resolve()  # the temporary folder goes beside the real folder: same file system, so rename works
+    make_dir(target.parent, "parent of the output folder")
     try:
-        rig = rec.rig()
-        (out / "camera").mkdir(parents=True, exist_ok=True)
-        calib_io.write_camera(out / "camera" / "color.yaml", rig.color)
-        calib_io.write_camera(out / "camera" / "depth.yaml", rig.depth)
-        calib_io.write_transform(
-            out / "camera" / "T_depth_to_color.yaml", rig.T_depth_to_color, name="T_depth_to_color"
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    except OSError as exc:
+        raise OutputError(f"cannot write into {target.parent}: {exc.strerror or exc}") from None
+    try:
+        rows = []
+        with tqdm(total=n, desc="extracting", unit="frame", disable=not progress) as bar:
+            for fr in rec.frames(max_dt=max_dt, every=every, limit=limit):
+                name = f"{prefix}_{fr.index:05d}"
+                p = layout.frame_paths(tmp, split, name)
+                layout._imwrite(p["image"], fr.bgr, [])
+                layout._imwrite(p["depth"], fr.depth_mm, [])
+                rows.append([name, fr.t_color_ns, fr.t_depth_ns, round((fr.t_color_ns - fr.t_depth_ns) * 1e-6, 3)])
+                bar.update(1)
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(["name", "t_color_ns", "t_depth_ns", "dt_ms"])
+        w.writerows(rows)
+        with atomic_write(tmp / "frames.csv") as fh:
+            fh.write(buf.getvalue())
+        try:
+            rig = rec.rig()
+            (tmp / "camera").mkdir()
+            calib_io.write_camera(tmp / "camera" / "color.yaml", rig.color)
+            calib_io.write_camera(tmp / "camera" / "depth.yaml", rig.depth)
+            calib_io.write_transform(
+                tmp / "camera" / "T_depth_to_color.yaml", rig.T_depth_to_color, name="T_depth_to_color"
+            )
+            calib_io.write_rig(tmp / "rig.yaml", rig)
+            cams = {"rig": "rig.yaml", "extrinsic_source": rec.extrinsic_source}
+        except FileFormatError as exc:
+            cams = {"rig": None, "note": str(exc)}
+        layout.write_data_yaml(
+            tmp,
+            synthetic=False,
+            extra={
+                "path": str(target),  # where the folder will be, not the temporary name
+                "recording": str(rec.path),
+                "format": rec.format,
+                "extraction": {"options": options, "frames": len(rows), **cams},
+            },
         )
-        calib_io.write_rig(out / "rig.yaml", rig)
-        cams = {"rig": "rig.yaml", "extrinsic_source": rec.extrinsic_source}
-    except FileFormatError as exc:
-        cams = {"rig": None, "note": str(exc)}
-    layout.write_data_yaml(out, synthetic=False, extra={"recording": str(rec.path), "format": rec.format})
+        # mkdtemp makes a private (0700) folder: give it the mode a plain mkdir (or the empty folder) has
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, target.stat().st_mode & 0o7777 if target.is_dir() else 0o777 & ~umask)
+        try:
+            # POSIX rename replaces an empty folder and refuses a non-empty one: a folder that filled up
+            # since the check above is never overwritten
+            os.rename(tmp, target)
+        except OSError as exc:
+            raise OutputError(f"cannot move the extracted frames into {out}: {exc.strerror or exc}") from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     return {"out": str(out), "frames": len(rows), "split": split, "synthetic": False, **cams}
+
+
+def _check_max_dt(max_dt) -> float:
+    try:
+        v = float(max_dt)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not np.isfinite(v) or v <= 0:
+        raise InvalidParameter(f"max_dt (largest depth/colour time difference, s) must be a number > 0, got {max_dt!r}")
+    return v
+
+
+def _check_count(name: str, value) -> int:
+    try:
+        v = int(value)
+    except (TypeError, ValueError, OverflowError):
+        v = 0
+    if isinstance(value, bool) or v != value or v < 1:
+        raise InvalidParameter(f"{name} must be an integer >= 1, got {value!r}")
+    return v
+
+
+def _extraction_options(path: Path, split: str, max_dt: float, every: int, limit: int | None, prefix: str) -> dict:
+    """What makes two extractions the same: the recording (path, size, modification time) and the options."""
+    files = [path] if path.is_file() else [p for p in path.iterdir() if p.is_file()]
+    stats = [p.stat() for p in files]
+    return {
+        "recording": str(path.resolve()),
+        "bytes": sum(st.st_size for st in stats),
+        "mtime_ns": max((st.st_mtime_ns for st in stats), default=0),
+        "split": split,
+        "max_dt_s": max_dt,
+        "every": every,
+        "limit": limit,
+        "prefix": prefix,
+    }
+
+
+def _check_extract_out(out: Path, options: dict) -> dict | None:
+    """Refuse an output folder that is in the way; return the summary of an identical earlier extraction."""
+    import json
+
+    import yaml
+
+    from leafkit.errors import OutputError
+
+    for p in (out, *out.parents):
+        if p.exists() and not p.is_dir():
+            what = "it is a file" if p == out else f"{p} is a file"
+            raise OutputError(f"cannot extract into {out}: {what}, not a folder")
+    if not out.exists() or not any(out.iterdir()):
+        return None
+    found = "files that are not an extraction"
+    try:
+        d = yaml.safe_load((out / "data.yaml").read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        d = None
+    if isinstance(d, dict):
+        ex = d.get("extraction")
+        if d.get("synthetic") is True:
+            found = "a synthetic dataset"
+        elif isinstance(ex, dict) and isinstance(ex.get("options"), dict):
+            if json.dumps(ex["options"], sort_keys=True) == json.dumps(options, sort_keys=True):
+                names = _csv_names(out / "frames.csv")
+                split = options["split"]
+                complete = (
+                    names is not None
+                    and len(names) == ex.get("frames")
+                    and all((out / sub / split / f"{nm}.png").is_file() for nm in names for sub in ("images", "depth"))
+                )
+                if complete:
+                    keep = {k: v for k, v in ex.items() if k in ("rig", "extrinsic_source", "note")}
+                    return {
+                        "out": str(out),
+                        "frames": len(names),
+                        "split": split,
+                        "synthetic": False,
+                        "reused": True,
+                        **keep,
+                    }
+                found = "an incomplete extraction of this recording"
+            elif ex["options"].get("recording") != options["recording"]:
+                found = f"an extraction of another recording ({ex['options'].get('recording')})"
+            else:
+                found = "an extraction of this recording with other options (or made before the file changed)"
+        else:
+            found = "a dataset (data.yaml) that is not an extraction"
+    raise OutputError(
+        f"output folder {out} is not empty: it holds {found}; expected a new or empty folder "
+        "(or an earlier extraction of the same recording with the same options). Nothing in it was changed"
+    )
+
+
+def _csv_names(path: Path) -> list[str] | None:
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return None
+    if not rows or rows[0][:1] != ["name"]:
+        return None
+    return [r[0] for r in rows[1:] if r]

@@ -6,6 +6,11 @@ generating it only when no matching one is there.  A dataset is complete when
 its ``manifest.json`` (written last, atomically) lists the same parameters and
 generator version; anything else in that folder is regenerated.
 
+Every parameter is checked before anything on disk changes, and a new dataset
+is rendered into a hidden folder beside the output folder: the earlier dataset
+it replaces is removed only once the new one is fully rendered, so a bad
+parameter or a failure half-way loses nothing.
+
 Frame ``i`` of a dataset with seed ``S`` is rendered from its own seed
 :func:`frame_seed` ``(S, i)`` (stored in its truth JSON), so one frame can be
 re-rendered alone with :func:`leafkit.synth.render_frame`.
@@ -14,14 +19,15 @@ re-rendered alone with :func:`leafkit.synth.render_frame`.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from os import PathLike
 from pathlib import Path
 
 import numpy as np
 
-from leafkit.errors import InvalidParameter
-from leafkit.fsutil import write_json
+from leafkit.errors import InvalidParameter, OutputError
+from leafkit.fsutil import make_dir, write_json
 from leafkit.io import dataset as layout
 from leafkit.synth.noise import DepthNoise
 from leafkit.synth.render import TRUTH_VERSION, render_frame
@@ -36,7 +42,43 @@ _MANAGED = ("images", "depth", "labels", "truth")
 
 def frame_seed(seed: int, index: int) -> int:
     """The seed of frame ``index`` in a dataset of seed ``seed`` (independent streams)."""
-    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1, dtype=np.uint32)[0])
+    seed, index = _integer("seed", seed, 0), _integer("frame index", index, 0)
+    return int(np.random.SeedSequence([seed, index]).generate_state(1, dtype=np.uint32)[0])
+
+
+def _integer(name: str, value, minimum: int) -> int:
+    """``value`` as an int >= ``minimum``; InvalidParameter for anything else (2.5, "3", True, NaN)."""
+    try:
+        v = int(value)
+    except (TypeError, ValueError, OverflowError):
+        v = None
+    if v is None or isinstance(value, bool) or v != value or v < minimum:
+        raise InvalidParameter(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return v
+
+
+def _checked(n, seed, split, params, noise, rig, workers):
+    """Every parameter of a dataset, checked before any file is touched -> (n, seed, split, params, rig, workers)."""
+    from leafkit.camera import CameraRig
+
+    n = _integer("n (number of frames)", n, 1)
+    seed = _integer("seed", seed, 0)
+    sp = parse_split(split, n)
+    if isinstance(params, dict):
+        params = SceneParams.from_dict(params)
+    params = params if params is not None else SceneParams()
+    if not isinstance(params, SceneParams):
+        raise InvalidParameter(f"params must be a SceneParams or its dict, got {type(params).__name__}")
+    if not (isinstance(noise, DepthNoise) or noise is True or noise is False):
+        raise InvalidParameter(f"noise must be True, False or a DepthNoise, got {noise!r}")
+    if rig is None:
+        from leafkit.synth.render import default_rig
+
+        rig = default_rig()
+    if not isinstance(rig, CameraRig):
+        raise InvalidParameter(f"rig must be a leafkit.camera.CameraRig, got {type(rig).__name__}")
+    workers = _integer("workers (0 = one per CPU core)", workers, 0)
+    return n, seed, sp, params, rig, workers
 
 
 def parse_split(split, n: int) -> tuple[int, int]:
@@ -93,13 +135,15 @@ def _same(a: dict, b: dict) -> bool:
 
 
 def read_manifest(out_dir: str | PathLike) -> dict | None:
+    """The folder's manifest, or None when it has none (or one that is not a leafkit manifest)."""
     path = Path(out_dir) / MANIFEST
-    if not path.exists():
+    if not path.is_file():
         return None
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError:
+        d = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None
+    return d if isinstance(d, dict) else None
 
 
 def _complete(out_dir: Path, split: tuple[int, int]) -> bool:
@@ -123,14 +167,18 @@ def ensure_dataset(
     rig=None,
     progress: bool = True,
     workers: int = 0,
+    force: bool = False,
 ) -> Path:
     """Return ``out_dir`` holding a complete synthetic dataset; generate it unless a matching one is there.
 
     Parameters
     ----------
     out_dir : folder of the dataset (created).  If it holds a dataset made with
-        other parameters (its manifest differs), that dataset is replaced; a
-        non-empty folder without a leafkit manifest is refused, never deleted.
+        other parameters (its manifest differs), that dataset is replaced, once the
+        new one is rendered; a non-empty folder without a leafkit synthetic manifest
+        is refused, never deleted.  Files of the user's beside the dataset's
+        (anything but images/, depth/, labels/, truth/, data.yaml, rig.yaml and
+        manifest.json) are left alone.
     n : number of frames.  seed : dataset seed.
     split : (train, test) counts or "TRAIN/TEST"; default 90 % / 10 %.
     params : :class:`SceneParams` (or its dict); noise : True / False / DepthNoise.
@@ -138,38 +186,62 @@ def ensure_dataset(
     progress : show a tqdm bar.
     workers : processes rendering frames (1 = in this process, 0 = cores + 1, at most 4).
         The output does not depend on it: every frame has its own seed.
+    force : regenerate even when ``out_dir`` holds a matching dataset.
 
     Returns the dataset folder (with images/, depth/, labels/, truth/, data.yaml,
     rig.yaml, manifest.json).
     """
-    out = Path(out_dir)
-    n = int(n)
-    if n < 1:
-        raise InvalidParameter(f"n (number of frames) must be >= 1, got {n}")
-    sp = parse_split(split, n)
-    if isinstance(params, dict):
-        params = SceneParams.from_dict(params)
-    params = params or SceneParams()
-    if rig is None:
-        from leafkit.synth.render import default_rig
+    import tempfile
 
-        rig = default_rig()
+    out = Path(out_dir)
+    n, seed, sp, params, rig, workers = _checked(n, seed, split, params, noise, rig, workers)
+    _check_out(out)
     want = _manifest(n, seed, sp, params, noise, rig)
     have = read_manifest(out)
-    if have is not None and _same(have, want) and _complete(out, sp):
+    if not force and have is not None and _same(have, want) and _complete(out, sp):
         return out
-    if out.exists() and any(out.iterdir()):
-        if have is None or not have.get("synthetic"):
-            raise InvalidParameter(
-                f"out_dir {out} is not empty and holds no leafkit synthetic manifest; "
-                "expected an empty folder or an earlier synthetic dataset (refusing to overwrite it)"
-            )
-        (out / MANIFEST).unlink(missing_ok=True)
-        for sub in _MANAGED:
-            shutil.rmtree(out / sub, ignore_errors=True)
-    generate_dataset(out, n, seed, sp, params, noise, rig, progress=progress, workers=workers)
+    if out.exists() and any(out.iterdir()) and (have is None or have.get("synthetic") is not True):
+        raise InvalidParameter(
+            f"out_dir {out} is not empty and holds no leafkit synthetic manifest; "
+            "expected an empty folder or an earlier synthetic dataset (refusing to overwrite it)"
+        )
+    # render beside the folder (same file system: the parts are moved in by rename) so that the
+    # dataset being replaced stays whole until the new one is complete
+    target = out.resolve()
+    make_dir(target.parent, "parent of the dataset folder")
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    except OSError as exc:
+        raise OutputError(f"cannot write into {target.parent}: {exc.strerror or exc}") from None
+    try:
+        _render(tmp, n, seed, sp, params, noise, rig, progress, workers)
+        _write_meta(tmp, target, seed, rig)
+        make_dir(target, "dataset folder")
+        (target / MANIFEST).unlink(missing_ok=True)  # from here on the folder is incomplete until the manifest
+        for name in (*_MANAGED, "data.yaml", "rig.yaml"):
+            _remove(target / name)
+            if (tmp / name).exists():
+                os.replace(tmp / name, target / name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     write_json(out / MANIFEST, {**want, "summary": layout.dataset_summary(out)})
     return out
+
+
+def _check_out(out: Path) -> None:
+    """OutputError when a file stands where the dataset folder (or one of its parents) should be."""
+    for p in (out, *out.parents):
+        if p.exists() and not p.is_dir():
+            what = "it is a file" if p == out else f"{p} is a file"
+            raise OutputError(f"cannot use {out} as the dataset folder: {what}, not a folder")
+
+
+def _remove(path: Path) -> None:
+    """Remove one of the dataset's own entries (a link is removed, not followed)."""
+    if path.is_symlink() or path.is_file():
+        path.unlink()
+    elif path.is_dir():
+        shutil.rmtree(path)
 
 
 def generate_dataset(
@@ -184,29 +256,37 @@ def generate_dataset(
     workers: int = 0,
 ) -> Path:
     """Render ``n`` frames into ``out_dir`` (no manifest check; see :func:`ensure_dataset`)."""
+    out = Path(out_dir)
+    n, seed, sp, params, rig, workers = _checked(n, seed, split, params, noise, rig, workers)
+    make_dir(out, "dataset folder")
+    _render(out, n, seed, sp, params, noise, rig, progress, workers)
+    _write_meta(out, out, seed, rig)
+    return out
+
+
+def _render(out: Path, n: int, seed: int, sp, params, noise, rig, progress: bool, workers: int) -> None:
+    """The frames (images/, depth/, labels/, truth/) of a checked parameter set, into ``out``."""
     from tqdm.auto import tqdm
 
-    out = Path(out_dir)
-    sp = parse_split(split, int(n))
-    params = params or SceneParams()
-    if rig is None:
-        from leafkit.synth.render import default_rig
-
-        rig = default_rig()
-    out.mkdir(parents=True, exist_ok=True)
-    jobs = [(i, "train" if i < sp[0] else "test") for i in range(int(n))]
+    jobs = [(i, "train" if i < sp[0] else "test") for i in range(n)]
     workers = resolve_workers(workers, len(jobs))
-    bar = tqdm(total=len(jobs), desc="synthetic frames", unit="frame", disable=not progress)
-    if workers <= 1:
-        for i, s in jobs:
-            _write_one(out, i, s, seed, params, noise, rig, 0)
-            bar.update(1)
-    else:
-        _run_workers(out, jobs, seed, params, noise, rig, workers, bar)
-    bar.close()
-    layout.write_data_yaml(out, synthetic=True, extra={"generator": "leafkit.synth", "seed": int(seed)})
-    rig.to_file(out / "rig.yaml")
-    return out
+    with tqdm(total=len(jobs), desc="synthetic frames", unit="frame", disable=not progress) as bar:
+        if workers <= 1:
+            for i, s in jobs:
+                _write_one(out, i, s, seed, params, noise, rig, 0)
+                bar.update(1)
+        else:
+            _run_workers(out, jobs, seed, params, noise, rig, workers, bar)
+
+
+def _write_meta(folder: Path, final: Path, seed: int, rig) -> None:
+    """data.yaml and rig.yaml into ``folder``; data.yaml's ``path`` names ``final``, where it will be read."""
+    layout.write_data_yaml(
+        folder,
+        synthetic=True,
+        extra={"path": str(Path(final).resolve()), "generator": "leafkit.synth", "seed": int(seed)},
+    )
+    rig.to_file(folder / "rig.yaml")
 
 
 def _run_workers(out: Path, jobs, seed, params, noise, rig, workers: int, bar) -> None:
