@@ -15,9 +15,10 @@ Output layout (``OUT`` is a folder, readable as one table with
 Every frame's rows land in one part file that appears by an atomic rename, so
 a batch that is killed at any moment leaves only whole frames behind; running
 it again skips the frames that have a part file (resumable) and ends with
-every frame exactly once.  A frame whose processing raises is recorded as one
-row with ``status="failed"`` and the error, and the batch goes on; such frames
-are retried only with ``retry_failed=True``.  A frame without any box is
+every frame exactly once.  A frame whose processing raises, or whose function
+returns rows that are not a list of row dicts (:func:`check_rows`), is recorded
+as one row with ``status="failed"`` and the error, and the batch goes on; such
+frames are retried only with ``retry_failed=True``.  A frame without any box is
 recorded as one row with ``status="no_boxes"``.  Frame-level rows have
 ``box_index = -1``.
 
@@ -40,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+from leafkit.errors import DataNotFound, DeviceError, FileFormatError, InvalidParameter, OutputError
 
 MANIFEST = "_manifest.json"
 FORMAT = "leafkit-batch/1"
@@ -64,6 +65,8 @@ COLUMNS = (
     "error",
     "boxes_source",
 )
+#: Keys every row a per-frame function returns must have (``frame`` is set by the batch).
+REQUIRED_KEYS = ("box_index", "status")
 
 
 def _schema():
@@ -264,14 +267,74 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}{where}"
 
 
-def process_one(func: Callable[[FrameRef], list[dict[str, Any]]], ref: FrameRef) -> list[dict[str, Any]]:
-    """Run ``func`` on one frame; an exception becomes one ``failed`` row (the batch goes on)."""
+def _func_name(func: Any) -> str:
+    name = getattr(func, "__qualname__", None) or type(func).__qualname__
+    return f"{getattr(func, '__module__', None) or '?'}.{name}"
+
+
+def check_rows(rows: Any, where: str = "rows") -> list[dict[str, Any]]:
+    """The rows a per-frame function returned, as a list of dicts, or InvalidParameter saying what is wrong.
+
+    Each row must be a dict with at least the keys :data:`REQUIRED_KEYS` (``status`` a non-empty
+    string, ``box_index`` an integer >= -1, unique within the frame), no key outside
+    :data:`COLUMNS` and values of the column types; :func:`estimate_row` and :func:`frame_row`
+    build such rows.
+    """
+    if rows is None or isinstance(rows, dict | str | bytes) or not isinstance(rows, Iterable):
+        raise InvalidParameter(f"{where}: expected a list of row dicts, got {type(rows).__name__}")
+    rows = list(rows)
+    seen: set[int] = set()
+    for i, r in enumerate(rows):
+        if not isinstance(r, dict):
+            raise InvalidParameter(
+                f"{where}: row {i}: expected a dict (see leafkit.batch.estimate_row), got {type(r).__name__}"
+            )
+        missing = [k for k in REQUIRED_KEYS if k not in r]
+        if missing:
+            raise InvalidParameter(
+                f"{where}: row {i} has no {', '.join(map(repr, missing))} key (every row needs {list(REQUIRED_KEYS)}; "
+                "build rows with leafkit.batch.estimate_row)"
+            )
+        unknown = sorted(str(k) for k in r if k not in COLUMNS)
+        if unknown:
+            raise InvalidParameter(
+                f"{where}: row {i} has keys that are not batch columns: {unknown} (columns: {list(COLUMNS)})"
+            )
+        if not isinstance(r["status"], str) or not r["status"]:
+            raise InvalidParameter(f"{where}: row {i}: 'status' must be a non-empty string, got {r['status']!r}")
+        bi = r["box_index"]
+        if isinstance(bi, bool) or not isinstance(bi, int | np.integer) or bi < FRAME_ROW:
+            raise InvalidParameter(f"{where}: row {i}: 'box_index' must be an integer >= {FRAME_ROW}, got {bi!r}")
+        if int(bi) in seen:
+            raise InvalidParameter(f"{where}: row {i}: box_index {int(bi)} appears twice in the frame")
+        seen.add(int(bi))
     try:
-        rows = list(func(ref))
+        _to_table(rows)
+    except Exception as exc:  # pyarrow raises several types for values of the wrong type
+        raise InvalidParameter(
+            f"{where}: the rows do not fit the batch columns ({type(exc).__name__}: {exc})"
+        ) from None
+    return [dict(r) for r in rows]
+
+
+def process_one(func: Callable[[FrameRef], list[dict[str, Any]]], ref: FrameRef) -> list[dict[str, Any]]:
+    """Run ``func`` on one frame; an exception, or rows :func:`check_rows` refuses, become one ``failed`` row.
+
+    The batch goes on either way: a frame's failure is data, recorded with its error.
+    """
+    source = getattr(func, "boxes_source", "")
+    try:
+        result = func(ref)
+        if isinstance(result, list | tuple) and not result:
+            return [frame_row(ref, "no_boxes", None, source)]
     except Exception as exc:  # a frame's failure is data, not a crash of the batch
-        return [frame_row(ref, "failed", _describe(exc), getattr(func, "boxes_source", ""))]
+        return [frame_row(ref, "failed", _describe(exc), source)]
+    try:
+        rows = check_rows(result, f"rows {_func_name(func)} returned")
+    except Exception as exc:  # InvalidParameter, or an iterator that raises while it is read
+        return [frame_row(ref, "failed", f"{type(exc).__name__}: {exc}", source)]
     if not rows:
-        return [frame_row(ref, "no_boxes", None, getattr(func, "boxes_source", ""))]
+        return [frame_row(ref, "no_boxes", None, source)]
     for r in rows:
         r["frame"] = ref.frame
     return rows
@@ -325,20 +388,37 @@ def read_manifest(out: str | os.PathLike) -> dict[str, Any]:
         raise FileFormatError(f"batch manifest {path}: expected JSON ({exc})") from None
 
 
-def _done_frames(out: Path, refs: Sequence[FrameRef], retry_failed: bool) -> set[str]:
-    done = set()
+def first_line(error: Any) -> str:
+    """The first line of a recorded error (what the CLI prints for a failed frame)."""
+    text = str(error or "").strip()
+    return text.splitlines()[0] if text else "(no error recorded)"
+
+
+def _done_frames(out: Path, refs: Sequence[FrameRef], retry_failed: bool) -> tuple[set[str], dict[str, str]]:
+    """Frames already written to ``out`` (skipped on resume) and, of those, the ones recorded as failed
+    with their error's first line.  ``retry_failed``: failed frames are not done (processed again)."""
+    import pyarrow.parquet as pq
+
+    done: set[str] = set()
+    failed: dict[str, str] = {}
     for r in refs:
         p = out / part_name(r.frame)
         if not p.exists():
             continue
-        if retry_failed:
-            import pyarrow.parquet as pq
-
-            status = pq.read_table(p, columns=["status"]).column("status").to_pylist()
-            if "failed" in status:
+        try:
+            t = pq.read_table(p, columns=["status", "error"])
+        except Exception as exc:  # pyarrow raises several types for a damaged file
+            raise FileFormatError(
+                f"batch output {out}: part file {p.name} of frame {r.frame} cannot be read ({exc}); "
+                "delete it to process the frame again"
+            ) from None
+        status = t.column("status").to_pylist()
+        if "failed" in status:
+            if retry_failed:
                 continue
+            failed[r.frame] = first_line(t.column("error").to_pylist()[status.index("failed")])
         done.add(r.frame)
-    return done
+    return done, failed
 
 
 def _clean_temporaries(out: Path) -> None:
@@ -364,6 +444,17 @@ class BatchSummary:
     workers: int
     scheduler: str
     failed: list[str] = field(default_factory=list)
+    #: frames skipped because an earlier run wrote them, whose rows record a failure (still failed in ``out``)
+    failed_earlier: list[str] = field(default_factory=list)
+    #: first line of the error of every frame in ``failed`` and ``failed_earlier``
+    errors: dict[str, str] = field(default_factory=dict)
+    #: ``None``, or what the manifest said of a previous run into ``out`` that did not finish
+    previous_run_unfinished: str | None = None
+
+    @property
+    def frames_failed_in_output(self) -> int:
+        """Frames of this batch recorded as failed in ``out`` now: failed in this run or an earlier one."""
+        return self.frames_failed + len(self.failed_earlier)
 
     @property
     def frames_per_second(self) -> float:
@@ -372,6 +463,7 @@ class BatchSummary:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["frames_per_second"] = self.frames_per_second
+        d["frames_failed_in_output"] = self.frames_failed_in_output
         return d
 
 
@@ -403,23 +495,60 @@ def _write_manifest(out: Path, config: dict[str, Any], refs: Sequence[FrameRef],
     )
 
 
-def _prepare_out(out: Path, config: dict[str, Any], resume: bool) -> None:
+def _check_out(out: Path, config: dict[str, Any], resume: bool) -> dict[str, Any] | None:
+    """Refuse an output folder the batch cannot use, changing nothing; returns its manifest (None if new)."""
     if out.exists() and not out.is_dir():
         raise InvalidParameter(f"batch output {out}: expected a folder (a Parquet dataset), found a file")
-    out.mkdir(parents=True, exist_ok=True)
-    man = out / MANIFEST
-    if man.exists():
+    for parent in out.parents:
+        if parent.exists() and not parent.is_dir():
+            raise OutputError(f"cannot use {out} as the batch output folder: {parent} is a file, not a folder")
+    if not out.is_dir():
+        return None
+    if (out / MANIFEST).exists():
         old = read_manifest(out)
-        if not resume:
-            for p in out.glob("part-*.parquet"):
-                p.unlink()
-        elif old.get("config") != json.loads(json.dumps(config, default=str)):
+        if resume and old.get("config") != json.loads(json.dumps(config, default=str)):
             raise InvalidParameter(
                 f"batch output {out} was written with config {old.get('config')}, not {config}; "
                 "use another --out or --no-resume to start over"
             )
-    elif any(out.glob("part-*.parquet")):
+        return old
+    if any(out.glob("part-*.parquet")):
         raise FileFormatError(f"batch output {out}: part files without {MANIFEST}; not a leafkit batch folder")
+    return None
+
+
+def _prepare_out(out: Path, resume: bool) -> None:
+    """Create ``out`` (checked by :func:`_check_out`); without ``resume``, delete the frames written before."""
+    from leafkit.fsutil import make_dir
+
+    make_dir(out, "batch output folder")
+    if not resume:
+        for p in out.glob("part-*.parquet"):
+            p.unlink()
+
+
+#: Address schemes of dask.distributed that name a scheduler on the network (plus ``inproc``).
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
+
+
+def check_scheduler_address(address: str) -> str:
+    """``address`` if it has the form of a dask scheduler address (``[tcp://]HOST:PORT``), else InvalidParameter."""
+    text = str(address).strip()
+    scheme, sep, loc = text.rpartition("://")
+    scheme = scheme if sep else "tcp"
+    example = "expected an address like tcp://HOST:8786 (what `dask scheduler` prints)"
+    if scheme not in SCHEDULER_SCHEMES:
+        raise InvalidParameter(f"--scheduler {address!r}: unknown scheme {scheme!r}; {example}")
+    if scheme != "inproc":
+        from distributed.comm.addressing import parse_host_port
+
+        try:
+            host, port = parse_host_port(loc)
+        except (TypeError, ValueError):
+            host, port = "", None
+        if not host or port is None or not 0 < int(port) < 65536:
+            raise InvalidParameter(f"--scheduler {address!r}: {example}")
+    return text
 
 
 @contextlib.contextmanager
@@ -431,7 +560,15 @@ def _client(client=None, scheduler: str | None = None, n_workers: int | None = N
     from distributed import Client, LocalCluster
 
     if scheduler:
-        with Client(scheduler) as c:
+        address = check_scheduler_address(scheduler)
+        try:
+            c = Client(address)
+        except (OSError, TimeoutError) as exc:  # refused, unreachable, timed out
+            raise DeviceError(
+                f"--scheduler {scheduler}: no dask scheduler answered there ({exc}); start one "
+                "(`dask scheduler`) or leave out --scheduler to use a LocalCluster"
+            ) from None
+        with c:
             yield c
         return
     n = n_workers or max(1, (os.cpu_count() or 1))
@@ -474,6 +611,13 @@ def run_batch(
     config : what identifies the run (default ``func.describe()``); a resumed
         batch must have the same config.
 
+    Nothing in ``out`` changes before the cluster is there: a scheduler that does not
+    answer (DeviceError) or a malformed address (InvalidParameter) leaves the folder as it
+    was.  The manifest's ``state`` is ``running`` while frames are processed, ``finished``
+    at the end, and ``interrupted`` (with the ``error``) when the batch stops on an
+    exception; a manifest still ``running`` was left by a killed batch, and the summary of
+    the next run says so (``previous_run_unfinished``).
+
     Returns
     -------
     BatchSummary
@@ -487,47 +631,73 @@ def run_batch(
     out = Path(out)
     cfg = _config_of(func, config)
     cfg = json.loads(json.dumps(cfg, default=str))
-    _prepare_out(out, cfg, resume)
-    _clean_temporaries(out)
-    done = _done_frames(out, refs, retry_failed) if resume else set()
+    if scheduler and client is None:
+        check_scheduler_address(scheduler)
+    old = _check_out(out, cfg, resume)
+    unfinished = None
+    if resume and old is not None and old.get("state") != "finished":
+        unfinished = (
+            f"the previous batch into {out} did not finish (its manifest says {old.get('state', 'nothing')!r}"
+            + (f": {old['error']}" if old.get("error") else "")
+            + ")"
+        )
+    if resume and out.is_dir():
+        _clean_temporaries(out)
+        done, failed_earlier = _done_frames(out, refs, retry_failed)
+    else:
+        done, failed_earlier = set(), {}
     todo = [r for r in refs if r.frame not in done]
-    _write_manifest(out, cfg, refs, {"state": "running"})
     t0 = time.perf_counter()
     n_rows = n_failed = 0
     failed: list[str] = []
+    errors: dict[str, str] = dict(failed_earlier)
     workers = 0
     sched = "local"
-    if todo:
-        from distributed import as_completed
+    with _client(client, scheduler, n_workers, processes) if todo else contextlib.nullcontext() as c:
+        _prepare_out(out, resume)  # the cluster is up (or not needed): only now is anything changed
+        _write_manifest(out, cfg, refs, {"state": "running"})
+        try:
+            if todo:
+                from distributed import as_completed
 
-        with _client(client, scheduler, n_workers, processes) as c:
-            workers = len(c.scheduler_info().get("workers", {}))
-            sched = c.scheduler.address if scheduler or client is not None else "LocalCluster"
-            fmap = {c.submit(process_one, func, r, pure=False): r for r in todo}
-            futures = list(fmap)
-            last = time.monotonic()
-            bar = tqdm(total=len(refs), initial=len(refs) - len(todo), desc="batch", unit="frame", disable=not progress)
-            try:
-                for fut in as_completed(futures):
-                    ref = fmap.pop(fut)
-                    try:
-                        rows = fut.result()
-                    except Exception as exc:  # the task itself died (worker killed, unpicklable result)
-                        rows = [frame_row(ref, "failed", _describe(exc), getattr(func, "boxes_source", ""))]
-                    write_part(out, ref.frame, rows)
-                    fut.release()
-                    n_rows += len(rows)
-                    if any(r["status"] == "failed" for r in rows):
-                        n_failed += 1
-                        failed.append(ref.frame)
-                    bar.update(1)
-                    if time.monotonic() - last > manifest_every_s:
-                        _write_manifest(out, cfg, refs, {"state": "running"})
-                        last = time.monotonic()
-            finally:
-                bar.close()
+                workers = len(c.scheduler_info().get("workers", {}))
+                sched = c.scheduler.address if scheduler or client is not None else "LocalCluster"
+                fmap = {c.submit(process_one, func, r, pure=False): r for r in todo}
+                futures = list(fmap)
+                last = time.monotonic()
+                bar = tqdm(
+                    total=len(refs), initial=len(refs) - len(todo), desc="batch", unit="frame", disable=not progress
+                )
+                try:
+                    for fut in as_completed(futures):
+                        ref = fmap.pop(fut)
+                        try:
+                            rows = fut.result()
+                        except Exception as exc:  # the task itself died (worker killed, unpicklable result)
+                            rows = [frame_row(ref, "failed", _describe(exc), getattr(func, "boxes_source", ""))]
+                        write_part(out, ref.frame, rows)
+                        fut.release()
+                        n_rows += len(rows)
+                        bad = [r for r in rows if r["status"] == "failed"]
+                        if bad:
+                            n_failed += 1
+                            failed.append(ref.frame)
+                            errors[ref.frame] = first_line(bad[0].get("error"))
+                        bar.update(1)
+                        if time.monotonic() - last > manifest_every_s:
+                            _write_manifest(out, cfg, refs, {"state": "running"})
+                            last = time.monotonic()
+                finally:
+                    bar.close()
+        except BaseException as exc:  # stopped (Ctrl-C, a lost scheduler, an unwritable part): say so, then re-raise
+            with contextlib.suppress(Exception):
+                _write_manifest(out, cfg, refs, {"state": "interrupted", "error": first_line(_describe(exc))})
+            raise
     seconds = time.perf_counter() - t0
-    _write_manifest(out, cfg, refs, {"state": "finished", "frames_failed_this_run": n_failed})
+    _write_manifest(
+        out, cfg, refs,
+        {"state": "finished", "frames_failed_this_run": n_failed, "frames_failed": n_failed + len(failed_earlier)},
+    )  # fmt: skip
     return BatchSummary(
         out=str(out),
         frames_total=len(refs),
@@ -539,6 +709,9 @@ def run_batch(
         workers=workers,
         scheduler=sched,
         failed=failed,
+        failed_earlier=list(failed_earlier),
+        errors=errors,
+        previous_run_unfinished=unfinished,
     )
 
 
@@ -576,7 +749,8 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
     millimetres, returned as float64 metres equal to ``mm * 0.001`` -- the values fusion gets from
     the uint16 image itself -- or a ``.npy`` array in metres; truth as JSON; the dataset's
     ``rig.yaml`` when there is one; ``rgb=False`` skips the colour image); recording frames come from
-    :mod:`leafkit.io.recordings` (with the recording's own rig).  A malformed file raises FileFormatError naming it.
+    :mod:`leafkit.io.recordings` (with the recording's own rig, None when its camera_info is missing
+    or invalid).  A malformed file raises FileFormatError naming it.
     """
     if ref.kind == "recording":
         from leafkit.io import recordings as recording
@@ -612,8 +786,12 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
     if tp.exists():
         try:
             truth = json.loads(tp.read_text())
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise FileFormatError(f"truth file {tp}: expected JSON ({exc})") from None
+        if not isinstance(truth, dict):
+            raise FileFormatError(
+                f"truth file {tp}: expected a JSON object with a 'leaves' list, found a {type(truth).__name__}"
+            )
     ts = ref.timestamp
     if ts is None and truth is not None:
         ts = truth.get("timestamp")
@@ -646,6 +824,21 @@ def _rig(path: Any):
 
         rig = _RIGS[key] = CameraRig.from_file(key) if key else CameraRig.thesis_d435i()
     return rig
+
+
+def _recording_rig_problem(source: str) -> str:
+    """Why a recording gave no rig (leafkit.io.recordings' own reason where it has one)."""
+    from leafkit.io import recordings as recording
+
+    opened = getattr(recording, "_cached", None)  # the recording read_frame just opened (cached per worker)
+    if opened is not None:
+        try:
+            opened(source).rig()
+        except FileFormatError as exc:  # what read_frame turned into rig=None
+            return str(exc)
+        except Exception:  # noqa: S110 - only the reason is missing; the frame fails either way
+            pass
+    return f"recording {source}: no usable camera intrinsics (camera_info missing or invalid)"
 
 
 _DETECTORS: dict[str, Any] = {}  # one loaded detector per worker process and weights file
@@ -689,7 +882,9 @@ class FusionStep:
     score_threshold : detector boxes below this score are dropped; ``None`` (default):
         the detector's own operating point (:func:`detector_operating_point`).
     rig : a rig YAML file (:meth:`leafkit.camera.CameraRig.from_file`); default the
-        dataset's ``rig.yaml``, else the thesis's D435i.
+        dataset's ``rig.yaml`` (else the thesis's D435i), or a recording's own camera_info
+        (a recording without usable camera_info is a failed frame saying so, as in
+        ``leafkit fuse``: give ``rig``).
     """
 
     boxes: str = "truth"
@@ -729,8 +924,17 @@ class FusionStep:
             truth = frame.get("truth")
             if truth is None:
                 raise DataNotFound("truth boxes requested but the frame has no truth file")
-            leaves = [leaf for leaf in truth.get("leaves", []) if leaf.get("target", True)]
-            return np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4), None
+            leaves = truth.get("leaves", [])
+            if not isinstance(leaves, list) or not all(isinstance(leaf, dict) and "box" in leaf for leaf in leaves):
+                raise FileFormatError("truth: expected 'leaves', a list of objects with a 'box' [x1, y1, x2, y2]")
+            leaves = [leaf for leaf in leaves if leaf.get("target", True)]
+            try:
+                boxes = np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4)
+            except (TypeError, ValueError):
+                raise FileFormatError("truth: every leaf's 'box' must be 4 numbers [x1, y1, x2, y2]") from None
+            if boxes.shape[0] != len(leaves) or not np.isfinite(boxes).all():
+                raise FileFormatError("truth: every leaf's 'box' must be 4 finite numbers [x1, y1, x2, y2]")
+            return boxes, None
         if frame.get("rgb") is None:
             raise DataNotFound("detector boxes requested but the frame has no colour image")
         det = _detector(self.boxes)
@@ -744,10 +948,16 @@ class FusionStep:
         from leafkit.fusion import fuse
 
         frame = load_frame(ref, rgb=self.boxes != "truth")
+        rig = self.rig or frame.get("rig")
+        if rig is None and ref.kind == "recording":  # as `leafkit fuse`: no silent fall-back to the thesis rig
+            raise FileFormatError(
+                f"{_recording_rig_problem(ref.source)}; batch does not guess a rig for a recording: give one with "
+                "--rig RIG.yaml (FusionStep(rig=...))"
+            )
         boxes, scores = self.frame_boxes(frame)
         if len(boxes) == 0:
             return []
-        estimates = fuse(frame["depth_m"], boxes, _rig(self.rig or frame.get("rig")))
+        estimates = fuse(frame["depth_m"], boxes, _rig(rig))
         return [
             estimate_row(
                 ref,

@@ -25,6 +25,7 @@ in degrees.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -78,6 +79,45 @@ def _pair(measured: Any, computed: Any) -> tuple[np.ndarray, np.ndarray]:
     if not (np.isfinite(m).all() and np.isfinite(c).all()):
         raise InvalidParameter("measured/computed angles: expected finite values, got NaN or infinity")
     return m, c
+
+
+def _number(
+    name: str,
+    value: Any,
+    low: float,
+    high: float = math.inf,
+    *,
+    low_open: bool = False,
+    integer: bool = False,
+    none: bool = False,
+) -> Any:
+    """``value`` checked to be a finite number (an integer with ``integer``) in [low, high] ((low, high]
+    with ``low_open``; ``None`` allowed with ``none``), else InvalidParameter naming ``name``."""
+    if value is None and none:
+        return None
+    if integer:
+        kind = f"an integer >= {low:g}"
+    elif high != math.inf:
+        kind = f"a number in {'(' if low_open else '['}{low:g}, {high:g}]"
+    else:
+        kind = f"a number {'>' if low_open else '>='} {low:g}"
+    what = f"{name} must be {kind}{' (or None)' if none else ''}, got {value!r}"
+    if isinstance(value, bool):
+        raise InvalidParameter(what)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InvalidParameter(what) from None
+    if not math.isfinite(v) or (v <= low if low_open else v < low) or v > high or (integer and v != int(v)):
+        raise InvalidParameter(what)
+    return int(v) if integer else v
+
+
+def _check_seed(seed: Any) -> None:
+    """A seed numpy accepts: a Generator, or an integer >= 0 (negative seeds raise ValueError in numpy)."""
+    if isinstance(seed, np.random.Generator):
+        return
+    _number("seed", seed, 0, integer=True)
 
 
 def rmse(measured: Any, computed: Any) -> float:
@@ -149,8 +189,8 @@ def bootstrap_ci(
         raise InvalidParameter(f"statistic must be one of {sorted(_STATS)}, got {statistic!r}")
     if not 0 < level < 1:
         raise InvalidParameter(f"level must be in (0, 1), got {level!r}")
-    if int(n_resamples) < 100:
-        raise InvalidParameter(f"n_resamples must be at least 100, got {n_resamples!r}")
+    _number("n_resamples", n_resamples, 100, integer=True)
+    _check_seed(seed)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     fn = _STATS[statistic]
     if groups is None:
@@ -294,17 +334,36 @@ def load_table_5_1(path: str | Path | None = None):
         from leafkit.errors import DataNotFound
 
         raise DataNotFound(f"Table 5.1 file {path} does not exist")
-    try:
-        df = pd.read_csv(path, comment="#")
+    try:  # every cell as text: 'nan', 'abc' and '1.5' are told apart below, not turned into NaN or cut to 1
+        df = pd.read_csv(path, comment="#", dtype=str, keep_default_na=False, skipinitialspace=True)
     except Exception as exc:  # pandas raises several types for malformed CSV
         raise FileFormatError(f"Table 5.1 file {path}: expected CSV, could not parse it ({exc})") from None
     need = ["leaf", "measured_deg", "computed_deg"]
     if list(df.columns[:3]) != need:
         raise FileFormatError(f"Table 5.1 file {path}: expected columns {need}, found {list(df.columns)}")
-    if df[need].isna().any().any():
-        raise FileFormatError(f"Table 5.1 file {path}: expected no empty cells, found some")
-    df = df[need].astype({"leaf": int, "measured_deg": float, "computed_deg": float})
-    return df
+    if len(df) == 0:
+        raise FileFormatError(f"Table 5.1 file {path}: expected rows of {need}, found none")
+    values: dict[str, list[float]] = {name: [] for name in need}
+    for i, row in enumerate(df[need].itertuples(index=False), start=1):
+        for name, cell in zip(need, row, strict=True):
+            where = f"Table 5.1 file {path}: row {i}, column {name!r}"
+            text = str(cell).strip()
+            if not text:
+                raise FileFormatError(f"{where}: expected no empty cells, found an empty one")
+            try:
+                v = float(text)
+            except ValueError:
+                raise FileFormatError(f"{where}: expected a number, found {text!r}") from None
+            if not math.isfinite(v):
+                what = "not a number" if math.isnan(v) else "not finite"
+                raise FileFormatError(f"{where}: expected a finite number, found {text!r} ({what})")
+            if name == "leaf" and v != int(v):
+                raise FileFormatError(f"{where}: expected an integer leaf id, found {text!r}")
+            values[name].append(v)
+    return pd.DataFrame(
+        {"leaf": np.array(values["leaf"], dtype=np.int64), "measured_deg": values["measured_deg"],
+         "computed_deg": values["computed_deg"]}
+    )  # fmt: skip
 
 
 def table_5_1_summary(
@@ -314,7 +373,10 @@ def table_5_1_summary(
 
     ``rmse_deg`` is computed from the rows; ``thesis`` holds the two values the
     thesis prints and ``discrepancies`` says where they disagree with the rows.
+    ``seed`` must be an integer >= 0 and ``n_resamples`` at least 100 (InvalidParameter).
     """
+    _check_seed(seed)
+    _number("n_resamples", n_resamples, 100, integer=True)
     df = load_table_5_1(path)
     m, c = df["measured_deg"].to_numpy(), df["computed_deg"].to_numpy()
     met = angle_metrics(m, c, seed=seed, n_resamples=n_resamples)
@@ -471,18 +533,90 @@ def _get(obj: Any, name: str, default: Any = None) -> Any:
     return getattr(obj, name, default)
 
 
-def _truth_leaves(truth: Any, targets_only: bool) -> list[Mapping[str, Any]]:
+def _truth_leaves(truth: Any, targets_only: bool, where: str = "") -> list[Mapping[str, Any]]:
+    at = f"{where}: " if where else ""
     leaves = truth.get("leaves") if isinstance(truth, Mapping) else truth
-    if leaves is None:
-        raise FileFormatError("truth: expected a mapping with a 'leaves' list, found none")
+    if leaves is None or isinstance(leaves, str | bytes | Mapping) or not isinstance(leaves, Iterable):
+        raise FileFormatError(f"{at}truth: expected a mapping with a 'leaves' list, found {type(leaves).__name__}")
     out = []
     for i, leaf in enumerate(leaves):
         if not isinstance(leaf, Mapping) or "box" not in leaf or "segments" not in leaf:
-            raise FileFormatError(f"truth leaf {i}: expected keys 'box' and 'segments', found {leaf!r:.80}")
+            raise FileFormatError(f"{at}truth leaf {i}: expected keys 'box' and 'segments', found {leaf!r:.80}")
         if targets_only and not leaf.get("target", True):
             continue
         out.append(leaf)
     return out
+
+
+def check_truth(truth: Any, where: str = "truth") -> Mapping[str, Any]:
+    """``truth`` if it is a frame's truth as :func:`match_frame` reads it, else FileFormatError naming ``where``.
+
+    A mapping with a ``leaves`` list; each leaf a mapping with ``box`` (4 finite numbers) and
+    ``segments`` (a list of mappings with a finite ``rolling_angle_deg``); ``n_pixels``,
+    ``view_angle_deg``, ``distance_m`` and ``visible_fraction``, where present, numbers.
+    """
+    if not isinstance(truth, Mapping):
+        raise FileFormatError(f"{where}: expected a JSON object with a 'leaves' list, found a {type(truth).__name__}")
+    leaves = truth.get("leaves")
+    if not isinstance(leaves, list):
+        raise FileFormatError(f"{where}: expected a 'leaves' list, found {type(leaves).__name__}")
+
+    def number(x: Any, none: bool = False) -> bool:
+        if x is None:
+            return none
+        try:
+            return not isinstance(x, bool | str) and math.isfinite(float(x))
+        except (TypeError, ValueError):
+            return False
+
+    for i, leaf in enumerate(leaves):
+        if not isinstance(leaf, Mapping) or "box" not in leaf or "segments" not in leaf:
+            raise FileFormatError(f"{where}: leaf {i}: expected keys 'box' and 'segments', found {leaf!r:.80}")
+        box = leaf["box"]
+        if not isinstance(box, list | tuple) or len(box) != 4 or not all(number(v) for v in box):
+            raise FileFormatError(
+                f"{where}: leaf {i}: 'box' must be 4 finite numbers [x1, y1, x2, y2], found {box!r:.80}"
+            )
+        for key, none in (("distance_m", True), ("visible_fraction", False)):
+            if key in leaf and not number(leaf[key], none):
+                raise FileFormatError(f"{where}: leaf {i}: {key!r} must be a number, found {leaf[key]!r:.40}")
+        segs = leaf["segments"]
+        if not isinstance(segs, list):
+            raise FileFormatError(f"{where}: leaf {i}: 'segments' must be a list, found {type(segs).__name__}")
+        for j, sg in enumerate(segs):
+            if not isinstance(sg, Mapping) or not number(sg.get("rolling_angle_deg")):
+                raise FileFormatError(
+                    f"{where}: leaf {i}, segment {j}: expected a finite 'rolling_angle_deg', found {sg!r:.80}"
+                )
+            for key, none in (("n_pixels", False), ("view_angle_deg", True)):
+                if key in sg and not number(sg[key], none):
+                    raise FileFormatError(
+                        f"{where}: leaf {i}, segment {j}: {key!r} must be a number, found {sg[key]!r:.40}"
+                    )
+    return truth
+
+
+def _check_rule(
+    *,
+    iou_threshold: Any = 0.5,
+    min_segment_pixels: Any = 0,
+    min_weight: Any = 0.0,
+    max_distance_m: Any = None,
+    min_visible_fraction: Any = None,
+    pairing: Any = "all",
+    merge_within_deg: Any = 0.0,
+    max_view_deg: Any = None,
+) -> None:
+    """InvalidParameter for a scoring threshold out of range (NaN would turn a test off silently)."""
+    _number("iou_threshold", iou_threshold, 0.0, 1.0)
+    _number("min_segment_pixels", min_segment_pixels, 0, integer=True)
+    _number("min_weight", min_weight, 0.0, 1.0)
+    _number("max_distance_m", max_distance_m, 0.0, low_open=True, none=True)
+    _number("min_visible_fraction", min_visible_fraction, 0.0, 1.0, none=True)
+    if pairing not in ("all", "heaviest"):
+        raise InvalidParameter(f"pairing must be 'all' or 'heaviest', got {pairing!r}")
+    _number("merge_within_deg", merge_within_deg, 0.0)
+    _number("max_view_deg", max_view_deg, 0.0, 180.0, none=True)
 
 
 @dataclass
@@ -631,12 +765,15 @@ def match_frame(
         (``view_angle_deg``, seen edge-on) are not scored, counted in
         ``n_edge_on_segments``; ``None`` scores them.
     """
-    if pairing not in ("all", "heaviest"):
-        raise InvalidParameter(f"pairing must be 'all' or 'heaviest', got {pairing!r}")
+    _check_rule(
+        iou_threshold=iou_threshold, min_segment_pixels=min_segment_pixels, min_weight=min_weight,
+        max_distance_m=max_distance_m, min_visible_fraction=min_visible_fraction, pairing=pairing,
+        merge_within_deg=merge_within_deg, max_view_deg=max_view_deg,
+    )  # fmt: skip
     boxes = _boxes(boxes, "estimate boxes")
     if len(estimates) != boxes.shape[0]:
         raise InvalidParameter(f"estimates: expected one per box ({boxes.shape[0]}), got {len(estimates)}")
-    leaves = _truth_leaves(truth, targets_only)
+    leaves = _truth_leaves(truth, targets_only, f"frame {frame}" if frame else "")
     why = [leaf_exclusion(leaf, max_distance_m, min_visible_fraction) for leaf in leaves]
     scored = [w is None for w in why]
     truth_boxes = np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4)
@@ -883,15 +1020,28 @@ def synthetic_field_evaluation(
         semantics); default: one after another in this process.
 
     Both box sources go through :class:`leafkit.batch.FusionStep`, the same
-    per-frame function ``leafkit batch`` runs.
+    per-frame function ``leafkit batch`` runs.  A threshold out of range (NaN included)
+    is an InvalidParameter, a truth file that is not valid JSON or not a frame's truth a
+    FileFormatError naming it.  A frame whose processing fails is counted
+    (``frames_failed_<source>``) and listed with its error (``failed``,
+    ``metrics["failed_frames"]``), not scored.
     """
     import json
     import tempfile
 
     from leafkit import batch, paths
+    from leafkit.errors import DataNotFound
 
-    if int(n_frames) < 1:
-        raise InvalidParameter(f"n_frames must be >= 1, got {n_frames!r}")
+    n_frames = _number("n_frames", n_frames, 1, integer=True)
+    _check_seed(seed)
+    seed = int(seed)
+    _number("n_resamples", n_resamples, 100, integer=True)
+    _number("score_threshold", score_threshold, 0.0, 1.0, none=True)
+    _check_rule(
+        iou_threshold=iou_threshold, min_segment_pixels=min_segment_pixels, min_weight=min_weight,
+        max_distance_m=max_distance_m, min_visible_fraction=min_visible_fraction, pairing=pairing,
+        merge_within_deg=merge_within_deg, max_view_deg=max_view_deg,
+    )  # fmt: skip
     if dataset_dir is None:
         from leafkit import synth
 
@@ -905,7 +1055,11 @@ def synthetic_field_evaluation(
         tp = Path(r.source) / "truth" / str(r.split) / f"{r.name}.json"
         if not tp.exists():
             raise FileFormatError(f"frame {r.frame}: no truth file {tp}; the synthetic field test needs truth")
-        truths[r.frame] = json.loads(tp.read_text())
+        try:
+            truth = json.loads(tp.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise FileFormatError(f"truth file {tp}: expected JSON ({exc})") from None
+        truths[r.frame] = check_truth(truth, f"truth file {tp}")
 
     weights: Path | None
     if detector is False:
@@ -914,12 +1068,13 @@ def synthetic_field_evaluation(
         weights = default_detector_path()
         if not weights.exists():
             if detector is True:
-                from leafkit.errors import DataNotFound
-
                 raise DataNotFound(f"detector weights {weights} do not exist (run notebook 04 or `leafkit train`)")
             weights = None
     else:
         weights = Path(detector)
+        if not weights.is_file():
+            found = "a folder" if weights.is_dir() else "nothing"
+            raise DataNotFound(f"detector weights {weights}: expected a weights file (`leafkit train`), found {found}")
     steps = {"truth_boxes": batch.FusionStep(boxes="truth")}
     if weights is not None:
         steps["detector_boxes"] = batch.FusionStep(boxes=str(weights), score_threshold=score_threshold)
@@ -953,7 +1108,9 @@ def synthetic_field_evaluation(
             with tempfile.TemporaryDirectory() as tmp:
                 batch.run_batch(refs, step, Path(tmp) / "rows", client=client, progress=progress)
                 rows = batch.read_results(Path(tmp) / "rows")
-        failed[source] = [f"{f}: {e}" for f, e in rows.loc[rows.status == "failed", ["frame", "error"]].values]
+        failed[source] = [
+            f"{f}: {batch.first_line(e)}" for f, e in rows.loc[rows.status == "failed", ["frame", "error"]].values
+        ]
         per_frame = estimates_from_rows(rows)
         fms = []
         for r in refs:
@@ -984,6 +1141,7 @@ def synthetic_field_evaluation(
         metrics[f"segment_recall_{source}"] = met["segment_recall"]
         metrics[f"frames_failed_{source}"] = len(failed[source])
         metrics[source] = met
+    metrics["failed_frames"] = {source: list(f) for source, f in failed.items()}
     if "detector_boxes" not in steps:
         metrics["rmse_deg_detector_boxes"] = None
         metrics["detector_boxes_missing"] = (

@@ -1,6 +1,16 @@
-"""``leafkit batch``: detection and fusion of many frames on dask.distributed, into Parquet."""
+"""``leafkit batch``: detection and fusion of many frames on dask.distributed, into Parquet.
+
+Exit status: 0 when every frame of the inputs is in the output and none is recorded as failed;
+1 (:data:`leafkit.cli.EXIT_FAILURE`) when a frame failed in this run or is still recorded as failed
+by an earlier one (each is printed with the first line of its error); 2 for bad input.
+"""
 
 from __future__ import annotations
+
+from leafkit.commands import _args
+
+#: Failed frames printed with their reason (the rest are counted; the output's error column has all).
+SHOW_FAILED = 10
 
 
 def register(sub) -> None:
@@ -10,7 +20,8 @@ def register(sub) -> None:
         description=(
             "Runs boxes (truth labels or a detector) and fusion on every frame of the inputs on dask.distributed "
             "(a LocalCluster unless --scheduler is given) and writes one row per leaf estimate to a Parquet "
-            "folder. Re-running with the same --out skips frames already written."
+            "folder. Re-running with the same --out skips frames already written. Exit status 1 when a frame "
+            "failed (in this run, or recorded as failed by an earlier one), each printed with its reason."
         ),
     )
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="dataset folders (synthetic layout) or recording files")
@@ -22,9 +33,14 @@ def register(sub) -> None:
     )
     p.add_argument("--split", default=None, help="only this split of each dataset (default: every split)")
     p.add_argument("--scheduler", default=None, help="address of an existing dask scheduler, e.g. tcp://host:8786")
+    p.add_argument(
+        "--rig", default=None, metavar="YAML",
+        help="camera rig file for every frame (default: a dataset's rig.yaml, else the thesis D435i; a recording's "
+        "camera_info, and a recording without usable camera_info fails unless --rig is given)",
+    )  # fmt: skip
     p.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: CPU count)")
     p.add_argument(
-        "--score", type=float, default=None,
+        "--score", type=_args.unit_float, default=None,
         help="detector score threshold (default: the detector's operating point from training, else 0.5)",
     )  # fmt: skip
     p.add_argument("--no-resume", action="store_true", help="start over instead of skipping frames already written")
@@ -58,18 +74,26 @@ def _load_func(spec: str):
 
 
 def run(args) -> int:
+    from pathlib import Path
+
     from leafkit import batch
-    from leafkit.cli import print_json
-    from leafkit.errors import InvalidParameter
+    from leafkit.cli import EXIT_FAILURE, EXIT_OK, print_json
+    from leafkit.errors import DataNotFound, InvalidParameter
 
     if args.workers is not None and args.workers < 1:
         raise InvalidParameter(f"--workers must be >= 1, got {args.workers}")
+    if args.scheduler:
+        batch.check_scheduler_address(args.scheduler)
+    if args.rig is not None and not Path(args.rig).is_file():
+        raise DataNotFound(f"--rig {args.rig}: no such rig file")
     frames = batch.discover_frames(args.inputs, split=args.split)
     if args.frame_func:
+        if args.rig is not None:
+            raise InvalidParameter("--rig applies to detection + fusion; a --func function reads its own rig")
         func = _load_func(args.frame_func)
         config = {"function": args.frame_func}
     else:
-        func = batch.FusionStep(boxes=args.boxes, score_threshold=args.score)
+        func = batch.FusionStep(boxes=args.boxes, score_threshold=args.score, rig=args.rig)
         config = None
     summary = batch.run_batch(
         frames,
@@ -82,14 +106,31 @@ def run(args) -> int:
         config=config,
         progress=not args.json,
     )
+    code = EXIT_FAILURE if summary.frames_failed_in_output else EXIT_OK
     if args.json:
         print_json(summary.to_dict())
-        return 0
+        return code
+    if summary.previous_run_unfinished:
+        print(f"note: {summary.previous_run_unfinished}; its whole frames are kept, the others processed now")
     print(
         f"{summary.frames_total} frames: {summary.frames_processed} processed, {summary.frames_skipped} already "
         f"in {summary.out}, {summary.frames_failed} failed; {summary.rows_written} rows in {summary.seconds:.1f} s "
         f"on {summary.workers} worker(s)"
     )
-    for f in summary.failed[:10]:
-        print(f"  failed: {f}")
-    return 0
+    _print_failed("failed", summary.failed, summary.errors)
+    if summary.failed_earlier:
+        print(
+            f"{len(summary.failed_earlier)} frame(s) recorded as failed by an earlier run are still failed in "
+            f"{summary.out} (--retry-failed processes them again):"
+        )
+        _print_failed("failed earlier", summary.failed_earlier, summary.errors)
+    if code:
+        print(f"{summary.frames_failed_in_output} of {summary.frames_total} frames failed; exit status {code}")
+    return code
+
+
+def _print_failed(label: str, frames: list[str], errors: dict[str, str]) -> None:
+    for f in frames[:SHOW_FAILED]:
+        print(f"  {label}: {f}: {errors.get(f, '(no error recorded)')}")
+    if len(frames) > SHOW_FAILED:
+        print(f"  ... and {len(frames) - SHOW_FAILED} more (every reason is in the output's error column)")

@@ -1,8 +1,18 @@
-"""``leafkit evaluate``: Table 5.1 of the thesis, and the end-to-end synthetic field test."""
+"""``leafkit evaluate``: Table 5.1 of the thesis, and the end-to-end synthetic field test.
+
+``evaluate synthetic`` prints how many frames failed for each box source, and why; it exits
+with status 1 (:data:`leafkit.cli.EXIT_FAILURE`) when every frame of a box source failed,
+since its figures then measure nothing.
+"""
 
 from __future__ import annotations
 
 import argparse
+
+from leafkit.commands import _args
+
+#: Failed frames printed with their reason per box source (all of them are in --json's failed_frames).
+SHOW_FAILED = 5
 
 
 def register(sub) -> None:
@@ -10,8 +20,10 @@ def register(sub) -> None:
     ev = p.add_subparsers(dest="what", metavar="WHAT")
     t = ev.add_parser("table-5-1", help="RMSE, MAE, bias, bootstrap CI and Bland-Altman of the thesis's Table 5.1")
     t.add_argument("--csv", default=None, help="table file (default: data/table_5_1.csv)")
-    t.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
-    t.add_argument("--resamples", type=int, default=9999, help="bootstrap resamples (default 9999)")
+    t.add_argument("--seed", type=_args.seed, default=0, help="bootstrap seed, an integer >= 0 (default 0)")
+    t.add_argument(
+        "--resamples", type=_args.positive_int, default=9999, help="bootstrap resamples, >= 100 (default 9999)"
+    )
     t.add_argument("--json", action="store_true", help="print JSON")
     t.set_defaults(func=run_table)
 
@@ -23,42 +35,44 @@ def register(sub) -> None:
         "--dataset", default=None, help="a synthetic dataset folder (default: render one under data/generated)"
     )
     s.add_argument("--split", default="test", help="split of --dataset to evaluate (default test)")
-    s.add_argument("--frames", type=int, default=8, help="frames to render when the dataset is made (default 8)")
-    s.add_argument("--seed", type=int, default=2021, help="scene seed (default 2021)")
+    s.add_argument(
+        "--frames", type=_args.positive_int, default=8, help="frames to render when the dataset is made (default 8)"
+    )
+    s.add_argument("--seed", type=_args.seed, default=2021, help="scene seed, an integer >= 0 (default 2021)")
     s.add_argument("--detector", default=None, help="detector weights (default reports/detection/model.pt if present)")
     s.add_argument("--no-detector", action="store_true", help="evaluate with truth boxes only")
-    s.add_argument("--iou", type=float, default=0.5, help="IoU threshold of a box match (default 0.5)")
+    s.add_argument("--iou", type=_args.unit_float, default=0.5, help="IoU threshold of a box match (default 0.5)")
     s.add_argument(
-        "--score-threshold", type=float, default=None,
+        "--score-threshold", type=_args.unit_float, default=None,
         help="detector score threshold (default: the detector's operating point from training, else 0.5)",
     )  # fmt: skip
     s.add_argument(
-        "--max-distance", type=float, default=0.8,
+        "--max-distance", type=_args.positive_float, default=0.8,
         help="score target leaves up to this distance, m (default 0.8); farther ones are counted, not scored",
     )  # fmt: skip
     s.add_argument(
-        "--min-visible", type=float, default=0.8,
-        help="score target leaves at least this visible (default 0.8); others are counted, not scored",
+        "--min-visible", type=_args.unit_float, default=0.8,
+        help="score target leaves at least this visible, 0 to 1 (default 0.8); others are counted, not scored",
     )  # fmt: skip
     s.add_argument(
-        "--min-segment-pixels", type=int, default=400,
+        "--min-segment-pixels", type=_args.nonneg_int, default=400,
         help="score leaf parts with at least this many colour pixels (default 400)",
     )  # fmt: skip
     s.add_argument(
-        "--min-weight", type=float, default=0.0,
-        help="match only mixture means with at least this weight (default 0: all)",
+        "--min-weight", type=_args.unit_float, default=0.0,
+        help="match only mixture means with at least this weight, 0 to 1 (default 0: all)",
     )  # fmt: skip
     s.add_argument(
         "--pairing", choices=("all", "heaviest"), default="all",
         help="pair a leaf's parts with all its mixture means (default) or only its k heaviest (k = parts)",
     )  # fmt: skip
     s.add_argument(
-        "--merge-within", type=float, default=None,
+        "--merge-within", type=_args.nonneg_float, default=None,
         help="a leaf's parts whose angles chain within this many degrees are one part (default %(default)s: the library's)",
     )  # fmt: skip
     s.add_argument(
-        "--max-view", type=float, default=None,
-        help="do not score parts seen more edge-on than this, deg (default: the library's)",
+        "--max-view", type=_args.angle_deg, default=None,
+        help="do not score parts seen more edge-on than this, 0 to 180 deg (default: the library's)",
     )  # fmt: skip
     s.add_argument("--all-leaves", action="store_true", help="score every target leaf (no distance/visibility rule)")
     s.add_argument("--json", action="store_true", help="print JSON")
@@ -99,8 +113,15 @@ def run_synthetic(args) -> int:
     from pathlib import Path
 
     from leafkit import evaluate
-    from leafkit.cli import print_json
+    from leafkit.cli import EXIT_FAILURE, EXIT_OK, print_json
+    from leafkit.errors import DataNotFound, InvalidParameter
 
+    if args.detector is not None:
+        if args.no_detector:
+            raise InvalidParameter("--detector and --no-detector: give one of them")
+        if not Path(args.detector).is_file():
+            found = "a folder" if Path(args.detector).is_dir() else "nothing"
+            raise DataNotFound(f"--detector {args.detector}: expected a detector weights file, found {found}")
     res = evaluate.synthetic_field_evaluation(
         dataset_dir=Path(args.dataset) if args.dataset else None,
         split=args.split,
@@ -117,10 +138,12 @@ def run_synthetic(args) -> int:
         **({} if args.merge_within is None else {"merge_within_deg": args.merge_within}),
         **({} if args.max_view is None else {"max_view_deg": args.max_view}),
     )
-    if args.json:
-        print_json(res.metrics)
-        return 0
     m = res.metrics
+    all_failed = [src for src in m["box_sources"] if m["n_frames"] and len(res.failed[src]) >= m["n_frames"]]
+    code = EXIT_FAILURE if all_failed else EXIT_OK
+    if args.json:
+        print_json(m)
+        return code
     print(f"Synthetic field: {m['n_frames']} frames of {m['dataset']} (SYNTHETIC DATA)")
     rule = (
         "every target leaf"
@@ -146,4 +169,13 @@ def run_synthetic(args) -> int:
             f"  {name:15s} RMSE {f(sm.get('rmse_deg'))} deg, MAE {f(sm.get('mae_deg'))}, bias {f(sm.get('bias_deg'))} "
             f"over {sm['n_segments']} segments; leaf recall {f(sm['recall'])}, segment recall {f(sm['segment_recall'])}"
         )
-    return 0
+        failed = res.failed[src]
+        if failed:
+            print(f"  {'':15s} {len(failed)} of {m['n_frames']} frames failed (not scored):")
+            for line in failed[:SHOW_FAILED]:
+                print(f"    {line}")
+            if len(failed) > SHOW_FAILED:
+                print(f"    ... and {len(failed) - SHOW_FAILED} more (--json: failed_frames)")
+    if all_failed:
+        print(f"every frame failed with {' and '.join(s.replace('_', ' ') for s in all_failed)}: nothing was measured")
+    return code
