@@ -230,3 +230,40 @@ def test_bad_input_names_the_input(rig):
         FusionParams().replace(epsilon=1)
     with pytest.raises(InvalidParameter, match="viewpoint"):
         estimate_leaf(np.zeros((10, 3)), viewpoint=(0, 0))
+
+
+def _fold(theta_a, theta_b, len_a=0.06, len_b=0.025, step=0.0015):
+    """Two flat parts meeting at a fold along x, 0.4 m in front of the camera, rolling angles theta_a / theta_b."""
+    c = np.array([0.0, 0.0, 0.4])
+    parts = []
+    for th, lo, hi in ((theta_a, 0.0, len_a), (theta_b, -len_b, 0.0)):
+        t = np.radians(th)
+        along = np.array([0.0, np.sin(t), np.cos(t)])  # in the part's plane, across the fold
+        u, v = np.meshgrid(np.arange(-0.03, 0.03, step), np.arange(lo, hi, step))
+        parts.append(c + u.reshape(-1, 1) * [1.0, 0.0, 0.0] + v.reshape(-1, 1) * along)
+    return np.vstack(parts)
+
+
+def test_component_median_stays_on_the_part_where_the_fold_pulls_the_mean():
+    """The fold's in-between normals pull the smaller part's mixture mean towards the larger part;
+    the median of the points each component is given does not move (docs/fusion.md, median angles)."""
+    P = _fold(25.0, 41.0)
+    med = estimate_leaf(P)  # component_angle="median" is the default
+    mean = estimate_leaf(P, component_angle="mean")
+    assert med.ok and mean.ok
+
+    def err(est, truth):
+        return float(np.min(np.abs(est.angles_deg - truth)))
+
+    for truth in (25.0, 41.0):
+        assert err(med, truth) < 0.05
+    assert err(mean, 41.0) > 0.1 and err(mean, 41.0) > 3 * err(med, 41.0)
+    # the mixture is the same either way: its means are kept, and the leaf's mean angle comes from them
+    assert np.allclose(med.mixture_means_deg, mean.angles_deg)
+    assert np.allclose(med.weights, mean.weights) and np.allclose(med.variances, mean.variances)
+    assert med.mean_angle_deg == pytest.approx(mean.mean_angle_deg, abs=1e-9)
+    # = the mean angle of the fitted points (EM's fixed point), which the medians would not give
+    assert med.mean_angle_deg != pytest.approx(float(np.sum(med.weights * med.angles_deg)), abs=1e-3)
+    assert med.to_dict()["mixture_means_deg"] == pytest.approx(mean.angles_deg.tolist())
+    with pytest.raises(InvalidParameter, match="component_angle"):
+        estimate_leaf(P, component_angle="mode")

@@ -1,7 +1,7 @@
 """Rolling angles on synthetic RGB-D frames with truth boxes (leafkit.synth), noise-free and with D435i noise.
 
 The seeds below were not used to choose any setting (the settings were chosen
-on seeds 100-199).  The population is the leaves a robot would sample: target
+on seeds 100-299).  The population is the leaves a robot would sample: target
 leaves within 0.8 m, at least 80 % visible (``select_leaves``), and of those
 every measurable part (``leafkit.fusion.synthetic.MEASURABLE``: parts within 6
 deg of each other count as one, the part faces the camera within 75 deg, at
@@ -52,17 +52,17 @@ def test_population_is_measurable_parts(rows):
         assert all(r["depth_points"] >= MEASURABLE["min_depth_points"] for r in m)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 7 criterion not reached: 8 of 41 parts off by more than 2 deg "
-                   "(max 46.6 deg; docs/fusion.md, Accuracy)")
+@pytest.mark.xfail(strict=True, reason="issue 7 criterion not reached: 6 of 41 parts off by more than 2 deg "
+                   "(max 43.8 deg; docs/fusion.md, Accuracy)")
 def test_noise_free_every_measurable_part_within_two_degrees(rows):
     s = summarize(rows[False])
     assert s["unmatched"] == 0
     assert s["all"]["max_abs_deg"] <= 2.0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 7 criterion not reached (RMSE 4.63 deg): wrong cluster choices "
-                   "dominate it (docs/fusion.md, Accuracy)")
 def test_d435i_noise_rmse_of_every_measurable_part_within_four_degrees(rows):
+    """The issue's noisy criterion, reached with each component's median angle: 3.97 deg (4.63 with
+    the mixture means, ``component_angle="mean"``); the margin is small and docs/fusion.md says so."""
     s = summarize(rows[True])
     assert s["unmatched"] == 0
     assert s["all"]["rmse_deg"] <= 4.0
@@ -79,7 +79,8 @@ def test_cluster_choice_and_angles_given_the_right_cluster(rows):
     assert exact["right_cluster"]["median_abs_deg"] <= 0.5
     assert noisy["right_cluster"]["median_abs_deg"] <= 1.5
     assert noisy["right_cluster"]["rmse_deg"] <= 4.0
-    assert noisy["all"]["rmse_deg"] <= 5.0  # 4.63 (7.10 without joining pieces and excluding stalks)
-    # most parts are within the issue's bounds
+    # 3.97 (4.63 with the mixture means, 7.10 also without joining pieces and excluding stalks)
+    assert noisy["all"]["rmse_deg"] <= 4.0
+    # most parts are within the issue's bounds: 35 of 41 (33 with the mixture means)
     e = np.abs([r["error_deg"] for r in rows[False] if r["measurable"]])
-    assert np.mean(e <= 2.0) >= 0.8
+    assert np.mean(e <= 2.0) >= 0.85

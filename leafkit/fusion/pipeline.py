@@ -82,6 +82,7 @@ class FusionParams:
     min_separation_deg: float = 6.0  # G-means does not split a cluster into children closer than this
     em_tol_deg: float = 0.01  # EM stops when no mean moves more than this
     em_max_iter: int = 200
+    component_angle: str = "median"  # reported angle of a component: "median" of its points (ours) or mixture "mean" (thesis)
     fit_samples: int = 2000  # angles G-means and EM are fitted on (at most)
     component_eps: float | None = None  # DBSCAN radius per component; None = eps
     component_min_samples: int | None = None  # None = min_samples
@@ -122,6 +123,8 @@ class FusionParams:
         num("component_min_samples", 1, strict=False, optional=True)
         if self.normals not in ("window", "radius"):
             raise InvalidParameter(f"fusion parameter normals must be 'window' or 'radius', got {self.normals!r}")
+        if self.component_angle not in ("median", "mean"):
+            raise InvalidParameter(f"fusion parameter component_angle must be 'median' or 'mean', got {self.component_angle!r}")
 
     def replace(self, **kw: Any) -> FusionParams:
         d = asdict(self)
@@ -140,13 +143,15 @@ class LeafEstimate:
     ----------
     status : "ok" or "empty".
     reason : why the estimate is empty ("" when ok).
-    angles_deg : (k,) mixture means (rolling angles, degrees), ascending.
+    angles_deg : (k,) rolling angle of each component (degrees), ascending: the median of the points
+        the mixture gives it (``component_angle="median"``, the default) or its mixture mean ("mean").
     variances : (k,) mixture variances (deg^2).
     weights : (k,) mixture weights (sum 1).
     grasp_points : (k, 3) grasp point of each component (m, colour camera frame); NaN if none.
     cluster_sizes : (k,) points in each component's kept DBSCAN cluster.
     best : index of the best component (biggest kept cluster), -1 when none.
     best_grasp_point : (3,) or None.
+    mixture_means_deg : (k,) the mixture's means, in the order of ``angles_deg``.
     n_points : points the estimate used (the chosen cluster).
     box : (4,) or None.
     intermediate : dict of arrays for plots (see :func:`fuse`); not serialised.
@@ -163,6 +168,7 @@ class LeafEstimate:
     best_grasp_point: np.ndarray | None = None
     n_points: int = 0
     box: np.ndarray | None = None
+    mixture_means_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
     intermediate: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -171,10 +177,15 @@ class LeafEstimate:
 
     @property
     def mean_angle_deg(self) -> float:
-        """Mixture-weighted mean rolling angle (NaN when empty)."""
-        if self.angles_deg.size == 0:
+        """Mixture-weighted mean rolling angle: sum of weight x mixture mean (NaN when empty).
+
+        At EM's fixed point this is the mean angle of the fitted points, whatever
+        ``component_angle`` reports per component (the medians do not add up to it).
+        """
+        means = self.mixture_means_deg if self.mixture_means_deg.size == self.weights.size else self.angles_deg
+        if means.size == 0:
             return float("nan")
-        return float(np.sum(self.weights * self.angles_deg))
+        return float(np.sum(self.weights * means))
 
     def to_dict(self) -> dict:
         """JSON-ready fields (no intermediate arrays)."""
@@ -189,6 +200,7 @@ class LeafEstimate:
             "angles_deg": lst(self.angles_deg),
             "variances": lst(self.variances),
             "weights": lst(self.weights),
+            "mixture_means_deg": lst(self.mixture_means_deg),
             "grasp_points": [[None if not np.isfinite(v) else float(v) for v in p] for p in np.asarray(self.grasp_points)],
             "best_grasp_point": lst(self.best_grasp_point),
             "cluster_sizes": [int(s) for s in self.cluster_sizes],
@@ -252,6 +264,30 @@ def _classify(angles, means, var, weights):
     return out
 
 
+def _component_medians(angles, comp, means, var, weights, order, min_points):
+    """Each component's angle as the median of the points the mixture gives it (``component_angle="median"``).
+
+    Why not the mixture mean: where two flat parts meet, the normals of the points on the fold
+    lie between the two angles, and EM gives most of them to the smaller part's wider Gaussian,
+    whose mean they pull 3-7 deg towards the larger part (seen on the tuning frames, noise-free
+    depth; docs/fusion.md).  The median of the classified points stays on the part.  A component
+    with fewer than ``min_points`` points keeps its mixture mean.  Components are re-sorted
+    ascending (classes and ``order`` follow).
+    """
+    out = means.copy()
+    for c in range(means.size):
+        ac = angles[comp == c]
+        if ac.size >= min_points:
+            out[c] = float(np.median(ac))
+    resort = np.argsort(out, kind="stable")
+    if np.array_equal(resort, np.arange(out.size)):
+        return out, var, weights, comp, order
+    rank = np.empty_like(resort)
+    rank[resort] = np.arange(resort.size)
+    comp = np.where(comp >= 0, rank[np.maximum(comp, 0)], -1)
+    return out[resort], var[resort], weights[resort], comp, order[resort]
+
+
 def _estimate_from_normals(points, normals, p: FusionParams, component_dbscan, box=None, inter=None) -> LeafEstimate:
     """Angles -> G-means -> EM -> classes -> per-component DBSCAN -> grasp points."""
     inter = {} if inter is None else inter
@@ -276,14 +312,16 @@ def _estimate_from_normals(points, normals, p: FusionParams, component_dbscan, b
     weights = em.weights_[order]
     # classification: the most probable component (GaussianMixtureEM.predict without its input checks)
     comp = _classify(angles, means, var, weights)
+    if p.component_angle == "median":
+        means, var, weights, comp, order = _component_medians(angles, comp, means, var, weights, order, p.min_component_size)
     lab_all = component_dbscan(points, comp)
     grasp, sizes, kept, best = grasp_points(points, comp, means.size, lambda mask: lab_all[mask])
     inter.update(component=comp, kept=kept, gmeans_centers_deg=np.sort(gm.cluster_centers_[:, 0]),
-                 mixture=em, mixture_order=order)
+                 mixture=em, mixture_order=order, mixture_means_deg=em.means_[order, 0])
     return LeafEstimate(
         status="ok", angles_deg=means, variances=var, weights=weights, grasp_points=grasp, cluster_sizes=sizes,
         best=best, best_grasp_point=None if best < 0 else grasp[best].copy(), n_points=int(points.shape[0]),
-        box=box, intermediate=inter,
+        box=box, mixture_means_deg=em.means_[order, 0], intermediate=inter,
     )
 
 

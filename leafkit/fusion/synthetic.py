@@ -174,7 +174,13 @@ def main(argv=None) -> int:
     overrides = {}
     for item in args.set:
         k, _, v = item.partition("=")
-        overrides[k] = int(v) if isinstance(defaults.get(k), int) and not isinstance(defaults.get(k), bool) else float(v)
+        if k not in defaults:
+            ap.error(f"--set {item}: no fusion parameter {k!r}")
+        kind = type(defaults[k])
+        try:
+            overrides[k] = v if kind is str else int(v) if kind is int else float(v)
+        except ValueError:
+            ap.error(f"--set {item}: {k} takes a {kind.__name__}")
     rig = CameraRig.thesis_d435i()
     rows = []
     for seed in range(int(a), int(b or a) + 1):
