@@ -206,3 +206,15 @@ def test_detector_boxes_are_scored_and_counted(field, tmp_path, monkeypatch):
     assert (res.tables["detector_boxes"].iou < 1.0).all() and (res.tables["detector_boxes"].iou > 0.5).all()
     rows = batch.run_sequential(batch.dataset_frames(field, "test"), batch.FusionStep(boxes=str(weights)))
     assert (rows.boxes_source == "detector").all() and set(rows.score.round(3)) == {0.9, 0.8}
+
+
+def test_truth_box_field_rmse_within_four_degrees(tmp_path):
+    """The issue's truth-box criterion on the quick field's first 12 frames (seed 2021, never used in
+    training or tuning): RMSE <= 4 deg over every scored part (2.04 deg over 27 parts at the time of
+    writing; 1.79 deg over 81 parts on notebook 06's 40 frames, docs/evaluation.md)."""
+    root = synth.ensure_dataset(tmp_path / "field", n=12, seed=2021, split=(0, 12), progress=False)
+    res = evaluate.synthetic_field_evaluation(root, n_frames=12, detector=False, progress=False, n_resamples=200)
+    m = res.metrics
+    assert m["synthetic"] is True and m["frames_failed_truth_boxes"] == 0
+    assert m["n_segments_truth_boxes"] >= 20 and m["segment_recall_truth_boxes"] >= 0.9
+    assert m["rmse_deg_truth_boxes"] <= 4.0
