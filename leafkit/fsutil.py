@@ -68,6 +68,20 @@ def make_dir(path: str | os.PathLike, what: str = "output folder") -> Path:
     return path
 
 
+def temp_dir_beside(path: str | os.PathLike, what: str = "output folder") -> Path:
+    """A new hidden temporary folder beside ``path`` (``.NAME.XXXX.tmp``), for outputs of many files.
+
+    Beside, not in /tmp: the same file system, so the finished parts move into ``path`` by
+    rename, and the folder being replaced stays whole until then.  The caller removes it.
+    """
+    target = Path(path).resolve()
+    make_dir(target.parent, f"parent of the {what}")
+    try:
+        return Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    except OSError as exc:
+        raise OutputError(f"cannot write into {target.parent}: {exc.strerror or exc}") from None
+
+
 def _mode_for(path: Path) -> int:
     """The mode a plainly created file would get (mkstemp makes 0600): keep an existing file's mode."""
     try:

@@ -889,13 +889,12 @@ def extract(
     import io
     import os
     import shutil
-    import tempfile
 
     from tqdm.auto import tqdm
 
     from leafkit import calib_io
     from leafkit.errors import OutputError
-    from leafkit.fsutil import atomic_write, make_dir
+    from leafkit.fsutil import atomic_write, temp_dir_beside
     from leafkit.io import dataset as layout
 
     # every parameter and the output folder are checked before the (possibly long) indexing of the recording
@@ -926,11 +925,7 @@ def extract(
             f"colour: {rec.color_stream.topic if rec.color_stream else None})"
         )
     target = out.resolve()  # the temporary folder goes beside the real folder: same file system, so rename works
-    make_dir(target.parent, "parent of the output folder")
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
-    except OSError as exc:
-        raise OutputError(f"cannot write into {target.parent}: {exc.strerror or exc}") from None
+    tmp = temp_dir_beside(target, "output folder")
     try:
         rows = []
         with tqdm(total=n, desc="extracting", unit="frame", disable=not progress) as bar:

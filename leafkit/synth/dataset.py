@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from leafkit.errors import InvalidParameter, OutputError
-from leafkit.fsutil import make_dir, write_json
+from leafkit.fsutil import make_dir, temp_dir_beside, write_json
 from leafkit.io import dataset as layout
 from leafkit.synth.noise import DepthNoise
 from leafkit.synth.render import TRUTH_VERSION, render_frame
@@ -191,7 +191,6 @@ def ensure_dataset(
     Returns the dataset folder (with images/, depth/, labels/, truth/, data.yaml,
     rig.yaml, manifest.json).
     """
-    import tempfile
 
     out = Path(out_dir)
     n, seed, sp, params, rig, workers = _checked(n, seed, split, params, noise, rig, workers)
@@ -208,11 +207,7 @@ def ensure_dataset(
     # render beside the folder (same file system: the parts are moved in by rename) so that the
     # dataset being replaced stays whole until the new one is complete
     target = out.resolve()
-    make_dir(target.parent, "parent of the dataset folder")
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
-    except OSError as exc:
-        raise OutputError(f"cannot write into {target.parent}: {exc.strerror or exc}") from None
+    tmp = temp_dir_beside(target, "dataset folder")
     try:
         _render(tmp, n, seed, sp, params, noise, rig, progress, workers)
         _write_meta(tmp, target, seed, rig)
