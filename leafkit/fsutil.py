@@ -68,18 +68,63 @@ def make_dir(path: str | os.PathLike, what: str = "output folder") -> Path:
     return path
 
 
-def temp_dir_beside(path: str | os.PathLike, what: str = "output folder") -> Path:
-    """A new hidden temporary folder beside ``path`` (``.NAME.XXXX.tmp``), for outputs of many files.
+#: Name prefix of leafkit's temporary folders inside an output folder (removed when stale).
+TMP_PREFIX = ".leafkit-tmp."
 
-    Beside, not in /tmp: the same file system, so the finished parts move into ``path`` by
-    rename, and the folder being replaced stays whole until then.  The caller removes it.
+
+def temp_dir_inside(path: str | os.PathLike, what: str = "output folder") -> Path:
+    """A new hidden temporary folder inside ``path`` (created), for outputs of many files.
+
+    Inside, not beside or in /tmp: it is on the same file system as ``path``'s entries even
+    when ``path`` is a mount point, so :func:`replace_entries` moves the finished parts in by
+    rename, and what is being replaced stays whole until then.  The caller removes it.
     """
-    target = Path(path).resolve()
-    make_dir(target.parent, f"parent of the {what}")
+    target = make_dir(path, what)
     try:
-        return Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+        return Path(tempfile.mkdtemp(prefix=TMP_PREFIX, suffix=".tmp", dir=target))
     except OSError as exc:
-        raise OutputError(f"cannot write into {target.parent}: {exc.strerror or exc}") from None
+        raise OutputError(f"cannot write into {target}: {exc.strerror or exc}") from None
+
+
+def leafkit_temp_entries(path: str | os.PathLike) -> list[Path]:
+    """The temporary folders an interrupted leafkit run left in ``path`` (none when it is not a folder)."""
+    p = Path(path)
+    return sorted(q for q in p.iterdir() if q.name.startswith(TMP_PREFIX)) if p.is_dir() else []
+
+
+def replace_entries(src: str | os.PathLike, dst: str | os.PathLike, names) -> None:
+    """Move ``src/NAME`` over ``dst/NAME`` for every name, all or nothing (same file system).
+
+    The entries of ``dst`` being replaced are first renamed aside into a hidden folder of
+    ``dst``, the new ones renamed in, and only then are the old ones deleted.  On any error the
+    new entries go back to ``src`` and the old ones are restored, and an OutputError says why.
+    A name missing from ``src`` removes ``dst/NAME``.
+    """
+    import shutil
+
+    src, dst = Path(src), Path(dst)
+    backup = Path(tempfile.mkdtemp(prefix=TMP_PREFIX, suffix=".old", dir=dst))
+    old, new = [], []
+    try:
+        for name in names:
+            if (dst / name).exists() or (dst / name).is_symlink():
+                os.replace(dst / name, backup / name)
+                old.append(name)
+        for name in names:
+            if (src / name).exists():
+                os.replace(src / name, dst / name)
+                new.append(name)
+    except OSError as exc:
+        for name in new:
+            with contextlib.suppress(OSError):
+                os.replace(dst / name, src / name)
+        for name in old:
+            with contextlib.suppress(OSError):
+                os.replace(backup / name, dst / name)
+        with contextlib.suppress(OSError):
+            backup.rmdir()  # only when everything came back
+        raise OutputError(f"cannot move the new files into {dst}: {exc.strerror or exc}; the folder is as it was") from None
+    shutil.rmtree(backup, ignore_errors=True)
 
 
 def _mode_for(path: Path) -> int:

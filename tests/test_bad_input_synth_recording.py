@@ -33,8 +33,8 @@ def _files(root):
 
 
 def _no_leftovers(folder):
-    """No hidden temporary folder of a failed run beside the output."""
-    return [p.name for p in folder.iterdir() if p.name.startswith(".") and p.name.endswith(".tmp")]
+    """No hidden temporary folder of a run under ``folder`` (leafkit's go inside the output folder)."""
+    return [str(p) for p in folder.rglob(".*") if p.name.startswith(".leafkit-tmp.") or p.name.endswith(".tmp")]
 
 
 # ----------------------------------------------------------------------------- synth
@@ -404,3 +404,52 @@ def test_damaged_db3_and_bad_depth_unit(tmp_path, capsys):
         with pytest.raises(FileFormatError, match="Depth_Units"):
             open_recording(_db3(tmp_path / f"unit-{bad}.db3", depth_units=bad))
     assert open_recording(_db3(tmp_path / "unit-ok.db3", depth_units="0.0001")).depth_unit_m == pytest.approx(1e-4)
+
+
+# ----------------------------------------------------------------------------- swapping outputs in
+
+
+def test_a_failed_swap_restores_the_old_dataset(synth_copy, monkeypatch):
+    """The new dataset moves in by renames; when one fails (a full or foreign file system), the old one
+    is put back whole, manifest included, and a rerun with its parameters reuses it."""
+    import os
+
+    import leafkit.fsutil as fs
+    from leafkit.synth import ensure_dataset
+
+    before = _files(synth_copy)
+    real = os.replace
+
+    def failing(src, dst):
+        if ".leafkit-tmp." in str(src) and ".old" not in str(src) and str(dst).endswith("depth"):
+            raise OSError(18, "Invalid cross-device link")
+        return real(src, dst)
+
+    monkeypatch.setattr(fs.os, "replace", failing)
+    with pytest.raises(OutputError, match="the folder is as it was"):
+        ensure_dataset(synth_copy, n=1, seed=5, split=(1, 0), progress=False, workers=1)
+    monkeypatch.setattr(fs.os, "replace", real)
+    assert _files(synth_copy) == before
+    assert not _no_leftovers(synth_copy)
+    stamp = (synth_copy / "manifest.json").stat().st_mtime_ns
+    ensure_dataset(synth_copy, n=1, seed=0, split=(1, 0), progress=False)  # the original: reused as it is
+    assert (synth_copy / "manifest.json").stat().st_mtime_ns == stamp
+
+
+def test_stale_temporary_folder_of_an_interrupted_run_is_removed(tmp_path):
+    from leafkit.synth import ensure_dataset
+
+    out = tmp_path / "s"
+    (out / ".leafkit-tmp.abc.tmp" / "images").mkdir(parents=True)  # what a SIGKILL mid-render leaves
+    ensure_dataset(out, n=1, seed=0, split=(1, 0), progress=False)
+    assert (out / "manifest.json").is_file() and not _no_leftovers(out)
+
+
+def test_extract_into_an_existing_empty_folder_keeps_that_folder(good_bag, tmp_path):
+    """Extracting into an empty folder (a mount point, the current folder) fills it; it is not replaced."""
+    out = tmp_path / "mnt"
+    out.mkdir()
+    inode = out.stat().st_ino
+    res = extract(good_bag, out, progress=False)
+    assert res["frames"] == N and out.stat().st_ino == inode
+    assert (out / "data.yaml").is_file() and (out / "frames.csv").is_file() and not _no_leftovers(out)

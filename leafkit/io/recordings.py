@@ -31,6 +31,7 @@ if the recording's depth unit is not 1 mm), in the depth camera's own grid.
 
 from __future__ import annotations
 
+import contextlib
 import re
 import sqlite3
 from collections.abc import Iterator
@@ -887,14 +888,13 @@ def extract(
     """
     import csv
     import io
-    import os
     import shutil
 
     from tqdm.auto import tqdm
 
     from leafkit import calib_io
     from leafkit.errors import OutputError
-    from leafkit.fsutil import atomic_write, temp_dir_beside
+    from leafkit.fsutil import TMP_PREFIX, atomic_write, leafkit_temp_entries, replace_entries, temp_dir_inside
     from leafkit.io import dataset as layout
 
     # every parameter and the output folder are checked before the (possibly long) indexing of the recording
@@ -924,8 +924,13 @@ def extract(
             f"(depth: {rec.depth_stream.topic if rec.depth_stream else None}, "
             f"colour: {rec.color_stream.topic if rec.color_stream else None})"
         )
-    target = out.resolve()  # the temporary folder goes beside the real folder: same file system, so rename works
-    tmp = temp_dir_beside(target, "output folder")
+    # the temporary folder goes inside the output folder (same file system, also for a mount point);
+    # its entries are moved up into the folder at the end
+    target = out.resolve()
+    for p in leafkit_temp_entries(target):
+        shutil.rmtree(p, ignore_errors=True)
+    created = not target.exists()
+    tmp = temp_dir_inside(target, "output folder")
     try:
         rows = []
         with tqdm(total=n, desc="extracting", unit="frame", disable=not progress) as bar:
@@ -964,19 +969,17 @@ def extract(
                 "extraction": {"options": options, "frames": len(rows), **cams},
             },
         )
-        # mkdtemp makes a private (0700) folder: give it the mode a plain mkdir (or the empty folder) has
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, target.stat().st_mode & 0o7777 if target.is_dir() else 0o777 & ~umask)
-        try:
-            # POSIX rename replaces an empty folder and refuses a non-empty one: a folder that filled up
-            # since the check above is never overwritten
-            os.rename(tmp, target)
-        except OSError as exc:
-            raise OutputError(f"cannot move the extracted frames into {out}: {exc.strerror or exc}") from None
+        others = [p for p in target.iterdir() if p != tmp and not p.name.startswith(TMP_PREFIX)]
+        if others:  # the folder filled up since the check above: never overwrite
+            raise OutputError(f"cannot extract into {out}: it is no longer empty ({others[0].name})")
+        replace_entries(tmp, target, sorted(p.name for p in tmp.iterdir()))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        if created:  # a folder this run made is not left behind empty
+            with contextlib.suppress(OSError):
+                target.rmdir()
         raise
+    shutil.rmtree(tmp, ignore_errors=True)
     return {"out": str(out), "frames": len(rows), "split": split, "synthetic": False, **cams}
 
 
@@ -1028,8 +1031,10 @@ def _check_extract_out(out: Path, options: dict) -> dict | None:
         if p.exists() and not p.is_dir():
             what = "it is a file" if p == out else f"{p} is a file"
             raise OutputError(f"cannot extract into {out}: {what}, not a folder")
-    if not out.exists() or not any(out.iterdir()):
-        return None
+    from leafkit.fsutil import TMP_PREFIX
+
+    if not out.exists() or not any(not q.name.startswith(TMP_PREFIX) for q in out.iterdir()):
+        return None  # new, empty, or holding only what an interrupted extraction left (removed then)
     found = "files that are not an extraction"
     try:
         d = yaml.safe_load((out / "data.yaml").read_text())

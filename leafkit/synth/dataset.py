@@ -18,6 +18,7 @@ re-rendered alone with :func:`leafkit.synth.render_frame`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from leafkit.errors import InvalidParameter, OutputError
-from leafkit.fsutil import make_dir, temp_dir_beside, write_json
+from leafkit.fsutil import leafkit_temp_entries, make_dir, replace_entries, temp_dir_inside, write_json
 from leafkit.io import dataset as layout
 from leafkit.synth.noise import DepthNoise
 from leafkit.synth.render import TRUTH_VERSION, render_frame
@@ -199,26 +200,33 @@ def ensure_dataset(
     have = read_manifest(out)
     if not force and have is not None and _same(have, want) and _complete(out, sp):
         return out
-    if out.exists() and any(out.iterdir()) and (have is None or have.get("synthetic") is not True):
+    stale = set(leafkit_temp_entries(out))  # what an interrupted run left: removed below
+    if out.exists() and any(p not in stale for p in out.iterdir()) and (have is None or have.get("synthetic") is not True):
         raise InvalidParameter(
             f"out_dir {out} is not empty and holds no leafkit synthetic manifest; "
             "expected an empty folder or an earlier synthetic dataset (refusing to overwrite it)"
         )
-    # render beside the folder (same file system: the parts are moved in by rename) so that the
-    # dataset being replaced stays whole until the new one is complete
+    # render into a hidden folder inside the dataset folder (the same file system, also when the
+    # folder is a mount point), so that the dataset being replaced stays whole until the new one is
+    # complete and then swaps in by renames (fsutil.replace_entries: all or nothing)
     target = out.resolve()
-    tmp = temp_dir_beside(target, "dataset folder")
+    for p in stale:
+        shutil.rmtree(p, ignore_errors=True)
+    created = not target.exists()
+    tmp = temp_dir_inside(target, "dataset folder")
     try:
         _render(tmp, n, seed, sp, params, noise, rig, progress, workers)
         _write_meta(tmp, target, seed, rig)
-        make_dir(target, "dataset folder")
-        (target / MANIFEST).unlink(missing_ok=True)  # from here on the folder is incomplete until the manifest
-        for name in (*_MANAGED, "data.yaml", "rig.yaml"):
-            _remove(target / name)
-            if (tmp / name).exists():
-                os.replace(tmp / name, target / name)
-    finally:
+        # the old manifest goes aside first (the folder is incomplete until the new one is written) and
+        # comes back with the old dataset if the swap fails
+        replace_entries(tmp, target, (MANIFEST, *_MANAGED, "data.yaml", "rig.yaml"))
+    except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        if created:  # a folder this run made is not left behind empty
+            with contextlib.suppress(OSError):
+                target.rmdir()
+        raise
+    shutil.rmtree(tmp, ignore_errors=True)
     write_json(out / MANIFEST, {**want, "summary": layout.dataset_summary(out)})
     return out
 
@@ -358,7 +366,6 @@ def resolve_workers(workers: int, n_jobs: int) -> int:
     The extra process keeps the cores busy while the others wait for their files to reach the disk
     (every file is fsync'ed before it is renamed into place).
     """
-    import os
 
     w = int(workers)
     if w < 0:
