@@ -910,6 +910,13 @@ class FusionStep:
             d["weights_sha1"] = hashlib.sha1(Path(self.boxes).read_bytes()).hexdigest()
             d["score_threshold"] = self.threshold()
         d["rig"] = str(Path(self.rig).resolve()) if self.rig else "dataset rig.yaml, else thesis_d435i"
+        # the fusion settings, so that resuming a batch made with other ones (e.g. before the median
+        # component angles) is refused instead of mixing rows of both
+        from dataclasses import asdict
+
+        from leafkit.fusion import FusionParams
+
+        d["fusion"] = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(FusionParams()).items()}
         return d
 
     def threshold(self) -> float:

@@ -415,3 +415,24 @@ def test_cli_batch_rig_option(tmp_path, capsys):
     ds = make_npy_dataset(tmp_path / "ds", n=1)
     assert cli.main(["batch", str(ds), "--out", str(tmp_path / "o"), "--rig", str(tmp_path / "none.yaml")]) == 2
     assert "--rig" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_resuming_a_batch_made_with_other_fusion_settings_is_refused(tmp_path):
+    """The fusion settings are part of a FusionStep batch's identity: rows made before a change of
+    them (e.g. mixture means instead of median component angles) are never mixed with new ones."""
+    from dataclasses import asdict
+
+    from leafkit.fusion import FusionParams
+
+    step = batch.FusionStep()
+    now = json.loads(json.dumps(step.describe(), default=str))
+    assert now["fusion"] == json.loads(json.dumps(asdict(FusionParams())))
+    assert now["fusion"]["component_angle"] == "median"
+    out = tmp_path / "b"
+    out.mkdir()
+    before = {k: v for k, v in now.items() if k != "fusion"}  # what an earlier version wrote
+    batch._write_manifest(out, before, [], {"state": "finished"})
+    with pytest.raises(InvalidParameter, match="was written with config"):
+        batch._check_out(out, step.describe(), resume=True)
+    batch._write_manifest(out, now, [], {"state": "finished"})
+    assert batch._check_out(out, step.describe(), resume=True)["config"] == now
