@@ -248,3 +248,22 @@ def test_bfloat16_autocast_trains_like_float32(toy, tmp_path, run2):
     state = torch.load(result.model_path, weights_only=True)
     assert all(v.dtype in (torch.float32, torch.int64) for v in state["state_dict"].values())
     assert math.isfinite(result.metrics["ap50"])
+
+
+def test_thesis_multistep_run_can_be_extended_and_old_checkpoints_load(toy, tmp_path):
+    """Resuming a thesis-multistep run with more epochs keeps the drops it was trained with (a longer
+    --epochs would move them to 80 % / 90 % of the new count), and a saved config whose drops lie
+    beyond its epochs (written before that was refused) still reads."""
+    kw = dict(epochs=3, img_size=64, width=0.125, depth=0.1, batch_size=4, eval_every=3, threads=1, arch="yolov3-tiny")
+    first = get_config("thesis-multistep", **kw)
+    assert first.milestones == (2, 2)
+    train(toy, first, tmp_path / "m", progress=False)
+    longer = get_config("thesis-multistep", **{**kw, "epochs": 5})
+    assert longer.milestones == (4, 4)
+    res = train(toy, longer, tmp_path / "m", resume=True, progress=False)
+    rows = list(csv.DictReader(open(res.curves_path)))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3, 4, 5]
+    saved = torch.load(tmp_path / "m" / "last.pt", weights_only=True)["config"]
+    assert saved["milestones"] == [2, 2] and saved["epochs"] == 5
+    old = TrainConfig.from_dict({**first.to_dict(), "epochs": 20, "milestones": [160, 180]})
+    assert old.lr_schedule == "multistep" and old.milestones == (160, 180)

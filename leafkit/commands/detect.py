@@ -31,15 +31,18 @@ def run(args) -> int:
             raise DataNotFound(f"image {p} is a folder; name the image files (e.g. {p}/*.png)")
         if not p.is_file():
             raise DataNotFound(f"image {p} does not exist")
-    # Decode (and check) every image before anything is written, so that a bad one among
-    # many leaves no overlays of the others behind.
-    images = [det.check_image(read_image(p), name=str(p)) for p in paths]
     if args.save_overlays:
+        # Decode (and check) every image before anything is written, so that a bad one among
+        # many leaves no overlays of the others behind; one image at a time, so that thousands
+        # of frames do not all sit in memory (each is decoded again below).
         from leafkit.fsutil import make_dir
 
+        for p in paths:
+            det.check_image(read_image(p), name=str(p))
         make_dir(args.save_overlays, "overlay folder")
     results = []
-    for p, img in zip(paths, images, strict=True):
+    for p in paths:
+        img = det.check_image(read_image(p), name=str(p))
         boxes, scores = det.predict(img)
         results.append({"path": str(p), "width": img.shape[1], "height": img.shape[0],
                         "boxes": boxes.round(2).tolist(), "scores": scores.round(4).tolist()})

@@ -147,6 +147,12 @@ class TrainConfig:
         unknown = set(d) - known
         if unknown:
             raise InvalidParameter(f"unknown training settings: {', '.join(sorted(unknown))}")
+        if d.get("lr_schedule") == "multistep":
+            # a saved run is read as it was run: checkpoints written before milestones had to lie
+            # inside the run (e.g. 20 epochs with drops at 160 and 180) still load
+            cfg = cls(**{**d, "lr_schedule": "constant"})
+            cfg.lr_schedule = "multistep"
+            return cfg
         return cls(**d)
 
 
@@ -386,7 +392,13 @@ def train(
         # Resuming may extend a run (more epochs) and may run elsewhere (device, threads); any other
         # change would mix two experiments.
         run_only = {"epochs": 0, "device": None, "threads": None}
-        old, new = {**TrainConfig.from_dict(saved).to_dict(), **run_only}, {**cfg.to_dict(), **run_only}
+        saved_cfg = TrainConfig.from_dict(saved) if saved else cfg
+        if saved and cfg.lr_schedule == saved_cfg.lr_schedule == "multistep":
+            # a longer thesis-multistep run computes later drops (80 %, 90 % of --epochs); the run being
+            # extended keeps the drops it was trained with
+            run_only["milestones"] = []
+            cfg = TrainConfig.from_dict({**cfg.to_dict(), "milestones": list(saved_cfg.milestones)})
+        old, new = {**saved_cfg.to_dict(), **run_only}, {**cfg.to_dict(), **run_only}
         if saved and old != new:
             changed = ", ".join(sorted(k for k in new if old.get(k) != new[k]))
             raise InvalidParameter(

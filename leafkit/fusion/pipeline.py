@@ -108,19 +108,20 @@ class FusionParams:
                 rng = f"{'>' if strict else '>='} {low:g}" + (f" and <= {high:g}" if high < math.inf else "")
                 raise InvalidParameter(f"fusion parameter {name} must be a finite number {rng}, got {v!r}")
 
-        for name in ("max_depth", "eps", "fragment_depth_tol", "depth_stretch", "em_tol_deg"):
+        for name in ("max_depth", "eps", "fragment_depth_tol", "depth_stretch"):
             num(name)
         for name in ("size_power", "distance_power", "coverage_power", "fragment_slope", "stalk_max_width",
-                     "fragment_gap_px", "min_separation_deg"):
+                     "fragment_gap_px", "min_separation_deg", "em_tol_deg"):
             num(name, strict=False)
         for name in ("min_samples", "min_cluster_points", "normal_neighbours", "normal_window", "max_components",
                      "min_component_size", "test_samples", "em_max_iter", "fit_samples"):
             num(name, 1, strict=False)
         num("gmeans_alpha", 0.0, high=1.0)
         num("fragment_max_behind_share", 0.0, strict=False, high=1.0)
-        num("normal_radius", optional=True)
-        num("component_eps", optional=True)
-        num("component_min_samples", 1, strict=False, optional=True)
+        # 0 means "the default" here, as None does (the pipeline reads them with `or`)
+        num("normal_radius", strict=False, optional=True)
+        num("component_eps", strict=False, optional=True)
+        num("component_min_samples", 0, strict=False, optional=True)
         if self.normals not in ("window", "radius"):
             raise InvalidParameter(f"fusion parameter normals must be 'window' or 'radius', got {self.normals!r}")
         if self.component_angle not in ("median", "mean"):
