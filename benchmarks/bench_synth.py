@@ -4,7 +4,7 @@ Prints one JSON object:
 
 * ``frame_s_1thread`` / ``frame_s_all_threads``: median seconds to render one
   640x480 RGB-D frame with truth (``render_frame``), ray caster on one thread
-  and on all threads; ``frames_per_s_1thread`` is the issue's ">= 2 frames/s on one core";
+  and on all threads; ``frames_per_s_1thread`` is the goal ">= 2 frames/s on one core";
 * ``write_frame_s``: median seconds per frame of ``ensure_dataset`` (render +
   four files), one process;
 * the ray-casting baseline measured in the same run: a first-hit Moller-Trumbore
@@ -14,7 +14,7 @@ Prints one JSON object:
   rays per second, and ``raycast_agreement`` the share of sampled rays on which
   both hit the same triangle (a correctness check);
 * with ``--full``: ``leafkit synth --n 1100 --split 1000/100`` timed end to end
-  (``full_1100_s``) against the issue's 600 s budget.
+  (``full_1100_s``) against the 600 s budget.
 
 Usage::
 

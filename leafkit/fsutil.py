@@ -86,6 +86,30 @@ def temp_dir_inside(path: str | os.PathLike, what: str = "output folder") -> Pat
         raise OutputError(f"cannot write into {target}: {exc.strerror or exc}") from None
 
 
+@contextlib.contextmanager
+def staging_dir(path: str | os.PathLike, what: str = "output folder") -> Iterator[Path]:
+    """``with staging_dir(out) as tmp:`` a :func:`temp_dir_inside` ``out`` that is always removed.
+
+    The body writes into ``tmp`` and ends with :func:`replace_entries` (``tmp`` -> ``out``).  On
+    any error ``tmp`` goes, and so does ``out`` when this call created it and it is still empty,
+    so a failed run leaves the folder as it found it.
+    """
+    import shutil
+
+    target = Path(path)
+    created = not target.exists()
+    tmp = temp_dir_inside(target, what)
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if created:  # a folder this run made is not left behind empty
+            with contextlib.suppress(OSError):
+                target.rmdir()
+        raise
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
 def leafkit_temp_entries(path: str | os.PathLike) -> list[Path]:
     """The temporary folders an interrupted leafkit run left in ``path`` (none when it is not a folder)."""
     p = Path(path)

@@ -7,7 +7,7 @@ every measurable part (``leafkit.fusion.synthetic.MEASURABLE``: parts within 6
 deg of each other count as one, the part faces the camera within 75 deg, at
 least 200 of its depth pixels in the box, at least 400 colour pixels).
 
-The issue's criterion is checked on every such part, whatever cluster the box
+The accuracy goal is checked on every such part, whatever cluster the box
 chose; the split into right / wrong cluster choices is checked on its own.
 """
 
@@ -52,7 +52,7 @@ def test_population_is_measurable_parts(rows):
         assert all(r["depth_points"] >= MEASURABLE["min_depth_points"] for r in m)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 7 criterion not reached: 6 of 41 parts off by more than 2 deg "
+@pytest.mark.xfail(strict=True, reason="accuracy goal not reached: 6 of 41 parts off by more than 2 deg "
                    "(max 43.8 deg; docs/fusion.md, Accuracy)")
 def test_noise_free_every_measurable_part_within_two_degrees(rows):
     s = summarize(rows[False])
@@ -61,7 +61,7 @@ def test_noise_free_every_measurable_part_within_two_degrees(rows):
 
 
 def test_d435i_noise_rmse_of_every_measurable_part_within_four_degrees(rows):
-    """The issue's noisy criterion, reached with each component's median angle: 3.97 deg (4.63 with
+    """The noisy accuracy goal, reached with each component's median angle: 3.97 deg (4.63 with
     the mixture means, ``component_angle="mean"``); the margin is small and docs/fusion.md says so."""
     s = summarize(rows[True])
     assert s["unmatched"] == 0
@@ -81,6 +81,6 @@ def test_cluster_choice_and_angles_given_the_right_cluster(rows):
     assert noisy["right_cluster"]["rmse_deg"] <= 4.0
     # 3.97 (4.63 with the mixture means, 7.10 also without joining pieces and excluding stalks)
     assert noisy["all"]["rmse_deg"] <= 4.0
-    # most parts are within the issue's bounds: 35 of 41 (33 with the mixture means)
+    # most parts are within the goal's bounds: 35 of 41 (33 with the mixture means)
     e = np.abs([r["error_deg"] for r in rows[False] if r["measurable"]])
     assert np.mean(e <= 2.0) >= 0.85

@@ -31,7 +31,6 @@ if the recording's depth unit is not 1 mm), in the depth camera's own grid.
 
 from __future__ import annotations
 
-import contextlib
 import re
 import sqlite3
 from collections.abc import Iterator
@@ -894,7 +893,7 @@ def extract(
 
     from leafkit import calib_io
     from leafkit.errors import OutputError
-    from leafkit.fsutil import TMP_PREFIX, atomic_write, leafkit_temp_entries, replace_entries, temp_dir_inside
+    from leafkit.fsutil import TMP_PREFIX, atomic_write, leafkit_temp_entries, replace_entries, staging_dir
     from leafkit.io import dataset as layout
 
     # every parameter and the output folder are checked before the (possibly long) indexing of the recording
@@ -929,9 +928,7 @@ def extract(
     target = out.resolve()
     for p in leafkit_temp_entries(target):
         shutil.rmtree(p, ignore_errors=True)
-    created = not target.exists()
-    tmp = temp_dir_inside(target, "output folder")
-    try:
+    with staging_dir(target, "output folder") as tmp:
         rows = []
         with tqdm(total=n, desc="extracting", unit="frame", disable=not progress) as bar:
             for fr in rec.frames(max_dt=max_dt, every=every, limit=limit):
@@ -973,13 +970,6 @@ def extract(
         if others:  # the folder filled up since the check above: never overwrite
             raise OutputError(f"cannot extract into {out}: it is no longer empty ({others[0].name})")
         replace_entries(tmp, target, sorted(p.name for p in tmp.iterdir()))
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if created:  # a folder this run made is not left behind empty
-            with contextlib.suppress(OSError):
-                target.rmdir()
-        raise
-    shutil.rmtree(tmp, ignore_errors=True)
     return {"out": str(out), "frames": len(rows), "split": split, "synthetic": False, **cams}
 
 

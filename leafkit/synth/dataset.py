@@ -18,7 +18,6 @@ re-rendered alone with :func:`leafkit.synth.render_frame`.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import shutil
@@ -28,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from leafkit.errors import InvalidParameter, OutputError
-from leafkit.fsutil import leafkit_temp_entries, make_dir, replace_entries, temp_dir_inside, write_json
+from leafkit.fsutil import leafkit_temp_entries, make_dir, replace_entries, staging_dir, write_json
 from leafkit.io import dataset as layout
 from leafkit.synth.noise import DepthNoise
 from leafkit.synth.render import TRUTH_VERSION, render_frame
@@ -212,21 +211,12 @@ def ensure_dataset(
     target = out.resolve()
     for p in stale:
         shutil.rmtree(p, ignore_errors=True)
-    created = not target.exists()
-    tmp = temp_dir_inside(target, "dataset folder")
-    try:
+    with staging_dir(target, "dataset folder") as tmp:
         _render(tmp, n, seed, sp, params, noise, rig, progress, workers)
         _write_meta(tmp, target, seed, rig)
         # the old manifest goes aside first (the folder is incomplete until the new one is written) and
         # comes back with the old dataset if the swap fails
         replace_entries(tmp, target, (MANIFEST, *_MANAGED, "data.yaml", "rig.yaml"))
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if created:  # a folder this run made is not left behind empty
-            with contextlib.suppress(OSError):
-                target.rmdir()
-        raise
-    shutil.rmtree(tmp, ignore_errors=True)
     write_json(out / MANIFEST, {**want, "summary": layout.dataset_summary(out)})
     return out
 
