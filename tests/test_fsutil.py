@@ -48,3 +48,29 @@ def test_write_json_numpy(tmp_path):
     p = write_json(tmp_path / "d.json", {"a": np.arange(3), "b": np.float32(1.5), "c": tmp_path})
     d = json.loads(p.read_text())
     assert d["a"] == [0, 1, 2] and d["b"] == 1.5 and d["c"] == str(tmp_path)
+
+
+def test_staging_dir_failure_leaves_the_folder_as_found(tmp_path):
+    from leafkit.fsutil import TMP_PREFIX, replace_entries, staging_dir
+
+    new = tmp_path / "new"
+    with pytest.raises(RuntimeError):
+        with staging_dir(new) as tmp:
+            assert tmp.parent == new and tmp.name.startswith(TMP_PREFIX)
+            (tmp / "part.txt").write_text("half")
+            raise RuntimeError("interrupted")
+    assert not new.exists()  # made by the failed run: gone
+
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "keep.txt").write_text("old")
+    with pytest.raises(RuntimeError):
+        with staging_dir(old) as tmp:
+            raise RuntimeError("interrupted")
+    assert sorted(p.name for p in old.iterdir()) == ["keep.txt"]  # there before: kept, no temporary left
+
+    with staging_dir(old) as tmp:
+        (tmp / "keep.txt").write_text("new")
+        replace_entries(tmp, old, ["keep.txt"])
+    assert sorted(p.name for p in old.iterdir()) == ["keep.txt"]
+    assert (old / "keep.txt").read_text() == "new"
