@@ -518,10 +518,12 @@ def _check_out(out: Path, config: dict[str, Any], resume: bool) -> dict[str, Any
 
 
 def _prepare_out(out: Path, resume: bool) -> None:
-    """Create ``out`` (checked by :func:`_check_out`); without ``resume``, delete the frames written before."""
+    """Create ``out`` (checked by :func:`_check_out`) and remove the temporary parts of a killed batch;
+    without ``resume``, delete the frames written before."""
     from leafkit.fsutil import make_dir
 
     make_dir(out, "batch output folder")
+    _clean_temporaries(out)
     if not resume:
         for p in out.glob("part-*.parquet"):
             p.unlink()
@@ -616,12 +618,40 @@ def run_batch(
     was.  The manifest's ``state`` is ``running`` while frames are processed, ``finished``
     at the end, and ``interrupted`` (with the ``error``) when the batch stops on an
     exception; a manifest still ``running`` was left by a killed batch, and the summary of
-    the next run says so (``previous_run_unfinished``).
+    the next run says so (``previous_run_unfinished``).  While it runs, ``out`` is locked
+    (:func:`leafkit.fsutil.folder_lock`): a second batch into the same folder is refused
+    (OutputError) rather than mixing its parts and manifest with this one's.
 
     Returns
     -------
     BatchSummary
     """
+    from leafkit.fsutil import folder_lock
+
+    p = Path(out)
+    lock = folder_lock(p, "batch output folder") if p.is_dir() else contextlib.nullcontext()
+    with lock:
+        return _run_batch(frames, func, p, client=client, scheduler=scheduler, n_workers=n_workers,
+                          processes=processes, resume=resume, retry_failed=retry_failed, config=config,
+                          progress=progress, manifest_every_s=manifest_every_s)
+
+
+def _run_batch(
+    frames: Sequence[FrameRef],
+    func: Callable[[FrameRef], list[dict[str, Any]]],
+    out: str | os.PathLike,
+    *,
+    client=None,
+    scheduler: str | None = None,
+    n_workers: int | None = None,
+    processes: bool = True,
+    resume: bool = True,
+    retry_failed: bool = False,
+    config: dict[str, Any] | None = None,
+    progress: bool = True,
+    manifest_every_s: float = 10.0,
+) -> BatchSummary:
+    """:func:`run_batch` once ``out`` is locked."""
     from tqdm.auto import tqdm
 
     refs = list(frames)

@@ -498,16 +498,17 @@ def _check_calibration_options(min_views: Any, max_view_rms_px: Any, outlier_fac
     """Refuse option values that would silently change what is rejected (every comparison with NaN is False)."""
     if isinstance(min_views, bool) or not isinstance(min_views, int | np.integer) or min_views < 1:
         raise InvalidParameter(f"min_views must be an integer >= 1, got {min_views!r}")
-    for nm, v, strict in (
-        ("max_view_rms_px", max_view_rms_px, True),
-        ("outlier_factor", outlier_factor, True),
-        ("min_outlier_px", min_outlier_px, False),
+    # (outlier_factor 0: every view above min_outlier_px is an outlier)
+    for nm, v, may_be_none, strict in (
+        ("max_view_rms_px", max_view_rms_px, True, True),
+        ("outlier_factor", outlier_factor, True, False),
+        ("min_outlier_px", min_outlier_px, False, False),
     ):
-        if v is None and strict:  # None turns the first two off
+        if v is None and may_be_none:  # None turns the first two off
             continue
         number = isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
         if not number or not math.isfinite(v) or v < 0 or (strict and v == 0):
-            want = "a finite number > 0 or None" if strict else "a finite number >= 0"
+            want = f"a finite number {'>' if strict else '>='} 0" + (" or None" if may_be_none else "")
             raise InvalidParameter(f"{nm} must be {want}, got {v!r}")
 
 

@@ -92,22 +92,58 @@ def staging_dir(path: str | os.PathLike, what: str = "output folder") -> Iterato
 
     The body writes into ``tmp`` and ends with :func:`replace_entries` (``tmp`` -> ``out``).  On
     any error ``tmp`` goes, and so does ``out`` when this call created it and it is still empty,
-    so a failed run leaves the folder as it found it.
+    so a failed run leaves the folder as it found it.  While the block runs ``out`` is locked
+    (:func:`folder_lock`): a second run writing into the same folder is refused instead of
+    mixing its files with this one's, and only then are the temporary folders of interrupted
+    runs removed (they cannot belong to a live run).
     """
     import shutil
 
     target = Path(path)
     created = not target.exists()
-    tmp = temp_dir_inside(target, what)
+    make_dir(target, what)
     try:
-        yield tmp
+        with folder_lock(target, what):
+            for p in leafkit_temp_entries(target):
+                shutil.rmtree(p, ignore_errors=True)
+            tmp = temp_dir_inside(target, what)
+            try:
+                yield tmp
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
         if created:  # a folder this run made is not left behind empty
             with contextlib.suppress(OSError):
                 target.rmdir()
         raise
-    shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def folder_lock(path: str | os.PathLike, what: str = "output folder") -> Iterator[None]:
+    """Hold an exclusive advisory lock (flock) on the folder ``path`` itself; OutputError if held.
+
+    The lock is on the folder's own descriptor, so no lock file is left in it; it goes when the
+    process does, so a killed run never leaves the folder locked.  Where the platform has no
+    flock (Windows) the block runs unlocked.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - no flock on this platform
+        yield
+        return
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError as exc:
+        raise OutputError(f"cannot open the {what} {path}: {exc.strerror or exc}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise OutputError(f"another leafkit run is writing into {path}; wait for it to finish "
+                              "or choose another folder") from None
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def leafkit_temp_entries(path: str | os.PathLike) -> list[Path]:
@@ -116,18 +152,29 @@ def leafkit_temp_entries(path: str | os.PathLike) -> list[Path]:
     return sorted(q for q in p.iterdir() if q.name.startswith(TMP_PREFIX)) if p.is_dir() else []
 
 
+#: Name prefix of the folder :func:`replace_entries` keeps the old entries in while it swaps; one
+#: left behind holds entries that could not be put back and is never removed automatically.
+BACKUP_PREFIX = ".leafkit-backup."
+
+
 def replace_entries(src: str | os.PathLike, dst: str | os.PathLike, names) -> None:
     """Move ``src/NAME`` over ``dst/NAME`` for every name, all or nothing (same file system).
 
     The entries of ``dst`` being replaced are first renamed aside into a hidden folder of
-    ``dst``, the new ones renamed in, and only then are the old ones deleted.  On any error the
-    new entries go back to ``src`` and the old ones are restored, and an OutputError says why.
+    ``dst``, the new ones renamed in, and only then are the old ones deleted.  On any error
+    (an interrupt too) the new entries go back to ``src`` and the old ones are restored; an
+    OSError becomes an OutputError that says whether the folder is as it was or, when an old
+    entry could not be put back, which ones and the folder that still holds them.
     A name missing from ``src`` removes ``dst/NAME``.
     """
     import shutil
 
     src, dst = Path(src), Path(dst)
-    backup = Path(tempfile.mkdtemp(prefix=TMP_PREFIX, suffix=".old", dir=dst))
+    names = list(names)
+    try:
+        backup = Path(tempfile.mkdtemp(prefix=BACKUP_PREFIX, dir=dst))
+    except OSError as exc:
+        raise OutputError(f"cannot write into {dst}: {exc.strerror or exc}") from None
     old, new = [], []
     try:
         for name in names:
@@ -138,16 +185,28 @@ def replace_entries(src: str | os.PathLike, dst: str | os.PathLike, names) -> No
             if (src / name).exists():
                 os.replace(src / name, dst / name)
                 new.append(name)
-    except OSError as exc:
-        for name in new:
+    except BaseException as exc:
+        not_back = []
+        for name in reversed(new):
             with contextlib.suppress(OSError):
                 os.replace(dst / name, src / name)
         for name in old:
-            with contextlib.suppress(OSError):
+            try:
                 os.replace(backup / name, dst / name)
-        with contextlib.suppress(OSError):
-            backup.rmdir()  # only when everything came back
-        raise OutputError(f"cannot move the new files into {dst}: {exc.strerror or exc}; the folder is as it was") from None
+            except OSError:
+                not_back.append(name)
+        if not not_back:
+            with contextlib.suppress(OSError):
+                backup.rmdir()
+        state = ("the folder is as it was" if not not_back else
+                 f"the old {', '.join(not_back)} could not be put back and are kept in {backup}")
+        if isinstance(exc, OSError):
+            raise OutputError(f"cannot move the new files into {dst}: {exc.strerror or exc}; {state}") from None
+        if not_back:
+            import warnings
+
+            warnings.warn(f"interrupted while replacing files in {dst}: {state}", stacklevel=2)
+        raise
     shutil.rmtree(backup, ignore_errors=True)
 
 

@@ -436,3 +436,24 @@ def test_resuming_a_batch_made_with_other_fusion_settings_is_refused(tmp_path):
         batch._check_out(out, step.describe(), resume=True)
     batch._write_manifest(out, now, [], {"state": "finished"})
     assert batch._check_out(out, step.describe(), resume=True)["config"] == now
+
+
+def test_a_second_batch_into_a_folder_being_written_is_refused(client, tmp_path):
+    from leafkit.errors import OutputError
+    from leafkit.fsutil import folder_lock
+
+    ds = make_npy_dataset(tmp_path / "ds", n=2)
+    refs = batch.discover_frames([ds])
+    out = tmp_path / "o"
+    batch.run_batch(refs[:1], _good, out, client=client, config={"f": "good"}, progress=False)
+    half = out / ".part-f1.abc.tmp.parquet"
+    half.write_bytes(b"the running batch's part, half written")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with folder_lock(out):  # what the running batch holds
+        for resume in (True, False):
+            with pytest.raises(OutputError, match="another leafkit run is writing into"):
+                batch.run_batch(refs, _good, out, client=client, config={"f": "good"}, progress=False, resume=resume)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # its part too
+    # once it is gone, a new batch removes such leftovers, with --no-resume as well
+    s = batch.run_batch(refs, _good, out, client=client, config={"f": "good"}, progress=False, resume=False)
+    assert s.frames_processed == 2 and not half.exists()

@@ -371,6 +371,10 @@ def test_calibrate_intrinsics_library_refuses_nan_options():
     ):
         with pytest.raises(InvalidParameter, match=next(iter(kw))):
             cal.calibrate_intrinsics(dets, board, **kw)
+    # outlier_factor 0 is an option (every view above min_outlier_px is an outlier): the run gets as
+    # far as the views, here none with a board
+    with pytest.raises(CalibrationError):
+        cal.calibrate_intrinsics(dets, board, outlier_factor=0.0)
 
 
 # ---------------------------------------------------------------------- 5. other bad files
@@ -441,3 +445,23 @@ def test_console_script_tiny_image_and_nan_cloud(lidar_session, tmp_path):
         **env_run,
     )
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "--board" in proc.stderr
+
+
+def test_synth_that_fails_while_writing_keeps_the_previous_views(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "views"
+    assert cli.main(["calibrate", "synth", "--out", str(out), "--n", "3", "--seed", "1"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    real = cv2.imwrite
+    calls = []
+
+    def full_disk(path, img, *a):
+        calls.append(path)
+        return False if len(calls) == 2 else real(path, img, *a)
+
+    monkeypatch.setattr(cv2, "imwrite", full_disk)
+    capsys.readouterr()
+    assert cli.main(["calibrate", "synth", "--out", str(out), "--n", "3", "--seed", "2"]) == 2
+    assert "OpenCV could not write the image" in capsys.readouterr().err
+    assert len(calls) == 2  # it stopped at the failed view
+    # every old view and its truth as they were, nothing new and no temporary folder beside them
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before

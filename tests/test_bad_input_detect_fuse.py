@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -58,6 +59,20 @@ def test_detect_checks_every_image_before_writing_overlays(weights, tmp_path, ca
     # the same two good images do write both overlays
     assert main(["detect", "--weights", str(weights), str(good), str(good), "--save-overlays", str(overlays)]) == 0
     assert [p.name for p in overlays.iterdir()] == ["good_detections.png"]
+
+
+def test_detect_overlays_of_images_that_share_a_name_do_not_overwrite_each_other(weights, tmp_path, capsys):
+    a = _png(tmp_path / "a" / "x.png", np.full((48, 64, 3), 90, np.uint8))
+    b = _png(tmp_path / "b" / "x.png", np.full((48, 64, 3), 200, np.uint8))
+    overlays = tmp_path / "ov"
+    assert main(["detect", "--weights", str(weights), str(a), str(b), "--save-overlays", str(overlays), "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)["images"]
+    assert [Path(r["overlay"]).name for r in got] == ["x_detections.png", "x_2_detections.png"]
+    import cv2
+
+    # each overlay is its own image (the two inputs differ in brightness)
+    ov = [cv2.imread(r["overlay"]) for r in got]
+    assert ov[0].mean() < ov[1].mean()
 
 
 def test_detect_rejects_strips_and_folders(weights, tmp_path, capsys):
@@ -135,6 +150,7 @@ def test_fusion_parameters_are_checked():
         with pytest.raises(InvalidParameter, match=next(iter(kw))):
             FusionParams(**kw)
     assert FusionParams(fragment_gap_px=0, stalk_max_width=0.0, coverage_power=0.0).fragment_gap_px == 0
+    assert FusionParams(max_depth=float("inf")).max_depth == float("inf")  # no depth limit
 
 
 @pytest.fixture(scope="module")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 import sqlite3
+import sys
 from types import SimpleNamespace
 
 import numpy as np
@@ -34,7 +35,8 @@ def _files(root):
 
 def _no_leftovers(folder):
     """No hidden temporary folder of a run under ``folder`` (leafkit's go inside the output folder)."""
-    return [str(p) for p in folder.rglob(".*") if p.name.startswith(".leafkit-tmp.") or p.name.endswith(".tmp")]
+    return [str(p) for p in folder.rglob(".*")
+            if p.name.startswith((".leafkit-tmp.", ".leafkit-backup.")) or p.name.endswith(".tmp")]
 
 
 # ----------------------------------------------------------------------------- synth
@@ -453,3 +455,55 @@ def test_extract_into_an_existing_empty_folder_keeps_that_folder(good_bag, tmp_p
     res = extract(good_bag, out, progress=False)
     assert res["frames"] == N and out.stat().st_ino == inode
     assert (out / "data.yaml").is_file() and (out / "frames.csv").is_file() and not _no_leftovers(out)
+
+
+def test_a_failed_manifest_write_keeps_the_old_dataset(synth_copy, monkeypatch):
+    """The manifest is written with the new dataset, before the swap: when it cannot be, the old
+    dataset and its manifest stay, and a rerun with the old parameters reuses them."""
+    import leafkit.synth.dataset as sd
+
+    before = _files(synth_copy)
+
+    def full_disk(path, obj, **k):
+        raise OutputError(f"cannot write {path}: No space left on device")
+
+    monkeypatch.setattr(sd, "write_json", full_disk)
+    with pytest.raises(OutputError, match="No space left"):
+        sd.ensure_dataset(synth_copy, n=1, seed=5, split=(1, 0), progress=False, workers=1)
+    monkeypatch.undo()
+    assert _files(synth_copy) == before and not _no_leftovers(synth_copy)
+    stamp = (synth_copy / "manifest.json").stat().st_mtime_ns
+    sd.ensure_dataset(synth_copy, n=1, seed=0, split=(1, 0), progress=False)  # reused, not refused
+    assert (synth_copy / "manifest.json").stat().st_mtime_ns == stamp
+
+
+def test_a_second_run_into_a_folder_being_written_is_refused(tmp_path):
+    """Two runs into one folder: the second is one line and leaves the first one's files alone."""
+    from leafkit.fsutil import TMP_PREFIX, folder_lock
+    from leafkit.synth import ensure_dataset
+
+    out = tmp_path / "s"
+    running = out / f"{TMP_PREFIX}first.tmp"
+    (running / "images").mkdir(parents=True)
+    with folder_lock(out):  # what the first run holds while it renders
+        with pytest.raises(OutputError, match="another leafkit run is writing into"):
+            ensure_dataset(out, n=1, seed=0, split=(1, 0), progress=False, workers=1)
+        assert (running / "images").is_dir()  # not taken for an interrupted run's leftovers
+
+
+def test_a_failed_render_worker_is_one_error(tmp_path, monkeypatch):
+    """A worker process that fails (a full disk) is an OutputError with its last line, not a traceback."""
+    import subprocess
+
+    import leafkit.synth.dataset as sd
+
+    real = subprocess.Popen
+
+    def failing_worker(cmd, **kw):
+        return real([sys.executable, "-c", "raise SystemExit('OSError: [Errno 28] No space left on device')"], **kw)
+
+    monkeypatch.setattr(subprocess, "Popen", failing_worker)  # dataset.py imports subprocess when it starts workers
+    out = tmp_path / "s"
+    with pytest.raises(OutputError, match=r"failed in a worker process: OSError: \[Errno 28\] No space"):
+        sd.ensure_dataset(out, n=2, seed=0, split=(2, 0), progress=False, workers=2)
+    assert not out.exists()  # made by the failed run: gone

@@ -85,7 +85,9 @@ def test_resume_with_other_config_is_refused(toy, tmp_path):
     with pytest.raises(InvalidParameter, match="different configuration.*changed: lr"):
         train(toy, _cfg(epochs=1, lr=0.1), tmp_path / "x", resume=True, progress=False)
     # where it runs is not part of the experiment: another device or thread count resumes
-    resumed = train(toy, _cfg(epochs=2, device="cpu", threads=1), tmp_path / "x", resume=True, progress=False)
+    # (amp too: "auto" depends on the machine, and a checkpoint from before amp existed reads as "off")
+    resumed = train(toy, _cfg(epochs=2, device="cpu", threads=1, amp="bf16"), tmp_path / "x", resume=True,
+                    progress=False)
     rows = list(csv.DictReader(open(resumed.curves_path)))
     assert [int(r["epoch"]) for r in rows] == [1, 2]
 

@@ -74,3 +74,105 @@ def test_staging_dir_failure_leaves_the_folder_as_found(tmp_path):
         replace_entries(tmp, old, ["keep.txt"])
     assert sorted(p.name for p in old.iterdir()) == ["keep.txt"]
     assert (old / "keep.txt").read_text() == "new"
+
+
+def test_staging_dir_refuses_a_second_writer_and_keeps_the_first_ones_files(tmp_path):
+    from leafkit.errors import OutputError
+    from leafkit.fsutil import staging_dir
+
+    out = tmp_path / "out"
+    with staging_dir(out) as tmp:
+        (tmp / "frame.png").write_text("first run")
+        with pytest.raises(OutputError, match="another leafkit run is writing into"):
+            with staging_dir(out):
+                pass
+        assert (tmp / "frame.png").read_text() == "first run"  # the refused run removed nothing
+    # once the first run is done, the folder can be written again
+    with staging_dir(out) as tmp2:
+        assert tmp2.is_dir()
+
+
+def test_staging_dir_removes_what_an_interrupted_run_left(tmp_path):
+    from leafkit.fsutil import TMP_PREFIX, staging_dir
+
+    out = tmp_path / "out"
+    stale = out / f"{TMP_PREFIX}abc.tmp"
+    stale.mkdir(parents=True)
+    (stale / "half.png").write_text("x")
+    with staging_dir(out) as tmp:
+        assert not stale.exists() and tmp.is_dir()
+
+
+def _failing_replace(monkeypatch, fail):
+    """os.replace in leafkit.fsutil raising OSError (ENOSPC) for the calls ``fail(src, dst)`` picks."""
+    import errno
+
+    import leafkit.fsutil as fs
+
+    real = os.replace
+
+    def replace(src, dst):
+        if fail(os.fspath(src), os.fspath(dst)):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(src, dst)
+
+    monkeypatch.setattr(fs.os, "replace", replace)
+
+
+def test_replace_entries_restores_the_old_entries(tmp_path, monkeypatch):
+    from leafkit.errors import OutputError
+    from leafkit.fsutil import replace_entries
+
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    src.mkdir(), dst.mkdir()
+    for name in ("a", "b"):
+        (src / name).write_text("new " + name)
+        (dst / name).write_text("old " + name)
+    _failing_replace(monkeypatch, lambda s, d: s == str(src / "b"))  # the second new entry cannot move in
+    with pytest.raises(OutputError, match="the folder is as it was"):
+        replace_entries(src, dst, ["a", "b"])
+    assert sorted(p.name for p in dst.iterdir()) == ["a", "b"]
+    assert (dst / "a").read_text() == "old a" and (dst / "b").read_text() == "old b"
+    assert (src / "a").read_text() == "new a"
+
+
+def test_replace_entries_says_where_an_old_entry_that_cannot_go_back_is(tmp_path, monkeypatch):
+    from leafkit.errors import OutputError
+    from leafkit.fsutil import BACKUP_PREFIX, TMP_PREFIX, replace_entries
+
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    src.mkdir(), dst.mkdir()
+    for name in ("a", "b"):
+        (src / name).write_text("new " + name)
+        (dst / name).write_text("old " + name)
+    # the second new entry cannot move in, and the old "a" cannot move back either
+    _failing_replace(monkeypatch, lambda s, d: s == str(src / "b") or (BACKUP_PREFIX in s and d == str(dst / "a")))
+    with pytest.raises(OutputError, match=r"the old a could not be put back and are kept in") as e:
+        replace_entries(src, dst, ["a", "b"])
+    backups = [p for p in dst.iterdir() if p.name.startswith(BACKUP_PREFIX)]
+    assert len(backups) == 1 and str(backups[0]) in str(e.value)
+    assert (backups[0] / "a").read_text() == "old a"  # kept, and not taken for a stale temporary folder
+    assert not backups[0].name.startswith(TMP_PREFIX)
+
+
+def test_replace_entries_rolls_back_on_an_interrupt(tmp_path, monkeypatch):
+    import leafkit.fsutil as fs
+    from leafkit.fsutil import replace_entries
+
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    src.mkdir(), dst.mkdir()
+    for name in ("a", "b"):
+        (src / name).write_text("new " + name)
+        (dst / name).write_text("old " + name)
+    real = os.replace
+
+    def replace(s, d):
+        if os.fspath(s) == str(src / "b"):
+            raise KeyboardInterrupt
+        return real(s, d)
+
+    monkeypatch.setattr(fs.os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt):
+        replace_entries(src, dst, ["a", "b"])
+    assert sorted(p.name for p in dst.iterdir()) == ["a", "b"]
+    assert (dst / "a").read_text() == "old a" and (dst / "b").read_text() == "old b"

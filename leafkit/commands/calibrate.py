@@ -311,7 +311,7 @@ def run_synth(args) -> int:
     from leafkit.calibration import random_board_poses, render_chessboard
     from leafkit.cli import print_json
     from leafkit.errors import InvalidParameter, OutputError
-    from leafkit.fsutil import atomic_path, make_dir, write_json
+    from leafkit.fsutil import replace_entries, staging_dir, write_json
 
     if not 1 <= args.n <= MAX_SYNTH_VIEWS:
         raise InvalidParameter(f"--n must be from 1 to {MAX_SYNTH_VIEWS} views, got {args.n}")
@@ -346,23 +346,29 @@ def run_synth(args) -> int:
     else:
         poses = random_board_poses(cam, board, args.n, rng=rng)
         items = [(render_chessboard(cam, board, T, rng=rng), T, None) for T in poses]
-    # created only now, so that a run that fails above (no pose fits, bad camera) leaves no folder
-    make_dir(out)
-    for i, (img, T, pts) in enumerate(items):
-        name = f"board_{i:03d}.png"
-        with atomic_path(out / name) as tmp:
-            # imwrite reports failure (disk full...) by returning False: raise, so that
-            # atomic_path drops the temporary file instead of renaming an empty PNG into place
-            if not cv2.imwrite(str(tmp), img):
+    # the folder is created only now, so that a run that fails above (no pose fits, bad camera) leaves
+    # none; the views are written into a temporary folder inside it and moved in together with
+    # truth.json, so a failed run (a full disk) leaves the previous views and their truth as they were
+    with staging_dir(out) as tmp:
+        names = []
+        for i, (img, T, pts) in enumerate(items):
+            name = f"board_{i:03d}.png"
+            # imwrite reports failure (disk full...) by returning False
+            if not cv2.imwrite(str(tmp / name), img):
                 raise OutputError(f"cannot write {out / name}: OpenCV could not write the image")
-        entry = {"image": name, "T_board_to_camera": np.asarray(T).tolist()}
-        if pts is not None:
-            cname = f"board_{i:03d}_lidar.npy"
-            with atomic_path(out / cname) as tmp:
-                np.save(tmp, pts)
-            entry["cloud"] = cname
-        truth["views"].append(entry)
-    write_json(out / "truth.json", truth)
+            names.append(name)
+            entry = {"image": name, "T_board_to_camera": np.asarray(T).tolist()}
+            if pts is not None:
+                cname = f"board_{i:03d}_lidar.npy"
+                try:
+                    np.save(tmp / cname, pts)
+                except OSError as exc:
+                    raise OutputError(f"cannot write {out / cname}: {exc.strerror or exc}") from None
+                names.append(cname)
+                entry["cloud"] = cname
+            truth["views"].append(entry)
+        write_json(tmp / "truth.json", truth)
+        replace_entries(tmp, out, [*names, "truth.json"])
     summary = {"out": str(out), "n": len(items), "synthetic": True, "lidar": bool(args.lidar)}
     if args.json:
         print_json(summary)

@@ -40,8 +40,9 @@ def run(args) -> int:
         for p in paths:
             det.check_image(read_image(p), name=str(p))
         make_dir(args.save_overlays, "overlay folder")
+        overlays = overlay_names(paths)
     results = []
-    for p in paths:
+    for i, p in enumerate(paths):
         img = det.check_image(read_image(p), name=str(p))
         boxes, scores = det.predict(img)
         results.append({"path": str(p), "width": img.shape[1], "height": img.shape[0],
@@ -49,11 +50,13 @@ def run(args) -> int:
         if args.save_overlays:
             import cv2
 
+            from leafkit.errors import OutputError
             from leafkit.fsutil import atomic_path
 
-            out = Path(args.save_overlays) / f"{p.stem}_detections.png"
+            out = Path(args.save_overlays) / overlays[i]
             with atomic_path(out) as tmp:
-                cv2.imwrite(str(tmp), cv2.cvtColor(draw_detections(img, boxes, scores), cv2.COLOR_RGB2BGR))
+                if not cv2.imwrite(str(tmp), cv2.cvtColor(draw_detections(img, boxes, scores), cv2.COLOR_RGB2BGR)):
+                    raise OutputError(f"cannot write {out}: OpenCV could not write the image")
             results[-1]["overlay"] = str(out)
     if args.json:
         from leafkit.cli import print_json
@@ -66,3 +69,21 @@ def run(args) -> int:
             for b, s in zip(r["boxes"], r["scores"], strict=True):
                 print(f"  {s:.3f}  x1 {b[0]:.1f}  y1 {b[1]:.1f}  x2 {b[2]:.1f}  y2 {b[3]:.1f}")
     return 0
+
+
+def overlay_names(paths) -> list[str]:
+    """``NAME_detections.png`` per image, numbered (``NAME_2_detections.png``...) where two different
+    images share a name (``a/x.png`` and ``b/x.png``), so that no overlay of a run overwrites another's
+    (an image named twice keeps its one overlay)."""
+    names, used, given = [], set(), {}
+    for p in paths:
+        key = p.resolve()
+        if key not in given:
+            name, k = f"{p.stem}_detections.png", 1
+            while name.lower() in used:  # lower: case-insensitive file systems
+                k += 1
+                name = f"{p.stem}_{k}_detections.png"
+            used.add(name.lower())
+            given[key] = name
+        names.append(given[key])
+    return names

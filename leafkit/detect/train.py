@@ -389,9 +389,10 @@ def train(
     if resume and last_path.exists():
         state = load_checkpoint(last_path)
         saved = state.get("config", {})
-        # Resuming may extend a run (more epochs) and may run elsewhere (device, threads); any other
+        # Resuming may extend a run (more epochs) and may run elsewhere (device, threads, and amp, whose
+        # "auto" depends on the machine; checkpoints from before amp existed read as "off"); any other
         # change would mix two experiments.
-        run_only = {"epochs": 0, "device": None, "threads": None}
+        run_only = {"epochs": 0, "device": None, "threads": None, "amp": "off"}
         saved_cfg = TrainConfig.from_dict(saved) if saved else cfg
         if saved and cfg.lr_schedule == saved_cfg.lr_schedule == "multistep":
             # a longer thesis-multistep run computes later drops (80 %, 90 % of --epochs); the run being
@@ -405,6 +406,10 @@ def train(
                 f"cannot resume {last_path}: it was trained with a different configuration "
                 f"({saved.get('name')!r}; changed: {changed})"
             )
+        moved = [k for k in ("device", "threads", "amp") if saved and getattr(saved_cfg, k) != getattr(cfg, k)]
+        if moved:
+            log(f"resuming {last_path} with another " + ", ".join(
+                f"{k} ({getattr(saved_cfg, k)!r} -> {getattr(cfg, k)!r})" for k in moved))
         anchors = [tuple(a) for a in state["anchors"]]
         start_epoch = int(state["epoch"]) + 1
     else:

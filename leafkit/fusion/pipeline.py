@@ -64,7 +64,7 @@ class FusionParams:
     docs/fusion.md.
     """
 
-    max_depth: float = 1.0  # m, farther points are dropped (thesis 4.3)
+    max_depth: float = 1.0  # m, farther points are dropped (thesis 4.3); math.inf keeps every point
     eps: float = 0.008  # m, DBSCAN radius (grazing views of horizontal leaves space rows several mm apart)
     min_samples: int = 10  # DBSCAN MinPts (the point included)
     size_power: float = 1.0  # cluster score = size**a / distance**b
@@ -108,7 +108,9 @@ class FusionParams:
                 rng = f"{'>' if strict else '>='} {low:g}" + (f" and <= {high:g}" if high < math.inf else "")
                 raise InvalidParameter(f"fusion parameter {name} must be a finite number {rng}, got {v!r}")
 
-        for name in ("max_depth", "eps", "fragment_depth_tol", "depth_stretch"):
+        if self.max_depth != math.inf:  # inf: no depth limit
+            num("max_depth")
+        for name in ("eps", "fragment_depth_tol", "depth_stretch"):
             num(name)
         for name in ("size_power", "distance_power", "coverage_power", "fragment_slope", "stalk_max_width",
                      "fragment_gap_px", "min_separation_deg", "em_tol_deg"):

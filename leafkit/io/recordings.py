@@ -887,13 +887,12 @@ def extract(
     """
     import csv
     import io
-    import shutil
 
     from tqdm.auto import tqdm
 
     from leafkit import calib_io
     from leafkit.errors import OutputError
-    from leafkit.fsutil import TMP_PREFIX, atomic_write, leafkit_temp_entries, replace_entries, staging_dir
+    from leafkit.fsutil import TMP_PREFIX, atomic_write, replace_entries, staging_dir
     from leafkit.io import dataset as layout
 
     # every parameter and the output folder are checked before the (possibly long) indexing of the recording
@@ -924,10 +923,9 @@ def extract(
             f"colour: {rec.color_stream.topic if rec.color_stream else None})"
         )
     # the temporary folder goes inside the output folder (same file system, also for a mount point);
-    # its entries are moved up into the folder at the end
+    # its entries are moved up into the folder at the end (staging_dir also locks the folder against
+    # a second run and removes what interrupted runs left)
     target = out.resolve()
-    for p in leafkit_temp_entries(target):
-        shutil.rmtree(p, ignore_errors=True)
     with staging_dir(target, "output folder") as tmp:
         rows = []
         with tqdm(total=n, desc="extracting", unit="frame", disable=not progress) as bar:

@@ -199,7 +199,7 @@ def ensure_dataset(
     have = read_manifest(out)
     if not force and have is not None and _same(have, want) and _complete(out, sp):
         return out
-    stale = set(leafkit_temp_entries(out))  # what an interrupted run left: removed below
+    stale = set(leafkit_temp_entries(out))  # what an interrupted run left (staging_dir removes it)
     if out.exists() and any(p not in stale for p in out.iterdir()) and (have is None or have.get("synthetic") is not True):
         raise InvalidParameter(
             f"out_dir {out} is not empty and holds no leafkit synthetic manifest; "
@@ -208,16 +208,14 @@ def ensure_dataset(
     # render into a hidden folder inside the dataset folder (the same file system, also when the
     # folder is a mount point), so that the dataset being replaced stays whole until the new one is
     # complete and then swaps in by renames (fsutil.replace_entries: all or nothing)
+    # (staging_dir locks the folder against a second run and removes what interrupted runs left)
     target = out.resolve()
-    for p in stale:
-        shutil.rmtree(p, ignore_errors=True)
     with staging_dir(target, "dataset folder") as tmp:
         _render(tmp, n, seed, sp, params, noise, rig, progress, workers)
         _write_meta(tmp, target, seed, rig)
-        # the old manifest goes aside first (the folder is incomplete until the new one is written) and
-        # comes back with the old dataset if the swap fails
+        write_json(tmp / MANIFEST, {**want, "summary": layout.dataset_summary(tmp)})
+        # the manifest moves with the rest: the old dataset and its manifest come back if the swap fails
         replace_entries(tmp, target, (MANIFEST, *_MANAGED, "data.yaml", "rig.yaml"))
-    write_json(out / MANIFEST, {**want, "summary": layout.dataset_summary(out)})
     return out
 
 
@@ -333,7 +331,7 @@ def _run_workers(out: Path, jobs, seed, params, noise, rig, workers: int, bar) -
             if pr.wait() != 0:
                 errors.append(err.strip().splitlines()[-1] if err.strip() else f"exit status {pr.returncode}")
         if errors:
-            raise RuntimeError(f"synthetic frame worker failed: {errors[0]}")
+            raise OutputError(f"rendering synthetic frames failed in a worker process: {errors[0]}")
 
 
 def _worker_main(argv) -> int:
