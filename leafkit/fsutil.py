@@ -13,6 +13,7 @@ import contextlib
 import json
 import os
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -118,17 +119,28 @@ def staging_dir(path: str | os.PathLike, what: str = "output folder") -> Iterato
         raise
 
 
-@contextlib.contextmanager
-def folder_lock(path: str | os.PathLike, what: str = "output folder") -> Iterator[None]:
-    """Hold an exclusive advisory lock (flock) on the folder ``path`` itself; OutputError if held.
+_held = threading.local()  # the folders this thread holds a folder_lock on (re-entry is a no-op)
 
-    The lock is on the folder's own descriptor, so no lock file is left in it; it goes when the
-    process does, so a killed run never leaves the folder locked.  Where the platform has no
-    flock (Windows) the block runs unlocked.
+
+@contextlib.contextmanager
+def folder_lock(path: str | os.PathLike, what: str = "output folder", wait: bool = False,
+                on_wait=None) -> Iterator[None]:
+    """Hold an exclusive advisory lock (flock) on the folder ``path`` itself.
+
+    When another process (or thread) holds it: OutputError, or with ``wait`` block until it is
+    released (``on_wait()`` is called first, e.g. to say so).  A thread that already holds the
+    lock on ``path`` enters again without waiting.  The lock is on the folder's own descriptor,
+    so no lock file is left in it, and it goes when the process does: a killed run never leaves
+    the folder locked.  Where the platform has no flock (Windows) the block runs unlocked.
     """
     try:
         import fcntl
     except ImportError:  # pragma: no cover - no flock on this platform
+        yield
+        return
+    key = os.path.realpath(path)
+    held = _held.__dict__.setdefault("paths", set())
+    if key in held:
         yield
         return
     try:
@@ -139,9 +151,17 @@ def folder_lock(path: str | os.PathLike, what: str = "output folder") -> Iterato
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise OutputError(f"another leafkit run is writing into {path}; wait for it to finish "
-                              "or choose another folder") from None
-        yield
+            if not wait:
+                raise OutputError(f"another leafkit run is writing into {path}; wait for it to finish "
+                                  "or choose another folder") from None
+            if on_wait is not None:
+                on_wait()
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        held.add(key)
+        try:
+            yield
+        finally:
+            held.discard(key)
     finally:
         os.close(fd)  # releases the lock
 

@@ -33,3 +33,33 @@ def _quiet_env(monkeypatch):
     """Tests never open windows and never use a GPU by accident."""
     monkeypatch.setenv("MPLBACKEND", "Agg")
     monkeypatch.setenv("TQDM_DISABLE", os.environ.get("TQDM_DISABLE", "1"))
+
+
+@pytest.fixture
+def lock_held_elsewhere():
+    """``with lock_held_elsewhere(folder):`` the folder's leafkit lock is held by another thread, as a
+    second run (another process) would hold it; a thread of its own, since the lock is re-entrant."""
+    import contextlib
+    import threading
+
+    from leafkit.fsutil import folder_lock
+
+    @contextlib.contextmanager
+    def hold(folder):
+        locked, release = threading.Event(), threading.Event()
+
+        def run():
+            with folder_lock(folder):
+                locked.set()
+                release.wait(60)
+
+        t = threading.Thread(target=run, daemon=True)
+        t.start()
+        assert locked.wait(30)
+        try:
+            yield
+        finally:
+            release.set()
+            t.join(30)
+
+    return hold

@@ -438,9 +438,8 @@ def test_resuming_a_batch_made_with_other_fusion_settings_is_refused(tmp_path):
     assert batch._check_out(out, step.describe(), resume=True)["config"] == now
 
 
-def test_a_second_batch_into_a_folder_being_written_is_refused(client, tmp_path):
+def test_a_second_batch_into_a_folder_being_written_is_refused(client, tmp_path, lock_held_elsewhere):
     from leafkit.errors import OutputError
-    from leafkit.fsutil import folder_lock
 
     ds = make_npy_dataset(tmp_path / "ds", n=2)
     refs = batch.discover_frames([ds])
@@ -449,7 +448,7 @@ def test_a_second_batch_into_a_folder_being_written_is_refused(client, tmp_path)
     half = out / ".part-f1.abc.tmp.parquet"
     half.write_bytes(b"the running batch's part, half written")
     before = {p.name: p.read_bytes() for p in out.iterdir()}
-    with folder_lock(out):  # what the running batch holds
+    with lock_held_elsewhere(out):  # the running batch
         for resume in (True, False):
             with pytest.raises(OutputError, match="another leafkit run is writing into"):
                 batch.run_batch(refs, _good, out, client=client, config={"f": "good"}, progress=False, resume=resume)

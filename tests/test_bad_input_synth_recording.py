@@ -477,18 +477,72 @@ def test_a_failed_manifest_write_keeps_the_old_dataset(synth_copy, monkeypatch):
     assert (synth_copy / "manifest.json").stat().st_mtime_ns == stamp
 
 
-def test_a_second_run_into_a_folder_being_written_is_refused(tmp_path):
-    """Two runs into one folder: the second is one line and leaves the first one's files alone."""
+def test_a_second_run_into_a_folder_being_written_waits_for_the_first(tmp_path, monkeypatch):
+    """Two runs into one folder: the second waits until the first is done, leaves the first one's
+    temporary files alone meanwhile, and then uses the dataset it finds when it is the one it wants."""
+    import threading
+
+    import leafkit.synth.dataset as sd
     from leafkit.fsutil import TMP_PREFIX, folder_lock
-    from leafkit.synth import ensure_dataset
 
     out = tmp_path / "s"
+    sd.ensure_dataset(out, n=1, seed=0, split=(1, 0), progress=False, workers=1)
     running = out / f"{TMP_PREFIX}first.tmp"
-    (running / "images").mkdir(parents=True)
-    with folder_lock(out):  # what the first run holds while it renders
-        with pytest.raises(OutputError, match="another leafkit run is writing into"):
-            ensure_dataset(out, n=1, seed=0, split=(1, 0), progress=False, workers=1)
-        assert (running / "images").is_dir()  # not taken for an interrupted run's leftovers
+    events = []
+    locked, release = threading.Event(), threading.Event()
+
+    def first_run():  # holds the folder, as a run rendering a dataset with seed 7 does
+        with folder_lock(out):
+            running.mkdir()
+            locked.set()
+            release.wait(30)
+            events.append(("first done", running.exists()))
+            running.rmdir()
+
+    real_render = sd._render
+
+    def render(*a, **k):
+        events.append(("second renders", None))
+        return real_render(*a, **k)
+
+    monkeypatch.setattr(sd, "_render", render)
+    t = threading.Thread(target=first_run)
+    t.start()
+    assert locked.wait(30)
+    threading.Timer(0.5, release.set).start()
+    sd.ensure_dataset(out, n=1, seed=7, split=(1, 0), progress=False, workers=1)
+    t.join(30)
+    # the second run rendered only after the first let go, and had not removed its temporary folder
+    assert events == [("first done", True), ("second renders", None)]
+    assert sd.read_manifest(out)["seed"] == 7 and not _no_leftovers(out)
+
+
+def test_a_run_that_waited_uses_the_dataset_the_first_run_wrote(tmp_path, monkeypatch):
+    import threading
+
+    import leafkit.synth.dataset as sd
+    from leafkit.fsutil import folder_lock
+
+    out = tmp_path / "s"
+    sd.ensure_dataset(out, n=1, seed=0, split=(1, 0), progress=False, workers=1)
+    renders = []
+    real_render = sd._render
+    monkeypatch.setattr(sd, "_render", lambda *a, **k: (renders.append(1), real_render(*a, **k)))
+    locked, go = threading.Event(), threading.Event()
+
+    def first_run():  # the same request, started first
+        with folder_lock(out):
+            locked.set()
+            go.wait(30)
+            sd.ensure_dataset(out, n=1, seed=7, split=(1, 0), progress=False, workers=1)
+
+    t = threading.Thread(target=first_run)
+    t.start()
+    assert locked.wait(30)
+    threading.Timer(0.5, go.set).start()
+    sd.ensure_dataset(out, n=1, seed=7, split=(1, 0), progress=False, workers=1)  # waits, then reuses
+    t.join(30)
+    assert renders == [1] and sd.read_manifest(out)["seed"] == 7
 
 
 def test_a_failed_render_worker_is_one_error(tmp_path, monkeypatch):

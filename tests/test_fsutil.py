@@ -76,20 +76,25 @@ def test_staging_dir_failure_leaves_the_folder_as_found(tmp_path):
     assert (old / "keep.txt").read_text() == "new"
 
 
-def test_staging_dir_refuses_a_second_writer_and_keeps_the_first_ones_files(tmp_path):
+def test_staging_dir_refuses_a_second_writer_and_keeps_the_first_ones_files(tmp_path, lock_held_elsewhere):
     from leafkit.errors import OutputError
-    from leafkit.fsutil import staging_dir
+    from leafkit.fsutil import TMP_PREFIX, staging_dir
 
     out = tmp_path / "out"
-    with staging_dir(out) as tmp:
-        (tmp / "frame.png").write_text("first run")
+    first = out / f"{TMP_PREFIX}first.tmp"
+    first.mkdir(parents=True)
+    (first / "frame.png").write_text("first run")
+    with lock_held_elsewhere(out):  # the first run is writing
         with pytest.raises(OutputError, match="another leafkit run is writing into"):
             with staging_dir(out):
                 pass
-        assert (tmp / "frame.png").read_text() == "first run"  # the refused run removed nothing
-    # once the first run is done, the folder can be written again
+        assert (first / "frame.png").read_text() == "first run"  # the refused run removed nothing
+    # once the first run is done, the folder can be written again (and what it left is removed)
     with staging_dir(out) as tmp2:
-        assert tmp2.is_dir()
+        assert tmp2.is_dir() and not first.exists()
+    # within one thread the lock is re-entrant: a step that stages inside a held folder proceeds
+    with staging_dir(out), staging_dir(out) as inner:
+        assert inner.is_dir()
 
 
 def test_staging_dir_removes_what_an_interrupted_run_left(tmp_path):

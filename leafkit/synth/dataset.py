@@ -18,16 +18,18 @@ re-rendered alone with :func:`leafkit.synth.render_frame`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
+import sys
 from os import PathLike
 from pathlib import Path
 
 import numpy as np
 
 from leafkit.errors import InvalidParameter, OutputError
-from leafkit.fsutil import leafkit_temp_entries, make_dir, replace_entries, staging_dir, write_json
+from leafkit.fsutil import folder_lock, leafkit_temp_entries, make_dir, replace_entries, staging_dir, write_json
 from leafkit.io import dataset as layout
 from leafkit.synth.noise import DepthNoise
 from leafkit.synth.render import TRUTH_VERSION, render_frame
@@ -178,7 +180,8 @@ def ensure_dataset(
         new one is rendered; a non-empty folder without a leafkit synthetic manifest
         is refused, never deleted.  Files of the user's beside the dataset's
         (anything but images/, depth/, labels/, truth/, data.yaml, rig.yaml and
-        manifest.json) are left alone.
+        manifest.json) are left alone.  While another run (process or thread) writes the
+        folder, this one waits for it, then uses what it wrote when that is the dataset asked for.
     n : number of frames.  seed : dataset seed.
     split : (train, test) counts or "TRAIN/TEST"; default 90 % / 10 %.
     params : :class:`SceneParams` (or its dict); noise : True / False / DepthNoise.
@@ -196,27 +199,59 @@ def ensure_dataset(
     n, seed, sp, params, rig, workers = _checked(n, seed, split, params, noise, rig, workers)
     _check_out(out)
     want = _manifest(n, seed, sp, params, noise, rig)
-    have = read_manifest(out)
-    if not force and have is not None and _same(have, want) and _complete(out, sp):
+    if not force and _holds(out, want, sp):
         return out
+    _check_foreign(out)  # refused before anything on disk changes
+    target = out.resolve()
+    created = not target.exists()
+    make_dir(target, "dataset folder")
+
+    def say_wait():
+        if progress:
+            print(f"waiting for another run that is writing {out} ...", file=sys.stderr, flush=True)
+
+    try:
+        # one run at a time writes a dataset folder; a run that finds it being written waits, and then
+        # usually finds the dataset it wants (two notebooks or test workers asking for the same one)
+        with folder_lock(target, "dataset folder", wait=True, on_wait=say_wait):
+            if not force and _holds(out, want, sp):
+                return out
+            _check_foreign(out)
+            # render into a hidden folder inside the dataset folder (the same file system, also when the
+            # folder is a mount point), so that the dataset being replaced stays whole until the new one is
+            # complete and then swaps in by renames (fsutil.replace_entries: all or nothing); staging_dir
+            # also removes what interrupted runs left
+            with staging_dir(target, "dataset folder") as tmp:
+                _render(tmp, n, seed, sp, params, noise, rig, progress, workers)
+                _write_meta(tmp, target, seed, rig)
+                write_json(tmp / MANIFEST, {**want, "summary": layout.dataset_summary(tmp)})
+                # the manifest moves with the rest: the old dataset and its manifest come back if the swap fails
+                replace_entries(tmp, target, (MANIFEST, *_MANAGED, "data.yaml", "rig.yaml"))
+    except BaseException:
+        if created:  # a folder this run made is not left behind empty
+            with contextlib.suppress(OSError):
+                target.rmdir()
+        raise
+    return out
+
+
+def _holds(out: Path, want: dict, sp) -> bool:
+    """``out`` holds a complete dataset of the manifest ``want``."""
+    have = read_manifest(out)
+    return have is not None and _same(have, want) and _complete(out, sp)
+
+
+def _check_foreign(out: Path) -> None:
+    """InvalidParameter when ``out`` holds files but no leafkit synthetic manifest (never overwritten)."""
+    if not out.exists():
+        return
     stale = set(leafkit_temp_entries(out))  # what an interrupted run left (staging_dir removes it)
-    if out.exists() and any(p not in stale for p in out.iterdir()) and (have is None or have.get("synthetic") is not True):
+    have = read_manifest(out)
+    if any(p not in stale for p in out.iterdir()) and (have is None or have.get("synthetic") is not True):
         raise InvalidParameter(
             f"out_dir {out} is not empty and holds no leafkit synthetic manifest; "
             "expected an empty folder or an earlier synthetic dataset (refusing to overwrite it)"
         )
-    # render into a hidden folder inside the dataset folder (the same file system, also when the
-    # folder is a mount point), so that the dataset being replaced stays whole until the new one is
-    # complete and then swaps in by renames (fsutil.replace_entries: all or nothing)
-    # (staging_dir locks the folder against a second run and removes what interrupted runs left)
-    target = out.resolve()
-    with staging_dir(target, "dataset folder") as tmp:
-        _render(tmp, n, seed, sp, params, noise, rig, progress, workers)
-        _write_meta(tmp, target, seed, rig)
-        write_json(tmp / MANIFEST, {**want, "summary": layout.dataset_summary(tmp)})
-        # the manifest moves with the rest: the old dataset and its manifest come back if the swap fails
-        replace_entries(tmp, target, (MANIFEST, *_MANAGED, "data.yaml", "rig.yaml"))
-    return out
 
 
 def _check_out(out: Path) -> None:
