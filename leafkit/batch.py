@@ -583,6 +583,23 @@ def _client(client=None, scheduler: str | None = None, n_workers: int | None = N
         yield c
 
 
+def _locking_out(fn):
+    """Run ``fn(frames, func, out, ...)`` holding :func:`leafkit.fsutil.folder_lock` on ``out`` (when it exists;
+    a new folder is created later, once the cluster is up)."""
+    import functools
+
+    @functools.wraps(fn)
+    def run(frames, func, out, **options):
+        from leafkit.fsutil import folder_lock
+
+        p = Path(out)
+        with folder_lock(p, "batch output folder") if p.is_dir() else contextlib.nullcontext():
+            return fn(frames, func, p, **options)
+
+    return run
+
+
+@_locking_out
 def run_batch(
     frames: Sequence[FrameRef],
     func: Callable[[FrameRef], list[dict[str, Any]]],
@@ -626,32 +643,6 @@ def run_batch(
     -------
     BatchSummary
     """
-    from leafkit.fsutil import folder_lock
-
-    p = Path(out)
-    lock = folder_lock(p, "batch output folder") if p.is_dir() else contextlib.nullcontext()
-    with lock:
-        return _run_batch(frames, func, p, client=client, scheduler=scheduler, n_workers=n_workers,
-                          processes=processes, resume=resume, retry_failed=retry_failed, config=config,
-                          progress=progress, manifest_every_s=manifest_every_s)
-
-
-def _run_batch(
-    frames: Sequence[FrameRef],
-    func: Callable[[FrameRef], list[dict[str, Any]]],
-    out: str | os.PathLike,
-    *,
-    client=None,
-    scheduler: str | None = None,
-    n_workers: int | None = None,
-    processes: bool = True,
-    resume: bool = True,
-    retry_failed: bool = False,
-    config: dict[str, Any] | None = None,
-    progress: bool = True,
-    manifest_every_s: float = 10.0,
-) -> BatchSummary:
-    """:func:`run_batch` once ``out`` is locked."""
     from tqdm.auto import tqdm
 
     refs = list(frames)
