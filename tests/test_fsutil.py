@@ -124,15 +124,21 @@ def _failing_replace(monkeypatch, fail):
     monkeypatch.setattr(fs.os, "replace", replace)
 
 
-def test_replace_entries_restores_the_old_entries(tmp_path, monkeypatch):
-    from leafkit.errors import OutputError
-    from leafkit.fsutil import replace_entries
-
+def _old_and_new(tmp_path):
+    """``src`` with the new entries a and b, ``dst`` with the old ones."""
     src, dst = tmp_path / "src", tmp_path / "dst"
     src.mkdir(), dst.mkdir()
     for name in ("a", "b"):
         (src / name).write_text("new " + name)
         (dst / name).write_text("old " + name)
+    return src, dst
+
+
+def test_replace_entries_restores_the_old_entries(tmp_path, monkeypatch):
+    from leafkit.errors import OutputError
+    from leafkit.fsutil import replace_entries
+
+    src, dst = _old_and_new(tmp_path)
     _failing_replace(monkeypatch, lambda s, d: s == str(src / "b"))  # the second new entry cannot move in
     with pytest.raises(OutputError, match="the folder is as it was"):
         replace_entries(src, dst, ["a", "b"])
@@ -145,11 +151,7 @@ def test_replace_entries_says_where_an_old_entry_that_cannot_go_back_is(tmp_path
     from leafkit.errors import OutputError
     from leafkit.fsutil import BACKUP_PREFIX, TMP_PREFIX, replace_entries
 
-    src, dst = tmp_path / "src", tmp_path / "dst"
-    src.mkdir(), dst.mkdir()
-    for name in ("a", "b"):
-        (src / name).write_text("new " + name)
-        (dst / name).write_text("old " + name)
+    src, dst = _old_and_new(tmp_path)
     # the second new entry cannot move in, and the old "a" cannot move back either
     _failing_replace(monkeypatch, lambda s, d: s == str(src / "b") or (BACKUP_PREFIX in s and d == str(dst / "a")))
     with pytest.raises(OutputError, match=r"the old a could not be put back and are kept in") as e:
@@ -164,11 +166,7 @@ def test_replace_entries_rolls_back_on_an_interrupt(tmp_path, monkeypatch):
     import leafkit.fsutil as fs
     from leafkit.fsutil import replace_entries
 
-    src, dst = tmp_path / "src", tmp_path / "dst"
-    src.mkdir(), dst.mkdir()
-    for name in ("a", "b"):
-        (src / name).write_text("new " + name)
-        (dst / name).write_text("old " + name)
+    src, dst = _old_and_new(tmp_path)
     real = os.replace
 
     def replace(s, d):
