@@ -85,6 +85,12 @@ def test_detect_rejects_strips_and_folders(weights, tmp_path, capsys):
     assert main(["detect", "--weights", str(weights), str(tmp_path)]) == 2
     assert "is a folder" in capsys.readouterr().err
     assert main(["detect", "--weights", str(weights), str(strip), "--conf", "nan"]) == 2
+    # the ranges the detector takes, named by their options
+    for opt, value, want in (("--conf", "1", "[0, 1)"), ("--iou", "0", "(0, 1]")):
+        capsys.readouterr()
+        assert main(["detect", "--weights", str(weights), str(strip), opt, value]) == 2
+        err = capsys.readouterr().err
+        assert opt in err and want in err
     # letterboxing itself keeps at least one row of a thin strip instead of failing in OpenCV
     out, r, _ = letterbox(np.zeros((8, 4000, 3), np.uint8), 320)
     assert out.shape == (320, 320, 3) and round(8 * r) == 1

@@ -69,6 +69,22 @@ def unit_float(text: str) -> float:
     return value
 
 
+def score_threshold(text: str) -> float:
+    """A minimum detection score: a number in [0, 1) (a score of 1 would keep no box)."""
+    value = _number(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1), got {text!r}")
+    return value
+
+
+def nms_iou(text: str) -> float:
+    """An NMS overlap threshold: a number in (0, 1] (0 would suppress every overlapping box)."""
+    value = _number(text)
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got {text!r}")
+    return value
+
+
 def angle_deg(text: str) -> float:
     """An angle in degrees, 0 to 180."""
     value = _number(text)

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from leafkit.commands._args import unit_float
+from leafkit.commands._args import nms_iou, score_threshold
 
 
 def register(sub) -> None:
     p = sub.add_parser("detect", help="detect leaves in images with a trained model")
     p.add_argument("images", nargs="+", help="image files (PNG/JPEG)")
     p.add_argument("--weights", required=True, help="checkpoint written by `leafkit train` (model.pt)")
-    p.add_argument("--conf", type=unit_float, default=0.25, help="minimum score of a reported box (default 0.25)")
-    p.add_argument("--iou", type=unit_float, default=0.45, help="NMS IoU threshold (default 0.45)")
+    p.add_argument("--conf", type=score_threshold, default=0.25, help="minimum score of a reported box (default 0.25)")
+    p.add_argument("--iou", type=nms_iou, default=0.45, help="NMS IoU threshold (default 0.45)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--save-overlays", metavar="DIR", help="write each image with its boxes drawn to DIR")
     p.add_argument("--json", action="store_true", help="print the boxes as JSON")
