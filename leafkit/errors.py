@@ -8,6 +8,10 @@ and exit with status 2 instead of a traceback.
 
 from __future__ import annotations
 
+import math
+import numbers
+from typing import Any
+
 
 class LeafkitError(Exception):
     """Base class of every error leafkit raises for bad input or state."""
@@ -46,8 +50,6 @@ def check(condition: bool, message: str, exc: type[LeafkitError] = InvalidParame
 
 def positive(name: str, value: float, unit: str = "") -> float:
     """Return ``value`` as a float if it is finite and > 0, else raise InvalidParameter."""
-    import math
-
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -55,6 +57,49 @@ def positive(name: str, value: float, unit: str = "") -> float:
     if not math.isfinite(v) or v <= 0:
         raise InvalidParameter(f"{name} must be a positive number{_u(unit)}, got {value!r}")
     return v
+
+
+def number(
+    name: str,
+    value: Any,
+    low: float = -math.inf,
+    high: float = math.inf,
+    *,
+    low_open: bool = False,
+    integer: bool = False,
+    none: bool = False,
+) -> Any:
+    """``value`` checked to be a finite number in [low, high] ((low, high] with ``low_open``), an
+    integer with ``integer``, or ``None`` with ``none``; else InvalidParameter naming ``name``.
+
+    Booleans and strings are refused (``True`` is not a count, ``"3"`` not a number): a NaN or a
+    wrong type would otherwise pass every comparison silently.  Returns the value as an int
+    (``integer``) or a float.
+    """
+    if value is None and none:
+        return None
+    if integer:
+        kind = f"an integer >= {low:g}" if high == math.inf else f"an integer from {low:g} to {high:g}"
+    elif high != math.inf:
+        kind = f"a number in {'(' if low_open else '['}{low:g}, {high:g}]"
+    elif low != -math.inf:
+        kind = f"a number {'>' if low_open else '>='} {low:g}"
+    else:
+        kind = "a finite number"
+    what = f"{name} must be {kind}{' (or None)' if none else ''}, got {value!r}"
+    if isinstance(value, bool | str | bytes):
+        raise InvalidParameter(what)
+    if integer and isinstance(value, numbers.Integral):  # exact, however large (a float keeps 53 bits)
+        if int(value) < low or int(value) > high:
+            raise InvalidParameter(what)
+        return int(value)
+    try:
+        v = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidParameter(what) from None
+    if not math.isfinite(v) or (v <= low if low_open else v < low) or v > high or (integer and v != int(v)):
+        raise InvalidParameter(what)
+    return int(v) if integer else v
 
 
 def _u(unit: str) -> str:

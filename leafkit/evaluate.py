@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from leafkit.errors import FileFormatError, InvalidParameter
+from leafkit.errors import FileFormatError, InvalidParameter, number
 
 TABLE_5_1_FILE = "table_5_1.csv"
 #: The RMSE row printed under Table 5.1 (section 5.2).
@@ -81,43 +81,11 @@ def _pair(measured: Any, computed: Any) -> tuple[np.ndarray, np.ndarray]:
     return m, c
 
 
-def _number(
-    name: str,
-    value: Any,
-    low: float,
-    high: float = math.inf,
-    *,
-    low_open: bool = False,
-    integer: bool = False,
-    none: bool = False,
-) -> Any:
-    """``value`` checked to be a finite number (an integer with ``integer``) in [low, high] ((low, high]
-    with ``low_open``; ``None`` allowed with ``none``), else InvalidParameter naming ``name``."""
-    if value is None and none:
-        return None
-    if integer:
-        kind = f"an integer >= {low:g}"
-    elif high != math.inf:
-        kind = f"a number in {'(' if low_open else '['}{low:g}, {high:g}]"
-    else:
-        kind = f"a number {'>' if low_open else '>='} {low:g}"
-    what = f"{name} must be {kind}{' (or None)' if none else ''}, got {value!r}"
-    if isinstance(value, bool):
-        raise InvalidParameter(what)
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InvalidParameter(what) from None
-    if not math.isfinite(v) or (v <= low if low_open else v < low) or v > high or (integer and v != int(v)):
-        raise InvalidParameter(what)
-    return int(v) if integer else v
-
-
 def _check_seed(seed: Any) -> None:
     """A seed numpy accepts: a Generator, or an integer >= 0 (negative seeds raise ValueError in numpy)."""
     if isinstance(seed, np.random.Generator):
         return
-    _number("seed", seed, 0, integer=True)
+    number("seed", seed, 0, integer=True)
 
 
 def rmse(measured: Any, computed: Any) -> float:
@@ -189,7 +157,7 @@ def bootstrap_ci(
         raise InvalidParameter(f"statistic must be one of {sorted(_STATS)}, got {statistic!r}")
     if not 0 < level < 1:
         raise InvalidParameter(f"level must be in (0, 1), got {level!r}")
-    _number("n_resamples", n_resamples, 100, integer=True)
+    number("n_resamples", n_resamples, 100, integer=True)
     _check_seed(seed)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     fn = _STATS[statistic]
@@ -376,7 +344,7 @@ def table_5_1_summary(
     ``seed`` must be an integer >= 0 and ``n_resamples`` at least 100 (InvalidParameter).
     """
     _check_seed(seed)
-    _number("n_resamples", n_resamples, 100, integer=True)
+    number("n_resamples", n_resamples, 100, integer=True)
     df = load_table_5_1(path)
     m, c = df["measured_deg"].to_numpy(), df["computed_deg"].to_numpy()
     met = angle_metrics(m, c, seed=seed, n_resamples=n_resamples)
@@ -561,7 +529,7 @@ def check_truth(truth: Any, where: str = "truth") -> Mapping[str, Any]:
     if not isinstance(leaves, list):
         raise FileFormatError(f"{where}: expected a 'leaves' list, found {type(leaves).__name__}")
 
-    def number(x: Any, none: bool = False) -> bool:
+    def is_number(x: Any, none: bool = False) -> bool:
         if x is None:
             return none
         try:
@@ -573,23 +541,23 @@ def check_truth(truth: Any, where: str = "truth") -> Mapping[str, Any]:
         if not isinstance(leaf, Mapping) or "box" not in leaf or "segments" not in leaf:
             raise FileFormatError(f"{where}: leaf {i}: expected keys 'box' and 'segments', found {leaf!r:.80}")
         box = leaf["box"]
-        if not isinstance(box, list | tuple) or len(box) != 4 or not all(number(v) for v in box):
+        if not isinstance(box, list | tuple) or len(box) != 4 or not all(is_number(v) for v in box):
             raise FileFormatError(
                 f"{where}: leaf {i}: 'box' must be 4 finite numbers [x1, y1, x2, y2], found {box!r:.80}"
             )
         for key, none in (("distance_m", True), ("visible_fraction", False)):
-            if key in leaf and not number(leaf[key], none):
+            if key in leaf and not is_number(leaf[key], none):
                 raise FileFormatError(f"{where}: leaf {i}: {key!r} must be a number, found {leaf[key]!r:.40}")
         segs = leaf["segments"]
         if not isinstance(segs, list):
             raise FileFormatError(f"{where}: leaf {i}: 'segments' must be a list, found {type(segs).__name__}")
         for j, sg in enumerate(segs):
-            if not isinstance(sg, Mapping) or not number(sg.get("rolling_angle_deg")):
+            if not isinstance(sg, Mapping) or not is_number(sg.get("rolling_angle_deg")):
                 raise FileFormatError(
                     f"{where}: leaf {i}, segment {j}: expected a finite 'rolling_angle_deg', found {sg!r:.80}"
                 )
             for key, none in (("n_pixels", False), ("view_angle_deg", True)):
-                if key in sg and not number(sg[key], none):
+                if key in sg and not is_number(sg[key], none):
                     raise FileFormatError(
                         f"{where}: leaf {i}, segment {j}: {key!r} must be a number, found {sg[key]!r:.40}"
                     )
@@ -608,15 +576,15 @@ def _check_rule(
     max_view_deg: Any = None,
 ) -> None:
     """InvalidParameter for a scoring threshold out of range (NaN would turn a test off silently)."""
-    _number("iou_threshold", iou_threshold, 0.0, 1.0)
-    _number("min_segment_pixels", min_segment_pixels, 0, integer=True)
-    _number("min_weight", min_weight, 0.0, 1.0)
-    _number("max_distance_m", max_distance_m, 0.0, low_open=True, none=True)
-    _number("min_visible_fraction", min_visible_fraction, 0.0, 1.0, none=True)
+    number("iou_threshold", iou_threshold, 0.0, 1.0)
+    number("min_segment_pixels", min_segment_pixels, 0, integer=True)
+    number("min_weight", min_weight, 0.0, 1.0)
+    number("max_distance_m", max_distance_m, 0.0, low_open=True, none=True)
+    number("min_visible_fraction", min_visible_fraction, 0.0, 1.0, none=True)
     if pairing not in ("all", "heaviest"):
         raise InvalidParameter(f"pairing must be 'all' or 'heaviest', got {pairing!r}")
-    _number("merge_within_deg", merge_within_deg, 0.0)
-    _number("max_view_deg", max_view_deg, 0.0, 180.0, none=True)
+    number("merge_within_deg", merge_within_deg, 0.0)
+    number("max_view_deg", max_view_deg, 0.0, 180.0, none=True)
 
 
 @dataclass
@@ -1032,11 +1000,11 @@ def synthetic_field_evaluation(
     from leafkit import batch, paths
     from leafkit.errors import DataNotFound
 
-    n_frames = _number("n_frames", n_frames, 1, integer=True)
+    n_frames = number("n_frames", n_frames, 1, integer=True)
     _check_seed(seed)
     seed = int(seed)
-    _number("n_resamples", n_resamples, 100, integer=True)
-    _number("score_threshold", score_threshold, 0.0, 1.0, none=True)
+    number("n_resamples", n_resamples, 100, integer=True)
+    number("score_threshold", score_threshold, 0.0, 1.0, none=True)
     _check_rule(
         iou_threshold=iou_threshold, min_segment_pixels=min_segment_pixels, min_weight=min_weight,
         max_distance_m=max_distance_m, min_visible_fraction=min_visible_fraction, pairing=pairing,

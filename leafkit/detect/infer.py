@@ -225,8 +225,6 @@ class Detector:
             )
         return image[..., :3]
 
-    _check = check_image
-
     @torch.no_grad()
     def predict_batch(self, images: Sequence[np.ndarray], conf_threshold: float | None = None):
         """Detect on several images; returns a list of ``(boxes (N, 4) xyxy, scores (N,))`` numpy pairs."""
@@ -236,7 +234,7 @@ class Detector:
             return []
         conf = self.conf_threshold if conf_threshold is None else conf_threshold
         self.model.eval()  # batch-norm running statistics, also when called from inside a training loop
-        boxed = [letterbox(self._check(im), self.img_size) for im in images]
+        boxed = [letterbox(self.check_image(im), self.img_size) for im in images]
         x = torch.from_numpy(np.stack([b[0] for b in boxed])).to(self.device).permute(0, 3, 1, 2).float().div_(255.0)
         decoded = decode(self.model(x), self.model, self.img_size)
         results = []

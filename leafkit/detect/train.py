@@ -41,7 +41,7 @@ from typing import Callable
 
 import numpy as np
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, number
 
 
 @dataclass
@@ -106,10 +106,8 @@ class TrainConfig:
             raise InvalidParameter(f"lr_schedule must be step, multistep, cosine or constant, got {self.lr_schedule!r}")
         if self.ema_decay is not None and not 0.0 < float(self.ema_decay) < 1.0:
             raise InvalidParameter(f"ema_decay must be in (0, 1) or None, got {self.ema_decay!r}")
-        if self.threads is not None and int(self.threads) < 1:
-            raise InvalidParameter(f"threads must be >= 1 (or None for torch's default), got {self.threads!r}")
-        if int(self.seed) < 0:
-            raise InvalidParameter(f"seed must be an integer >= 0, got {self.seed!r}")
+        number("threads (None: torch's default)", self.threads, 1, integer=True, none=True)
+        number("seed", self.seed, 0, integer=True)
         if self.amp not in ("off", "bf16", "auto"):
             raise InvalidParameter(f"amp must be off, bf16 or auto, got {self.amp!r}")
         if self.box_loss not in ("mse", "giou"):
@@ -253,13 +251,6 @@ class TrainResult:
     seconds: float
 
 
-def _device(name: str):
-
-    from leafkit.detect.infer import resolve_device
-
-    return resolve_device(name)
-
-
 def _make_optimizer(model, cfg: TrainConfig):
     import torch
 
@@ -371,7 +362,9 @@ def train(
         synthetic = bool(meta.get("synthetic", False))
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
-    device = _device(cfg.device)
+    from leafkit.detect.infer import resolve_device
+
+    device = resolve_device(cfg.device)
 
     train_set = YoloDataset(data, "train", cfg.img_size, Augment(cfg.brightness, cfg.translate, cfg.scale, cfg.flip), limit=cfg.max_train_images)
     test_set = YoloDataset(data, "test", cfg.img_size, None, cache=False, limit=cfg.max_test_images)
@@ -397,7 +390,6 @@ def train(
         if saved and cfg.lr_schedule == saved_cfg.lr_schedule == "multistep":
             # a longer thesis-multistep run computes later drops (80 %, 90 % of --epochs); the run being
             # extended keeps the drops it was trained with
-            run_only["milestones"] = []
             cfg = TrainConfig.from_dict({**cfg.to_dict(), "milestones": list(saved_cfg.milestones)})
         old, new = {**saved_cfg.to_dict(), **run_only}, {**cfg.to_dict(), **run_only}
         if saved and old != new:
@@ -406,7 +398,7 @@ def train(
                 f"cannot resume {last_path}: it was trained with a different configuration "
                 f"({saved.get('name')!r}; changed: {changed})"
             )
-        moved = [k for k in ("device", "threads", "amp") if saved and getattr(saved_cfg, k) != getattr(cfg, k)]
+        moved = [k for k in ("device", "threads", "amp") if getattr(saved_cfg, k) != getattr(cfg, k)]
         if moved:
             log(f"resuming {last_path} with another " + ", ".join(
                 f"{k} ({getattr(saved_cfg, k)!r} -> {getattr(cfg, k)!r})" for k in moved))

@@ -35,6 +35,7 @@ and the ``reason``.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -42,10 +43,9 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, number
 from leafkit.fusion._cells import dbscan_cells
 from leafkit.fusion.angles import Y_AXIS, rolling_angles
-from leafkit.fusion.dbscan import _check_params
 from leafkit.fusion.fragments import join_fragments
 from leafkit.fusion.gmeans import GMeans
 from leafkit.fusion.grasp import grasp_points
@@ -96,34 +96,30 @@ class FusionParams:
     reference: tuple[float, float, float] = (0.0, 1.0, 0.0)  # rolling-angle reference direction
 
     def __post_init__(self):
-        import math
-
-        def num(name, low=0.0, strict=True, high=math.inf, optional=False):
-            v = getattr(self, name)
-            if v is None and optional:
-                return
-            ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
-            ok = ok and (v > low if strict else v >= low) and v <= high
-            if not ok:
-                rng = f"{'>' if strict else '>='} {low:g}" + (f" and <= {high:g}" if high < math.inf else "")
-                raise InvalidParameter(f"fusion parameter {name} must be a finite number {rng}, got {v!r}")
+        # every setting is checked here (the dataclass is frozen), so fuse and estimate_leaf need not
+        def num(name, low=0.0, high=math.inf, **kw):
+            number(f"fusion parameter {name}", getattr(self, name), low, high, **kw)
 
         if self.max_depth != math.inf:  # inf: no depth limit
-            num("max_depth")
+            num("max_depth", low_open=True)
         for name in ("eps", "fragment_depth_tol", "depth_stretch"):
-            num(name)
+            num(name, low_open=True)
         for name in ("size_power", "distance_power", "coverage_power", "fragment_slope", "stalk_max_width",
-                     "fragment_gap_px", "min_separation_deg", "em_tol_deg"):
-            num(name, strict=False)
-        for name in ("min_samples", "min_cluster_points", "normal_neighbours", "normal_window", "max_components",
+                     "min_separation_deg", "em_tol_deg"):
+            num(name)
+        num("fragment_gap_px", integer=True)  # 0: no joining of pieces
+        for name in ("min_samples", "min_cluster_points", "normal_neighbours", "max_components",
                      "min_component_size", "test_samples", "em_max_iter", "fit_samples"):
-            num(name, 1, strict=False)
-        num("gmeans_alpha", 0.0, high=1.0)
-        num("fragment_max_behind_share", 0.0, strict=False, high=1.0)
+            num(name, 1, integer=True)
+        w = self.normal_window
+        if isinstance(w, bool) or not isinstance(w, int | np.integer) or w < 3 or w % 2 == 0:
+            raise InvalidParameter(f"fusion parameter normal_window must be an odd integer >= 3 (pixels), got {w!r}")
+        num("gmeans_alpha", 0.0, 1.0, low_open=True)
+        num("fragment_max_behind_share", 0.0, 1.0)
         # 0 means "the default" here, as None does (the pipeline reads them with `or`)
-        num("normal_radius", strict=False, optional=True)
-        num("component_eps", strict=False, optional=True)
-        num("component_min_samples", 0, strict=False, optional=True)
+        num("normal_radius", none=True)
+        num("component_eps", none=True)
+        num("component_min_samples", integer=True, none=True)
         if self.normals not in ("window", "radius"):
             raise InvalidParameter(f"fusion parameter normals must be 'window' or 'radius', got {self.normals!r}")
         if self.component_angle not in ("median", "mean"):
@@ -395,20 +391,10 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
     grasp cluster holds the point, -1 otherwise) and ``mixture`` (the fitted
     :class:`~leafkit.fusion.mixture.GaussianMixtureEM`).
     """
-    p = _params(params, overrides)
-    _check_params(p.eps, p.min_samples)
-    _check_params(p.component_eps or p.eps, p.component_min_samples or p.min_samples)
-    if not (isinstance(p.depth_stretch, float | int) and np.isfinite(p.depth_stretch) and p.depth_stretch > 0):
-        raise InvalidParameter(f"depth_stretch must be a positive number, got {p.depth_stretch!r}")
-    _check_fragment_params(p)
-    w = p.normal_window
-    if isinstance(w, bool) or not isinstance(w, int | np.integer) or w < 3 or w % 2 == 0:
-        raise InvalidParameter(f"normal_window must be an odd integer >= 3 (pixels), got {w!r}")
+    p = _params(params, overrides)  # FusionParams checks every setting
     boxes = check_boxes(boxes)
     d = depth_in_metres(depth, depth_scale)
     selections = select_points(d, boxes, rig, p.max_depth)
-    if p.normals not in ("window", "radius"):
-        raise InvalidParameter(f"normals must be 'window' or 'radius', got {p.normals!r}")
     organized = p.normals == "window"  # pixel windows of the depth image's grid (any depth camera)
     T = np.asarray(rig.T_depth_to_color, dtype=np.float64)
     R = np.ascontiguousarray(T[:3, :3])
@@ -427,19 +413,6 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
 
     with ThreadPoolExecutor(max_workers=n_workers) as pool:
         return list(pool.map(lambda bp: _fuse_box(bp, d, rig, p, organized, rays, R, vp_d), selections))
-
-
-def _check_fragment_params(p: FusionParams) -> None:
-    g = p.fragment_gap_px
-    if isinstance(g, bool) or not isinstance(g, int | np.integer) or g < 0:
-        raise InvalidParameter(f"fragment_gap_px must be an integer >= 0 (depth pixels; 0 = off), got {g!r}")
-    for name in ("fragment_depth_tol", "fragment_slope", "stalk_max_width"):
-        v = getattr(p, name)
-        if not (isinstance(v, float | int) and np.isfinite(v) and v >= 0):
-            raise InvalidParameter(f"{name} must be a number >= 0, got {v!r}")
-    v = p.fragment_max_behind_share
-    if not (isinstance(v, float | int) and 0 <= v <= 1):
-        raise InvalidParameter(f"fragment_max_behind_share must be within [0, 1], got {v!r}")
 
 
 def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) -> LeafEstimate:
