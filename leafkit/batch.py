@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from leafkit.errors import DataNotFound, DeviceError, FileFormatError, InvalidParameter, OutputError
+from leafkit.errors import DataNotFound, DeviceError, FileFormatError, InvalidParameter
 
 MANIFEST = "_manifest.json"
 FORMAT = "leafkit-batch/1"
@@ -325,8 +325,6 @@ def process_one(func: Callable[[FrameRef], list[dict[str, Any]]], ref: FrameRef)
     source = getattr(func, "boxes_source", "")
     try:
         result = func(ref)
-        if isinstance(result, list | tuple) and not result:
-            return [frame_row(ref, "no_boxes", None, source)]
     except Exception as exc:  # a frame's failure is data, not a crash of the batch
         return [frame_row(ref, "failed", _describe(exc), source)]
     try:
@@ -497,11 +495,11 @@ def _write_manifest(out: Path, config: dict[str, Any], refs: Sequence[FrameRef],
 
 def _check_out(out: Path, config: dict[str, Any], resume: bool) -> dict[str, Any] | None:
     """Refuse an output folder the batch cannot use, changing nothing; returns its manifest (None if new)."""
+    from leafkit.fsutil import check_dir_path
+
     if out.exists() and not out.is_dir():
         raise InvalidParameter(f"batch output {out}: expected a folder (a Parquet dataset), found a file")
-    for parent in out.parents:
-        if parent.exists() and not parent.is_dir():
-            raise OutputError(f"cannot use {out} as the batch output folder: {parent} is a file, not a folder")
+    check_dir_path(out, "batch output folder")
     if not out.is_dir():
         return None
     if (out / MANIFEST).exists():
@@ -952,16 +950,9 @@ class FusionStep:
             truth = frame.get("truth")
             if truth is None:
                 raise DataNotFound("truth boxes requested but the frame has no truth file")
-            leaves = truth.get("leaves", [])
-            if not isinstance(leaves, list) or not all(isinstance(leaf, dict) and "box" in leaf for leaf in leaves):
-                raise FileFormatError("truth: expected 'leaves', a list of objects with a 'box' [x1, y1, x2, y2]")
-            leaves = [leaf for leaf in leaves if leaf.get("target", True)]
-            try:
-                boxes = np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4)
-            except (TypeError, ValueError):
-                raise FileFormatError("truth: every leaf's 'box' must be 4 numbers [x1, y1, x2, y2]") from None
-            if boxes.shape[0] != len(leaves) or not np.isfinite(boxes).all():
-                raise FileFormatError("truth: every leaf's 'box' must be 4 finite numbers [x1, y1, x2, y2]")
+            from leafkit.io.dataset import target_boxes
+
+            boxes = target_boxes(truth)
             return boxes, None
         if frame.get("rgb") is None:
             raise DataNotFound("detector boxes requested but the frame has no colour image")

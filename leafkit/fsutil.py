@@ -58,10 +58,7 @@ def make_dir(path: str | os.PathLike, what: str = "output folder") -> Path:
     A file where the folder (or one of its parents) should be, or a folder that cannot be
     created, is one clear line instead of FileExistsError / NotADirectoryError.
     """
-    path = Path(path)
-    for p in (path, *path.parents):
-        if p.exists() and not p.is_dir():
-            raise OutputError(f"cannot use {path} as the {what}: {p} is a file, not a folder")
+    path = check_dir_path(path, what)
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -69,34 +66,36 @@ def make_dir(path: str | os.PathLike, what: str = "output folder") -> Path:
     return path
 
 
+def check_dir_path(path: str | os.PathLike, what: str = "output folder") -> Path:
+    """``path`` if it can be (or is) a folder: OutputError when it, or one of its parents, is a file.
+
+    Creates nothing, so a command can check its output before it does any work.
+    """
+    path = Path(path)
+    for p in (path, *path.parents):
+        if p.exists() and not p.is_dir():
+            where = "it is a file" if p == path else f"{p} is a file"
+            raise OutputError(f"cannot use {path} as the {what}: {where}, not a folder")
+    return path
+
+
 #: Name prefix of leafkit's temporary folders inside an output folder (removed when stale).
 TMP_PREFIX = ".leafkit-tmp."
 
 
-def temp_dir_inside(path: str | os.PathLike, what: str = "output folder") -> Path:
-    """A new hidden temporary folder inside ``path`` (created), for outputs of many files.
-
-    Inside, not beside or in /tmp: it is on the same file system as ``path``'s entries even
-    when ``path`` is a mount point, so :func:`replace_entries` moves the finished parts in by
-    rename, and what is being replaced stays whole until then.  The caller removes it.
-    """
-    target = make_dir(path, what)
-    try:
-        return Path(tempfile.mkdtemp(prefix=TMP_PREFIX, suffix=".tmp", dir=target))
-    except OSError as exc:
-        raise OutputError(f"cannot write into {target}: {exc.strerror or exc}") from None
-
-
 @contextlib.contextmanager
-def staging_dir(path: str | os.PathLike, what: str = "output folder") -> Iterator[Path]:
-    """``with staging_dir(out) as tmp:`` a :func:`temp_dir_inside` ``out`` that is always removed.
+def staging_dir(path: str | os.PathLike, what: str = "output folder", wait: bool = False,
+                on_wait=None) -> Iterator[Path]:
+    """``with staging_dir(out) as tmp:`` a new hidden temporary folder inside ``out``, always removed.
 
-    The body writes into ``tmp`` and ends with :func:`replace_entries` (``tmp`` -> ``out``).  On
+    Inside, not beside or in /tmp: it is on the same file system as ``out``'s entries even when
+    ``out`` is a mount point, so the body's final :func:`replace_entries` (``tmp`` -> ``out``)
+    moves the finished parts in by renames, and what they replace stays whole until then.  On
     any error ``tmp`` goes, and so does ``out`` when this call created it and it is still empty,
     so a failed run leaves the folder as it found it.  While the block runs ``out`` is locked
-    (:func:`folder_lock`): a second run writing into the same folder is refused instead of
-    mixing its files with this one's, and only then are the temporary folders of interrupted
-    runs removed (they cannot belong to a live run).
+    (:func:`folder_lock`; ``wait`` and ``on_wait`` as there): a second run writing into the
+    same folder is refused (or waits) instead of mixing its files with this one's, and only
+    then are the temporary folders of interrupted runs removed (they cannot belong to a live run).
     """
     import shutil
 
@@ -104,10 +103,13 @@ def staging_dir(path: str | os.PathLike, what: str = "output folder") -> Iterato
     created = not target.exists()
     make_dir(target, what)
     try:
-        with folder_lock(target, what):
+        with folder_lock(target, what, wait=wait, on_wait=on_wait):
             for p in leafkit_temp_entries(target):
                 shutil.rmtree(p, ignore_errors=True)
-            tmp = temp_dir_inside(target, what)
+            try:
+                tmp = Path(tempfile.mkdtemp(prefix=TMP_PREFIX, suffix=".tmp", dir=target))
+            except OSError as exc:
+                raise OutputError(f"cannot write into {target}: {exc.strerror or exc}") from None
             try:
                 yield tmp
             finally:
@@ -167,9 +169,16 @@ def folder_lock(path: str | os.PathLike, what: str = "output folder", wait: bool
 
 
 def leafkit_temp_entries(path: str | os.PathLike) -> list[Path]:
-    """The temporary folders an interrupted leafkit run left in ``path`` (none when it is not a folder)."""
+    """The temporary folders leafkit runs have in ``path`` (none when it is not a folder)."""
     p = Path(path)
     return sorted(q for q in p.iterdir() if q.name.startswith(TMP_PREFIX)) if p.is_dir() else []
+
+
+def user_entries(path: str | os.PathLike) -> list[Path]:
+    """The entries of the folder ``path`` other than leafkit's temporary folders (none when it is not a folder):
+    what decides whether an output folder is empty."""
+    p = Path(path)
+    return sorted(q for q in p.iterdir() if not q.name.startswith(TMP_PREFIX)) if p.is_dir() else []
 
 
 #: Name prefix of the folder :func:`replace_entries` keeps the old entries in while it swaps; one

@@ -63,3 +63,15 @@ def lock_held_elsewhere():
             t.join(30)
 
     return hold
+
+
+@pytest.fixture(scope="module")
+def client():
+    """A dask LocalCluster in this process (2 workers of one thread) for one test module's batches."""
+    from distributed import Client, LocalCluster
+
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster,
+        Client(cluster) as c,
+    ):
+        yield c

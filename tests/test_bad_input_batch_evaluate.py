@@ -68,17 +68,6 @@ def make_truth_dataset(root: Path, n: int = 2, bad_depth: tuple[int, ...] = ()) 
     return root
 
 
-@pytest.fixture(scope="module")
-def client():
-    from distributed import Client, LocalCluster
-
-    with (
-        LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster,
-        Client(cluster) as c,
-    ):
-        yield c
-
-
 @pytest.fixture
 def funcs(tmp_path, monkeypatch):
     mod = tmp_path / "funcmods"

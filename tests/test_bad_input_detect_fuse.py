@@ -185,7 +185,7 @@ def test_fuse_bad_options_and_truth(frame, tmp_path, capsys):
     try:
         truth.write_text(json.dumps({"leaves": [1, 2]}))
         assert main(["fuse", str(frame), "--boxes", "truth"]) == 2
-        assert "expected 'leaves' with 'box' entries" in capsys.readouterr().err
+        assert "expected 'leaves', a list of objects with a 'box'" in capsys.readouterr().err
     finally:
         truth.write_text(good)
     assert main(["fuse", str(frame), "--boxes", "truth", "--json"]) == 0

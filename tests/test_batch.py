@@ -75,17 +75,6 @@ def make_dataset(root: Path, n: int, split: str = "field", corrupt: tuple[int, .
 
 
 @pytest.fixture(scope="module")
-def client():
-    from distributed import Client, LocalCluster
-
-    with (
-        LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster,
-        Client(cluster) as c,
-    ):
-        yield c
-
-
-@pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     return make_dataset(tmp_path_factory.mktemp("ds") / "field_ds", 10, corrupt=(3,))
 
@@ -190,7 +179,9 @@ def test_cli_errors_name_the_input(tmp_path, capsys):
     ds = make_dataset(tmp_path / "d", 1)
     assert cli.main(["batch", str(ds), "--out", str(tmp_path / "o"), "--func", "nomodule_xyz:f"]) == 2
     assert "nomodule_xyz" in capsys.readouterr().err
-    assert cli.main(["batch", str(ds), "--out", str(tmp_path / "o"), "--workers", "0"]) == 2
+    with pytest.raises(SystemExit) as usage:  # --workers is checked by its argparse type: a usage error
+        cli.main(["batch", str(ds), "--out", str(tmp_path / "o"), "--workers", "0"])
+    assert usage.value.code == 2
     assert "--workers" in capsys.readouterr().err
     (tmp_path / "file.parquet").write_text("x")
     with pytest.raises(InvalidParameter, match="file.parquet"):

@@ -21,73 +21,27 @@ def _number(text: str, kind=float):
     return value
 
 
-def seed(text: str) -> int:
-    """A random seed: an integer >= 0 (numpy's generators refuse negative seeds)."""
-    value = _number(text, int)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return value
+def _ranged(kind, ok, want: str, doc: str):
+    """An argparse type: a number of ``kind`` for which ``ok(value)`` holds, else "must be ``want``"."""
+
+    def parse(text: str):
+        value = _number(text, kind)
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}")
+        return value
+
+    parse.__doc__ = doc
+    return parse
 
 
-def nonneg_int(text: str) -> int:
-    value = _number(text, int)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return value
-
-
-def positive_int(text: str) -> int:
-    value = _number(text, int)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return value
-
-
-def finite_float(text: str) -> float:
-    return _number(text)
-
-
-def positive_float(text: str) -> float:
-    value = _number(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
-    return value
-
-
-def nonneg_float(text: str) -> float:
-    value = _number(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
-    return value
-
-
-def unit_float(text: str) -> float:
-    """A share or a score: a number in [0, 1]."""
-    value = _number(text)
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be a number in [0, 1], got {text!r}")
-    return value
-
-
-def score_threshold(text: str) -> float:
-    """A minimum detection score: a number in [0, 1) (a score of 1 would keep no box)."""
-    value = _number(text)
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be a number in [0, 1), got {text!r}")
-    return value
-
-
-def nms_iou(text: str) -> float:
-    """An NMS overlap threshold: a number in (0, 1] (0 would suppress every overlapping box)."""
-    value = _number(text)
-    if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got {text!r}")
-    return value
-
-
-def angle_deg(text: str) -> float:
-    """An angle in degrees, 0 to 180."""
-    value = _number(text)
-    if not 0.0 <= value <= 180.0:
-        raise argparse.ArgumentTypeError(f"must be an angle in [0, 180] degrees, got {text!r}")
-    return value
+seed = _ranged(int, lambda v: v >= 0, "an integer >= 0", "A random seed: an integer >= 0 (numpy refuses negative seeds).")
+nonneg_int = _ranged(int, lambda v: v >= 0, "an integer >= 0", "A count that may be 0.")
+positive_int = _ranged(int, lambda v: v >= 1, "an integer >= 1", "A count of at least 1.")
+positive_float = _ranged(float, lambda v: v > 0, "a number > 0", "A size, a time or a distance: > 0.")
+nonneg_float = _ranged(float, lambda v: v >= 0, "a number >= 0", "A number >= 0.")
+unit_float = _ranged(float, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]", "A share or a score: in [0, 1].")
+score_threshold = _ranged(float, lambda v: 0.0 <= v < 1.0, "a number in [0, 1)",
+                          "A minimum detection score: in [0, 1) (a score of 1 would keep no box).")
+nms_iou = _ranged(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]",
+                  "An NMS overlap threshold: in (0, 1] (0 would suppress every overlapping box).")
+angle_deg = _ranged(float, lambda v: 0.0 <= v <= 180.0, "an angle in [0, 180] degrees", "An angle in degrees, 0 to 180.")

@@ -38,7 +38,9 @@ def register(sub) -> None:
         help="camera rig file for every frame (default: a dataset's rig.yaml, else the thesis D435i; a recording's "
         "camera_info, and a recording without usable camera_info fails unless --rig is given)",
     )  # fmt: skip
-    p.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default: CPU count)")
+    p.add_argument(
+        "--workers", type=_args.positive_int, default=None, help="LocalCluster worker processes (default: CPU count)"
+    )
     p.add_argument(
         "--score", type=_args.unit_float, default=None,
         help="detector score threshold (default: the detector's operating point from training, else 0.5)",
@@ -80,8 +82,6 @@ def run(args) -> int:
     from leafkit.cli import EXIT_FAILURE, EXIT_OK, print_json
     from leafkit.errors import DataNotFound, InvalidParameter
 
-    if args.workers is not None and args.workers < 1:
-        raise InvalidParameter(f"--workers must be >= 1, got {args.workers}")
     if args.scheduler:
         batch.check_scheduler_address(args.scheduler)
     if args.rig is not None and not Path(args.rig).is_file():

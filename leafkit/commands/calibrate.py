@@ -118,7 +118,8 @@ def _board(args, default: str, default_square: float):
 
     cols, rows = parse_board(args.board or default)
     # --square keeps type=float and is checked here, so that a bad value is an error line
-    # from the command (exit 2) like a bad --board, whatever the value
+    # naming the option (exit 2) like a bad --board, whatever the value; Chessboard checks the
+    # same range for library callers
     square = positive("--square", args.square if args.square is not None else default_square, "m")
     lo, hi = SQUARE_RANGE_M
     if not lo <= square <= hi:
@@ -136,13 +137,12 @@ def _check_out_file(out: str, example: str) -> Path:
     worth one line at once.  Nothing is created here.
     """
     from leafkit.errors import OutputError
+    from leafkit.fsutil import check_dir_path
 
     p = Path(out)
     if not out or out.endswith(("/", os.sep)) or p.is_dir():
         raise OutputError(f"cannot write {p}: it names a folder (name a file inside it, e.g. {p / example})")
-    for q in p.parents:
-        if q.exists() and not q.is_dir():
-            raise OutputError(f"cannot write {p}: {q} is a file, not a folder")
+    check_dir_path(p.parent, f"folder of {p}")
     return p
 
 
@@ -151,11 +151,9 @@ def _check_out_dir(out: str, will_write) -> Path:
     like a file about to be written (``will_write(name)``), before anything is rendered or
     written: otherwise the run would fail half-way, with some files written.  Nothing is created."""
     from leafkit.errors import OutputError
+    from leafkit.fsutil import check_dir_path
 
-    p = Path(out)
-    for q in (p, *p.parents):
-        if q.exists() and not q.is_dir():
-            raise OutputError(f"cannot use {p} as the output folder: {q} is a file, not a folder")
+    p = check_dir_path(out)
     if p.is_dir():
         for q in p.iterdir():
             if q.is_dir() and will_write(q.name):
@@ -187,11 +185,8 @@ def run_intrinsics(args) -> int:
     from leafkit import calib_io
     from leafkit.calibration import calibrate_intrinsics
     from leafkit.cli import print_json
-    from leafkit.errors import InvalidParameter
 
     board = _board(args, "9x6", 0.025)
-    if args.min_views < 1:
-        raise InvalidParameter(f"--min-views must be >= 1, got {args.min_views}")
     _check_out_file(args.out, "cam.yaml")
     images = _expand_images(args.images)
     res = calibrate_intrinsics(

@@ -71,7 +71,7 @@ def run(args) -> int:
     import numpy as np
 
     from leafkit.camera import CameraRig
-    from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+    from leafkit.errors import DataNotFound, InvalidParameter
     from leafkit.fusion import FusionParams, fuse
 
     path = Path(args.frame)
@@ -98,19 +98,15 @@ def run(args) -> int:
     if args.boxes == "truth":
         if truth is None:
             raise DataNotFound(f"--boxes truth: FRAME {label} has no truth file beside it")
-        try:
-            leaves = [lf for lf in truth["leaves"] if lf.get("target", True)]
-            boxes = np.array([lf["box"] for lf in leaves], dtype=float).reshape(-1, 4)
-        except (AttributeError, KeyError, TypeError, ValueError):
-            raise FileFormatError(f"truth of {label}: expected 'leaves' with 'box' entries") from None
+        from leafkit.io.dataset import target_boxes
+
+        boxes = target_boxes(truth, f"truth of {label}")
     else:
         weights = Path(args.boxes)
         if weights.is_dir():
             raise DataNotFound(f"--boxes {args.boxes!r} is a folder; name the detector weights file in it (model.pt)")
         if not weights.is_file():
             raise DataNotFound(f"--boxes {args.boxes!r}: expected 'truth' or a detector weights file, found neither")
-        if not 0 <= args.score_threshold <= 1:
-            raise InvalidParameter(f"--score-threshold must be in [0, 1], got {args.score_threshold}")
         from leafkit.detect.infer import Detector  # lazily: torch is heavy
 
         boxes, scores = Detector.load(weights).predict(rgb, conf_threshold=args.score_threshold)

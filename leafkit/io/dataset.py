@@ -297,6 +297,22 @@ def read_data_yaml(root: str | PathLike) -> dict:
     return d
 
 
+def target_boxes(truth: dict, where: str = "truth") -> np.ndarray:
+    """(N, 4) xyxy boxes of a frame's target leaves (truth JSON), in their order; FileFormatError naming
+    ``where`` when ``leaves`` is not a list of objects with a ``box`` of 4 finite numbers."""
+    leaves = truth.get("leaves", []) if isinstance(truth, dict) else None
+    if not isinstance(leaves, list) or not all(isinstance(leaf, dict) and "box" in leaf for leaf in leaves):
+        raise FileFormatError(f"{where}: expected 'leaves', a list of objects with a 'box' [x1, y1, x2, y2]")
+    leaves = [leaf for leaf in leaves if leaf.get("target", True)]
+    try:
+        boxes = np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4)
+    except (TypeError, ValueError):
+        raise FileFormatError(f"{where}: every leaf's 'box' must be 4 numbers [x1, y1, x2, y2]") from None
+    if boxes.shape[0] != len(leaves) or not np.isfinite(boxes).all():
+        raise FileFormatError(f"{where}: every leaf's 'box' must be 4 finite numbers [x1, y1, x2, y2]")
+    return boxes
+
+
 def dataset_summary(root: str | PathLike) -> dict:
     """Counts per split: frames, labelled boxes, frames with depth and truth."""
     root = Path(root)

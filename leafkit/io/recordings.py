@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, number
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 _BAG1_MAGIC = b"#ROSBAG V2.0"
@@ -879,9 +879,10 @@ def extract(
     same recording (same size and modification time) with the same options: that
     one is returned as it is (``"reused": True`` in the summary).  Any other
     non-empty folder is refused with :class:`~leafkit.errors.OutputError`; nothing
-    in it is changed.  The frames are written into a hidden folder beside
-    ``out_dir`` and renamed to ``out_dir`` only when everything is written, so a
-    recording that fails half-way (a truncated message) leaves no partial dataset.
+    in it is changed.  The frames are written into a hidden folder inside
+    ``out_dir`` and moved up only when everything is written, so a recording that
+    fails half-way (a truncated message) leaves no partial dataset; while it runs
+    the folder is locked against a second extraction.
     A recording without usable camera_info still gives the frames, without
     rig.yaml and camera/; the summary's ``"note"`` says why.
     """
@@ -892,15 +893,15 @@ def extract(
 
     from leafkit import calib_io
     from leafkit.errors import OutputError
-    from leafkit.fsutil import TMP_PREFIX, atomic_write, replace_entries, staging_dir
+    from leafkit.fsutil import atomic_write, replace_entries, staging_dir, user_entries
     from leafkit.io import dataset as layout
 
     # every parameter and the output folder are checked before the (possibly long) indexing of the recording
     path = Path(path)
     layout._check_split(split)
     max_dt = _check_max_dt(max_dt)
-    every = _check_count("every", every)
-    limit = None if limit is None else _check_count("limit", limit)
+    every = number("every", every, 1, integer=True)
+    limit = number("limit", limit, 1, integer=True, none=True)
     if prefix is None:
         prefix = re.sub(r"[^A-Za-z0-9_-]+", "_", path.stem)
     elif not isinstance(prefix, str) or not re.fullmatch(r"[A-Za-z0-9_.-]*", prefix) or prefix.startswith("."):
@@ -964,7 +965,7 @@ def extract(
                 "extraction": {"options": options, "frames": len(rows), **cams},
             },
         )
-        others = [p for p in target.iterdir() if p != tmp and not p.name.startswith(TMP_PREFIX)]
+        others = user_entries(target)
         if others:  # the folder filled up since the check above: never overwrite
             raise OutputError(f"cannot extract into {out}: it is no longer empty ({others[0].name})")
         replace_entries(tmp, target, sorted(p.name for p in tmp.iterdir()))
@@ -972,23 +973,7 @@ def extract(
 
 
 def _check_max_dt(max_dt) -> float:
-    try:
-        v = float(max_dt)
-    except (TypeError, ValueError):
-        v = float("nan")
-    if not np.isfinite(v) or v <= 0:
-        raise InvalidParameter(f"max_dt (largest depth/colour time difference, s) must be a number > 0, got {max_dt!r}")
-    return v
-
-
-def _check_count(name: str, value) -> int:
-    try:
-        v = int(value)
-    except (TypeError, ValueError, OverflowError):
-        v = 0
-    if isinstance(value, bool) or v != value or v < 1:
-        raise InvalidParameter(f"{name} must be an integer >= 1, got {value!r}")
-    return v
+    return number("max_dt (largest depth/colour time difference, s)", max_dt, 0.0, low_open=True)
 
 
 def _extraction_options(path: Path, split: str, max_dt: float, every: int, limit: int | None, prefix: str) -> dict:
@@ -1014,14 +999,10 @@ def _check_extract_out(out: Path, options: dict) -> dict | None:
     import yaml
 
     from leafkit.errors import OutputError
+    from leafkit.fsutil import check_dir_path, user_entries
 
-    for p in (out, *out.parents):
-        if p.exists() and not p.is_dir():
-            what = "it is a file" if p == out else f"{p} is a file"
-            raise OutputError(f"cannot extract into {out}: {what}, not a folder")
-    from leafkit.fsutil import TMP_PREFIX
-
-    if not out.exists() or not any(not q.name.startswith(TMP_PREFIX) for q in out.iterdir()):
+    check_dir_path(out, "extraction folder")
+    if not user_entries(out):
         return None  # new, empty, or holding only what an interrupted extraction left (removed then)
     found = "files that are not an extraction"
     try:

@@ -7,8 +7,8 @@ its ``manifest.json`` (written last, atomically) lists the same parameters and
 generator version; anything else in that folder is regenerated.
 
 Every parameter is checked before anything on disk changes, and a new dataset
-is rendered into a hidden folder beside the output folder: the earlier dataset
-it replaces is removed only once the new one is fully rendered, so a bad
+is rendered into a hidden folder inside the output folder and moved in by renames
+once complete: the earlier dataset it replaces is removed only then, so a bad
 parameter or a failure half-way loses nothing.
 
 Frame ``i`` of a dataset with seed ``S`` is rendered from its own seed
@@ -18,18 +18,16 @@ re-rendered alone with :func:`leafkit.synth.render_frame`.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import shutil
 import sys
 from os import PathLike
 from pathlib import Path
 
 import numpy as np
 
-from leafkit.errors import InvalidParameter, OutputError
-from leafkit.fsutil import folder_lock, leafkit_temp_entries, make_dir, replace_entries, staging_dir, write_json
+from leafkit.errors import InvalidParameter, OutputError, number
+from leafkit.fsutil import check_dir_path, make_dir, replace_entries, staging_dir, user_entries, write_json
 from leafkit.io import dataset as layout
 from leafkit.synth.noise import DepthNoise
 from leafkit.synth.render import TRUTH_VERSION, render_frame
@@ -44,27 +42,16 @@ _MANAGED = ("images", "depth", "labels", "truth")
 
 def frame_seed(seed: int, index: int) -> int:
     """The seed of frame ``index`` in a dataset of seed ``seed`` (independent streams)."""
-    seed, index = _integer("seed", seed, 0), _integer("frame index", index, 0)
+    seed, index = number("seed", seed, 0, integer=True), number("frame index", index, 0, integer=True)
     return int(np.random.SeedSequence([seed, index]).generate_state(1, dtype=np.uint32)[0])
-
-
-def _integer(name: str, value, minimum: int) -> int:
-    """``value`` as an int >= ``minimum``; InvalidParameter for anything else (2.5, "3", True, NaN)."""
-    try:
-        v = int(value)
-    except (TypeError, ValueError, OverflowError):
-        v = None
-    if v is None or isinstance(value, bool) or v != value or v < minimum:
-        raise InvalidParameter(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return v
 
 
 def _checked(n, seed, split, params, noise, rig, workers):
     """Every parameter of a dataset, checked before any file is touched -> (n, seed, split, params, rig, workers)."""
     from leafkit.camera import CameraRig
 
-    n = _integer("n (number of frames)", n, 1)
-    seed = _integer("seed", seed, 0)
+    n = number("n (number of frames)", n, 1, integer=True)
+    seed = number("seed", seed, 0, integer=True)
     sp = parse_split(split, n)
     if isinstance(params, dict):
         params = SceneParams.from_dict(params)
@@ -79,7 +66,7 @@ def _checked(n, seed, split, params, noise, rig, workers):
         rig = default_rig()
     if not isinstance(rig, CameraRig):
         raise InvalidParameter(f"rig must be a leafkit.camera.CameraRig, got {type(rig).__name__}")
-    workers = _integer("workers (0 = one per CPU core)", workers, 0)
+    workers = number("workers (0 = one per CPU core)", workers, 0, integer=True)
     return n, seed, sp, params, rig, workers
 
 
@@ -197,41 +184,31 @@ def ensure_dataset(
 
     out = Path(out_dir)
     n, seed, sp, params, rig, workers = _checked(n, seed, split, params, noise, rig, workers)
-    _check_out(out)
+    check_dir_path(out, "dataset folder")
     want = _manifest(n, seed, sp, params, noise, rig)
     if not force and _holds(out, want, sp):
         return out
     _check_foreign(out)  # refused before anything on disk changes
     target = out.resolve()
-    created = not target.exists()
-    make_dir(target, "dataset folder")
 
     def say_wait():
         if progress:
             print(f"waiting for another run that is writing {out} ...", file=sys.stderr, flush=True)
 
-    try:
-        # one run at a time writes a dataset folder; a run that finds it being written waits, and then
-        # usually finds the dataset it wants (two notebooks or test workers asking for the same one)
-        with folder_lock(target, "dataset folder", wait=True, on_wait=say_wait):
-            if not force and _holds(out, want, sp):
-                return out
-            _check_foreign(out)
-            # render into a hidden folder inside the dataset folder (the same file system, also when the
-            # folder is a mount point), so that the dataset being replaced stays whole until the new one is
-            # complete and then swaps in by renames (fsutil.replace_entries: all or nothing); staging_dir
-            # also removes what interrupted runs left
-            with staging_dir(target, "dataset folder") as tmp:
-                _render(tmp, n, seed, sp, params, noise, rig, progress, workers)
-                _write_meta(tmp, target, seed, rig)
-                write_json(tmp / MANIFEST, {**want, "summary": layout.dataset_summary(tmp)})
-                # the manifest moves with the rest: the old dataset and its manifest come back if the swap fails
-                replace_entries(tmp, target, (MANIFEST, *_MANAGED, "data.yaml", "rig.yaml"))
-    except BaseException:
-        if created:  # a folder this run made is not left behind empty
-            with contextlib.suppress(OSError):
-                target.rmdir()
-        raise
+    # one run at a time writes a dataset folder; a run that finds it being written waits, and then
+    # usually finds the dataset it wants (two notebooks or test workers asking for the same one).
+    # The frames are rendered into a hidden folder inside the dataset folder and swapped in by
+    # renames (fsutil.staging_dir, replace_entries: all or nothing), so the dataset being replaced
+    # stays whole until the new one is complete.
+    with staging_dir(target, "dataset folder", wait=True, on_wait=say_wait) as tmp:
+        if not force and _holds(out, want, sp):
+            return out
+        _check_foreign(out)
+        _render(tmp, n, seed, sp, params, noise, rig, progress, workers)
+        _write_meta(tmp, target, seed, rig)
+        write_json(tmp / MANIFEST, {**want, "summary": layout.dataset_summary(tmp)})
+        # the manifest moves with the rest: the old dataset and its manifest come back if the swap fails
+        replace_entries(tmp, target, (MANIFEST, *_MANAGED, "data.yaml", "rig.yaml"))
     return out
 
 
@@ -243,31 +220,14 @@ def _holds(out: Path, want: dict, sp) -> bool:
 
 def _check_foreign(out: Path) -> None:
     """InvalidParameter when ``out`` holds files but no leafkit synthetic manifest (never overwritten)."""
-    if not out.exists():
-        return
-    stale = set(leafkit_temp_entries(out))  # what an interrupted run left (staging_dir removes it)
+    if not user_entries(out):
+        return  # new, empty, or holding only what an interrupted run left (staging_dir removes it)
     have = read_manifest(out)
-    if any(p not in stale for p in out.iterdir()) and (have is None or have.get("synthetic") is not True):
+    if have is None or have.get("synthetic") is not True:
         raise InvalidParameter(
             f"out_dir {out} is not empty and holds no leafkit synthetic manifest; "
             "expected an empty folder or an earlier synthetic dataset (refusing to overwrite it)"
         )
-
-
-def _check_out(out: Path) -> None:
-    """OutputError when a file stands where the dataset folder (or one of its parents) should be."""
-    for p in (out, *out.parents):
-        if p.exists() and not p.is_dir():
-            what = "it is a file" if p == out else f"{p} is a file"
-            raise OutputError(f"cannot use {out} as the dataset folder: {what}, not a folder")
-
-
-def _remove(path: Path) -> None:
-    """Remove one of the dataset's own entries (a link is removed, not followed)."""
-    if path.is_symlink() or path.is_file():
-        path.unlink()
-    elif path.is_dir():
-        shutil.rmtree(path)
 
 
 def generate_dataset(
