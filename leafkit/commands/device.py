@@ -30,7 +30,8 @@ def register(sub) -> None:
     r.add_argument("--log", required=True, help="sample log (SQLite), created when missing")
     r.add_argument("--samples", type=int, required=True, help="samples to take now (1..holes)")
     r.add_argument("--targets", default=None, help="JSON list of {\"leaf_angle_deg\": A, \"grasp\": [x, y, z]} "
-                   "(metres, camera frame), one per sample, logged with it")
+                   "(metres, camera frame), or what 'leafkit fuse --json' printed (each leaf's best component; "
+                   "empty leaves skipped): one per sample, in order, logged with it")
     r.add_argument("--timeout", type=float, default=0.5, help="seconds to wait for a reply (default 0.5)")
     r.add_argument("--retries", type=int, default=12, help="tries of a command with a lost reply (default 12)")
     r.add_argument("--gps-wait", type=float, default=1.5, help="seconds to wait for a fresh GPS fix (default 1.5)")
@@ -80,25 +81,27 @@ def _load_targets(path):
     import json
     from pathlib import Path
 
-    from leafkit.device.run import Target
-    from leafkit.errors import DataNotFound, FileFormatError
+    from leafkit.device.run import targets_from_fusion
+    from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
 
     p = Path(path)
     if not p.is_file():
         raise DataNotFound(f"targets file {p} does not exist")
     try:
         doc = json.loads(p.read_text(encoding="utf-8"))
-        out = []
-        for i, t in enumerate(doc):
-            grasp = t.get("grasp")
-            if grasp is not None and len(grasp) != 3:
-                raise ValueError(f"item {i}: grasp must be [x, y, z]")
-            out.append(Target(leaf_angle_deg=t.get("leaf_angle_deg"),
-                              grasp=None if grasp is None else tuple(float(v) for v in grasp)))
-        return out
-    except (ValueError, TypeError, AttributeError) as exc:
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise FileFormatError(f"targets file {p}: not JSON ({exc})") from None
+    try:
+        targets, skipped = targets_from_fusion(doc)
+    except ValueError as exc:
         raise FileFormatError(f"targets file {p}: expected a JSON list of {{\"leaf_angle_deg\", \"grasp\"}} "
-                              f"objects ({exc})") from None
+                              f"objects or the output of 'leafkit fuse --json' ({exc})") from None
+    if skipped and not targets:
+        raise InvalidParameter(f"targets file {p}: no leaf to sample, all {skipped} leaf estimate(s) are empty")
+    if skipped:
+        print(f"leafkit device run: {p}: {skipped} empty leaf estimate(s) skipped, {len(targets)} target(s) left",
+              file=sys.stderr)
+    return targets
 
 
 def _run(args) -> int:
@@ -112,6 +115,9 @@ def _run(args) -> int:
     positive("--timeout", args.timeout, "s")
     positive("--gps-wait", args.gps_wait, "s")
     targets = _load_targets(args.targets) if args.targets else None
+    if targets is not None and len(targets) < args.samples:
+        print(f"leafkit device run: {len(targets)} target(s) for {args.samples} samples: the last "
+              f"{args.samples - len(targets)} are logged without a leaf angle or grasp point", file=sys.stderr)
     log = SampleLog(args.log)
     ee = gps = None
     try:

@@ -34,6 +34,79 @@ class Target:
     leaf_angle_deg: float | None = None
     grasp: tuple[float, float, float] | None = None  # m, camera frame
 
+    def __post_init__(self):
+        a = self.leaf_angle_deg
+        if a is not None:
+            if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0.0 <= float(a) <= 180.0:
+                raise InvalidParameter(f"leaf angle must be a number of degrees in [0, 180], got {a!r}")
+            self.leaf_angle_deg = float(a)
+        if self.grasp is not None:
+            g = self.grasp
+            if (isinstance(g, (str, bytes)) or not hasattr(g, "__len__") or len(g) != 3
+                    or any(isinstance(v, bool) or not isinstance(v, (int, float)) or v != v for v in g)):
+                raise InvalidParameter(f"grasp point must be [x, y, z] in metres, got {g!r}")
+            self.grasp = tuple(float(v) for v in g)
+
+    @classmethod
+    def from_estimate(cls, estimate) -> Target:
+        """The best component of a fusion ``LeafEstimate`` (or its ``to_dict()``): its angle and grasp point.
+
+        The best component is the one whose grasp cluster has the most points
+        (thesis 4.5), the one the punch should go to.  An empty estimate has
+        neither (:func:`targets_from_fusion` skips those).
+        """
+        d = estimate if isinstance(estimate, dict) else estimate.to_dict()
+        if d.get("status") != "ok" or d.get("best_grasp_point") is None:
+            return cls()
+        angle = d.get("best_angle_deg")
+        if angle is None:  # a file written before "best_angle_deg": the component whose grasp point is the best one
+            angles, points = d.get("angles_deg") or [], d.get("grasp_points") or []
+            angle = next((a for a, gp in zip(angles, points) if gp == d["best_grasp_point"]), None)
+        return cls(leaf_angle_deg=angle, grasp=d["best_grasp_point"])
+
+
+def targets_from_fusion(doc) -> tuple[list[Target], int]:
+    """Targets from a parsed JSON document, and how many empty leaves were skipped.
+
+    ``doc`` is either a list of ``{"leaf_angle_deg": A, "grasp": [x, y, z]}``
+    objects (either key may be missing or null), or what ``leafkit fuse --json``
+    prints: one frame ``{"frame", "leaves": [...]}`` or a list of such frames.
+    From fusion output, each leaf with status "ok", in frame and box order,
+    gives one target (its best component, :meth:`Target.from_estimate`);
+    empty leaves are skipped and counted.  Raises ValueError naming the item
+    that is neither.
+    """
+    frames = [doc] if isinstance(doc, dict) else doc
+    if not isinstance(frames, list):
+        raise ValueError(f"expected a JSON list or a fusion result object, found {type(doc).__name__}")
+    out: list[Target] = []
+    skipped = 0
+    for i, item in enumerate(frames):
+        if not isinstance(item, dict):
+            raise ValueError(f"item {i} is {type(item).__name__}, not an object")
+        if "leaves" in item:
+            leaves = item["leaves"]
+            if not isinstance(leaves, list) or not all(isinstance(lf, dict) for lf in leaves):
+                raise ValueError(f"item {i} ({item.get('frame', 'frame')}): 'leaves' must be a list of objects")
+            for j, lf in enumerate(leaves):
+                if lf.get("status") != "ok" or lf.get("best_grasp_point") is None:
+                    skipped += 1
+                    continue
+                try:
+                    out.append(Target.from_estimate(lf))
+                except InvalidParameter as exc:
+                    raise ValueError(f"item {i} leaf {j}: {exc}") from None
+        else:
+            unknown = set(item) - {"leaf_angle_deg", "grasp"}
+            if unknown:
+                raise ValueError(f"item {i} has unknown key(s) {', '.join(sorted(unknown))} "
+                                 "(expected leaf_angle_deg and grasp, or a fusion result with leaves)")
+            try:
+                out.append(Target(leaf_angle_deg=item.get("leaf_angle_deg"), grasp=item.get("grasp")))
+            except InvalidParameter as exc:
+                raise ValueError(f"item {i}: {exc}") from None
+    return out, skipped
+
 
 @dataclass
 class RunResult:
@@ -210,7 +283,8 @@ def _wait_lid(ee: EndEffector, limit_s: float) -> None:
                         P.Reply(0, False, "LID_OPEN", int(P.ErrorCode.LID_OPEN)))
 
 
-__all__ = ["RunResult", "Target", "TrayFull", "TRAY_FULL_MESSAGE", "new_tray", "reconcile", "run_samples"]
+__all__ = ["RunResult", "Target", "TrayFull", "TRAY_FULL_MESSAGE", "new_tray", "reconcile", "run_samples",
+           "targets_from_fusion"]
 
 
 def new_tray(ee: EndEffector, log: SampleLog | None = None, lid_wait_s: float = 120.0, tries: int = 40) -> int:

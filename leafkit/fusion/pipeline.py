@@ -150,6 +150,7 @@ class LeafEstimate:
     cluster_sizes : (k,) points in each component's kept DBSCAN cluster.
     best : index of the best component (biggest kept cluster), -1 when none.
     best_grasp_point : (3,) or None.
+    best_angle_deg : (property) the angle of component ``best``; NaN when there is none.
     mixture_means_deg : (k,) the mixture's means, in the order of ``angles_deg``.
     n_points : points the estimate used (the chosen cluster).
     box : (4,) or None.
@@ -186,6 +187,11 @@ class LeafEstimate:
             return float("nan")
         return float(np.sum(self.weights * means))
 
+    @property
+    def best_angle_deg(self) -> float:
+        """Rolling angle of the best component (the one of ``best_grasp_point``); NaN when there is none."""
+        return float(self.angles_deg[self.best]) if 0 <= self.best < self.angles_deg.size else float("nan")
+
     def to_dict(self) -> dict:
         """JSON-ready fields (no intermediate arrays)."""
 
@@ -202,6 +208,8 @@ class LeafEstimate:
             "mixture_means_deg": lst(self.mixture_means_deg),
             "grasp_points": [[None if not np.isfinite(v) else float(v) for v in p] for p in np.asarray(self.grasp_points)],
             "best_grasp_point": lst(self.best_grasp_point),
+            "best": int(self.best),
+            "best_angle_deg": None if not np.isfinite(self.best_angle_deg) else self.best_angle_deg,
             "cluster_sizes": [int(s) for s in self.cluster_sizes],
             "n_points": int(self.n_points),
         }
