@@ -18,7 +18,7 @@ except ImportError:  # CQ-editor's Python without leafkit installed: use this ch
 
 from leafkit.cad import build, load
 
-OVERRIDES: list[str] = []  # e.g. ["tray.holes=16", "tray.radius=auto"]
+OVERRIDES: list[str] = []  # e.g. ["tray.holes=25", "tray.radius=auto"]
 
 params = load(overrides=OVERRIDES)
 result = build("tray", params)

@@ -33,8 +33,8 @@ class _Parser(argparse.ArgumentParser):
     """argparse that reports an unknown option as one leafkit line, exit 2."""
 
     def error(self, message: str) -> None:  # pragma: no cover - exercised through main()
-        self.print_usage(sys.stderr)
-        self.exit(EXIT_USAGE, f"leafkit: error: {message}\n")
+        # one line, like every other bad input (the usage block is one --help away)
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

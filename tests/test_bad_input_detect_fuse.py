@@ -189,3 +189,16 @@ def test_fuse_bad_options_and_truth(frame, tmp_path, capsys):
     finally:
         truth.write_text(good)
     assert main(["fuse", str(frame), "--boxes", "truth", "--json"]) == 0
+
+
+@pytest.mark.parametrize("argv, head, needle", [
+    (["fuse"], "leafkit fuse: error:", "the following arguments are required: FRAME"),
+    (["detect", "--weights", "w.pt", "a.png", "--conf", "2"], "leafkit detect: error:", "--conf"),
+    (["no-such-command"], "leafkit: error:", "invalid choice: 'no-such-command'"),
+    (["device", "run", "--port", "sim://", "--log", "x", "--samples", "two"], "leafkit device run: error:", "--samples"),
+])
+def test_usage_errors_are_one_line_naming_the_command(capsys, argv, head, needle):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(head) and needle in err
+    assert err.rstrip().endswith(f"(see '{head.split(': error:')[0]} --help')")

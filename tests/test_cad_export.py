@@ -110,7 +110,10 @@ def test_cli_export_with_changed_parameters(tmp_path, capsys):
     rc = main(["cad", "export", "--set", "tray.holes=16", "--set", "tray.radius=auto", "--parts", "tray,lid",
                "--format", "stl", "--no-assembly", "--out", str(out), "--json"])
     assert rc == 0
-    manifest = json.loads(capsys.readouterr().out)
+    cap = capsys.readouterr()
+    manifest = json.loads(cap.out)
+    # 16 holes are 12.5 steps of 1.8 deg each: exported as asked, with a warning naming counts that index
+    assert "warning: holes=16 needs 12.500 steps" in cap.err and "8, 10, 20" in cap.err
     q = cad.load(overrides=["tray.holes=16", "tray.radius=auto"])
     files = sorted(f["file"] for f in manifest["files"])
     assert files == sorted([f"lid_R{export._num(q.bottom_outer_radius)}_hole21_at{export._num(q.pitch_radius)}.stl",
@@ -119,6 +122,8 @@ def test_cli_export_with_changed_parameters(tmp_path, capsys):
     assert tray.is_watertight and tray.euler_number == 2 - 2 * 17
     assert tray.extents[0] == pytest.approx(2 * q.tray_radius, abs=0.01)
     assert manifest["params"]["tray"]["holes"] == 16
+    assert main(["cad", "export", "--parts", "tray", "--format", "stl", "--out", str(tmp_path / "out20")]) == 0
+    assert "warning" not in capsys.readouterr().err  # the default 20 holes: 10 steps each
 
 
 def test_bad_export_options(tmp_path, capsys):

@@ -269,3 +269,18 @@ def test_thesis_multistep_run_can_be_extended_and_old_checkpoints_load(toy, tmp_
     assert saved["milestones"] == [2, 2] and saved["epochs"] == 5
     old = TrainConfig.from_dict({**first.to_dict(), "epochs": 20, "milestones": [160, 180]})
     assert old.lr_schedule == "multistep" and old.milestones == (160, 180)
+
+
+def test_boxes_that_clip_to_nothing_are_dropped(monkeypatch):
+    """A box wholly in the letterbox padding clips to zero area in the image: it is not a detection."""
+    from leafkit.detect import infer
+
+    model = build_model("yolov3-tiny", 1, [(8, 8), (16, 16), (24, 24), (32, 32), (48, 48), (64, 64)], 0.25, img_size=64)
+    det = Detector(model, img_size=64, conf_threshold=0.01)
+    # 64 x 32 image -> letterbox 64 x 64 with 16 px of padding above and below
+    fake = [(torch.tensor([[10.0, 20.0, 30.0, 40.0], [5.0, 50.0, 40.0, 60.0], [0.0, 2.0, 10.0, 14.0]]),
+             torch.tensor([0.9, 0.8, 0.7]), torch.zeros(3))]
+    monkeypatch.setattr(infer, "postprocess", lambda *a, **k: fake)
+    boxes, scores = det.predict(np.zeros((32, 64, 3), np.uint8))
+    assert boxes.tolist() == [[10.0, 4.0, 30.0, 24.0]]  # the two boxes in the padding (below, above) are gone
+    assert scores.tolist() == pytest.approx([0.9])

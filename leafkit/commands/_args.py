@@ -1,7 +1,7 @@
 """argparse value types shared by the commands: a bad number is a usage error (exit 2) naming the value.
 
 ``type=seed`` and friends make argparse print, for example,
-``leafkit: error: argument --seed: must be an integer >= 0, got '-1'`` instead of letting
+``leafkit synth: error: argument --seed: must be an integer >= 0, got '-1' (see 'leafkit synth --help')`` instead of letting
 the value travel until a library call fails with a traceback.
 """
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 
 def _common(p) -> None:
     p.add_argument("--params", metavar="YAML", help="parameter file (default: cad/end_effector.yaml)")
@@ -35,7 +37,7 @@ def register(sub) -> None:
     ck.add_argument("--no-interference", action="store_true", help="skip the pairwise clash test (faster)")
     ck.set_defaults(func=run_check)
 
-    pa = cad_sub.add_parser("params", help="print (or save) the resolved parameters")
+    pa = cad_sub.add_parser("params", help="print (or save) the parameters with the --set overrides applied (tray.radius: auto stays auto; cad check prints the radius it gives)")
     _common(pa)
     pa.add_argument("--save", metavar="YAML", help="write them to this YAML file")
     pa.set_defaults(func=run_params)
@@ -54,6 +56,18 @@ def _load(args):
     return params.load(args.params, args.overrides)
 
 
+def _warn_indexing(p) -> None:
+    """Say so before exporting a tray the stepper cannot turn by one hole in whole steps (parts still written)."""
+    from leafkit import sizing
+    from leafkit.errors import InvalidParameter
+
+    try:
+        sizing.stepper_indexing(p.tray.holes, p.stepper.step_angle_deg)
+    except InvalidParameter as exc:
+        print(f"leafkit cad export: warning: {exc}; the firmware refuses such a tray (see 'leafkit cad check')",
+              file=sys.stderr)
+
+
 def run_export(args) -> int:
     from pathlib import Path
 
@@ -62,6 +76,7 @@ def run_export(args) -> int:
     from leafkit.cli import print_json
 
     p = _load(args)
+    _warn_indexing(p)
     out = Path(args.out) if args.out else paths.cad_out_dir()
     manifest = export.export(
         p, out, args.format, args.parts, assembly=not args.no_assembly, tolerance=args.tolerance, progress=not args.json

@@ -243,7 +243,9 @@ class Detector:
             h, w = np.asarray(im).shape[:2]
             b[:, 0::2] = b[:, 0::2].clip(0, w)
             b[:, 1::2] = b[:, 1::2].clip(0, h)
-            results.append((b.astype(np.float32), scores.cpu().numpy().astype(np.float32)))
+            s = scores.cpu().numpy()
+            keep = (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])  # a box wholly in the letterbox padding clips to nothing
+            results.append((b[keep].astype(np.float32), s[keep].astype(np.float32)))
         return results
 
     def predict(self, image: np.ndarray, conf_threshold: float | None = None) -> tuple[np.ndarray, np.ndarray]:
