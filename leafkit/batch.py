@@ -641,7 +641,7 @@ def run_batch(
     -------
     BatchSummary
     """
-    from tqdm.auto import tqdm
+    from leafkit.progress import tqdm
 
     refs = list(frames)
     ids = [r.frame for r in refs]
@@ -741,7 +741,7 @@ def run_sequential(
 
     Returns a DataFrame sorted like :func:`read_results`.
     """
-    from tqdm.auto import tqdm
+    from leafkit.progress import tqdm
 
     rows: list[dict[str, Any]] = []
     for ref in tqdm(list(frames), desc="frames", unit="frame", disable=not progress):

@@ -261,7 +261,7 @@ def detect_chessboards(
     images: Iterable[Any], board: Chessboard, names: Sequence[str] | None = None, progress: bool = True
 ) -> list[BoardDetection]:
     """:func:`detect_chessboard` over many images (arrays or file paths), with a progress bar."""
-    from tqdm.auto import tqdm
+    from leafkit.progress import tqdm
 
     images = list(images)
     if names is None:

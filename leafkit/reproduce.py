@@ -27,6 +27,7 @@ thesis  the thesis's full setting, meant for a GPU machine
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import html
 import json
@@ -115,6 +116,27 @@ def _failing_cell(nb) -> tuple[int | None, str | None]:
     return None, None
 
 
+# What the report kernels inherit: no progress bars (a saved report would show each one as a widget
+# frozen at 0 %; `leafkit reproduce` shows its own progress) and no banner of open3d's web visualiser,
+# which leafkit does not use.  Notebooks opened in Jupyter keep both.
+KERNEL_ENV = {"TQDM_DISABLE": "1", "OPEN3D_DISABLE_WEB_VISUALIZER": "true"}
+
+
+@contextlib.contextmanager
+def _kernel_env():
+    """Set :data:`KERNEL_ENV` while a kernel starts (it copies this process's environment), then restore."""
+    old = {k: os.environ.get(k) for k in KERNEL_ENV}
+    os.environ.update(KERNEL_ENV)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def run_notebook(
     path: Path, out_dir: Path, mode: str = "quick", timeout_s: float | None = None, progress: bool = False
 ) -> NotebookResult:
@@ -127,7 +149,7 @@ def run_notebook(
     target = out_dir / f"{path.stem}.ipynb"
     t0 = time.perf_counter()
     status, failed_cell, error = "ok", None, None
-    with atomic_path(target) as tmp:
+    with atomic_path(target) as tmp, _kernel_env():
         try:
             pm.execute_notebook(
                 str(path),

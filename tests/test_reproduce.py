@@ -81,3 +81,22 @@ def test_cli_exit_codes(nbdir, tmp_path, monkeypatch, capsys):
     assert "02_bad failed at code cell 4" in err
     assert main(["reproduce", "--only", "nope", "--out", str(out)]) == 2
     assert "no such notebook" in capsys.readouterr().err
+
+
+def test_report_kernels_show_no_frozen_progress_bars(tmp_path, monkeypatch):
+    """A saved report would show a tqdm widget stuck at 0 %: the report kernels run without bars."""
+    monkeypatch.delenv("TQDM_DISABLE", raising=False)
+    d = tmp_path / "notebooks"
+    d.mkdir()
+    _nb(d / "01_bar.ipynb", ["import os\nfrom leafkit.progress import tqdm\nprint('env', os.environ.get('TQDM_DISABLE'))",
+                             "print('sum', sum(tqdm(range(5), desc='work')))"])
+    out = tmp_path / "reports"
+    [res] = reproduce.run(mode="smoke", out_dir=out, notebooks_dir=d, progress=False)
+    assert res.ok
+    executed = nbformat.read(out / "01_bar.ipynb", as_version=4)
+    outputs = [o for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    text = "".join(o.get("text", "") for o in outputs)
+    assert "env 1" in text and "sum 10" in text
+    assert not [o for o in outputs if "application/vnd.jupyter.widget-view+json" in o.get("data", {})]
+    assert "work" not in text  # no text bar either
+    assert "TQDM_DISABLE" not in __import__("os").environ  # this process's environment is as it was

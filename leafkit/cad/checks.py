@@ -334,7 +334,7 @@ def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
             "limit": f"< {LEAF_EDGE_LIMIT_MM:g} mm",
             "how": "leaf slot between die and punch is open to the outside (solid in the slot: "
             f"{slot:.2f} mm^3), so the sample centre can be one sample radius from the leaf's edge; "
-            "the approach itself is checked in 05_fusion",
+            "where on the leaf the punch lands is the grasp point of notebook 05 (fusion), not geometry",
         },
         "b": {
             "ok": abs(punch_d - 20.0) < 1e-6 and hole_d > punch_d,
@@ -347,7 +347,8 @@ def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
             "ok": None,
             "figure": None,
             "limit": "<= 90 deg",
-            "how": "not a geometric property: the solenoid mounts in any orientation (thesis 2.2.1); see 05_fusion",
+            "how": "not a geometric property: the solenoid mounts in any orientation (thesis 2.2.1); the angle to turn "
+                   "to is the leaf's rolling angle (notebook 05, fusion)",
         },
         "e": {
             "ok": bool(holes["count"] and holes["min_wall_mm"] is not None and holes["min_wall_mm"] >= p.tray.min_wall - 1e-6
@@ -427,7 +428,7 @@ def format_report(rep: dict[str, Any]) -> str:
     lines.append(
         f"Eq 2.2: tray+shaft {t['tray_shaft_mass_kg']:.3f} kg (solid {t['tray_shaft_mass_solid_kg']:.3f}, thesis "
         f"{t['thesis_mass_kg']:.2f}) at r = {t['radius_m']:.3f} m -> {t['torque_Nm']:.4f} N m (solid {t['torque_solid_Nm']:.4f}; "
-        f"thesis {t['thesis_torque_Nm']:.3f}); stepper {t['stepper_torque_Nm']:.2f} N m"
+        f"thesis inputs {t['thesis_torque_Nm']:.3f}); stepper {t['stepper_torque_Nm']:.2f} N m"
     )
     tr = rep["tray_radius"]
     tenv = " x ".join(f"{v:.1f}" for v in tr["thesis_envelope_mm"])

@@ -179,10 +179,9 @@ def export(
 
     The manifest is also written as ``out_dir/manifest.json`` (it replaces an earlier one).
     """
-    from tqdm.auto import tqdm
-
     from leafkit.cad.assembly import assembly as build_assembly
     from leafkit.fsutil import write_json
+    from leafkit.progress import tqdm
 
     fmts = parse_formats(formats)
     names = parse_parts(parts)

@@ -259,9 +259,8 @@ def evaluate_dataset(detector: Detector, dataset, batch_size: int = 8, score_thr
     All detections down to score 0.001 enter the AP; precision and recall are at
     ``score_threshold``.  Returns :class:`~leafkit.detect.metrics.DetectionMetrics`.
     """
-    from tqdm.auto import tqdm
-
     from leafkit.detect.metrics import evaluate_detections
+    from leafkit.progress import tqdm
 
     was_training = detector.model.training
     preds, scores, gts = [], [], []

@@ -344,7 +344,6 @@ def train(
     ``synthetic``) and otherwise false.
     """
     import torch
-    from tqdm.auto import tqdm
 
     from leafkit.detect.anchors import kmeans_anchors
     from leafkit.detect.data import Augment, YoloDataset, read_data_yaml
@@ -352,6 +351,7 @@ def train(
     from leafkit.detect.loss import LossConfig, yolo_loss
     from leafkit.detect.model import YOLOV3_ANCHORS, YOLOV3_TINY_ANCHORS, build_model, num_anchors
     from leafkit.fsutil import atomic_write, write_json
+    from leafkit.progress import tqdm
 
     cfg = get_config(config) if isinstance(config, str) else config
     log = log or (lambda msg: None)

@@ -889,12 +889,11 @@ def extract(
     import csv
     import io
 
-    from tqdm.auto import tqdm
-
     from leafkit import calib_io
     from leafkit.errors import OutputError
     from leafkit.fsutil import atomic_write, replace_entries, staging_dir, user_entries
     from leafkit.io import dataset as layout
+    from leafkit.progress import tqdm
 
     # every parameter and the output folder are checked before the (possibly long) indexing of the recording
     path = Path(path)

@@ -252,7 +252,7 @@ def generate_dataset(
 
 def _render(out: Path, n: int, seed: int, sp, params, noise, rig, progress: bool, workers: int) -> None:
     """The frames (images/, depth/, labels/, truth/) of a checked parameter set, into ``out``."""
-    from tqdm.auto import tqdm
+    from leafkit.progress import tqdm
 
     jobs = [(i, "train" if i < sp[0] else "test") for i in range(n)]
     workers = resolve_workers(workers, len(jobs))
