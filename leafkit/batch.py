@@ -162,8 +162,12 @@ def recording_frames(path: str | os.PathLike) -> list[FrameRef]:
 
 def discover_frames(inputs: Iterable[str | os.PathLike], split: str | None = None) -> list[FrameRef]:
     """Frames of every input: dataset folders and recording files, in the order given."""
+    if isinstance(inputs, (str, os.PathLike)):
+        inputs = [inputs]  # one folder or file, not its letters
     refs: list[FrameRef] = []
     for inp in inputs:
+        if not isinstance(inp, (str, os.PathLike)):
+            raise InvalidParameter(f"batch inputs must be paths, got {inp!r}")
         p = Path(inp)
         if p.is_dir() and not (p / "depth").is_dir() and (any(p.glob("*.db3")) or (p / "metadata.yaml").exists()):
             refs += recording_frames(p)  # a ROS 2 bag folder

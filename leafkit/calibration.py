@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from leafkit.camera import CameraModel, make_transform, transform_points
-from leafkit.errors import CalibrationError, DataNotFound, FileFormatError, InvalidParameter
+from leafkit.errors import CalibrationError, DataNotFound, FileFormatError, InvalidParameter, number
 
 __all__ = [
     "Chessboard",
@@ -170,18 +170,27 @@ class BoardDetection:
 
 
 def _gray(image: Any, name: str) -> np.ndarray:
+    """(H, W) uint8 grey from a grey or BGR(A) image: uint8, or floats in 0..1 or 0..255."""
     import cv2
 
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] in (3, 4):
-        img = cv2.cvtColor(img[..., :3].astype(np.uint8) if img.dtype != np.uint8 else img[..., :3], cv2.COLOR_BGR2GRAY)
-    if img.ndim != 2:
+        img = img[..., :3]
+    elif img.ndim != 2:
         raise InvalidParameter(f"image {name} must be (H, W) or (H, W, 3), got shape {img.shape}")
     if img.dtype != np.uint8:
-        f = img.astype(float)
-        if f.size and np.nanmax(f) <= 1.0:
+        if img.dtype == bool or not (np.issubdtype(img.dtype, np.floating) or np.issubdtype(img.dtype, np.integer)):
+            raise InvalidParameter(f"image {name} must be uint8 or float grey levels, got dtype {img.dtype}")
+        f = img.astype(np.float32)
+        top = float(np.nanmax(f)) if f.size else 0.0
+        if top > 255.0:  # a 16-bit camera image would be clipped to white and show no board
+            raise InvalidParameter(f"image {name} has values up to {top:g}: expected uint8, or floats in 0..1 "
+                                   "or 0..255 (scale a 16-bit image to 8 bits first)")
+        if top <= 1.0:
             f = f * 255.0
-        img = np.clip(np.nan_to_num(f), 0, 255).astype(np.uint8)
+        img = np.clip(np.nan_to_num(f), 0, 255).astype(np.uint8)  # scaled before the cast, colour too
+    if img.ndim == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2GRAY)
     return img
 
 
@@ -389,6 +398,21 @@ def calibrate_intrinsics(
     import cv2
 
     _check_calibration_options(min_views, max_view_rms_px, outlier_factor, min_outlier_px)
+    if isinstance(views, (str, os.PathLike)):  # one path would be iterated letter by letter
+        raise InvalidParameter(f"views must be a list of images or paths, got one path {str(views)!r}")
+    if isinstance(views, np.ndarray) and (views.ndim == 2 or (views.ndim == 3 and views.shape[2] in (3, 4))):
+        raise InvalidParameter(f"views must be a list of images, got one image of shape {views.shape}")
+    if not isinstance(views, (list, tuple, np.ndarray)):
+        views = list(views)  # a generator
+    if not isinstance(board, Chessboard):
+        raise InvalidParameter(f"board must be a leafkit.calibration.Chessboard, got {type(board).__name__}")
+    min_parallel_angle_deg = number("min_parallel_angle_deg", min_parallel_angle_deg, 0.0, 90.0)
+    if image_size is not None:
+        try:
+            w_, h_ = image_size
+            image_size = (number("image_size width", w_, 1, integer=True), number("image_size height", h_, 1, integer=True))
+        except (TypeError, ValueError):
+            raise InvalidParameter(f"image_size must be (width, height) in pixels, got {image_size!r}") from None
     if len(views) == 0:
         raise CalibrationError("no calibration views given (expected images of the chessboard)")
     if all(isinstance(v, BoardDetection) for v in views):

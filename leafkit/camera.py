@@ -45,6 +45,7 @@ __all__ = [
     "make_transform",
     "rotation_about",
     "is_rigid",
+    "check_rig",
     "DIST_LENGTHS",
     "DIST_NAMES",
 ]
@@ -365,7 +366,12 @@ class CameraModel:
         (N, 3) float points (missing pixels dropped), and optionally (N, 2) int pixels.
         """
         stride = _stride(stride)
-        depth = np.asarray(depth_m, dtype=float)
+        raw = np.asarray(depth_m)
+        if np.issubdtype(raw.dtype, np.integer) or raw.dtype == bool:
+            # a uint16 depth image is millimetres: read as metres it would put every point 1000x too far
+            raise InvalidParameter(f"depth_m must be float metres, got a {raw.dtype} image (millimetres? "
+                                   "divide by 1000, or use leafkit.fusion.points.depth_in_metres)")
+        depth = raw.astype(float)
         if depth.shape != (self.height, self.width):
             raise InvalidParameter(
                 f"depth_m must be an image of shape (height, width) = {(self.height, self.width)} "
@@ -704,3 +710,11 @@ class CameraRig:
         calib_io.write_camera(color, self.color)
         calib_io.write_camera(depth, self.depth)
         calib_io.write_transform(extrinsic, self.T_depth_to_color, name="T_depth_to_color")
+
+
+def check_rig(rig: Any, name: str = "rig") -> CameraRig:
+    """``rig`` if it is a :class:`CameraRig` (a colour and a depth camera), else InvalidParameter."""
+    if not isinstance(rig, CameraRig):
+        raise InvalidParameter(f"{name} must be a leafkit.camera.CameraRig (colour and depth camera), "
+                               f"got {type(rig).__name__}")
+    return rig

@@ -89,3 +89,29 @@ def test_bad_inputs_name_the_input(tmp_path):
         layout.read_depth_png(tmp_path / "d.png")
     with pytest.raises(DataNotFound, match="nothing"):
         list(layout.iter_frames(tmp_path / "nothing"))
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"depth_mm": np.zeros((4, 4), np.float32)}, "depth_mm must be an (H, W) uint16"),
+    ({"boxes": [[np.nan, 0, 2, 2]]}, "boxes must be finite"),
+    ({"boxes": [[1, 1, 1, 3]]}, "is empty inside a 4x4 image"),
+    ({"boxes": [[0, 0, 2, 2]], "classes": [0, 1]}, "one entry per box (1), got 2"),
+    ({"boxes": [[0, 0, 2, 2]], "classes": [-1]}, "whole numbers >= 0"),
+    ({"boxes": np.zeros(8)}, "(N, 4) array"),
+    ({"truth": {"x": object()}}, "is not JSON"),
+])
+def test_write_frame_checks_everything_before_writing_anything(tmp_path, kwargs, needle):
+    rgb = np.zeros((4, 4, 3), np.uint8)
+    kw = {"depth_mm": np.zeros((4, 4), np.uint16), **kwargs}
+    with pytest.raises(InvalidParameter) as ei:
+        layout.write_frame(tmp_path, "train", "f0", rgb, **kw)
+    assert needle in str(ei.value)
+    assert not [p for p in tmp_path.rglob("*") if p.is_file()]  # no image, depth, label or truth left
+    assert layout.list_frames(tmp_path, "train") == []
+
+
+@pytest.mark.parametrize("name", ["../../escape", "a/b", "", "..", "a\\b"])
+def test_write_frame_names_are_stems(tmp_path, name):
+    with pytest.raises(InvalidParameter, match="frame name must be a file stem"):
+        layout.write_frame(tmp_path / "ds", "train", name, np.zeros((4, 4, 3), np.uint8))
+    assert not tmp_path.joinpath("ds").exists() and not list(tmp_path.parent.glob("escape*"))

@@ -22,7 +22,7 @@ import torch
 
 from leafkit.detect.boxes import batched_nms, cxcywh_to_xyxy
 from leafkit.detect.model import YOLO, decode
-from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, LeafkitError
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, LeafkitError, number
 
 CHECKPOINT_FORMAT = "leafkit-yolo"
 CHECKPOINT_VERSION = 1
@@ -147,6 +147,16 @@ def _plain(obj):
     return obj
 
 
+def _conf(value) -> float:
+    try:
+        v = number("conf_threshold", value, 0.0, 1.0)
+    except InvalidParameter:
+        v = 1.0
+    if v >= 1.0:  # scores are below 1: nothing would pass
+        raise InvalidParameter(f"conf_threshold must be a number in [0, 1), got {value!r}")
+    return v
+
+
 class Detector:
     """A trained YOLO network with its pre- and post-processing.
 
@@ -171,10 +181,13 @@ class Detector:
         device: str | torch.device | None = None,
         names: Sequence[str] = ("leaf",),
     ):
-        if not 0.0 <= conf_threshold < 1.0:
-            raise InvalidParameter(f"conf_threshold must be in [0, 1), got {conf_threshold!r}")
-        if not 0.0 < iou_threshold <= 1.0:
-            raise InvalidParameter(f"iou_threshold must be in (0, 1], got {iou_threshold!r}")
+        conf_threshold = _conf(conf_threshold)
+        iou_threshold = number("iou_threshold", iou_threshold, 0.0, 1.0, low_open=True)
+        max_det = number("max_det", max_det, 1, integer=True)
+        if img_size is not None:
+            img_size = number("img_size", img_size, 32, integer=True)
+        if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+            raise InvalidParameter(f"names must be a list of class names, got {names!r}")
         self.device = resolve_device(device)
         # Channels-last (NHWC) layout: the letterboxed images already are NHWC, and the CPU
         # convolutions of the thin networks run ~1.5x faster in it.
@@ -198,7 +211,10 @@ class Detector:
         except (TypeError, ValueError):
             raise FileFormatError(f"weights file {path}: img_size {state.get('img_size')!r} is not an integer") from None
         kwargs.setdefault("names", state.get("names", ["leaf"]))
-        det = cls(model, **kwargs)
+        try:
+            det = cls(model, **kwargs)
+        except TypeError as exc:  # an unknown keyword
+            raise InvalidParameter(f"Detector.load: {exc}") from None
         det.meta = {k: v for k, v in state.items() if k not in ("state_dict", "sections", "optimizer")}
         return det
 
@@ -230,9 +246,14 @@ class Detector:
         """Detect on several images; returns a list of ``(boxes (N, 4) xyxy, scores (N,))`` numpy pairs."""
         from leafkit.detect.data import boxes_from_letterbox, letterbox
 
+        if isinstance(images, np.ndarray) and images.ndim == 3:
+            raise InvalidParameter(f"predict_batch takes a list of images, got one image of shape {images.shape} "
+                                   "(use predict for one)")
+        if not isinstance(images, (list, tuple, np.ndarray)):
+            images = list(images)  # a generator
         if len(images) == 0:
             return []
-        conf = self.conf_threshold if conf_threshold is None else conf_threshold
+        conf = self.conf_threshold if conf_threshold is None else _conf(conf_threshold)
         self.model.eval()  # batch-norm running statistics, also when called from inside a training loop
         boxed = [letterbox(self.check_image(im), self.img_size) for im in images]
         x = torch.from_numpy(np.stack([b[0] for b in boxed])).to(self.device).permute(0, 3, 1, 2).float().div_(255.0)

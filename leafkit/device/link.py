@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass
 
 from leafkit.device import protocol as P
-from leafkit.errors import DeviceError
+from leafkit.errors import DeviceError, number
 
 
 class DeviceRefused(DeviceError):
@@ -268,14 +268,18 @@ class EndEffector:
     def home(self) -> int:
         return self.ok("HOME").int("hole")
 
+    def _hole(self, hole) -> int:
+        """A hole number checked here (1..holes), not sent to come back as BAD_ARG."""
+        return number("hole", hole, 1, self.holes, integer=True)
+
     def punch(self, hole: int) -> P.Reply:
-        return self.command("PUNCH", hole)
+        return self.command("PUNCH", self._hole(hole))
 
     def advance(self, from_hole: int) -> P.Reply:
-        return self.command("ADVANCE", from_hole)
+        return self.command("ADVANCE", self._hole(from_hole))
 
     def sample(self, hole: int) -> P.Reply:
-        return self.command("SAMPLE", hole)
+        return self.command("SAMPLE", self._hole(hole))
 
     def new_tray(self) -> int:
         return self.ok("NEWTRAY").int("tray")

@@ -22,7 +22,7 @@ from leafkit.device import protocol as P
 from leafkit.device.gps import Fix
 from leafkit.device.link import DeviceRefused, EndEffector, Status, TrayFull
 from leafkit.device.samplelog import SampleLog, utc_now
-from leafkit.errors import DeviceError, InvalidParameter
+from leafkit.errors import DeviceError, InvalidParameter, number
 
 TRAY_FULL_MESSAGE = "tray full: fit a new tray"
 
@@ -174,7 +174,7 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
     DeviceError
         When the device stops answering or keeps refusing.
     """
-    n = int(n)
+    n = number("samples", n, 1, integer=True)
     holes = ee.holes
     if not 1 <= n <= holes:
         raise InvalidParameter(f"samples must be 1..{holes} (holes in a tray), got {n}")

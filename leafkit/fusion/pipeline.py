@@ -43,6 +43,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from leafkit.camera import check_rig
 from leafkit.errors import InvalidParameter, number
 from leafkit.fusion._cells import dbscan_cells
 from leafkit.fusion.angles import Y_AXIS, rolling_angles
@@ -220,6 +221,10 @@ def _empty(reason: str, box=None, n_points: int = 0, **inter) -> LeafEstimate:
 
 
 def _params(params: FusionParams | None, overrides: dict) -> FusionParams:
+    if isinstance(params, dict):  # the fields as a mapping, like the keyword overrides
+        params = FusionParams().replace(**params)
+    elif params is not None and not isinstance(params, FusionParams):
+        raise InvalidParameter(f"params must be a FusionParams (or a dict of its fields), got {type(params).__name__}")
     p = params or FusionParams()
     if overrides:
         p = p.replace(**overrides)
@@ -346,13 +351,26 @@ def estimate_leaf(points, viewpoint=(0.0, 0.0, 0.0), params: FusionParams | None
     Returns a LeafEstimate (status "empty" with a reason for too few points).
     """
     p = _params(params, overrides)
+    def array(name, value):
+        try:
+            a = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InvalidParameter(f"{name} must be an (N, 3) array of numbers, got {value!r:.60}") from None
+        if a.ndim != 2 or a.shape[1] != 3:  # a (3, N) array is not silently read as (N, 3)
+            raise InvalidParameter(f"{name} must be an (N, 3) array, got shape {a.shape}")
+        return a
+
+    P = array("points", points)
     try:
-        P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        vp = np.asarray(viewpoint, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
-        raise InvalidParameter(f"points must be an (N, 3) array, got shape {np.shape(points)}") from None
-    vp = np.asarray(viewpoint, dtype=np.float64).reshape(-1)
+        vp = np.zeros(0)
     if vp.shape != (3,) or not np.isfinite(vp).all():
         raise InvalidParameter(f"viewpoint must be 3 finite coordinates, got {viewpoint!r}")
+    if normals is not None:
+        normals = array("normals", normals)
+        if normals.shape != P.shape:
+            raise InvalidParameter(f"normals must have one row per point ({P.shape[0]}), got {normals.shape[0]}")
     finite = np.isfinite(P).all(axis=1)
     P = P[finite]
     if P.shape[0] == 0:
@@ -360,10 +378,12 @@ def estimate_leaf(points, viewpoint=(0.0, 0.0, 0.0), params: FusionParams | None
     if normals is None:
         if P.shape[0] < 4:
             return _empty(f"only {P.shape[0]} points", n_points=P.shape[0])
+        if float(np.ptp(P, axis=0).max()) == 0.0:
+            return _empty(f"all {P.shape[0]} points lie at one place: no surface", n_points=P.shape[0])
         radius = p.normal_radius or auto_radius(P, p.normal_neighbours, seed=p.random_state)
         N = estimate_normals(P, radius, vp)
     else:
-        N = np.asarray(normals, dtype=np.float64).reshape(-1, 3)[finite]
+        N = normals[finite]
         flip = np.einsum("ij,ij->i", N, vp - P) < 0
         N = np.where(flip[:, None], -N, N)
     ceps = p.component_eps or p.eps
@@ -400,6 +420,7 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
     :class:`~leafkit.fusion.mixture.GaussianMixtureEM`).
     """
     p = _params(params, overrides)  # FusionParams checks every setting
+    check_rig(rig)
     boxes = check_boxes(boxes)
     d = depth_in_metres(depth, depth_scale)
     selections = select_points(d, boxes, rig, p.max_depth)
@@ -412,9 +433,8 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
         from leafkit.fusion.points import _depth_rays
 
         rays = _depth_rays(rig.depth)
-    n_workers = min(len(selections), os.cpu_count() or 1) if workers is None else int(workers)
-    if n_workers < 1:
-        raise InvalidParameter(f"workers must be >= 1, got {workers!r}")
+    n_workers = (min(len(selections), os.cpu_count() or 1) if workers is None
+                 else number("workers", workers, 1, integer=True))
     if n_workers == 1 or len(selections) < 2:
         return [_fuse_box(bp, d, rig, p, organized, rays, R, vp_d) for bp in selections]
     from concurrent.futures import ThreadPoolExecutor

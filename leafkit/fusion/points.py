@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from leafkit.errors import InvalidParameter
+from leafkit.camera import check_rig
+from leafkit.errors import InvalidParameter, number
 
 
 @dataclass
@@ -58,6 +59,9 @@ class BoxPoints:
         return int(self.index.size)
 
 
+MAX_PLAUSIBLE_DEPTH_M = 50.0  # median depth above which an image is taken to be in the wrong unit
+
+
 def depth_in_metres(depth, depth_scale: float | None = None) -> np.ndarray:
     """(H, W) depth image -> float64 metres with NaN where there is no measurement.
 
@@ -68,22 +72,41 @@ def depth_in_metres(depth, depth_scale: float | None = None) -> np.ndarray:
     d = np.asarray(depth)
     if d.ndim != 2:
         raise InvalidParameter(f"depth must be an (H, W) image, got shape {d.shape}")
-    if depth_scale is None:
+    if d.dtype == bool or not (np.issubdtype(d.dtype, np.integer) or np.issubdtype(d.dtype, np.floating)):
+        raise InvalidParameter(f"depth must be numbers (uint16 millimetres or float metres), got dtype {d.dtype}")
+    given = depth_scale is not None
+    if not given:
         depth_scale = 0.001 if np.issubdtype(d.dtype, np.integer) else 1.0
-    elif not np.isfinite(depth_scale) or depth_scale <= 0:
-        raise InvalidParameter(f"depth_scale must be a positive number (m per unit), got {depth_scale!r}")
+    else:
+        depth_scale = number("depth_scale", depth_scale, 0.0, low_open=True)
     out = d.astype(np.float64) * float(depth_scale)
     with np.errstate(invalid="ignore"):
         out[~(np.isfinite(out) & (out > 0))] = np.nan
+    # the commonest unit mistake: a float image in millimetres read as metres (a depth camera
+    # sees at most ~10-20 m; the median of a real depth image in metres is a few metres at most)
+    if np.isfinite(out).any():
+        med = float(np.nanmedian(out))
+        if med > MAX_PLAUSIBLE_DEPTH_M:
+            hint = ("pass depth_scale=0.001 for millimetres" if not given
+                    else f"is depth_scale={depth_scale!r} right?")
+            raise InvalidParameter(f"depth has a median of {med:g} m, more than a depth camera sees "
+                                   f"({MAX_PLAUSIBLE_DEPTH_M:g} m): {hint}")
     return out
 
 
 def check_boxes(boxes) -> np.ndarray:
     """(N, 4) float xyxy boxes with x1 < x2, y1 < y2, or InvalidParameter."""
     try:
-        b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        raw = np.asarray(boxes, dtype=np.float64)
     except (TypeError, ValueError):
-        raise InvalidParameter(f"boxes must be an (N, 4) xyxy array, got {np.shape(boxes)}") from None
+        raise InvalidParameter(f"boxes must be an (N, 4) array of xyxy pixel numbers, got {boxes!r:.80}") from None
+    if raw.size == 0:
+        return np.zeros((0, 4))
+    if raw.ndim == 1 and raw.shape[0] == 4:
+        raw = raw[None]  # one box
+    if raw.ndim != 2 or raw.shape[1] != 4:
+        raise InvalidParameter(f"boxes must be an (N, 4) xyxy array (or one box of 4 numbers), got shape {raw.shape}")
+    b = raw
     if not np.isfinite(b).all():
         raise InvalidParameter("boxes must be finite xyxy pixel coordinates, found NaN/inf")
     bad = (b[:, 2] <= b[:, 0]) | (b[:, 3] <= b[:, 1])
@@ -263,4 +286,5 @@ def points_in_boxes(depth, boxes, rig, max_depth: float = 1.0, depth_scale: floa
     boxes = check_boxes(boxes)
     if not np.isfinite(max_depth) or max_depth <= 0:
         raise InvalidParameter(f"max_depth must be a positive distance (m), got {max_depth!r}")
+    check_rig(rig)
     return select_points(depth_in_metres(depth, depth_scale), boxes, rig, max_depth)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
-from leafkit.fsutil import atomic_path, atomic_write, write_json
+from leafkit.fsutil import atomic_path, atomic_write
 
 SPLITS = ("train", "test")
 CLASS_NAMES = ("leaf",)
@@ -99,18 +99,38 @@ def list_frames(root: str | PathLike, split: str) -> list[str]:
 def boxes_to_yolo(boxes: np.ndarray, size: tuple[int, int], classes: Sequence[int] | None = None) -> str:
     """(N, 4) xyxy pixel boxes -> YOLO label text ("class cx cy w h" per line, normalized).
 
-    ``size`` is the image's (width, height).  Boxes are clipped to the image.
+    ``size`` is the image's (width, height).  Boxes are clipped to the image; a box
+    that is not four finite numbers, or is empty once clipped, is an InvalidParameter.
     """
-    W, H = size
-    b = np.asarray(boxes, dtype=float).reshape(-1, 4)
+    try:
+        W, H = (int(v) for v in size)
+    except (TypeError, ValueError):
+        raise InvalidParameter(f"size must be the image's (width, height), got {size!r}") from None
+    if W < 1 or H < 1:
+        raise InvalidParameter(f"size must be the image's (width, height) in pixels, got {size!r}")
+    try:
+        raw = np.asarray(boxes, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidParameter(f"boxes must be an (N, 4) array of xyxy pixels, got {boxes!r:.80}") from None
+    if raw.size and (raw.ndim != 2 or raw.shape[1] != 4):
+        raise InvalidParameter(f"boxes must be an (N, 4) array of xyxy pixels, got shape {raw.shape}")
+    b = raw.reshape(-1, 4)
+    if not np.isfinite(b).all():
+        raise InvalidParameter(f"boxes must be finite numbers, got {b[~np.isfinite(b).all(axis=1)][0].tolist()}")
     if classes is None:
         classes = [0] * len(b)
+    cls = list(classes)
+    if len(cls) != len(b):
+        raise InvalidParameter(f"classes must have one entry per box ({len(b)}), got {len(cls)}")
+    for c in cls:
+        if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 0:
+            raise InvalidParameter(f"classes must be whole numbers >= 0, got {c!r}")
     x1 = np.clip(b[:, 0], 0, W)
     x2 = np.clip(b[:, 2], 0, W)
     y1 = np.clip(b[:, 1], 0, H)
     y2 = np.clip(b[:, 3], 0, H)
     lines = []
-    for c, a1, b1, a2, b2 in zip(classes, x1, y1, x2, y2, strict=True):
+    for c, a1, b1, a2, b2 in zip(cls, x1, y1, x2, y2, strict=True):
         if a2 <= a1 or b2 <= b1:
             raise InvalidParameter(f"box {[a1, b1, a2, b2]} is empty inside a {W}x{H} image")
         lines.append(
@@ -168,30 +188,46 @@ def write_frame(
     classes: Sequence[int] | None = None,
     png_compression: int = 1,
 ) -> dict[str, Path]:
-    """Write one frame (each file atomically).
+    """Write one frame: every input is checked first, then each file is written atomically.
 
     rgb : (H, W, 3) uint8 RGB.  depth_mm : (Hd, Wd) uint16 millimetres.
     boxes : (N, 4) xyxy colour-image pixels of class ``classes`` (default all 0).
+    ``name`` is a file stem (no folder).  The colour image, which makes the frame
+    part of the data set (:func:`list_frames`), is written last, so an interrupted
+    call never leaves a frame listed without its depth, labels or truth.
     """
     import cv2
 
+    from leafkit.fsutil import _json_default
+
+    if not isinstance(name, str) or not name or name in (".", "..") or any(c in name for c in "/\\\0"):
+        raise InvalidParameter(f"frame name must be a file stem without folders, got {name!r}")
     paths = frame_paths(root, split, name)
     rgb = np.asarray(rgb)
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise InvalidParameter(f"rgb must be an (H, W, 3) uint8 array, got {rgb.dtype} {rgb.shape}")
-    opts = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
-    _imwrite(paths["image"], np.ascontiguousarray(rgb[..., ::-1]), opts)
+    d = None
     if depth_mm is not None:
         d = np.asarray(depth_mm)
         if d.dtype != np.uint16 or d.ndim != 2:
             raise InvalidParameter(f"depth_mm must be an (H, W) uint16 array (millimetres), got {d.dtype} {d.shape}")
-        _imwrite(paths["depth"], d, opts)
     H, W = rgb.shape[:2]
     text = boxes_to_yolo(boxes if boxes is not None else np.zeros((0, 4)), (W, H), classes)
+    truth_text = None
+    if truth is not None:
+        try:
+            truth_text = json.dumps(truth, indent=2, default=_json_default) + "\n"
+        except (TypeError, ValueError) as exc:
+            raise InvalidParameter(f"truth of frame {name!r} is not JSON ({exc})") from None
+    opts = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
+    if d is not None:
+        _imwrite(paths["depth"], d, opts)
     with atomic_write(paths["label"]) as fh:
         fh.write(text)
-    if truth is not None:
-        write_json(paths["truth"], truth)
+    if truth_text is not None:
+        with atomic_write(paths["truth"]) as fh:
+            fh.write(truth_text)
+    _imwrite(paths["image"], np.ascontiguousarray(rgb[..., ::-1]), opts)
     return paths
 
 

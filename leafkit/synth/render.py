@@ -148,7 +148,9 @@ def render_frame(
     nthreads : threads of the ray caster (0 = all).
     """
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(_check_seed(seed))
-    rig = rig or default_rig()
+    from leafkit.camera import check_rig
+
+    rig = check_rig(default_rig() if rig is None else rig)
     ray_c = _ray_grid(rig.color)
     tan_x = float(np.abs(ray_c[..., 0]).max())
     tan_y = float(np.abs(ray_c[..., 1]).max())

@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, number
 
 # face kinds
 GROUND, STALK, LEAF = 0, 1, 2
@@ -78,16 +78,65 @@ class SceneParams:
     camera_roll_sd: float = 1.5
     min_tip_distance: float = 0.22  # leaves are kept out of the lens (m, across the row)
 
+    # (low, high) ranges: lengths in metres (> 0 unless listed as >= 0), angles in degrees
+    _LENGTHS = ("row_distance", "plant_spacing", "stalk_height", "stalk_radius", "node_step", "leaf_length",
+                "leaf_width", "transition_length", "camera_height")
+    _ANGLES = ("flat_elevation", "steep_elevation", "droop", "big_twist", "camera_pitch")
+    _MAX_LENGTH_M = 10.0  # no part of a corn row is longer: a larger value is a unit mistake (mm for m)
+
+    def __post_init__(self):
+        # a bad value would otherwise loop for ever (plant spacing 0) or fail deep in numpy
+        for name in self._LENGTHS + ("node_first",) + self._ANGLES:
+            value = getattr(self, name)
+            if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
+                raise InvalidParameter(f"scene parameter {name} must be a (low, high) pair, got {value!r}")
+            lo, hi = (number(f"scene parameter {name}", v) for v in value)
+            if lo > hi:
+                raise InvalidParameter(f"scene parameter {name} must be (low, high) with low <= high, got {value!r}")
+            if name in self._ANGLES:
+                continue
+            if lo < 0 or (lo == 0 and name != "node_first"):
+                raise InvalidParameter(f"scene parameter {name} must be lengths in metres > 0, got {value!r}")
+            if hi > self._MAX_LENGTH_M:
+                raise InvalidParameter(f"scene parameter {name} is in metres, got {value!r} (millimetres?)")
+        number("scene parameter row_spacing", self.row_spacing, 0.0, self._MAX_LENGTH_M, low_open=True)
+        number("scene parameter n_rows", self.n_rows, 1, 20, integer=True)
+        for name in ("flat_leaf_share", "big_twist_prob"):
+            number(f"scene parameter {name}", getattr(self, name), 0.0, 1.0)
+        for name in ("roll_sd", "twist_sd", "in_plane_curvature_sd", "heading_sd", "camera_yaw_sd", "camera_roll_sd"):
+            number(f"scene parameter {name}", getattr(self, name), 0.0)
+        number("scene parameter min_tip_distance", self.min_tip_distance, 0.0, self._MAX_LENGTH_M)
+        probs = self.segment_probs
+        if isinstance(probs, (str, bytes)) or not hasattr(probs, "__len__") or len(probs) != 3:
+            raise InvalidParameter(f"scene parameter segment_probs must be 3 probabilities (1, 2, 3 segments), "
+                                   f"got {probs!r}")
+        ps = [number("scene parameter segment_probs", v, 0.0, 1.0) for v in probs]
+        if abs(sum(ps) - 1.0) > 1e-6:
+            raise InvalidParameter(f"scene parameter segment_probs must add up to 1, got {probs!r}")
+
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, d: dict) -> SceneParams:
+        if not isinstance(d, dict):
+            raise InvalidParameter(f"scene parameters must be a mapping of names to values, got {type(d).__name__}")
         known = set(cls.__dataclass_fields__)
         bad = set(d) - known
         if bad:
             raise InvalidParameter(f"scene parameters {sorted(bad)} are unknown; expected some of {sorted(known)}")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def as_scene_params(params) -> SceneParams:
+    """``params`` as SceneParams: None (the defaults), a SceneParams, or a dict of its fields."""
+    if params is None:
+        return SceneParams()
+    if isinstance(params, SceneParams):
+        return params
+    if isinstance(params, dict):
+        return SceneParams.from_dict(params)
+    raise InvalidParameter(f"scene parameters must be a SceneParams or a dict of its fields, got {type(params).__name__}")
 
 
 @dataclass
@@ -372,7 +421,7 @@ def build_scene(
     used only to skip leaves that cannot be seen (the default covers the D435i
     colour camera with P2/D2, distortion included).
     """
-    p = params or SceneParams()
+    p = as_scene_params(params)
     T_cw, pose = camera_pose(rng, p)
     R = T_cw[:3, :3]
     cam = T_cw[:3, 3]

@@ -1,0 +1,202 @@
+"""Bad input to the Python API: a LeafkitError naming it, not a numpy traceback, a hang or a wrong answer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from leafkit.camera import CameraRig
+from leafkit.errors import InvalidParameter
+
+
+@pytest.fixture(scope="module")
+def frame():
+    synth = pytest.importorskip("leafkit.synth")
+    f = synth.render_frame(7)
+    return f, f.boxes()[:2], CameraRig.thesis_d435i()
+
+
+def test_fuse_refuses_depth_in_the_wrong_unit_or_type(frame):
+    from leafkit.fusion import fuse
+
+    f, boxes, rig = frame
+    depth_m = f.depth_mm.astype(np.float64) / 1000
+    ok = fuse(depth_m, boxes, rig)
+    assert all(e.ok for e in ok)
+    with pytest.raises(InvalidParameter, match=r"median of .* m, more than a depth camera sees .* depth_scale=0.001"):
+        fuse(f.depth_mm.astype(np.float32), boxes, rig)  # millimetres as float, read as metres
+    with pytest.raises(InvalidParameter, match=r"is depth_scale=1.0 right"):
+        fuse(f.depth_mm, boxes, rig, depth_scale=1.0)
+    with pytest.raises(InvalidParameter, match="depth must be numbers"):
+        fuse(f.depth_mm > 0, boxes, rig)
+    # the same frame in millimetres with the scale said is the metre result
+    again = fuse(f.depth_mm.astype(np.float32), boxes, rig, depth_scale=0.001)
+    assert [e.angles_deg.round(6).tolist() for e in again] == [e.angles_deg.round(6).tolist() for e in ok]
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"rig": None}, "rig must be a leafkit.camera.CameraRig"),
+    ({"rig": "color"}, "rig must be a leafkit.camera.CameraRig"),
+    ({"params": "x"}, "params must be a FusionParams"),
+    ({"boxes": np.zeros(8)}, "boxes must be an (N, 4) xyxy array"),
+    ({"boxes": [[1, 2, 3, "a"]]}, "array of xyxy pixel numbers"),
+    ({"workers": 2.7}, "workers must be an integer"),
+    ({"workers": "a"}, "workers must be an integer"),
+])
+def test_fuse_names_bad_arguments(frame, kwargs, needle):
+    from leafkit.fusion import fuse
+
+    f, boxes, rig = frame
+    args = {"depth": f.depth_mm, "boxes": boxes, "rig": rig} | kwargs
+    with pytest.raises(InvalidParameter) as ei:
+        fuse(args.pop("depth"), args.pop("boxes"), args.pop("rig"), **args)
+    assert needle in str(ei.value)
+
+
+def test_fuse_takes_one_box_and_params_as_a_dict(frame):
+    from leafkit.fusion import FusionParams, fuse
+
+    f, boxes, rig = frame
+    one = fuse(f.depth_mm, boxes[0], rig)  # a single box of four numbers
+    assert len(one) == 1 and one[0].ok
+    a = fuse(f.depth_mm, boxes, rig, params={"eps": 0.01})
+    b = fuse(f.depth_mm, boxes, rig, params=FusionParams(eps=0.01))
+    assert [e.angles_deg.tolist() for e in a] == [e.angles_deg.tolist() for e in b]
+
+
+def test_estimate_leaf_wants_n_by_3_points():
+    from leafkit.fusion import estimate_leaf
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.05, 0.05, (1600, 2))
+    leaf = np.c_[xy[:, 0], 0.3 + 0.0 * xy[:, 1], 0.5 + xy[:, 1]]  # a horizontal patch below the camera
+    assert estimate_leaf(leaf).ok
+    with pytest.raises(InvalidParameter, match=r"points must be an \(N, 3\) array, got shape \(3, 1600\)"):
+        estimate_leaf(leaf.T)
+    with pytest.raises(InvalidParameter, match=r"normals must have one row per point \(1600\), got 5"):
+        estimate_leaf(leaf, normals=np.zeros((5, 3)))
+    with pytest.raises(InvalidParameter, match="viewpoint must be 3 finite coordinates"):
+        estimate_leaf(leaf, viewpoint="o")
+    same = estimate_leaf(np.zeros((100, 3)))
+    assert same.status == "empty" and "one place" in same.reason
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"plant_spacing": (0.0, 0.0)}, "plant_spacing must be lengths in metres > 0"),  # looped for ever
+    ({"leaf_length": (400, 750)}, "leaf_length is in metres, got (400, 750) (millimetres?)"),
+    ({"row_distance": (0.62, 0.42)}, "low <= high"),
+    ({"segment_probs": (0.5, 0.5)}, "segment_probs must be 3 probabilities"),
+    ({"segment_probs": (0.5, 0.5, 0.5)}, "add up to 1"),
+    ({"n_rows": 0}, "n_rows must be an integer"),
+    ({"n_rows": 2.5}, "n_rows must be an integer"),
+    ({"stalk_height": (float("nan"), 2.0)}, "stalk_height"),
+    ({"roll_sd": -5}, "roll_sd"),
+    ({"leaf_width": 0.07}, "leaf_width must be a (low, high) pair"),
+])
+def test_scene_parameters_are_checked(kwargs, needle):
+    from leafkit.synth.scene import SceneParams
+
+    with pytest.raises(InvalidParameter) as ei:
+        SceneParams(**kwargs)
+    assert needle in str(ei.value)
+
+
+def test_render_frame_takes_scene_parameters_as_a_dict_and_checks_the_rig():
+    synth = pytest.importorskip("leafkit.synth")
+    from leafkit.synth.scene import SceneParams, as_scene_params
+
+    assert as_scene_params({"n_rows": 1}) == SceneParams(n_rows=1)
+    with pytest.raises(InvalidParameter, match="scene parameters must be a SceneParams or a dict"):
+        as_scene_params("x")
+    with pytest.raises(InvalidParameter, match="unknown"):
+        synth.render_frame(1, params={"no_such": 1})
+    with pytest.raises(InvalidParameter, match="rig must be a leafkit.camera.CameraRig"):
+        synth.render_frame(1, rig="x")
+
+
+def test_depth_to_points_refuses_a_millimetre_image():
+    from leafkit.camera import CameraModel
+
+    cam = CameraModel([[385.0, 0, 320], [0, 385.0, 240], [0, 0, 1]], None, (640, 480))
+    mm = np.full((480, 640), 500, np.uint16)
+    with pytest.raises(InvalidParameter, match=r"depth_m must be float metres, got a uint16 image \(millimetres"):
+        cam.depth_to_points(mm)
+    pts = cam.depth_to_points(mm / 1000.0)
+    assert np.allclose(pts[:, 2], 0.5)
+
+
+def test_chessboard_images_in_other_ranges():
+    from leafkit import calibration as cal
+    from leafkit.camera import CameraModel
+
+    cam = CameraModel([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], None, (640, 480))
+    board = cal.Chessboard(7, 5, 0.03)
+    T = cal.random_board_poses(cam, board, 1, rng=3)[0]
+    gray = cal.render_chessboard(cam, board, T, rng=3)
+    ref = cal.detect_chessboard(gray, board)
+    assert ref.found
+    bgr01 = np.repeat(gray[..., None], 3, axis=2).astype(np.float32) / 255.0  # colour floats in 0..1
+    got = cal.detect_chessboard(bgr01, board)
+    assert got.found and np.abs(got.corners - ref.corners).max() < 0.05
+    with pytest.raises(InvalidParameter, match="values up to .*scale a 16-bit image"):
+        cal.detect_chessboard(gray.astype(np.uint16) * 256, board)
+    with pytest.raises(InvalidParameter, match="one path"):
+        cal.calibrate_intrinsics("/data/boards/a.png", board)
+    with pytest.raises(InvalidParameter, match="one image of shape"):
+        cal.calibrate_intrinsics(gray, board)
+    with pytest.raises(InvalidParameter, match="min_parallel_angle_deg"):
+        cal.calibrate_intrinsics([gray] * 3, board, min_parallel_angle_deg=float("nan"))
+    with pytest.raises(InvalidParameter, match="board must be a leafkit.calibration.Chessboard"):
+        cal.calibrate_intrinsics([gray] * 3, None)
+
+
+def test_detector_settings_are_checked(tmp_path):
+    torch = pytest.importorskip("torch")
+    from leafkit.detect.infer import Detector, save_checkpoint
+    from leafkit.detect.model import build_model
+
+    torch.manual_seed(0)
+    model = build_model("yolov3-tiny", 1, [(8, 8), (16, 16), (24, 24), (32, 32), (48, 48), (64, 64)], 0.25, img_size=64)
+    path = save_checkpoint(tmp_path / "m.pt", model, {"synthetic": True})
+    for kw, needle in [({"conf_threshold": 1.5}, "conf_threshold"), ({"conf_threshold": "0.5"}, "conf_threshold"),
+                       ({"iou_threshold": None}, "iou_threshold"), ({"max_det": 0}, "max_det"),
+                       ({"img_size": -32}, "img_size"), ({"names": "leaf"}, "names must be a list"),
+                       ({"bogus": 1}, "unexpected keyword")]:
+        with pytest.raises(InvalidParameter) as ei:
+            Detector.load(path, **kw)
+        assert needle in str(ei.value), (kw, str(ei.value))
+    det = Detector.load(path)
+    img = np.zeros((48, 64, 3), np.uint8)
+    with pytest.raises(InvalidParameter, match=r"conf_threshold must be a number in \[0, 1\)"):
+        det.predict(img, conf_threshold=50)
+    with pytest.raises(InvalidParameter, match="use predict for one"):
+        det.predict_batch(img)
+    assert len(det.predict_batch(im for im in [img, img])) == 2  # a generator of images
+
+
+def test_sampling_counts_and_holes_are_whole_numbers(tmp_path):
+    from leafkit.device.link import EndEffector
+    from leafkit.device.run import run_samples
+    from leafkit.device.samplelog import SampleLog
+
+    ee = EndEffector(f"sim://?state={tmp_path / 'dev.json'}")
+    log = SampleLog(tmp_path / "s.sqlite")
+    with pytest.raises(InvalidParameter, match="samples must be an integer"):
+        run_samples(ee, log, 2.7)
+    for bad in (-1, 0, 21, "a", None):
+        with pytest.raises(InvalidParameter, match="hole must be an integer from 1 to 20"):
+            ee.punch(bad)
+    assert log.samples() == []  # nothing was logged or punched
+
+
+def test_batch_takes_one_path_as_one_input(tmp_path):
+    synth = pytest.importorskip("leafkit.synth")
+    from leafkit import batch
+    from leafkit.io.dataset import write_frame
+
+    f = synth.render_frame(7)
+    write_frame(tmp_path / "ds", "test", "f0", f.rgb, f.depth_mm, f.boxes(), truth=f.truth)
+    one = batch.discover_frames(str(tmp_path / "ds"))
+    assert [r.frame for r in one] == [r.frame for r in batch.discover_frames([tmp_path / "ds"])] and len(one) == 1
+    with pytest.raises(InvalidParameter, match="batch inputs must be paths"):
+        batch.discover_frames([None])
