@@ -200,3 +200,30 @@ def test_batch_takes_one_path_as_one_input(tmp_path):
     assert [r.frame for r in one] == [r.frame for r in batch.discover_frames([tmp_path / "ds"])] and len(one) == 1
     with pytest.raises(InvalidParameter, match="batch inputs must be paths"):
         batch.discover_frames([None])
+
+
+def test_point_cloud_headers_are_checked_against_the_file(tmp_path):
+    from leafkit.errors import FileFormatError
+    from leafkit.io.pointclouds import read_point_cloud, write_point_cloud
+
+    pts = np.random.default_rng(0).normal(size=(50, 3))
+    for suffix in (".ply", ".pcd"):
+        for binary in (True, False):
+            good = write_point_cloud(tmp_path / f"good{int(binary)}{suffix}", pts, binary=binary)
+            assert np.allclose(read_point_cloud(good).points, pts, atol=1e-5)
+    header_only = tmp_path / "h.pcd"  # open3d read 62 million garbage points from this
+    header_only.write_text("VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n")
+    with pytest.raises(FileFormatError, match="no DATA line"):
+        read_point_cloud(header_only)
+    no_count = tmp_path / "n.pcd"
+    no_count.write_text("VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nDATA ascii\n1 2 3\n")
+    with pytest.raises(FileFormatError, match="declares no point count"):
+        read_point_cloud(no_count)
+    data = (tmp_path / "good1.ply").read_bytes()
+    short = tmp_path / "short.ply"
+    short.write_bytes(data[: len(data) - 300])  # the last 25 points cut off
+    with pytest.raises(FileFormatError, match="declares 50 points but the file holds .* bytes .*truncated"):
+        read_point_cloud(short)
+    with pytest.raises(InvalidParameter, match="colors must be finite numbers in 0..1"):
+        write_point_cloud(tmp_path / "c.ply", pts, colors=np.full((50, 3), np.nan))
+    assert not (tmp_path / "c.ply").exists()

@@ -71,6 +71,7 @@ def read_point_cloud(path: str | PathLike) -> PointCloud:
         raise FileFormatError(f"point-cloud file {path}: expected a PLY header ('ply'), found {head[:16]!r}")
     if want is None and not any(k in head for k in (b"VERSION", b"FIELDS", b"# .PCD")):
         raise FileFormatError(f"point-cloud file {path}: expected a PCD header (VERSION/FIELDS), found {head[:16]!r}")
+    _check_declared_size(path)
     pc = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
     pts = np.asarray(pc.points, dtype=np.float64)
     if pts.shape[0] == 0 and path.stat().st_size > 200:
@@ -78,6 +79,65 @@ def read_point_cloud(path: str | PathLike) -> PointCloud:
     normals = np.asarray(pc.normals, dtype=np.float64) if pc.has_normals() else None
     colors = np.asarray(pc.colors, dtype=np.float64) if pc.has_colors() else None
     return PointCloud(pts.copy(), None if normals is None else normals.copy(), None if colors is None else colors.copy())
+
+
+_PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
+              "int": 4, "uint": 4, "float": 4, "int32": 4, "uint32": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def _check_declared_size(path: Path) -> None:
+    """FileFormatError when the header declares no point count, or more points than the file can hold.
+
+    open3d trusts the header: a PCD with no POINTS line allocates millions of garbage points and a
+    truncated PLY comes back padded, with only a message on stderr.  Written here because neither
+    open3d nor another kept library checks a point-cloud header against the file's size.
+    """
+    data = path.read_bytes()
+    ply = path.suffix.lower() == ".ply"
+    end = data.find(b"end_header\n" if ply else b"\nDATA ")
+    if end < 0:
+        raise FileFormatError(f"point-cloud file {path}: no {'end_header' if ply else 'DATA'} line ends the header")
+    if ply:
+        body_start = end + len(b"end_header\n")
+    else:
+        nl = data.find(b"\n", end + 1)
+        body_start = len(data) if nl < 0 else nl + 1
+    header = data[:body_start].decode("latin-1").splitlines()
+    n, fmt, point_bytes, in_vertex = None, "ascii", 0, False
+    sizes, counts = [], []
+    for line in header:
+        f = line.split()
+        if ply and f[:1] == ["element"]:
+            in_vertex = f[1:2] == ["vertex"]
+            if in_vertex and len(f) == 3:
+                n = f[2]
+        elif ply and f[:1] == ["property"] and in_vertex and len(f) == 3:
+            point_bytes += _PLY_SIZES.get(f[1], 0)
+        elif ply and f[:1] == ["format"] and len(f) >= 2:
+            fmt = "ascii" if f[1] == "ascii" else "binary"
+        elif not ply and f[:1] == ["POINTS"] and len(f) == 2:
+            n = f[1]
+        elif not ply and f[:1] == ["DATA"] and len(f) == 2:
+            fmt = f[1]
+        elif not ply and f[:1] == ["SIZE"]:
+            sizes = f[1:]
+        elif not ply and f[:1] == ["COUNT"]:
+            counts = f[1:]
+    if not ply:
+        try:
+            point_bytes = sum(int(a) * int(b) for a, b in zip(sizes, counts or ["1"] * len(sizes)))
+        except ValueError:
+            point_bytes = 0
+    try:
+        n = int(n)
+    except (TypeError, ValueError):
+        raise FileFormatError(f"point-cloud file {path}: the header declares no point count "
+                              f"({'element vertex N' if ply else 'POINTS N'})") from None
+    body = len(data) - body_start
+    need = n * (max(point_bytes, 12) if fmt == "binary" else 6)  # the fields' bytes, or "0 0 0\n" at the least
+    if n < 0 or (fmt in ("ascii", "binary") and body < need):
+        raise FileFormatError(f"point-cloud file {path}: the header declares {n} points but the file holds "
+                              f"{body} bytes of data, too few for them (truncated?)")
 
 
 def write_point_cloud(path: str | PathLike, points, normals=None, colors=None, binary: bool = True) -> Path:
@@ -90,8 +150,10 @@ def write_point_cloud(path: str | PathLike, points, normals=None, colors=None, b
     n = P.shape[0]
     N = _check_array("normals", normals, n)
     C = _check_array("colors", colors, n)
-    if C is not None and (C.min(initial=0) < 0 or C.max(initial=0) > 1):
-        raise InvalidParameter("colors must be in 0..1")
+    if C is not None and (not np.isfinite(C).all() or C.min(initial=0) < 0 or C.max(initial=0) > 1):
+        raise InvalidParameter("colors must be finite numbers in 0..1")
+    if N is not None and not np.isfinite(N).all():
+        raise InvalidParameter("normals must be finite numbers")
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
     if N is not None:
         pc.normals = o3d.utility.Vector3dVector(N)
