@@ -68,8 +68,15 @@ DEFAULT_MAX_VIEW_DEG = 75.0
 
 
 def _pair(measured: Any, computed: Any) -> tuple[np.ndarray, np.ndarray]:
-    m = np.asarray(measured, dtype=float).ravel()
-    c = np.asarray(computed, dtype=float).ravel()
+    """Two (N,) arrays of rolling angles in degrees (0..180), checked."""
+    try:
+        m = np.asarray(measured, dtype=float)
+        c = np.asarray(computed, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidParameter("measured/computed angles: expected numbers (degrees)") from None
+    if m.ndim > 1 or c.ndim > 1:  # flattening two 2-D arrays could pair the wrong angles
+        raise InvalidParameter(f"measured and computed angles must be 1-D, got shapes {m.shape} and {c.shape}")
+    m, c = m.ravel(), c.ravel()
     if m.shape != c.shape:
         raise InvalidParameter(
             f"measured and computed angles must have the same length, got {m.size} measured and {c.size} computed"
@@ -78,6 +85,10 @@ def _pair(measured: Any, computed: Any) -> tuple[np.ndarray, np.ndarray]:
         raise InvalidParameter("measured/computed angles: expected at least one pair, got none")
     if not (np.isfinite(m).all() and np.isfinite(c).all()):
         raise InvalidParameter("measured/computed angles: expected finite values, got NaN or infinity")
+    for name, a in (("measured", m), ("computed", c)):
+        if a.min() < 0.0 or a.max() > 180.0:  # rolling angles lie in 0..180 (radians? another convention?)
+            raise InvalidParameter(f"{name} angles must be rolling angles in degrees, 0..180, "
+                                   f"got values from {a.min():g} to {a.max():g}")
     return m, c
 
 

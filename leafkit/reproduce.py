@@ -123,10 +123,10 @@ KERNEL_ENV = {"TQDM_DISABLE": "1", "OPEN3D_DISABLE_WEB_VISUALIZER": "true"}
 
 
 @contextlib.contextmanager
-def _kernel_env():
-    """Set :data:`KERNEL_ENV` while a kernel starts (it copies this process's environment), then restore."""
-    old = {k: os.environ.get(k) for k in KERNEL_ENV}
-    os.environ.update(KERNEL_ENV)
+def environ(values: dict[str, str]):
+    """Set these environment variables inside the block, then put back what was there (or nothing)."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
     try:
         yield
     finally:
@@ -149,7 +149,7 @@ def run_notebook(
     target = out_dir / f"{path.stem}.ipynb"
     t0 = time.perf_counter()
     status, failed_cell, error = "ok", None, None
-    with atomic_path(target) as tmp, _kernel_env():
+    with atomic_path(target) as tmp, environ(KERNEL_ENV):  # a kernel copies this process's environment
         try:
             pm.execute_notebook(
                 str(path),

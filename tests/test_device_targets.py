@@ -46,7 +46,7 @@ def test_plain_target_lists_still_read_and_bad_items_are_named():
     targets, skipped = targets_from_fusion([{"leaf_angle_deg": 36, "grasp": [0, 0.1, 0.4]}, {}, {"grasp": None}])
     assert skipped == 0 and targets[0] == Target(36.0, (0.0, 0.1, 0.4)) and targets[1] == Target() == targets[2]
     for doc, needle in [([{"leaf_angle": 3}], "item 0 has unknown key(s) leaf_angle"),
-                        ([{"leaf_angle_deg": 200}], "item 0: leaf angle must be a number of degrees in [0, 180]"),
+                        ([{"leaf_angle_deg": 200}], "item 0: leaf angle (degrees) must be a number in [0, 180]"),
                         ([{}, {"leaf_angle_deg": "12"}], "item 1: leaf angle"),
                         ([{"grasp": [0, 1]}], "grasp point must be [x, y, z]"),
                         ([{"grasp": [0, float("nan"), 1]}], "grasp point must be [x, y, z]"),

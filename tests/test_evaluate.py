@@ -102,8 +102,8 @@ def test_metric_input_errors_name_the_input():
 
 def test_bootstrap_seeded_and_sensible():
     rng = np.random.default_rng(3)
-    m = rng.uniform(0, 180, 60)
-    c = m + rng.normal(0, 5, 60)
+    m = rng.uniform(20, 160, 60)
+    c = m + rng.normal(0, 5, 60)  # stays inside 0..180, as rolling angles do
     a = evaluate.bootstrap_ci(m, c, n_resamples=1000, seed=7)
     b = evaluate.bootstrap_ci(m, c, n_resamples=1000, seed=7)
     d = evaluate.bootstrap_ci(m, c, n_resamples=1000, seed=8)
@@ -368,3 +368,14 @@ def test_parts_a_few_degrees_apart_are_one_part_and_edge_on_parts_are_counted():
     assert fm.n_truth_segments + fm.n_merged_segments + fm.n_edge_on_segments + fm.n_hidden_segments == len(segs)
     plain = evaluate.match_frame(est, [[0, 0, 10, 10]], truth, min_segment_pixels=400)
     assert plain.n_truth_segments == 3 and plain.n_hidden_segments == 2  # 20 deg (300 px) and 90 deg (0 px)
+
+
+def test_angles_must_be_one_dimensional_rolling_angles_in_degrees():
+    m = np.array([10.0, 20.0, 30.0, 40.0])
+    with pytest.raises(InvalidParameter, match="must be 1-D"):
+        evaluate.rmse(m.reshape(2, 2), m.reshape(2, 2).T)  # flattened, these would pair the wrong angles
+    with pytest.raises(InvalidParameter, match=r"computed angles must be rolling angles in degrees, 0..180"):
+        evaluate.rmse(m, np.radians(m) - 1)
+    with pytest.raises(InvalidParameter, match=r"measured angles .* from -390 to -360"):
+        evaluate.rmse(m - 400, m)
+    assert evaluate.rmse(m, m + 1) == pytest.approx(1.0)

@@ -7,7 +7,6 @@ and then every link and image of the report (index.html and each notebook page) 
 from __future__ import annotations
 
 import json
-import os
 from html.parser import HTMLParser
 from pathlib import Path
 from urllib.parse import unquote, urlparse
@@ -66,16 +65,9 @@ def _unresolved(page: Path) -> list[str]:
 def smoke_reports(tmp_path_factory):
     out = tmp_path_factory.mktemp("reports")
     gen = tmp_path_factory.mktemp("generated")
-    old = {k: os.environ.get(k) for k in ("LEAFKIT_REPORTS", "LEAFKIT_GENERATED", "LEAFKIT_CAD_OUT")}
-    os.environ.update(LEAFKIT_REPORTS=str(out), LEAFKIT_GENERATED=str(gen), LEAFKIT_CAD_OUT=str(out / "cad_out"))
-    try:
+    with reproduce.environ({"LEAFKIT_REPORTS": str(out), "LEAFKIT_GENERATED": str(gen),
+                            "LEAFKIT_CAD_OUT": str(out / "cad_out")}):
         results = reproduce.run(mode="smoke", out_dir=out, timeout_s=600, progress=False)
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     return out, results
 
 

@@ -35,11 +35,7 @@ class Target:
     grasp: tuple[float, float, float] | None = None  # m, camera frame
 
     def __post_init__(self):
-        a = self.leaf_angle_deg
-        if a is not None:
-            if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0.0 <= float(a) <= 180.0:
-                raise InvalidParameter(f"leaf angle must be a number of degrees in [0, 180], got {a!r}")
-            self.leaf_angle_deg = float(a)
+        self.leaf_angle_deg = number("leaf angle (degrees)", self.leaf_angle_deg, 0.0, 180.0, none=True)
         if self.grasp is not None:
             g = self.grasp
             if (isinstance(g, (str, bytes)) or not hasattr(g, "__len__") or len(g) != 3

@@ -84,8 +84,9 @@ def depth_in_metres(depth, depth_scale: float | None = None) -> np.ndarray:
         out[~(np.isfinite(out) & (out > 0))] = np.nan
     # the commonest unit mistake: a float image in millimetres read as metres (a depth camera
     # sees at most ~10-20 m; the median of a real depth image in metres is a few metres at most)
-    if np.isfinite(out).any():
-        med = float(np.nanmedian(out))
+    sample = out[::8, ::8]  # every 64th pixel: the check costs ~0.1 ms, not the whole image's median
+    if np.isfinite(sample).any():
+        med = float(np.nanmedian(sample))
         if med > MAX_PLAUSIBLE_DEPTH_M:
             hint = ("pass depth_scale=0.001 for millimetres" if not given
                     else f"is depth_scale={depth_scale!r} right?")
