@@ -73,6 +73,14 @@ _MIN_IMAGE_SIDE_PX = 15
 
 
 # ---------------------------------------------------------------------- board model
+
+def _real(v) -> bool:
+    """A real number (numpy scalars too), not a bool."""
+    import numbers
+
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
 @dataclass(frozen=True)
 class Chessboard:
     """A chessboard with ``cols x rows`` inner corners (OpenCV's pattern size) and ``square`` metres.
@@ -95,7 +103,7 @@ class Chessboard:
                 raise InvalidParameter(
                     f"Chessboard {nm} (inner corners) must be an integer from 2 to {MAX_INNER_CORNERS}, got {v!r}"
                 )
-        if not (isinstance(self.square, int | float) and math.isfinite(self.square) and self.square > 0):
+        if not (_real(self.square) and math.isfinite(self.square) and self.square > 0):
             raise InvalidParameter(f"Chessboard square must be a positive size in metres, got {self.square!r}")
         lo, hi = SQUARE_RANGE_M
         if not lo <= self.square <= hi:

@@ -227,3 +227,21 @@ def test_point_cloud_headers_are_checked_against_the_file(tmp_path):
     with pytest.raises(InvalidParameter, match="colors must be finite numbers in 0..1"):
         write_point_cloud(tmp_path / "c.ply", pts, colors=np.full((50, 3), np.nan))
     assert not (tmp_path / "c.ply").exists()
+
+
+def test_numpy_scalars_are_numbers_and_nan_is_not():
+    from leafkit.calibration import Chessboard
+    from leafkit.fusion.gmeans import GMeans
+    from leafkit.fusion.mixture import GaussianMixtureEM
+
+    assert Chessboard(9, 6, np.float32(0.025)).square == pytest.approx(0.025)
+    x = np.r_[np.random.default_rng(0).normal(20, 2, 300), np.random.default_rng(1).normal(60, 2, 300)][:, None]
+    ref = GMeans(alpha=0.01).fit(x)
+    assert GMeans(alpha=np.float32(0.01)).fit(x).n_clusters_ == ref.n_clusters_ == 2
+    em = GaussianMixtureEM(n_components=2, tol=np.float32(1e-3)).fit(x)
+    assert sorted(np.round(em.means_.ravel())) == [20.0, 60.0]
+    for bad in (np.nan, np.inf, -1.0):
+        with pytest.raises(InvalidParameter, match="reg_covar must be a number >= 0"):
+            GaussianMixtureEM(n_components=2, reg_covar=bad).fit(x)
+    with pytest.raises(InvalidParameter, match="alpha must be a significance level"):
+        GMeans(alpha=True).fit(x)

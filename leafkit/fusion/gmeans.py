@@ -32,13 +32,15 @@ input checks and thread-pool set-up, more than the clustering itself.
 
 from __future__ import annotations
 
+import numbers
+
 import numba as nb
 import numpy as np
 from scipy import special
 from sklearn.base import BaseEstimator, ClusterMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, number
 
 
 @nb.njit(cache=True, nogil=True)
@@ -195,10 +197,10 @@ class GMeans(ClusterMixin, BaseEstimator):
         self.random_state = random_state
 
     def _check_params(self):
-        if not (isinstance(self.alpha, float | int) and 0 < self.alpha < 1):
-            raise InvalidParameter(f"alpha must be a significance level in (0, 1), got {self.alpha!r}")
-        if not (isinstance(self.min_separation, float | int) and self.min_separation >= 0):
-            raise InvalidParameter(f"min_separation must be a number >= 0, got {self.min_separation!r}")
+        a = self.alpha
+        if isinstance(a, bool) or not isinstance(a, numbers.Real) or not 0 < a < 1:
+            raise InvalidParameter(f"alpha must be a significance level in (0, 1), got {a!r}")
+        number("min_separation", self.min_separation, 0.0)
         for name in ("max_clusters", "min_cluster_size", "max_test_samples", "max_iter"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:

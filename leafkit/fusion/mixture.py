@@ -26,7 +26,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, DensityMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, number
 from leafkit.fusion.gmeans import kmeans
 
 _LOG_2PI = np.log(2.0 * np.pi)
@@ -153,8 +153,7 @@ class GaussianMixtureEM(DensityMixin, BaseEstimator):
             raise InvalidParameter(f"n_components={k} must be at most the number of samples, got {X.shape[0]} samples")
         for name in ("tol", "reg_covar"):
             v = getattr(self, name)
-            if not isinstance(v, float | int) or v < 0:
-                raise InvalidParameter(f"{name} must be a number >= 0, got {v!r}")
+            number(name, v, 0.0)  # finite: reg_covar nan or inf made every mean NaN
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int | np.integer) or self.max_iter < 1:
             raise InvalidParameter(f"max_iter must be an integer >= 1, got {self.max_iter!r}")
 
