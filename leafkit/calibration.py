@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from leafkit.camera import CameraModel, make_transform, transform_points
-from leafkit.errors import CalibrationError, DataNotFound, FileFormatError, InvalidParameter, number
+from leafkit.errors import CalibrationError, DataNotFound, FileFormatError, InvalidParameter, is_real, number
 
 __all__ = [
     "Chessboard",
@@ -73,14 +73,6 @@ _MIN_IMAGE_SIDE_PX = 15
 
 
 # ---------------------------------------------------------------------- board model
-
-def _real(v) -> bool:
-    """A real number (numpy scalars too), not a bool."""
-    import numbers
-
-    return isinstance(v, numbers.Real) and not isinstance(v, bool)
-
-
 @dataclass(frozen=True)
 class Chessboard:
     """A chessboard with ``cols x rows`` inner corners (OpenCV's pattern size) and ``square`` metres.
@@ -103,7 +95,7 @@ class Chessboard:
                 raise InvalidParameter(
                     f"Chessboard {nm} (inner corners) must be an integer from 2 to {MAX_INNER_CORNERS}, got {v!r}"
                 )
-        if not (_real(self.square) and math.isfinite(self.square) and self.square > 0):
+        if not (is_real(self.square) and math.isfinite(self.square) and self.square > 0):
             raise InvalidParameter(f"Chessboard square must be a positive size in metres, got {self.square!r}")
         lo, hi = SQUARE_RANGE_M
         if not lo <= self.square <= hi:

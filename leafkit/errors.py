@@ -59,6 +59,11 @@ def positive(name: str, value: float, unit: str = "") -> float:
     return v
 
 
+def is_real(value: Any) -> bool:
+    """A real number, numpy scalars included; not a bool (``True`` is not a length)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
 def number(
     name: str,
     value: Any,

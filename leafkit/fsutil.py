@@ -259,11 +259,16 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", encoding: str | None 
         fh.flush()
 
 
+def json_text(obj: Any, **kwargs: Any) -> str:
+    """``obj`` as indented JSON text (numpy values and paths allowed), ending in a newline."""
+    return json.dumps(obj, indent=2, sort_keys=False, default=_json_default, **kwargs) + "\n"
+
+
 def write_json(path: str | os.PathLike, obj: Any, **kwargs: Any) -> Path:
     """Write ``obj`` as indented JSON atomically; returns the path."""
+    text = json_text(obj, **kwargs)  # fails before the file is touched
     with atomic_write(path) as fh:
-        json.dump(obj, fh, indent=2, sort_keys=False, default=_json_default, **kwargs)
-        fh.write("\n")
+        fh.write(text)
     return Path(path)
 
 

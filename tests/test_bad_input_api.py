@@ -245,3 +245,17 @@ def test_numpy_scalars_are_numbers_and_nan_is_not():
             GaussianMixtureEM(n_components=2, reg_covar=bad).fit(x)
     with pytest.raises(InvalidParameter, match="alpha must be a significance level"):
         GMeans(alpha=True).fit(x)
+
+
+def test_targets_take_numpy_coordinates_and_point_clouds_read_only_their_header(tmp_path, monkeypatch):
+    from leafkit.device.run import Target
+    from leafkit.io import pointclouds
+
+    t = Target(np.float32(12.5), tuple(np.array([0.1, -0.2, 0.5])))
+    assert t.leaf_angle_deg == 12.5 and t.grasp == pytest.approx((0.1, -0.2, 0.5))
+    with pytest.raises(InvalidParameter, match="grasp point"):
+        Target(grasp=(0.0, True, 1.0))
+    pts = np.random.default_rng(2).normal(size=(5000, 3))
+    path = pointclouds.write_point_cloud(tmp_path / "big.ply", pts)
+    monkeypatch.setattr(type(path), "read_bytes", lambda self: pytest.fail("the whole file was read in Python"))
+    assert np.allclose(pointclouds.read_point_cloud(path).points, pts)

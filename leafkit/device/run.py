@@ -22,7 +22,7 @@ from leafkit.device import protocol as P
 from leafkit.device.gps import Fix
 from leafkit.device.link import DeviceRefused, EndEffector, Status, TrayFull
 from leafkit.device.samplelog import SampleLog, utc_now
-from leafkit.errors import DeviceError, InvalidParameter, number
+from leafkit.errors import DeviceError, InvalidParameter, is_real, number
 
 TRAY_FULL_MESSAGE = "tray full: fit a new tray"
 
@@ -39,7 +39,7 @@ class Target:
         if self.grasp is not None:
             g = self.grasp
             if (isinstance(g, (str, bytes)) or not hasattr(g, "__len__") or len(g) != 3
-                    or any(isinstance(v, bool) or not isinstance(v, (int, float)) or v != v for v in g)):
+                    or any(not is_real(v) or v != v for v in g)):
                 raise InvalidParameter(f"grasp point must be [x, y, z] in metres, got {g!r}")
             self.grasp = tuple(float(v) for v in g)
 

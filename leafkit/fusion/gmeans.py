@@ -32,15 +32,13 @@ input checks and thread-pool set-up, more than the clustering itself.
 
 from __future__ import annotations
 
-import numbers
-
 import numba as nb
 import numpy as np
 from scipy import special
 from sklearn.base import BaseEstimator, ClusterMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from leafkit.errors import InvalidParameter, number
+from leafkit.errors import InvalidParameter, is_real, number
 
 
 @nb.njit(cache=True, nogil=True)
@@ -198,7 +196,7 @@ class GMeans(ClusterMixin, BaseEstimator):
 
     def _check_params(self):
         a = self.alpha
-        if isinstance(a, bool) or not isinstance(a, numbers.Real) or not 0 < a < 1:
+        if not is_real(a) or not 0 < a < 1:
             raise InvalidParameter(f"alpha must be a significance level in (0, 1), got {a!r}")
         number("min_separation", self.min_separation, 0.0)
         for name in ("max_clusters", "min_cluster_size", "max_test_samples", "max_iter"):

@@ -198,7 +198,7 @@ def write_frame(
     """
     import cv2
 
-    from leafkit.fsutil import _json_default
+    from leafkit.fsutil import json_text
 
     if not isinstance(name, str) or not name or name in (".", "..") or any(c in name for c in "/\\\0"):
         raise InvalidParameter(f"frame name must be a file stem without folders, got {name!r}")
@@ -216,7 +216,7 @@ def write_frame(
     truth_text = None
     if truth is not None:
         try:
-            truth_text = json.dumps(truth, indent=2, default=_json_default) + "\n"
+            truth_text = json_text(truth)
         except (TypeError, ValueError) as exc:
             raise InvalidParameter(f"truth of frame {name!r} is not JSON ({exc})") from None
     opts = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]

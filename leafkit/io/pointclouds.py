@@ -65,13 +65,14 @@ def read_point_cloud(path: str | PathLike) -> PointCloud:
     _suffix(path)
     if not path.is_file():
         raise DataNotFound(f"point-cloud file {path} does not exist")
-    head = path.read_bytes()[:64]
+    with open(path, "rb") as fh:  # the header only: the points are open3d's to read
+        head = fh.read(_HEADER_BYTES)
     want = b"ply" if path.suffix.lower() == ".ply" else None
     if want is not None and not head.startswith(want):
         raise FileFormatError(f"point-cloud file {path}: expected a PLY header ('ply'), found {head[:16]!r}")
     if want is None and not any(k in head for k in (b"VERSION", b"FIELDS", b"# .PCD")):
         raise FileFormatError(f"point-cloud file {path}: expected a PCD header (VERSION/FIELDS), found {head[:16]!r}")
-    _check_declared_size(path)
+    _check_declared_size(path, head, path.stat().st_size)
     pc = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
     pts = np.asarray(pc.points, dtype=np.float64)
     if pts.shape[0] == 0 and path.stat().st_size > 200:
@@ -85,14 +86,18 @@ _PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort"
               "int": 4, "uint": 4, "float": 4, "int32": 4, "uint32": 4, "float32": 4, "double": 8, "float64": 8}
 
 
-def _check_declared_size(path: Path) -> None:
+_HEADER_BYTES = 65536  # a PLY or PCD header is a few hundred bytes
+
+
+def _check_declared_size(path: Path, data: bytes, file_size: int) -> None:
     """FileFormatError when the header declares no point count, or more points than the file can hold.
+
+    ``data`` is the file's first bytes (its header), ``file_size`` its size in bytes.
 
     open3d trusts the header: a PCD with no POINTS line allocates millions of garbage points and a
     truncated PLY comes back padded, with only a message on stderr.  Written here because neither
     open3d nor another kept library checks a point-cloud header against the file's size.
     """
-    data = path.read_bytes()
     ply = path.suffix.lower() == ".ply"
     end = data.find(b"end_header\n" if ply else b"\nDATA ")
     if end < 0:
@@ -101,7 +106,7 @@ def _check_declared_size(path: Path) -> None:
         body_start = end + len(b"end_header\n")
     else:
         nl = data.find(b"\n", end + 1)
-        body_start = len(data) if nl < 0 else nl + 1
+        body_start = file_size if nl < 0 else nl + 1
     header = data[:body_start].decode("latin-1").splitlines()
     n, fmt, point_bytes, in_vertex = None, "ascii", 0, False
     sizes, counts = [], []
@@ -133,7 +138,7 @@ def _check_declared_size(path: Path) -> None:
     except (TypeError, ValueError):
         raise FileFormatError(f"point-cloud file {path}: the header declares no point count "
                               f"({'element vertex N' if ply else 'POINTS N'})") from None
-    body = len(data) - body_start
+    body = file_size - body_start
     need = n * (max(point_bytes, 12) if fmt == "binary" else 6)  # the fields' bytes, or "0 0 0\n" at the least
     if n < 0 or (fmt in ("ascii", "binary") and body < need):
         raise FileFormatError(f"point-cloud file {path}: the header declares {n} points but the file holds "
