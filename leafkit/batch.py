@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from leafkit.errors import DataNotFound, DeviceError, FileFormatError, InvalidParameter
+from leafkit.errors import DataNotFound, DeviceError, FileFormatError, InvalidParameter, OutputError
 
 MANIFEST = "_manifest.json"
 FORMAT = "leafkit-batch/1"
@@ -130,7 +130,10 @@ def dataset_frames(root: str | os.PathLike, split: str | None = None) -> list[Fr
         d = depth_root / sp
         if not d.is_dir():
             raise DataNotFound(f"dataset {root}: split {sp!r} not found (expected folder {d})")
-        names = sorted({p.name.split(".", 1)[0] for p in d.iterdir() if p.is_file() and not p.name.startswith(".")})
+        # depth files (.png, or .npy float metres) name the frames; a dot inside a name
+        # (row7.run2_00001, 2021-07-14.12.30) is part of it, and other files (Thumbs.db) are no frames
+        names = sorted({p.stem for p in d.iterdir()
+                        if p.is_file() and not p.name.startswith(".") and p.suffix in (".png", ".npy")})
         refs += [FrameRef(frame=f"{root.name}/{sp}/{n}", source=str(root), split=sp, name=n) for n in names]
     return refs
 
@@ -154,6 +157,16 @@ def recording_frames(path: str | os.PathLike) -> list[FrameRef]:
             "(extract the recording into a dataset folder first: leafkit recording extract)"
         )
     stamps = recording.frame_timestamps(path)
+    if not stamps:  # a recording that gives no frame is bad input, not an empty success
+        try:
+            rec = recording.open_recording(path)
+            d, c = rec.depth_stream, rec.color_stream
+            why = ("no depth image stream" if d is None else "no colour image stream" if c is None
+                   else f"no depth/colour pairs within 20 ms (depth {d.topic}, colour {c.topic})")
+        except Exception:  # noqa: BLE001 - only the reason is missing
+            why = "no depth/colour pairs"
+        raise DataNotFound(f"batch input {path}: {why}; `leafkit recording extract --max-dt-ms MS` pairs frames "
+                           "further apart into a dataset folder that batch reads")
     return [
         FrameRef(frame=f"{path.name}/{i:06d}", source=str(path), kind="recording", index=i, timestamp=float(t))
         for i, t in enumerate(stamps)
@@ -587,7 +600,7 @@ def _client(client=None, scheduler: str | None = None, n_workers: int | None = N
 
 def _locking_out(fn):
     """Run ``fn(frames, func, out, ...)`` holding :func:`leafkit.fsutil.folder_lock` on ``out`` (when it exists;
-    a new folder is created later, once the cluster is up)."""
+    a new folder is created later, once the cluster is up, and run_batch locks it then)."""
     import functools
 
     @functools.wraps(fn)
@@ -676,8 +689,19 @@ def run_batch(
     errors: dict[str, str] = dict(failed_earlier)
     workers = 0
     sched = "local"
-    with _client(client, scheduler, n_workers, processes) if todo else contextlib.nullcontext() as c:
-        _prepare_out(out, resume)  # the cluster is up (or not needed): only now is anything changed
+    with _client(client, scheduler, n_workers, processes) if todo else contextlib.nullcontext() as c, \
+            contextlib.ExitStack() as locked:
+        # the cluster is up (or not needed): only now is anything changed. A folder that did not exist
+        # when the batch began is locked as soon as it does, before anything is cleaned or written in it
+        # (re-entrant where _locking_out holds it already); a second batch racing for it is refused here.
+        from leafkit.fsutil import folder_lock, make_dir
+
+        make_dir(out, "batch output folder")
+        locked.enter_context(folder_lock(out, "batch output folder"))
+        if old is None and (out / MANIFEST).exists():  # _check_out saw no manifest: another batch wrote one
+            raise OutputError(f"another batch wrote into {out} while this one started; run this one again "
+                              "to resume or check against it")
+        _prepare_out(out, resume)
         _write_manifest(out, cfg, refs, {"state": "running"})
         try:
             if todo:

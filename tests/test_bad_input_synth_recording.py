@@ -141,10 +141,13 @@ def test_synth_force_regenerates_in_place(synth_copy, capsys):
 # ----------------------------------------------------------------------------- recordings
 
 
-def _bag(path, depth_encoding="16UC1", short=None, step=None, color_k=(40.0, 40.0, 16.0, 12.0)):
-    """A small realsense2_camera-style ROS 1 bag (raw rgb8 + 16UC1/32FC1, camera_info).
+def _bag(path, depth_encoding="16UC1", short=None, step=None, color_k=(40.0, 40.0, 16.0, 12.0), ns="/camera",
+         color_offset_ns=0, period_ns=33_333_333):
+    """A small realsense2_camera-style ROS 1 bag (raw rgb8 + 16UC1/32FC1, camera_info; no /tf_static).
 
-    ``short``: index of a depth message cut to 100 bytes; ``step``: a wrong row step for every depth message.
+    ``short``: index of a depth message cut to 100 bytes; ``step``: a wrong row step for every depth message;
+    ``ns``: the topics' namespace; ``color_offset_ns``: colour stamps later than depth by this;
+    ``period_ns``: time between frames.
     """
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
@@ -176,12 +179,12 @@ def _bag(path, depth_encoding="16UC1", short=None, step=None, color_k=(40.0, 40.
     rng = np.random.default_rng(0)
     bpp = 4 if depth_encoding == "32FC1" else 2
     with Writer(path) as w:
-        c_img = w.add_connection("/camera/color/image_raw", "sensor_msgs/msg/Image", typestore=ts)
-        c_dep = w.add_connection("/camera/depth/image_rect_raw", "sensor_msgs/msg/Image", typestore=ts)
-        c_ci = w.add_connection("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
-        c_di = w.add_connection("/camera/depth/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        c_img = w.add_connection(f"{ns}/color/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        c_dep = w.add_connection(f"{ns}/depth/image_rect_raw", "sensor_msgs/msg/Image", typestore=ts)
+        c_ci = w.add_connection(f"{ns}/color/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        c_di = w.add_connection(f"{ns}/depth/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
         for i in range(N):
-            ns = 10**9 + i * 33_333_333
+            ns = 10**9 + i * period_ns
             if bpp == 4:
                 d = rng.uniform(0.3, 2.0, (H, W)).astype("<f4").tobytes()
             else:
@@ -198,7 +201,7 @@ def _bag(path, depth_encoding="16UC1", short=None, step=None, color_k=(40.0, 40.
                 data=np.frombuffer(d, np.uint8),
             )
             cm = T["sensor_msgs/msg/Image"](
-                header=header(ns, "color"),
+                header=header(ns + color_offset_ns, "color"),
                 height=H,
                 width=W,
                 encoding="rgb8",

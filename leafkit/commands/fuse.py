@@ -63,7 +63,7 @@ def _recording_frame(path: Path, index: int):
     rec = open_recording(path)
     for fr in rec.frames():
         if fr.index == index:
-            return fr.rgb, fr.depth_m, None, rec.rig(), f"{path}#{index}"
+            return fr.rgb, fr.depth_m, None, rec, f"{path}#{index}"  # the rig is read later: --rig wins
     raise DataNotFound(f"recording {path}: no frame with index {index}")
 
 
@@ -93,6 +93,14 @@ def run(args) -> int:
         rig = CameraRig.thesis_d435i()
     elif isinstance(rig, Path):
         rig = CameraRig.from_file(rig)
+    else:  # a recording: its camera_info (and extrinsic, when recorded)
+        from leafkit.io.recordings import NO_EXTRINSIC
+
+        rec, rig = rig, rig.rig()
+        if rec.T_depth_to_color is None:
+            import sys
+
+            print(f"leafkit fuse: warning: {NO_EXTRINSIC}", file=sys.stderr)
 
     scores = None
     if args.boxes == "truth":

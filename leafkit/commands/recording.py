@@ -64,6 +64,8 @@ def run_info(args) -> int:
         print(f"  T_depth_to_color ({info['extrinsic_source']}):")
         for row in info["T_depth_to_color"]:
             print("    " + "  ".join(f"{v: .6f}" for v in row))
+    elif info["depth_topic"] and info["color_topic"]:
+        print("  T_depth_to_color: none recorded (an extracted rig.yaml would hold the identity)")
     print(f"  depth unit: {info['depth_unit_m']} m")
     return 0
 
@@ -91,4 +93,6 @@ def run_extract(args) -> int:
     if summary.get("rig") is None and summary.get("note"):
         # the frames are usable without cameras, but fusion needs them: say so where it is seen, not only in --json
         print(f"leafkit recording: warning: no rig.yaml or camera/ written: {summary['note']}", file=sys.stderr)
+    if summary.get("warning"):
+        print(f"leafkit recording: warning: {summary['warning']}", file=sys.stderr)
     return 0

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import re
 import sqlite3
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from os import PathLike
@@ -46,6 +47,12 @@ _SQLITE_MAGIC = b"SQLite format 3\x00"
 _BAG1_MAGIC = b"#ROSBAG V2.0"
 _IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 _DEPTH_ENCODINGS = ("16uc1", "mono16", "z16", "32fc1")
+
+#: What ``extract`` and ``info`` say when a recording holds no depth-to-colour extrinsic.
+NO_EXTRINSIC = ("the recording holds no depth-to-colour extrinsic (no /tf_static or RealSense extrinsic): "
+                "rig.yaml has the identity, but a D435's depth and colour imagers are about 15 mm apart; "
+                "replace camera/T_depth_to_color.yaml and rig.yaml with your calibration (leafkit calibrate) "
+                "or pass --rig to fuse and batch")
 
 
 @dataclass
@@ -129,6 +136,8 @@ class _Source:
         from rosbags.typesys import Stores, get_typestore
 
         self.path = path
+        self._reader = None  # a rosbags Reader kept open for random access (its index is parsed once)
+        self._lock = threading.Lock()  # one reader, threads of one batch worker take turns
         if path.is_dir():
             # rosbags' own message ("Expected metadata file 'x' does not exist") reads as if a file were
             # missing; a folder without metadata.yaml is simply not a bag
@@ -163,10 +172,15 @@ class _Source:
         self.topics = self._topics()  # topic -> msgtype
 
     # --- listing
+    def _sqlite_uri(self) -> str:
+        # read-only URI; as_uri() percent-encodes '#', '?' and '%' (a bare f"file:{path}" cut the
+        # name at '#'/'?', lost mode=ro and made SQLite create an empty file, or read row7%41 as row7A)
+        return Path(self.path).resolve().as_uri() + "?mode=ro"
+
     def _topics(self) -> dict[str, str]:
         if self.format == "realsense-db3":
             try:
-                con = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
+                con = sqlite3.connect(self._sqlite_uri(), uri=True)
                 rows = con.execute("SELECT name, type FROM topics").fetchall()
                 con.close()
             except sqlite3.DatabaseError as exc:
@@ -212,7 +226,7 @@ class _Source:
         if not topics:
             return
         if self.format == "realsense-db3":
-            con = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
+            con = sqlite3.connect(self._sqlite_uri(), uri=True)
             try:
                 ids = {i: n for i, n in con.execute("SELECT id, name FROM topics") if n in topics}
                 q = "SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN ({}) ORDER BY timestamp, id"
@@ -246,7 +260,7 @@ class _Source:
 
     def _rows_at(self, topic: str, log_ns: int) -> list[tuple[bytes]]:
         if self.format == "realsense-db3":
-            con = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
+            con = sqlite3.connect(self._sqlite_uri(), uri=True)
             try:
                 rows = con.execute(
                     "SELECT m.data FROM messages m JOIN topics t ON m.topic_id = t.id "
@@ -256,16 +270,30 @@ class _Source:
             finally:
                 con.close()
         else:
-            if self.format == "ros1-bag":
-                from rosbags.rosbag1 import Reader
-            else:
-                from rosbags.rosbag2 import Reader
-            with Reader(self.path) as r:
+            with self._lock:
+                if self._reader is None:
+                    if self.format == "ros1-bag":
+                        from rosbags.rosbag1 import Reader
+                    else:
+                        from rosbags.rosbag2 import Reader
+                    r = Reader(self.path)
+                    r.open()  # opening a reader per message re-read the whole index: O(frames) per frame
+                    self._reader = r
+                r = self._reader
                 conns = [c for c in r.connections if c.topic == topic]
                 rows = [
                     (raw,) for _c, _t, raw in r.messages(connections=conns, start=int(log_ns), stop=int(log_ns) + 1)
                 ]
         return rows
+
+    def close(self) -> None:
+        """Close the reader kept for random access (it is reopened when needed)."""
+        with self._lock:
+            if self._reader is not None:
+                try:
+                    self._reader.close()
+                finally:
+                    self._reader = None
 
     def _register(self, conns) -> None:
         """ROS 1 bags carry their message definitions: register types the store lacks."""
@@ -444,7 +472,8 @@ class Recording:
         return max(s, key=lambda x: x.count) if s else None
 
     def rig(self):
-        """The :class:`~leafkit.camera.CameraRig` from camera_info (identity extrinsic if none recorded)."""
+        """The :class:`~leafkit.camera.CameraRig` from camera_info (identity extrinsic if none recorded:
+        :data:`NO_EXTRINSIC`; ``extract`` and ``info`` say so)."""
         from leafkit.camera import CameraRig
 
         d, c = self.depth_stream, self.color_stream
@@ -491,6 +520,12 @@ class Recording:
         a colour frame goes to the depth frame nearest to it only.
         """
         max_dt = _check_max_dt(max_dt)
+        memo = self.__dict__.setdefault("_pairs_memo", {})  # frame() asks for them once per frame
+        if max_dt not in memo:
+            memo[max_dt] = self._pairs(max_dt)
+        return list(memo[max_dt])
+
+    def _pairs(self, max_dt: float) -> list[tuple[int, int, int, int]]:
         d, c = self.depth_stream, self.color_stream
         if d is None or c is None:
             return []
@@ -702,18 +737,25 @@ def _camera_from_info(ci, info_topic: str, image_topic: str, CameraModel) -> tup
 
 
 def _classify(topic: str, encoding: str) -> str:
+    """"depth", "color" or "other": an unambiguous encoding decides, the topic's words only otherwise.
+
+    A depth encoding (16UC1, compressedDepth, ...) is depth unless the topic names an infrared
+    imager; rgb8/bgr8/yuyv/JPEG... are colour whatever the topic says (a namespace such as
+    /depth_camera/ must not turn the colour stream into depth). mono8, PNG and unknown formats go by
+    the topic: infrared, depth, colour, in that order.
+    """
     e = encoding.lower()
     tl = topic.lower()
-    if "compresseddepth" in e or any(e.startswith(x) for x in _DEPTH_ENCODINGS) or "depth" in tl:
-        if "infrared" in tl or "/ir" in tl:
-            return "other"
+    infrared = "infrared" in tl or re.search(r"(^|/)(infra|ir)(\d*|_[^/]*)(/|$)", tl) is not None
+    if "compresseddepth" in e or any(e.startswith(x) for x in _DEPTH_ENCODINGS):
+        return "other" if infrared else "depth"
+    if any(x in e for x in ("rgb8", "bgr8", "rgba", "bgra", "yuyv", "uyvy", "yuv422", "jpeg", "jpg")):
+        return "color"
+    if infrared:
+        return "other"
+    if "depth" in tl:
         return "depth"
-    if (
-        "color" in tl
-        or "colour" in tl
-        or "rgb" in tl
-        or any(x in e for x in ("rgb8", "bgr8", "rgba", "bgra", "jpeg", "png"))
-    ):
+    if "color" in tl or "colour" in tl or "rgb" in tl or "png" in e:
         return "color"
     return "other"
 
@@ -821,6 +863,8 @@ def _cached(path: str | PathLike) -> Recording:
     key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
     if key not in _OPEN:
         if len(_OPEN) >= 4:
+            for rec in _OPEN.values():
+                rec._src.close()
             _OPEN.clear()
         _OPEN[key] = open_recording(p)
     return _OPEN[key]
@@ -952,6 +996,8 @@ def extract(
             )
             calib_io.write_rig(tmp / "rig.yaml", rig)
             cams = {"rig": "rig.yaml", "extrinsic_source": rec.extrinsic_source}
+            if rec.T_depth_to_color is None:
+                cams["warning"] = NO_EXTRINSIC
         except FileFormatError as exc:
             cams = {"rig": None, "note": str(exc)}
         layout.write_data_yaml(

@@ -1,0 +1,147 @@
+"""Recordings as field teams name and make them: odd file names, namespaces, no extrinsic, no pairs."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from test_bad_input_synth_recording import N, _bag, _cli
+from test_recordings import N_FRAMES, _realsense_db3
+
+from leafkit import batch
+from leafkit.errors import DataNotFound, OutputError
+from leafkit.io import recordings
+from leafkit.io.recordings import NO_EXTRINSIC, extract, open_recording, recording_info
+
+
+@pytest.fixture(scope="module")
+def db3(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rs") / "field.db3"
+    _realsense_db3(path)
+    return path
+
+
+@pytest.mark.parametrize("name", ["row7 #2.db3", "what?.db3", "row7%41.db3", "a&b=c.db3"])
+def test_db3_names_with_uri_characters(db3, tmp_path, name):
+    # the SQLite URI used to be f"file:{path}?mode=ro": '#' and '?' cut the name (mode=ro lost, SQLite
+    # created an empty file "row7 "), and %41 opened row7A.db3
+    rec_path = tmp_path / name
+    shutil.copy(db3, rec_path)
+    if name == "row7%41.db3":
+        (tmp_path / "row7A.db3").write_bytes(b"")  # what the old URI opened instead
+    before = sorted(p.name for p in tmp_path.iterdir())
+    info = recording_info(rec_path)
+    assert info["pairs"] == N_FRAMES
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing created beside it
+    fr = recordings.read_frame(rec_path, 1)
+    assert fr["depth_mm"].shape == (fr["rig"].depth.height, fr["rig"].depth.width)
+
+
+@pytest.mark.parametrize("ns", ["/depth_camera", "/irrigation_rig", "/camera"])
+def test_stream_kinds_follow_the_encoding_not_the_namespace(tmp_path, ns):
+    path = _bag(tmp_path / "ns.bag", ns=ns)
+    rec = open_recording(path)
+    assert rec.depth_stream.topic == f"{ns}/depth/image_rect_raw"
+    assert rec.color_stream.topic == f"{ns}/color/image_raw"
+    assert len(rec.pairs()) == N
+
+
+def test_classification_rules():
+    c = recordings._classify
+    assert c("/depth_camera/color/image_raw", "rgb8") == "color"  # an explicit colour encoding wins
+    assert c("/irrigation_rig/depth/image_raw", "16UC1") == "depth"  # '/ir' inside a word is no infrared
+    assert c("/camera/infra1/image_rect_raw", "mono8") == "other"
+    assert c("/camera/ir/image", "mono16") == "other"
+    assert c("/device_0/sensor_0/Infrared_1/image/data", "mono8") == "other"
+    assert c("/camera/depth/compressed", "png") == "depth"  # an ambiguous format goes by the topic
+    assert c("/camera/color/image_raw", "mono8") == "color"
+    assert c("/camera/aligned_depth_to_color/image_raw", "16UC1") == "depth"
+
+
+def test_a_recording_without_extrinsic_says_so(tmp_path, capsys):
+    path = _bag(tmp_path / "noext.bag")
+    summary = extract(path, tmp_path / "ex", progress=False)
+    assert summary["rig"] == "rig.yaml" and summary["warning"] == NO_EXTRINSIC
+    assert _cli(["recording", "extract", str(path), "--out", str(tmp_path / "ex2")]) == 0
+    err = capsys.readouterr().err
+    assert "warning:" in err and "identity" in err and "15 mm" in err
+    assert _cli(["recording", "info", str(path)]) == 0
+    assert "T_depth_to_color: none recorded" in capsys.readouterr().out
+    # fuse on the recording warns too, and --rig replaces the recording's cameras
+    assert _cli(["fuse", str(path), "--boxes", "truth"]) == 2  # no truth beside a recording
+    assert "warning:" in capsys.readouterr().err
+
+
+def test_a_recording_with_extrinsic_does_not_warn(db3, tmp_path):
+    summary = extract(db3, tmp_path / "ex", progress=False)
+    assert summary["extrinsic_source"] and "warning" not in summary
+
+
+def test_batch_refuses_a_recording_that_gives_no_frame(tmp_path, capsys):
+    late = _bag(tmp_path / "late.bag", color_offset_ns=25_000_000, period_ns=100_000_000)  # 10 fps, colour 25 ms late
+    with pytest.raises(DataNotFound, match="no depth/colour pairs within 20 ms.*--max-dt-ms"):
+        batch.discover_frames([late])
+    out = tmp_path / "res.parquet"
+    assert _cli(["batch", str(late), "--out", str(out)]) == 2
+    assert "late.bag" in capsys.readouterr().err and not out.exists()
+    assert len(open_recording(late).pairs(0.03)) == N  # extract --max-dt-ms 30 would pair them
+
+
+def test_dataset_frame_names_keep_their_dots(tmp_path):
+    root = tmp_path / "ds"
+    (root / "depth" / "test").mkdir(parents=True)
+    names = ["row7.run2_00000", "row7.run2_00001", "2021-07-14.12.30"]
+    for n in names:
+        np.save(root / "depth" / "test" / f"{n}.npy", np.ones((4, 4), np.float32))
+    (root / "depth" / "test" / "Thumbs.db").write_bytes(b"x")  # not a frame
+    refs = batch.discover_frames([root])
+    assert sorted(r.name for r in refs) == sorted(names)
+
+
+def test_reading_frames_opens_the_bag_once(tmp_path, monkeypatch):
+    from rosbags.rosbag1 import Reader
+
+    path = _bag(tmp_path / "once.bag")
+    opened = []
+    real_open = Reader.open
+    monkeypatch.setattr(Reader, "open", lambda self: (opened.append(1), real_open(self))[1])
+    recordings._OPEN.clear()
+    n = len(recordings.frame_timestamps(path))
+    first = len(opened)  # indexing the recording
+    for i in range(n):
+        recordings.read_frame(path, i)
+    assert len(opened) - first <= 1  # one reader kept for random access, not one per message
+
+
+def test_batch_into_a_new_folder_is_locked_once_created(tmp_path, monkeypatch):
+    # two batches into one new folder: the one that finds it created and locked by the other is refused
+    import test_batch
+
+    ds = test_batch.make_dataset(tmp_path / "ds", 2)
+    out = tmp_path / "res.parquet"
+    real = batch._check_out
+    holder = []
+
+    def check_then_race(o, cfg, resume):
+        old = real(o, cfg, resume)
+        o.mkdir()
+        holder.append(subprocess.Popen(
+            [sys.executable, "-c", "import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDONLY); "
+             "fcntl.flock(fd, fcntl.LOCK_EX); print('locked', flush=True); time.sleep(60)", str(o)],
+            stdout=subprocess.PIPE, text=True))
+        assert holder[0].stdout.readline().strip() == "locked"
+        return old
+
+    monkeypatch.setattr(batch, "_check_out", check_then_race)
+    try:
+        with pytest.raises(OutputError, match="another leafkit run is writing"):
+            batch.run_batch(batch.discover_frames([ds]), test_batch.depth_stats, out, client=None, n_workers=1,
+                            processes=False, config=test_batch.CONFIG, progress=False)
+    finally:
+        for p in holder:
+            p.kill()
+            p.wait()
+    assert list(out.iterdir()) == []  # nothing written into the other run's folder
