@@ -58,10 +58,12 @@ def _guard(handler):
     def wrapped(args) -> int:
         import sqlite3
 
-        from leafkit.errors import DeviceError, FileFormatError
+        from leafkit.errors import DeviceError, FileFormatError, LeafkitError
 
         try:
             return handler(args)
+        except LeafkitError:  # already one line (DataNotFound is also an OSError: keep its own words)
+            raise
         except sqlite3.Error as exc:
             raise FileFormatError(f"sample log {getattr(args, 'log', None)}: {exc}") from None
         except OSError as exc:
@@ -85,12 +87,15 @@ def _load_targets(path):
     from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
 
     p = Path(path)
+    if p.is_dir():
+        raise DataNotFound(f"targets file {p} is a folder; name the JSON file")
     if not p.is_file():
         raise DataNotFound(f"targets file {p} does not exist")
+    raw = p.read_bytes()
     try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise FileFormatError(f"targets file {p}: not JSON ({exc})") from None
+        doc = json.loads(raw.decode("utf-8"))
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise FileFormatError(f"targets file {p}: not JSON ({str(exc)[:200]})") from None
     try:
         targets, skipped = targets_from_fusion(doc)
     except ValueError as exc:
@@ -101,7 +106,10 @@ def _load_targets(path):
     if skipped:
         print(f"leafkit device run: {p}: {skipped} empty leaf estimate(s) skipped, {len(targets)} target(s) left",
               file=sys.stderr)
-    return targets
+    import hashlib
+
+    # the targets' name in the log: the same file content is the same job (a rerun finishes it)
+    return targets, hashlib.sha1(raw).hexdigest()[:16]
 
 
 def _run(args) -> int:
@@ -110,26 +118,32 @@ def _run(args) -> int:
     from leafkit.device.link import EndEffector
     from leafkit.device.run import TrayFull, run_samples
     from leafkit.device.samplelog import SampleLog
-    from leafkit.errors import positive
+    from leafkit.errors import number, positive
 
     positive("--timeout", args.timeout, "s")
     positive("--gps-wait", args.gps_wait, "s")
-    targets = _load_targets(args.targets) if args.targets else None
+    number("--retries", args.retries, 0, 1000, integer=True)
+    targets, key = _load_targets(args.targets) if args.targets else (None, None)
     if targets is not None and len(targets) < args.samples:
         print(f"leafkit device run: {len(targets)} target(s) for {args.samples} samples: the last "
               f"{args.samples - len(targets)} are logged without a leaf angle or grasp point", file=sys.stderr)
     log = SampleLog(args.log)
     ee = gps = None
     try:
-        ee = EndEffector(args.port, timeout=args.timeout, retries=max(0, args.retries))
+        ee = EndEffector(args.port, timeout=args.timeout, retries=args.retries)
         gps = GpsReader(args.gps, wait_s=args.gps_wait) if args.gps else None
         try:
-            result = run_samples(ee, log, args.samples, gps=gps, targets=targets, progress=not args.json)
+            result = run_samples(ee, log, args.samples, gps=gps, targets=targets, progress=not args.json,
+                                 targets_key=key)
             code = 0
         except TrayFull as exc:
             result = exc.result
             print(f"leafkit device run: {exc}", file=sys.stderr)
             code = EXIT_TRAY_FULL
+        if result.already_logged:
+            print(f"leafkit device run: {result.already_logged} of the {args.samples} sample(s) for {args.targets} "
+                  "were already in the log (an earlier run of this command): they were not taken again",
+                  file=sys.stderr)
         summary = result.as_dict()
         summary["log"] = str(log.path)
         summary["exit"] = code

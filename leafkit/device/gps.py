@@ -96,9 +96,22 @@ class GpsReader:
             self.bad_sentences += 1
             return None
         kind = getattr(msg, "sentence_type", "")
-        if kind == "RMC" and getattr(msg, "datestamp", None):
-            self._date = msg.datestamp
-        return msg if kind == "GGA" else None
+        try:
+            if kind == "RMC":
+                day = msg.datestamp  # pynmea2 gives a date, or raises / leaves the raw text when it is malformed
+                if day is not None and not isinstance(day, dt.date):
+                    raise ValueError("bad date")
+                if day is not None:
+                    self._date = day
+                return None
+            if kind != "GGA":
+                return None
+            return _gga_fields(msg)
+        except (ValueError, TypeError, AttributeError, OverflowError):
+            # a sentence whose checksum is right but whose fields are not numbers (sats "1x", an empty
+            # coordinate with a fix, latitude 91 deg): counted and skipped, never a traceback or a 0,0 fix
+            self.bad_sentences += 1
+            return None
 
     def fix(self) -> Fix:
         """Wait up to ``wait_s`` for a GGA sentence and return the fix for a sample taken now."""
@@ -125,8 +138,8 @@ class GpsReader:
         now = self._clock()
         quality = None
         if latest is not None:
-            quality = int(latest.gps_qual or 0)
-            if quality > 0 and latest.latitude is not None:
+            quality = latest["quality"]
+            if quality > 0 and latest["lat"] is not None:
                 self._last_valid = (now, latest)
                 return self._make("ok", quality, latest, 0.0)
         if self._last_valid is not None:
@@ -134,15 +147,47 @@ class GpsReader:
             return self._make("stale", quality, gga, now - t)
         return Fix(state="none", quality=quality)
 
-    def _make(self, state: str, quality: int | None, gga, age: float) -> Fix:
+    def _make(self, state: str, quality: int | None, gga: dict, age: float) -> Fix:
         utc = None
-        if gga.timestamp is not None:
+        if gga["time"] is not None:
             day = self._date or dt.datetime.now(dt.UTC).date()
-            utc = dt.datetime.combine(day, gga.timestamp).replace(tzinfo=dt.UTC).isoformat()
-        alt = float(gga.altitude) if gga.altitude not in (None, "") else None
-        return Fix(state=state, quality=quality, lat=round(float(gga.latitude), 9), lon=round(float(gga.longitude), 9),
-                   alt=alt, age_s=round(age, 3), gps_utc=utc, sats=int(gga.num_sats) if gga.num_sats else None,
-                   hdop=float(gga.horizontal_dil) if gga.horizontal_dil else None)
+            utc = dt.datetime.combine(day, gga["time"]).replace(tzinfo=dt.UTC).isoformat()
+        return Fix(state=state, quality=quality, lat=round(gga["lat"], 9), lon=round(gga["lon"], 9), alt=gga["alt"],
+                   age_s=round(age, 3), gps_utc=utc, sats=gga["sats"], hdop=gga["hdop"])
+
+
+def _gga_fields(msg) -> dict:
+    """The numbers of a GGA sentence, checked: ValueError when a field is not what it must be.
+
+    With a fix (quality > 0) the position must be there and on the Earth: pynmea2 reads an empty
+    coordinate as 0.0, which must not become a fix at 0 N 0 E.
+    """
+    import math
+
+    def opt(raw, conv):
+        return None if raw in (None, "") else conv(raw)
+
+    quality = opt(msg.gps_qual, int) or 0
+    if quality < 0:
+        raise ValueError("negative fix quality")
+    lat = lon = None
+    if quality > 0:
+        if not msg.lat or not msg.lon or not msg.lat_dir or not msg.lon_dir:
+            raise ValueError("a fix without a position")
+        lat, lon = float(msg.latitude), float(msg.longitude)
+        if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
+            raise ValueError("a position off the Earth")
+    alt = opt(msg.altitude, float)
+    hdop = opt(msg.horizontal_dil, float)
+    if (alt is not None and not math.isfinite(alt)) or (hdop is not None and not (math.isfinite(hdop) and hdop >= 0)):
+        raise ValueError("bad altitude or HDOP")
+    sats = opt(msg.num_sats, int)
+    if sats is not None and sats < 0:
+        raise ValueError("negative satellite count")
+    t = msg.timestamp
+    if t is not None and not isinstance(t, dt.time):
+        raise ValueError("bad time")
+    return {"quality": quality, "lat": lat, "lon": lon, "alt": alt, "hdop": hdop, "sats": sats, "time": t}
 
 
 # ------------------------------------------------------------------------------------------
@@ -175,6 +220,9 @@ class GpsSim:
 
         if not 0 < rate_hz <= 20:
             raise InvalidParameter(f"sim://gps rate_hz must be in (0, 20], got {rate_hz!r}")
+        if not -90 <= lat <= 90 or not -180 <= lon <= 180 or not -1000 <= alt <= 1e5:
+            raise InvalidParameter(f"sim://gps position must be lat in [-90, 90], lon in [-180, 180] and alt in "
+                                   f"[-1000, 100000] m, got lat={lat!r} lon={lon!r} alt={alt!r}")
         for name, p in (("outage", outage), ("silent", silent), ("garble", garble)):
             if not 0 <= p <= 1:
                 raise InvalidParameter(f"sim://gps {name} must be a probability in [0, 1], got {p!r}")

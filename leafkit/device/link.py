@@ -12,11 +12,12 @@ names the port, the command and what went wrong.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
 from leafkit.device import protocol as P
-from leafkit.errors import DeviceError, number
+from leafkit.errors import DeviceError, InvalidParameter, number
 
 
 class DeviceRefused(DeviceError):
@@ -85,9 +86,18 @@ class EndEffector:
         self.url = url
         self.timeout = float(timeout)
         self.retries = int(retries)
+        if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+            raise InvalidParameter(f"retries must be a whole number >= 0, got {retries!r}")
+        # a device file (/dev/ttyACM0) is opened exclusively (flock): a second run on the same port is
+        # refused instead of splitting the replies with the first; URLs (sim://, socket://) have no such lock
+        extra = {"exclusive": True} if os.name == "posix" and "://" not in url else {}
         try:
-            self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=self.timeout, write_timeout=2.0)
+            self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=self.timeout, write_timeout=2.0,
+                                              **extra)
         except (serial.SerialException, OSError) as exc:
+            if "exclusively lock" in str(exc):
+                raise DeviceError(f"end-effector port {url!r} is in use by another program (is another "
+                                  "`leafkit device` running?)") from None
             raise DeviceError(f"cannot open end-effector port {url!r}: {exc}") from None
         except ValueError as exc:
             if isinstance(exc, DeviceError) or type(exc).__module__.startswith("leafkit"):
@@ -196,6 +206,7 @@ class EndEffector:
         why = "no reply"
         tries = 0
         busy_wait = 0.0
+        free_boots = 3  # a board that resets when the port opens (DTR) is not a failed try, three times
         while tries <= self.retries:
             if tries:
                 self.stats["retries"] += 1
@@ -214,6 +225,9 @@ class EndEffector:
                             break
                         if reply.name == "BOOT":  # it reset while we waited: ask again at once
                             why = "the device restarted"
+                            if free_boots > 0:
+                                free_boots -= 1
+                                tries -= 1
                             resend = True
                             break
                         continue

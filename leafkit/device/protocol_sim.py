@@ -78,6 +78,8 @@ class Serial(SerialBase):
                 faults = Faults.parse(opts.pop("faults", ""))
                 seed = int(opts.pop("seed", "0"))
                 delay = float(opts.pop("delay_ms", "0"))
+                if not 0 <= delay <= 10_000:  # NaN fails too
+                    raise InvalidParameter(f"sim:// delay_ms must be 0..10000 ms, got {delay!r}")
                 state = opts.pop("state", None) or None
                 trace = opts.pop("trace", "0") not in ("0", "false", "no")
                 self._dtr_reset = opts.pop("dtr_reset", "1") not in ("0", "false", "no")

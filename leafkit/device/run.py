@@ -15,6 +15,7 @@ retry, restart or reset can put two discs in one hole.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 
@@ -39,7 +40,7 @@ class Target:
         if self.grasp is not None:
             g = self.grasp
             if (isinstance(g, (str, bytes)) or not hasattr(g, "__len__") or len(g) != 3
-                    or any(not is_real(v) or v != v for v in g)):
+                    or any(not is_real(v) or not math.isfinite(v) for v in g)):
                 raise InvalidParameter(f"grasp point must be [x, y, z] in metres, got {g!r}")
             self.grasp = tuple(float(v) for v in g)
 
@@ -92,6 +93,9 @@ def targets_from_fusion(doc) -> tuple[list[Target], int]:
                     out.append(Target.from_estimate(lf))
                 except InvalidParameter as exc:
                     raise ValueError(f"item {i} leaf {j}: {exc}") from None
+                except (TypeError, AttributeError):  # angles_deg or grasp_points of the wrong shape
+                    raise ValueError(f"item {i} leaf {j}: 'angles_deg' and 'grasp_points' must be lists, one entry "
+                                     "per component") from None
         else:
             unknown = set(item) - {"leaf_angle_deg", "grasp"}
             if unknown:
@@ -113,10 +117,12 @@ class RunResult:
     reason: str = "done"  # done | tray_full
     holes_used: int = 0
     link: dict = field(default_factory=dict)
+    already_logged: int = 0  # samples of the same targets (targets_key) an earlier call logged
 
     def as_dict(self) -> dict:
         return {"run": self.run_id, "tray": self.tray, "taken": self.taken, "reconciled": self.reconciled,
-                "reason": self.reason, "holes_used": self.holes_used, "link": self.link}
+                "reason": self.reason, "holes_used": self.holes_used, "link": self.link,
+                "already_logged": self.already_logged}
 
 
 def reconcile(log: SampleLog, run_id: int, st: Status, holes: int) -> list[dict]:
@@ -145,7 +151,7 @@ def reconcile(log: SampleLog, run_id: int, st: Status, holes: int) -> list[dict]
 
 def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iterable[Target] | None = None,
                 synthetic: bool | None = None, lid_wait_s: float = 120.0, progress: bool = False,
-                on_event=None) -> RunResult:
+                on_event=None, targets_key: str | None = None) -> RunResult:
     """Take ``n`` samples into the device's current tray, logging each one.
 
     Parameters
@@ -158,6 +164,13 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
         Without one every sample is recorded with gps_state 'none'.
     targets : iterable of Target, optional
         Leaf angle and grasp point for each sample, in order.
+    targets_key : str, optional
+        Names the targets (the CLI uses a hash of the targets file's content).  Each
+        sample is logged with ``"<key>#<index>"``, and a call with a key whose targets
+        the log already holds (an earlier call that crashed or was stopped) skips those
+        targets and counts them towards ``n``: running the same command again finishes
+        the job instead of sampling the same leaves twice.  ``result.already_logged``
+        says how many were found.
     synthetic : bool, optional
         Mark the run synthetic (default: True for a ``sim://`` port).
     on_event : callable(dict), optional
@@ -176,11 +189,23 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
         raise InvalidParameter(f"samples must be 1..{holes} (holes in a tray), got {n}")
     if synthetic is None:
         synthetic = ee.url.lower().startswith("sim://")
-    it: Iterator[Target] = iter(targets) if targets is not None else iter(())
+    tlist = list(targets) if targets is not None else []
+    it: Iterator[tuple[int, Target]] | None = None  # made after the first settling (the log is then current)
     current: Target | None = None
+    current_name: str | None = None
     emit = on_event or (lambda ev: None)
 
     st = ee.status()
+    full_tray = (st.filled | st.unc) == (1 << holes) - 1
+    earlier = [r for r in log.runs() if r["tray"] == st.tray and r["holes"] == holes]
+    if full_tray and earlier and not any(r["tray"] == st.tray for r in log.open_runs()):
+        # the tray's run was closed as full: say so again without opening an empty run for it
+        result = RunResult(run_id=earlier[-1]["id"], tray=st.tray, reason="tray_full", holes_used=holes,
+                           link=dict(ee.stats, boots_seen=ee.boots_seen))
+        exc = TrayFull(f"{TRAY_FULL_MESSAGE} (tray {st.tray}: all {holes} holes used, run {result.run_id}; took 0 "
+                       f"of {n} samples; run `leafkit device new-tray` after fitting it)")
+        exc.result = result
+        raise exc
     run = log.open_run(ee.url, st.tray, holes, synthetic)
     result = RunResult(run_id=run["id"], tray=st.tray)
     mine: set[int] = set()
@@ -204,7 +229,8 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
             if st.tray != result.tray:
                 log.close_run(result.run_id, f"device reports tray {st.tray}")
                 run = log.open_run(ee.url, st.tray, holes, synthetic)
-                result = RunResult(run_id=run["id"], tray=st.tray, taken=result.taken)
+                result = RunResult(run_id=run["id"], tray=st.tray, taken=result.taken,
+                                   already_logged=result.already_logged)
             for ch in reconcile(log, result.run_id, st, holes):
                 result.reconciled.append(ch)
                 if ch["id"] in mine and ch["status"] in ("stored", "flagged"):
@@ -212,9 +238,17 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
                     current = None
                     if bar:
                         bar.update(1)
+            if it is None:
+                done = log.targets_taken(targets_key) if targets_key else set()
+                result.already_logged = len(done)
+                n_now = n - len(done)
+                if bar and n_now < n:
+                    bar.total = max(n_now, 0)
+                    bar.refresh()
+                it = ((i, t) for i, t in enumerate(tlist) if i not in done)
             used = st.filled | st.unc
             full = used == (1 << holes) - 1
-            if len(result.taken) >= n:
+            if len(result.taken) >= n_now:
                 break
             if full:
                 result.reason = "tray_full"
@@ -232,10 +266,11 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
                 _try(ee.advance(h), refusals)
                 continue
             if current is None:
-                current = next(it, Target())
+                idx, current = next(it, (None, Target()))
+                current_name = f"{targets_key}#{idx}" if targets_key and idx is not None else None
             fix = gps.fix() if gps is not None else Fix.missing()
             sid = log.intent(result.run_id, h, fix, utc=utc_now(), leaf_angle_deg=current.leaf_angle_deg,
-                             grasp=current.grasp)
+                             grasp=current.grasp, target=current_name)
             mine.add(sid)
             emit({"t": ee.now(), "event": "sample", "hole": h, "gps": fix.state})
             r = ee.sample(h)

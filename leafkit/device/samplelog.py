@@ -62,7 +62,8 @@ CREATE TABLE IF NOT EXISTS samples(
   gps_age_s REAL, gps_utc TEXT, sats INTEGER, hdop REAL,
   leaf_angle_deg REAL, grasp_x REAL, grasp_y REAL, grasp_z REAL,
   status TEXT NOT NULL CHECK (status IN ('intent', 'stored', 'flagged', 'aborted')),
-  note TEXT
+  note TEXT,
+  target TEXT
 );
 CREATE UNIQUE INDEX IF NOT EXISTS one_live_sample_per_hole ON samples(run, hole)
   WHERE status IN ('intent', 'stored', 'flagged');
@@ -96,28 +97,95 @@ class SampleLog:
     def __init__(self, path: str | os.PathLike, durable: bool = True, create: bool = True):
         self.path = Path(path)
         self._holes: dict[int, int] = {}
+        self.writable = bool(create)
         memory = str(path) == ":memory:"
         if not create and not memory and not self.path.exists():
             raise DataNotFound(f"sample log {self.path} does not exist")
-        if not memory:
+        if not create and not memory and self.path.is_dir():
+            raise DataNotFound(f"sample log {self.path} is a folder; name the log file")
+        if create and not memory:
             self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock_fd = None
+        if create and not memory:
+            self._lock()
         try:
             self.db = sqlite3.connect(self.path, isolation_level=None, timeout=10.0)
             self.db.row_factory = sqlite3.Row
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute(f"PRAGMA synchronous={'FULL' if durable else 'OFF'}")
+            self.db.execute(f"PRAGMA synchronous={'FULL' if durable else 'OFF'}")  # connection settings only
             self.db.execute("PRAGMA foreign_keys=ON")
-            self.db.executescript(_SCHEMA)
-            row = self.db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
-            if row is None:
-                self.db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
-            elif int(row[0]) != SCHEMA_VERSION:
-                raise FileFormatError(f"sample log {self.path} has schema {row[0]}, expected {SCHEMA_VERSION}")
+            self._check_or_create(create)
         except sqlite3.DatabaseError as exc:
             raise FileFormatError(f"sample log {self.path} is not a usable SQLite database: {exc}") from None
 
+    def _lock(self) -> None:
+        """One writer at a time: an exclusive flock on the log file (gone with the process, so a killed
+        run never leaves it locked); readers (``leafkit samples``) take none."""
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - no flock on this platform
+            return
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except IsADirectoryError:
+            raise DataNotFound(f"sample log {self.path} is a folder; name the log file") from None
+        except OSError as exc:
+            raise FileFormatError(f"sample log {self.path} cannot be opened: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise FileFormatError(f"sample log {self.path} is in use by another `leafkit device` run; wait for it "
+                                  "to finish (one run writes a log at a time)") from None
+        self._lock_fd = fd
+
+    def _check_or_create(self, create: bool) -> None:
+        """Read the schema first; write only into a new file or a leafkit log, and only when ``create``.
+
+        A read-only command (``create=False``: ``leafkit samples``) never changes the file; a database
+        that is not a sample log is refused before anything is written into it.
+        """
+        tables = {r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        if not tables:
+            if not create:
+                raise FileFormatError(f"sample log {self.path} is empty: no run was ever logged in it")
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.executescript(_SCHEMA)
+            self.db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
+            return
+        if not {"meta", "runs", "samples"} <= tables:
+            raise FileFormatError(f"{self.path} is not a leafkit sample log (it holds the table(s) "
+                                  f"{', '.join(sorted(tables)[:5])})")
+        row = self.db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
+        try:
+            version = int(row[0]) if row is not None else None
+        except (TypeError, ValueError):
+            version = None
+        if version != SCHEMA_VERSION:
+            found = "no schema" if row is None else f"schema {row[0]!r}"
+            raise FileFormatError(f"sample log {self.path} has {found}, expected {SCHEMA_VERSION}")
+        if create:
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.executescript(_SCHEMA)
+            cols = {r[1] for r in self.db.execute("PRAGMA table_info(samples)")}
+            if "target" not in cols:  # a log written before targets were named: the column is added, nothing else
+                self.db.execute("ALTER TABLE samples ADD COLUMN target TEXT")
+            self._checkpoint("PASSIVE")
+
+    def _checkpoint(self, mode: str = "PASSIVE") -> None:
+        """Copy the write-ahead log into the main file, so that the .sqlite file alone holds every
+        record written so far (a copy of it without its -wal file is not missing the last samples)."""
+        if self.writable:
+            self.db.execute(f"PRAGMA wal_checkpoint({mode})")
+
     def close(self) -> None:
+        try:
+            self._checkpoint("TRUNCATE")
+        except sqlite3.Error:  # noqa: S110 - another reader holds the WAL: the next writer checkpoints it
+            pass
         self.db.close()
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # releases the flock
+            self._lock_fd = None
 
     def __enter__(self) -> SampleLog:
         return self
@@ -154,8 +222,9 @@ class SampleLog:
 
     # -- samples -------------------------------------------------------------------------
     def intent(self, run_id: int, hole: int, fix, utc: str | None = None, leaf_angle_deg: float | None = None,
-               grasp: tuple[float, float, float] | None = None) -> int:
-        """Write a sample about to be punched; returns its id.  ``fix`` is a :class:`~leafkit.device.gps.Fix`."""
+               grasp: tuple[float, float, float] | None = None, target: str | None = None) -> int:
+        """Write a sample about to be punched; returns its id.  ``fix`` is a :class:`~leafkit.device.gps.Fix`;
+        ``target`` names the target it was taken for ("<targets key>#<index>", :meth:`targets_taken`)."""
         holes = self._holes.get(run_id)
         if holes is None:
             holes = self._holes[run_id] = self.run(run_id)["holes"]
@@ -167,11 +236,14 @@ class SampleLog:
         try:
             cur = self.db.execute(
                 "INSERT INTO samples(run, hole, utc, lat, lon, alt, fix_quality, gps_state, gps_age_s, gps_utc, sats, hdop,"
-                " leaf_angle_deg, grasp_x, grasp_y, grasp_z, status) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?, 'intent')",
+                " leaf_angle_deg, grasp_x, grasp_y, grasp_z, status, target)"
+                " VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?, 'intent', ?)",
                 (run_id, int(hole), utc or utc_now(), fix.lat, fix.lon, fix.alt, fix.quality, fix.state, fix.age_s,
-                 fix.gps_utc, fix.sats, fix.hdop, None if leaf_angle_deg is None else float(leaf_angle_deg), *g))
+                 fix.gps_utc, fix.sats, fix.hdop, None if leaf_angle_deg is None else float(leaf_angle_deg), *g,
+                 target))
         except sqlite3.IntegrityError:
             raise InvalidParameter(f"run {run_id} already has a sample at hole {hole}") from None
+        self._checkpoint()
         return int(cur.lastrowid)
 
     def _set(self, sample_id: int, status: str, note: str | None, from_status: str = "intent") -> None:
@@ -181,6 +253,7 @@ class SampleLog:
             row = self.db.execute("SELECT status FROM samples WHERE id=?", (sample_id,)).fetchone()
             raise InvalidParameter(f"sample {sample_id} cannot become {status}: it is "
                                    f"{row['status'] if row else 'missing'}, expected {from_status}")
+        self._checkpoint()
 
     def confirm(self, sample_id: int, note: str | None = None) -> None:
         self._set(sample_id, "stored", note)
@@ -190,6 +263,14 @@ class SampleLog:
 
     def abort(self, sample_id: int, note: str) -> None:
         self._set(sample_id, "aborted", note)
+
+    def targets_taken(self, key: str) -> set[int]:
+        """Indices of the targets of ``key`` (a targets file's content hash) that a live sample holds
+        (intent, stored or flagged, in any run): what a rerun of the same command must not sample again."""
+        rows = self.db.execute("SELECT target FROM samples WHERE target IS NOT NULL "
+                               "AND status IN ('intent', 'stored', 'flagged')").fetchall()
+        head = f"{key}#"
+        return {int(r[0][len(head):]) for r in rows if r[0].startswith(head) and r[0][len(head):].isdigit()}
 
     def samples(self, run_id: int | None = None, statuses=STATUSES) -> list[sqlite3.Row]:
         q = f"SELECT * FROM samples WHERE status IN ({','.join('?' * len(statuses))})"
@@ -219,6 +300,16 @@ class SampleLog:
         """Write the label sheet as CSV (atomically); returns the number of samples."""
         from leafkit.fsutil import atomic_write
 
+        target = Path(out)
+        if str(self.path) != ":memory:":
+            mine = {Path(str(self.path) + sfx).resolve() for sfx in ("", "-wal", "-shm", "-journal")}
+            if target.resolve() in mine:
+                raise InvalidParameter(f"the CSV {out} would replace the sample log itself; name another file")
+        if target.is_file():
+            with open(target, "rb") as fh:
+                if fh.read(16) == b"SQLite format 3\x00":
+                    raise InvalidParameter(f"{out} is an SQLite database (a sample log?), not a CSV: "
+                                           "it is not overwritten; name another file")
         rows = self.export_rows()
         with atomic_write(out) as fh:
             w = csv.DictWriter(fh, fieldnames=EXPORT_COLUMNS, lineterminator="\n")
