@@ -521,14 +521,22 @@ def _check_out(out: Path, config: dict[str, Any], resume: bool) -> dict[str, Any
         return None
     if (out / MANIFEST).exists():
         old = read_manifest(out)
-        if resume and old.get("config") != json.loads(json.dumps(config, default=str)):
+        new = json.loads(json.dumps(config, default=str))
+        if resume and old.get("config") != new:
+            was = old.get("config") if isinstance(old.get("config"), dict) else {}
+            keys = sorted(k for k in set(was) | set(new) if was.get(k) != new.get(k))
+            diff = "; ".join(f"{k}: {str(was.get(k))[:60]} -> {str(new.get(k))[:60]}" for k in keys[:4])
             raise InvalidParameter(
-                f"batch output {out} was written with config {old.get('config')}, not {config}; "
+                f"batch output {out} was written with another configuration ({diff}); "
                 "use another --out or --no-resume to start over"
             )
         return old
     if any(out.glob("part-*.parquet")):
         raise FileFormatError(f"batch output {out}: part files without {MANIFEST}; not a leafkit batch folder")
+    others = [p for p in out.iterdir() if not p.name.startswith(".")]
+    if others:  # a folder of something else (STL files, a dataset): never write parts among them
+        raise InvalidParameter(f"batch output {out} is a folder of other files ({others[0].name}, ...), not a batch "
+                               "output; name a new or empty folder")
     return None
 
 

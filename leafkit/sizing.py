@@ -115,8 +115,13 @@ def stepper_indexing(holes: int = HOLES, step_angle_deg: float = STEP_ANGLE_DEG,
     step = positive("step angle", step_angle_deg, "deg")
     if isinstance(microsteps, bool) or not isinstance(microsteps, (int, np.integer)) or microsteps < 1:
         raise InvalidParameter(f"microsteps must be a whole number >= 1, got {microsteps!r}")
+    if step > 360.0:
+        raise InvalidParameter(f"step angle must be at most 360 deg, got {step_angle_deg!r}")
     per_sample = 360.0 / holes
     steps = per_sample / (step / microsteps)
+    if steps < 1 - 1e-9:  # a hole closer to the next than one (micro)step cannot be indexed at all
+        raise InvalidParameter(f"holes={holes} leaves {per_sample:.3g} deg per sample, less than one step of "
+                               f"{step / microsteps:g} deg; at most {int(360.0 / (step / microsteps) + 1e-9)} holes")
     if abs(steps - round(steps)) > 1e-9:
         full = round(360.0 / step) * microsteps
         ok = [h for h in range(1, full + 1) if full % h == 0]

@@ -421,8 +421,8 @@ def test_resuming_a_batch_made_with_other_fusion_settings_is_refused(tmp_path):
     out.mkdir()
     before = {k: v for k, v in now.items() if k != "fusion"}  # what an earlier version wrote
     batch._write_manifest(out, before, [], {"state": "finished"})
-    with pytest.raises(InvalidParameter, match="was written with config"):
-        batch._check_out(out, step.describe(), resume=True)
+    with pytest.raises(InvalidParameter, match=r"was written with another configuration \(fusion: None -> "):
+        batch._check_out(out, step.describe(), resume=True)  # the message names what differs, not both configs
     batch._write_manifest(out, now, [], {"state": "finished"})
     assert batch._check_out(out, step.describe(), resume=True)["config"] == now
 

@@ -187,8 +187,9 @@ def export(
     names = parse_parts(parts)
     if not 0 < tolerance <= 0.05:
         raise InvalidParameter(f"STL chord tolerance must be in (0, 0.05] mm for printing, got {tolerance!r}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from leafkit.fsutil import make_dir
+
+    out = make_dir(out_dir, "CAD output folder")  # a file in the way is one line, not FileExistsError
     t0 = time.perf_counter()
     files = []
     jobs = [(n, f) for n in names for f in fmts]

@@ -239,11 +239,19 @@ def _check_field(section: str, f: dataclasses.Field, value: Any) -> Any:
     name = f"{section}.{f.name}"
     if f.name == "name":
         return str(value)
-    if section == "tray" and f.name == "radius" and isinstance(value, str):
-        if value.strip().lower() == "auto":
-            return "auto"
-        raise InvalidParameter(f"{name} must be a number of mm or 'auto', got {value!r}")
+    if section == "tray" and f.name == "radius" and isinstance(value, str) and value.strip().lower() == "auto":
+        return "auto"
     is_int = f.type in ("int", int)
+    if isinstance(value, str):  # YAML 1.1 reads 1e3 (no dot) as text: a number written so is still a number
+        try:
+            num = float(value)
+        except ValueError:
+            num = None
+        if num is None or not math.isfinite(num):
+            if section == "tray" and f.name == "radius":
+                raise InvalidParameter(f"{name} must be a number of mm or 'auto', got {value!r}")
+            raise InvalidParameter(f"{name} must be {'a whole number' if is_int else 'a number'}, got {value!r}")
+        value = int(num) if is_int and num.is_integer() else num
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         kind = "a whole number" if is_int else "a number"
         raise InvalidParameter(f"{name} must be {kind}, got {value!r}")
@@ -726,12 +734,16 @@ def load(path: str | Path | None = None, overrides: Iterable[str] | dict[str, An
         data = yaml.safe_load(path.read_text()) if path.exists() else {}
     else:
         path = Path(path)
+        if path.is_dir():
+            raise DataNotFound(f"parameter file {path} is a folder; name the YAML file")
         if not path.exists():
             raise DataNotFound(f"parameter file {path} does not exist")
         try:
             data = yaml.safe_load(path.read_text())
         except yaml.YAMLError as exc:
             raise FileFormatError(f"{path}: not valid YAML ({exc})") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise FileFormatError(f"{path}: cannot be read as a YAML text ({exc})") from None
     if data is not None and not isinstance(data, dict):
         raise FileFormatError(f"{path}: expected a mapping of sections, got {type(data).__name__}")
     base = EndEffector.from_dict(data, validate=False)

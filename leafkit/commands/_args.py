@@ -44,4 +44,8 @@ score_threshold = _ranged(float, lambda v: 0.0 <= v < 1.0, "a number in [0, 1)",
                           "A minimum detection score: in [0, 1) (a score of 1 would keep no box).")
 nms_iou = _ranged(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]",
                   "An NMS overlap threshold: in (0, 1] (0 would suppress every overlapping box).")
+resamples = _ranged(int, lambda v: 100 <= v <= 1_000_000, "an integer in [100, 1000000]",
+                    "Bootstrap resamples: at least 100 (the interval needs them), at most a million (memory).")
+img_size = _ranged(int, lambda v: 64 <= v <= 2048 and v % 32 == 0, "a multiple of 32 in [64, 2048]",
+                   "A detector input size in pixels: a multiple of 32 (the network's stride), 64 to 2048.")
 angle_deg = _ranged(float, lambda v: 0.0 <= v <= 180.0, "an angle in [0, 180] degrees", "An angle in degrees, 0 to 180.")

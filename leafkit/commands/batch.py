@@ -42,7 +42,7 @@ def register(sub) -> None:
         "--workers", type=_args.positive_int, default=None, help="LocalCluster worker processes (default: CPU count)"
     )
     p.add_argument(
-        "--score", type=_args.unit_float, default=None,
+        "--score", type=_args.score_threshold, default=None,
         help="detector score threshold (default: the detector's operating point from training, else 0.5)",
     )  # fmt: skip
     p.add_argument("--no-resume", action="store_true", help="start over instead of skipping frames already written")
@@ -86,6 +86,10 @@ def run(args) -> int:
         batch.check_scheduler_address(args.scheduler)
     if args.rig is not None and not Path(args.rig).is_file():
         raise DataNotFound(f"--rig {args.rig}: no such rig file")
+    if args.rig is not None:  # read it now: a bad rig file is one line before the cluster starts
+        from leafkit.camera import CameraRig
+
+        CameraRig.from_file(args.rig)
     frames = batch.discover_frames(args.inputs, split=args.split)
     if args.frame_func:
         if args.rig is not None:

@@ -22,7 +22,7 @@ def register(sub) -> None:
     t.add_argument("--csv", default=None, help="table file (default: data/table_5_1.csv)")
     t.add_argument("--seed", type=_args.seed, default=0, help="bootstrap seed, an integer >= 0 (default 0)")
     t.add_argument(
-        "--resamples", type=_args.positive_int, default=9999, help="bootstrap resamples, >= 100 (default 9999)"
+        "--resamples", type=_args.resamples, default=9999, help="bootstrap resamples, 100..1000000 (default 9999)"
     )
     t.add_argument("--json", action="store_true", help="print JSON")
     t.set_defaults(func=run_table)
@@ -43,7 +43,7 @@ def register(sub) -> None:
     s.add_argument("--no-detector", action="store_true", help="evaluate with truth boxes only")
     s.add_argument("--iou", type=_args.unit_float, default=0.5, help="IoU threshold of a box match (default 0.5)")
     s.add_argument(
-        "--score-threshold", type=_args.unit_float, default=None,
+        "--score-threshold", type=_args.score_threshold, default=None,
         help="detector score threshold (default: the detector's operating point from training, else 0.5)",
     )  # fmt: skip
     s.add_argument(

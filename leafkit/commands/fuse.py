@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from leafkit.commands._args import nonneg_int, positive_float, unit_float
+from leafkit.commands._args import nonneg_int, positive_float, score_threshold
 
 
 def register(sub) -> None:
@@ -23,7 +23,7 @@ def register(sub) -> None:
     p.add_argument("--boxes", required=True, metavar="truth|WEIGHTS", help="'truth' or a detector weights file")
     p.add_argument("--index", type=nonneg_int, default=None, help="frame index in a recording (default 0)")
     p.add_argument("--rig", metavar="YAML", help="camera rig file (default: the dataset's rig.yaml, else the thesis D435i)")
-    p.add_argument("--score-threshold", type=unit_float, default=0.5, help="detector boxes below this score are dropped")
+    p.add_argument("--score-threshold", type=score_threshold, default=0.5, help="detector boxes below this score are dropped")
     p.add_argument("--max-depth", type=positive_float, default=None, help="drop points farther than this (m); default 1.0")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)

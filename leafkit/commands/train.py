@@ -2,7 +2,17 @@
 
 from __future__ import annotations
 
-from leafkit.commands._args import positive_int, seed
+from leafkit.commands._args import _ranged, img_size, positive_int, seed
+
+
+def _max_threads() -> int:
+    from leafkit.detect.train import max_threads  # lazily: torch is heavy
+
+    return max_threads()
+
+
+threads = _ranged(int, lambda v: 1 <= v <= _max_threads(), "an integer from 1 to 4x the CPUs",
+                  "CPU threads for training: 1 to 4x the CPUs.")
 
 
 def register(sub) -> None:
@@ -11,10 +21,11 @@ def register(sub) -> None:
     p.add_argument("--config", default="quick", help="named configuration: quick (CPU minutes), thesis (Table 3.1, GPU), thesis-multistep, smoke")
     p.add_argument("--out", required=True, help="run folder for model.pt, last.pt, curves.csv, metrics.json")
     p.add_argument("--epochs", type=positive_int, help="override the number of epochs")
-    p.add_argument("--img-size", type=positive_int, help="override the network input size (multiple of 32)")
+    p.add_argument("--img-size", type=img_size, help="override the network input size (a multiple of 32, 64..2048)")
     p.add_argument("--batch-size", type=positive_int, help="override the batch size")
     p.add_argument("--seed", type=seed, help="override the seed")
-    p.add_argument("--threads", type=positive_int, help="override the CPU threads (1 is faster when other jobs share the cores)")
+    p.add_argument("--threads", type=threads, help="override the CPU threads (1 is faster when other jobs share the cores; "
+                   "at most 4x the CPUs)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--amp", choices=("off", "bf16", "auto"),
                    help="bfloat16 autocast of the forward pass (auto: where the hardware has it; quick's default)")

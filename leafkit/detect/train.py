@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -42,6 +43,11 @@ from typing import Callable
 import numpy as np
 
 from leafkit.errors import InvalidParameter, number
+
+
+def max_threads() -> int:
+    """The most CPU threads training uses: 4x the CPUs (at least 8)."""
+    return max(4 * (os.cpu_count() or 1), 8)
 
 
 @dataclass
@@ -95,8 +101,10 @@ class TrainConfig:
     max_test_images: int | None = None
 
     def __post_init__(self):
-        if self.img_size % 32 or self.img_size < 32:
-            raise InvalidParameter(f"img_size must be a positive multiple of 32, got {self.img_size}")
+        # below 64 px the smallest head's map is 1x1 (batch norm fails); above 2048 px one image is ~50 MB
+        if isinstance(self.img_size, bool) or not isinstance(self.img_size, int) or self.img_size % 32 \
+                or not 64 <= self.img_size <= 2048:
+            raise InvalidParameter(f"img_size must be a multiple of 32 in [64, 2048], got {self.img_size!r}")
         for name in ("epochs", "batch_size"):
             if int(getattr(self, name)) < 1:
                 raise InvalidParameter(f"{name} must be >= 1, got {getattr(self, name)!r}")
@@ -361,7 +369,9 @@ def train(
     if synthetic is None:
         synthetic = bool(meta.get("synthetic", False))
     if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
+        # more threads than 4x the CPUs only wait for each other (and 100000 made OpenBLAS fail to start
+        # its threads and crash); a saved run's count from a bigger machine is capped, not refused
+        torch.set_num_threads(min(int(cfg.threads), max_threads()))
     from leafkit.detect.infer import resolve_device
 
     device = resolve_device(cfg.device)

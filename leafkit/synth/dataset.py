@@ -50,7 +50,7 @@ def _checked(n, seed, split, params, noise, rig, workers):
     """Every parameter of a dataset, checked before any file is touched -> (n, seed, split, params, rig, workers)."""
     from leafkit.camera import CameraRig
 
-    n = number("n (number of frames)", n, 1, integer=True)
+    n = number("n (number of frames)", n, 1, 1_000_000, integer=True)  # 1e6 frames: about 1 TB of PNGs
     seed = number("seed", seed, 0, integer=True)
     sp = parse_split(split, n)
     if isinstance(params, dict):

@@ -1,0 +1,68 @@
+"""Option values at and beyond their sensible limits: usage errors (exit 2) before any work, never a traceback."""
+
+from __future__ import annotations
+
+import pytest
+import test_batch
+
+from leafkit.cli import main
+
+
+def _run(argv, capsys):
+    try:
+        rc = main(argv)
+    except SystemExit as exc:  # argparse usage errors
+        rc = exc.code
+    return rc, capsys.readouterr().err.strip()
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["fuse", "x.png", "--boxes", "truth", "--score-threshold", "1"], "argument --score-threshold: must be a number in [0, 1)"),
+    (["batch", "ds", "--out", "o", "--score", "1"], "argument --score: must be a number in [0, 1)"),
+    (["evaluate", "synthetic", "--score-threshold", "1"], "argument --score-threshold"),
+    (["evaluate", "table-5-1", "--resamples", "99"], "argument --resamples: must be an integer in [100, 1000000]"),
+    (["evaluate", "table-5-1", "--resamples", "100000000000"], "argument --resamples"),
+    (["train", "--data", "d", "--config", "smoke", "--out", "r", "--img-size", "32"], "multiple of 32 in [64, 2048]"),
+    (["train", "--data", "d", "--config", "smoke", "--out", "r", "--img-size", "100000000"], "argument --img-size"),
+    (["train", "--data", "d", "--config", "smoke", "--out", "r", "--threads", "100000"], "argument --threads"),
+    (["synth", "--out", "{tmp}/big", "--n", "99999999999999999999"], "n (number of frames) must be an integer from 1"),
+    (["size", "--holes", "100000000000000000000"], "less than one step of 1.8 deg; at most 200 holes"),
+    (["size", "--step-angle-deg", "400", "--holes", "1"], "step angle must be at most 360 deg"),
+])
+def test_limits_are_one_line(argv, needle, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rc, err = _run([a.format(tmp=tmp_path) for a in argv], capsys)
+    assert rc == 2 and needle in err and "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "big").exists() and not (tmp_path / "r").exists() and not (tmp_path / "o").exists()
+
+
+def test_wrong_kinds_of_path_are_one_line(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    rc, err = _run(["cad", "export", "--out", str(afile), "--parts", "punch", "--no-assembly"], capsys)
+    assert rc == 2 and "it is a file, not a folder" in err and afile.read_text() == "x"
+    rc, err = _run(["cad", "check", "--params", str(tmp_path)], capsys)
+    assert rc == 2 and "is a folder; name the YAML file" in err
+
+
+def test_cad_numbers_in_exponent_notation(tmp_path, capsys):
+    # YAML 1.1 reads 1e2 (no dot) as text; it is still the number 100
+    rc1, _ = _run(["cad", "params", "--set", "tray.radius=1e2", "--save", str(tmp_path / "a.yaml")], capsys)
+    rc2, _ = _run(["cad", "params", "--set", "tray.radius=100.0", "--save", str(tmp_path / "b.yaml")], capsys)
+    assert rc1 == rc2 == 0 and (tmp_path / "a.yaml").read_text() == (tmp_path / "b.yaml").read_text()
+    rc, err = _run(["cad", "check", "--set", "tray.radius=abc"], capsys)
+    assert rc == 2 and "tray.radius must be a number of mm or 'auto', got 'abc'" in err
+
+
+def test_batch_refuses_a_folder_of_other_files_and_a_bad_rig_before_any_work(tmp_path, capsys):
+    ds = test_batch.make_dataset(tmp_path / "ds", 2)
+    parts = tmp_path / "cadout"
+    parts.mkdir()
+    (parts / "tray.stl").write_text("solid tray\nendsolid tray\n")
+    rc, err = _run(["batch", str(ds), "--out", str(parts)], capsys)
+    assert rc == 2 and "is a folder of other files (tray.stl" in err
+    assert sorted(p.name for p in parts.iterdir()) == ["tray.stl"]
+    bad = tmp_path / "rig.yaml"
+    bad.write_text("not: a rig\n")
+    rc, err = _run(["batch", str(ds), "--out", str(tmp_path / "res"), "--rig", str(bad)], capsys)
+    assert rc == 2 and "rig.yaml" in err and not (tmp_path / "res").exists()
