@@ -173,6 +173,19 @@ def recording_frames(path: str | os.PathLike) -> list[FrameRef]:
     ]
 
 
+def _season_members(folder: Path) -> list[Path]:
+    """The recordings and dataset folders directly inside ``folder`` (sorted by name)."""
+    out = []
+    for q in sorted(folder.iterdir()):
+        if q.name.startswith("."):
+            continue
+        if q.is_file() and q.suffix.lower() in (".db3", ".bag"):
+            out.append(q)
+        elif q.is_dir() and ((q / "metadata.yaml").exists() or (q / "depth").is_dir()):
+            out.append(q)
+    return out
+
+
 def discover_frames(inputs: Iterable[str | os.PathLike], split: str | None = None) -> list[FrameRef]:
     """Frames of every input: dataset folders and recording files, in the order given."""
     if isinstance(inputs, (str, os.PathLike)):
@@ -182,8 +195,12 @@ def discover_frames(inputs: Iterable[str | os.PathLike], split: str | None = Non
         if not isinstance(inp, (str, os.PathLike)):
             raise InvalidParameter(f"batch inputs must be paths, got {inp!r}")
         p = Path(inp)
-        if p.is_dir() and not (p / "depth").is_dir() and (any(p.glob("*.db3")) or (p / "metadata.yaml").exists()):
+        if p.is_dir() and not (p / "depth").is_dir() and (p / "metadata.yaml").exists():
             refs += recording_frames(p)  # a ROS 2 bag folder
+        elif p.is_dir() and not (p / "depth").is_dir() and _season_members(p):
+            # a season folder: its recordings (.db3, .bag, ROS 2 bag folders) and dataset folders, by name
+            for q in _season_members(p):
+                refs += recording_frames(q) if q.is_file() or (q / "metadata.yaml").exists() else dataset_frames(q, split)
         elif p.is_dir():
             refs += dataset_frames(p, split)
         elif p.is_file():
@@ -491,6 +508,39 @@ def _config_of(func: Any, config: dict[str, Any] | None) -> dict[str, Any]:
     return {"function": f"{getattr(func, '__module__', '?')}.{getattr(func, '__qualname__', repr(func))}"}
 
 
+def _stat(p: Path) -> list[int]:
+    st = p.stat()
+    return [st.st_size, st.st_mtime_ns]
+
+
+def input_fingerprints(refs: Sequence[FrameRef], func: Any = None) -> dict[str, Any]:
+    """What identifies the inputs' contents, per input: a recording's size and modification time, a
+    dataset's frame files (count, total size, newest time) and its ``rig.yaml``; and a ``--rig`` file.
+
+    Stored in the manifest; a resumed batch whose inputs changed is refused (their frame ids stay the
+    same, so their old rows would otherwise stand beside new ones).
+    """
+    out: dict[str, Any] = {}
+    for src in dict.fromkeys(r.source for r in refs):
+        p = Path(src)
+        key = str(p.resolve())
+        try:
+            if p.is_file():
+                out[key] = _stat(p)
+            elif p.is_dir():
+                files = [q for sub in ("depth", "images", "truth") if (p / sub).is_dir()
+                         for q in (p / sub).rglob("*") if q.is_file()] or [q for q in p.iterdir() if q.is_file()]
+                stats = [q.stat() for q in files]
+                out[key] = [len(stats), sum(st.st_size for st in stats), max((st.st_mtime_ns for st in stats), default=0),
+                            _stat(p / "rig.yaml") if (p / "rig.yaml").is_file() else None]
+        except OSError:  # an input that vanished: discover_frames or the frame itself says so
+            continue
+    rig = getattr(func, "rig", None)
+    if isinstance(rig, (str, os.PathLike)) and Path(rig).is_file():
+        out[f"--rig {Path(rig).resolve()}"] = _stat(Path(rig))
+    return out
+
+
 def _write_manifest(out: Path, config: dict[str, Any], refs: Sequence[FrameRef], extra: dict[str, Any]) -> None:
     from leafkit import __version__
     from leafkit.fsutil import write_json
@@ -678,6 +728,14 @@ def run_batch(
     if scheduler and client is None:
         check_scheduler_address(scheduler)
     old = _check_out(out, cfg, resume)
+    inputs = input_fingerprints(refs, func)
+    if resume and old is not None and isinstance(old.get("inputs"), dict):
+        changed = sorted(k for k, v in inputs.items() if k in old["inputs"] and old["inputs"][k] != v)
+        if changed:
+            raise InvalidParameter(
+                f"batch output {out}: input(s) changed since its rows were written ({', '.join(changed[:3])}"
+                f"{', ...' if len(changed) > 3 else ''}: other size, time or files); resuming would mix old and "
+                "new rows: use --no-resume to start over, or another --out")
     unfinished = None
     if resume and old is not None and old.get("state") != "finished":
         unfinished = (
@@ -710,7 +768,7 @@ def run_batch(
             raise OutputError(f"another batch wrote into {out} while this one started; run this one again "
                               "to resume or check against it")
         _prepare_out(out, resume)
-        _write_manifest(out, cfg, refs, {"state": "running"})
+        _write_manifest(out, cfg, refs, {"state": "running", "inputs": inputs})
         try:
             if todo:
                 from distributed import as_completed
@@ -740,18 +798,19 @@ def run_batch(
                             errors[ref.frame] = first_line(bad[0].get("error"))
                         bar.update(1)
                         if time.monotonic() - last > manifest_every_s:
-                            _write_manifest(out, cfg, refs, {"state": "running"})
+                            _write_manifest(out, cfg, refs, {"state": "running", "inputs": inputs})
                             last = time.monotonic()
                 finally:
                     bar.close()
         except BaseException as exc:  # stopped (Ctrl-C, a lost scheduler, an unwritable part): say so, then re-raise
             with contextlib.suppress(Exception):
-                _write_manifest(out, cfg, refs, {"state": "interrupted", "error": first_line(_describe(exc))})
+                _write_manifest(out, cfg, refs, {"state": "interrupted", "error": first_line(_describe(exc)), "inputs": inputs})
             raise
     seconds = time.perf_counter() - t0
     _write_manifest(
         out, cfg, refs,
-        {"state": "finished", "frames_failed_this_run": n_failed, "frames_failed": n_failed + len(failed_earlier)},
+        {"state": "finished", "frames_failed_this_run": n_failed, "frames_failed": n_failed + len(failed_earlier),
+         "inputs": inputs},
     )  # fmt: skip
     return BatchSummary(
         out=str(out),

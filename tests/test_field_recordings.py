@@ -145,3 +145,49 @@ def test_batch_into_a_new_folder_is_locked_once_created(tmp_path, monkeypatch):
             p.kill()
             p.wait()
     assert list(out.iterdir()) == []  # nothing written into the other run's folder
+
+
+def test_resuming_after_an_input_changed_is_refused(tmp_path):
+    import os
+
+    import test_batch
+
+    from leafkit.errors import InvalidParameter
+
+    ds = test_batch.make_dataset(tmp_path / "ds", 2)
+    out = tmp_path / "res.parquet"
+
+    def run(**kw):
+        return batch.run_batch(batch.discover_frames([ds]), test_batch.depth_stats, out, n_workers=1, processes=False,
+                               config=test_batch.CONFIG, progress=False, **kw)
+
+    assert run().frames_processed == 2
+    assert run().frames_processed == 0  # unchanged: resumed, nothing to do
+    depth = next((ds / "depth" / "field").glob("*.npy"))
+    np.save(depth, np.full((48, 64), 0.5, np.float32))  # the same frame ids, other data
+    os.utime(depth, ns=(depth.stat().st_atime_ns, depth.stat().st_mtime_ns + 10**9))
+    with pytest.raises(InvalidParameter, match="input\\(s\\) changed since its rows were written"):
+        run()
+    assert run(resume=False).frames_processed == 2  # --no-resume starts over
+    (ds / "rig.yaml").write_text("edited")
+    with pytest.raises(InvalidParameter, match="changed"):
+        run()
+
+
+def test_a_season_folder_of_recordings_and_datasets(db3, tmp_path, capsys):
+    import test_batch
+
+    season = tmp_path / "season"
+    season.mkdir()
+    shutil.copy(db3, season / "row1.db3")
+    shutil.copy(db3, season / "row2.db3")
+    test_batch.make_dataset(season / "plot3", 2)
+    (season / "notes.txt").write_text("not an input")
+    refs = batch.discover_frames([season])
+    # by name; notes.txt is no input
+    assert [r.frame.split("/")[0] for r in refs] == ["plot3"] * 2 + ["row1.db3"] * N_FRAMES + ["row2.db3"] * N_FRAMES
+    trunc = tmp_path / "cut.bag"
+    data = _bag(tmp_path / "whole.bag").read_bytes()
+    trunc.write_bytes(data[: int(len(data) * 0.9)])
+    assert _cli(["recording", "info", str(trunc)]) == 2
+    assert "rosbag reindex" in capsys.readouterr().err

@@ -195,7 +195,9 @@ class _Source:
                 with Reader(self.path) as r:
                     return {c.topic: c.msgtype for c in r.connections}
             except Exception as exc:  # rosbags raises its own ReaderError types
-                raise FileFormatError(f"recording {self.path}: not a readable ROS 1 bag ({_one_line(exc)})") from None
+                raise FileFormatError(f"recording {self.path}: not a readable ROS 1 bag ({_one_line(exc)}); a bag cut "
+                                      "short (power loss while recording) loses its index: `rosbag reindex` "
+                                      "rebuilds it") from None
         from rosbags.rosbag2 import Reader
 
         try:
