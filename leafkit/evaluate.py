@@ -363,8 +363,11 @@ def table_5_1_summary(
         name: bootstrap_ci(m, c, name, n_resamples=n_resamples, seed=seed, groups=df["leaf"].to_numpy())
         for name in _STATS
     }
+    from leafkit import paths
+
+    own = path is not None and Path(path).resolve() != Path(paths.data_file(TABLE_5_1_FILE)).resolve()
     out: dict[str, Any] = {
-        "source": "Table 5.1 of the thesis (section 5.2), data/table_5_1.csv",
+        "source": str(path) if own else "Table 5.1 of the thesis (section 5.2), data/table_5_1.csv",
         "synthetic": False,
         "n": met.n,
         "n_leaves": int(df["leaf"].nunique()),
@@ -379,7 +382,11 @@ def table_5_1_summary(
         "bland_altman": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in met.bland_altman.items()},
         "thesis": {"rmse_table_deg": THESIS_RMSE_TABLE_DEG, "rmse_conclusion_deg": THESIS_RMSE_CONCLUSION_DEG},
     }
-    disc = []
+    disc: list[str] = []
+    if own:  # a user's own table: the thesis's printed figures say nothing about it
+        del out["thesis"]
+        out["discrepancies"] = disc
+        return out
     if round(met.rmse_deg, 2) != THESIS_RMSE_TABLE_DEG:
         disc.append(f"Table 5.1 prints RMSE {THESIS_RMSE_TABLE_DEG} but its rows give {met.rmse_deg:.4f}")
     if abs(met.rmse_deg - THESIS_RMSE_CONCLUSION_DEG) > 5e-5:

@@ -66,3 +66,32 @@ def test_batch_refuses_a_folder_of_other_files_and_a_bad_rig_before_any_work(tmp
     bad.write_text("not: a rig\n")
     rc, err = _run(["batch", str(ds), "--out", str(tmp_path / "res"), "--rig", str(bad)], capsys)
     assert rc == 2 and "rig.yaml" in err and not (tmp_path / "res").exists()
+
+
+def test_calibrate_synth_into_an_earlier_set_leaves_only_the_new_views(tmp_path, capsys):
+    out = tmp_path / "boards"
+    assert main(["calibrate", "synth", "--out", str(out), "--n", "5"]) == 0
+    (out / "mine.txt").write_text("a user's file stays")
+    assert main(["calibrate", "synth", "--out", str(out), "--n", "2", "--seed", "5"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["board_000.png", "board_001.png", "mine.txt", "truth.json"]
+    capsys.readouterr()
+
+
+def test_a_truth_file_without_leaves_is_not_one():
+    from leafkit.errors import FileFormatError
+    from leafkit.io.dataset import target_boxes
+
+    with pytest.raises(FileFormatError, match="expected 'leaves'"):
+        target_boxes({}, "truth of x")
+    assert target_boxes({"leaves": []}).shape == (0, 4)  # a frame without leaves is fine
+
+
+def test_an_own_table_is_not_compared_with_the_thesis(tmp_path, capsys):
+    own = tmp_path / "own.csv"
+    own.write_text("leaf,measured_deg,computed_deg\n1,10,11\n1,20,19\n2,30,33\n2,40,40\n")
+    assert main(["evaluate", "table-5-1", "--csv", str(own), "--resamples", "200", "--json"]) == 0
+    import json
+
+    out = json.loads(capsys.readouterr().out)
+    assert out["source"] == str(own) and "thesis" not in out and out["discrepancies"] == []
+    assert out["rmse_deg"] == pytest.approx((1 + 1 + 9 + 0) ** 0.5 / 2, abs=1e-4)

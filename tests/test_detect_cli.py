@@ -29,6 +29,15 @@ def test_train_writes_run_folder(trained):
     assert m["config"] == "smoke" and m["n_train_images"] == 8
 
 
+def test_a_trained_run_is_not_replaced_without_force(trained, capsys):
+    data, run = trained
+    before = (run / "model.pt").read_bytes()
+    assert main(["train", "--data", str(data), "--config", "smoke", "--out", str(run), "--img-size", "64"]) == 2
+    err = capsys.readouterr().err
+    assert "holds a trained run (model.pt, last.pt)" in err and "--force" in err
+    assert (run / "model.pt").read_bytes() == before
+
+
 def test_evaluate_detector_json_keys(trained, capsys):
     data, run = trained
     capsys.readouterr()

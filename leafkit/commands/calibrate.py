@@ -161,6 +161,26 @@ def _check_out_dir(out: str, will_write) -> Path:
     return p
 
 
+def _old_synth_views(out: Path) -> set[str]:
+    """The files an earlier ``calibrate synth`` wrote into ``out`` (from its truth.json; none otherwise)."""
+    import json
+
+    try:
+        old = json.loads((out / "truth.json").read_text())
+    except (OSError, ValueError):
+        return set()
+    if not isinstance(old, dict) or old.get("synthetic") is not True or not isinstance(old.get("views"), list):
+        return set()
+    names = set()
+    for v in old["views"]:
+        if isinstance(v, dict):
+            for k in ("image", "cloud"):
+                n = v.get(k)
+                if isinstance(n, str) and re.fullmatch(r"board_\d{3,}(\.png|_lidar\.npy)", n):
+                    names.add(n)
+    return names
+
+
 def _expand_images(items: list[str]) -> list[Path]:
     from leafkit.errors import DataNotFound
 
@@ -363,7 +383,10 @@ def run_synth(args) -> int:
                 entry["cloud"] = cname
             truth["views"].append(entry)
         write_json(tmp / "truth.json", truth)
+        stale = _old_synth_views(out) - set(names)
         replace_entries(tmp, out, [*names, "truth.json"])
+    for name in sorted(stale):  # the earlier set's views beyond this one's: calibrate would read them too
+        (out / name).unlink(missing_ok=True)
     summary = {"out": str(out), "n": len(items), "synthetic": True, "lidar": bool(args.lidar)}
     if args.json:
         print_json(summary)

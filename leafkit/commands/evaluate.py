@@ -98,7 +98,8 @@ def run_table(args) -> int:
         return 0
     ci = out["ci95"]
     ba = out["bland_altman"]
-    print(f"Table 5.1: {out['n']} rolling angles of {out['n_leaves']} leaves (measured vs computed)")
+    name = "Table 5.1" if "thesis" in out else out["source"]
+    print(f"{name}: {out['n']} rolling angles of {out['n_leaves']} leaves (measured vs computed)")
     print(f"  RMSE  {out['rmse_deg']:8.4f} deg   95% CI [{ci['rmse_deg'][0]:.2f}, {ci['rmse_deg'][1]:.2f}]")
     print(f"  MAE   {out['mae_deg']:8.4f} deg   95% CI [{ci['mae_deg'][0]:.2f}, {ci['mae_deg'][1]:.2f}]")
     print(f"  bias  {out['bias_deg']:8.4f} deg   95% CI [{ci['bias_deg'][0]:.2f}, {ci['bias_deg'][1]:.2f}]")

@@ -30,6 +30,8 @@ def register(sub) -> None:
     p.add_argument("--amp", choices=("off", "bf16", "auto"),
                    help="bfloat16 autocast of the forward pass (auto: where the hardware has it; quick's default)")
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
+    p.add_argument("--force", action="store_true", help="start a new run in RUN even if it holds a trained model "
+                   "(model.pt and last.pt are replaced when the new run saves)")
     p.add_argument("--json", action="store_true", help="print the final metrics as JSON")
     p.set_defaults(func=run)
 
@@ -45,6 +47,14 @@ def run(args) -> int:
         if value is not None:
             overrides[key] = value
     cfg = get_config(args.config, **overrides)
+    from pathlib import Path
+
+    from leafkit.errors import OutputError
+
+    held = [n for n in ("model.pt", "last.pt") if (Path(args.out) / n).is_file()]
+    if held and not (args.resume or args.force):
+        raise OutputError(f"--out {args.out} holds a trained run ({', '.join(held)}): --resume continues it, "
+                          "--force starts over in it, or name another folder")
     result = train(args.data, cfg, args.out, resume=args.resume, progress=True,
                    log=lambda msg: print(msg, file=sys.stderr))
     if args.json:

@@ -336,7 +336,7 @@ def read_data_yaml(root: str | PathLike) -> dict:
 def target_boxes(truth: dict, where: str = "truth") -> np.ndarray:
     """(N, 4) xyxy boxes of a frame's target leaves (truth JSON), in their order; FileFormatError naming
     ``where`` when ``leaves`` is not a list of objects with a ``box`` of 4 finite numbers."""
-    leaves = truth.get("leaves", []) if isinstance(truth, dict) else None
+    leaves = truth.get("leaves") if isinstance(truth, dict) else None  # a truth without 'leaves' is not one
     if not isinstance(leaves, list) or not all(isinstance(leaf, dict) and "box" in leaf for leaf in leaves):
         raise FileFormatError(f"{where}: expected 'leaves', a list of objects with a 'box' [x1, y1, x2, y2]")
     leaves = [leaf for leaf in leaves if leaf.get("target", True)]
