@@ -142,12 +142,12 @@ def test_synth_force_regenerates_in_place(synth_copy, capsys):
 
 
 def _bag(path, depth_encoding="16UC1", short=None, step=None, color_k=(40.0, 40.0, 16.0, 12.0), ns="/camera",
-         color_offset_ns=0, period_ns=33_333_333):
+         color_offset_ns=0, period_ns=33_333_333, color_info_size=None):
     """A small realsense2_camera-style ROS 1 bag (raw rgb8 + 16UC1/32FC1, camera_info; no /tf_static).
 
     ``short``: index of a depth message cut to 100 bytes; ``step``: a wrong row step for every depth message;
     ``ns``: the topics' namespace; ``color_offset_ns``: colour stamps later than depth by this;
-    ``period_ns``: time between frames.
+    ``period_ns``: time between frames; ``color_info_size``: (w, h) the colour camera_info claims.
     """
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
@@ -162,10 +162,11 @@ def _bag(path, depth_encoding="16UC1", short=None, step=None, color_k=(40.0, 40.
 
     def info(ns, frame, k):
         fx, fy, cx, cy = k
+        w, h = color_info_size if (frame == "color" and color_info_size) else (W, H)
         return T["sensor_msgs/msg/CameraInfo"](
             header=header(ns, frame),
-            height=H,
-            width=W,
+            height=h,
+            width=w,
             distortion_model="plumb_bob",
             D=np.zeros(5),
             K=np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], float),

@@ -191,3 +191,15 @@ def test_a_season_folder_of_recordings_and_datasets(db3, tmp_path, capsys):
     trunc.write_bytes(data[: int(len(data) * 0.9)])
     assert _cli(["recording", "info", str(trunc)]) == 2
     assert "rosbag reindex" in capsys.readouterr().err
+
+
+def test_camera_info_of_another_resolution_is_unusable(tmp_path, capsys):
+    from test_bad_input_synth_recording import H, W
+
+    path = _bag(tmp_path / "res.bag", color_info_size=(2 * W, 2 * H))
+    rec = open_recording(path)
+    assert rec.color_stream.camera is None
+    assert f"is for {2 * W}x{2 * H} images, the stream's are {W}x{H}" in rec.color_stream.camera_note
+    assert rec.depth_stream.camera is not None
+    assert _cli(["recording", "extract", str(path), "--out", str(tmp_path / "ex")]) == 0
+    assert "no rig.yaml or camera/ written" in capsys.readouterr().err

@@ -696,6 +696,10 @@ def open_recording(path: str | PathLike) -> Recording:
             )
             continue
         s.camera, s.camera_note = _camera_from_info(infos[best], best, s.topic, CameraModel)
+        if s.camera is not None and s.width and s.height and tuple(s.camera.size) != (s.width, s.height):
+            # intrinsics of another resolution would put every point in the wrong pixel (fuse refuses them)
+            s.camera, s.camera_note = None, (f"camera_info {best} is for {s.camera.size[0]}x{s.camera.size[1]} "
+                                             f"images, the stream's are {s.width}x{s.height}")
         if s.camera is not None:
             s.camera_info_topic = best
 
@@ -1007,7 +1011,7 @@ def extract(
             synthetic=False,
             extra={
                 "path": str(target),  # where the folder will be, not the temporary name
-                "recording": str(rec.path),
+                "recording": str(Path(rec.path).resolve()),
                 "format": rec.format,
                 "extraction": {"options": options, "frames": len(rows), **cams},
             },
