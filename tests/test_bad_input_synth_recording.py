@@ -142,12 +142,13 @@ def test_synth_force_regenerates_in_place(synth_copy, capsys):
 
 
 def _bag(path, depth_encoding="16UC1", short=None, step=None, color_k=(40.0, 40.0, 16.0, 12.0), ns="/camera",
-         color_offset_ns=0, period_ns=33_333_333, color_info_size=None):
+         color_offset_ns=0, period_ns=33_333_333, color_info_size=None, stamps=None):
     """A small realsense2_camera-style ROS 1 bag (raw rgb8 + 16UC1/32FC1, camera_info; no /tf_static).
 
     ``short``: index of a depth message cut to 100 bytes; ``step``: a wrong row step for every depth message;
     ``ns``: the topics' namespace; ``color_offset_ns``: colour stamps later than depth by this;
-    ``period_ns``: time between frames; ``color_info_size``: (w, h) the colour camera_info claims.
+    ``period_ns``: time between frames; ``color_info_size``: (w, h) the colour camera_info claims;
+    ``stamps``: the N frames' times in ns instead (duplicates allowed).
     """
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
@@ -185,7 +186,7 @@ def _bag(path, depth_encoding="16UC1", short=None, step=None, color_k=(40.0, 40.
         c_ci = w.add_connection(f"{ns}/color/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
         c_di = w.add_connection(f"{ns}/depth/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
         for i in range(N):
-            ns = 10**9 + i * period_ns
+            ns = stamps[i] if stamps is not None else 10**9 + i * period_ns
             if bpp == 4:
                 d = rng.uniform(0.3, 2.0, (H, W)).astype("<f4").tobytes()
             else:

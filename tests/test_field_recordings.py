@@ -203,3 +203,26 @@ def test_camera_info_of_another_resolution_is_unusable(tmp_path, capsys):
     assert rec.depth_stream.camera is not None
     assert _cli(["recording", "extract", str(path), "--out", str(tmp_path / "ex")]) == 0
     assert "no rig.yaml or camera/ written" in capsys.readouterr().err
+
+
+def test_duplicated_stamps_make_as_many_pairs(tmp_path):
+    t0, t1 = 10**9, 10**9 + 33_333_333
+    rec = open_recording(_bag(tmp_path / "dup.bag", stamps=[t0, t0, t1, t1]))
+    pairs = rec.pairs()
+    assert len(pairs) == N  # each depth frame gets a colour frame of its own time, none is dropped
+    assert sorted(p[0] for p in pairs) == list(range(N)) and sorted(p[1] for p in pairs) == list(range(N))
+    assert all(p[2] == p[3] for p in pairs)
+    late = open_recording(_bag(tmp_path / "far.bag", color_offset_ns=25_000_000, period_ns=100_000_000))
+    assert late.pairs() == []  # nothing within 20 ms: no pair is made up
+
+
+def test_extracted_names_number_the_pairs_also_with_every(tmp_path):
+    path = _bag(tmp_path / "ev.bag")
+    extract(path, tmp_path / "ex", every=2, progress=False)
+    names = sorted(p.stem for p in (tmp_path / "ex" / "images" / "test").glob("*.png"))
+    assert names == ["ev_00000", "ev_00002"]  # pair numbers, as fuse --index and batch ids count them
+    fr = recordings.read_frame(path, 2)
+    import cv2
+
+    img = cv2.imread(str(tmp_path / "ex" / "images" / "test" / "ev_00002.png"))[..., ::-1]
+    np.testing.assert_array_equal(img, fr["rgb"])

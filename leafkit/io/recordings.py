@@ -537,21 +537,24 @@ class Recording:
             return []
         order = np.argsort(tc, kind="stable")
         tcs = tc[order]
-        pos = np.clip(np.searchsorted(tcs, td), 1, len(tcs) - 1) if len(tcs) > 1 else np.zeros(len(td), int)
+        lim = int(max_dt * 1e9)
+        # every colour frame within max_dt of a depth frame is a candidate; the closest pairs are taken
+        # first, each frame once. A depth frame whose nearest colour frame went to a nearer depth frame
+        # takes its next one within max_dt (duplicated stamps: two depth and two colour frames at one
+        # time are two pairs, not one), and a colour frame still goes to the depth frame nearest to it.
+        lo = np.searchsorted(tcs, td - lim, side="left")
+        hi = np.searchsorted(tcs, td + lim, side="right")
         cand = []
         for i, t in enumerate(td):
-            best = None
-            for j in {int(pos[i]), int(pos[i]) - 1} if len(tcs) > 1 else {0}:
-                if 0 <= j < len(tcs) and (best is None or abs(tcs[j] - t) < abs(tcs[best] - t)):
-                    best = j
-            dt = abs(int(tcs[best]) - int(t))
-            if dt <= max_dt * 1e9:
-                cand.append((dt, i, int(order[best])))
-        taken: set[int] = set()
+            for k in range(int(lo[i]), min(int(hi[i]), int(lo[i]) + 8)):  # at most 8 candidates per depth frame
+                cand.append((abs(int(tcs[k]) - int(t)), i, int(order[k])))
+        taken_c: set[int] = set()
+        taken_d: set[int] = set()
         out = []
         for _dt, i, j in sorted(cand):
-            if j not in taken:
-                taken.add(j)
+            if j not in taken_c and i not in taken_d:
+                taken_c.add(j)
+                taken_d.add(i)
                 out.append((i, j, int(td[i]), int(tc[j])))
         return sorted(out, key=lambda p: p[2])
 
@@ -590,7 +593,8 @@ class Recording:
         return img
 
     def frames(self, max_dt: float = 0.02, every: int = 1, limit: int | None = None) -> Iterator[RecordedFrame]:
-        """Decode the paired frames (every ``every``-th pair, at most ``limit``), in time order."""
+        """Decode the paired frames (every ``every``-th pair, at most ``limit``), in time order; each
+        frame's ``index`` is its pair's number in :meth:`pairs` (0, every, 2 every, ...)."""
         if every < 1:
             raise InvalidParameter(f"every must be >= 1, got {every}")
         d, c = self.depth_stream, self.color_stream
@@ -620,7 +624,9 @@ class Recording:
                 n_c += 1
             while nxt in got_d and nxt in got_c:
                 p = pairs[nxt]
-                yield RecordedFrame(nxt, np.ascontiguousarray(got_c.pop(nxt)[..., ::-1]), got_d.pop(nxt), p[3], p[2])
+                # the pair's own number (as fuse --index and batch ids count), also with every > 1
+                yield RecordedFrame(nxt * every, np.ascontiguousarray(got_c.pop(nxt)[..., ::-1]), got_d.pop(nxt), p[3],
+                                    p[2])
                 nxt += 1
         if nxt < len(pairs):
             raise FileFormatError(f"recording {self.path}: only {nxt} of {len(pairs)} paired frames could be read")
