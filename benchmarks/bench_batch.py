@@ -10,6 +10,8 @@ Workloads (``--work``):
 
 * ``fusion`` (default): truth boxes + :func:`leafkit.fusion.fuse` on frames of
   ``leafkit.synth.ensure_dataset`` (SYNTHETIC DATA), i.e. ``leafkit batch --boxes truth``;
+  the frames are rendered once into ``data/generated/bench_batch`` (kept: later runs reuse
+  them; ``LEAFKIT_GENERATED`` moves it) unless ``--dataset`` names a set;
 * ``detector``: the same with detector boxes (``--weights``, default reports/detection/model.pt);
 * ``cpu``: a stand-in per-frame function (per-box PCA plane fit of the depth
   points, numpy, about the cost of fusion) for when fusion is not available.
@@ -110,6 +112,10 @@ def main(argv=None) -> int:
             refs = batch.dataset_frames(ds, "test")[: args.frames]
             if args.work == "detector":
                 weights = args.weights or str(paths.reports_dir() / "detection" / "model.pt")
+                if not Path(weights).is_file():
+                    print(f"bench_batch: --work detector needs trained weights; {weights} does not exist "
+                          "(run notebook 04 or `leafkit train`, or give --weights)", file=sys.stderr)
+                    return 2
                 func = batch.FusionStep(boxes=weights)
             else:
                 func = batch.FusionStep(boxes="truth")
@@ -158,6 +164,8 @@ def main(argv=None) -> int:
             "worker_cores_used_1_worker_median": statistics.median(cores[1]),
             "worker_cores_used_2_workers_median": statistics.median(cores[2]),
             "rows_identical_1_vs_2_workers": bool(same),
+            "goal_speedup_2_vs_1_workers": 1.6,
+            "meets_goal": fps[2] / fps[1] >= 1.6,
         }
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -37,6 +37,7 @@ def main() -> None:
     from leafkit.camera import CameraModel
 
     ap = argparse.ArgumentParser()
+    ap.add_argument("--json", action="store_true", help="JSON output (the only output: accepted so that every benchmark takes the same flags, as make bench passes it)")
     ap.add_argument("--repeat", type=int, default=7)
     args = ap.parse_args()
     cam = calib_io.thesis_p2_d2()

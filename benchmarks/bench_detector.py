@@ -51,18 +51,21 @@ def main(argv=None) -> int:
     torch.manual_seed(0)
     frame = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
     quick = get_config("quick")
+    arch, width = quick.arch, quick.width
     if args.weights:
         q = Detector.load(args.weights, device="cpu")
+        saved = torch.load(args.weights, map_location="cpu", weights_only=True).get("config") or {}
+        arch, width = saved.get("arch", "?"), saved.get("width", "?")  # what the file holds, not quick's
     else:
         q = Detector(build_model(quick.arch, 1, None, quick.width, quick.depth, quick.img_size), quick.img_size, device="cpu")
-    size = q.img_size
+    size = q.img_size  # the baseline runs at the same input size
     full = Detector(build_model("yolov3", 1, None, 1.0, 1.0, size), size, device="cpu")
     res = {
         "benchmark": "detector inference per 640x480 frame (letterbox + network + NMS), median",
         "threads": args.threads,
         "repeat": args.repeat,
         "load_average_1min": os.getloadavg()[0],
-        "quick": {"arch": quick.arch, "width": quick.width, "img_size": size, "parameters": count_parameters(q.model),
+        "quick": {"arch": arch, "width": width, "img_size": size, "parameters": count_parameters(q.model),
                   "weights": args.weights or "initialised"},
         "baseline": {"arch": "yolov3", "width": 1.0, "img_size": size, "parameters": count_parameters(full.model)},
     }

@@ -5,6 +5,8 @@ Prints JSON: the median seconds (CPU process time and wall) of ``repeats`` campa
 seconds that 1,000 faulty runs (the acceptance test) take at this speed.
 
     .venv/bin/python benchmarks/bench_device.py [--runs 100] [--repeats 3]
+
+The two settings alternate (baseline first on even repeats, faults first on odd ones).
 """
 
 from __future__ import annotations
@@ -17,23 +19,30 @@ import time
 from leafkit.device.campaign import simulate_campaign
 
 
-def _time(runs: int, faults: str, repeats: int) -> tuple[float, float]:
-    cpu, wall = [], []
+def _one(runs: int, faults: str, seed: int) -> tuple[float, float]:
+    c0, w0 = time.process_time(), time.perf_counter()
+    simulate_campaign(runs=runs, faults=faults, seed=seed)
+    return time.process_time() - c0, time.perf_counter() - w0
+
+
+def _time_both(runs: int, repeats: int) -> dict[str, tuple[float, float]]:
+    """Median (CPU, wall) seconds of each setting, the two alternating (so that load from other
+    programs on a shared machine falls on both)."""
+    got: dict[str, list[tuple[float, float]]] = {"none": [], "default": []}
     for r in range(repeats):
-        c0, w0 = time.process_time(), time.perf_counter()
-        simulate_campaign(runs=runs, faults=faults, seed=r)
-        cpu.append(time.process_time() - c0)
-        wall.append(time.perf_counter() - w0)
-    return statistics.median(cpu), statistics.median(wall)
+        for faults in ("none", "default") if r % 2 == 0 else ("default", "none"):
+            got[faults].append(_one(runs, faults, r))
+    return {k: (statistics.median(c for c, _ in v), statistics.median(w for _, w in v)) for k, v in got.items()}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="JSON output (the only output: accepted so that every benchmark takes the same flags, as make bench passes it)")
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
-    base_cpu, base_wall = _time(a.runs, "none", a.repeats)
-    cpu, wall = _time(a.runs, "default", a.repeats)
+    t = _time_both(a.runs, a.repeats)
+    (base_cpu, base_wall), (cpu, wall) = t["none"], t["default"]
     print(json.dumps({
         "synthetic": True, "runs": a.runs, "samples_per_run": 20, "repeats": a.repeats,
         "baseline": {"name": "simulated runs without faults", "cpu_s": round(base_cpu, 3), "wall_s": round(base_wall, 3)},

@@ -68,6 +68,7 @@ def _numpy_first_hit(orig: np.ndarray, dirs: np.ndarray, V: np.ndarray, F: np.nd
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="JSON output (the only output: accepted so that every benchmark takes the same flags, as make bench passes it)")
     ap.add_argument("--frames", type=int, default=12)
     ap.add_argument("--rays", type=int, default=1500, help="rays for the numpy baseline")
     ap.add_argument("--full", action="store_true", help="also time the 1100-frame thesis-sized dataset")
@@ -86,6 +87,8 @@ def main(argv=None) -> int:
     res["frame_s_1thread"] = _median_time(lambda i: render_frame(1000 + i, nthreads=1), args.frames)
     res["frame_s_all_threads"] = _median_time(lambda i: render_frame(2000 + i, nthreads=0), args.frames)
     res["frames_per_s_1thread"] = 1.0 / res["frame_s_1thread"]
+    res["goal_frames_per_s_1thread"] = 2.0
+    res["meets_goal"] = res["frames_per_s_1thread"] >= 2.0
     res["frames_per_s_all_threads"] = 1.0 / res["frame_s_all_threads"]
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -100,14 +103,17 @@ def main(argv=None) -> int:
     rs = o3d.t.geometry.RaycastingScene()
     rs.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
     full = np.concatenate([np.zeros_like(rays), rays], 1).astype(np.float32)
-    t = time.perf_counter()
-    out = rs.cast_rays(o3d.core.Tensor(full), nthreads=1)
-    t_o3d = time.perf_counter() - t
-    prim = np.where(np.isfinite(out["t_hit"].numpy()), out["primitive_ids"].numpy().astype(int), -1)
     pick = np.random.default_rng(0).choice(len(rays), args.rays, replace=False)
-    t = time.perf_counter()
-    ref = _numpy_first_hit(np.zeros((len(pick), 3)), rays[pick], V, F)
-    t_np = time.perf_counter() - t
+    t_o3d_runs, t_np_runs = [], []
+    for _ in range(3):  # alternating, medians of 3 (the machine may be shared)
+        t = time.perf_counter()
+        out = rs.cast_rays(o3d.core.Tensor(full), nthreads=1)
+        t_o3d_runs.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        ref = _numpy_first_hit(np.zeros((len(pick), 3)), rays[pick], V, F)
+        t_np_runs.append(time.perf_counter() - t)
+    t_o3d, t_np = statistics.median(t_o3d_runs), statistics.median(t_np_runs)
+    prim = np.where(np.isfinite(out["t_hit"].numpy()), out["primitive_ids"].numpy().astype(int), -1)
     res["raycast_baseline"] = "numpy brute-force Moller-Trumbore first hit (no BVH), one thread"
     res["rays_per_s_open3d_1thread"] = len(rays) / t_o3d
     res["rays_per_s_numpy_baseline"] = len(pick) / t_np

@@ -133,7 +133,7 @@ def dataset_frames(root: str | os.PathLike, split: str | None = None) -> list[Fr
         # depth files (.png, or .npy float metres) name the frames; a dot inside a name
         # (row7.run2_00001, 2021-07-14.12.30) is part of it, and other files (Thumbs.db) are no frames
         names = sorted({p.stem for p in d.iterdir()
-                        if p.is_file() and not p.name.startswith(".") and p.suffix in (".png", ".npy")})
+                        if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in (".png", ".npy")})
         refs += [FrameRef(frame=f"{root.name}/{sp}/{n}", source=str(root), split=sp, name=n) for n in names]
     return refs
 
@@ -521,23 +521,29 @@ def input_fingerprints(refs: Sequence[FrameRef], func: Any = None) -> dict[str, 
     same, so their old rows would otherwise stand beside new ones).
     """
     out: dict[str, Any] = {}
-    for src in dict.fromkeys(r.source for r in refs):
+    splits: dict[str, set] = {}
+    for r in refs:
+        splits.setdefault(r.source, set()).add(r.split)
+    for src, used in splits.items():
         p = Path(src)
         key = str(p.resolve())
         try:
             if p.is_file():
                 out[key] = _stat(p)
             elif p.is_dir():
-                files = [q for sub in ("depth", "images", "truth") if (p / sub).is_dir()
-                         for q in (p / sub).rglob("*") if q.is_file()] or [q for q in p.iterdir() if q.is_file()]
+                # a dataset: the files of the splits read (another split may change), or a ROS 2 bag's files
+                files = [q for sub in ("depth", "images", "truth") for sp in sorted(x for x in used if x)
+                         if (p / sub / sp).is_dir() for q in (p / sub / sp).iterdir() if q.is_file()] \
+                    or [q for q in p.iterdir() if q.is_file()]
                 stats = [q.stat() for q in files]
                 out[key] = [len(stats), sum(st.st_size for st in stats), max((st.st_mtime_ns for st in stats), default=0),
                             _stat(p / "rig.yaml") if (p / "rig.yaml").is_file() else None]
         except OSError:  # an input that vanished: discover_frames or the frame itself says so
             continue
-    rig = getattr(func, "rig", None)
-    if isinstance(rig, (str, os.PathLike)) and Path(rig).is_file():
-        out[f"--rig {Path(rig).resolve()}"] = _stat(Path(rig))
+    for flag, attr in (("--rig", "rig"), ("--boxes", "boxes")):  # the rig file and the detector weights
+        f = getattr(func, attr, None)
+        if isinstance(f, (str, os.PathLike)) and Path(f).is_file():
+            out[f"{flag} {Path(f).resolve()}"] = _stat(Path(f))
     return out
 
 
@@ -736,6 +742,14 @@ def run_batch(
                 f"batch output {out}: input(s) changed since its rows were written ({', '.join(changed[:3])}"
                 f"{', ...' if len(changed) > 3 else ''}: other size, time or files); resuming would mix old and "
                 "new rows: use --no-resume to start over, or another --out")
+        inputs = {**old["inputs"], **inputs}  # an input left out of this run keeps its fingerprint
+    elif resume and old is not None and any(r.kind == "recording" for r in refs) and \
+            any(p.name.startswith("part-") for p in out.iterdir()):
+        # written before inputs were fingerprinted (and before recordings' pairs were numbered as now):
+        # its recording frame ids may name other frames
+        raise InvalidParameter(
+            f"batch output {out} was written by leafkit {old.get('leafkit_version', '?')}, which numbered a "
+            "recording's frames differently; resuming would mix frames: use --no-resume or another --out")
     unfinished = None
     if resume and old is not None and old.get("state") != "finished":
         unfinished = (
@@ -850,9 +864,10 @@ def run_sequential(
 
 def _find(folder: Path, name: str, suffixes: Sequence[str]) -> Path | None:
     for s in suffixes:
-        p = folder / f"{name}{s}"
-        if p.exists():
-            return p
+        for sfx in (s, s.upper()):  # 0001.PNG as written by some cameras' software
+            p = folder / f"{name}{sfx}"
+            if p.exists():
+                return p
     return None
 
 
@@ -880,7 +895,7 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
     dp = _find(root / "depth" / ref.split, ref.name, (".png", ".npy"))
     if dp is None:
         raise DataNotFound(f"frame {ref.frame}: no depth file {ref.name}.png in {root / 'depth' / ref.split}")
-    if dp.suffix == ".npy":
+    if dp.suffix.lower() == ".npy":
         try:
             depth = np.load(dp, allow_pickle=False)
         except Exception as exc:

@@ -365,7 +365,7 @@ def table_5_1_summary(
     }
     from leafkit import paths
 
-    own = path is not None and Path(path).resolve() != Path(paths.data_file(TABLE_5_1_FILE)).resolve()
+    own = path is not None and Path(path).resolve() != (paths.data_dir() / TABLE_5_1_FILE).resolve()
     out: dict[str, Any] = {
         "source": str(path) if own else "Table 5.1 of the thesis (section 5.2), data/table_5_1.csv",
         "synthetic": False,

@@ -86,7 +86,8 @@ def test_a_truth_file_without_leaves_is_not_one():
     assert target_boxes({"leaves": []}).shape == (0, 4)  # a frame without leaves is fine
 
 
-def test_an_own_table_is_not_compared_with_the_thesis(tmp_path, capsys):
+def test_an_own_table_is_not_compared_with_the_thesis(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("LEAFKIT_DATA", str(tmp_path / "no_data"))  # works without the bundled table too
     own = tmp_path / "own.csv"
     own.write_text("leaf,measured_deg,computed_deg\n1,10,11\n1,20,19\n2,30,33\n2,40,40\n")
     assert main(["evaluate", "table-5-1", "--csv", str(own), "--resamples", "200", "--json"]) == 0

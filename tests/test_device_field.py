@@ -182,6 +182,8 @@ def _nmea(body: str) -> bytes:
     "GPGGA,123519,4807.038,N,01131.000,E,1,1x,0.9,545.4,M,46.9,M,,",  # satellites not a number
     "GPGGA,123519,4807.038,N,01131.000,E,1,08,abc,545.4,M,46.9,M,,",  # HDOP not a number
     "GPGGA,123519,4807.038,N,01131.000,E,q,08,0.9,545.4,M,46.9,M,,",  # quality not a number
+    "GPGGA,123519,4807.038,X,01131.000,E,1,08,0.9,545.4,M,46.9,M,,",  # no N or S
+    "GPGGA,123519,4899.999,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,",  # 99 minutes
 ])
 def test_checksum_valid_sentences_with_bad_fields_are_counted_and_skipped(body):
     g = GpsReader("loop://")
@@ -214,3 +216,37 @@ def test_simulated_receiver_and_device_check_their_options(tmp_path, capsys):
     for port in ("sim://?delay_ms=nan", "sim://?delay_ms=-1"):
         assert main(["device", "run", "--port", port, "--log", str(tmp_path / "s.sqlite"), "--samples", "1"]) == 2
         assert "delay_ms" in capsys.readouterr().err
+
+
+def test_a_finished_job_is_not_taken_again_nor_its_untargeted_tail(tmp_path):
+    url, path = f"sim://?state={tmp_path / 'dev.json'}", tmp_path / "log.sqlite"
+    three = [Target(10.0), Target(20.0), Target(30.0)]
+    for _ in range(2):  # 3 targets for 5 samples, run twice: 5 samples in all
+        with SampleLog(path) as log, EndEffector(url) as ee:
+            r = run_samples(ee, log, 5, targets=three, targets_key="k")
+    assert r.already_logged == 5 and r.taken == []
+    with SampleLog(path, create=False) as log:
+        assert [row["leaf_angle_deg"] for row in log.export_rows()] == [10.0, 20.0, 30.0, None, None]
+    with SampleLog(path) as log, EndEffector(url) as ee:  # fewer samples asked than logged: none taken
+        assert run_samples(ee, log, 2, targets=three, targets_key="k").already_logged == 2
+
+
+def test_rerunning_a_job_that_filled_the_tray_is_done_not_tray_full(tmp_path, capsys):
+    url, log = f"sim://?state={tmp_path / 'dev.json'}", tmp_path / "log.sqlite"
+    tf = tmp_path / "t.json"
+    tf.write_text(json.dumps([{"leaf_angle_deg": a} for a in range(20)]))
+    argv = ["device", "run", "--port", url, "--log", str(log), "--samples", "20", "--targets", str(tf)]
+    assert main(argv) == 0
+    assert main(argv) == 0
+    assert "20 of the 20 sample(s)" in capsys.readouterr().err
+
+
+def test_a_refused_log_keeps_nothing_open(tmp_path):
+    foreign = tmp_path / "f.sqlite"
+    db = sqlite3.connect(foreign)
+    db.execute("create table x(y)")
+    db.commit()
+    db.close()
+    for _ in range(3):  # the same refusal each time, not "in use by another run"
+        with pytest.raises(FileFormatError, match="not a leafkit sample log"):
+            SampleLog(foreign)

@@ -226,3 +226,51 @@ def test_extracted_names_number_the_pairs_also_with_every(tmp_path):
 
     img = cv2.imread(str(tmp_path / "ex" / "images" / "test" / "ev_00002.png"))[..., ::-1]
     np.testing.assert_array_equal(img, fr["rgb"])
+
+
+def test_a_wide_max_dt_still_pairs_the_nearest_frames(tmp_path):
+    rec = open_recording(_bag(tmp_path / "p.bag"))
+    d, c = rec.depth_stream.topic, rec.color_stream.topic
+    rec._stamps[d] = [10**9 * k for k in range(1, 6)]  # depth at 1 Hz
+    rec._stamps[c] = [10**9 + 33_333_333 * k for k in range(150)]  # colour at 30 Hz, one frame on each second
+    rec.__dict__.pop("_pairs_memo", None)
+    for max_dt in (0.1, 0.3, 0.5):
+        pairs = rec.pairs(max_dt)
+        assert len(pairs) == 5 and max(abs(p[2] - p[3]) for p in pairs) < 10**6, max_dt  # the exact matches
+
+
+def test_resume_checks_weights_and_keeps_fingerprints_of_inputs_left_out(tmp_path):
+    import test_batch
+
+    a = test_batch.make_dataset(tmp_path / "a", 2)
+    b = test_batch.make_dataset(tmp_path / "b", 2)
+    out = tmp_path / "res.parquet"
+
+    def run(inputs):
+        return batch.run_batch(batch.discover_frames(inputs), test_batch.depth_stats, out, n_workers=1,
+                               processes=False, config=test_batch.CONFIG, progress=False)
+
+    run([a, b])
+    run([a])  # b left out this time: its fingerprint stays in the manifest
+    assert str(b.resolve()) in batch.read_manifest(out)["inputs"]
+    (b / "rig.yaml").write_text("edited")
+    from leafkit.errors import InvalidParameter
+
+    with pytest.raises(InvalidParameter, match="changed"):
+        run([a, b])
+    weights = tmp_path / "model.pt"
+    weights.write_bytes(b"w1")
+    step = batch.FusionStep(boxes=str(weights))
+    fp = batch.input_fingerprints([], step)
+    weights.write_bytes(b"w2-retrained")
+    assert batch.input_fingerprints([], step) != fp  # retrained weights are another input
+
+
+def test_upper_case_depth_files_are_frames(tmp_path):
+    root = tmp_path / "ds"
+    (root / "depth" / "test").mkdir(parents=True)
+    np.save(root / "depth" / "test" / "f0.npy", np.ones((4, 4), np.float32))
+    (root / "depth" / "test" / "f0.npy").rename(root / "depth" / "test" / "F1.NPY")
+    refs = batch.discover_frames([root])
+    assert [r.name for r in refs] == ["F1"]
+    assert batch.load_frame(refs[0], rgb=False)["depth_m"].shape == (4, 4)

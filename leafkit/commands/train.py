@@ -55,6 +55,9 @@ def run(args) -> int:
     if held and not (args.resume or args.force):
         raise OutputError(f"--out {args.out} holds a trained run ({', '.join(held)}): --resume continues it, "
                           "--force starts over in it, or name another folder")
+    if held and args.force and not args.resume:  # starting over: the old run's files go first, not at the end
+        for n in ("model.pt", "last.pt", "curves.csv", "metrics.json"):
+            (Path(args.out) / n).unlink(missing_ok=True)
     result = train(args.data, cfg, args.out, resume=args.resume, progress=True,
                    log=lambda msg: print(msg, file=sys.stderr))
     if args.json:

@@ -172,8 +172,10 @@ def _gga_fields(msg) -> dict:
         raise ValueError("negative fix quality")
     lat = lon = None
     if quality > 0:
-        if not msg.lat or not msg.lon or not msg.lat_dir or not msg.lon_dir:
-            raise ValueError("a fix without a position")
+        if not msg.lat or not msg.lon or msg.lat_dir not in ("N", "S") or msg.lon_dir not in ("E", "W"):
+            raise ValueError("a fix without a position (or without N/S, E/W)")
+        if not (0 <= float(msg.lat[2:]) < 60 and 0 <= float(msg.lon[3:]) < 60):  # ddmm.mmmm, dddmm.mmmm
+            raise ValueError("minutes of arc out of range")
         lat, lon = float(msg.latitude), float(msg.longitude)
         if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
             raise ValueError("a position off the Earth")

@@ -190,30 +190,42 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
     if synthetic is None:
         synthetic = ee.url.lower().startswith("sim://")
     tlist = list(targets) if targets is not None else []
-    it: Iterator[tuple[int, Target]] | None = None  # made after the first settling (the log is then current)
     current: Target | None = None
     current_name: str | None = None
     emit = on_event or (lambda ev: None)
 
     st = ee.status()
-    full_tray = (st.filled | st.unc) == (1 << holes) - 1
+    settled: list[dict] = []
+    open_same = [r for r in log.open_runs() if r["tray"] == st.tray and r["holes"] == holes]
+    if open_same:  # settle a sample left in flight first: the job's count below must include it or not
+        settled = reconcile(log, open_same[-1]["id"], st, holes)
+    # The job: n slots, slot i for target i (or, past the end of the targets, none). With a key, the
+    # slots an earlier call logged (stored, flagged or still in flight) are not taken again.
+    done = {i for i in log.targets_taken(targets_key) if i < n} if targets_key else set()
+    slots: Iterator[int] = (i for i in range(n) if i not in done)
+    n_now = n - len(done)
     earlier = [r for r in log.runs() if r["tray"] == st.tray and r["holes"] == holes]
-    if full_tray and earlier and not any(r["tray"] == st.tray for r in log.open_runs()):
+    if n_now <= 0:  # the job is done (a rerun of a finished command): nothing to take, no run opened
+        rid = open_same[-1]["id"] if open_same else (earlier[-1]["id"] if earlier else 0)
+        return RunResult(run_id=rid, tray=st.tray, reconciled=settled, holes_used=bin(st.filled | st.unc).count("1"),
+                         link=dict(ee.stats, boots_seen=ee.boots_seen), already_logged=len(done))
+    full_tray = (st.filled | st.unc) == (1 << holes) - 1
+    if full_tray and earlier and not open_same:
         # the tray's run was closed as full: say so again without opening an empty run for it
         result = RunResult(run_id=earlier[-1]["id"], tray=st.tray, reason="tray_full", holes_used=holes,
-                           link=dict(ee.stats, boots_seen=ee.boots_seen))
+                           link=dict(ee.stats, boots_seen=ee.boots_seen), already_logged=len(done))
         exc = TrayFull(f"{TRAY_FULL_MESSAGE} (tray {st.tray}: all {holes} holes used, run {result.run_id}; took 0 "
-                       f"of {n} samples; run `leafkit device new-tray` after fitting it)")
+                       f"of {n_now} samples; run `leafkit device new-tray` after fitting it)")
         exc.result = result
         raise exc
     run = log.open_run(ee.url, st.tray, holes, synthetic)
-    result = RunResult(run_id=run["id"], tray=st.tray)
+    result = RunResult(run_id=run["id"], tray=st.tray, reconciled=settled, already_logged=len(done))
     mine: set[int] = set()
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=n, desc="samples", unit="sample")
+        bar = tqdm(total=n_now, desc="samples", unit="sample")
     budget = 40 * n + 200  # device turns before giving up (each turn is one command)
     refusals: list[str] = []
     fresh: Status | None = None
@@ -238,14 +250,6 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
                     current = None
                     if bar:
                         bar.update(1)
-            if it is None:
-                done = log.targets_taken(targets_key) if targets_key else set()
-                result.already_logged = len(done)
-                n_now = n - len(done)
-                if bar and n_now < n:
-                    bar.total = max(n_now, 0)
-                    bar.refresh()
-                it = ((i, t) for i, t in enumerate(tlist) if i not in done)
             used = st.filled | st.unc
             full = used == (1 << holes) - 1
             if len(result.taken) >= n_now:
@@ -266,7 +270,8 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
                 _try(ee.advance(h), refusals)
                 continue
             if current is None:
-                idx, current = next(it, (None, Target()))
+                idx = next(slots, None)
+                current = tlist[idx] if idx is not None and idx < len(tlist) else Target()
                 current_name = f"{targets_key}#{idx}" if targets_key and idx is not None else None
             fix = gps.fix() if gps is not None else Fix.missing()
             sid = log.intent(result.run_id, h, fix, utc=utc_now(), leaf_angle_deg=current.leaf_angle_deg,
@@ -293,7 +298,7 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
     result.link = dict(ee.stats, boots_seen=ee.boots_seen)
     if result.reason == "tray_full":
         exc = TrayFull(f"{TRAY_FULL_MESSAGE} (tray {result.tray}: all {holes} holes used; took {len(result.taken)} "
-                       f"of {n} samples; run `leafkit device new-tray` after fitting it)")
+                       f"of {n_now} samples; run `leafkit device new-tray` after fitting it)")
         exc.result = result
         raise exc
     return result

@@ -108,14 +108,22 @@ class SampleLog:
         self._lock_fd = None
         if create and not memory:
             self._lock()
+        self.db = None
         try:
             self.db = sqlite3.connect(self.path, isolation_level=None, timeout=10.0)
             self.db.row_factory = sqlite3.Row
             self.db.execute(f"PRAGMA synchronous={'FULL' if durable else 'OFF'}")  # connection settings only
             self.db.execute("PRAGMA foreign_keys=ON")
             self._check_or_create(create)
-        except sqlite3.DatabaseError as exc:
-            raise FileFormatError(f"sample log {self.path} is not a usable SQLite database: {exc}") from None
+        except BaseException as exc:  # refused: release the connection and the lock, nothing stays open
+            if self.db is not None:
+                self.db.close()
+            if self._lock_fd is not None:
+                os.close(self._lock_fd)
+                self._lock_fd = None
+            if isinstance(exc, sqlite3.DatabaseError):
+                raise FileFormatError(f"sample log {self.path} is not a usable SQLite database: {exc}") from None
+            raise
 
     def _lock(self) -> None:
         """One writer at a time: an exclusive flock on the log file (gone with the process, so a killed
@@ -202,6 +210,7 @@ class SampleLog:
             self.close_run(run["id"], f"device reports tray {tray}")
         cur = self.db.execute("INSERT INTO runs(device, tray, holes, started_utc, synthetic) VALUES (?, ?, ?, ?, ?)",
                               (device, int(tray), int(holes), utc_now(), int(bool(synthetic))))
+        self._checkpoint()
         return self.run(cur.lastrowid)
 
     def run(self, run_id: int) -> sqlite3.Row:
@@ -219,6 +228,7 @@ class SampleLog:
     def close_run(self, run_id: int, reason: str) -> None:
         self.db.execute("UPDATE runs SET ended_utc=?, end_reason=? WHERE id=? AND ended_utc IS NULL",
                         (utc_now(), reason, run_id))
+        self._checkpoint()
 
     # -- samples -------------------------------------------------------------------------
     def intent(self, run_id: int, hole: int, fix, utc: str | None = None, leaf_angle_deg: float | None = None,

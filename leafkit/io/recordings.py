@@ -518,8 +518,9 @@ class Recording:
     def pairs(self, max_dt: float = 0.02) -> list[tuple[int, int, int, int]]:
         """(depth index, colour index, depth stamp ns, colour stamp ns) pairs, in depth-time order.
 
-        Each depth frame takes the nearest colour frame within ``max_dt`` s;
-        a colour frame goes to the depth frame nearest to it only.
+        Pairs are taken closest first, each frame at most once, never further apart than
+        ``max_dt`` s: a depth frame takes the nearest colour frame that a closer pair has not
+        taken (so two depth and two colour frames with one stamp make two pairs).
         """
         max_dt = _check_max_dt(max_dt)
         memo = self.__dict__.setdefault("_pairs_memo", {})  # frame() asks for them once per frame
@@ -544,9 +545,11 @@ class Recording:
         # time are two pairs, not one), and a colour frame still goes to the depth frame nearest to it.
         lo = np.searchsorted(tcs, td - lim, side="left")
         hi = np.searchsorted(tcs, td + lim, side="right")
+        at = np.searchsorted(tcs, td)
         cand = []
         for i, t in enumerate(td):
-            for k in range(int(lo[i]), min(int(hi[i]), int(lo[i]) + 8)):  # at most 8 candidates per depth frame
+            # the (at most 8) colour frames nearest in time, within max_dt: 4 on each side of its time
+            for k in range(max(int(lo[i]), int(at[i]) - 4), min(int(hi[i]), int(at[i]) + 4)):
                 cand.append((abs(int(tcs[k]) - int(t)), i, int(order[k])))
         taken_c: set[int] = set()
         taken_d: set[int] = set()
@@ -866,20 +869,24 @@ def _quat_to_R(x: float, y: float, z: float, w: float) -> np.ndarray:
 _OPEN: dict = {}
 
 
+_OPEN_LOCK = threading.Lock()
+
+
 def _cached(path: str | PathLike) -> Recording:
-    """open_recording, cached per (path, size, mtime) for per-frame access."""
+    """open_recording, cached per (path, size, mtime) for per-frame access (thread-safe)."""
     p = Path(path)
     if not p.exists():
         raise DataNotFound(f"recording {p} does not exist")
     st = p.stat()
     key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
-    if key not in _OPEN:
-        if len(_OPEN) >= 4:
-            for rec in _OPEN.values():
-                rec._src.close()
-            _OPEN.clear()
-        _OPEN[key] = open_recording(p)
-    return _OPEN[key]
+    with _OPEN_LOCK:
+        if key not in _OPEN:
+            if len(_OPEN) >= 4:
+                for rec in _OPEN.values():
+                    rec._src.close()  # a reader still using one reopens it (close() takes its lock)
+                _OPEN.clear()
+            _OPEN[key] = open_recording(p)
+        return _OPEN[key]
 
 
 def frame_timestamps(path: str | PathLike, max_dt: float = 0.02) -> list[float]:
