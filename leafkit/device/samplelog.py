@@ -127,7 +127,10 @@ class SampleLog:
 
     def _lock(self) -> None:
         """One writer at a time: an exclusive flock on the log file (gone with the process, so a killed
-        run never leaves it locked); readers (``leafkit samples``) take none."""
+        run never leaves it locked); readers (``leafkit samples``) take none.  Not
+        :func:`leafkit.fsutil.folder_lock`: that one lets the thread that holds it in again, and a
+        second writer in the same process must be refused too; and it is held for the log's life,
+        not for a ``with`` block."""
         try:
             import fcntl
         except ImportError:  # pragma: no cover - no flock on this platform
