@@ -96,3 +96,21 @@ def test_an_own_table_is_not_compared_with_the_thesis(tmp_path, capsys, monkeypa
     out = json.loads(capsys.readouterr().out)
     assert out["source"] == str(own) and "thesis" not in out and out["discrepancies"] == []
     assert out["rmse_deg"] == pytest.approx((1 + 1 + 9 + 0) ** 0.5 / 2, abs=1e-4)
+
+
+def test_calibration_outputs_never_replace_their_inputs(tmp_path, capsys):
+    boards = tmp_path / "b"
+    assert main(["calibrate", "synth", "--out", str(boards), "--n", "3"]) == 0
+    img = boards / "board_000.png"
+    before = img.read_bytes()
+    rc, err = _run(["calibrate", "intrinsics", str(boards), "--board", "9x6", "--square", "0.025",
+                    "--out", str(img)], capsys)
+    assert rc == 2 and "is also an input" in err and img.read_bytes() == before
+    from leafkit import calib_io
+
+    cam = tmp_path / "cam.yaml"
+    calib_io.write_camera(cam, calib_io.thesis_p2_d2())
+    text = cam.read_text()
+    rc, err = _run(["calibrate", "extrinsic", "--camera", str(cam), "--images", str(img), "--clouds", str(img),
+                    "--board", "7x5", "--square", "0.1", "--out", str(cam)], capsys)
+    assert rc == 2 and "is also an input" in err and cam.read_text() == text

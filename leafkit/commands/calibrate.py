@@ -129,12 +129,13 @@ def _board(args, default: str, default_square: float):
     return Chessboard(cols, rows, square)
 
 
-def _check_out_file(out: str, example: str) -> Path:
-    """Refuse an ``--out`` that cannot become a file, before any work is done.
+def _check_out_file(out: str, example: str, inputs=()) -> Path:
+    """Refuse an ``--out`` that cannot become a file, or that is one of the ``inputs``, before any work.
 
     ``atomic_path`` would refuse it too, but only after the whole calibration ran; a folder
     named as the output, or a file where one of its folders should be, is a typing error
-    worth one line at once.  Nothing is created here.
+    worth one line at once, and so is an output that would replace an input (a board image,
+    the camera file).  Nothing is created here.
     """
     from leafkit.errors import OutputError
     from leafkit.fsutil import check_dir_path
@@ -143,6 +144,10 @@ def _check_out_file(out: str, example: str) -> Path:
     if not out or out.endswith(("/", os.sep)) or p.is_dir():
         raise OutputError(f"cannot write {p}: it names a folder (name a file inside it, e.g. {p / example})")
     check_dir_path(p.parent, f"folder of {p}")
+    if p.exists():
+        same = [q for q in inputs if Path(q).exists() and os.path.samefile(q, p)]
+        if same:
+            raise OutputError(f"--out {p} is also an input ({same[0]}); it would be replaced: name another file")
     return p
 
 
@@ -207,8 +212,8 @@ def run_intrinsics(args) -> int:
     from leafkit.cli import print_json
 
     board = _board(args, "9x6", 0.025)
-    _check_out_file(args.out, "cam.yaml")
     images = _expand_images(args.images)
+    _check_out_file(args.out, "cam.yaml", images)
     res = calibrate_intrinsics(
         [str(p) for p in images],
         board,
@@ -262,7 +267,7 @@ def run_extrinsic(args) -> int:
         raise InvalidParameter(
             f"--images and --clouds must pair up one per view, got {len(args.images)} images and {len(args.clouds)} clouds"
         )
-    _check_out_file(args.out, "T_lidar_to_camera.yaml")
+    _check_out_file(args.out, "T_lidar_to_camera.yaml", [args.camera, *args.images, *args.clouds])
     # a missing file is a typing error: say so before detecting anything
     for what, items in (("image", args.images), ("point file", args.clouds)):
         for it in items:
