@@ -274,3 +274,19 @@ def test_upper_case_depth_files_are_frames(tmp_path):
     refs = batch.discover_frames([root])
     assert [r.name for r in refs] == ["F1"]
     assert batch.load_frame(refs[0], rgb=False)["depth_m"].shape == (4, 4)
+
+
+def test_a_clock_that_runs_backwards_extracts_every_pair_by_time(tmp_path):
+    import csv
+
+    import cv2
+
+    t = [10**9 + 33_333_333 * k for k in range(N)][::-1]  # header stamps against log order
+    path = _bag(tmp_path / "back.bag", stamps=t)
+    extract(path, tmp_path / "ex", progress=False)
+    rows = list(csv.DictReader(open(tmp_path / "ex" / "frames.csv")))
+    assert [r["name"] for r in rows] == [f"back_{k:05d}" for k in range(N)]
+    assert [int(r["t_depth_ns"]) for r in rows] == sorted(t)
+    for k in range(N):
+        img = cv2.imread(str(tmp_path / "ex" / "images" / "test" / f"back_{k:05d}.png"))[..., ::-1]
+        np.testing.assert_array_equal(img, recordings.read_frame(path, k)["rgb"])

@@ -595,9 +595,15 @@ class Recording:
             )
         return img
 
-    def frames(self, max_dt: float = 0.02, every: int = 1, limit: int | None = None) -> Iterator[RecordedFrame]:
+    def frames(self, max_dt: float = 0.02, every: int = 1, limit: int | None = None,
+               ordered: bool = True) -> Iterator[RecordedFrame]:
         """Decode the paired frames (every ``every``-th pair, at most ``limit``), in time order; each
-        frame's ``index`` is its pair's number in :meth:`pairs` (0, every, 2 every, ...)."""
+        frame's ``index`` is its pair's number in :meth:`pairs` (0, every, 2 every, ...).
+
+        ``ordered=False`` yields each pair as soon as both its images are read (log order): a
+        recording whose header clock jumped back then holds no run of decoded frames in memory
+        waiting for an earlier one (``extract`` reads so).
+        """
         if every < 1:
             raise InvalidParameter(f"every must be >= 1, got {every}")
         d, c = self.depth_stream, self.color_stream
@@ -625,6 +631,13 @@ class Recording:
                 if n_c in want_c:
                     got_c[want_c[n_c]] = self._decode_image(c, raw, n_c)
                 n_c += 1
+            if not ordered:
+                for k in [k for k in got_d if k in got_c]:
+                    p = pairs[k]
+                    yield RecordedFrame(k * every, np.ascontiguousarray(got_c.pop(k)[..., ::-1]), got_d.pop(k), p[3],
+                                        p[2])
+                    nxt += 1
+                continue
             while nxt in got_d and nxt in got_c:
                 p = pairs[nxt]
                 # the pair's own number (as fuse --index and batch ids count), also with every > 1
@@ -992,7 +1005,7 @@ def extract(
     with staging_dir(target, "output folder") as tmp:
         rows = []
         with tqdm(total=n, desc="extracting", unit="frame", disable=not progress) as bar:
-            for fr in rec.frames(max_dt=max_dt, every=every, limit=limit):
+            for fr in rec.frames(max_dt=max_dt, every=every, limit=limit, ordered=False):
                 name = f"{prefix}_{fr.index:05d}"
                 p = layout.frame_paths(tmp, split, name)
                 layout._imwrite(p["image"], fr.bgr, [])
@@ -1002,7 +1015,7 @@ def extract(
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(["name", "t_color_ns", "t_depth_ns", "dt_ms"])
-        w.writerows(rows)
+        w.writerows(sorted(rows, key=lambda r: r[2]))  # read in log order: listed in pair (depth time) order
         with atomic_write(tmp / "frames.csv") as fh:
             fh.write(buf.getvalue())
         try:
