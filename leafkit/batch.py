@@ -195,11 +195,12 @@ def discover_frames(inputs: Iterable[str | os.PathLike], split: str | None = Non
         if not isinstance(inp, (str, os.PathLike)):
             raise InvalidParameter(f"batch inputs must be paths, got {inp!r}")
         p = Path(inp)
+        members = _season_members(p) if p.is_dir() and not (p / "depth").is_dir() else []
         if p.is_dir() and not (p / "depth").is_dir() and (p / "metadata.yaml").exists():
             refs += recording_frames(p)  # a ROS 2 bag folder
-        elif p.is_dir() and not (p / "depth").is_dir() and _season_members(p):
+        elif members:
             # a season folder: its recordings (.db3, .bag, ROS 2 bag folders) and dataset folders, by name
-            for q in _season_members(p):
+            for q in members:
                 refs += recording_frames(q) if q.is_file() or (q / "metadata.yaml").exists() else dataset_frames(q, split)
         elif p.is_dir():
             refs += dataset_frames(p, split)
@@ -750,6 +751,10 @@ def run_batch(
         raise InvalidParameter(
             f"batch output {out} was written by leafkit {old.get('leafkit_version', '?')}, which numbered a "
             "recording's frames differently; resuming would mix frames: use --no-resume or another --out")
+
+    def manifest(extra: dict[str, Any]) -> None:  # every manifest of this run carries the inputs' fingerprints
+        _write_manifest(out, cfg, refs, {**extra, "inputs": inputs})
+
     unfinished = None
     if resume and old is not None and old.get("state") != "finished":
         unfinished = (
@@ -782,7 +787,7 @@ def run_batch(
             raise OutputError(f"another batch wrote into {out} while this one started; run this one again "
                               "to resume or check against it")
         _prepare_out(out, resume)
-        _write_manifest(out, cfg, refs, {"state": "running", "inputs": inputs})
+        manifest({"state": "running"})
         try:
             if todo:
                 from distributed import as_completed
@@ -812,20 +817,16 @@ def run_batch(
                             errors[ref.frame] = first_line(bad[0].get("error"))
                         bar.update(1)
                         if time.monotonic() - last > manifest_every_s:
-                            _write_manifest(out, cfg, refs, {"state": "running", "inputs": inputs})
+                            manifest({"state": "running"})
                             last = time.monotonic()
                 finally:
                     bar.close()
         except BaseException as exc:  # stopped (Ctrl-C, a lost scheduler, an unwritable part): say so, then re-raise
             with contextlib.suppress(Exception):
-                _write_manifest(out, cfg, refs, {"state": "interrupted", "error": first_line(_describe(exc)), "inputs": inputs})
+                manifest({"state": "interrupted", "error": first_line(_describe(exc))})
             raise
     seconds = time.perf_counter() - t0
-    _write_manifest(
-        out, cfg, refs,
-        {"state": "finished", "frames_failed_this_run": n_failed, "frames_failed": n_failed + len(failed_earlier),
-         "inputs": inputs},
-    )  # fmt: skip
+    manifest({"state": "finished", "frames_failed_this_run": n_failed, "frames_failed": n_failed + len(failed_earlier)})
     return BatchSummary(
         out=str(out),
         frames_total=len(refs),

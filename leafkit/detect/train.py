@@ -102,8 +102,7 @@ class TrainConfig:
 
     def __post_init__(self):
         # below 64 px the smallest head's map is 1x1 (batch norm fails); above 2048 px one image is ~50 MB
-        if isinstance(self.img_size, bool) or not isinstance(self.img_size, int) or self.img_size % 32 \
-                or not 64 <= self.img_size <= 2048:
+        if number("img_size", self.img_size, 64, 2048, integer=True) % 32:
             raise InvalidParameter(f"img_size must be a multiple of 32 in [64, 2048], got {self.img_size!r}")
         for name in ("epochs", "batch_size"):
             if int(getattr(self, name)) < 1:

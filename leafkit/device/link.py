@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 
 from leafkit.device import protocol as P
-from leafkit.errors import DeviceError, InvalidParameter, number
+from leafkit.errors import DeviceError, number
 
 
 class DeviceRefused(DeviceError):
@@ -83,11 +83,9 @@ class EndEffector:
 
         import leafkit.device  # noqa: F401 - registers sim://
 
-        if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
-            raise InvalidParameter(f"retries must be a whole number >= 0, got {retries!r}")
         self.url = url
         self.timeout = float(timeout)
-        self.retries = int(retries)
+        self.retries = number("retries", retries, 0, integer=True)
         # a device file (/dev/ttyACM0) is opened exclusively (flock): a second run on the same port is
         # refused instead of splitting the replies with the first; URLs (sim://, socket://) have no such lock
         extra = {"exclusive": True} if os.name == "posix" and "://" not in url else {}

@@ -212,12 +212,9 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
     full_tray = (st.filled | st.unc) == (1 << holes) - 1
     if full_tray and earlier and not open_same:
         # the tray's run was closed as full: say so again without opening an empty run for it
-        result = RunResult(run_id=earlier[-1]["id"], tray=st.tray, reason="tray_full", holes_used=holes,
-                           link=dict(ee.stats, boots_seen=ee.boots_seen), already_logged=len(done))
-        exc = TrayFull(f"{TRAY_FULL_MESSAGE} (tray {st.tray}: all {holes} holes used, run {result.run_id}; took 0 "
-                       f"of {n_now} samples; run `leafkit device new-tray` after fitting it)")
-        exc.result = result
-        raise exc
+        raise _tray_full(RunResult(run_id=earlier[-1]["id"], tray=st.tray, reason="tray_full", holes_used=holes,
+                                   link=dict(ee.stats, boots_seen=ee.boots_seen), already_logged=len(done)),
+                         holes, n_now)
     run = log.open_run(ee.url, st.tray, holes, synthetic)
     result = RunResult(run_id=run["id"], tray=st.tray, reconciled=settled, already_logged=len(done))
     mine: set[int] = set()
@@ -297,11 +294,16 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
         log.close_run(result.run_id, "tray full")
     result.link = dict(ee.stats, boots_seen=ee.boots_seen)
     if result.reason == "tray_full":
-        exc = TrayFull(f"{TRAY_FULL_MESSAGE} (tray {result.tray}: all {holes} holes used; took {len(result.taken)} "
-                       f"of {n_now} samples; run `leafkit device new-tray` after fitting it)")
-        exc.result = result
-        raise exc
+        raise _tray_full(result, holes, n_now)
     return result
+
+
+def _tray_full(result: RunResult, holes: int, wanted: int) -> TrayFull:
+    """The TrayFull that stops a run (its ``result`` attached): every hole used before ``wanted`` samples."""
+    exc = TrayFull(f"{TRAY_FULL_MESSAGE} (tray {result.tray}: all {holes} holes used, run {result.run_id}; took "
+                   f"{len(result.taken)} of {wanted} samples; run `leafkit device new-tray` after fitting it)")
+    exc.result = result
+    return exc
 
 
 def _try(reply: P.Reply, refusals: list[str]) -> None:

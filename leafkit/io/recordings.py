@@ -631,18 +631,16 @@ class Recording:
                 if n_c in want_c:
                     got_c[want_c[n_c]] = self._decode_image(c, raw, n_c)
                 n_c += 1
-            if not ordered:
-                for k in [k for k in got_d if k in got_c]:
-                    p = pairs[k]
-                    yield RecordedFrame(k * every, np.ascontiguousarray(got_c.pop(k)[..., ::-1]), got_d.pop(k), p[3],
-                                        p[2])
-                    nxt += 1
-                continue
-            while nxt in got_d and nxt in got_c:
-                p = pairs[nxt]
+            if ordered:
+                ready = []
+                while nxt + len(ready) in got_d and nxt + len(ready) in got_c:
+                    ready.append(nxt + len(ready))
+            else:
+                ready = [k for k in got_d if k in got_c]
+            for k in ready:
+                p = pairs[k]
                 # the pair's own number (as fuse --index and batch ids count), also with every > 1
-                yield RecordedFrame(nxt * every, np.ascontiguousarray(got_c.pop(nxt)[..., ::-1]), got_d.pop(nxt), p[3],
-                                    p[2])
+                yield RecordedFrame(k * every, np.ascontiguousarray(got_c.pop(k)[..., ::-1]), got_d.pop(k), p[3], p[2])
                 nxt += 1
         if nxt < len(pairs):
             raise FileFormatError(f"recording {self.path}: only {nxt} of {len(pairs)} paired frames could be read")
