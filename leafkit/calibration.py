@@ -255,15 +255,52 @@ def _cv2_message(exc: Exception) -> str:
     return text.splitlines()[-1].strip() if text else "OpenCV error"
 
 
+@contextlib.contextmanager
+def _quiet_opencv() -> Iterator[None]:
+    """Silence OpenCV's own log lines (a broken PNG's "IHDR chunk shall be first"): the file is
+    reported once, as a rejected view with the reason, not also as a line of OpenCV's internals."""
+    import cv2
+
+    try:
+        log = cv2.utils.logging
+        level = log.getLogLevel()
+        log.setLogLevel(log.LOG_LEVEL_SILENT)
+    except (AttributeError, cv2.error):  # an OpenCV built without the logging module
+        yield
+        return
+    try:
+        yield
+    finally:
+        log.setLogLevel(level)
+
+
+def _to_8bit(img: np.ndarray) -> np.ndarray:
+    """A grey image of more than 8 bits (10-, 12- or 16-bit camera data in a 16-bit file) as uint8,
+    stretched by its own brightest pixel.
+
+    Cutting 16 bits to their top 8 would leave a 10-bit image (values up to 1023) with 4 grey levels
+    and a 12-bit one with 16, which doubles the corner error, or hides the board altogether.
+    """
+    if img.dtype == np.uint8:
+        return img
+    f = np.nan_to_num(img.astype(np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    top = float(f.max()) if f.size else 0.0
+    if top > 0:
+        f = f * (255.0 / top)
+    return np.clip(np.rint(f), 0, 255).astype(np.uint8)
+
+
 def _read_image(path: Path) -> np.ndarray:
+    """(H, W) uint8 grey image from a file; more than 8 bits per pixel are stretched (:func:`_to_8bit`)."""
     import cv2
 
     if not path.exists():
         raise DataNotFound(f"image {path} does not exist")
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    with _quiet_opencv():
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH)
     if img is None:
         raise FileFormatError(f"image {path}: not an image OpenCV can read")
-    return img
+    return _to_8bit(img)
 
 
 def detect_chessboards(
@@ -303,6 +340,10 @@ class IntrinsicResult:
     views_rejected : dict view name -> reason.
     poses : dict view name -> (4, 4) board-to-camera transform.
     std_intrinsics : standard deviations of (fx, fy, cx, cy, k1, k2, p1, p2, k3, ...) from OpenCV.
+    warnings : why the camera matrix may be poorly determined although the RMS looks good
+        (a standard deviation of fx or fy above :data:`WEAK_FOCAL_STD` of the focal length, or of
+        cx or cy above :data:`WEAK_CENTER_STD` of the image's larger side); empty when it is not.
+    board_angle_spread_deg : largest angle between the board planes of the views used.
     """
 
     camera: CameraModel
@@ -313,6 +354,14 @@ class IntrinsicResult:
     poses: dict[str, np.ndarray]
     std_intrinsics: np.ndarray = field(default_factory=lambda: np.zeros(0))
     board: Chessboard | None = None
+    warnings: list[str] = field(default_factory=list)
+    board_angle_spread_deg: float = float("nan")
+
+    @property
+    def std_px(self) -> dict[str, float]:
+        """Standard deviations of fx, fy, cx, cy (pixels), as OpenCV estimates them from the residuals."""
+        s = np.ravel(self.std_intrinsics)
+        return {k: float(s[i]) if s.size > i else float("nan") for i, k in enumerate(("fx", "fy", "cx", "cy"))}
 
     def summary(self) -> dict:
         """JSON-ready summary (what ``leafkit calibrate intrinsics --json`` prints)."""
@@ -325,10 +374,13 @@ class IntrinsicResult:
             "dist": c.dist.tolist(),
             "image_width": c.width,
             "image_height": c.height,
+            "std_px": self.std_px,
             "rms_px": self.rms_px,
             "per_view_rms_px": self.per_view_rms_px,
             "views_used": self.views_used,
             "views_rejected": [{"view": k, "reason": v} for k, v in self.views_rejected.items()],
+            "board_angle_spread_deg": self.board_angle_spread_deg,
+            "warnings": list(self.warnings),
         }
 
 
@@ -425,9 +477,15 @@ def calibrate_intrinsics(
     found_sizes = {d.image_size for d in dets if d.found and d.image_size is not None}
     if image_size is None:
         if len(found_sizes) > 1:
-            raise CalibrationError(
-                f"views have different image sizes {sorted(found_sizes)}; calibrate each size separately"
+            by_size: dict[tuple[int, int], list[str]] = {}
+            for d in dets:
+                if d.found and d.image_size is not None:
+                    by_size.setdefault(tuple(d.image_size), []).append(d.name)
+            listing = "; ".join(
+                f"{w}x{h}: {len(ns)} ({', '.join(ns[:3])}{', ...' if len(ns) > 3 else ''})"
+                for (w, h), ns in sorted(by_size.items(), key=lambda kv: -len(kv[1]))
             )
+            raise CalibrationError(f"views have different image sizes, {listing}; calibrate each size separately")
         if not sizes:
             raise CalibrationError(
                 "no readable image among the views: " + "; ".join(f"{d.name}: {d.reason}" for d in dets)
@@ -449,6 +507,8 @@ def calibrate_intrinsics(
         raise CalibrationError(
             f"the {board.cols}x{board.rows} chessboard was not found in any of the {len(dets)} views"
             + (f" ({next(iter(rejected.values()))})" if rejected else "")
+            + f"; the board size counts inner corners, where four squares meet (a board of "
+            f"{board.cols + 1}x{board.rows + 1} squares has {board.cols}x{board.rows})"
         )
     if len(used) < min_views:
         raise CalibrationError(
@@ -499,12 +559,15 @@ def calibrate_intrinsics(
                 f"{len(used)}, need at least {min_views}"
             )
         rms, K, dist, rvecs, tvecs, std_in, _std_ex, per_view = run(used)
-    check_views_not_parallel([_pose(rv, tv) for rv, tv in zip(rvecs, tvecs, strict=True)], min_parallel_angle_deg)
+    spread = check_views_not_parallel(
+        [_pose(rv, tv) for rv, tv in zip(rvecs, tvecs, strict=True)], min_parallel_angle_deg
+    )
     d = np.ravel(dist)
     n_coef = 8 if rational else 5
     if d.size > n_coef and np.all(d[n_coef:] == 0):
         d = d[:n_coef]
     camera = CameraModel(K, d, image_size, name="calibrated")
+    warns = _weak_calibration_warnings(np.ravel(std_in), K, image_size, len(used), spread)
     poses = {det.name: _pose(rv, tv) for det, rv, tv in zip(used, rvecs, tvecs, strict=True)}
     return IntrinsicResult(
         camera=camera,
@@ -515,7 +578,43 @@ def calibrate_intrinsics(
         poses=poses,
         std_intrinsics=np.ravel(std_in),
         board=board,
+        warnings=warns,
+        board_angle_spread_deg=spread,
     )
+
+
+#: A calibration whose focal length is known to worse than this fraction (one standard deviation)...
+WEAK_FOCAL_STD = 0.005
+#: ... or whose principal point is known to worse than this fraction of the image's larger side is
+#: reported with a warning: its reprojection RMS can still look perfect (boards tilted by only a few
+#: degrees give focal lengths several per cent off at a normal RMS).
+WEAK_CENTER_STD = 0.01
+
+
+def _weak_calibration_warnings(
+    std: np.ndarray, K: np.ndarray, image_size: tuple[int, int], n_views: int, spread_deg: float
+) -> list[str]:
+    """Warnings for a calibration whose camera matrix is poorly determined (OpenCV's standard deviations)."""
+    if std.size < 4 or not np.all(np.isfinite(std[:4])):
+        return []
+    out = []
+    rel = max(std[0] / K[0, 0], std[1] / K[1, 1])
+    center = max(std[2], std[3])
+    hint = (
+        f"{n_views} views, largest angle between board planes {spread_deg:.1f} deg; take more views "
+        "with the board tilted 20-45 deg in different directions"
+    )
+    if rel > WEAK_FOCAL_STD:
+        out.append(
+            f"focal length poorly determined: fx +- {std[0]:.2f} px, fy +- {std[1]:.2f} px "
+            f"({100 * rel:.1f} %, one standard deviation) ({hint})"
+        )
+    if center > WEAK_CENTER_STD * max(image_size):
+        out.append(
+            f"principal point poorly determined: cx +- {std[2]:.2f} px, cy +- {std[3]:.2f} px "
+            f"(one standard deviation) ({hint})"
+        )
+    return out
 
 
 def _check_calibration_options(min_views: Any, max_view_rms_px: Any, outlier_factor: Any, min_outlier_px: Any) -> None:

@@ -232,7 +232,7 @@ def test_extrinsic_drops_and_counts_non_finite_points(lidar_session, tmp_path, c
     assert _extrinsic(cam, images, [str(nan_cloud), *clouds[1:]], out, ["--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["n_nonfinite_dropped"] == [2, 0, 0, 0, 0, 0, 0, 0] and out.exists()
-    assert _extrinsic(cam, images, [str(nan_cloud), *clouds[1:]], out) == 0
+    assert _extrinsic(cam, images, [str(nan_cloud), *clouds[1:]], out, ["--force"]) == 0
     assert f"dropped 2 NaN or infinite points from {nan_cloud}" in capsys.readouterr().out
     # a cloud with no finite point at all: named in the error
     allnan = tmp_path / "allnan.npy"
@@ -465,3 +465,74 @@ def test_synth_that_fails_while_writing_keeps_the_previous_views(tmp_path, monke
     assert len(calls) == 2  # it stopped at the failed view
     # every old view and its truth as they were, nothing new and no temporary folder beside them
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+# ---------------------------------------------------------------------- a user's own image sets
+def test_existing_out_is_kept_unless_force(boards, lidar_session, tmp_path, capsys):
+    out = tmp_path / "cam.yaml"
+    out.write_text("an earlier calibration\n")
+    assert _intrinsics(boards, out=out) == 2
+    _one_error_line(capsys, str(out), "already exists", "--force")
+    assert out.read_text() == "an earlier calibration\n"
+    assert _intrinsics(boards, out=out, extra=["--force"]) == 0
+    assert calib_io.read_camera(out).size == (640, 480)
+    cam, images, clouds = lidar_session
+    T = tmp_path / "T.yaml"
+    T.write_text("keep\n")
+    assert _extrinsic(cam, images, clouds, T) == 2
+    _one_error_line(capsys, str(T), "already exists")
+    assert T.read_text() == "keep\n"
+    assert _extrinsic(cam, images, clouds, T, ["--force"]) == 0
+    assert calib_io.read_transform(T, "T_sensor_to_camera").shape == (4, 4)
+
+
+def test_an_image_named_twice_is_one_view(boards, tmp_path, capsys):
+    first = sorted(boards.glob("board_*.png"))[0]
+    out = tmp_path / "cam.yaml"
+    assert _intrinsics(boards, first, boards / ".." / boards.name / first.name, out=out, extra=["--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert len(res["views_used"]) == 6 and res["views_rejected"] == []
+    assert int(cv2.FileStorage(str(out), cv2.FILE_STORAGE_READ).getNode("nframes").real()) == 6
+
+
+def test_text_output_lists_each_views_error_worst_first(boards, tmp_path, capsys):
+    assert _intrinsics(boards, out=tmp_path / "cam.yaml", extra=["--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert set(res["std_px"]) == {"fx", "fy", "cx", "cy"} and res["warnings"] == []
+    assert _intrinsics(boards, out=tmp_path / "cam2.yaml") == 0
+    text = capsys.readouterr().out
+    lines = [ln for ln in text.splitlines() if ln.startswith("view ")]
+    assert len(lines) == 6
+    for ln in lines:
+        name, e = ln[len("view "):].rsplit(": RMS ", 1)
+        assert float(e.split()[0]) == pytest.approx(res["per_view_rms_px"][name], abs=1e-4)
+    errs = [float(ln.rsplit(": RMS ", 1)[1].split()[0]) for ln in lines]
+    assert errs == sorted(errs, reverse=True)
+    assert "std fx" in text
+
+
+def test_unreadable_image_is_reported_once_not_by_opencv(boards, tmp_path, capfd):
+    broken = tmp_path / "broken.png"
+    broken.write_bytes(b"\x89PNG\r\n\x1a\nnot really a png")
+    assert _intrinsics(boards, broken, out=tmp_path / "cam.yaml", extra=["--json"]) == 0
+    cap = capfd.readouterr()
+    res = json.loads(cap.out)
+    assert {r["view"] for r in res["views_rejected"]} == {str(broken)}
+    assert "IHDR" not in cap.err and "[ERROR" not in cap.err, cap.err
+
+
+def test_views_of_different_sizes_are_named(boards, tmp_path, capsys):
+    first = sorted(boards.glob("board_*.png"))[0]
+    big = tmp_path / "big.png"
+    cv2.imwrite(str(big), cv2.resize(cv2.imread(str(first)), (800, 600)))
+    out = tmp_path / "cam.yaml"
+    assert _intrinsics(boards, big, out=out) == 2
+    line = _one_error_line(capsys, "different image sizes", "800x600: 1", str(big), "640x480: 6")
+    assert line.index("640x480") < line.index("800x600")  # the common size first
+    assert not out.exists()
+
+
+def test_board_found_nowhere_explains_the_corner_count(boards, tmp_path, capsys):
+    assert cli.main(["calibrate", "intrinsics", str(boards), "--board", "10x7", "--square", "0.025",
+                     "--out", str(tmp_path / "c.yaml")]) == 2
+    _one_error_line(capsys, "not found in any of the 6 views", "inner corners", "11x8 squares has 10x7")

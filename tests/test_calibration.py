@@ -304,3 +304,60 @@ def test_board_pose_matches_truth(p2, boards):
 
 def test_camera_model_type_is_kept(result):
     assert isinstance(result.camera, CameraModel)
+
+
+# ---------------------------------------------------------------------- a user's own camera
+def test_intrinsics_agree_with_opencv_on_the_same_detections(result, boards):
+    """The camera is cv2.calibrateCamera's on the views used (the independent reference)."""
+    import cv2
+
+    dets = {d.name: d for d in boards[2]}
+    used = [dets[n] for n in result.views_used]
+    obj = [BOARD.object_points().astype(np.float32)] * len(used)
+    img = [d.corners.astype(np.float32).reshape(-1, 1, 2) for d in used]
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    rms, K, dist, *_ = cv2.calibrateCamera(obj, img, (640, 480), None, None, criteria=crit)
+    assert np.allclose(result.camera.K, K, rtol=1e-6, atol=1e-6)
+    assert np.allclose(result.camera.dist, np.ravel(dist)[:5], rtol=1e-5, atol=1e-7)
+    assert result.rms_px == pytest.approx(rms, rel=1e-6)
+    # well spread views: the camera matrix is well determined, and nothing is flagged
+    assert result.warnings == [] and result.board_angle_spread_deg > 20
+    assert 0 < result.std_px["fx"] < 0.005 * result.camera.fx
+
+
+@pytest.mark.parametrize("scale", [4, 16, 257])  # 10-, 12- and 16-bit data in a 16-bit PNG
+def test_deep_image_files_are_read_at_full_depth(boards, tmp_path, scale):
+    import cv2
+
+    img = boards[1][3]
+    eight, deep = tmp_path / "eight.png", tmp_path / f"deep{scale}.png"
+    cv2.imwrite(str(eight), img)
+    cv2.imwrite(str(deep), img.astype(np.uint16) * scale)
+    assert cv2.imread(str(deep), cv2.IMREAD_UNCHANGED).dtype == np.uint16
+    a, b = cal.detect_chessboards([eight, deep], BOARD, progress=False)
+    assert a.found and b.found
+    # stretched by its brightest pixel, the deep image gives the 8-bit image's corners (0.005 px:
+    # the stretch changes the contrast a little); cutting its 16 bits to their top 8 left a 10-bit
+    # image 4 grey levels (corners 0.13 px off) and a 12-bit one 16 (0.06 px)
+    assert np.abs(a.corners - b.corners).max() < 0.01
+
+
+def test_weakly_tilted_views_are_flagged(p2):
+    """Boards tilted by 4 deg only: the RMS looks perfect but the focal length is several % off."""
+    cam = CameraModel(np.array([[520.0, 0, 330], [0, 522, 235], [0, 0, 1]]), np.array([-0.2, 0.08, 0, 0, 0]), (640, 480))
+    rng = np.random.default_rng(0)
+    dets, good = [], []
+    for k in range(12):
+        phi = rng.uniform(0, 2 * np.pi)
+        for tilt, out in ((4.0, dets), (30.0, good)):
+            R = rotation_about([np.cos(phi), np.sin(phi), 0], tilt) @ rotation_about("z", 10.0 * k - 60)
+            t = np.array([0.01 * (k % 5) - 0.02, 0.01 * (k % 3) - 0.01, 0.45]) - R @ BOARD.center()
+            uv = cam.project(transform_points(make_transform(R, t), BOARD.object_points()))
+            out.append(cal.BoardDetection(f"v{k}", uv + rng.normal(0, 0.05, uv.shape), (640, 480)))
+    weak = cal.calibrate_intrinsics(dets, BOARD, progress=False)
+    assert weak.rms_px < 0.1  # nothing in the RMS gives it away ...
+    assert any("focal length poorly determined" in w for w in weak.warnings), weak.warnings
+    assert weak.std_px["fx"] > 0.005 * weak.camera.fx  # ... OpenCV's standard deviation does
+    assert weak.summary()["warnings"] == weak.warnings
+    ok = cal.calibrate_intrinsics(good, BOARD, progress=False)
+    assert ok.warnings == [] and abs(ok.camera.fx / 520 - 1) < 0.003

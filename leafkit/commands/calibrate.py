@@ -31,7 +31,8 @@ def register(sub) -> None:
         description=(
             "Detects the chessboard (inner corners COLSxROWS, as OpenCV counts them) in every image, refines "
             "the corners to sub-pixel accuracy and runs Zhang's calibration. Writes an OpenCV FileStorage YAML "
-            "(or ROS camera_info YAML). Images where the board is not found are listed with the reason."
+            "(or ROS camera_info YAML). Each view's reprojection RMS is listed, worst first; images where the "
+            "board is not found are listed with the reason. An existing --out is kept unless --force."
         ),
     )
     pi.add_argument("images", nargs="+", metavar="IMAGE", help="chessboard images, or folders of images")
@@ -56,6 +57,7 @@ def register(sub) -> None:
         metavar="F",
         help="reject views whose RMS exceeds F x the median view (and 0.5 px); 0 turns it off (default 3)",
     )
+    pi.add_argument("--force", action="store_true", help="replace --out if it exists")
     pi.add_argument("--json", action="store_true", help="print the result as JSON")
     pi.set_defaults(func=run_intrinsics)
 
@@ -77,6 +79,7 @@ def register(sub) -> None:
     pe.add_argument("--square", required=True, type=float, metavar="METRES", help="square size in metres")
     pe.add_argument("--out", required=True, help="transform file to write, e.g. T_lidar_to_camera.yaml")
     pe.add_argument("--no-refine", action="store_true", help="closed form only, no joint refinement")
+    pe.add_argument("--force", action="store_true", help="replace --out if it exists")
     pe.add_argument("--json", action="store_true", help="print the result as JSON")
     pe.set_defaults(func=run_extrinsic)
 
@@ -129,13 +132,15 @@ def _board(args, default: str, default_square: float):
     return Chessboard(cols, rows, square)
 
 
-def _check_out_file(out: str, example: str, inputs=()) -> Path:
+def _check_out_file(out: str, example: str, inputs=(), force: bool = False) -> Path:
     """Refuse an ``--out`` that cannot become a file, or that is one of the ``inputs``, before any work.
 
     ``atomic_path`` would refuse it too, but only after the whole calibration ran; a folder
     named as the output, or a file where one of its folders should be, is a typing error
     worth one line at once, and so is an output that would replace an input (a board image,
-    the camera file).  Nothing is created here.
+    the camera file).  An existing file is kept unless ``force``: it is most likely an earlier
+    calibration, which a rerun with another camera or board would silently replace.  Nothing is
+    created here.
     """
     from leafkit.errors import OutputError
     from leafkit.fsutil import check_dir_path
@@ -148,6 +153,8 @@ def _check_out_file(out: str, example: str, inputs=()) -> Path:
         same = [q for q in inputs if Path(q).exists() and os.path.samefile(q, p)]
         if same:
             raise OutputError(f"--out {p} is also an input ({same[0]}); it would be replaced: name another file")
+        if not force:
+            raise OutputError(f"--out {p} already exists; pass --force to replace it, or name another file")
     return p
 
 
@@ -187,13 +194,18 @@ def _old_synth_views(out: Path) -> set[str]:
 
 
 def _expand_images(items: list[str]) -> list[Path]:
+    """The image files named or inside the folders named, in order, each file once.
+
+    A file named twice (``imgs imgs/v01.png``, or a shell glob that overlaps a folder) would
+    otherwise count as two views of the same pose and weigh that view double in the fit.
+    """
     from leafkit.errors import DataNotFound
 
     out: list[Path] = []
     for it in items:
         p = Path(it)
         if p.is_dir():
-            found = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES and not q.is_dir())
             if not found:
                 raise DataNotFound(f"folder {p} holds no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
             out.extend(found)
@@ -201,7 +213,20 @@ def _expand_images(items: list[str]) -> list[Path]:
             out.append(p)
         else:
             raise DataNotFound(f"image {p} does not exist")
-    return out
+    seen: set[Path] = set()
+    unique = []
+    for q in out:
+        key = q.resolve()
+        if key not in seen:
+            seen.add(key)
+            unique.append(q)
+    return unique
+
+
+def _warn(message: str) -> None:
+    import sys
+
+    print(f"leafkit calibrate: warning: {message}", file=sys.stderr)
 
 
 def run_intrinsics(args) -> int:
@@ -213,7 +238,7 @@ def run_intrinsics(args) -> int:
 
     board = _board(args, "9x6", 0.025)
     images = _expand_images(args.images)
-    _check_out_file(args.out, "cam.yaml", images)
+    _check_out_file(args.out, "cam.yaml", images, force=args.force)
     res = calibrate_intrinsics(
         [str(p) for p in images],
         board,
@@ -248,10 +273,17 @@ def run_intrinsics(args) -> int:
         print_json(summary)
     else:
         c = res.camera
+        sd = res.std_px
         print(f"fx {c.fx:.3f}  fy {c.fy:.3f}  cx {c.cx:.3f}  cy {c.cy:.3f}  dist {np.round(c.dist, 6).tolist()}")
+        print(f"std fx {sd['fx']:.3f}  fy {sd['fy']:.3f}  cx {sd['cx']:.3f}  cy {sd['cy']:.3f} px")
         print(f"RMS {res.rms_px:.4f} px over {len(res.views_used)} views -> {args.out}")
+        # worst first, so that a view worth dropping is at the top
+        for v, e in sorted(res.per_view_rms_px.items(), key=lambda kv: -kv[1]):
+            print(f"view {v}: RMS {e:.4f} px")
         for v, why in res.views_rejected.items():
             print(f"rejected {v}: {why}")
+    for w in res.warnings:
+        _warn(w)
     return 0
 
 
@@ -267,7 +299,7 @@ def run_extrinsic(args) -> int:
         raise InvalidParameter(
             f"--images and --clouds must pair up one per view, got {len(args.images)} images and {len(args.clouds)} clouds"
         )
-    _check_out_file(args.out, "T_lidar_to_camera.yaml", [args.camera, *args.images, *args.clouds])
+    _check_out_file(args.out, "T_lidar_to_camera.yaml", [args.camera, *args.images, *args.clouds], force=args.force)
     # a missing file is a typing error: say so before detecting anything
     for what, items in (("image", args.images), ("point file", args.clouds)):
         for it in items:
