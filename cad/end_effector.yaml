@@ -32,6 +32,7 @@ shaft:  # Trilobe shaft: r(theta) = mean_radius + lobe_amplitude cos(lobes theta
   bore_flat: 4.6      # bore size across its D-flat, mm (Nema 17 shaft: 4.5 mm across the flat)
   end_gap: 0.5      # gap between the shaft's bottom and the stepper's boss, mm
   top_cap: 1.0      # least material above the stepper shaft's end inside the bore, mm
+  index_rib: 2.0      # index rib along lobe 0's tip (a groove in the tray under pocket 0): the tray goes on one way only, mm; 0 = none
 
 bottom_tray:  # The dish the sample tray turns in; the lid is hinged to it, the stepper mount bolts under it.
   floor: 3.0      # floor thickness, mm

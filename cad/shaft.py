@@ -3,7 +3,7 @@
 Open this file in CQ-editor to see the part built from cad/end_effector.yaml; edit the YAML,
 or put overrides in OVERRIDES below, and re-run.  Elsewhere it is an ordinary module:
 ``python cad/shaft.py`` prints the part's size and volume, and ``leafkit cad export --parts shaft``
-writes its STL/STEP.  Trilobe shaft: lobed prism on the axis, z in [0, shaft_length]; D-bore from the bottom (flat on +x).
+writes its STL/STEP.  Trilobe shaft: lobed prism on the axis, z in [0, shaft_length], index rib along the lobe on +x; D-bore from the bottom (flat on +x).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Open this file in CQ-editor to see the part built from cad/end_effector.yaml; edit the YAML,
 or put overrides in OVERRIDES below, and re-run.  Elsewhere it is an ordinary module:
 ``python cad/tray.py`` prints the part's size and volume, and ``leafkit cad export --parts tray``
-writes its STL/STEP.  Sample tray: disc of tray.radius, z in [0, thickness]; pocket 0 on +x; keyed hole on the axis.
+writes its STL/STEP.  Sample tray: disc of tray.radius, z in [0, thickness]; pocket 0 on +x; keyed hole on the axis, the index rib's groove on +x.
 """
 
 from __future__ import annotations

@@ -33,6 +33,7 @@ def test_default_design_meets_the_geometric_requirements(report):
     assert reqs["d"]["ok"] is None  # not a geometric property; said so, not faked
     assert report["ok"] is True
     assert report["interferences"] == []
+    assert report["tray_keying"]["ok"] and report["stroke"]["ok"] and report["broken_parts"] == []
 
 
 def test_measured_not_echoed(report, p):
@@ -132,3 +133,61 @@ def test_check_cli_text(capsys, report):
 def test_lid_swings_open_clear_but_not_through_the_tray(p, report):
     assert "swung open 95 deg 0.000 mm^3" in report["requirements"]["h"]["how"]
     assert checks.lid_open_clear(p, degrees=-3.0) > 1.0  # closing it further runs into the bottom tray
+
+
+def test_full_stroke_pushes_the_disc_into_the_pocket_without_a_clash(report, p):
+    st = report["stroke"]
+    # stroke 12.7 mm against leaf gap 4 + die 4 + lid 4 + gap to the tray 0.5 = 12.5 mm
+    assert st["punch_reach_mm"] == pytest.approx(12.7 - 12.5, abs=1e-6)
+    assert st["interferences"] == [] and st["ok"]
+    assert "full stroke: punch tip 0.20 mm into the pocket, no clash -> ok" in checks.format_report(report)
+
+
+def test_full_stroke_clash_is_measured():
+    # a short punch brings the collar, wider than the die hole, down into the die at full stroke
+    q = cad.load().with_overrides({"punch.length": 5, "collar.outer_diameter": 25}, validate=False)
+    st = checks.stroke_report(q)
+    assert not st["ok"]
+    hits = {(c["a"], c["b"]): c["volume_mm3"] for c in st["interferences"]}
+    assert set(hits) == {("collar", "die")}
+    # collar bottom 24.5 + 5 - 12.7 = 16.8 mm, die top 20.5: 3.7 mm of the annulus outside the 20.3 mm die hole,
+    # less the lower set-screw hole (r 1.25 at 16.8 + 4 = 20.8 mm, 0.3 mm above the die: a segment of it,
+    # from the die hole's edge to the collar's, r 10.15 to 12.5)
+    r, d = 1.25, 0.3
+    segment = r**2 * math.acos(d / r) - d * math.sqrt(r**2 - d**2)
+    expect = math.pi * (12.5**2 - 10.15**2) * 3.7 - segment * (12.5 - 10.15)
+    assert hits[("collar", "die")] == pytest.approx(expect, rel=1e-3)
+
+
+def test_check_fails_on_the_tray_going_on_the_wrong_way(p):
+    rep = checks.check(p.with_overrides({"shaft.index_rib": 0}), interference=False)
+    assert rep["tray_keying"]["ways"] == 3 and not rep["tray_keying"]["ok"]
+    assert rep["ok"] is False
+    assert "goes onto the shaft 3 way(s)" in checks.format_report(rep)
+    assert "no pocket is under the punch" in rep["tray_keying"]["note"]
+    # a two-lobed key on 20 pockets lines a pocket up both ways (180 deg = 10 pitches), but which is first is lost
+    two = checks.tray_keying(p.with_overrides({"shaft.index_rib": 0, "shaft.lobes": 2}))
+    assert two["ways"] == 2 and all(w["aligned"] for w in two["turns"]) and not two["ok"]
+    assert "more than one way" in two["note"]
+
+
+def test_check_fails_on_a_part_in_pieces(p, monkeypatch):
+    real = checks.part_report
+
+    def split(name, q):
+        r = real(name, q)
+        return {**r, "solids": 3} if name == "bottom_tray" else r
+
+    monkeypatch.setattr(checks, "part_report", split)
+    rep = checks.check(p, interference=False)
+    assert rep["broken_parts"] == ["bottom_tray"] and rep["ok"] is False
+    assert "parts not one valid solid: bottom_tray" in checks.format_report(rep)
+
+
+def test_leaf_slot_blocked_by_a_narrow_bracket_is_measured(p):
+    # requirement a: with the uprights 16 mm apart, each upright and its foot reach 2 mm into the 20 mm wide
+    # slot, over the bracket's outer half (die length 28 / 2 = 14 mm) and the slot's height (4 - 2 x 0.05 mm);
+    # a thinner bushing keeps its hole in the top plate out of the uprights
+    q = p.with_overrides({"bracket.window": 16, "solenoid.bushing_diameter": 10}, validate=False)
+    assert checks.leaf_slot_clear(p) == 0.0
+    assert checks.leaf_slot_clear(q) == pytest.approx(2 * 2.0 * 14.0 * 3.9, rel=1e-6)

@@ -105,6 +105,17 @@ def test_tray_too_small_refused():
         ("die.margin=10", r"die screws reach.*over by"),
         ("lid.pilot_depth=4", r"lid\.pilot_depth"),
         ("tray.rim=1", r"tray\.rim 1 mm is thinner than tray\.min_wall"),
+        # each of these used to build a silently wrong part or end in an OpenCASCADE traceback
+        ("collar.length=1", r"collar\.length 1 mm is too short.*needs >= 9\.00 mm.*short by 8\.00 mm"),
+        ("collar.length=0.8", r"collar\.length 0\.8 mm is too short"),
+        ("punch.length=5", r"punch\.length 5 mm: at the end of its 12\.7 mm stroke the collar.*short by 3\.70 mm"),
+        ("punch.relief_depth=20", r"punch\.relief_depth 20 mm must be < punch\.length 18 mm"),
+        ("punch.land=9.5", r"punch\.land 9\.5 mm is too wide for a 20 mm punch with a relief"),
+        ("shaft.fit_clearance=1.2", r"shaft\.index_rib 2 mm stands -0\.20 mm proud"),
+        ("shaft.index_rib=7", r"shaft\.index_rib 7 mm must be < shaft\.mean_radius 7 mm"),
+        ("hinge.knuckle_width=30", r"hinge\.knuckle_width 30 mm: the three knuckles span 90\.8 mm"),
+        # 25 - 12.5 mm of travel = 12.5 mm into a 12 - 1.2 = 10.8 mm pocket
+        ("solenoid.stroke=25", r"solenoid\.stroke 25 mm drives the punch 12\.50 mm into the pocket, which is only 10\.80 mm deep"),
     ],
 )
 def test_unbuildable_sets_refused(override, pattern):
@@ -176,6 +187,13 @@ def test_cli_params_save(tmp_path, capsys):
     assert str(target) in capsys.readouterr().out
     q = P.load(target)
     assert q.sample.diameter == 15.0 and q.tray.radius == "auto" and q.hole_diameter == 16.0
+
+
+def test_short_collar_is_one_line_not_a_traceback(capsys):
+    # collar.length=1 once reached cadquery and ended in Standard_ConstructionError
+    assert main(["cad", "check", "--no-interference", "--set", "collar.length=1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("leafkit cad: error: collar.length 1 mm")
 
 
 def test_console_script_refuses_in_one_line():

@@ -17,7 +17,7 @@ from leafkit.cad.params import EndEffector  # noqa: E402
 # Golden bounding boxes (mm) of the default parameters, each part in its own frame.
 GOLDEN_BBOX = {
     "tray": ((-88.0, -88.0, 0.0), (88.0, 88.0, 12.0)),
-    "shaft": ((-6.069, -7.812, 0.0), (8.5, 7.812, 23.5)),
+    "shaft": ((-6.069, -7.812, 0.0), (9.5, 7.812, 23.5)),  # +x: lobe tip 8.5 + the 2 mm index rib's radius
     "bottom_tray": ((-98.9, -91.5, -3.0), (91.5, 91.5, 16.0)),
     "lid": ((-98.9, -91.5, -3.5), (91.5, 91.5, 4.0)),
     "die": ((-14.0, -33.0, 0.0), (14.0, 33.0, 4.0)),
@@ -29,7 +29,8 @@ GOLDEN_BBOX = {
     "stepper": ((-21.15, -21.15, -40.0), (21.15, 21.15, 24.0)),
 }
 # Golden volumes (mm^3) where no short closed form exists (knuckles on curved edges, chamfers).
-GOLDEN_VOLUME = {"bottom_tray": 96806.6, "lid": 104126.6, "solenoid": 60795.3, "stepper": 71933.0}
+# bottom_tray: 96806.6 with a 9 mm floor hole; the index rib widens it to 10 mm: - pi (10^2 - 9^2) 3 = -179.07
+GOLDEN_VOLUME = {"bottom_tray": 96627.7, "lid": 104126.6, "solenoid": 60795.3, "stepper": 71933.0}
 
 
 @pytest.fixture(scope="module")
@@ -68,6 +69,18 @@ def tray_volume(p: EndEffector) -> float:
     return math.pi * p.tray_radius**2 * t.thickness - pockets - keyed_hole_area(p) * t.thickness
 
 
+def rib_area_outside_lobes(p: EndEffector, step: float = 0.002) -> float:
+    """Area of the index rib's disc outside the lobed curve, by counting grid points (polar test)."""
+    s = p.shaft
+    rho = s.index_rib / 2
+    g = np.arange(-rho + step / 2, rho, step)
+    x, y = np.meshgrid(g, g)
+    inside_disc = x**2 + y**2 <= rho**2
+    px, py = x + s.mean_radius + s.lobe_amplitude, y
+    inside_lobes = np.hypot(px, py) <= s.mean_radius + s.lobe_amplitude * np.cos(s.lobes * np.arctan2(py, px))
+    return float(np.count_nonzero(inside_disc & ~inside_lobes)) * step**2
+
+
 def closed_form_volume(name: str, p: EndEffector) -> float:
     pi = math.pi
     if name == "tray":
@@ -77,7 +90,8 @@ def closed_form_volume(name: str, p: EndEffector) -> float:
         r = s.bore_diameter / 2
         h = s.bore_flat - r
         d_area = pi * r**2 - (r**2 * math.acos(h / r) - h * math.sqrt(r**2 - h**2))
-        return parts.lobed_area(s.mean_radius, s.lobe_amplitude) * p.shaft_length - d_area * p.shaft_bore_depth
+        section = parts.lobed_area(s.mean_radius, s.lobe_amplitude) + rib_area_outside_lobes(p)
+        return section * p.shaft_length - d_area * p.shaft_bore_depth
     if name == "punch":
         r, pu = p.punch_diameter / 2, p.punch
         r1, r2, h = r - pu.land, 1.0, pu.relief_depth
@@ -98,7 +112,7 @@ def closed_form_volume(name: str, p: EndEffector) -> float:
         return solid_ - holes * b.plate
     if name == "stepper_mount":
         m, st, bt = p.stepper_mount, p.stepper, p.bottom_tray
-        rc = max(st.boss_diameter / 2 + m.boss_clearance, p.shaft_max_radius + bt.shaft_clearance)
+        rc = max(st.boss_diameter / 2 + m.boss_clearance, p.shaft_max_radius + p.shaft.index_rib / 2 + bt.shaft_clearance)
         rs, rcb = m.screw_clearance / 2, m.counterbore_diameter / 2
         holes = pi * rc**2 * m.thickness + 4 * (pi * rs**2 * m.thickness + pi * (rcb**2 - rs**2) * m.counterbore_depth)
         holes += 4 * pi * (bt.bolt_clearance / 2) ** 2 * m.thickness
@@ -117,9 +131,24 @@ def test_every_part_is_one_valid_solid_with_golden_bbox(solids, name):
     assert (bb.xmax, bb.ymax, bb.zmax) == pytest.approx(hi, abs=0.01)
 
 
+def _mesh_volume(shape, tolerance: float = 0.01) -> float:
+    import trimesh
+
+    v, t = shape.tessellate(tolerance, 0.02)
+    mesh = trimesh.Trimesh(np.array([x.toTuple() for x in v]), np.array(t))
+    assert mesh.is_watertight
+    return float(mesh.volume)
+
+
 @pytest.mark.parametrize("name", list(GOLDEN_BBOX))
 def test_volumes_match_closed_forms(solids, p, name):
-    rel = 2e-3 if name in ("collar", "shaft", "tray") else 5e-4
+    rel = 2e-3 if name in ("collar", "tray") else 5e-4
+    if name == "shaft":
+        # OpenCASCADE's volume integral runs ~0.2 % low on the shaft's extruded, trimmed spline faces;
+        # a fine mesh of the same solid is the closer measure
+        assert solids[name].Volume() == pytest.approx(closed_form_volume(name, p), rel=3e-3)
+        assert _mesh_volume(solids[name]) == pytest.approx(closed_form_volume(name, p), rel=rel)
+        return
     assert solids[name].Volume() == pytest.approx(closed_form_volume(name, p), rel=rel)
 
 
@@ -167,9 +196,81 @@ def test_shaft_keys_the_tray(p):
     for deg in (5.0,):  # but cannot turn inside the tray
         turned = shaft.rotate(cq.Vector(0, 0, 0), cq.Vector(0, 0, 1), deg)
         assert tray.intersect(turned).Volume() > 1.0
-    # a whole lobe period (120 deg) fits again: the key is three-fold
+    # a whole lobe period (120 deg) does not fit: the index rib keys the tray one way
     turned = shaft.rotate(cq.Vector(0, 0, 0), cq.Vector(0, 0, 1), 120.0)
-    assert tray.intersect(turned).Volume() < 1e-3
+    assert tray.intersect(turned).Volume() > 1.0
+    # without the rib the lobed key alone is three-fold
+    bare = p.with_overrides({"shaft.index_rib": 0})
+    tray0 = assembly.located(bare, ["tray"])["tray"]
+    shaft0 = assembly.located(bare, ["shaft"])["shaft"]
+    for deg in (120.0, 240.0):
+        assert tray0.intersect(shaft0.rotate(cq.Vector(0, 0, 0), cq.Vector(0, 0, 1), deg)).Volume() < 1e-3
+
+
+def test_tray_goes_on_one_way_with_pocket_0_under_the_punch(p):
+    k = checks.tray_keying(p)
+    assert k["ways"] == 1 and k["turns"][0]["turn_deg"] == 0.0 and k["turns"][0]["aligned"] and k["ok"]
+    # the bare trilobe lets a 20-pocket tray on turned by 120 or 240 deg, where no pocket is under the punch:
+    # 120 deg is 6 pockets and 12 deg, so the nearest pocket is 6 deg off, a chord 2 P sin(3 deg) away
+    bare = checks.tray_keying(p.with_overrides({"shaft.index_rib": 0}))
+    assert bare["ways"] == 3 and not bare["ok"]
+    assert [w["aligned"] for w in bare["turns"]] == [True, False, False]
+    chord = 2 * p.pitch_radius * math.sin(math.radians(3.0))
+    assert [w["pocket_offset_mm"] for w in bare["turns"][1:]] == pytest.approx([chord, chord], abs=1e-6)
+
+
+def test_rib_groove_is_not_counted_as_a_pocket(solids, p):
+    # the groove is a part-circle face off the axis, like a pocket's wall but not a whole round hole
+    from leafkit.cad.checks import _round_holes
+
+    groove = [h for h in _round_holes(solids["tray"]) if abs(h[0] - (p.shaft.index_rib / 2 + p.shaft.fit_clearance)) < 1e-6]
+    assert groove and all(h[3] < 2 * math.pi - 0.1 for h in groove)
+    assert checks.measure_holes(solids["tray"])["count"] == p.tray.holes
+
+
+def test_rib_that_does_not_stand_proud_of_the_clearance_is_refused(p):
+    from leafkit.errors import InvalidParameter
+
+    with pytest.raises(InvalidParameter, match=r"shaft\.index_rib 2 mm stands -0\.20 mm proud"):
+        p.with_overrides({"shaft.fit_clearance": 1.2})
+
+
+def test_lobe_hollow_radius_matches_the_closed_form(p):
+    from leafkit.errors import InvalidParameter
+
+    # at a hollow of r = a + b cos(k t): r = a - b, r' = 0, r'' = b k^2, so the radius of curvature
+    # is r^2 / (r'' - r)
+    q = p.with_overrides({"shaft.mean_radius": 9, "shaft.lobe_amplitude": 4, "shaft.fit_clearance": 0.5})
+    assert q.lobe_concave_radius() == pytest.approx(25 / (36 - 5), rel=1e-6)
+    assert p.lobe_concave_radius() == pytest.approx(5.5**2 / (13.5 - 5.5), rel=1e-6)
+    with pytest.raises(InvalidParameter, match=r"shaft\.fit_clearance 0\.9 mm is wider than the hollows"):
+        q.with_overrides({"shaft.fit_clearance": 0.9, "shaft.index_rib": 3})
+
+
+@pytest.mark.parametrize("width", [10.0, 29.0])
+def test_hinge_knuckles_join_the_wall_along_their_width(p, width):
+    import cadquery as cq
+
+    q = p.with_overrides({"hinge.knuckle_width": width})
+    s = cad.solid("bottom_tray", q)
+    assert s.isValid() and len(s.Solids()) == 1
+    # the tab meets the wall at the knuckle's far edge too, not only near the middle
+    h, R = q.hinge, q.bottom_outer_radius
+    y_far = 1.5 * h.knuckle_width + h.gap
+    x_wall = -math.sqrt(R**2 - (y_far - 0.1) ** 2)
+    top = q.z["lid_bottom"]
+    probe = cq.Solid.makeBox(0.2, 0.1, 1.0, pnt=cq.Vector(x_wall - 0.1, y_far - 0.15, top - 1.5))
+    assert s.intersect(probe).Volume() == pytest.approx(probe.Volume(), rel=1e-6)
+    # and nothing of the tabs reaches into the dish the tray turns in
+    dish = cq.Solid.makeCylinder(R - q.bottom_tray.wall - 1e-3, top, pnt=cq.Vector(0, 0, 1e-3))
+    assert s.intersect(dish).Volume() < 1e-6
+
+
+def test_knuckles_too_wide_for_the_wall_are_refused(p):
+    from leafkit.errors import InvalidParameter
+
+    with pytest.raises(InvalidParameter, match=r"hinge\.knuckle_width 30 mm: the three knuckles span 90\.8 mm"):
+        p.with_overrides({"hinge.knuckle_width": 30})
 
 
 def test_assembly_has_no_clash_and_punch_is_coaxial(p):

@@ -82,27 +82,50 @@ def cylinders(shape) -> list[tuple[float, np.ndarray, np.ndarray]]:
     return out
 
 
+def _round_holes(shape) -> list[tuple[float, float, float, float]]:
+    """Vertical cylindrical faces as (radius, x, y, angle spanned in rad)."""
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+    from OCP.BRepTools import BRepTools
+    from OCP.GeomAbs import GeomAbs_Cylinder
+
+    out = []
+    for face in shape.Faces():
+        surf = BRepAdaptor_Surface(face.wrapped)
+        if surf.GetType() != GeomAbs_Cylinder:
+            continue
+        cyl = surf.Cylinder()
+        loc, d = cyl.Axis().Location(), cyl.Axis().Direction()
+        if abs(abs(d.Z()) - 1.0) > 1e-6:
+            continue
+        umin, umax, _, _ = BRepTools.UVBounds_s(face.wrapped)
+        out.append((cyl.Radius(), loc.X(), loc.Y(), umax - umin))
+    return out
+
+
 def measure_holes(tray_shape, min_offset_mm: float = 1.0) -> dict[str, Any]:
     """Pockets of a tray measured from its vertical cylindrical faces off the axis.
 
     Faces sharing an axis (a pocket's wall and its drain hole) are one pocket, whose diameter
-    is the largest.  Returns count, diameters, centres (x, y), pitch radii and the thinnest wall
-    between angular neighbours, all in mm.
+    is the largest.  Only whole round holes count: the faces of the largest radius must go all
+    the way round (the index rib's groove, a part-circle cut into the keyed hole, is not a pocket).
+    Returns count, diameters, centres (x, y), pitch radii and the thinnest wall between angular
+    neighbours, all in mm.
     """
-    groups: list[list[float]] = []  # [radius, x, y] per pocket
-    for r, loc, d in cylinders(tray_shape):
-        if abs(abs(d[2]) - 1.0) > 1e-6:
-            continue
+    found: list[list[float]] = []  # [radius, x, y, angle spanned at that radius] per axis
+    for r, x, y, span in _round_holes(tray_shape):
         # a vertical axis is fixed by its (x, y); faces of one pocket share it to well under 0.01 mm
-        x, y = float(loc[0]), float(loc[1])
         if math.hypot(x, y) < min_offset_mm:
             continue
-        for g in groups:
+        for g in found:
             if math.hypot(g[1] - x, g[2] - y) < 0.01:
-                g[0] = max(g[0], r)
+                if r > g[0] + 1e-9:
+                    g[0], g[3] = r, span
+                elif abs(r - g[0]) <= 1e-9:
+                    g[3] += span
                 break
         else:
-            groups.append([r, x, y])
+            found.append([r, x, y, span])
+    groups = [g[:3] for g in found if g[3] >= 2 * math.pi - 1e-6]
     if not groups:
         return {"count": 0, "diameters_mm": [], "centres_mm": [], "pitch_radii_mm": [], "min_wall_mm": None}
     vals = np.array(groups)
@@ -221,6 +244,72 @@ def pockets_covered(p: EndEffector, holes: dict[str, Any]) -> int:
     return covered
 
 
+def tray_keying(p: EndEffector) -> dict[str, Any]:
+    """The ways the tray goes onto the shaft, and whether each puts a pocket under the punch.
+
+    The tray is turned about the axis by every symmetry of the lobed profile (360/lobes); a turn
+    where it still slides over the located shaft (overlap < 0.001 mm^3) is a way it can be put on.
+    With ``tray.holes`` not a multiple of ``shaft.lobes`` (20 and 3) only one of those turns lines a
+    pocket up with the punch; the index rib leaves that one alone.  Pockets and the punch axis are
+    measured on the solids.
+    """
+    import cadquery as cq
+
+    loc = _assembly.located(p, ["tray", "shaft"])
+    tray, shaft = loc["tray"], loc["shaft"]
+    holes = measure_holes(tray)
+    _, punch_xy = punch_axis(p)
+    centres = np.array(holes["centres_mm"]) if holes["count"] else np.zeros((0, 2))
+    k = p.shaft.lobes
+    ways = []
+    for j in range(k):
+        deg = 360.0 * j / k
+        turned = tray.rotate(cq.Vector(0, 0, 0), cq.Vector(0, 0, 1), deg) if j else tray
+        if float(turned.intersect(shaft).Volume()) >= 1e-3:
+            continue
+        a = math.radians(deg)
+        rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        off = float(np.min(np.linalg.norm(centres @ rot.T - punch_xy, axis=1))) if len(centres) else math.inf
+        ways.append({"turn_deg": deg, "pocket_offset_mm": off, "aligned": off < 1e-6})
+    if not ways:
+        note = "the tray does not go onto the shaft"
+    elif not all(w["aligned"] for w in ways):
+        note = "turned some ways no pocket is under the punch"
+    elif len(ways) > 1:
+        note = "more than one way: which pocket is first depends on how the tray went on"
+    else:
+        note = ""
+    return {"ways": len(ways), "turns": ways, "ok": not note, "note": note}
+
+
+PLUNGING = ("punch", "collar")  # what the solenoid's stroke moves
+STRUCK = ("die", "lid", "tray", "bracket", "bottom_tray", "shaft")
+
+
+def stroke_report(p: EndEffector) -> dict[str, Any]:
+    """The punch and collar at the end of the solenoid's stroke: overlaps with the fixed parts (mm^3)
+    and how far the punch's tip reaches below the tray's top (mm; > 0: the disc is pushed into the pocket)."""
+    import cadquery as cq
+
+    down = cq.Location(cq.Vector(0, 0, -p.solenoid.stroke))
+    moved = {n: s.moved(down) for n, s in _assembly.located(p, PLUNGING).items()}
+    fixed = _assembly.located(p, STRUCK)
+    clashes = []
+    for a, m in moved.items():
+        mb = bbox(m)
+        for b, s in fixed.items():
+            sb = bbox(s)
+            if mb.xmax <= sb.xmin or sb.xmax <= mb.xmin or mb.ymax <= sb.ymin or sb.ymax <= mb.ymin:
+                continue
+            if mb.zmax <= sb.zmin or sb.zmax <= mb.zmin:
+                continue
+            vol = float(m.intersect(s).Volume())
+            if vol > 1e-3:
+                clashes.append({"a": a, "b": b, "volume_mm3": vol})
+    reach = bbox(fixed["tray"]).zmax - bbox(moved["punch"]).zmin
+    return {"interferences": clashes, "punch_reach_mm": float(reach), "ok": not clashes and reach > 0}
+
+
 # --------------------------------------------------------------------------- the tray-radius tension
 
 
@@ -289,6 +378,9 @@ def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
     lid_open = lid_open_clear(p)
     covered = pockets_covered(p, holes) if holes["count"] else 0
     clashes = _assembly.interferences(p) if interference else None
+    keying = tray_keying(p)
+    stroke = stroke_report(p)
+    broken = [n for n, r in parts.items() if r["solids"] != 1 or not r["valid"]]
 
     # Eq. 2.2 with the modelled tray + shaft, beside the thesis's own figures
     mat_full = type(p.material)(**{**p.material.__dict__, "infill": 1.0})
@@ -399,10 +491,16 @@ def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
         "torque": torque,
         "indexing": indexing,
         "interferences": None if clashes is None else [{"a": a, "b": b, "volume_mm3": v} for a, b, v in clashes],
+        "tray_keying": keying,
+        "stroke": stroke,
+        "broken_parts": broken,
         "requirements": reqs,
         "ok": all(r["ok"] for r in reqs.values() if r["ok"] is not None)
         and (not clashes)
-        and coax < 1e-6,
+        and coax < 1e-6
+        and keying["ok"]
+        and stroke["ok"]
+        and not broken,
     }
 
 
@@ -441,6 +539,16 @@ def format_report(rep: dict[str, Any]) -> str:
         f"indexing: {ix['degrees_per_sample']:.2f} deg per sample = "
         + (f"{ix['steps_per_sample']} full steps" if ix["ok"] else f"not whole steps ({ix['note']})")
     )
+    kw = rep["tray_keying"]
+    turns = ", ".join(f"{w['turn_deg']:.0f} deg ({'pocket under the punch' if w['aligned'] else 'no pocket under the punch'})"
+                      for w in kw["turns"])
+    lines.append(f"tray keying: goes onto the shaft {kw['ways']} way(s): {turns or 'none'} -> "
+                 + ("ok" if kw["ok"] else f"NOT ok ({kw['note']})"))
+    st = rep["stroke"]
+    hits = ", ".join(f"{c['a']}/{c['b']} {c['volume_mm3']:.1f} mm3" for c in st["interferences"]) or "no clash"
+    lines.append(f"full stroke: punch tip {st['punch_reach_mm']:.2f} mm into the pocket, {hits} -> {'ok' if st['ok'] else 'NOT ok'}")
+    if rep["broken_parts"]:
+        lines.append("parts not one valid solid: " + ", ".join(rep["broken_parts"]))
     if rep["interferences"] is not None:
         lines.append("interferences: " + (", ".join(f"{c['a']}/{c['b']} {c['volume_mm3']:.1f} mm3" for c in rep["interferences"]) or "none"))
     lines += ["", "requirement  ok    figure"]

@@ -32,7 +32,7 @@ FORMATS = ("stl", "step")
 # (axis, degrees) that turns each part from its assembly orientation to its printing orientation.
 PRINT_ROTATION: dict[str, tuple[tuple[float, float, float], float]] = {
     "lid": ((1, 0, 0), 180.0),  # flat top on the bed; the knuckle stays above
-    "punch": ((1, 0, 0), 180.0),  # stem on the bed, relieved cutting face up (no overhang in the relief)
+    "punch": ((1, 0, 0), 180.0),  # stem on the bed, cutting ring printed last; the shoulder round the stem overhangs
     "bracket": ((0, 1, 0), 90.0),  # on its side: the bridge profile on the bed, no overhangs
 }
 

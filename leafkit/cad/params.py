@@ -82,6 +82,12 @@ class Shaft:
     bore_flat: float = _f(4.6, "bore size across its D-flat, mm (Nema 17 shaft: 4.5 mm across the flat)")
     end_gap: float = _f(0.5, "gap between the shaft's bottom and the stepper's boss, mm", lo=0.0, lo_open=False)
     top_cap: float = _f(1.0, "least material above the stepper shaft's end inside the bore, mm", lo=0.0, lo_open=False)
+    index_rib: float = _f(
+        2.0,
+        "diameter of the index rib along lobe 0's tip (a matching groove in the tray), mm; it lets the tray onto the "
+        "shaft one way only, with pocket 0 under the punch (0: none, the tray goes on in any of the lobes' turns)",
+        lo=0.0, lo_open=False,
+    )
 
 
 @dataclass(frozen=True)
@@ -384,8 +390,30 @@ class EndEffector:
         return self.shaft.mean_radius - self.shaft.lobe_amplitude
 
     @property
+    def shaft_outer_radius(self) -> float:
+        """Largest radius of the shaft's section, the index rib included, mm."""
+        return self.shaft_max_radius + self.shaft.index_rib / 2
+
+    @property
     def keyed_hole_max_radius(self) -> float:
-        return self.shaft_max_radius + self.shaft.fit_clearance
+        return self.shaft_outer_radius + self.shaft.fit_clearance
+
+    def lobe_concave_radius(self) -> float:
+        """Smallest radius of curvature (mm) of the lobed profile's hollows (inf where it is convex).
+
+        The tray's keyed hole is the profile offset outward by ``shaft.fit_clearance``; the offset
+        is only a clean curve while it is smaller than this radius.
+        """
+        import numpy as np
+
+        s = self.shaft
+        t = np.linspace(0.0, 2 * np.pi / s.lobes, 20001)
+        r = s.mean_radius + s.lobe_amplitude * np.cos(s.lobes * t)
+        dr = -s.lobe_amplitude * s.lobes * np.sin(s.lobes * t)
+        ddr = -s.lobe_amplitude * s.lobes**2 * np.cos(s.lobes * t)
+        kappa = (r**2 + 2 * dr**2 - r * ddr) / (r**2 + dr**2) ** 1.5
+        worst = float(kappa.min())
+        return math.inf if worst >= 0 else -1.0 / worst
 
     def smallest_tray_radius(self) -> float:
         """Smallest tray radius, mm, whose pockets keep ``tray.min_wall`` between neighbours and to the hub.
@@ -587,6 +615,23 @@ class EndEffector:
                 f"shaft.mean_radius {s.mean_radius:g} mm leaves {self.shaft_min_radius - bore_r:.2f} mm of wall around "
                 f"the {s.bore_diameter:g} mm bore, need >= {t.min_wall:g} mm (short by {short:.2f} mm)"
             )
+        concave = self.lobe_concave_radius()
+        if s.fit_clearance >= concave:
+            raise InvalidParameter(
+                f"shaft.fit_clearance {s.fit_clearance:g} mm is wider than the hollows of the lobed profile allow "
+                f"(their radius of curvature is {concave:.2f} mm): the keyed hole's outline would cross itself; "
+                f"lower shaft.fit_clearance or shaft.lobe_amplitude"
+            )
+        if s.index_rib >= s.mean_radius:
+            raise InvalidParameter(
+                f"shaft.index_rib {s.index_rib:g} mm must be < shaft.mean_radius {s.mean_radius:g} mm (0: no rib)"
+            )
+        if s.index_rib > 0 and s.index_rib / 2 - s.fit_clearance < 0.5:
+            raise InvalidParameter(
+                f"shaft.index_rib {s.index_rib:g} mm stands {s.index_rib / 2 - s.fit_clearance:.2f} mm proud of the keyed "
+                f"hole's {s.fit_clearance:g} mm clearance, need >= 0.5 mm or the tray still goes on turned by a lobe; "
+                f"raise shaft.index_rib to >= {2 * (s.fit_clearance + 0.5):.2f} mm (or 0 for none)"
+            )
         if not (self.stepper.shaft_diameter < s.bore_diameter and s.bore_flat < s.bore_diameter
                 and s.bore_flat >= self.stepper.shaft_flat):
             raise InvalidParameter(
@@ -635,6 +680,13 @@ class EndEffector:
                 f">= {travel:.2f} mm (bracket.leaf_gap + die.thickness + lid.thickness + bottom_tray.top_gap), "
                 f"short by {travel - so.stroke:.2f} mm"
             )
+        depth = t.thickness - t.pocket_floor
+        if so.stroke - travel >= depth:
+            raise InvalidParameter(
+                f"solenoid.stroke {so.stroke:g} mm drives the punch {so.stroke - travel:.2f} mm into the pocket, which is "
+                f"only {depth:.2f} mm deep (tray.thickness - tray.pocket_floor): it would strike the pocket's floor; "
+                f"needs < {travel + depth:.2f} mm"
+            )
         need_ext = c.length / 2 + so.nut_thickness + 1.0
         if so.plunger_extension < need_ext:
             raise InvalidParameter(
@@ -648,10 +700,33 @@ class EndEffector:
                 f"{self.bracket.plate:g} mm bracket.plate"
             )
         bore = so.plunger_diameter + c.bore_clearance
+        need_len = 2 * c.set_screw + 4.0
+        if c.length < need_len:
+            raise InvalidParameter(
+                f"collar.length {c.length:g} mm is too short: the punch's stem (collar.length/2 - 0.5 mm) must reach past "
+                f"the lower set screw (at collar.length/4, {c.set_screw:g} mm) with 0.5 mm to spare; needs >= "
+                f"{need_len:.2f} mm (2 collar.set_screw + 4), short by {need_len - c.length:.2f} mm"
+            )
+        if br.leaf_gap + self.punch.length <= so.stroke:
+            raise InvalidParameter(
+                f"punch.length {self.punch.length:g} mm: at the end of its {so.stroke:g} mm stroke the collar would come "
+                f"down onto the die; bracket.leaf_gap + punch.length must exceed solenoid.stroke (short by "
+                f"{so.stroke - br.leaf_gap - self.punch.length:.2f} mm)"
+            )
+        if self.punch.relief_depth >= self.punch.length:
+            raise InvalidParameter(
+                f"punch.relief_depth {self.punch.relief_depth:g} mm must be < punch.length {self.punch.length:g} mm"
+            )
         if c.outer_diameter - bore < 2 * t.min_wall:
             raise InvalidParameter(
                 f"collar.outer_diameter {c.outer_diameter:g} mm leaves {(c.outer_diameter - bore) / 2:.2f} mm around "
                 f"the {bore:.2f} mm bore, need >= {t.min_wall:g} mm"
+            )
+        if self.punch.relief_depth > 0 and self.punch_diameter / 2 - self.punch.land <= 1.0:
+            raise InvalidParameter(
+                f"punch.land {self.punch.land:g} mm is too wide for a {self.punch_diameter:g} mm punch with a relief: the "
+                f"relief's cone needs more than 1 mm radius inside the land (use land < {self.punch_diameter / 2 - 1:.2f} mm, "
+                f"or punch.relief_depth=0)"
             )
         if self.punch_diameter - 2 * self.punch.land <= 0:
             raise InvalidParameter(f"punch.land {self.punch.land:g} mm is too wide for a {self.punch_diameter:g} mm punch")
@@ -692,6 +767,14 @@ class EndEffector:
             )
         if 2 * h.knuckle_radius > self.lid.thickness + self.tray.thickness + b.top_gap:
             raise InvalidParameter("hinge.knuckle_radius is too large for the bottom tray's wall height")
+        span = 1.5 * h.knuckle_width + h.gap  # the outer knuckles' far edge from the middle, along the pin
+        inner = self.bottom_outer_radius - b.wall
+        if span > 0.5 * inner:
+            raise InvalidParameter(
+                f"hinge.knuckle_width {h.knuckle_width:g} mm: the three knuckles span {2 * span:.1f} mm along the pin, "
+                f"more than the bottom tray's wall can carry (at most {inner:.1f} mm, its inner radius); "
+                f"narrow hinge.knuckle_width"
+            )
         return self
 
 

@@ -67,6 +67,16 @@ def _lobed_prism(p: EndEffector, height: float, offset: float = 0.0, z0: float =
     )
 
 
+def _index_rib(p: EndEffector, height: float, grow: float = 0.0, z0: float = 0.0):
+    """The index rib: a round rod of ``shaft.index_rib`` (+ 2 ``grow``) centred on lobe 0's tip (+x)."""
+    cq = _cq()
+    return (
+        cq.Workplane("XY", origin=(p.shaft_max_radius, 0, z0))
+        .circle(p.shaft.index_rib / 2 + grow)
+        .extrude(height)
+    )
+
+
 def _d_profile_prism(diameter: float, across_flat: float, height: float, z0: float = 0.0):
     """A D-shaped prism (round of ``diameter`` with a flat on +x, ``across_flat`` from flat to far side)."""
     cq = _cq()
@@ -81,7 +91,8 @@ def _d_profile_prism(diameter: float, across_flat: float, height: float, z0: flo
 
 
 def tray(p: EndEffector):
-    """Sample tray: disc of tray.radius, z in [0, thickness]; pocket 0 on +x; keyed hole on the axis."""
+    """Sample tray: disc of tray.radius, z in [0, thickness]; pocket 0 on +x; keyed hole (and the index
+    rib's groove, on +x) on the axis."""
     cq = _cq()
     t = p.tray
     body = cq.Workplane("XY").circle(p.tray_radius).extrude(t.thickness)
@@ -90,13 +101,21 @@ def tray(p: EndEffector):
     if t.drain_diameter > 0:
         body = body.faces(">Z").workplane().pushPoints(centres).hole(t.drain_diameter)
     key = _lobed_prism(p, t.thickness + 2, offset=p.shaft.fit_clearance, z0=-1)
+    if p.shaft.index_rib > 0:  # the groove for the shaft's index rib, under pocket 0
+        key = key.union(_index_rib(p, t.thickness + 2, p.shaft.fit_clearance, z0=-1))
     return body.cut(key)
 
 
 def shaft(p: EndEffector):
-    """Trilobe shaft: lobed prism on the axis, z in [0, shaft_length]; D-bore from the bottom (flat on +x)."""
+    """Trilobe shaft: lobed prism on the axis, z in [0, shaft_length]; D-bore from the bottom (flat on +x).
+
+    The index rib (``shaft.index_rib``) runs along lobe 0's tip on +x; the tray's groove for it lies
+    under pocket 0, so the tray goes on one way only, with pocket 0 under the punch.
+    """
     body = _lobed_prism(p, p.shaft_length)
     s = p.shaft
+    if s.index_rib > 0:
+        body = body.union(_index_rib(p, p.shaft_length))
     bore = _d_profile_prism(s.bore_diameter, s.bore_flat, p.shaft_bore_depth + 1, z0=-1)
     return body.cut(bore)
 
@@ -111,15 +130,21 @@ def bottom_tray(p: EndEffector):
     wall = cq.Workplane("XY", origin=(0, 0, -b.floor)).circle(R).circle(R - b.wall).extrude(top + b.floor)
     body = floor.union(wall)
     body = body.cut(
-        cq.Workplane("XY", origin=(0, 0, -b.floor - 1)).circle(p.shaft_max_radius + b.shaft_clearance).extrude(b.floor + 2)
+        cq.Workplane("XY", origin=(0, 0, -b.floor - 1)).circle(p.shaft_outer_radius + b.shaft_clearance).extrude(b.floor + 2)
     )
     bolts = [(b.bolt_circle / 2 * math.cos(a), b.bolt_circle / 2 * math.sin(a)) for a in np.radians([0, 90, 180, 270])]
     body = body.faces(">Z").workplane(origin=(0, 0, 0)).pushPoints(bolts).cskHole(b.bolt_clearance, b.countersink, 90, depth=None)
     xa = p.hinge_axis_x
+    # each knuckle's tab runs to the wall's inside at its far edge (so it is joined to the wall along its
+    # whole width, whatever the width and the wall's curvature); what reaches into the dish is cut off
+    inner = R - b.wall
+    y_far = 1.5 * h.knuckle_width + h.gap
+    tab_end = -math.sqrt(inner**2 - y_far**2)
     for yc in (-(h.knuckle_width + h.gap), h.knuckle_width + h.gap):
-        knuckle = _knuckle(xa, yc, top, h, tab_x_end=-R + b.wall / 2, tab_z=(top - 2 * h.knuckle_radius, top))
+        knuckle = _knuckle(xa, yc, top, h, tab_x_end=tab_end, tab_z=(max(top - 2 * h.knuckle_radius, -b.floor), top))
         body = body.union(knuckle)
-    return body.cut(_pin_hole(p, top))
+    dish = cq.Workplane("XY").circle(inner).extrude(top + 1)
+    return body.cut(dish).cut(_pin_hole(p, top))
 
 
 def _knuckle(xa: float, yc: float, za: float, h, tab_x_end: float, tab_z: tuple[float, float]):
@@ -152,7 +177,9 @@ def lid(p: EndEffector):
     body = body.faces(">Z").workplane(origin=(0, 0, L.thickness)).center(P, 0).hole(p.hole_diameter)
     pilots = [(P + x, y) for x, y in p.die_screw_points()]
     body = body.faces(">Z").workplane(origin=(0, 0, L.thickness)).pushPoints(pilots).hole(L.screw_pilot, L.pilot_depth)
-    knuckle = _knuckle(p.hinge_axis_x, 0.0, 0.0, h, tab_x_end=-R + 1.0, tab_z=(0.0, L.thickness))
+    # the tab reaches 1 mm into the disc at the knuckle's edges, not only on its middle line
+    tab_end = -math.sqrt(R**2 - (h.knuckle_width / 2) ** 2) + 1.0
+    knuckle = _knuckle(p.hinge_axis_x, 0.0, 0.0, h, tab_x_end=tab_end, tab_z=(0.0, L.thickness))
     return body.union(knuckle).cut(_pin_hole(p, 0.0))
 
 
@@ -228,7 +255,7 @@ def stepper_mount(p: EndEffector):
     cq = _cq()
     m, st, b = p.stepper_mount, p.stepper, p.bottom_tray
     body = cq.Workplane("XY").circle(m.diameter / 2).extrude(m.thickness)
-    centre_r = max(st.boss_diameter / 2 + m.boss_clearance, p.shaft_max_radius + b.shaft_clearance)
+    centre_r = max(st.boss_diameter / 2 + m.boss_clearance, p.shaft_outer_radius + b.shaft_clearance)
     body = body.cut(cq.Workplane("XY", origin=(0, 0, -1)).circle(centre_r).extrude(m.thickness + 2))
     s = st.hole_spacing / 2
     nema = [(sx * s, sy * s) for sx in (-1, 1) for sy in (-1, 1)]
