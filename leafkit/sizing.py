@@ -6,12 +6,15 @@ imperial figures (ounce-force) come from :mod:`leafkit.units`.
 Thesis figures reproduced here, with what the thesis leaves open:
 
 * Eq. 2.1, ``F = pi d t PSS``: d = 20 mm, t = 127.82 um, PSS = 5.35 MPa gives
-  42.97 N with pi; the thesis's 42.95 N and 154.47 ozf come from pi = 3.14.
-  :func:`punch_force` takes ``pi`` so both can be shown.
+  42.97 N with pi.  The thesis's figures come from pi = 3.14, which gives
+  42.94496 N = 154.47 ozf; the thesis prints that force as 42.95 N (42.945
+  rounded up; 42.95 N itself is 154.49 ozf).  :func:`punch_force` takes ``pi``
+  so both can be shown.
 * Eq. 2.2, ``M = 2/3 mu m g r``: mu = 0.492, m = 0.71 kg, r = 0.1 m gives
-  0.228 N m (thesis: 0.22).  The thesis calls r "the diameter of the disk" but
-  puts in the tray radius (0.1 m); the formula is the friction torque of a
-  uniformly loaded disc of *radius* r, which is what we use.
+  0.228 N m, 0.23 to two decimals; the thesis prints 0.22 (truncated).  The
+  thesis calls r "the diameter of the disk" but puts in the tray radius
+  (0.1 m); the formula is the friction torque of a uniformly loaded disc of
+  *radius* r, which is what we use.
 * Indexing: 20 holes -> 18 deg per sample -> 10 full steps of 1.8 deg.
 """
 
@@ -47,6 +50,14 @@ THESIS = {
     "stepper_torque_Nm": 0.46,
 }
 
+# Where the thesis's printed figures and its own inputs disagree; shown beside the thesis's numbers.
+THESIS_NOTES = (
+    "Eq. 2.1: the thesis's 42.95 N and 154.47 ozf come from pi = 3.14 (42.945 N = 154.47 ozf); "
+    "42.95 N itself is 154.49 ozf, and pi gives 42.97 N",
+    "Eq. 2.2: the thesis's inputs give 0.228 N m (0.23 to two decimals); it prints 0.22",
+    "Eq. 2.2: the thesis calls r the disc's diameter but puts in 0.1 m, the tray's radius; leafkit uses the radius",
+)
+
 # Selection margins (rating / requirement).  The thesis picks a 191 ozf solenoid for 154.5 ozf
 # (x1.24) and a 0.46 N m stepper for 0.22 N m (x2, "to take the break-out torque into
 # consideration"); these defaults reproduce both choices from the catalogue.
@@ -65,12 +76,22 @@ def punch_force(
 
     Broadcasts over numpy arrays (for sensitivity studies); scalars are validated.
     """
+    positive("pi", pi)
     if np.ndim(diameter_m) == 0 and np.ndim(thickness_m) == 0 and np.ndim(pss_pa) == 0:
-        positive("sample diameter", diameter_m, "m")
-        positive("leaf thickness", thickness_m, "m")
-        positive("PSS", pss_pa, "Pa")
-        return float(pi * diameter_m * thickness_m * pss_pa)
+        d = positive("sample diameter", diameter_m, "m")
+        t = positive("leaf thickness", thickness_m, "m")
+        s = positive("PSS", pss_pa, "Pa")
+        return _finite_result("punch force", pi * d * t * s, "N")
     return pi * np.asarray(diameter_m) * np.asarray(thickness_m) * np.asarray(pss_pa)
+
+
+def _finite_result(name: str, value: float, unit: str) -> float:
+    """``value`` as a float, or InvalidParameter when valid inputs over- or underflow it."""
+    v = float(value)
+    if not math.isfinite(v) or v <= 0:
+        raise InvalidParameter(f"{name} is {v!r} {unit} for these inputs (out of floating-point range); "
+                               "give inputs of a physical size")
+    return v
 
 
 def tray_torque(
@@ -85,11 +106,12 @@ def tray_torque(
     ``radius_m`` is the tray's radius (the thesis's text says diameter but uses 0.1 m, the radius).
     Broadcasts over numpy arrays.
     """
+    positive("g", g, "m/s^2")
     if np.ndim(friction) == 0 and np.ndim(mass_kg) == 0 and np.ndim(radius_m) == 0:
-        positive("friction coefficient", friction)
-        positive("tray mass", mass_kg, "kg")
-        positive("tray radius", radius_m, "m")
-        return float(2.0 / 3.0 * friction * mass_kg * g * radius_m)
+        mu = positive("friction coefficient", friction)
+        m = positive("tray mass", mass_kg, "kg")
+        r = positive("tray radius", radius_m, "m")
+        return _finite_result("tray torque", 2.0 / 3.0 * mu * m * g * r, "N m")
     return 2.0 / 3.0 * np.asarray(friction) * np.asarray(mass_kg) * g * np.asarray(radius_m)
 
 
@@ -123,7 +145,13 @@ def stepper_indexing(holes: int = HOLES, step_angle_deg: float = STEP_ANGLE_DEG,
         raise InvalidParameter(f"holes={holes} leaves {per_sample:.3g} deg per sample, less than one step of "
                                f"{step / microsteps:g} deg; at most {int(360.0 / (step / microsteps) + 1e-9)} holes")
     if abs(steps - round(steps)) > 1e-9:
-        full = round(360.0 / step) * microsteps
+        per_turn = 360.0 / step * microsteps
+        if abs(per_turn - round(per_turn)) > 1e-9:  # then 360/holes is never a whole number of steps
+            raise InvalidParameter(
+                f"holes={holes} needs {steps:.3f} steps of {step / microsteps:g} deg per sample, not a whole number; "
+                f"a full turn is {per_turn:.3f} steps, so no hole count indexes exactly with this step angle"
+            )
+        full = round(per_turn)
         ok = [h for h in range(1, full + 1) if full % h == 0]
         near = sorted(ok, key=lambda h: abs(h - holes))[:3]
         raise InvalidParameter(
@@ -274,7 +302,17 @@ class SizingResult:
             "solenoid": comp(self.solenoid, "force_ozf", lambda c: units.n_to_ozf(c.rating)),
             "stepper": comp(self.stepper, "torque_Nm", lambda c: c.rating),
             "thesis": dict(THESIS),
+            "thesis_notes": list(THESIS_NOTES),
         }
+
+
+def min_margin(name: str, value: float) -> float:
+    """A selection margin: a finite number >= 1 (a part rated below the requirement cannot do the job)."""
+    v = positive(name, value)
+    if v < 1.0:
+        raise InvalidParameter(f"{name} must be >= 1 (a part rated below the requirement cannot do the job), "
+                               f"got {value!r}")
+    return v
 
 
 def size(inputs: SizingInputs | None = None, catalogue: list[Component] | None = None) -> SizingResult:
@@ -284,8 +322,8 @@ def size(inputs: SizingInputs | None = None, catalogue: list[Component] | None =
     force_314 = punch_force(p.sample_diameter_m, p.leaf_thickness_m, p.pss_pa, pi=3.14)
     torque = tray_torque(p.friction, p.tray_mass_kg, p.tray_radius_m)
     idx = stepper_indexing(p.holes, p.step_angle_deg)
-    positive("solenoid minimum margin", p.solenoid_min_margin)
-    positive("stepper minimum margin", p.stepper_min_margin)
+    min_margin("solenoid minimum margin", p.solenoid_min_margin)
+    min_margin("stepper minimum margin", p.stepper_min_margin)
     cat = catalogue if catalogue is not None else load_catalogue()
     return SizingResult(
         p,
@@ -350,8 +388,9 @@ def force_monte_carlo(
     the cells within their internode (a crude but data-driven model of an unseen leaf).
     """
     positive("capacity", capacity_N, "N")
-    if n < 1:
-        raise InvalidParameter(f"n must be >= 1, got {n}")
+    positive("sample diameter", diameter_m, "m")
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise InvalidParameter(f"n must be a whole number >= 1, got {n!r}")
     rng = np.random.default_rng(seed)
     t = rng.normal(LEAF_THICKNESS_M, LEAF_THICKNESS_SD_M, n)
     t = np.where(t > 0, t, LEAF_THICKNESS_M)
@@ -372,6 +411,7 @@ def torque_grid(frictions, masses_kg, radius_m: float = TRAY_RADIUS_M) -> np.nda
     """Tray torque (N m) on the grid friction x mass: shape (len(frictions), len(masses))."""
     f = np.asarray(frictions, dtype=float)[:, None]
     m = np.asarray(masses_kg, dtype=float)[None, :]
-    if np.any(f <= 0) or np.any(m <= 0):
-        raise InvalidParameter("frictions and masses must all be > 0")
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(m))) or np.any(f <= 0) or np.any(m <= 0):
+        raise InvalidParameter("frictions and masses must all be finite numbers > 0")
+    positive("tray radius", radius_m, "m")
     return tray_torque(f, m, radius_m)

@@ -162,3 +162,137 @@ def test_console_script_exit_code_and_single_line():
     assert p.stderr.strip().count("\n") == 0 and "leaf-thickness" in p.stderr
     p = subprocess.run([sys.executable, "-m", "leafkit", "size", "--no-such-option"], capture_output=True, text=True)
     assert p.returncode == 2 and "unrecognized arguments" in p.stderr and "Traceback" not in p.stderr
+
+
+# --------------------------------------------------------------------------- thesis arithmetic, checked by hand
+
+
+def test_eq_2_1_by_hand_and_the_thesis_rounding():
+    # pi d t PSS = 3.14159265 x 0.020 m x 127.82e-6 m x 5.35e6 Pa = 13.67674 N x pi
+    assert sizing.punch_force() == pytest.approx(42.96675, abs=1e-5)
+    assert sizing.punch_force(pi=3.14) == pytest.approx(42.94496, abs=1e-5)  # prints 42.94 to 2 dp
+    # the thesis's 154.47 ozf is the pi = 3.14 force; its 42.95 N would be 154.49 ozf
+    assert round(units.n_to_ozf(sizing.punch_force(pi=3.14)), 2) == 154.47
+    assert round(units.n_to_ozf(42.95), 2) == 154.49
+    notes = " ".join(sizing.THESIS_NOTES)
+    assert "3.14" in notes and "154.49" in notes and "0.228" in notes and "radius" in notes
+
+
+def test_eq_2_2_by_hand():
+    # 2/3 x 0.492 x 0.71 kg x 9.80665 m/s^2 x 0.1 m = 0.228377 N m; the thesis prints 0.22
+    assert sizing.tray_torque() == pytest.approx(0.228377, abs=1e-6)
+    assert round(sizing.tray_torque(), 2) != sizing.THESIS["tray_torque_Nm"]
+
+
+def test_force_scales_with_the_cut_perimeter_and_torque_with_mass():
+    f = sizing.punch_force()
+    for d_mm in (10, 25, 40):
+        assert sizing.punch_force(d_mm * 1e-3) == pytest.approx(f * d_mm / 20)
+    # another leaf: the highest cell of Table 2.2 (December, internode 3)
+    assert sizing.punch_force(pss_pa=7.13e6) == pytest.approx(f * 7.13 / 5.35)
+    assert sizing.tray_torque(mass_kg=1.42) == pytest.approx(2 * sizing.tray_torque())
+
+
+def test_table_csvs_match_the_thesis_cell_by_cell():
+    t21 = sizing.load_table_2_1().set_index("shading")
+    assert t21.loc["No"].drop("reliable").tolist() == [27.27, 2.15, 20.80, 2.22, 127.82, 9.12]
+    assert t21.loc["With 30% luminousness"].drop("reliable").tolist() == [25.89, 2.15, 27.27, 2.15, 27.27, 2.15]
+    assert t21.loc["With 10% luminousness"].drop("reliable").tolist() == [27.27, 2.15] * 3
+    assert t21["reliable"].tolist() == [True, False, False]
+    t22 = sizing.load_table_2_2()
+    assert t22.loc[[6, 5, 4, 3, 2, 1]].to_numpy().tolist() == [
+        [4.42, 3.59, 4.45], [4.89, 4.21, 4.98], [5.68, 5.02, 6.83],
+        [5.48, 4.91, 7.13], [5.98, 5.33, 6.49], [5.65, 5.15, 6.18],
+    ]
+    assert sizing.LEAF_THICKNESS_M == 127.82e-6 and sizing.PSS_PA == 5.35e6
+
+
+# --------------------------------------------------------------------------- indexing and bad values
+
+
+def test_suggested_hole_counts_really_index():
+    for step in (1.8, 0.9, 7.5, 15.0):
+        with pytest.raises(InvalidParameter, match="hole counts that index exactly: ") as exc:
+            sizing.stepper_indexing(7, step)
+        counts = [int(h) for h in str(exc.value).rsplit(": ", 1)[1].split(", ")]
+        for h in counts:
+            assert sizing.stepper_indexing(h, step).steps_per_sample >= 1
+
+
+def test_step_angle_that_does_not_divide_a_turn_suggests_nothing():
+    for step in (0.7, 7.0):
+        with pytest.raises(InvalidParameter, match="no hole count indexes exactly") as exc:
+            sizing.stepper_indexing(20, step)
+        assert "hole counts that index exactly" not in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    "call, word",
+    [
+        (lambda: sizing.punch_force(1e305, 1.0, 1e10), "punch force"),
+        (lambda: sizing.tray_torque(1.0, 1e308, 1e308), "tray torque"),
+        (lambda: sizing.punch_force(pi=0), "pi"),
+        (lambda: sizing.force_monte_carlo(100.0, n=100, diameter_m=-0.02), "sample diameter"),
+        (lambda: sizing.force_monte_carlo(100.0, n=2.5), "n must"),
+        (lambda: sizing.torque_grid([0.4, float("nan")], [0.7]), "finite"),
+        (lambda: sizing.torque_grid([0.4], [0.7], radius_m=-0.1), "tray radius"),
+        (lambda: sizing.size(sizing.SizingInputs(solenoid_min_margin=0.5)), "solenoid minimum margin"),
+    ],
+)
+def test_bad_values_raise_leafkit_errors(call, word):
+    with pytest.raises(InvalidParameter, match=word):
+        call()
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--sample-diameter-mm", "1e308"], "punch force"),
+        (["--tray-mass-kg", "1e308", "--tray-radius-m", "1e308"], "tray torque"),
+        (["--solenoid-margin", "0.5"], "--solenoid-margin"),
+        (["--stepper-margin", "0"], "--stepper-margin"),
+        (["--step-angle-deg", "0.7"], "no hole count"),
+        (["--json", "--sample-diameter-mm", "1e308"], "punch force"),
+    ],
+)
+def test_cli_more_bad_input(capsys, argv, needle):
+    assert main(["size", *argv]) == 2
+    cap = capsys.readouterr()
+    assert len(cap.err.strip().splitlines()) == 1 and needle in cap.err and cap.out == ""
+
+
+def test_cli_student_variants(capsys):
+    assert main(["size", "--json", "--sample-diameter-mm", "10", "--holes", "25"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["punch_force_N"] == pytest.approx(sizing.punch_force() / 2)
+    assert d["steps_per_sample"] == 8 and d["degrees_per_sample"] == pytest.approx(14.4)
+    assert d["thesis_notes"] == list(sizing.THESIS_NOTES)
+    # a heavier tray needs more than the catalogue's steppers give at x2: reported, exit 1
+    assert main(["size", "--json", "--tray-mass-kg", "1.42"]) == 1
+    d = json.loads(capsys.readouterr().out)
+    assert d["stepper"]["name"] is None and d["tray_torque_Nm"] == pytest.approx(2 * sizing.tray_torque())
+
+
+def test_cli_table_keeps_thesis_column_to_the_thesis(capsys):
+    assert main(["size", "--sample-diameter-mm", "10", "--holes", "200"]) == 0
+    out = capsys.readouterr().out
+    force_row = next(line for line in out.splitlines() if line.startswith("punch force"))
+    assert "21.48 N" in force_row and force_row.rstrip().endswith("42.95 N = 154.47 ozf")
+    assert "= 1 step " in out
+    assert "154.49 ozf" in out and "0.22" in out  # the thesis's inconsistencies are stated
+
+
+def test_notebook_runs_with_non_thesis_parameters(tmp_path, monkeypatch):
+    """The notebook with inputs for which no catalogue part fits (a bigger disc, a heavier tray)."""
+    import papermill
+
+    from leafkit import paths
+
+    monkeypatch.setenv("LEAFKIT_REPORTS", str(tmp_path / "reports"))
+    monkeypatch.setenv("LEAFKIT_GENERATED", str(tmp_path / "generated"))
+    nb = paths.notebooks_dir() / "01_sizing.ipynb"
+    papermill.execute_notebook(
+        str(nb), str(tmp_path / "out.ipynb"), kernel_name="python3", progress_bar=False,
+        parameters={"mode": "smoke", "sample_diameter_mm": 40.0, "tray_mass_kg": 1.42, "holes": 25},
+    )
+    assert (tmp_path / "reports" / "sizing" / "torque_sensitivity.png").exists()

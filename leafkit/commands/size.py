@@ -17,9 +17,10 @@ def register(sub) -> None:
     p.add_argument("--tray-radius-m", type=float, default=0.1, help="tray radius (default 0.1)")
     p.add_argument("--holes", type=int, default=20, help="sample holes in the tray (default 20)")
     p.add_argument("--step-angle-deg", type=float, default=1.8, help="stepper full-step angle (default 1.8)")
-    p.add_argument("--solenoid-margin", type=float, default=None, help="minimum solenoid force margin (default 1.2)")
-    p.add_argument("--stepper-margin", type=float, default=None, help="minimum stepper torque margin (default 2.0)")
+    p.add_argument("--solenoid-margin", type=float, default=None, help="minimum solenoid force margin, >= 1 (default 1.2)")
+    p.add_argument("--stepper-margin", type=float, default=None, help="minimum stepper torque margin, >= 1 (default 2.0)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.epilog = "Exit status: 0 when both parts are found, 1 when the catalogue has no part with the margin, 2 on bad input."
     p.set_defaults(func=run)
 
 
@@ -36,8 +37,12 @@ def run(args) -> int:
         tray_radius_m=sizing.positive("--tray-radius-m", args.tray_radius_m, "m"),
         holes=_holes(args.holes),
         step_angle_deg=sizing.positive("--step-angle-deg", args.step_angle_deg, "deg"),
-        solenoid_min_margin=sizing.SOLENOID_MIN_MARGIN if args.solenoid_margin is None else args.solenoid_margin,
-        stepper_min_margin=sizing.STEPPER_MIN_MARGIN if args.stepper_margin is None else args.stepper_margin,
+        solenoid_min_margin=sizing.SOLENOID_MIN_MARGIN
+        if args.solenoid_margin is None
+        else sizing.min_margin("--solenoid-margin", args.solenoid_margin),
+        stepper_min_margin=sizing.STEPPER_MIN_MARGIN
+        if args.stepper_margin is None
+        else sizing.min_margin("--stepper-margin", args.stepper_margin),
     )
     result = sizing.size(inputs)
     if args.json:
@@ -55,14 +60,29 @@ def _holes(value: int) -> int:
     return value
 
 
+def _num(value: float, decimals: int) -> str:
+    """``value`` with ``decimals`` decimals, or in exponent form when it is too large or small for that."""
+    if value != 0 and not (10.0 ** -decimals <= abs(value) < 1e6):
+        return f"{value:.{decimals + 1}g}"
+    return f"{value:.{decimals}f}"
+
+
 def format_table(result) -> str:
+    """The table of ``leafkit size``: leafkit's figures for the given inputs beside the thesis's own figures
+    (for the thesis's inputs), then where the thesis's printed figures disagree with its inputs."""
+    from leafkit import sizing
+
     d = result.to_dict()
     t = d["thesis"]
+    steps = d["steps_per_sample"]
     rows = [
-        ("punch force (Eq. 2.1)", f"{d['punch_force_N']:.2f} N", f"{t['punch_force_N']:.2f} N (pi = 3.14: {d['punch_force_N_thesis_pi']:.2f} N)"),
-        ("punch force", f"{d['punch_force_ozf']:.2f} ozf", f"{t['punch_force_ozf']:.2f} ozf"),
-        ("tray torque (Eq. 2.2)", f"{d['tray_torque_Nm']:.3f} N m", f"{t['tray_torque_Nm']:.2f} N m"),
-        ("tray advance", f"{d['degrees_per_sample']:g} deg = {d['steps_per_sample']} steps", f"18 deg = {t['steps_per_sample']} steps"),
+        ("punch force (Eq. 2.1)", f"{_num(d['punch_force_N'], 2)} N = {_num(d['punch_force_ozf'], 2)} ozf",
+         f"{t['punch_force_N']:.2f} N = {t['punch_force_ozf']:.2f} ozf"),
+        ("  with pi = 3.14", f"{_num(d['punch_force_N_thesis_pi'], 3)} N = {_num(d['punch_force_ozf_thesis_pi'], 2)} ozf",
+         "(the thesis's pi)"),
+        ("tray torque (Eq. 2.2)", f"{_num(d['tray_torque_Nm'], 3)} N m", f"{t['tray_torque_Nm']:.2f} N m"),
+        ("tray advance", f"{d['degrees_per_sample']:g} deg = {steps} step{'s' if steps != 1 else ''}",
+         f"18 deg = {t['steps_per_sample']} steps"),
     ]
     for key, unit, fmt in (("solenoid", "force_ozf", "{:.0f} ozf"), ("stepper", "torque_Nm", "{:.2f} N m")):
         c = d[key]
@@ -74,6 +94,9 @@ def format_table(result) -> str:
         rows.append((key, ours, thesis))
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
-    lines = [f"{'quantity':<{w0}}  {'leafkit':<{w1}}  thesis", "-" * (w0 + w1 + 30)]
+    w2 = max(len(r[2]) for r in rows)
+    lines = [f"{'quantity':<{w0}}  {'leafkit (these inputs)':<{w1}}  thesis (its inputs)", "-" * (w0 + w1 + w2 + 4)]
     lines += [f"{a:<{w0}}  {b:<{w1}}  {c}" for a, b, c in rows]
+    lines += ["", "thesis figures that disagree with its own inputs:"]
+    lines += [f"- {note}" for note in sizing.THESIS_NOTES]
     return "\n".join(lines)
