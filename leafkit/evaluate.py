@@ -26,6 +26,8 @@ in degrees.
 from __future__ import annotations
 
 import math
+import re
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -175,10 +177,13 @@ def bootstrap_ci(
     if groups is None:
         if m.size < 2:
             raise InvalidParameter(f"bootstrap needs at least 2 pairs, got {m.size}")
-        res = stats.bootstrap(
-            (m, c), fn, paired=True, vectorized=True, n_resamples=int(n_resamples),
-            confidence_level=level, method="BCa", rng=rng,
-        )  # fmt: skip
+        with warnings.catch_warnings():  # BCa degenerates on constant errors: the percentile interval below
+            warnings.simplefilter("ignore", RuntimeWarning)
+            warnings.simplefilter("ignore", getattr(stats, "DegenerateDataWarning", RuntimeWarning))
+            res = stats.bootstrap(
+                (m, c), fn, paired=True, vectorized=True, n_resamples=int(n_resamples),
+                confidence_level=level, method="BCa", rng=rng,
+            )  # fmt: skip
         lo, hi = res.confidence_interval
         if not (np.isfinite(lo) and np.isfinite(hi)):  # BCa degenerates on constant data
             res = stats.bootstrap(
@@ -280,10 +285,10 @@ def angle_metrics(
     if m.size >= 2:
         for name in _STATS:
             ci[name] = bootstrap_ci(m, c, name, n_resamples=n_resamples, seed=seed, groups=groups)
-    method = (
-        f"{'leaf-cluster percentile' if groups is not None else 'paired BCa'} bootstrap, "
-        f"{n_resamples} resamples, seed {seed}"
-    )
+    kind = "leaf-cluster percentile" if groups is not None else "paired BCa"
+    if groups is None and m.size >= 2 and np.ptp(c - m) == 0:  # BCa is undefined (bootstrap_ci falls back)
+        kind = "paired percentile (every error equal: BCa undefined)"
+    method = f"{kind} bootstrap, {n_resamples} resamples, seed {seed}"
     return AngleMetrics(
         n=int(m.size),
         rmse_deg=rmse(m, c),
@@ -299,49 +304,132 @@ def angle_metrics(
 # --------------------------------------------------------------------------- Table 5.1
 
 
+TABLE_COLUMNS = ("leaf", "measured_deg", "computed_deg")
+#: A decimal number as a table cell holds it: ``12``, ``12.5``, ``.5``, ``1.2e1`` (no ``1_000``, no ``0x1``).
+_DECIMAL = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?")
+#: A number with a decimal comma (``12,5``), read as such only in a ``;``- or tab-separated table.
+_DECIMAL_COMMA = re.compile(r"[+-]?\d+,\d+")
+#: A unit after a column name, ``measured_deg (°)``, ``computed_deg [deg]``: dropped from the name.
+_UNIT = re.compile(r"\s*[(\[]\s*(?:°|deg|degrees?)\s*[)\]]$", re.IGNORECASE)
+_NOT_FINITE = {"nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity", "-infinity"}
+
+
+def _split_header(line: str) -> tuple[str, list[str]]:
+    """The delimiter (``,``, ``;`` or tab) whose fields hold the table's columns, and those fields."""
+    import csv
+
+    tried = []
+    for delim in (",", ";", "\t"):
+        names = [_UNIT.sub("", n.strip()) for n in next(csv.reader([line], delimiter=delim))]
+        found = len(set(TABLE_COLUMNS) & {n.lower() for n in names})
+        if found == len(TABLE_COLUMNS):
+            return delim, names
+        tried.append((found, len(names), delim, names))
+    _, _, delim, names = max(tried, key=lambda t: t[:2])  # the most columns found, then the most fields
+    return delim, names
+
+
 def load_table_5_1(path: str | Path | None = None):
     """Table 5.1 as a DataFrame with columns leaf (int), measured_deg, computed_deg (46 rows).
 
     Reads ``data/table_5_1.csv`` (its first line notes the source) unless ``path`` is given.
+    A table of one's own is read the same way: UTF-8 text (a byte-order mark is allowed),
+    any line ending, lines starting with ``#``, blank lines and lines of separators only
+    skipped; a header naming ``leaf``, ``measured_deg`` and ``computed_deg`` (any order and
+    letter case, a unit such as ``(°)`` after the name, other columns ignored), separated by
+    ``,`` or, as a spreadsheet in a decimal-comma locale writes it, ``;`` or a tab (then
+    ``12,5`` is 12.5).  No data row may have more fields than the header (a decimal comma in
+    a ``,``-separated file); every cell of the three columns must be a finite number (a
+    trailing ``°`` is allowed), the leaf an integer id, the angles rolling angles in
+    0..180°.  Anything else is a FileFormatError naming the file, the row (and its line
+    in the file) and the column: nothing is dropped, rounded or guessed.
     """
+    import csv
+
     import pandas as pd
 
     from leafkit import paths
+    from leafkit.errors import DataNotFound
 
     path = Path(path) if path is not None else paths.data_file(TABLE_5_1_FILE)
+    name = f"Table 5.1 file {path}"
     if not path.exists():
-        from leafkit.errors import DataNotFound
-
-        raise DataNotFound(f"Table 5.1 file {path} does not exist")
-    try:  # every cell as text: 'nan', 'abc' and '1.5' are told apart below, not turned into NaN or cut to 1
-        df = pd.read_csv(path, comment="#", dtype=str, keep_default_na=False, skipinitialspace=True)
-    except Exception as exc:  # pandas raises several types for malformed CSV
-        raise FileFormatError(f"Table 5.1 file {path}: expected CSV, could not parse it ({exc})") from None
-    need = ["leaf", "measured_deg", "computed_deg"]
-    if list(df.columns[:3]) != need:
-        raise FileFormatError(f"Table 5.1 file {path}: expected columns {need}, found {list(df.columns)}")
-    if len(df) == 0:
-        raise FileFormatError(f"Table 5.1 file {path}: expected rows of {need}, found none")
-    values: dict[str, list[float]] = {name: [] for name in need}
-    for i, row in enumerate(df[need].itertuples(index=False), start=1):
-        for name, cell in zip(need, row, strict=True):
-            where = f"Table 5.1 file {path}: row {i}, column {name!r}"
-            text = str(cell).strip()
-            if not text:
+        raise DataNotFound(f"{name} does not exist")
+    if not path.is_file():
+        raise FileFormatError(f"{name}: expected a CSV file, found a folder")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise FileFormatError(f"{name}: could not read it ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(
+            f"{name}: expected UTF-8 text (a spreadsheet's 'CSV UTF-8'), found byte 0x{raw[exc.start]:02x} "
+            f"at byte {exc.start} that is not UTF-8"
+        ) from None
+    need = list(TABLE_COLUMNS)
+    # (line number, text) of every line that is not blank or a '#' comment
+    lines = [(i, ln) for i, ln in enumerate(re.split(r"\r\n|\r|\n", text), start=1)]
+    lines = [(i, ln) for i, ln in lines if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise FileFormatError(f"{name}: expected a header line {','.join(need)} and rows, found no lines")
+    header_line, header = lines[0]
+    delim, names = _split_header(header)
+    lower = [n.lower() for n in names]
+    missing = [c for c in need if c not in lower]
+    if missing:
+        raise FileFormatError(
+            f"{name}: expected columns {need} (any order, other columns ignored), found {names} "
+            f"on line {header_line}; missing {missing}"
+        )
+    twice = [c for c in need if lower.count(c) > 1]
+    if twice:
+        raise FileFormatError(f"{name}: column {twice[0]!r} appears {lower.count(twice[0])} times in the header")
+    col = {c: lower.index(c) for c in need}
+    sep = {",": "','", ";": "';'", "\t": "a tab"}[delim]
+    values: dict[str, list[float]] = {c: [] for c in need}
+    parsed = [(line_no, next(csv.reader([line], delimiter=delim))) for line_no, line in lines[1:]]
+    # a line of separators only (",,,", a spreadsheet's emptied row) holds no cell: not a row
+    parsed = [(line_no, fields) for line_no, fields in parsed if any(f.strip() for f in fields)]
+    if not parsed:
+        raise FileFormatError(f"{name}: expected rows of {need}, found none")
+    for row, (line_no, fields) in enumerate(parsed, start=1):
+        at = f"{name}: row {row} (line {line_no})"
+        if len(fields) > len(names):
+            hint = " (if it holds a decimal comma: write 12.5, or separate the columns by ';')" if delim == "," else ""
+            raise FileFormatError(
+                f"{at}: expected {len(names)} fields separated by {sep} as in the header, found {len(fields)}{hint}"
+            )
+        for c in need:
+            where = f"{at}, column {c!r}"
+            if col[c] >= len(fields):
+                raise FileFormatError(
+                    f"{where}: expected {len(names)} fields separated by {sep} as in the header, "
+                    f"found {len(fields)}: the cell is missing"
+                )
+            cell = fields[col[c]].strip()
+            if not cell:
                 raise FileFormatError(f"{where}: expected no empty cells, found an empty one")
-            try:
-                v = float(text)
-            except ValueError:
-                raise FileFormatError(f"{where}: expected a number, found {text!r}") from None
+            num = cell[:-1].rstrip() if cell.endswith("°") else cell
+            if delim != "," and _DECIMAL_COMMA.fullmatch(num):
+                num = num.replace(",", ".")
+            if num.lower() in _NOT_FINITE:
+                what = "not a number" if "nan" in num.lower() else "not finite"
+                raise FileFormatError(f"{where}: expected a finite number, found {cell!r} ({what})")
+            if not _DECIMAL.fullmatch(num):
+                raise FileFormatError(f"{where}: expected a number, found {cell!r}")
+            v = float(num)
             if not math.isfinite(v):
-                what = "not a number" if math.isnan(v) else "not finite"
-                raise FileFormatError(f"{where}: expected a finite number, found {text!r} ({what})")
-            if name == "leaf" and v != int(v):
-                raise FileFormatError(f"{where}: expected an integer leaf id, found {text!r}")
-            values[name].append(v)
+                raise FileFormatError(f"{where}: expected a finite number, found {cell!r} (not finite)")
+            if c == "leaf" and v != int(v):
+                raise FileFormatError(f"{where}: expected an integer leaf id, found {cell!r}")
+            if c != "leaf" and not 0.0 <= v <= 180.0:
+                raise FileFormatError(f"{where}: expected a rolling angle in degrees, 0..180, found {cell!r}")
+            values[c].append(v)
     return pd.DataFrame(
-        {"leaf": np.array(values["leaf"], dtype=np.int64), "measured_deg": values["measured_deg"],
-         "computed_deg": values["computed_deg"]}
+        {"leaf": np.array(values["leaf"], dtype=np.int64), "measured_deg": np.array(values["measured_deg"]),
+         "computed_deg": np.array(values["computed_deg"])}
     )  # fmt: skip
 
 
@@ -359,10 +447,18 @@ def table_5_1_summary(
     df = load_table_5_1(path)
     m, c = df["measured_deg"].to_numpy(), df["computed_deg"].to_numpy()
     met = angle_metrics(m, c, seed=seed, n_resamples=n_resamples)
-    by_leaf = {
-        name: bootstrap_ci(m, c, name, n_resamples=n_resamples, seed=seed, groups=df["leaf"].to_numpy())
-        for name in _STATS
-    }
+    n_leaves = int(df["leaf"].nunique())
+    if n_leaves >= 2:
+        by_leaf = {
+            name: bootstrap_ci(m, c, name, n_resamples=n_resamples, seed=seed, groups=df["leaf"].to_numpy())
+            for name in _STATS
+        }
+        by_leaf_method = f"leaf-cluster percentile bootstrap, {n_resamples} resamples, seed {seed}"
+    else:  # resampling one leaf gives that leaf back: no interval to report
+        by_leaf = {}
+        by_leaf_method = "not computed: a leaf-cluster bootstrap needs at least 2 leaves, the table has 1"
+    if met.n < 2:
+        met = AngleMetrics(**{**asdict(met), "ci95_method": "not computed: a bootstrap needs at least 2 pairs"})
     from leafkit import paths
 
     own = path is not None and Path(path).resolve() != (paths.data_dir() / TABLE_5_1_FILE).resolve()
@@ -370,7 +466,7 @@ def table_5_1_summary(
         "source": str(path) if own else "Table 5.1 of the thesis (section 5.2), data/table_5_1.csv",
         "synthetic": False,
         "n": met.n,
-        "n_leaves": int(df["leaf"].nunique()),
+        "n_leaves": n_leaves,
         "rmse_deg": round(met.rmse_deg, 4),
         "mae_deg": round(met.mae_deg, 4),
         "bias_deg": round(met.bias_deg, 4),
@@ -378,7 +474,7 @@ def table_5_1_summary(
         "ci95": {k: [round(v[0], 4), round(v[1], 4)] for k, v in met.ci95.items()},
         "ci95_method": met.ci95_method,
         "ci95_by_leaf": {k: [round(v[0], 4), round(v[1], 4)] for k, v in by_leaf.items()},
-        "ci95_by_leaf_method": f"leaf-cluster percentile bootstrap, {n_resamples} resamples, seed {seed}",
+        "ci95_by_leaf_method": by_leaf_method,
         "bland_altman": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in met.bland_altman.items()},
         "thesis": {"rmse_table_deg": THESIS_RMSE_TABLE_DEG, "rmse_conclusion_deg": THESIS_RMSE_CONCLUSION_DEG},
     }

@@ -379,3 +379,188 @@ def test_angles_must_be_one_dimensional_rolling_angles_in_degrees():
     with pytest.raises(InvalidParameter, match=r"measured angles .* from -390 to -360"):
         evaluate.rmse(m - 400, m)
     assert evaluate.rmse(m, m + 1) == pytest.approx(1.0)
+
+
+# ------------------------------------------------------------------ a field team's own table
+
+
+def _reference_rows():
+    """The rows of data/table_5_1.csv read with the csv module alone (independent of the loader)."""
+    import csv
+
+    from leafkit import paths
+
+    lines = [ln for ln in paths.data_file("table_5_1.csv").read_text().splitlines() if not ln.startswith("#")]
+    rows = list(csv.reader(lines))
+    assert rows[0] == ["leaf", "measured_deg", "computed_deg"]
+    return [(int(a), float(b), float(c)) for a, b, c in rows[1:]]
+
+
+def _as_tuples(df):
+    return [(int(a), float(b), float(c)) for a, b, c in df[["leaf", "measured_deg", "computed_deg"]].values]
+
+
+def _team_tables():
+    rows = _reference_rows()
+    fmt = [(str(a), f"{b:.2f}", f"{c:.2f}") for a, b, c in rows]
+    return {
+        "columns in another order": "measured_deg,computed_deg,leaf\n" + "".join(f"{b},{c},{a}\n" for a, b, c in fmt),
+        "an extra column first": "plot,leaf,measured_deg,computed_deg\n"
+        + "".join(f"P1,{a},{b},{c}\n" for a, b, c in fmt),
+        "spaces and capitals in the header": " Leaf , Measured_deg ,COMPUTED_DEG \n"
+        + "".join(f"{a}, {b} , {c}\n" for a, b, c in fmt),
+        "units in the header": "leaf,measured_deg (°),computed_deg [deg]\n"
+        + "".join(f"{a},{b},{c}\n" for a, b, c in fmt),
+        "semicolons and decimal commas": "leaf;measured_deg;computed_deg\n"
+        + "".join(f"{a};{b.replace('.', ',')};{c.replace('.', ',')}\n" for a, b, c in fmt),
+        "tabs": "leaf\tmeasured_deg\tcomputed_deg\n" + "".join(f"{a}\t{b}\t{c}\n" for a, b, c in fmt),
+        "a BOM and Windows line endings": "\ufeffleaf,measured_deg,computed_deg\r\n"
+        + "".join(f"{a},{b},{c}\r\n" for a, b, c in fmt),
+        "emptied spreadsheet rows and comments": "# plot 3, July\nleaf,measured_deg,computed_deg\n"
+        + "".join(f"{a},{b},{c}\n,,\n# re-measured\n\n" for a, b, c in fmt),
+        "degree signs in the cells": "leaf,measured_deg,computed_deg\n"
+        + "".join(f"{a},{b}°,{c} °\n" for a, b, c in fmt),
+    }
+
+
+@pytest.mark.parametrize("kind", list(_team_tables()))
+def test_a_team_table_in_another_layout_reads_as_the_same_rows(tmp_path, kind):
+    p = tmp_path / "ours.csv"
+    p.write_bytes(_team_tables()[kind].encode("utf-8"))
+    assert _as_tuples(evaluate.load_table_5_1(p)) == _reference_rows()
+    s = evaluate.table_5_1_summary(p, n_resamples=200)
+    assert s["n"] == 46 and s["n_leaves"] == 24 and s["rmse_deg"] == pytest.approx(6.5327, abs=5e-5)
+
+
+@pytest.mark.parametrize(
+    "body, why",
+    [
+        # a spreadsheet's decimal commas in a comma-separated file: 5 fields, not the rows 1 / 2,60 / 6,73
+        (
+            "1,2,60,6,73\n2,11,30,13,04\n",
+            "row 1 (line 2): expected 3 fields separated by ',' as in the header, found 5",
+        ),
+        ("1,2.60,6,73\n", "row 1 (line 2): expected 3 fields separated by ',' as in the header, found 4"),
+        ("1,2.60,6.73,\n", "found 4"),  # a trailing comma: not shifted into the wrong columns
+        ("1,2.60,6.73\n2,11.30\n", "row 2 (line 3), column 'computed_deg': expected 3 fields"),
+        ("1,2.60,6.73\n2,-3,13.04\n", "row 2 (line 3), column 'measured_deg': expected a rolling angle in degrees"),
+        (
+            "1,2.60,190\n",
+            "row 1 (line 2), column 'computed_deg': expected a rolling angle in degrees, 0..180, found '190'",
+        ),
+        ("1,1_0,6.73\n", "expected a number, found '1_0'"),
+        ('1,"1,000.5",6.73\n', "expected a number, found '1,000.5'"),
+    ],
+)
+def test_a_team_table_that_cannot_be_read_as_is_names_row_line_and_column(tmp_path, capsys, body, why):
+    p = tmp_path / "ours.csv"
+    p.write_text("leaf,measured_deg,computed_deg\n" + body)
+    with pytest.raises(FileFormatError) as exc:
+        evaluate.load_table_5_1(p)
+    assert str(p) in str(exc.value) and why in str(exc.value)
+    assert cli.main(["evaluate", "table-5-1", "--csv", str(p), "--resamples", "200"]) == 2
+    err = capsys.readouterr().err
+    assert why in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "data, why",
+    [
+        (b"leaf,measured_deg,computed_deg,measured_deg\n1,2,3,4\n", "column 'measured_deg' appears 2 times"),
+        ("leaf,measured_deg,computed_deg,note\n1,2,3,feuille é\n".encode("latin-1"), "expected UTF-8 text"),
+        (b"", "found no lines"),
+        (b"# only a comment\n\n", "found no lines"),
+        (b"leaf,measured_deg,computed_deg\n", "found none"),
+        (b"leaf;measured;computed\n1;2;3\n", "missing ['measured_deg', 'computed_deg']"),
+    ],
+)
+def test_a_team_table_header_and_encoding_are_checked(tmp_path, data, why):
+    p = tmp_path / "ours.csv"
+    p.write_bytes(data)
+    with pytest.raises(FileFormatError, match="ours.csv") as exc:
+        evaluate.load_table_5_1(p)
+    assert why in str(exc.value)
+
+
+def test_a_folder_as_table_is_refused(tmp_path):
+    with pytest.raises(FileFormatError, match="found a folder"):
+        evaluate.load_table_5_1(tmp_path)
+
+
+def test_one_leaf_one_row_and_zero_error_tables(tmp_path, capsys):
+    import warnings
+
+    one_leaf = tmp_path / "one_leaf.csv"
+    one_leaf.write_text("leaf,measured_deg,computed_deg\n1,2.60,6.73\n1,18.15,18.10\n1,36.00,37.74\n")
+    s = evaluate.table_5_1_summary(one_leaf, n_resamples=200)
+    d = np.array([6.73 - 2.60, 18.10 - 18.15, 37.74 - 36.00])
+    assert s["n"] == 3 and s["n_leaves"] == 1
+    assert s["rmse_deg"] == pytest.approx(np.sqrt(np.mean(d**2)), abs=5e-5)
+    assert set(s["ci95"]) == {"rmse_deg", "mae_deg", "bias_deg"}  # pairs can still be resampled
+    assert s["ci95_by_leaf"] == {} and "at least 2 leaves" in s["ci95_by_leaf_method"]
+    assert cli.main(["evaluate", "table-5-1", "--csv", str(one_leaf), "--resamples", "200"]) == 0
+    assert "3 rolling angles of 1 leaf" in capsys.readouterr().out
+
+    one_row = tmp_path / "one_row.csv"
+    one_row.write_text("leaf,measured_deg,computed_deg\n7,20.0,23.5\n")
+    s = evaluate.table_5_1_summary(one_row, n_resamples=200)
+    assert (s["n"], s["rmse_deg"], s["bias_deg"], s["ci95"], s["bland_altman"]) == (1, 3.5, 3.5, {}, {})
+    assert cli.main(["evaluate", "table-5-1", "--csv", str(one_row), "--resamples", "200"]) == 0
+    out = capsys.readouterr().out
+    assert "RMSE    3.5000" in out and "n/a" in out
+
+    same = tmp_path / "same.csv"
+    same.write_text(
+        "leaf,measured_deg,computed_deg\n" + "".join(f"{i // 2 + 1},{10 + i},{10 + i}\n" for i in range(10))
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a degenerate BCa interval is handled, not warned about
+        s = evaluate.table_5_1_summary(same, n_resamples=200)
+    assert s["rmse_deg"] == s["mae_deg"] == s["bias_deg"] == 0.0
+    assert s["ci95"]["rmse_deg"] == [0.0, 0.0] and s["ci95_by_leaf"]["bias_deg"] == [0.0, 0.0]
+    assert s["bland_altman"]["loa_low_deg"] == s["bland_altman"]["loa_high_deg"] == 0.0
+    assert "BCa undefined" in s["ci95_method"]  # the interval printed is the percentile one
+
+
+def test_a_table_of_thousands_of_rows_is_read_whole(tmp_path):
+    rng = np.random.default_rng(4)
+    n = 3000
+    leaf = np.arange(n) // 3 + 1
+    m = rng.uniform(5, 170, n).round(2)
+    c = np.clip(m + rng.normal(-2, 6, n), 0, 180).round(2)
+    p = tmp_path / "big.csv"
+    p.write_text(
+        "leaf,measured_deg,computed_deg\r\n" + "".join(f"{a},{b:.2f},{x:.2f}\r\n" for a, b, x in zip(leaf, m, c))
+    )
+    s = evaluate.table_5_1_summary(p, n_resamples=100)
+    assert s["n"] == n and s["n_leaves"] == n // 3
+    assert s["rmse_deg"] == pytest.approx(float(np.sqrt(np.mean((c - m) ** 2))), abs=5e-5)
+    assert s["bias_deg"] == pytest.approx(float(np.mean(c - m)), abs=5e-5)
+
+
+def test_table_5_1_intervals_and_limits_against_independent_computations():
+    """BCa on the differences (scipy, another seed), a leaf bootstrap by hand, Bland-Altman by definition."""
+    from scipy import stats
+
+    df = evaluate.load_table_5_1()
+    d = (df.computed_deg - df.measured_deg).to_numpy()
+    s = evaluate.table_5_1_summary(n_resamples=4000, seed=0)
+    ref = stats.bootstrap(
+        (d,), lambda x, axis=-1: np.sqrt(np.mean(x**2, axis=axis)), n_resamples=4000, method="BCa",
+        rng=np.random.default_rng(123),
+    ).confidence_interval  # fmt: skip
+    assert s["ci95"]["rmse_deg"] == pytest.approx([ref.low, ref.high], abs=0.25)  # Monte Carlo error
+    rng = np.random.default_rng(321)
+    leaves = df.leaf.to_numpy()
+    labels = np.unique(leaves)
+    boot = [
+        np.mean(d[np.concatenate([np.flatnonzero(leaves == k) for k in rng.choice(labels, labels.size)])])
+        for _ in range(4000)
+    ]
+    assert s["ci95_by_leaf"]["bias_deg"] == pytest.approx(np.quantile(boot, [0.025, 0.975]), abs=0.25)
+    sd = float(np.sqrt(np.sum((d - d.mean()) ** 2) / (d.size - 1)))
+    ba = s["bland_altman"]
+    assert ba["sd_deg"] == pytest.approx(sd, abs=5e-5)
+    assert ba["loa_low_deg"] == pytest.approx(d.mean() - 1.96 * sd, abs=5e-5)
+    assert ba["loa_high_deg"] == pytest.approx(d.mean() + 1.96 * sd, abs=5e-5)
+    assert ba["n_outside_loa"] == int(np.sum(np.abs(d - d.mean()) > 1.96 * sd)) == 4

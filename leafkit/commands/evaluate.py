@@ -99,12 +99,23 @@ def run_table(args) -> int:
     ci = out["ci95"]
     ba = out["bland_altman"]
     name = "Table 5.1" if "thesis" in out else out["source"]
-    print(f"{name}: {out['n']} rolling angles of {out['n_leaves']} leaves (measured vs computed)")
-    print(f"  RMSE  {out['rmse_deg']:8.4f} deg   95% CI [{ci['rmse_deg'][0]:.2f}, {ci['rmse_deg'][1]:.2f}]")
-    print(f"  MAE   {out['mae_deg']:8.4f} deg   95% CI [{ci['mae_deg'][0]:.2f}, {ci['mae_deg'][1]:.2f}]")
-    print(f"  bias  {out['bias_deg']:8.4f} deg   95% CI [{ci['bias_deg'][0]:.2f}, {ci['bias_deg'][1]:.2f}]")
-    print(f"  Bland-Altman limits of agreement [{ba['loa_low_deg']:.2f}, {ba['loa_high_deg']:.2f}] deg")
+    leaves = f"{out['n_leaves']} leaf" if out["n_leaves"] == 1 else f"{out['n_leaves']} leaves"
+    angles = "rolling angle" if out["n"] == 1 else "rolling angles"
+    print(f"{name}: {out['n']} {angles} of {leaves} (measured vs computed)")
+
+    def interval(key: str) -> str:
+        return f"95% CI [{ci[key][0]:.2f}, {ci[key][1]:.2f}]" if key in ci else "95% CI n/a (one pair)"
+
+    print(f"  RMSE  {out['rmse_deg']:8.4f} deg   {interval('rmse_deg')}")
+    print(f"  MAE   {out['mae_deg']:8.4f} deg   {interval('mae_deg')}")
+    print(f"  bias  {out['bias_deg']:8.4f} deg   {interval('bias_deg')}")
+    if ba:
+        print(f"  Bland-Altman limits of agreement [{ba['loa_low_deg']:.2f}, {ba['loa_high_deg']:.2f}] deg")
+    else:
+        print("  Bland-Altman limits of agreement n/a (one pair)")
     print(f"  ({out['ci95_method']})")
+    if not out["ci95_by_leaf"] and out["n"] >= 2:
+        print(f"  (by leaf: {out['ci95_by_leaf_method']})")
     for d in out["discrepancies"]:
         print(f"  discrepancy: {d}")
     return 0
