@@ -116,7 +116,7 @@ def test_labels_classes_and_yaml(toy, tmp_path):
     shutil.copytree(toy, root)
     label = sorted((root / "labels" / "train").glob("*.txt"))[0]
     label.write_text("7 0.5 0.5 0.2 0.2\n")
-    with pytest.raises(FileFormatError, match="class 7 but .*names 1 class"):
+    with pytest.raises(FileFormatError, match=r"\.txt:1: class 7, but the dataset has one class"):
         YoloDataset(root, "train", 64)
     label.write_bytes(b"\xff\xfe\x00\x81binary")
     with pytest.raises(FileFormatError, match="not a text file"):

@@ -93,3 +93,56 @@ def test_console_script_bad_weights(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "bad.pt" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_users_own_export_trains_detects_and_evaluates(tmp_path, capsys):
+    """Mixed sizes and formats (grey, RGBA, 16-bit), CRLF labels, a 'val' folder, no data.yaml."""
+    import cv2
+    import numpy as np
+
+    data = tmp_path / "export"
+    sizes = {"wide.jpg": (160, 90), "tall.JPG": (60, 100), "grey.png": (80, 60), "rgba.png": (64, 64), "deep.png": (96, 72)}
+    for split in ("train", "val"):
+        (data / "images" / split).mkdir(parents=True)
+        (data / "labels" / split).mkdir(parents=True)
+        for name, (w, h) in sizes.items():
+            img = np.full((h, w, 3), 60, np.uint8)
+            cv2.rectangle(img, (w // 4, h // 4), (w // 2, h // 2), (80, 220, 90), -1)
+            if name == "grey.png":
+                img = img[..., 1]
+            elif name == "rgba.png":
+                img = np.dstack([img, np.full((h, w), 255, np.uint8)])
+            elif name == "deep.png":
+                img = img.astype(np.uint16) * 257
+            cv2.imwrite(str(data / "images" / split / name), img)
+            (data / "labels" / split / f"{name.rsplit('.', 1)[0]}.txt").write_bytes(b"0 0.375 0.375 0.25 0.25\r\n")
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(data), "--config", "smoke", "--out", str(run), "--img-size", "64"]) == 0
+    capsys.readouterr()
+    images = [str(data / "images" / "val" / n) for n in sizes]
+    overlays = tmp_path / "overlays"
+    assert main(["detect", "--weights", str(run / "model.pt"), *images, "--conf", "0.001", "--json",
+                 "--save-overlays", str(overlays)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["synthetic_model"] is False
+    for r, (w, h) in zip(out["images"], sizes.values(), strict=True):
+        assert (r["width"], r["height"]) == (w, h)
+        assert cv2.imread(r["overlay"]).shape == (h, w, 3)
+        b = np.asarray(r["boxes"]).reshape(-1, 4)
+        assert (b[:, [0, 2]] <= w).all() and (b[:, [1, 3]] <= h).all() and (b >= 0).all()
+    assert main(["evaluate-detector", "--weights", str(run / "model.pt"), "--data", str(data), "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["synthetic"] is False and m["n_images"] == 5 and m["n_ground_truth"] == 5
+    (data / "data.yaml").write_text("train: images/train\nval: images/val\nnc: 2\nnames: [leaf, stalk]\n")
+    assert main(["evaluate-detector", "--weights", str(run / "model.pt"), "--data", str(data), "--json"]) == 2
+    err = capsys.readouterr().err
+    assert "2 classes (leaf, stalk)" in err and len(err.strip().splitlines()) == 1
+
+
+def test_training_on_labels_without_boxes_is_refused(tmp_path, capsys):
+    data = make_shapes_dataset(tmp_path / "data", n_train=4, n_test=2, seed=3)
+    for lab in (data / "labels" / "train").glob("*.txt"):
+        lab.write_text("")
+    assert main(["train", "--data", str(data), "--config", "smoke", "--out", str(tmp_path / "run")]) == 2
+    assert "no labelled boxes" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

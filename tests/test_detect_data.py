@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -147,3 +149,107 @@ def test_malformed_label_names_file_and_line(tmp_path):
 def test_augment_rejects_out_of_range():
     with pytest.raises(InvalidParameter, match="brightness"):
         Augment(brightness=1.5)
+
+
+def _export(root, splits=("train", "test"), sizes=((128, 72), (48, 80)), labels="0 0.5 0.5 0.25 0.25\n"):
+    """A small dataset the way labelling tools export one: mixed sizes, .jpg/.JPG/.png."""
+    for split in splits:
+        (root / "images" / split).mkdir(parents=True)
+        (root / "labels" / split).mkdir(parents=True)
+        for k, (w, h) in enumerate(sizes):
+            cv2.imwrite(str(root / "images" / split / f"im{k}{('.jpg', '.JPG', '.png')[k % 3]}"),
+                        np.full((h, w, 3), 90, np.uint8))
+            (root / "labels" / split / f"im{k}.txt").write_text(labels)
+    return root
+
+
+def test_exported_label_quirks_are_read_or_named_by_line(tmp_path):
+    lab = tmp_path / "a.txt"
+    lab.write_bytes(b"\xef\xbb\xbf0 0.5 0.5 0.2 0.2\r\n0 1.0000001 -0.0000001 0.2 0.2\r\n0 0.5 0.5 0.2 0.2\r\n\r\n")
+    cls, boxes = read_labels(lab)  # byte-order mark, CRLF, rounding outside [0, 1], an exact duplicate
+    assert cls.tolist() == [0, 0]
+    np.testing.assert_allclose(boxes, [[0.5, 0.5, 0.2, 0.2], [1.0, 0.0, 0.2, 0.2]])
+    lab.write_text("0 0.5 0.5 0.2 0.2 0.93\n")
+    with pytest.raises(FileFormatError, match=r"a\.txt:1: .*sixth column"):
+        read_labels(lab)
+    lab.write_text("0 0.5 0.5 0.2 0.2\n2 0.5 0.5 0.2 0.2\n")
+    with pytest.raises(FileFormatError, match=r"a\.txt:2: class 2, but the dataset has one class"):
+        read_labels(lab, n_classes=1)
+    for bad in ("0 1.01 0.5 0.2 0.2", "0 0.5 0.5 0 0.2"):
+        lab.write_text(bad + "\n")
+        with pytest.raises(FileFormatError, match=r"a\.txt:1: box values"):
+            read_labels(lab)
+
+
+def test_dataset_of_mixed_images_boxes_in_own_pixels(tmp_path):
+    root = _export(tmp_path / "ds", labels="0 0.5 0.5 0.25 0.25\n0 0.95 0.5 0.2 0.2\n0 0.5 0.5 0.25 0.25\n")
+    ds = YoloDataset(root, "train", 96)
+    assert [p.name for p in ds.files] == ["im0.jpg", "im1.JPG"]
+    np.testing.assert_allclose(ds.gt_boxes(0), [[48, 27, 80, 45], [108.8, 28.8, 128, 43.2]])  # clipped at the border
+    np.testing.assert_allclose(ds.gt_boxes(1)[0], [18, 30, 30, 50])
+    assert list(ds.duplicates.values()) == [1, 1]
+
+
+@pytest.mark.parametrize("yaml_text, match", [
+    ("train: images/train\nnames: leaf\n", "'names' must be a list"),
+    ("train: images/train\nnc: 2\nnames: [leaf]\n", "'nc' is 2 but 'names' lists 1"),
+    ("train: images/train\nnc: 3\nnames: [leaf, stalk, weed]\n", r"3 classes \(leaf, stalk, weed\), but leafkit's detector finds one"),
+    ("train: images/train\nnames: {0: leaf, 1: stalk}\n", "2 classes"),
+    ("train: [images/train]\nnames: [leaf]\n", "'train' must name one image folder"),
+])
+def test_data_yaml_class_names_are_checked(tmp_path, yaml_text, match):
+    root = _export(tmp_path / "ds")
+    (root / "data.yaml").write_text(yaml_text)
+    with pytest.raises(FileFormatError, match=match) as info:
+        YoloDataset(root, "train", 96)
+    assert "data.yaml" in str(info.value)
+
+
+def test_data_yaml_names_mapping_and_synthetic_flag(tmp_path):
+    from leafkit.detect.data import is_synthetic
+
+    root = _export(tmp_path / "ds")
+    (root / "data.yaml").write_text("train: images/train\nval: images/test\nnc: 1\nnames:\n  0: leaf\n")
+    assert YoloDataset(root, "train", 96).names == ["leaf"]
+    assert is_synthetic({}) is False and is_synthetic({"synthetic": True}) is True
+    with pytest.raises(FileFormatError, match="'synthetic' must be true or false"):
+        is_synthetic({"synthetic": "no"})
+
+
+def test_split_folders_the_way_tools_export_them(tmp_path):
+    # no data.yaml and a "val" folder: it is the test split
+    root = _export(tmp_path / "val", splits=("train", "val"))
+    assert YoloDataset(root, "test", 96).images_dir == root / "images" / "val"
+    # "train: ../train/images" beside DIR/train/images (DIR/train/labels)
+    rf = tmp_path / "rf"
+    for split in ("train", "test"):
+        (rf / split).mkdir(parents=True)
+        (root / "images" / ("val" if split == "test" else split)).rename(rf / split / "images")
+        (root / "labels" / ("val" if split == "test" else split)).rename(rf / split / "labels")
+    (rf / "data.yaml").write_text("train: ../train/images\nval: ../test/images\nnc: 1\nnames: [leaf]\n")
+    ds = YoloDataset(rf, "test", 96)
+    assert ds.labels_dir == rf / "test" / "labels" and len(ds.gt_boxes(0)) == 1
+
+
+def test_sub_folders_hidden_files_and_unpaired_labels(tmp_path):
+    root = _export(tmp_path / "ds")
+    sub = root / "images" / "train" / "field1"
+    sub.mkdir()
+    cv2.imwrite(str(sub / "im0.png"), np.full((40, 40, 3), 90, np.uint8))
+    (root / "labels" / "train" / "field1").mkdir()
+    (root / "labels" / "train" / "field1" / "im0.txt").write_text("0 0.25 0.25 0.5 0.5\n")
+    (root / "images" / "train" / "._im0.jpg").write_bytes(b"\x00\x05\x16\x07 macOS metadata")
+    ds = YoloDataset(root, "train", 96)
+    assert [str(p.relative_to(ds.images_dir)) for p in ds.files] == [str(Path("field1") / "im0.png"), "im0.jpg", "im1.JPG"]
+    np.testing.assert_allclose(ds.gt_boxes(0), [[0, 0, 20, 20]])
+    for lab in (root / "labels" / "test").glob("*.txt"):
+        lab.rename(lab.with_name(lab.stem + ".jpg.txt"))
+    with pytest.raises(FileFormatError, match=r"none of the 2 images .* has its label file.*im0\.jpg\.txt"):
+        YoloDataset(root, "test", 96)
+
+
+def test_segmentation_polygon_label_is_named(tmp_path):
+    lab = tmp_path / "seg.txt"
+    lab.write_text("0 0.1 0.1 0.5 0.1 0.5 0.5\n")
+    with pytest.raises(FileFormatError, match=r"seg\.txt:1: .*segmentation label"):
+        read_labels(lab)

@@ -18,7 +18,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from leafkit.detect.data import YoloDataset, read_data_yaml
+    from leafkit.detect.data import YoloDataset, is_synthetic, read_data_yaml
     from leafkit.detect.infer import Detector, evaluate_dataset
 
     det = Detector.load(args.weights, device=args.device)
@@ -28,7 +28,7 @@ def run(args) -> int:
         threshold = float(det.meta.get("config", {}).get("score_threshold", 0.5))
     m = evaluate_dataset(det, ds, score_threshold=threshold, progress=not args.json)
     out = {**m.as_dict(), "split": args.split, "data": str(args.data), "weights": str(args.weights),
-           "synthetic": bool(read_data_yaml(ds.root).get("synthetic", False))}
+           "synthetic": is_synthetic(read_data_yaml(ds.root), ds.root / "data.yaml")}
     if args.json:
         from leafkit.cli import print_json
 

@@ -7,6 +7,7 @@ Layout (what ``leafkit.synth`` writes and what Darknet/Ultralytics tools read)::
     DIR/labels/<split>/NAME.txt    one line per box: "class cx cy w h", normalised to [0, 1]
 
 An image without a label file, or with an empty one, has no boxes (a background image).
+What a labelling tool's export may hold (and what is refused) is in docs/detection.md.
 Images are handed to the network in RGB order, ``(S, S, 3)`` uint8 after letterboxing
 (resize keeping the aspect ratio, pad the short side with grey 114 to a square of side S).
 
@@ -174,8 +175,17 @@ def split_dirs(root: str | Path, split: str) -> tuple[Path, Path]:
     if not root.is_dir():
         raise DataNotFound(f"dataset folder {root} does not exist")
     meta = read_data_yaml(root)
-    rel = meta.get(split) or meta.get({"test": "val", "val": "test"}.get(split, ""), None) or f"images/{split}"
+    other = {"test": "val", "val": "test"}.get(split, "")
+    rel = meta.get(split) or meta.get(other, None)
+    if not rel:
+        # no data.yaml entry: DIR/images/<split>, or its partner (a "val" folder serves as the test split)
+        rel = next((f"images/{s}" for s in (split, other) if s and (root / "images" / s).is_dir()), f"images/{split}")
+    if not isinstance(rel, str):
+        raise FileFormatError(f"{root / 'data.yaml'}: '{split}' must name one image folder, found {rel!r}"[:300])
     images = Path(rel) if Path(rel).is_absolute() else root / rel
+    if not images.is_dir() and rel.startswith("../") and (root / rel[3:]).is_dir():
+        # exports that write "train: ../train/images" next to DIR/train/images (read the Ultralytics way)
+        images = root / rel[3:]
     if not images.is_dir() and meta.get("path"):
         # data.yaml's "path" (Ultralytics convention) is where the data lived when written; the folder
         # itself wins when it holds the split, so a moved dataset still reads.
@@ -198,18 +208,31 @@ def split_dirs(root: str | Path, split: str) -> tuple[Path, Path]:
     return images, labels
 
 
-def read_labels(path: Path) -> tuple[np.ndarray, np.ndarray]:
+#: how far outside [0, 1] a label value may be and still count as rounding (clipped to [0, 1]):
+#: exporters that compute ``x / width`` in floating point write 1.0000001 or -1e-9 for edge boxes
+ROUNDING = 1e-5
+
+
+def read_labels(path: Path, n_classes: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A YOLO label file -> classes (N,) int and boxes (N, 4) normalised cx cy w h.
 
-    A missing or empty file means no boxes.
+    A missing or empty file means no boxes.  Windows line endings and a UTF-8 byte-order mark
+    are read; values at most :data:`ROUNDING` outside [0, 1] are clipped into it; an exact
+    duplicate of an earlier line is the same box and counts once.  ``n_classes``: class ids
+    must be below it.  Anything else is a FileFormatError naming the file and line.
     """
+    return _read_labels(path, n_classes)[:2]
+
+
+def _read_labels(path: Path, n_classes: int | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+    """:func:`read_labels` plus the number of duplicate lines dropped."""
     if not path.exists():
-        return np.zeros(0, dtype=int), np.zeros((0, 4))
+        return np.zeros(0, dtype=int), np.zeros((0, 4)), 0
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8-sig")
     except UnicodeDecodeError:
         raise FileFormatError(f"{path}: not a text file (expected 'class cx cy w h' lines)") from None
-    rows = []
+    rows, seen = [], set()
     for lineno, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line:
@@ -220,14 +243,65 @@ def read_labels(path: Path) -> tuple[np.ndarray, np.ndarray]:
         except ValueError:
             values = []
         if len(values) != 5 or not all(np.isfinite(values)) or values[0] < 0 or values[0] != int(values[0]):
-            raise FileFormatError(f"{path}:{lineno}: expected 'class cx cy w h' (5 numbers), found {line!r}")
-        if not all(0.0 <= v <= 1.0 for v in values[1:]) or values[3] <= 0 or values[4] <= 0:
+            extra = ""
+            if len(values) > 5 and all(np.isfinite(values)):
+                extra = (" (a polygon, i.e. a segmentation label: export boxes instead)" if len(values) >= 7 and len(values) % 2
+                         else " (a sixth column, such as a confidence, is not part of a label)")
+            raise FileFormatError(f"{path}:{lineno}: expected 'class cx cy w h' (5 numbers), found {line!r}{extra}")
+        if n_classes is not None and values[0] >= n_classes:
+            raise FileFormatError(
+                f"{path}:{lineno}: class {int(values[0])}, but the dataset has "
+                + ("one class, 0 (the target leaf)" if n_classes == 1 else f"{n_classes} classes, 0 to {n_classes - 1}")
+            )
+        box = values[1:]
+        if not all(-ROUNDING <= v <= 1.0 + ROUNDING for v in box) or box[2] <= 0 or box[3] <= 0:
             raise FileFormatError(f"{path}:{lineno}: box values must be normalised to [0, 1] with w, h > 0, found {line!r}")
+        values = [values[0], *np.clip(box, 0.0, 1.0).tolist()]
+        key = tuple(values)
+        if key in seen:
+            continue
+        seen.add(key)
         rows.append(values)
+    n_dup = sum(1 for line in text.splitlines() if line.strip()) - len(rows)
     if not rows:
-        return np.zeros(0, dtype=int), np.zeros((0, 4))
+        return np.zeros(0, dtype=int), np.zeros((0, 4)), n_dup
     arr = np.array(rows)
-    return arr[:, 0].astype(int), arr[:, 1:]
+    return arr[:, 0].astype(int), arr[:, 1:], n_dup
+
+
+def class_names(meta: dict, where: str | Path = "data.yaml") -> list[str]:
+    """The class names of a dataset's ``data.yaml`` (``meta``): ``names`` as a list or as the
+    ``{0: name, ...}`` mapping Ultralytics writes, checked against ``nc``; ``["leaf"]`` when it
+    names none.  FileFormatError naming ``where`` otherwise."""
+    names = meta.get("names")
+    nc = meta.get("nc")
+    if nc is not None and (isinstance(nc, bool) or not isinstance(nc, int) or nc < 1):
+        raise FileFormatError(f"{where}: 'nc' must be the number of classes (a whole number >= 1), found {nc!r}")
+    if names is None:
+        names = ["leaf"] if nc in (None, 1) else [str(i) for i in range(nc)]
+    elif isinstance(names, dict):
+        keys = sorted(names, key=lambda k: (not isinstance(k, int), str(k)))
+        if keys != list(range(len(names))):
+            raise FileFormatError(f"{where}: 'names' as a mapping must have the keys 0, 1, ..., found {list(names)!r}"[:300])
+        names = [names[k] for k in keys]
+    elif not isinstance(names, list):
+        raise FileFormatError(f"{where}: 'names' must be a list of class names, e.g. [leaf], found {names!r}"[:300])
+    if not names or not all(isinstance(n, str | int) and not isinstance(n, bool) for n in names):
+        raise FileFormatError(f"{where}: 'names' must be a list of class names, e.g. [leaf], found {names!r}"[:300])
+    names = [str(n) for n in names]
+    if nc is not None and nc != len(names):
+        raise FileFormatError(f"{where}: 'nc' is {nc} but 'names' lists {len(names)} class(es) ({', '.join(names)})"[:300])
+    return names
+
+
+def is_synthetic(meta: dict, where: str | Path = "data.yaml") -> bool:
+    """``synthetic`` of a ``data.yaml`` (false when absent); FileFormatError unless true or false."""
+    value = meta.get("synthetic", False)
+    if value is None:
+        return False
+    if not isinstance(value, bool):
+        raise FileFormatError(f"{where}: 'synthetic' must be true or false, found {value!r}"[:300])
+    return value
 
 
 def read_image(path: Path) -> np.ndarray:
@@ -268,26 +342,51 @@ class YoloDataset:
         self.img_size = int(img_size)
         self.augment = augment
         self.images_dir, self.labels_dir = split_dirs(self.root, split)
-        files = sorted(p for p in self.images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        # sub-folders are read too (their labels sit at the same place under labels/); hidden entries are
+        # left out: "._NAME.jpg" is the macOS metadata of NAME.jpg in an unpacked archive
+        files = sorted(
+            p for p in self.images_dir.rglob("*")
+            if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()
+            and not any(part.startswith(".") for part in p.relative_to(self.images_dir).parts)
+        )
         if limit is not None:
             files = files[: int(limit)]
         if not files:
             raise FileFormatError(f"dataset {self.root}: no images ({', '.join(IMAGE_SUFFIXES)}) in {self.images_dir}")
         self.files = files
-        self.names = list(read_data_yaml(self.root).get("names", ["leaf"]))
-        self._labels = [read_labels(self.labels_dir / (p.stem + ".txt")) for p in files]
-        for p, (cls, _) in zip(files, self._labels, strict=True):
-            if len(cls) and cls.max() >= len(self.names):
+        yaml_path = self.root / "data.yaml"
+        self.names = class_names(read_data_yaml(self.root), yaml_path)
+        if len(self.names) != 1:
+            shown = ", ".join(self.names[:6]) + (", ..." if len(self.names) > 6 else "")
+            raise FileFormatError(
+                f"{yaml_path}: {len(self.names)} classes ({shown}), but leafkit's detector finds one, "
+                "the target leaf: keep only the leaf boxes, as class 0, and write nc: 1, names: [leaf]"
+            )
+        self.label_files = [self.label_path(p) for p in files]
+        if not any(lab.exists() for lab in self.label_files):
+            # images without labels are background, but none of them with any label while the folder
+            # holds label files means the names do not pair up (all boxes would be lost)
+            stray = sorted(q for q in self.labels_dir.rglob("*.txt") if not q.name.startswith("."))
+            if stray:
                 raise FileFormatError(
-                    f"{self.labels_dir / (p.stem + '.txt')}: class {int(cls.max())} but {self.root / 'data.yaml'} "
-                    f"names {len(self.names)} class(es) ({', '.join(map(str, self.names))}); classes count from 0"
+                    f"dataset {self.root}: none of the {len(files)} images in {self.images_dir} has its label file, "
+                    f"though {self.labels_dir} holds {len(stray)} .txt file(s) (e.g. {stray[0].name}); the label of "
+                    f"{files[0].name} must be {self.label_files[0]}"
                 )
+        read = [_read_labels(lab, len(self.names)) for lab in self.label_files]
+        self._labels = [(cls, boxes) for cls, boxes, _ in read]
+        #: label files with exact duplicate lines (counted once) and how many were dropped
+        self.duplicates = {lab: n for lab, (_, _, n) in zip(self.label_files, read, strict=True) if n}
         self._shapes: list[tuple[int, int] | None] = [None] * len(files)
         self._cache: list[tuple[np.ndarray, float, tuple[float, float]] | None] = [None] * len(files)
         self.cache = cache
 
     def __len__(self) -> int:
         return len(self.files)
+
+    def label_path(self, image: Path) -> Path:
+        """The label file of an image of this split: same relative path under labels/, suffix .txt."""
+        return (self.labels_dir / Path(image).relative_to(self.images_dir)).with_suffix(".txt")
 
     def image(self, i: int) -> np.ndarray:
         """The original image ``i``, (H, W, 3) uint8 RGB."""
@@ -304,8 +403,15 @@ class YoloDataset:
             self._letterboxed(i)
         h, w = self._shapes[i]
         b = self._labels[i][1]
+        if not len(b):
+            return np.zeros((0, 4))
         cx, cy, bw, bh = b[:, 0] * w, b[:, 1] * h, b[:, 2] * w, b[:, 3] * h
-        return np.stack((cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2), 1) if len(b) else np.zeros((0, 4))
+        # a box drawn past the border (centre inside, an edge outside) is the part inside the image,
+        # as the detector's boxes are
+        xyxy = np.stack((cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2), 1)
+        xyxy[:, 0::2] = xyxy[:, 0::2].clip(0, w)
+        xyxy[:, 1::2] = xyxy[:, 1::2].clip(0, h)
+        return xyxy
 
     def all_box_sizes(self) -> np.ndarray:
         """(N, 2) widths and heights of every training box in letterboxed input pixels (for anchors)."""

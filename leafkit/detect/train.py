@@ -42,7 +42,7 @@ from typing import Callable
 
 import numpy as np
 
-from leafkit.errors import InvalidParameter, number
+from leafkit.errors import FileFormatError, InvalidParameter, number
 
 
 def max_threads() -> int:
@@ -353,7 +353,7 @@ def train(
     import torch
 
     from leafkit.detect.anchors import kmeans_anchors
-    from leafkit.detect.data import Augment, YoloDataset, read_data_yaml
+    from leafkit.detect.data import Augment, YoloDataset, is_synthetic, read_data_yaml
     from leafkit.detect.infer import Detector, evaluate_dataset, load_checkpoint, save_checkpoint
     from leafkit.detect.loss import LossConfig, yolo_loss
     from leafkit.detect.model import YOLOV3_ANCHORS, YOLOV3_TINY_ANCHORS, build_model, num_anchors
@@ -366,7 +366,7 @@ def train(
     data = Path(data)
     meta = read_data_yaml(data) if data.is_dir() else {}
     if synthetic is None:
-        synthetic = bool(meta.get("synthetic", False))
+        synthetic = is_synthetic(meta, data / "data.yaml")
     if cfg.threads:
         # more threads than 4x the CPUs only wait for each other (and 100000 made OpenBLAS fail to start
         # its threads and crash); a saved run's count from a bigger machine is capped, not refused
@@ -378,6 +378,14 @@ def train(
     train_set = YoloDataset(data, "train", cfg.img_size, Augment(cfg.brightness, cfg.translate, cfg.scale, cfg.flip), limit=cfg.max_train_images)
     test_set = YoloDataset(data, "test", cfg.img_size, None, cache=False, limit=cfg.max_test_images)
     names = train_set.names
+    if not any(len(train_set.classes(i)) for i in range(len(train_set))):
+        raise FileFormatError(f"dataset {data}: no labelled boxes in the {len(train_set)} training images "
+                              f"({train_set.labels_dir} has no 'class cx cy w h' lines): nothing to learn")
+    for split_set in (train_set, test_set):
+        if split_set.duplicates:
+            n, files = sum(split_set.duplicates.values()), list(split_set.duplicates)
+            log(f"{split_set.split}: {n} duplicate label line(s) counted once, in {len(files)} file(s) "
+                f"(first {files[0]})")
     k = num_anchors(cfg.arch)
     from leafkit.fsutil import make_dir
 
