@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import os
+import time
+from html.parser import HTMLParser
+from pathlib import Path
 
 import nbformat
 import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
-from leafkit import reproduce
+from leafkit import paths, reproduce
 from leafkit.cli import main
 from leafkit.errors import InvalidParameter
 
@@ -100,3 +104,201 @@ def test_report_kernels_show_no_frozen_progress_bars(tmp_path, monkeypatch):
     assert not [o for o in outputs if "application/vnd.jupyter.widget-view+json" in o.get("data", {})]
     assert "work" not in text  # no text bar either
     assert "TQDM_DISABLE" not in __import__("os").environ  # this process's environment is as it was
+
+
+def test_dead_kernel_names_the_cell_it_died_in(tmp_path):
+    """A kernel that dies leaves no error output: the report still names the cell the run stopped in."""
+    d = tmp_path / "notebooks"
+    d.mkdir()
+    _nb(d / "01_die.ipynb", ["import os", "os._exit(3)", "print('never')"])
+    out = tmp_path / "reports"
+    [res] = reproduce.run(mode="smoke", out_dir=out, notebooks_dir=d, progress=False)
+    assert not res.ok and res.failed_cell == 4 and "DeadKernelError" in res.error
+    assert "failed at cell 4" in (out / "index.html").read_text()
+    assert not list(out.glob(".*tmp*"))
+
+
+class _Page(HTMLParser):
+    """Tags, links and external resources of an HTML page; raises on a tag closed that was never opened."""
+
+    VOID = {"meta", "link", "br", "img", "hr", "input", "wbr", "source", "col", "area", "base", "embed", "track"}
+
+    def __init__(self):
+        super().__init__()
+        self.stack, self.links, self.external = [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag not in self.VOID:
+            self.stack.append(tag)
+        for key in ("href", "src"):
+            v = a.get(key) or ""
+            if tag in ("script", "link", "img", "iframe") and v.startswith(("http:", "https:", "//")):
+                self.external.append(v)
+            if tag in ("a", "img") and v:
+                self.links.append(v)
+
+    def handle_endtag(self, tag):
+        if tag in self.VOID:
+            return
+        while self.stack and self.stack[-1] != tag and self.stack[-1] in ("p", "li", "td", "th", "tr"):
+            self.stack.pop()  # optional end tags
+        assert self.stack and self.stack[-1] == tag, f"</{tag}> closes {self.stack[-1:] or 'nothing'}"
+        self.stack.pop()
+
+
+def _parse(page):
+    p = _Page()
+    p.feed(page.read_text(encoding="utf-8"))
+    p.close()
+    return p
+
+
+def test_notebook_pages_load_nothing_from_the_network(nbdir, tmp_path):
+    """The report pages read offline: no script, style or image from a CDN but MathJax, which only typesets."""
+    d = tmp_path / "nb_math"
+    d.mkdir()
+    nb = new_notebook()
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    params = new_code_cell('mode = "quick"')
+    params.metadata["tags"] = ["parameters"]
+    nb.cells = [new_markdown_cell("# Math\n\n$F = \\pi d t \\sigma$"), params, new_code_cell("print(1)")]
+    nbformat.write(nb, d / "01_math.ipynb")
+    out = tmp_path / "reports"
+    reproduce.run(mode="smoke", out_dir=out, notebooks_dir=d, progress=False)
+    page = _parse(out / "01_math.html")
+    # MathJax is the one script fetched (it typesets the equations online); nothing else
+    assert [u for u in page.external if reproduce.MATHJAX_HOST not in u] == [], page.external
+    assert len(page.external) == 1  # and it is there
+    text = (out / "01_math.html").read_text()
+    assert "F = \\pi d t \\sigma" in text  # the equation is on the page as its TeX source, readable offline
+    assert _parse(out / "index.html").external == []
+
+
+def _png(path, w, h, flat=False):
+    from PIL import Image, ImageDraw
+
+    im = Image.new("RGB", (w, h), "white")
+    if not flat:
+        ImageDraw.Draw(im).line((0, 0, w, h), fill="red", width=3)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    im.save(path)
+
+
+FIGMAP = """# test map
+item,shows,notebook,how,synthetic,files,thesis,ours
+Fig 9.1,a photo,—,not reproducible: photograph,,,,
+Fig 9.2,a plot,01_figs,synthetic,yes,figs/good.png; figs/tiny.png; figs/flat.png; figs/never.png,,
+Table 9.1,a table,01_figs,exact,no,figs/full.csv; figs/header_only.csv,RMSE 6.53 deg,figs/metrics.json#table.rmse_deg
+Fig 9.3,old output,01_figs,exact,part: the second half,figs/old.png,,
+Fig 9.4,a failing plot,02_fails,synthetic,yes,fails/f.png,,
+"""
+
+WRITE_FIGS = """import json, os
+from pathlib import Path
+from PIL import Image, ImageDraw
+d = Path(os.environ['LEAFKIT_REPORTS']) / 'figs'
+d.mkdir(parents=True, exist_ok=True)
+for name, (w, h, flat) in {'good': (400, 300, False), 'tiny': (10, 10, False), 'flat': (300, 300, True)}.items():
+    im = Image.new('RGB', (w, h), 'white')
+    if not flat:
+        ImageDraw.Draw(im).line((0, 0, w, h), fill='red', width=3)
+    im.save(d / f'{name}.png')
+(d / 'full.csv').write_text('a,b\\n1,2\\n3,4\\n')
+(d / 'header_only.csv').write_text('a,b\\n')
+(d / 'metrics.json').write_text(json.dumps({'table': {'rmse_deg': 6.5327}}))
+"""
+
+
+@pytest.fixture
+def figmap(tmp_path, monkeypatch):
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "figures.csv").write_text(FIGMAP, encoding="utf-8")
+    monkeypatch.setenv("LEAFKIT_DATA", str(data))
+    out = tmp_path / "reports"
+    monkeypatch.setenv("LEAFKIT_REPORTS", str(out))
+    d = tmp_path / "notebooks"
+    d.mkdir()
+    _nb(d / "01_figs.ipynb", [WRITE_FIGS], ["Fig 9.2", "Table 9.1", "Fig 9.3"])
+    _nb(d / "02_fails.ipynb", ["raise ValueError('no plot today')"], ["Fig 9.4"])
+    return d, out
+
+
+def _row(index, item):
+    """The text of the figure-map row of ``item`` (tags kept)."""
+    start = index.index(f"<tr><td>{item}</td>")
+    return index[start:index.index("</tr>", start)]
+
+
+def test_index_links_every_figure_file_and_says_what_is_behind_it(figmap):
+    d, out = figmap
+    _png(out / "figs" / "old.png", 300, 200)  # left by an earlier run: this run does not write it
+    os.utime(out / "figs" / "old.png", (time.time() - 3600,) * 2)
+    reproduce.run(mode="smoke", out_dir=out, notebooks_dir=d, progress=False)
+    index = (out / "index.html").read_text()
+    page = _parse(out / "index.html")
+    for link in page.links:  # every link resolves, or is a figure the index itself calls missing
+        assert (out / link).exists(), link
+    fig = _row(index, "Fig 9.2")
+    assert '<a href="figs/good.png">' in fig and "400×300 px, by 01_figs, smoke mode" in fig
+    assert "image only 10×10 px" in fig and "blank image" in fig
+    assert "figs/never.png</code> <span class=bad>missing" in fig and 'href="figs/never.png"' not in fig
+    assert "class=syn" in fig and "mode-smoke" in fig
+    table = _row(index, "Table 9.1")
+    assert "figs/full.csv</a> <span class=meta>2 rows" in table and "empty table" in table
+    assert "class=syn" not in table
+    assert "thesis <b>6.53 deg</b>, leafkit <b>6.533 deg</b>" in table  # the thesis's value beside ours
+    old = _row(index, "Fig 9.3")
+    assert "stale" in old and "partly synthetic" in old and "the second half" in old
+    failing = _row(index, "Fig 9.4")
+    assert "(failed at cell 3)" in failing and "fails/f.png</code> <span class=bad>missing" in failing
+    assert "smoke mode: a few frames" in index  # smoke results are not presented as the thesis's
+    assert "not reproducible: photograph" in _row(index, "Fig 9.1")
+
+
+def test_rerun_of_one_notebook_keeps_the_others_in_the_index(figmap):
+    d, out = figmap
+    reproduce.run(mode="smoke", out_dir=out, notebooks_dir=d, progress=False)
+    reproduce.run(only=["02"], mode="quick", out_dir=out, notebooks_dir=d, progress=False)
+    index = (out / "index.html").read_text()
+    assert '<a href="figs/good.png">' in _row(index, "Fig 9.2")  # 01's figures are still linked, as smoke
+    assert "mode-smoke" in _row(index, "Fig 9.2") and "mode-quick" in _row(index, "Fig 9.4")
+    assert "stale" not in _row(index, "Fig 9.2")
+
+
+def test_a_file_of_a_multi_notebook_row_must_name_its_notebook():
+    row = {"item": "Eq 9", "notebook": "01_a, 02_b", "files": "x/y.png"}
+    with pytest.raises(InvalidParameter, match="NOTEBOOK:PATH"):
+        reproduce.figure_files(row)
+    assert reproduce.figure_files({**row, "files": "02_b:x/y.png"}) == [("02_b", "x/y.png")]
+
+
+def _figures_md_rows():
+    md = paths.repo_root().parent / "shared" / "FIGURES.md"
+    if not md.exists():
+        pytest.skip(f"{md} is not beside the checkout")
+    rows = []
+    for line in md.read_text(encoding="utf-8").splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("|") and len(cells) == 4 and cells[0] not in ("item", "---"):
+            rows.append(cells)
+    return rows
+
+
+def test_figure_map_is_figures_md_row_by_row():
+    ours = [[r["item"], r["shows"], r["notebook"], r["how"]] for r in reproduce.load_figure_map()]
+    assert ours == _figures_md_rows()
+
+
+def test_figure_map_files_are_written_by_their_notebooks():
+    """Each file the index links is named in the source of the notebook said to write it."""
+    sources = {p.stem: p.read_text(encoding="utf-8") for p in reproduce.list_notebooks()}
+    for r in reproduce.load_figure_map():
+        nbs = reproduce._notebooks_of(r["notebook"])
+        assert all(n in sources for n in nbs), r["item"]
+        assert r["synthetic"] in ("yes", "no") or r["synthetic"].startswith("part:") or not nbs, r["item"]
+        for nb, rel in reproduce.figure_files(r):
+            assert Path(rel).name in sources[nb], f"{r['item']}: {nb} does not write {rel}"
+        if r["thesis"]:
+            assert reproduce._parse_thesis(r["thesis"]) and "#" in r["ours"], r["item"]

@@ -33,5 +33,6 @@ def run(args) -> int:
     failed = reproduce.failures(results)
     print(f"reports: {out / 'index.html'}  ({len(results) - len(failed)} ok, {len(failed)} failed)")
     for r in failed:
-        print(f"leafkit reproduce: notebook {r.name} failed at code cell {r.failed_cell}: {r.error}", file=sys.stderr)
+        where = f"at code cell {r.failed_cell}" if r.failed_cell else "before its first code cell finished"
+        print(f"leafkit reproduce: notebook {r.name} failed {where}: {r.error}", file=sys.stderr)
     return 1 if failed else 0
