@@ -58,3 +58,28 @@ def test_sketch_runs_and_keeps_its_state_across_resets(sketch, tmp_path):
 def test_sketch_lid_switch(sketch, tmp_path):
     replies, _ = _run(sketch, tmp_path / "e.bin", ["!lid 0", _frame("1 HOME"), "!lid 1", _frame("2 HOME")])
     assert [r.name for r in replies] == ["BOOT", "LID_OPEN", "HOME"]
+
+
+def _stats(err: str) -> dict[str, int]:
+    return {k: int(v) for k, v in (w.split("=") for w in err.split() if "=" in w)}
+
+
+def test_sketch_coil_runs_under_a_short_watchdog(sketch, tmp_path):
+    """While the coil is on, a hang must reset the board within 250 ms, not the idle 2 s."""
+    replies, err = _run(sketch, tmp_path / "e.bin", [_frame("1 HOME"), "!wait 500", _frame("2 SAMPLE 1"), "!wait 500",
+                                                     _frame("3 PUNCH 2")])
+    assert [r.name for r in replies] == ["BOOT", "HOME", "SAMPLE", "PUNCH"]
+    st = _stats(err)
+    assert st["coil_unguarded"] == 0
+    assert 0 < st["coil_max_ms"] <= 150
+
+
+def test_sketch_switch_spike_is_not_taken_for_home(sketch, tmp_path):
+    """One spike on the home switch wire while HOME seeks must not home the tray in the wrong place."""
+    ee = tmp_path / "e.bin"
+    replies, err = _run(sketch, ee, [_frame("1 HOME"), "!wait 500", _frame("2 SAMPLE 1")])
+    assert replies[-1].fields == {"punched": "1", "hole": "2"} and "steps=10" in err
+    # power cycle: the tray is at hole 2 (step 10); HOME seeks home (step 200), then one hole on
+    replies, err = _run(sketch, ee, ["!glitch 6 1", _frame("3 HOME")])
+    assert replies[-1].name == "HOME" and replies[-1].int("hole") == 2
+    assert _stats(err)["steps"] % 200 == 10  # physically at hole 2, where the firmware believes it is

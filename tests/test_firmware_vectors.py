@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import binascii
 import json
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -138,14 +139,22 @@ def runner(tmp_path_factory) -> Path:
     exe = tmp_path_factory.mktemp("fw") / "ee_test_runner"
     cmd = [gxx, "-std=c++17", "-Wall", "-Wextra", "-Werror", "-O1", f"-I{FW}", str(FW / "host" / "test_runner.cpp"),
            str(FW / "ee_core.cpp"), "-o", str(exe)]
-    res = subprocess.run(cmd, capture_output=True, text=True)
+    # with the address and undefined-behaviour sanitizers where g++ has them: a write past a buffer
+    # (the board has no memory protection) stops the runner instead of passing unnoticed
+    res = subprocess.run(cmd[:1] + SANITIZE + cmd[1:], capture_output=True, text=True)
+    if res.returncode != 0:
+        res = subprocess.run(cmd, capture_output=True, text=True)
     assert res.returncode == 0, f"g++ failed:\n{res.stderr}"
     return exe
 
 
+SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"]
+
+
 def run_cpp(exe: Path, directives: list[str]) -> list[list[str]]:
+    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=0:abort_on_error=0"}
     res = subprocess.run([str(exe)], input="\n".join(directives) + "\n", capture_output=True, text=True,
-                         encoding="latin-1", timeout=30)
+                         encoding="latin-1", timeout=30, env=env)
     assert res.returncode == 0, res.stderr
     chunks, cur = [], []
     for line in res.stdout.splitlines():
@@ -213,3 +222,21 @@ def test_cpp_and_python_agree_on_random_lines(runner):
     assert len(cpp) == len(py)
     assert cpp == py
     assert sum(len(x) for x in py) >= 300  # every line was answered
+
+
+def test_cpp_and_python_agree_on_random_typed_lines(runner):
+    """Random unframed lines (what a serial monitor or line noise sends): both cores answer the same."""
+    import numpy as np
+
+    rng = np.random.default_rng(11)
+    words = [b"status", b"hello", b"home", b"stop", b"punch", b"3", b"", b" ", b"\x00", b"x\x00", b"\xff", b"A", b"\r"]
+    steps = [{"boot": True}]
+    for _ in range(300):
+        line = b"".join(words[int(i)] + (b" " if rng.random() < 0.5 else b"") for i in rng.integers(0, len(words), 3))
+        if rng.random() < 0.1:
+            line = b" " * int(rng.integers(40, 100))
+        steps.append({"hex": (line.replace(b"\n", b"") + b"\n").hex()})
+    case = {"name": "random typed", "steps": steps}
+    py = run_python(case)
+    cpp = run_cpp(runner, _directives(case))[2:]
+    assert cpp == py

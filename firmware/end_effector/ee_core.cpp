@@ -124,7 +124,9 @@ void Core::handle(const char* line, uint8_t n) {
   if (n > kMaxLine) return reply_err(0, BAD_FRAME);
   // words of the command, pointers into a local copy
   char buf[kMaxLine + 1];
-  const char* words[kMaxLine / 2 + 1];
+  // a line of at most kMaxLine bytes holds at most kMaxLine / 2 + 1 words without empty ones
+  const uint8_t kMaxWords = kMaxLine / 2 + 1;
+  const char* words[kMaxWords];
   uint8_t nw = 0;
   uint16_t seq = 0;
   if (line[0] == '$') {
@@ -150,6 +152,8 @@ void Core::handle(const char* line, uint8_t n) {
     words[nw++] = p;
     for (uint8_t i = 0; i < blen; ++i) {
       if (buf[i] == ' ') {
+        // only runs of spaces make more words than fit, and an empty word is a bad frame anyway
+        if (nw == kMaxWords) return reply_err(0, BAD_FRAME);
         buf[i] = 0;
         words[nw++] = buf + i + 1;
       }
@@ -175,12 +179,18 @@ void Core::handle(const char* line, uint8_t n) {
     for (uint8_t w = 1; w < nw; ++w) words[w - 1] = words[w];
     --nw;
   } else {
-    // a typed command: lower-case words, e.g. "status" or "punch 3"
+    // a typed command: lower-case words, e.g. "status" or "punch 3".  Every byte of the line is
+    // checked here, before it is cut into C strings: a NUL must not hide the bytes after it.
+    for (uint8_t i = 0; i < n; ++i) {
+      char c = line[i];
+      if (!((c >= 'a' && c <= 'z') || is_digit(c) || c == ' ')) return reply_err(0, BAD_FRAME);
+    }
     memcpy(buf, line, n);
     buf[n] = 0;
     words[nw++] = buf;
     for (uint8_t i = 0; i < n; ++i) {
       if (buf[i] == ' ') {
+        if (nw == kMaxWords) return reply_err(0, BAD_FRAME);  // runs of spaces: empty words
         buf[i] = 0;
         words[nw++] = buf + i + 1;
       }
@@ -237,8 +247,9 @@ bool Core::lid_closed() { return cfg_.has_lid ? hw_.lid_closed() : true; }
 
 uint32_t Core::cool_ms() {
   uint32_t rest = last_on_ms_ * (uint32_t)(100 - cfg_.duty_pct) / cfg_.duty_pct;
-  uint32_t ready = last_off_ms_ + rest, now = hw_.now_ms();
-  return ready > now ? ready - now : 0;
+  // elapsed time by unsigned difference: right across the wrap of millis() (every ~49.7 days)
+  uint32_t since = hw_.now_ms() - last_off_ms_;
+  return since < rest ? rest - since : 0;
 }
 
 void Core::punch() {

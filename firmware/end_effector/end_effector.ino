@@ -13,9 +13,16 @@
 //          hole), D8 <- lid switch (closed = LOW when the lid is shut).  All INPUT_PULLUP.
 //   USB serial at 115200 baud, lines end in '\n'.
 //
+//   Until setup() runs (reset, then about 1 s of bootloader after the USB port opens) every pin floats:
+//   the 10 k gate pull-down keeps the coil off; fit a 10 k pull-up from EN to 5 V (driver off, no
+//   holding current) and a 10 k pull-down on STEP (no stray steps).  On an A4988 carrier tie
+//   SLEEP to RESET.
+//
 // Safety beyond the core: a coil that stays on longer than EE_MAX_PULSE_MS is switched off by
-// the delay loop below, the watchdog resets a hung board (2 s), and the coil pin is driven LOW
-// before anything else at power-up.
+// the delay loop below; the watchdog resets a hung board (2 s, and 250 ms while the coil is on);
+// the coil pin is driven LOW first thing in setup().  The watchdog needs a bootloader that turns
+// it off after a watchdog reset (Optiboot: Uno, and Nano with the "ATmega328P" bootloader, not
+// "Old Bootloader", which keeps resetting).
 #include <Arduino.h>
 #include <EEPROM.h>
 #include <avr/wdt.h>
@@ -40,6 +47,18 @@ static uint16_t record_crc(const Record& r) {
   return ee::crc16(reinterpret_cast<const uint8_t*>(&r), offsetof(Record, crc));
 }
 
+// A switch's level is the majority of three reads 0.1 ms apart: a spike on a switch wire (the coil
+// and the motor switch amperes next to them) is outvoted either way, and a contact that bounces
+// is read again at the next step (5 ms later).
+static bool closed(uint8_t pin) {
+  uint8_t low = 0;
+  for (uint8_t i = 0; i < 3; ++i) {
+    if (i) delayMicroseconds(100);
+    if (digitalRead(pin) == LOW) ++low;
+  }
+  return low >= 2;
+}
+
 class ArduinoHw : public ee::Hw {
  public:
   uint32_t gen = 0;
@@ -56,8 +75,14 @@ class ArduinoHw : public ee::Hw {
     }
   }
   void coil(bool on) override {
+    if (on && !coil_on) {
+      // while the coil is on, a hang resets the board within 250 ms instead of 2 s: at reset the pin
+      // floats and the 10 k gate pull-down switches the MOSFET off
+      wdt_enable(WDTO_250MS);
+      coil_since = millis();
+    }
     digitalWrite(PIN_COIL, on ? HIGH : LOW);
-    if (on && !coil_on) coil_since = millis();
+    if (!on && coil_on) wdt_enable(WDTO_2S);  // the EEPROM writes that follow may take ~0.9 s
     coil_on = on;
   }
   void enable(bool on) override { digitalWrite(PIN_EN, on ? LOW : HIGH); }
@@ -66,9 +91,9 @@ class ArduinoHw : public ee::Hw {
     delayMicroseconds(4);  // A4988 >= 1 us, DRV8825 >= 1.9 us
     digitalWrite(PIN_STEP, LOW);
   }
-  bool home_switch() override { return digitalRead(PIN_HOME) == LOW; }
-  bool index_switch() override { return digitalRead(PIN_INDEX) == LOW; }
-  bool lid_closed() override { return digitalRead(PIN_LID) == LOW; }
+  bool home_switch() override { return closed(PIN_HOME); }
+  bool index_switch() override { return closed(PIN_INDEX); }
+  bool lid_closed() override { return closed(PIN_LID); }
   bool load(ee::Nv& nv) override {
     Record a, b;
     EEPROM.get(0, a);

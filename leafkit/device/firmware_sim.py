@@ -268,7 +268,8 @@ class Core:
 
     def _cool_ms(self) -> int:
         rest = self.last_on_ms * (100 - self.cfg.duty_pct) // self.cfg.duty_pct
-        return max(0, self.last_off_ms + rest - self.hw.now_ms())
+        since = (self.hw.now_ms() - self.last_off_ms) % 2**32  # millis() is 32 bits: it wraps every ~49.7 days
+        return max(0, rest - since)
 
     def _used(self) -> int:
         return self.nv.filled | self.nv.unc
@@ -486,7 +487,7 @@ class SimHardware(Hardware):
             time.sleep(self.realtime_ms / 1000.0)
 
     def now_ms(self) -> int:
-        return self.t
+        return self.t % 2**32  # as millis(): 32 bits, wraps after ~49.7 days
 
     def delay_ms(self, ms: int) -> None:
         self.t += int(ms)

@@ -16,6 +16,10 @@ extern int pins[32];
 extern long steps;
 extern bool lid_open;
 extern std::string rx, tx;
+extern int wdt_timeout;           // WDTO_* set last (-1: watchdog off)
+extern long coil_unguarded;       // coil switched on while the watchdog timeout was above 250 ms
+extern uint32_t coil_on_at, coil_max_ms;
+extern int glitch_pin, glitch_reads;  // the next glitch_reads reads of glitch_pin read the other level
 }  // namespace stub
 
 inline uint32_t millis() { return stub::clock_ms++; }  // time moves on each look at the clock
@@ -23,13 +27,24 @@ inline void delayMicroseconds(unsigned) {}
 inline void pinMode(uint8_t, uint8_t) {}
 inline void digitalWrite(uint8_t pin, uint8_t v) {
   if (pin == 3 && v == HIGH && stub::pins[3] == LOW && stub::pins[5] == LOW) ++stub::steps;  // STEP edge, EN low
+  if (pin == 9 && v == HIGH && stub::pins[9] == LOW) {  // the coil goes on
+    if (stub::wdt_timeout < 0 || stub::wdt_timeout > 4) ++stub::coil_unguarded;  // 4: WDTO_250MS
+    stub::coil_on_at = stub::clock_ms;
+  }
+  if (pin == 9 && v == LOW && stub::pins[9] == HIGH && stub::clock_ms - stub::coil_on_at > stub::coil_max_ms)
+    stub::coil_max_ms = stub::clock_ms - stub::coil_on_at;
   stub::pins[pin] = v;
 }
 inline int digitalRead(uint8_t pin) {
-  if (pin == 6) return stub::steps % 200 == 0 ? LOW : HIGH;  // home switch at hole 1
-  if (pin == 7) return stub::steps % 10 == 0 ? LOW : HIGH;   // index slot at every hole
-  if (pin == 8) return stub::lid_open ? HIGH : LOW;
-  return HIGH;
+  int v = HIGH;
+  if (pin == 6) v = stub::steps % 200 == 0 ? LOW : HIGH;  // home switch at hole 1
+  if (pin == 7) v = stub::steps % 10 == 0 ? LOW : HIGH;   // index slot at every hole
+  if (pin == 8) v = stub::lid_open ? HIGH : LOW;
+  if (pin == stub::glitch_pin && stub::glitch_reads > 0) {
+    --stub::glitch_reads;
+    v = v == LOW ? HIGH : LOW;
+  }
+  return v;
 }
 
 struct StubSerial {
