@@ -46,8 +46,12 @@ def figure(*args: Any, **kwargs: Any):
 
 
 def mark_synthetic(ax, text: str = SYNTHETIC_LABEL) -> None:
-    """Stamp ``text`` in the corner of ``ax`` so the figure is never taken for field data."""
-    ax.text(
+    """Stamp ``text`` in the corner of ``ax`` so the figure is never taken for field data.
+
+    Works on 3-D axes too (their ``text`` takes x, y, z; the stamp goes through ``text2D``).
+    """
+    put = getattr(ax, "text2D", ax.text)
+    put(
         0.99,
         0.01,
         text,
