@@ -10,7 +10,7 @@
 and after each of them ``reports/status.json`` (one entry per notebook: status,
 seconds, mode, failing cell, start time) and ``reports/index.html``, which lists
 every notebook with its status, run time and mode, and maps every thesis figure,
-table, equation and algorithm (``data/figures.csv``, the rows of FIGURES.md) to
+table, equation and algorithm (``data/figures.csv``) to
 the report and the files that regenerate it, each checked (an image that opens
 and is not tiny or blank, a table with rows, a file written by the notebook's
 last run), labelled synthetic where it is, with the thesis's own value beside
@@ -260,15 +260,20 @@ def run(
     from tqdm.auto import tqdm
 
     bar = tqdm(chosen, desc=f"reproduce ({mode})", unit="notebook", disable=not progress or None)
+    current = False  # whether index.html matches status.json
     try:
         for nb in bar:
             bar.set_postfix_str(nb.stem)
             res = run_notebook(nb, out, mode=mode, timeout_s=timeout_s)
             results.append(res)
             _merge_status(out, [res])
-            tqdm.write(f"{'ok' if res.ok else 'FAILED':>6}  {res.name}  {res.seconds:.0f} s" + ("" if res.ok else f"  {_where(asdict(res))}: {res.error}"))
+            current = False
+            write_index(out, notebooks_dir)  # after each notebook: the index shows the run so far
+            current = True
+            tqdm.write(f"{'ok' if res.ok else 'FAILED':>6}  {res.name}  {res.seconds:.0f} s" + ("" if res.ok else f"  {where_failed(asdict(res))}: {res.error}"))
     finally:  # an interrupted run still leaves an index that matches status.json
-        write_index(out, notebooks_dir)
+        if not current:
+            write_index(out, notebooks_dir)
     return results
 
 
@@ -421,9 +426,13 @@ def _mode_badge(mode: str) -> str:
     return f'<span class="mode-{html.escape(mode)}" title="{html.escape(_MODE_NOTE.get(mode, mode))}">{html.escape(mode)}</span>'
 
 
-def _where(s: dict) -> str:
-    """'at code cell N' for a failed status entry, or what is known instead."""
-    return f"at cell {s['failed_cell']}" if s.get("failed_cell") else "before its first code cell finished"
+def where_failed(s: dict) -> str:
+    """Where a failed notebook stopped, from its status entry: 'at code cell N', or what is known instead."""
+    if s.get("failed_cell"):
+        return f"at code cell {s['failed_cell']}"
+    if str(s.get("error") or "").startswith("HTML export failed"):
+        return "after its cells ran, writing its HTML page"
+    return "before its first code cell finished"
 
 
 def write_index(out: Path, notebooks_dir: Path | None = None) -> Path:
@@ -446,7 +455,7 @@ def write_index(out: Path, notebooks_dir: Path | None = None) -> Path:
         title, figures = notebook_meta(nb)
         if s:
             cls = "ok" if s["status"] == "ok" else "failed"
-            state = "ok" if cls == "ok" else f"failed {_where(s)}: {e(s.get('error') or '')}"
+            state = "ok" if cls == "ok" else f"failed {where_failed(s)}: {e(s.get('error') or '')}"
             link = f'<a href="{e(nb.stem)}.html">{e(title)}</a> (<a href="{e(nb.stem)}.ipynb">ipynb</a>)'
             rows.append(
                 f"<tr><td>{link}</td><td class={cls}>{state}</td><td>{s['seconds']:.0f} s</td>"
@@ -477,7 +486,7 @@ def write_index(out: Path, notebooks_dir: Path | None = None) -> Path:
                 if s is None:
                     links.append(f"<code>{e(n)}</code> <span class=missing>(not run yet)</span>")
                     continue
-                state = "" if s["status"] == "ok" else f" <span class=bad>(failed {_where(s)})</span>"
+                state = "" if s["status"] == "ok" else f" <span class=bad>(failed {where_failed(s)})</span>"
                 links.append(f'<a href="{e(n)}.html">{e(n)}</a> {_mode_badge(s["mode"])}{state}')
             where = ", ".join(links) + f" — {e(r['how'])}{label}"
             items = []

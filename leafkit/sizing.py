@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from leafkit import units
-from leafkit.errors import FileFormatError, InvalidParameter, positive
+from leafkit.errors import FileFormatError, InvalidParameter, number, positive
 
 # Thesis values (section 2.2), the defaults of every function below.
 SAMPLE_DIAMETER_M = 0.020
@@ -308,11 +308,7 @@ class SizingResult:
 
 def min_margin(name: str, value: float) -> float:
     """A selection margin: a finite number >= 1 (a part rated below the requirement cannot do the job)."""
-    v = positive(name, value)
-    if v < 1.0:
-        raise InvalidParameter(f"{name} must be >= 1 (a part rated below the requirement cannot do the job), "
-                               f"got {value!r}")
-    return v
+    return float(number(f"{name} (a part rated below the requirement cannot do the job)", value, 1.0))
 
 
 def size(inputs: SizingInputs | None = None, catalogue: list[Component] | None = None) -> SizingResult:
@@ -322,8 +318,8 @@ def size(inputs: SizingInputs | None = None, catalogue: list[Component] | None =
     force_314 = punch_force(p.sample_diameter_m, p.leaf_thickness_m, p.pss_pa, pi=3.14)
     torque = tray_torque(p.friction, p.tray_mass_kg, p.tray_radius_m)
     idx = stepper_indexing(p.holes, p.step_angle_deg)
-    min_margin("solenoid minimum margin", p.solenoid_min_margin)
-    min_margin("stepper minimum margin", p.stepper_min_margin)
+    solenoid_margin = min_margin("solenoid minimum margin", p.solenoid_min_margin)
+    stepper_margin = min_margin("stepper minimum margin", p.stepper_min_margin)
     cat = catalogue if catalogue is not None else load_catalogue()
     return SizingResult(
         p,
@@ -331,8 +327,8 @@ def size(inputs: SizingInputs | None = None, catalogue: list[Component] | None =
         force_314,
         torque,
         idx,
-        choose("solenoid", force, cat, p.solenoid_min_margin),
-        choose("stepper", torque, cat, p.stepper_min_margin),
+        choose("solenoid", force, cat, solenoid_margin),
+        choose("stepper", torque, cat, stepper_margin),
     )
 
 
@@ -389,8 +385,7 @@ def force_monte_carlo(
     """
     positive("capacity", capacity_N, "N")
     positive("sample diameter", diameter_m, "m")
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise InvalidParameter(f"n must be a whole number >= 1, got {n!r}")
+    n = int(number("n", n, 1, integer=True))
     rng = np.random.default_rng(seed)
     t = rng.normal(LEAF_THICKNESS_M, LEAF_THICKNESS_SD_M, n)
     t = np.where(t > 0, t, LEAF_THICKNESS_M)

@@ -221,9 +221,8 @@ def test_tray_goes_on_one_way_with_pocket_0_under_the_punch(p):
 
 def test_rib_groove_is_not_counted_as_a_pocket(solids, p):
     # the groove is a part-circle face off the axis, like a pocket's wall but not a whole round hole
-    from leafkit.cad.checks import _round_holes
-
-    groove = [h for h in _round_holes(solids["tray"]) if abs(h[0] - (p.shaft.index_rib / 2 + p.shaft.fit_clearance)) < 1e-6]
+    groove = [h for h in checks.cylinders(solids["tray"], with_span=True)
+              if abs(h[0] - (p.shaft.index_rib / 2 + p.shaft.fit_clearance)) < 1e-6]
     assert groove and all(h[3] < 2 * math.pi - 0.1 for h in groove)
     assert checks.measure_holes(solids["tray"])["count"] == p.tray.holes
 

@@ -195,6 +195,9 @@ def test_dataset_of_mixed_images_boxes_in_own_pixels(tmp_path):
     ("train: images/train\nnc: 2\nnames: [leaf]\n", "'nc' is 2 but 'names' lists 1"),
     ("train: images/train\nnc: 3\nnames: [leaf, stalk, weed]\n", r"3 classes \(leaf, stalk, weed\), but leafkit's detector finds one"),
     ("train: images/train\nnames: {0: leaf, 1: stalk}\n", "2 classes"),
+    # eleven classes as a mapping: keys 0..10 (not sorted as text, 10 before 2), so the class count is what is refused
+    ("train: images/train\nnames: {" + ", ".join(f"{i}: c{i}" for i in range(11)) + "}\n", r"11 classes \(c0, c1, c2"),
+    ("train: images/train\nnames: {0: leaf, 2: stalk}\n", "must have the keys 0, 1"),
     ("train: [images/train]\nnames: [leaf]\n", "'train' must name one image folder"),
 ])
 def test_data_yaml_class_names_are_checked(tmp_path, yaml_text, match):

@@ -50,7 +50,7 @@ def test_runs_in_order_records_failure_and_builds_index(nbdir, tmp_path):
     status = json.loads((out / "status.json").read_text())
     assert status["01_good"]["status"] == "ok" and status["02_bad"]["status"] == "failed"
     index = (out / "index.html").read_text()
-    assert "01_good.html" in index and "failed at cell 4" in index
+    assert "01_good.html" in index and "failed at code cell 4" in index
     assert (out / "02_bad.html").exists()  # the failed notebook still has a report showing its error
     assert "boom in cell three" in (out / "02_bad.html").read_text()
     # the thesis figure map: a reproducible item links its notebook, a photo says why not
@@ -114,7 +114,7 @@ def test_dead_kernel_names_the_cell_it_died_in(tmp_path):
     out = tmp_path / "reports"
     [res] = reproduce.run(mode="smoke", out_dir=out, notebooks_dir=d, progress=False)
     assert not res.ok and res.failed_cell == 4 and "DeadKernelError" in res.error
-    assert "failed at cell 4" in (out / "index.html").read_text()
+    assert "failed at code cell 4" in (out / "index.html").read_text()
     assert not list(out.glob(".*tmp*"))
 
 
@@ -252,7 +252,7 @@ def test_index_links_every_figure_file_and_says_what_is_behind_it(figmap):
     old = _row(index, "Fig 9.3")
     assert "stale" in old and "partly synthetic" in old and "the second half" in old
     failing = _row(index, "Fig 9.4")
-    assert "(failed at cell 3)" in failing and "fails/f.png</code> <span class=bad>missing" in failing
+    assert "(failed at code cell 3)" in failing and "fails/f.png</code> <span class=bad>missing" in failing
     assert "smoke mode: a few frames" in index  # smoke results are not presented as the thesis's
     assert "not reproducible: photograph" in _row(index, "Fig 9.1")
 
@@ -302,3 +302,22 @@ def test_figure_map_files_are_written_by_their_notebooks():
             assert Path(rel).name in sources[nb], f"{r['item']}: {nb} does not write {rel}"
         if r["thesis"]:
             assert reproduce._parse_thesis(r["thesis"]) and "#" in r["ours"], r["item"]
+
+
+def test_a_page_that_cannot_be_written_is_a_failure_after_the_cells_ran(tmp_path, monkeypatch):
+    """The notebook ran; only its HTML page failed: the report says so, not 'before its first cell'."""
+    d = tmp_path / "notebooks"
+    d.mkdir()
+    _nb(d / "01_fine.ipynb", ["x = 1", "print(x)"])
+
+    def broken(executed, html_path):
+        raise RuntimeError("template missing")
+
+    monkeypatch.setattr(reproduce, "write_html", broken)
+    out = tmp_path / "reports"
+    [res] = reproduce.run(mode="smoke", out_dir=out, notebooks_dir=d, progress=False)
+    assert not res.ok and res.failed_cell is None and "HTML export failed: RuntimeError: template missing" in res.error
+    index = (out / "index.html").read_text()
+    assert "failed after its cells ran, writing its HTML page" in index
+    assert "before its first code cell" not in index
+    assert "template missing" in (out / "01_fine.html").read_text()  # the stand-in page says what went wrong

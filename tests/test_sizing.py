@@ -296,3 +296,15 @@ def test_notebook_runs_with_non_thesis_parameters(tmp_path, monkeypatch):
         parameters={"mode": "smoke", "sample_diameter_mm": 40.0, "tray_mass_kg": 1.42, "holes": 25},
     )
     assert (tmp_path / "reports" / "sizing" / "torque_sensitivity.png").exists()
+
+
+@pytest.mark.parametrize("bad", [True, "1.5", 0.99, float("nan")])
+def test_margins_must_be_numbers_of_at_least_one(bad):
+    """A margin that is not a number (a bool, a string) or is below 1 is refused in one line, never compared."""
+    with pytest.raises(InvalidParameter, match="solenoid minimum margin .* must be a number >= 1"):
+        sizing.size(sizing.SizingInputs(solenoid_min_margin=bad))
+
+
+def test_monte_carlo_sample_count_must_be_a_whole_number():
+    with pytest.raises(InvalidParameter, match="n must be an integer"):
+        sizing.force_monte_carlo(191 * 0.278, n=2.5)

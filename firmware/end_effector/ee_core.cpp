@@ -195,11 +195,8 @@ void Core::handle(const char* line, uint8_t n) {
         words[nw++] = buf + i + 1;
       }
     }
-    for (uint8_t w = 0; w < nw; ++w) {
+    for (uint8_t w = 0; w < nw; ++w)  // every byte is a-z, a digit or a space (above): only empty words are left
       if (!words[w][0]) return reply_err(0, BAD_FRAME);
-      for (const char* c = words[w]; *c; ++c)
-        if (!((*c >= 'a' && *c <= 'z') || is_digit(*c))) return reply_err(0, BAD_FRAME);
-    }
     for (const char* c = words[0]; *c; ++c)
       if (is_digit(*c)) return reply_err(0, BAD_FRAME);
     for (char* c = buf; *c; ++c)

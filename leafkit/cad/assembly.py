@@ -107,15 +107,25 @@ def interferences(p: EndEffector, tolerance_mm3: float = 1.0) -> list[tuple[str,
     volume is zero.  Bounding boxes are compared first so that only nearby pairs are intersected.
     """
     solids = located(p)
-    boxes = {n: bbox(s) for n, s in solids.items()}
-    out = []
-    for a, b in itertools.combinations(solids, 2):
-        ba, bb = boxes[a], boxes[b]
+    return overlaps(solids, solids, tolerance_mm3)
+
+
+def overlaps(first: dict, second: dict, tolerance_mm3: float) -> list[tuple[str, str, float]]:
+    """(a, b, volume_mm3) for each pair of a solid of ``first`` and one of ``second`` (name -> solid)
+    that overlap by more than ``tolerance_mm3``; each pair once, a solid never with itself.
+    Bounding boxes are compared first, so that only nearby pairs are intersected."""
+    boxes = {id(s): bbox(s) for s in (*first.values(), *second.values())}
+    out, seen = [], set()
+    for (a, sa), (b, sb) in itertools.product(first.items(), second.items()):
+        if sa is sb or frozenset((a, b)) in seen:
+            continue
+        seen.add(frozenset((a, b)))
+        ba, bb = boxes[id(sa)], boxes[id(sb)]
         if ba.xmax <= bb.xmin or bb.xmax <= ba.xmin or ba.ymax <= bb.ymin or bb.ymax <= ba.ymin:
             continue
         if ba.zmax <= bb.zmin or bb.zmax <= ba.zmin:
             continue
-        vol = solids[a].intersect(solids[b]).Volume()
+        vol = sa.intersect(sb).Volume()
         if vol > tolerance_mm3:
             out.append((a, b, float(vol)))
     return out

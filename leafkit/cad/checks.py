@@ -66,24 +66,9 @@ def part_report(name: str, p: EndEffector) -> dict[str, Any]:
 # --------------------------------------------------------------------------- measuring features
 
 
-def cylinders(shape) -> list[tuple[float, np.ndarray, np.ndarray]]:
-    """Every cylindrical face of ``shape`` as (radius, axis point (3,), unit direction (3,))."""
-    from OCP.BRepAdaptor import BRepAdaptor_Surface
-    from OCP.GeomAbs import GeomAbs_Cylinder
-
-    out = []
-    for face in shape.Faces():
-        surf = BRepAdaptor_Surface(face.wrapped)
-        if surf.GetType() != GeomAbs_Cylinder:
-            continue
-        cyl = surf.Cylinder()
-        loc, d = cyl.Axis().Location(), cyl.Axis().Direction()
-        out.append((cyl.Radius(), np.array([loc.X(), loc.Y(), loc.Z()]), np.array([d.X(), d.Y(), d.Z()])))
-    return out
-
-
-def _round_holes(shape) -> list[tuple[float, float, float, float]]:
-    """Vertical cylindrical faces as (radius, x, y, angle spanned in rad)."""
+def cylinders(shape, with_span: bool = False) -> list[tuple]:
+    """Every cylindrical face of ``shape`` as (radius, axis point (3,), unit direction (3,)), and with
+    ``with_span`` the angle the face spans about its axis (rad; 2 pi for a whole round face) fourth."""
     from OCP.BRepAdaptor import BRepAdaptor_Surface
     from OCP.BRepTools import BRepTools
     from OCP.GeomAbs import GeomAbs_Cylinder
@@ -95,10 +80,11 @@ def _round_holes(shape) -> list[tuple[float, float, float, float]]:
             continue
         cyl = surf.Cylinder()
         loc, d = cyl.Axis().Location(), cyl.Axis().Direction()
-        if abs(abs(d.Z()) - 1.0) > 1e-6:
-            continue
-        umin, umax, _, _ = BRepTools.UVBounds_s(face.wrapped)
-        out.append((cyl.Radius(), loc.X(), loc.Y(), umax - umin))
+        row = (cyl.Radius(), np.array([loc.X(), loc.Y(), loc.Z()]), np.array([d.X(), d.Y(), d.Z()]))
+        if with_span:
+            umin, umax, _, _ = BRepTools.UVBounds_s(face.wrapped)
+            row = (*row, umax - umin)
+        out.append(row)
     return out
 
 
@@ -112,7 +98,10 @@ def measure_holes(tray_shape, min_offset_mm: float = 1.0) -> dict[str, Any]:
     neighbours, all in mm.
     """
     found: list[list[float]] = []  # [radius, x, y, angle spanned at that radius] per axis
-    for r, x, y, span in _round_holes(tray_shape):
+    for r, loc, d, span in cylinders(tray_shape, with_span=True):
+        if abs(abs(d[2]) - 1.0) > 1e-6:
+            continue  # not a vertical axis
+        x, y = float(loc[0]), float(loc[1])
         # a vertical axis is fixed by its (x, y); faces of one pocket share it to well under 0.01 mm
         if math.hypot(x, y) < min_offset_mm:
             continue
@@ -244,7 +233,7 @@ def pockets_covered(p: EndEffector, holes: dict[str, Any]) -> int:
     return covered
 
 
-def tray_keying(p: EndEffector) -> dict[str, Any]:
+def tray_keying(p: EndEffector, holes: dict[str, Any] | None = None) -> dict[str, Any]:
     """The ways the tray goes onto the shaft, and whether each puts a pocket under the punch.
 
     The tray is turned about the axis by every symmetry of the lobed profile (360/lobes); a turn
@@ -257,7 +246,8 @@ def tray_keying(p: EndEffector) -> dict[str, Any]:
 
     loc = _assembly.located(p, ["tray", "shaft"])
     tray, shaft = loc["tray"], loc["shaft"]
-    holes = measure_holes(tray)
+    if holes is None:  # the tray's assembly place is on the axis, as it is built: the same pockets
+        holes = measure_holes(tray)
     _, punch_xy = punch_axis(p)
     centres = np.array(holes["centres_mm"]) if holes["count"] else np.zeros((0, 2))
     k = p.shaft.lobes
@@ -294,18 +284,7 @@ def stroke_report(p: EndEffector) -> dict[str, Any]:
     down = cq.Location(cq.Vector(0, 0, -p.solenoid.stroke))
     moved = {n: s.moved(down) for n, s in _assembly.located(p, PLUNGING).items()}
     fixed = _assembly.located(p, STRUCK)
-    clashes = []
-    for a, m in moved.items():
-        mb = bbox(m)
-        for b, s in fixed.items():
-            sb = bbox(s)
-            if mb.xmax <= sb.xmin or sb.xmax <= mb.xmin or mb.ymax <= sb.ymin or sb.ymax <= mb.ymin:
-                continue
-            if mb.zmax <= sb.zmin or sb.zmax <= mb.zmin:
-                continue
-            vol = float(m.intersect(s).Volume())
-            if vol > 1e-3:
-                clashes.append({"a": a, "b": b, "volume_mm3": vol})
+    clashes = [{"a": a, "b": b, "volume_mm3": v} for a, b, v in _assembly.overlaps(moved, fixed, 1e-3)]
     reach = bbox(fixed["tray"]).zmax - bbox(moved["punch"]).zmin
     return {"interferences": clashes, "punch_reach_mm": float(reach), "ok": not clashes and reach > 0}
 
@@ -378,7 +357,7 @@ def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
     lid_open = lid_open_clear(p)
     covered = pockets_covered(p, holes) if holes["count"] else 0
     clashes = _assembly.interferences(p) if interference else None
-    keying = tray_keying(p)
+    keying = tray_keying(p, holes)
     stroke = stroke_report(p)
     broken = [n for n, r in parts.items() if r["solids"] != 1 or not r["valid"]]
 

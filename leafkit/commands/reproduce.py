@@ -19,6 +19,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     import sys
+    from dataclasses import asdict
     from pathlib import Path
 
     from leafkit import paths, reproduce
@@ -33,6 +34,6 @@ def run(args) -> int:
     failed = reproduce.failures(results)
     print(f"reports: {out / 'index.html'}  ({len(results) - len(failed)} ok, {len(failed)} failed)")
     for r in failed:
-        where = f"at code cell {r.failed_cell}" if r.failed_cell else "before its first code cell finished"
-        print(f"leafkit reproduce: notebook {r.name} failed {where}: {r.error}", file=sys.stderr)
+        print(f"leafkit reproduce: notebook {r.name} failed {reproduce.where_failed(asdict(r))}: {r.error}",
+              file=sys.stderr)
     return 1 if failed else 0

@@ -280,10 +280,10 @@ def class_names(meta: dict, where: str | Path = "data.yaml") -> list[str]:
     if names is None:
         names = ["leaf"] if nc in (None, 1) else [str(i) for i in range(nc)]
     elif isinstance(names, dict):
-        keys = sorted(names, key=lambda k: (not isinstance(k, int), str(k)))
-        if keys != list(range(len(names))):
+        ids = range(len(names))
+        if any(isinstance(k, bool) for k in names) or set(names) != set(ids):
             raise FileFormatError(f"{where}: 'names' as a mapping must have the keys 0, 1, ..., found {list(names)!r}"[:300])
-        names = [names[k] for k in keys]
+        names = [names[k] for k in ids]
     elif not isinstance(names, list):
         raise FileFormatError(f"{where}: 'names' must be a list of class names, e.g. [leaf], found {names!r}"[:300])
     if not names or not all(isinstance(n, str | int) and not isinstance(n, bool) for n in names):
