@@ -143,7 +143,8 @@ def bootstrap_ci(
     n_resamples: int = DEFAULT_N_RESAMPLES,
     seed: int | np.random.Generator = DEFAULT_SEED,
     groups: Any = None,
-) -> tuple[float, float]:
+    return_method: bool = False,
+) -> tuple[float, float] | tuple[float, float, str]:
     """Bootstrap confidence interval of an error statistic.
 
     Parameters
@@ -159,9 +160,12 @@ def bootstrap_ci(
         groups are resampled (percentile interval), because angles of the same
         leaf are not independent.
 
+    return_method : also return the interval's method, "BCa", "percentile" (where BCa is
+        undefined: a statistic that does not vary between resamples) or "cluster percentile".
+
     Returns
     -------
-    (low, high) in degrees.
+    (low, high) in degrees (and the method with ``return_method``).
     """
     from scipy import stats
 
@@ -185,13 +189,15 @@ def bootstrap_ci(
                 confidence_level=level, method="BCa", rng=rng,
             )  # fmt: skip
         lo, hi = res.confidence_interval
+        method = "BCa"
         if not (np.isfinite(lo) and np.isfinite(hi)):  # BCa degenerates on constant data
             res = stats.bootstrap(
                 (m, c), fn, paired=True, vectorized=True, n_resamples=int(n_resamples),
                 confidence_level=level, method="percentile", rng=rng,
             )  # fmt: skip
             lo, hi = res.confidence_interval
-        return float(lo), float(hi)
+            method = "percentile"
+        return (float(lo), float(hi), method) if return_method else (float(lo), float(hi))
     # scipy.stats.bootstrap resamples observations only; a cluster bootstrap (resample
     # whole leaves, keep their angles together) is written here for that reason.
     g = np.asarray(groups).ravel()
@@ -208,7 +214,7 @@ def bootstrap_ci(
         vals[r] = fn(m[idx], c[idx])
     alpha = (1 - level) / 2
     lo, hi = np.quantile(vals, [alpha, 1 - alpha])
-    return float(lo), float(hi)
+    return (float(lo), float(hi), "cluster percentile") if return_method else (float(lo), float(hi))
 
 
 @dataclass(frozen=True)
@@ -282,13 +288,23 @@ def angle_metrics(
     """RMSE, MAE, bias, max |error|, bootstrap 95 % intervals and Bland–Altman of (N,) angle pairs."""
     m, c = _pair(measured, computed)
     ci: dict[str, tuple[float, float]] = {}
-    if m.size >= 2:
-        for name in _STATS:
-            ci[name] = bootstrap_ci(m, c, name, n_resamples=n_resamples, seed=seed, groups=groups)
-    kind = "leaf-cluster percentile" if groups is not None else "paired BCa"
-    if groups is None and m.size >= 2 and np.ptp(c - m) == 0:  # BCa is undefined (bootstrap_ci falls back)
-        kind = "paired percentile (every error equal: BCa undefined)"
-    method = f"{kind} bootstrap, {n_resamples} resamples, seed {seed}"
+    used: dict[str, str] = {}
+    for name in _STATS if m.size >= 2 else ():
+        *ci[name], used[name] = bootstrap_ci(m, c, name, n_resamples=n_resamples, seed=seed, groups=groups,
+                                            return_method=True)
+        ci[name] = tuple(ci[name])
+    if m.size < 2:
+        method = "not computed: a bootstrap needs at least 2 pairs"
+    else:
+        if groups is not None:
+            kind = "leaf-cluster percentile"
+        else:
+            fell_back = [k for k, v in used.items() if v == "percentile"]
+            kind = "paired BCa" if not fell_back else (
+                "paired percentile (BCa undefined: the statistics do not vary between resamples)"
+                if len(fell_back) == len(used) else
+                f"paired BCa ({', '.join(fell_back)}: percentile, where BCa is undefined)")
+        method = f"{kind} bootstrap, {n_resamples} resamples, seed {seed}"
     return AngleMetrics(
         n=int(m.size),
         rmse_deg=rmse(m, c),
@@ -457,8 +473,6 @@ def table_5_1_summary(
     else:  # resampling one leaf gives that leaf back: no interval to report
         by_leaf = {}
         by_leaf_method = "not computed: a leaf-cluster bootstrap needs at least 2 leaves, the table has 1"
-    if met.n < 2:
-        met = AngleMetrics(**{**asdict(met), "ci95_method": "not computed: a bootstrap needs at least 2 pairs"})
     from leafkit import paths
 
     own = path is not None and Path(path).resolve() != (paths.data_dir() / TABLE_5_1_FILE).resolve()

@@ -564,3 +564,17 @@ def test_table_5_1_intervals_and_limits_against_independent_computations():
     assert ba["loa_low_deg"] == pytest.approx(d.mean() - 1.96 * sd, abs=5e-5)
     assert ba["loa_high_deg"] == pytest.approx(d.mean() + 1.96 * sd, abs=5e-5)
     assert ba["n_outside_loa"] == int(np.sum(np.abs(d - d.mean()) > 1.96 * sd)) == 4
+
+
+def test_interval_method_says_which_statistics_fell_back_to_percentile():
+    """Errors of +-1: RMSE and MAE are 1 in every resample (BCa undefined, percentile used), the bias varies (BCa)."""
+    from leafkit.evaluate import angle_metrics, bootstrap_ci
+
+    m, c = [10, 20, 30, 40], [11, 19, 31, 39]
+    assert bootstrap_ci(m, c, "rmse_deg", n_resamples=200, return_method=True)[2] == "percentile"
+    assert bootstrap_ci(m, c, "bias_deg", n_resamples=200, return_method=True)[2] == "BCa"
+    met = angle_metrics(m, c, n_resamples=200)
+    assert met.ci95["rmse_deg"] == (1.0, 1.0)
+    assert met.ci95_method.startswith("paired BCa (rmse_deg, mae_deg: percentile")
+    assert angle_metrics(m, [12, 22, 31, 41], n_resamples=200).ci95_method.startswith("paired BCa bootstrap")
+    assert angle_metrics([10], [12]).ci95_method.startswith("not computed")
