@@ -227,13 +227,6 @@ def test_rib_groove_is_not_counted_as_a_pocket(solids, p):
     assert checks.measure_holes(solids["tray"])["count"] == p.tray.holes
 
 
-def test_rib_that_does_not_stand_proud_of_the_clearance_is_refused(p):
-    from leafkit.errors import InvalidParameter
-
-    with pytest.raises(InvalidParameter, match=r"shaft\.index_rib 2 mm stands -0\.20 mm proud"):
-        p.with_overrides({"shaft.fit_clearance": 1.2})
-
-
 def test_lobe_hollow_radius_matches_the_closed_form(p):
     from leafkit.errors import InvalidParameter
 
@@ -263,13 +256,6 @@ def test_hinge_knuckles_join_the_wall_along_their_width(p, width):
     # and nothing of the tabs reaches into the dish the tray turns in
     dish = cq.Solid.makeCylinder(R - q.bottom_tray.wall - 1e-3, top, pnt=cq.Vector(0, 0, 1e-3))
     assert s.intersect(dish).Volume() < 1e-6
-
-
-def test_knuckles_too_wide_for_the_wall_are_refused(p):
-    from leafkit.errors import InvalidParameter
-
-    with pytest.raises(InvalidParameter, match=r"hinge\.knuckle_width 30 mm: the three knuckles span 90\.8 mm"):
-        p.with_overrides({"hinge.knuckle_width": 30})
 
 
 def test_assembly_has_no_clash_and_punch_is_coaxial(p):

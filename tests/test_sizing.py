@@ -296,6 +296,16 @@ def test_notebook_runs_with_non_thesis_parameters(tmp_path, monkeypatch):
         parameters={"mode": "smoke", "sample_diameter_mm": 40.0, "tray_mass_kg": 1.42, "holes": 25},
     )
     assert (tmp_path / "reports" / "sizing" / "torque_sensitivity.png").exists()
+    import nbformat
+
+    text = "\n".join(
+        "".join(o.get("text", "")) + "".join(o.get("data", {}).get("text/plain", "")) + "".join(o.get("data", {}).get("text/html", ""))
+        for c in nbformat.read(tmp_path / "out.ipynb", as_version=4).cells if c.cell_type == "code" for o in c.get("outputs", [])
+    )
+    # a 40 mm disc needs ~309 ozf: no solenoid of the catalogue reaches x1.2, and the table says so
+    assert "NOT FOUND" in text and "none in the catalogue" in text
+    result = sizing.size(sizing.SizingInputs(sample_diameter_m=0.04, tray_mass_kg=1.42, holes=25))
+    assert result.solenoid.component is None  # the library agrees that none fits
 
 
 @pytest.mark.parametrize("bad", [True, "1.5", 0.99, float("nan")])
