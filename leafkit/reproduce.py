@@ -277,14 +277,17 @@ def run(
     return results
 
 
+def _read_status(out: Path) -> dict:
+    """``out/status.json`` (one entry per notebook), or {} when there is none or it is not JSON."""
+    try:
+        return json.loads((out / "status.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {}
+
+
 def _merge_status(out: Path, results: list[NotebookResult]) -> dict:
     status_path = out / "status.json"
-    status = {}
-    if status_path.exists():
-        try:
-            status = json.loads(status_path.read_text())
-        except json.JSONDecodeError:
-            status = {}
+    status = _read_status(out)
     for r in results:
         status[r.name] = asdict(r)
     write_json(status_path, status)
@@ -437,12 +440,7 @@ def where_failed(s: dict) -> str:
 
 def write_index(out: Path, notebooks_dir: Path | None = None) -> Path:
     """Rewrite ``out/index.html`` from status.json, the notebooks present and the figure map."""
-    status = {}
-    if (out / "status.json").exists():
-        try:
-            status = json.loads((out / "status.json").read_text())
-        except json.JSONDecodeError:
-            status = {}
+    status = _read_status(out)
     try:
         notebooks = list_notebooks(notebooks_dir)
     except DataNotFound:
