@@ -564,6 +564,8 @@ def read_transform(path: str | PathLike, field: str = "T_depth_to_color") -> np.
         raise FileFormatError(
             f"{p}: field '{field}': not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)"
         )
+    if field == "T_depth_to_color":  # a rig's extrinsic (other transforms may span metres)
+        _check_baseline(p, field, T)
     return T
 
 
@@ -598,6 +600,19 @@ def write_transform(
 
 
 _RIG_FORMAT = "leafkit-rig/1"
+
+#: Largest distance (m) between a rig's colour and depth cameras read from a file; a farther
+#: translation is taken to be in millimetres (a D435i's 15 mm baseline written as 15).
+MAX_RIG_BASELINE_M = 1.0
+
+
+def _check_baseline(p: Path, field: str, T: np.ndarray) -> None:
+    dist = float(np.linalg.norm(T[:3, 3]))
+    if dist > MAX_RIG_BASELINE_M:
+        raise FileFormatError(
+            f"{p}: field '{field}': the translation {np.round(T[:3, 3], 6).tolist()} puts the cameras {dist:g} m "
+            f"apart (more than {MAX_RIG_BASELINE_M:g} m); the translation is in metres (millimetres / 1000?)"
+        )
 
 
 def write_rig(path: str | PathLike, rig: CameraRig, comment: str | None = None) -> Path:
@@ -642,5 +657,9 @@ def read_rig(path: str | PathLike) -> CameraRig:
         cams[key] = _camera(p, K, dist, size, str(node.get("name", "") or ""))
     T = _matrix(p, data, "T_depth_to_color", [(4, 4)])
     if not is_rigid(T, atol=1e-5):
-        raise FileFormatError(f"{p}: field 'T_depth_to_color': not a rigid transform")
+        raise FileFormatError(
+            f"{p}: field 'T_depth_to_color': not a rigid transform (rotation not orthonormal with det +1, "
+            "or last row not 0 0 0 1)"
+        )
+    _check_baseline(p, "T_depth_to_color", T)
     return CameraRig(cams["color"], cams["depth"], T)

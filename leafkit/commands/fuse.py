@@ -67,6 +67,27 @@ def _recording_frame(path: Path, index: int):
     raise DataNotFound(f"recording {path}: no frame with index {index}")
 
 
+def _check_frame(rgb, depth_m, rig, label: str, rig_label: str):
+    """The frame's depth in metres, once its images agree with the rig (sizes, depth unit)."""
+    from leafkit.errors import InvalidParameter
+    from leafkit.fusion.points import depth_in_metres
+
+    # boxes are colour-image pixels and are projected with the rig's colour camera: an image of another
+    # size (another stream mode, a resized image) would put every box in the wrong place without an error
+    for what, img, cam in (("colour image", rgb, rig.color), ("depth image", depth_m, rig.depth)):
+        if img is None:
+            continue
+        h, w = img.shape[:2]
+        if (w, h) != cam.size:
+            raise InvalidParameter(
+                f"FRAME {label}: its {what} is {w}x{h} but the {what.split()[0]} camera of {rig_label} is "
+                f"{cam.width}x{cam.height}; give the rig of the camera mode that recorded it (--rig YAML)")
+    try:
+        return depth_in_metres(depth_m)
+    except InvalidParameter as exc:
+        raise InvalidParameter(f"FRAME {label}: its depth image: {exc}") from None
+
+
 def run(args) -> int:
     import numpy as np
 
@@ -83,7 +104,9 @@ def run(args) -> int:
         if args.index is not None:
             raise InvalidParameter(f"--index picks a frame of a recording; FRAME {path} is one image of a dataset")
         rgb, depth_m, truth, rig, label = _dataset_frame(path)
+    rig_label = "the thesis D435i rig"
     if args.rig:
+        rig_label = f"--rig {args.rig}"
         if Path(args.rig).is_dir():
             raise DataNotFound(f"--rig {args.rig} is a folder; name the rig YAML file")
         if not Path(args.rig).is_file():
@@ -92,15 +115,19 @@ def run(args) -> int:
     elif rig is None:
         rig = CameraRig.thesis_d435i()
     elif isinstance(rig, Path):
+        rig_label = str(rig)
         rig = CameraRig.from_file(rig)
     else:  # a recording: its camera_info (and extrinsic, when recorded)
         from leafkit.io.recordings import NO_EXTRINSIC
 
         rec, rig = rig, rig.rig()
+        rig_label = f"the camera_info of {path}"
         if rec.T_depth_to_color is None:
             import sys
 
             print(f"leafkit fuse: warning: {NO_EXTRINSIC}", file=sys.stderr)
+
+    depth_m = _check_frame(rgb, depth_m, rig, label, rig_label)
 
     scores = None
     if args.boxes == "truth":

@@ -6,7 +6,11 @@ T_depth^cam and projected into the colour image with P2/D2 (distortion
 included, :meth:`leafkit.camera.CameraModel.project`).  A box keeps the points
 whose colour pixel lies inside it and whose depth is at most ``max_depth``: the
 D435i's far points are sparse and noisy, and the thesis drops them before
-DBSCAN.
+DBSCAN.  Points farther off the colour camera's axis than the radius where its
+distortion polynomial folds back (:attr:`~leafkit.camera.CameraModel.max_valid_r2`)
+are dropped as :meth:`~leafkit.camera.CameraModel.project` marks them invalid: the
+model would fold them into the image, where the lens never shows them (a depth
+camera wider than the colour camera sees such points).
 
 Box convention: xyxy pixel edges, ``x2`` = last column + 1, so a point belongs
 to the box when ``x1 - 0.5 <= u < x2 - 0.5`` (and likewise in v), u being the
@@ -60,6 +64,7 @@ class BoxPoints:
 
 
 MAX_PLAUSIBLE_DEPTH_M = 50.0  # median depth above which an image is taken to be in the wrong unit
+MIN_PLAUSIBLE_DEPTH_M = 0.02  # median depth below which it is too (a depth camera sees nothing at 2 cm)
 
 
 def depth_in_metres(depth, depth_scale: float | None = None) -> np.ndarray:
@@ -92,6 +97,13 @@ def depth_in_metres(depth, depth_scale: float | None = None) -> np.ndarray:
                     else f"is depth_scale={depth_scale!r} right?")
             raise InvalidParameter(f"depth has a median of {med:g} m, more than a depth camera sees "
                                    f"({MAX_PLAUSIBLE_DEPTH_M:g} m): {hint}")
+        if med < MIN_PLAUSIBLE_DEPTH_M:
+            # the other way round: whole metres (1, 2, 3) stored where millimetres belong (a uint16 image,
+            # a 16-bit depth PNG) come out as 1-3 mm, and every box would silently end up empty
+            hint = (f"is depth_scale={depth_scale!r} right?" if given
+                    else "whole metres stored as millimetres? (integer depth and 16-bit depth PNGs hold millimetres)")
+            raise InvalidParameter(f"depth has a median of {med:g} m, nearer than a depth camera sees "
+                                   f"({MIN_PLAUSIBLE_DEPTH_M:g} m): {hint}")
     return out
 
 
@@ -145,7 +157,7 @@ def _distortion_margin(cam) -> float:
 
 
 @nb.njit(cache=True, nogil=True)
-def _box_kernel(d, rays, R, t, fx, fy, skew, cx, cy, dist, has_dist, boxes, margin, max_depth):
+def _box_kernel(d, rays, R, t, fx, fy, skew, cx, cy, dist, has_dist, boxes, margin, max_depth, max_r2):
     """Depth image -> the points of every box in one pass (see :func:`select_points`).
 
     Returns (offsets, flat indices, colour-frame points, colour pixels), box b's
@@ -168,6 +180,10 @@ def _box_kernel(d, rays, R, t, fx, fy, skew, cx, cy, dist, has_dist, boxes, marg
         y = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z + t[1]
         z = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + t[2]
         if not z > 0:
+            continue
+        if not (x * x + y * y) / (z * z) < max_r2:
+            # past the radius where the lens polynomial folds back (CameraModel.max_valid_r2): the model
+            # would map this far off-axis point into the image, where the lens never shows it
             continue
         u = fx * x / z + skew * y / z + cx
         v = fy * y / z + cy
@@ -240,7 +256,8 @@ def select_points(depth_m: np.ndarray, boxes: np.ndarray, rig, max_depth: float)
         np.ascontiguousarray(depth_m, dtype=np.float64), _depth_rays(rig.depth), np.ascontiguousarray(T[:3, :3]),
         np.ascontiguousarray(T[:3, 3]), float(cam.fx), float(cam.fy), float(cam.skew), float(cam.cx), float(cam.cy),
         np.ascontiguousarray(cam.dist8, dtype=np.float64), bool(cam.has_distortion),
-        np.ascontiguousarray(boxes, dtype=np.float64), float(_distortion_margin(cam)), float(max_depth))
+        np.ascontiguousarray(boxes, dtype=np.float64), float(_distortion_margin(cam)), float(max_depth),
+        float(cam.max_valid_r2))
     out = []
     for bi, b in enumerate(boxes):
         sl = slice(counts[bi], counts[bi + 1])
