@@ -1084,10 +1084,16 @@ class FusionStep:
                 f"{_recording_rig_problem(ref.source)}; batch does not guess a rig for a recording: give one with "
                 "--rig RIG.yaml (FusionStep(rig=...))"
             )
+        from leafkit.camera import check_frame_sizes
+
         boxes, scores = self.frame_boxes(frame)
         if len(boxes) == 0:
             return []
-        estimates = fuse(frame["depth_m"], boxes, _rig(rig))
+        cam_rig = _rig(rig)
+        check_frame_sizes(cam_rig, frame.get("rgb"), frame["depth_m"], where=f"frame {ref.frame}",
+                          rig_name=str(rig) if isinstance(rig, str | os.PathLike) else
+                          "the recording's camera_info" if rig is not None else "the thesis D435i rig")
+        estimates = fuse(frame["depth_m"], boxes, cam_rig)
         return [
             estimate_row(
                 ref,

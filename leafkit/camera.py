@@ -718,3 +718,21 @@ def check_rig(rig: Any, name: str = "rig") -> CameraRig:
         raise InvalidParameter(f"{name} must be a leafkit.camera.CameraRig (colour and depth camera), "
                                f"got {type(rig).__name__}")
     return rig
+
+
+def check_frame_sizes(rig: CameraRig, rgb: Any = None, depth: Any = None, where: str = "frame",
+                      rig_name: str = "the rig") -> None:
+    """InvalidParameter unless the colour image ``rgb`` and the ``depth`` image (either may be None)
+    have the sizes of ``rig``'s colour and depth cameras.
+
+    Boxes are colour-image pixels projected with the rig's colour camera: an image of another size
+    (another stream mode, a resized image) would put every box in the wrong place without an error.
+    """
+    for what, img, cam in (("colour", rgb, rig.color), ("depth", depth, rig.depth)):
+        if img is None:
+            continue
+        h, w = np.shape(img)[:2]
+        if (w, h) != cam.size:
+            raise InvalidParameter(
+                f"{where}: its {what} image is {w}x{h} but the {what} camera of {rig_name} is "
+                f"{cam.width}x{cam.height}; give the rig of the camera mode that recorded it (--rig YAML)")

@@ -445,3 +445,23 @@ def test_a_second_batch_into_a_folder_being_written_is_refused(client, tmp_path,
     # once it is gone, a new batch removes such leftovers, with --no-resume as well
     s = batch.run_batch(refs, _good, out, client=client, config={"f": "good"}, progress=False, resume=False)
     assert s.frames_processed == 2 and not half.exists()
+
+
+def test_batch_frame_whose_colour_image_is_not_the_rigs_size_fails_naming_both(tmp_path, monkeypatch):
+    """As `leafkit fuse`: a 1280x720 colour image with the 640x480 rig would put every detector box in the
+    wrong place; the frame fails with the sizes and the rig named, instead of giving rows."""
+    from leafkit.io import recordings
+
+    def read_frame(path, index, max_dt=0.02):
+        from leafkit.camera import CameraRig
+
+        return {"rgb": np.zeros((720, 1280, 3), np.uint8), "depth_m": np.full((480, 640), 0.5),
+                "rig": CameraRig.thesis_d435i()}
+
+    monkeypatch.setattr(recordings, "read_frame", read_frame)
+    # one box, as a detector would give (a recording has no truth)
+    monkeypatch.setattr(batch.FusionStep, "frame_boxes", lambda self, frame: (np.array([[10.0, 10, 60, 60]]), None))
+    ref = batch.FrameRef(frame="run1.db3/000000", source=str(tmp_path / "run1.db3"), kind="recording", index=0)
+    (row,) = batch.process_one(batch.FusionStep(boxes="truth"), ref)
+    assert row["status"] == "failed"
+    assert "colour image is 1280x720" in row["error"] and "640x480" in row["error"] and "camera_info" in row["error"]

@@ -69,19 +69,11 @@ def _recording_frame(path: Path, index: int):
 
 def _check_frame(rgb, depth_m, rig, label: str, rig_label: str):
     """The frame's depth in metres, once its images agree with the rig (sizes, depth unit)."""
+    from leafkit.camera import check_frame_sizes
     from leafkit.errors import InvalidParameter
     from leafkit.fusion.points import depth_in_metres
 
-    # boxes are colour-image pixels and are projected with the rig's colour camera: an image of another
-    # size (another stream mode, a resized image) would put every box in the wrong place without an error
-    for what, img, cam in (("colour image", rgb, rig.color), ("depth image", depth_m, rig.depth)):
-        if img is None:
-            continue
-        h, w = img.shape[:2]
-        if (w, h) != cam.size:
-            raise InvalidParameter(
-                f"FRAME {label}: its {what} is {w}x{h} but the {what.split()[0]} camera of {rig_label} is "
-                f"{cam.width}x{cam.height}; give the rig of the camera mode that recorded it (--rig YAML)")
+    check_frame_sizes(rig, rgb, depth_m, where=f"FRAME {label}", rig_name=rig_label)
     try:
         return depth_in_metres(depth_m)
     except InvalidParameter as exc:
