@@ -176,18 +176,31 @@ def _load_yaml(path: Path) -> tuple[Any, str]:
         raise FileFormatError(f"{path}: expected a YAML text file, found binary content") from None
     except OSError as exc:  # no permission, a socket or device in the way
         raise FileFormatError(f"calibration file {path}: cannot read it ({exc.strerror or exc})") from None
+    head = text.lstrip("\ufeff \t\r\n")[:200]
+    if head.startswith("<?xml") or "<opencv_storage>" in head:
+        raise FileFormatError(
+            f"{path}: an OpenCV FileStorage XML file; leafkit reads the YAML form (convert it: read it with "
+            "cv2.FileStorage and write a .yaml)"
+        )
     body = text
     if body.startswith("%YAML"):
         # OpenCV writes "%YAML:1.0", which PyYAML does not accept as a directive
         body = body.split("\n", 1)[1] if "\n" in body else ""
     try:
-        data = yaml.load(body, Loader=_Loader)  # noqa: S506 - SafeLoader subclass
+        # `rostopic echo` / `ros2 topic echo` end each message with "---", which opens an (empty)
+        # second YAML document: keep the non-empty documents, and require one
+        docs = [d for d in yaml.load_all(body, Loader=_Loader) if d is not None]  # noqa: S506 - SafeLoader subclass
     except yaml.YAMLError as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise FileFormatError(f"{path}: not valid YAML ({first})") from None
     except RecursionError:  # PyYAML builds nested lists recursively: "[[[[..." thousands deep
         raise FileFormatError(f"{path}: not a calibration file (YAML nested too deeply)") from None
-    return data, text
+    if len(docs) > 1:
+        raise FileFormatError(
+            f"{path}: holds {len(docs)} YAML documents (several echoed messages?); keep one "
+            "(e.g. rostopic echo -n 1, ros2 topic echo --once)"
+        )
+    return (docs[0] if docs else None), text
 
 
 def detect_format(path: str | PathLike) -> str:
@@ -505,7 +518,20 @@ def _flow(values: np.ndarray) -> str:
     return "[" + ", ".join(repr(float(v)) for v in np.ravel(values)) + "]"
 
 
+def _yaml_scalar(text: str) -> str:
+    """``text`` as one line of YAML: plain or quoted as PyYAML would write it, double-quoted with
+    escapes where that takes several lines (a long name is folded at 80 columns, a newline breaks it)."""
+    import json
+
+    import yaml
+
+    lines = [ln for ln in yaml.safe_dump(text, width=math.inf).splitlines() if ln != "..."]
+    return lines[0] if len(lines) == 1 else json.dumps(text)
+
+
 def _write_ros(path: Path, cam: CameraModel, comment: str | None, extra: Mapping[str, Any]) -> None:
+    import json
+
     import yaml
 
     from leafkit.fsutil import atomic_write
@@ -525,7 +551,7 @@ def _write_ros(path: Path, cam: CameraModel, comment: str | None, extra: Mapping
     lines += [
         f"image_width: {cam.width}",
         f"image_height: {cam.height}",
-        f"camera_name: {yaml.safe_dump(cam.name or 'camera').strip().splitlines()[0]}",
+        f"camera_name: {_yaml_scalar(cam.name or 'camera')}",
         "camera_matrix:",
         "  rows: 3",
         "  cols: 3",
@@ -545,9 +571,10 @@ def _write_ros(path: Path, cam: CameraModel, comment: str | None, extra: Mapping
         f"  data: {_flow(P)}",
     ]
     for k, v in extra.items():
-        lines.append(
-            yaml.safe_dump({k: v.tolist() if isinstance(v, np.ndarray) else v}, default_flow_style=True).strip()
-        )
+        # a block mapping entry like the fields above ("key: value", lists in flow style on one line)
+        v = v.tolist() if isinstance(v, np.ndarray | np.generic) else v
+        value = [ln for ln in yaml.safe_dump(v, default_flow_style=True, width=math.inf).splitlines() if ln != "..."]
+        lines.append(f"{_yaml_scalar(str(k))}: {value[0] if len(value) == 1 else json.dumps(v)}")
     with atomic_write(path) as fh:
         fh.write("\n".join(lines) + "\n")
 

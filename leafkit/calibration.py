@@ -886,6 +886,13 @@ class ExtrinsicResult:
     min_normal_angle_deg: float
     #: per view, how many non-finite (NaN, inf) sensor points were dropped before fitting
     n_nonfinite_dropped: list[int] = field(default_factory=list)
+    #: one-sigma uncertainty of the result along its worst axis, from the point-to-plane fit:
+    #: rotation (degrees) and the sensor's position in the camera frame (metres)
+    std_rotation_deg: float = float("nan")
+    std_translation_m: float = float("nan")
+    #: why the result may be poorly determined although its RMS looks fine (near-parallel boards,
+    #: boards crossed by few scan lines)
+    warnings: list[str] = field(default_factory=list)
 
     def summary(self) -> dict:
         from scipy.spatial.transform import Rotation
@@ -900,7 +907,52 @@ class ExtrinsicResult:
             "n_points": self.n_points,
             "n_views": self.n_views,
             "n_nonfinite_dropped": self.n_nonfinite_dropped,
+            "std_rotation_deg": self.std_rotation_deg,
+            "std_translation_m": self.std_translation_m,
+            "warnings": self.warnings,
         }
+
+
+#: Smallest angle (degrees) between a view's fitted sensor plane and the sensor's line of sight to
+#: the board's points.  The points of one ring of a spinning LiDAR lie on a cone through the sensor
+#: and fit a "plane" tangent to that cone (through the sensor) far better than the board itself:
+#: a confidently wrong normal, 60-90 deg off.  A board seen edge-on gives the same.
+MIN_PLANE_GRAZING_DEG = 5.0
+#: Above these one-sigma uncertainties :func:`calibrate_extrinsic` warns that the transform is poorly
+#: determined (near-parallel boards, few scan lines per board) although the RMS looks normal.
+WEAK_EXTRINSIC_ROTATION_STD_DEG = 0.3
+WEAK_EXTRINSIC_TRANSLATION_STD_M = 0.01
+
+
+def _extrinsic_std(T: np.ndarray, pts: list[np.ndarray], n_c: np.ndarray, d_c: np.ndarray) -> tuple[float, float]:
+    """One-sigma (rotation deg, translation m) along the worst axis of the point-to-plane fit at ``T``.
+
+    Linearized: a rotation ``delta`` (camera frame) and a shift ``tau`` of the sensor change the
+    residual ``n . (R p + t) - d`` by ``(R p x n) . delta + n . tau``; the views are weighted equally
+    as in the refinement (sandwich covariance), with the noise from the residuals.
+    """
+    R, t = T[:3, :3], T[:3, 3]
+    rows, res, w = [], [], []
+    for P, n, d in zip(pts, n_c, d_c, strict=True):
+        q = P @ R.T
+        rows.append(np.column_stack([np.cross(q, n), np.broadcast_to(n, q.shape)]))
+        res.append((q + t) @ n - d)
+        w.append(np.full(len(P), 1.0 / math.sqrt(len(P))))
+    J = np.concatenate(rows)
+    r = np.concatenate(res)
+    w2 = np.concatenate(w) ** 2
+    w2 = w2 / w2.mean()
+    s2 = float(r @ r) / max(1, len(r) - 6)
+    A = J.T @ (J * w2[:, None])
+    B = J.T @ (J * (w2**2)[:, None])
+    try:
+        Ai = np.linalg.inv(A)
+    except np.linalg.LinAlgError:
+        return math.inf, math.inf
+    C = s2 * Ai @ B @ Ai
+    ev_r = np.linalg.eigvalsh((C[:3, :3] + C[:3, :3].T) / 2).max()
+    ev_t = np.linalg.eigvalsh((C[3:, 3:] + C[3:, 3:].T) / 2).max()
+    return math.degrees(math.sqrt(max(ev_r, 0.0))), math.sqrt(max(ev_t, 0.0))
 
 
 def _kabsch(A: np.ndarray, B: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -935,8 +987,9 @@ def calibrate_extrinsic(
     refine : run the joint point-to-plane refinement after the closed form.
     loss, f_scale : robust loss of ``scipy.optimize.least_squares`` (f_scale in metres).
     min_views : fewest views accepted (3 non-parallel planes fix a rigid transform).
-    min_normal_angle_deg : the board normals must span 3-D: the smallest singular
-        direction must be at least this far out of the plane of the others.
+    min_normal_angle_deg : the board normals must span 3-D: refused (``CalibrationError``) when
+        their RMS angle out of the best-fitting plane through them is under half this angle
+        (``ExtrinsicResult.min_normal_angle_deg`` is that RMS angle).
     names : per view, a name for error messages (e.g. the cloud's file); default ``view i``.
 
     Method: (1) a plane is fitted to each view's sensor points (robust SVD);
@@ -944,6 +997,14 @@ def calibrate_extrinsic(
     (3) the translation solves ``n_c . t = d_c - d_s`` in least squares;
     (4) all board points are refined jointly: minimize ``n_c,i . (R p_ij + t) - d_c,i``
     over (R, t) with ``scipy.optimize.least_squares``.
+
+    A view whose fitted sensor plane passes within ``MIN_PLANE_GRAZING_DEG`` (5 deg) of the
+    sensor's line of sight to its points is refused (``CalibrationError`` naming the view): its
+    points lie on a single LiDAR ring (a cone through the sensor, which a plane fits far better
+    than the board) or the board is seen edge-on.  ``std_rotation_deg`` and ``std_translation_m``
+    give the linearized one-sigma uncertainty of the result; above
+    ``WEAK_EXTRINSIC_ROTATION_STD_DEG`` / ``WEAK_EXTRINSIC_TRANSLATION_STD_M`` a line in
+    ``warnings`` says so, since the RMS stays at the sensor's noise however weak the geometry.
     """
     from scipy.optimize import least_squares
     from scipy.spatial.transform import Rotation
@@ -998,6 +1059,13 @@ def calibrate_extrinsic(
             n, d, inl = fit_plane(P)
         except CalibrationError as exc:
             raise CalibrationError(f"{label}: {exc}") from None
+        grazing = math.degrees(math.asin(min(1.0, d / max(float(np.linalg.norm(P[inl].mean(0))), 1e-300))))
+        if grazing < MIN_PLANE_GRAZING_DEG:
+            raise CalibrationError(
+                f"{label}: the points fit a plane only {grazing:.1f} deg from the sensor's line of sight: they "
+                "lie on one scan line (one LiDAR ring), or the board is seen edge-on; a plane needs at least "
+                "two rings across the board (bring it closer, or leave this view out)"
+            )
         pts.append(P[inl])
         n_s.append(n)
         d_s.append(d)
@@ -1041,6 +1109,14 @@ def calibrate_extrinsic(
         per_view.append(float(np.sqrt(np.mean(r**2))))
         all_r.append(r)
     all_r = np.concatenate(all_r)
+    std_rot, std_t = _extrinsic_std(T, pts, n_c, d_c)
+    warnings = []
+    if not (std_rot <= WEAK_EXTRINSIC_ROTATION_STD_DEG and std_t <= WEAK_EXTRINSIC_TRANSLATION_STD_M):
+        warnings.append(
+            f"the transform is poorly determined: +-{std_rot:.2f} deg and +-{std_t * 100:.1f} cm (one sigma, "
+            f"worst axis) from {len(pts)} views whose board normals span {spread:.1f} deg; tilt the board "
+            "more and in more directions, bring it closer (more scan lines on it), or add views"
+        )
     return ExtrinsicResult(
         T_sensor_to_camera=T,
         T_initial=T0,
@@ -1050,6 +1126,9 @@ def calibrate_extrinsic(
         n_views=len(pts),
         min_normal_angle_deg=spread,
         n_nonfinite_dropped=dropped,
+        std_rotation_deg=std_rot,
+        std_translation_m=std_t,
+        warnings=warnings,
     )
 
 

@@ -263,12 +263,13 @@ class CameraModel:
         P = _points("points", points, 3)
         z = P[..., 2]
         front = z > 0
-        with np.errstate(divide="ignore", invalid="ignore"):
+        # non-finite input (a missing return, inf) becomes NaN here without RuntimeWarnings
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             xy = P[..., :2] / np.where(front, z, np.nan)[..., None]
-        r2 = xy[..., 0] ** 2 + xy[..., 1] ** 2
-        if self.has_distortion:
-            xy = _distort(xy, self.dist8)
-        uv = self.normalized_to_pixels(xy)
+            r2 = xy[..., 0] ** 2 + xy[..., 1] ** 2
+            if self.has_distortion:
+                xy = _distort(xy, self.dist8)
+            uv = self.normalized_to_pixels(xy)
         if not return_valid:
             return uv
         with np.errstate(invalid="ignore"):

@@ -7,8 +7,12 @@ accuracy) and then dropped it because its resolution cannot resolve corn leaves
 with ``open3d.t.geometry.RaycastingScene``, so that the extrinsic calibration
 can be checked against known truth and the resolution argument can be shown.
 
-Frames: the LiDAR frame is Velodyne's (x forward, y left, z up, metres); the
-azimuth is measured counter-clockwise about +z from +x, in degrees.
+Frames: the LiDAR frame is that of the ROS velodyne driver's point clouds (x forward,
+y left, z up, metres; Velodyne's manual draws y forward, x right); ``ring`` counts from
+the lowest laser (-15 deg) up, as the driver's ``ring`` field does (not Velodyne's
+interleaved laser ids).  The azimuth is measured counter-clockwise about +z from +x,
+in degrees: the negative of the azimuth in Velodyne's data packets, which grows
+clockwise (the sensor spins clockwise seen from above).
 
 Everything produced here is synthetic.
 """
@@ -74,10 +78,25 @@ class VLP16:
             raise InvalidParameter(f"azimuth_res_deg must be > 0, got {self.azimuth_res_deg!r}")
         if not self.range_noise_m >= 0:
             raise InvalidParameter(f"range_noise_m must be >= 0, got {self.range_noise_m!r}")
+        lo, hi = self.elevation_deg
+        if not -90.0 < lo <= hi < 90.0:  # reversed, rings would count from the top
+            raise InvalidParameter(
+                f"elevation_deg must be (lowest, highest) ring elevation in degrees, within -90..90, "
+                f"got {self.elevation_deg!r}"
+            )
+        if not 0.0 <= self.min_range_m < self.max_range_m:
+            raise InvalidParameter(
+                f"min_range_m and max_range_m must satisfy 0 <= min < max, got {self.min_range_m!r}, "
+                f"{self.max_range_m!r}"
+            )
         a0, a1 = self.azimuth_range_deg
         if not a1 > a0:
             raise InvalidParameter(
                 f"azimuth_range_deg must be (start, end) with end > start, got {self.azimuth_range_deg!r}"
+            )
+        if a1 - a0 > 360.0:  # more than one revolution would fire every ray twice (duplicate points)
+            raise InvalidParameter(
+                f"azimuth_range_deg spans {a1 - a0:g} deg, more than one revolution (360), got {self.azimuth_range_deg!r}"
             )
 
     def elevations_deg(self) -> np.ndarray:

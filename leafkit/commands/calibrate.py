@@ -335,7 +335,13 @@ def run_extrinsic(args) -> int:
         res.T_sensor_to_camera,
         name="T_sensor_to_camera",
         comment="leafkit calibrate extrinsic: p_camera = R p_sensor + t (metres)",
-        extra={"rms_point_to_plane_m": res.rms_m, "n_views": res.n_views, "n_points": res.n_points},
+        extra={
+            "rms_point_to_plane_m": res.rms_m,
+            "n_views": res.n_views,
+            "n_points": res.n_points,
+            "std_rotation_deg": res.std_rotation_deg,
+            "std_translation_m": res.std_translation_m,
+        },
     )
     summary = res.summary() | {
         "views_used": used,
@@ -348,10 +354,16 @@ def run_extrinsic(args) -> int:
         print(f"rotation (roll, pitch, yaw) {[round(a, 3) for a in summary['rotation_rpy_deg']]} deg")
         print(f"translation {[round(a, 4) for a in summary['translation_m']]} m")
         print(f"point-to-plane RMS {res.rms_m * 100:.2f} cm over {res.n_views} views -> {args.out}")
+        print(
+            f"uncertainty (one sigma, worst axis) {res.std_rotation_deg:.3f} deg, "
+            f"{res.std_translation_m * 100:.2f} cm"
+        )
         for v, why in rejected.items():
             print(f"rejected {v}: {why}")
         for c, k in dropped.items():
             print(f"dropped {k} NaN or infinite points from {c}")
+    for w in res.warnings:
+        _warn(w)
     return 0
 
 
