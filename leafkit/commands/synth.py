@@ -20,7 +20,7 @@ def register(sub) -> None:
     p.add_argument("--split", default=None, help="TRAIN/TEST counts, e.g. 1000/100 (default 90%%/10%%)")
     p.add_argument("--no-noise", action="store_true", help="exact depth (no D435i error model)")
     p.add_argument("--rig", default=None, help="camera rig YAML (default: the thesis's D435i)")
-    p.add_argument("--workers", type=nonneg_int, default=0, help="processes (default 0 = CPU cores + 1, at most 4)")
+    p.add_argument("--workers", type=nonneg_int, default=0, help="processes (default 0 = CPU cores + 1, at most 4; one for fewer than 8 frames)")
     p.add_argument("--force", action="store_true", help="regenerate even if OUT holds a matching dataset")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=run)

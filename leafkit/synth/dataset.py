@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from leafkit.errors import InvalidParameter, OutputError, number
-from leafkit.fsutil import check_dir_path, make_dir, replace_entries, staging_dir, user_entries, write_json
+from leafkit.fsutil import check_dir_path, replace_entries, staging_dir, user_entries, write_json
 from leafkit.io import dataset as layout
 from leafkit.synth.noise import DepthNoise
 from leafkit.synth.render import TRUTH_VERSION, render_frame
@@ -84,9 +84,11 @@ def parse_split(split, n: int) -> tuple[int, int]:
             raise InvalidParameter(f"split must look like TRAIN/TEST (e.g. 1000/100), got {split!r}") from None
     else:
         try:
-            a, b = (int(x) for x in split)
+            a, b = split
         except (TypeError, ValueError):
             raise InvalidParameter(f"split must be two counts (train, test), got {split!r}") from None
+        # counts, not numbers that int() would truncate (1.5 -> 1) or booleans
+        a, b = (number(f"split count ({split!r})", x, integer=True) for x in (a, b))
     if a < 0 or b < 0 or a + b != n:
         raise InvalidParameter(f"split {a}/{b} must be two non-negative counts that add up to n={n}")
     return a, b
@@ -241,13 +243,12 @@ def generate_dataset(
     progress: bool = True,
     workers: int = 0,
 ) -> Path:
-    """Render ``n`` frames into ``out_dir`` (no manifest check; see :func:`ensure_dataset`)."""
-    out = Path(out_dir)
-    n, seed, sp, params, rig, workers = _checked(n, seed, split, params, noise, rig, workers)
-    make_dir(out, "dataset folder")
-    _render(out, n, seed, sp, params, noise, rig, progress, workers)
-    _write_meta(out, out, seed, rig)
-    return out
+    """Render ``n`` frames into ``out_dir``, always (no reuse): :func:`ensure_dataset` with ``force=True``.
+
+    The frames of an earlier dataset in ``out_dir`` are replaced as a whole, never mixed with the new
+    ones, and the new dataset gets its manifest (so a later :func:`ensure_dataset` sees what it holds).
+    """
+    return ensure_dataset(out_dir, n, seed, split, params, noise, rig, progress, workers, force=True)
 
 
 def _render(out: Path, n: int, seed: int, sp, params, noise, rig, progress: bool, workers: int) -> None:
@@ -281,11 +282,16 @@ def _run_workers(out: Path, jobs, seed, params, noise, rig, workers: int, bar) -
     Plain subprocesses rather than multiprocessing: they need no ``if __name__ ==
     "__main__"`` guard in the caller's script and never fork a ray caster's
     thread pool.  Each child renders every ``workers``-th frame with one thread
-    and prints one line per finished frame.
+    and prints one line per finished frame; this process moves the bar.  When a
+    child fails, or this process is interrupted (Ctrl-C) or fails, the other
+    children are stopped: none goes on rendering into a folder nobody will use.
     """
+    import collections
+    import queue
     import subprocess
     import sys
     import tempfile
+    import threading
 
     with tempfile.TemporaryDirectory(prefix="leafkit-synth-") as tmp:
         rig_path = Path(tmp) / "rig.yaml"
@@ -300,33 +306,63 @@ def _run_workers(out: Path, jobs, seed, params, noise, rig, workers: int, bar) -
         }
         spec_path = Path(tmp) / "spec.json"
         spec_path.write_text(json.dumps(spec))
-        procs = [
-            subprocess.Popen(
-                [sys.executable, "-m", "leafkit.synth.dataset", str(spec_path), str(k), str(workers)],
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-            )
-            for k in range(workers)
-        ]
-        import threading
+        events: queue.Queue = queue.Queue()
+        stderr_tails: list[collections.deque] = []
+        readers: list[threading.Thread] = []
+        procs: list[subprocess.Popen] = []
 
-        def pump(pr):
-            for line in pr.stdout:
-                if line.startswith("done "):
-                    bar.update(1)
+        def pump(k, stream):  # stdout: one event per line, then None at its end
+            for line in stream:
+                events.put((k, line))
+            events.put((k, None))
 
-        threads = [threading.Thread(target=pump, args=(pr,), daemon=True) for pr in procs]
-        for t in threads:
-            t.start()
-        errors = []
-        for pr, t in zip(procs, threads, strict=True):
-            t.join()
-            err = pr.stderr.read()
-            if pr.wait() != 0:
-                errors.append(err.strip().splitlines()[-1] if err.strip() else f"exit status {pr.returncode}")
-        if errors:
-            raise OutputError(f"rendering synthetic frames failed in a worker process: {errors[0]}")
+        def drain(tail, stream):  # stderr, read all along: a chatty child never blocks on a full pipe
+            for line in stream:
+                tail.append(line)
+
+        try:
+            for k in range(workers):
+                pr = subprocess.Popen(
+                    [sys.executable, "-m", "leafkit.synth.dataset", str(spec_path), str(k), str(workers)],
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                )
+                procs.append(pr)
+                tail: collections.deque = collections.deque(maxlen=50)
+                stderr_tails.append(tail)
+                for target, args in ((pump, (k, pr.stdout)), (drain, (tail, pr.stderr))):
+                    t = threading.Thread(target=target, args=args, daemon=True)
+                    t.start()
+                    readers.append(t)
+            running = len(procs)
+            while running:
+                try:
+                    k, line = events.get(timeout=0.5)  # a timeout keeps Ctrl-C prompt
+                except queue.Empty:
+                    continue
+                if line is not None:
+                    if line.startswith("done "):
+                        bar.update(1)
+                    continue
+                running -= 1
+                if procs[k].wait() != 0:
+                    readers[2 * k + 1].join(timeout=5)
+                    err = "".join(stderr_tails[k]).strip()
+                    last = err.splitlines()[-1] if err else f"exit status {procs[k].returncode}"
+                    raise OutputError(f"rendering synthetic frames failed in a worker process: {last}")
+        finally:
+            for pr in procs:
+                if pr.poll() is None:
+                    pr.terminate()
+            for pr in procs:
+                try:
+                    pr.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    pr.kill()
+                    pr.wait()
+            for t in readers:
+                t.join(timeout=5)
 
 
 def _worker_main(argv) -> int:

@@ -21,11 +21,12 @@ cameras for best performance", Intel RealSense white paper), are:
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, number
 
 
 def depth_rms(z: np.ndarray | float, focal_px: float, baseline_m: float = 0.050, subpixel: float = 0.08):
@@ -60,14 +61,25 @@ class DepthNoise:
     shadows: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("baseline_m", "subpixel", "min_range_m", "max_range_m", "missing_scale_m"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0 or (v == 0 and name != "subpixel"):
-                raise InvalidParameter(f"DepthNoise.{name} must be a positive number, got {v!r}")
+        # every field checked and stored back as a plain float / int / bool, so that a bad value fails here
+        # (not as a ZeroDivisionError or TypeError deep in apply) and the parameters are JSON (the manifest)
+        def check(name, low=0.0, high=math.inf, low_open=False, integer=False):
+            setattr(self, name, number(f"DepthNoise.{name}", getattr(self, name), low, high,
+                                       low_open=low_open, integer=integer))
+
+        for name in ("baseline_m", "min_range_m", "max_range_m", "missing_scale_m"):
+            check(name, low_open=True)
+        for name in ("subpixel", "missing_start_m", "edge_jump_m", "edge_jump_rel"):
+            check(name)
         for name in ("missing_near", "flying_prob", "hole_blob_weight"):
-            v = getattr(self, name)
-            if not 0 <= v <= 1:
-                raise InvalidParameter(f"DepthNoise.{name} must be in [0, 1], got {v!r}")
+            check(name, high=1.0)
+        check("hole_blob_px", low=1, integer=True)
+        if self.min_range_m >= self.max_range_m:
+            raise InvalidParameter(f"DepthNoise.min_range_m ({self.min_range_m:g} m) must be less than "
+                                   f"max_range_m ({self.max_range_m:g} m)")
+        if not isinstance(self.shadows, (bool, np.bool_)):
+            raise InvalidParameter(f"DepthNoise.shadows must be True or False, got {self.shadows!r}")
+        self.shadows = bool(self.shadows)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -84,8 +84,12 @@ class SceneParams:
     _ANGLES = ("flat_elevation", "steep_elevation", "droop", "big_twist", "camera_pitch")
     _MAX_LENGTH_M = 10.0  # no part of a corn row is longer: a larger value is a unit mistake (mm for m)
 
+    _MIN_NODE_STEP_M = 0.02  # leaves grow at nodes centimetres apart; less builds thousands of leaves per stalk
+
     def __post_init__(self):
-        # a bad value would otherwise loop for ever (plant spacing 0) or fail deep in numpy
+        # a bad value would otherwise loop for ever (plant spacing 0) or fail deep in numpy.
+        # Every value is stored back as a plain float / int (tuples for ranges), so that the
+        # parameters are JSON (the dataset manifest, the worker processes) whatever numpy types came in.
         for name in self._LENGTHS + ("node_first",) + self._ANGLES:
             value = getattr(self, name)
             if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
@@ -93,19 +97,21 @@ class SceneParams:
             lo, hi = (number(f"scene parameter {name}", v) for v in value)
             if lo > hi:
                 raise InvalidParameter(f"scene parameter {name} must be (low, high) with low <= high, got {value!r}")
-            if name in self._ANGLES:
-                continue
-            if lo < 0 or (lo == 0 and name != "node_first"):
-                raise InvalidParameter(f"scene parameter {name} must be lengths in metres > 0, got {value!r}")
-            if hi > self._MAX_LENGTH_M:
-                raise InvalidParameter(f"scene parameter {name} is in metres, got {value!r} (millimetres?)")
-        number("scene parameter row_spacing", self.row_spacing, 0.0, self._MAX_LENGTH_M, low_open=True)
-        number("scene parameter n_rows", self.n_rows, 1, 20, integer=True)
+            if name not in self._ANGLES:
+                if lo < 0 or (lo == 0 and name != "node_first"):
+                    raise InvalidParameter(f"scene parameter {name} must be lengths in metres > 0, got {value!r}")
+                if hi > self._MAX_LENGTH_M:
+                    raise InvalidParameter(f"scene parameter {name} is in metres, got {value!r} (millimetres?)")
+            setattr(self, name, (lo, hi))
+        self.row_spacing = number("scene parameter row_spacing", self.row_spacing, 0.0, self._MAX_LENGTH_M,
+                                  low_open=True)
+        self.n_rows = number("scene parameter n_rows", self.n_rows, 1, 20, integer=True)
         for name in ("flat_leaf_share", "big_twist_prob"):
-            number(f"scene parameter {name}", getattr(self, name), 0.0, 1.0)
+            setattr(self, name, number(f"scene parameter {name}", getattr(self, name), 0.0, 1.0))
         for name in ("roll_sd", "twist_sd", "in_plane_curvature_sd", "heading_sd", "camera_yaw_sd", "camera_roll_sd"):
-            number(f"scene parameter {name}", getattr(self, name), 0.0)
-        number("scene parameter min_tip_distance", self.min_tip_distance, 0.0, self._MAX_LENGTH_M)
+            setattr(self, name, number(f"scene parameter {name}", getattr(self, name), 0.0))
+        self.min_tip_distance = number("scene parameter min_tip_distance", self.min_tip_distance, 0.0,
+                                       self._MAX_LENGTH_M)
         probs = self.segment_probs
         if isinstance(probs, (str, bytes)) or not hasattr(probs, "__len__") or len(probs) != 3:
             raise InvalidParameter(f"scene parameter segment_probs must be 3 probabilities (1, 2, 3 segments), "
@@ -113,6 +119,28 @@ class SceneParams:
         ps = [number("scene parameter segment_probs", v, 0.0, 1.0) for v in probs]
         if abs(sum(ps) - 1.0) > 1e-6:
             raise InvalidParameter(f"scene parameter segment_probs must add up to 1, got {probs!r}")
+        self.segment_probs = tuple(ps)
+        # values that are fine alone but not together
+        max_segments = max(k + 1 for k, q in enumerate(ps) if q > 0)
+        joints = (max_segments - 1) * self.transition_length[1]
+        if self.leaf_length[0] <= joints:
+            # the flat segments' share (leaf length - joints) would be negative: segments of negative length
+            raise InvalidParameter(
+                f"scene parameter leaf_length {self.leaf_length} must be longer than the joints of a "
+                f"{max_segments}-segment leaf ({max_segments - 1} x transition_length up to "
+                f"{self.transition_length[1]:g} m = {joints:g} m)"
+            )
+        if self.plant_spacing[0] < 2 * self.stalk_radius[1]:
+            raise InvalidParameter(
+                f"scene parameter plant_spacing {self.plant_spacing} must be at least the stalk diameter "
+                f"(2 x stalk_radius up to {self.stalk_radius[1]:g} m = {2 * self.stalk_radius[1]:g} m): "
+                "closer stalks would stand inside one another"
+            )
+        if self.node_step[0] < self._MIN_NODE_STEP_M:
+            raise InvalidParameter(
+                f"scene parameter node_step {self.node_step} must be at least {self._MIN_NODE_STEP_M:g} m "
+                "(a smaller step builds thousands of leaves per stalk)"
+            )
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}

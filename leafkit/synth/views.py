@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, number
 
 
 def aligned_depth(rig, depth_m: np.ndarray, stride: int = 1) -> np.ndarray:
@@ -50,9 +50,19 @@ def depth_in_boxes(aligned: np.ndarray, boxes: np.ndarray, max_depth: float | No
     farther than the fusion keeps.
     """
     a = np.asarray(aligned, dtype=np.float32)
+    if a.ndim != 2:
+        raise InvalidParameter(f"aligned must be an (H, W) depth image, got shape {a.shape}")
+    try:
+        b = np.asarray(boxes, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidParameter(f"boxes must be an (N, 4) array of x1, y1, x2, y2 pixels, got {boxes!r}"[:200]) from None
+    if b.size and (b.ndim != 2 or b.shape[1] != 4) or not np.isfinite(b).all():
+        raise InvalidParameter(f"boxes must be an (N, 4) array of finite x1, y1, x2, y2 pixels, got shape {b.shape}"
+                               + ("" if np.isfinite(b).all() else " with NaN or inf"))
+    max_depth = number("max_depth (m)", max_depth, 0.0, low_open=True, none=True)
     out = np.full(a.shape, np.nan, np.float32)
     H, W = a.shape
-    for x1, y1, x2, y2 in np.asarray(boxes, dtype=float).reshape(-1, 4):
+    for x1, y1, x2, y2 in b.reshape(-1, 4):
         xa, ya = max(0, int(np.floor(x1))), max(0, int(np.floor(y1)))
         xb, yb = min(W, int(np.ceil(x2))), min(H, int(np.ceil(y2)))
         out[ya:yb, xa:xb] = a[ya:yb, xa:xb]
