@@ -106,7 +106,7 @@ def _run(P, key, order, dims, eps, minpts, dense):
                 gap[k] = 4 * (max(abs(dx) - 1, 0) + max(abs(dy) - 1, 0) + max(abs(dz) - 1, 0)) + abs(dx) + abs(dy) + abs(dz)
                 k += 1
     offs = offs[np.argsort(gap, kind="mergesort")]
-    nbr = np.full((m, 125), -1, np.int64)
+    nbr = np.full((m, 125), -1, np.int32)  # int32: 500 bytes per cell (a sparse cloud has a cell per point)
     for c in range(m):
         kk = 0
         for o in range(125):

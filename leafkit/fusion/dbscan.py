@@ -129,6 +129,8 @@ class FDBSCAN(ClusterMixin, BaseEstimator):
         Indices of the core points.
     components_ : (n_core, D)
         The core points.
+    n_features_in_ : int
+        D.
     """
 
     def __init__(self, eps: float = 0.005, min_samples: int = 10):
@@ -136,11 +138,13 @@ class FDBSCAN(ClusterMixin, BaseEstimator):
         self.min_samples = min_samples
 
     def fit(self, X, y=None):
+        _as_points(X)  # an InvalidParameter for text, NaN or a wrong shape
         X = np.asarray(X, dtype=float)
         labels, core = dbscan(X, self.eps, self.min_samples)
         self.labels_ = labels
         self.core_sample_indices_ = np.flatnonzero(core)
         self.components_ = X[core].copy()
+        self.n_features_in_ = int(X.shape[1])
         return self
 
 

@@ -126,6 +126,25 @@ def kmeans(X, centers, max_iter: int = 100, tol: float = 1e-9):
     return C, labels, n_iter
 
 
+def check_X(est, X, reset: bool, ensure_min_samples: int = 1) -> np.ndarray:
+    """scikit-learn's ``validate_data`` (dtype float64), its refusals as one-line InvalidParameter.
+
+    InvalidParameter is a ValueError, so scikit-learn's own checks still pass; a 1-D array is
+    refused as scikit-learn refuses it (one feature: ``X.reshape(-1, 1)``), not read as a column.
+    """
+    name = type(est).__name__
+    if np.ndim(X) == 1:
+        raise InvalidParameter(f"{name}: X must be a 2-D (n_samples, n_features) array, got a 1-D array of "
+                               f"{np.shape(X)[0]} values. Reshape your data with X.reshape(-1, 1) for one feature")
+    try:
+        return validate_data(est, X, dtype=np.float64, reset=reset, ensure_min_samples=ensure_min_samples)
+    except InvalidParameter:
+        raise
+    except ValueError as e:
+        first = " ".join(str(e).split("\n")[0].split())
+        raise InvalidParameter(f"{name}: {first}") from None
+
+
 def anderson_darling_pvalue(x) -> tuple[float, float]:
     """Anderson-Darling normality test (mean and variance estimated).
 
@@ -234,7 +253,7 @@ class GMeans(ClusterMixin, BaseEstimator):
 
     def fit(self, X, y=None):
         self._check_params()
-        X = validate_data(self, X, dtype=np.float64, ensure_min_samples=1)
+        X = check_X(self, X, reset=True)
         return self._fit(X)
 
     def _fit(self, X):
@@ -279,5 +298,5 @@ class GMeans(ClusterMixin, BaseEstimator):
 
     def predict(self, X):
         check_is_fitted(self, "cluster_centers_")
-        X = validate_data(self, X, dtype=np.float64, reset=False)
+        X = check_X(self, X, reset=False)
         return np.argmin(((X[:, None, :] - self.cluster_centers_[None]) ** 2).sum(axis=2), axis=1)

@@ -24,12 +24,14 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 from sklearn.base import BaseEstimator, DensityMixin
-from sklearn.utils.validation import check_is_fitted, validate_data
+from sklearn.utils.validation import check_is_fitted
 
 from leafkit.errors import InvalidParameter, number
-from leafkit.fusion.gmeans import kmeans
+from leafkit.fusion.gmeans import check_X, kmeans
 
 _LOG_2PI = np.log(2.0 * np.pi)
+_COLLAPSED = ("a mixture component collapsed onto identical values (variance 0, reg_covar = 0): "
+              "use reg_covar > 0 or fewer components")
 
 
 def logsumexp(a, axis=1):
@@ -45,6 +47,10 @@ def _em_1d(x, w, mu, var, tol, max_iter, reg):
 
     The pipeline fits one per leaf; a compiled loop over n x k keeps each
     iteration in microseconds (the numpy version of fit() does the same steps).
+    The sums are taken about each component's previous mean, so that the variance
+    does not cancel away on data far from 0 (x + 1e9), and a component that holds
+    no point keeps its mean instead of falling to 0.  n_iter = -1: a variance is 0
+    (reg_covar = 0 and a component on identical values).
     """
     n = x.shape[0]
     k = mu.shape[0]
@@ -57,6 +63,8 @@ def _em_1d(x, w, mu, var, tol, max_iter, reg):
     iv = np.empty(k)
     for it in range(1, max_iter + 1):
         for j in range(k):
+            if not var[j] > 0.0:
+                return -1, False, ll
             rsum[j] = 0.0
             rx[j] = 0.0
             rxx[j] = 0.0
@@ -77,15 +85,17 @@ def _em_1d(x, w, mu, var, tol, max_iter, reg):
             tot += m + np.log(s)
             for j in range(k):
                 r = logp[j] / s
+                d = x[i] - mu[j]
                 rsum[j] += r
-                rx[j] += r * x[i]
-                rxx[j] += r * x[i] * x[i]
+                rx[j] += r * d
+                rxx[j] += r * d * d
         ll = tot / n
         shift = 0.0
         for j in range(k):
             nk = rsum[j] + 10 * 2.220446049250313e-16
-            new_mu = rx[j] / nk
-            v = rxx[j] / nk - new_mu * new_mu
+            step = rx[j] / nk
+            new_mu = mu[j] + step
+            v = rxx[j] / nk - step * step
             if v < 0.0:
                 v = 0.0
             var[j] = v + reg
@@ -119,9 +129,17 @@ class GaussianMixtureEM(DensityMixin, BaseEstimator):
         EM stops when no mean moves more than this (data units).
     max_iter : int, default 500
     reg_covar : float, default 1e-6
-        Added to each covariance's diagonal.
+        Added to each covariance's diagonal, in the data's unit squared (as scikit-learn's):
+        data spread over less than ~1e-3 (radians of one flat part, metres of a leaf) needs a
+        smaller one, or the components merge.  0 is allowed; a component that collapses onto
+        identical values then raises InvalidParameter.
     means_init : (n_components, d) array or None
-        Start of k-means; None draws k-means++ seeds.
+        Start of k-means; None draws k-means++ seeds.  A component that k-means leaves
+        without a point (more components than distinct values) keeps its start as its mean,
+        with a weight of about 0.
+
+    ``X`` is (n_samples, n_features): a 1-D array is refused (``X.reshape(-1, 1)`` for angles),
+    and so are NaN/inf, as scikit-learn refuses them (InvalidParameter, a ValueError).
     random_state : int, Generator or None
 
     Attributes
@@ -170,11 +188,13 @@ class GaussianMixtureEM(DensityMixin, BaseEstimator):
             out[:, j] = -0.5 * (d * _LOG_2PI + (z * z).sum(axis=0)) - np.log(np.diag(L)).sum()
         return out
 
-    def _m_step(self, X, R):
+    def _m_step(self, X, R, prev):
+        """Weights, means and covariances from responsibilities R; means as ``prev`` + the mean offset
+        from it, so that a component with no responsibility keeps ``prev`` instead of falling to 0."""
         n, d = X.shape
         nk = R.sum(axis=0) + 10 * np.finfo(float).eps
         self.weights_ = nk / n
-        self.means_ = (R.T @ X) / nk[:, None]
+        self.means_ = prev + np.stack([R[:, j] @ (X - prev[j]) for j in range(R.shape[1])]) / nk[:, None]
         if d == 1:
             var = (R * (X - self.means_[:, 0]) ** 2).sum(axis=0) / nk + self.reg_covar
             self.covariances_ = var[:, None, None]
@@ -188,7 +208,7 @@ class GaussianMixtureEM(DensityMixin, BaseEstimator):
 
     # --- API -------------------------------------------------------------
     def fit(self, X, y=None):
-        X = validate_data(self, X, dtype=np.float64, ensure_min_samples=2)
+        X = check_X(self, X, reset=True, ensure_min_samples=2)
         return self._fit(X)
 
     def _fit(self, X):
@@ -198,15 +218,20 @@ class GaussianMixtureEM(DensityMixin, BaseEstimator):
         k = int(self.n_components)
         rng = np.random.default_rng(self.random_state)
         if self.means_init is not None:
-            M0 = np.asarray(self.means_init, dtype=np.float64).reshape(k, -1)
-            if M0.shape[1] != X.shape[1]:
-                raise InvalidParameter(f"means_init must be ({k}, {X.shape[1]}), got {np.shape(self.means_init)}")
+            want = f"means_init must be ({k}, {X.shape[1]}) finite numbers, got {np.shape(self.means_init)}"
+            try:
+                M0 = np.asarray(self.means_init, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise InvalidParameter(want) from None
+            if M0.size != k * X.shape[1] or not np.isfinite(M0).all():
+                raise InvalidParameter(want)
+            M0 = M0.reshape(k, -1)
         else:
             M0 = _kmeanspp(X, k, rng)
-        _, labels = kmeans(X, M0)[:2]
+        C, labels = kmeans(X, M0)[:2]  # an empty cluster keeps its start
         R = np.zeros((X.shape[0], k))
         R[np.arange(X.shape[0]), labels] = 1.0
-        self._m_step(X, R)
+        self._m_step(X, R, C)
         self.converged_ = False
         ll = -np.inf
         if X.shape[1] == 1:
@@ -214,16 +239,21 @@ class GaussianMixtureEM(DensityMixin, BaseEstimator):
             mu = self.means_[:, 0].copy()
             var = self.covariances_[:, 0, 0].copy()
             n_iter, conv, ll = _em_1d(X[:, 0], w, mu, var, float(self.tol), int(self.max_iter), float(self.reg_covar))
+            if n_iter < 0:
+                raise InvalidParameter(_COLLAPSED)
             self.weights_, self.means_, self.covariances_ = w, mu[:, None], var[:, None, None]
             self.n_iter_, self.converged_, self.lower_bound_ = int(n_iter), bool(conv), float(ll)
             return self
         for it in range(1, int(self.max_iter) + 1):
-            logp = self._log_gauss(X) + np.log(self.weights_)
+            try:
+                logp = self._log_gauss(X) + np.log(self.weights_)
+            except np.linalg.LinAlgError:
+                raise InvalidParameter(_COLLAPSED) from None
             norm = logsumexp(logp, axis=1)
             ll = float(norm.mean())
             R = np.exp(logp - norm[:, None])
             old = self.means_
-            self._m_step(X, R)
+            self._m_step(X, R, old)
             self.n_iter_ = it
             if float(np.max(np.linalg.norm(self.means_ - old, axis=1))) <= self.tol:
                 self.converged_ = True
@@ -234,13 +264,13 @@ class GaussianMixtureEM(DensityMixin, BaseEstimator):
     def score_samples(self, X):
         """(n,) log density of each sample."""
         check_is_fitted(self, "means_")
-        X = validate_data(self, X, dtype=np.float64, reset=False)
+        X = check_X(self, X, reset=False)
         return logsumexp(self._log_gauss(X) + np.log(self.weights_), axis=1)
 
     def predict_proba(self, X):
         """(n, k) responsibilities."""
         check_is_fitted(self, "means_")
-        X = validate_data(self, X, dtype=np.float64, reset=False)
+        X = check_X(self, X, reset=False)
         logp = self._log_gauss(X) + np.log(self.weights_)
         return np.exp(logp - logsumexp(logp, axis=1)[:, None])
 

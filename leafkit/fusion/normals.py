@@ -453,7 +453,8 @@ def auto_radius(points, neighbours: int = 20, sample: int = 500, seed: int = 0) 
 
     Measured on at most ``sample`` points (drawn with ``seed``) with scipy's
     cKDTree.  This adapts the PCA scale to the cloud's density: ~1.5 mm on the
-    dense reference leaves, ~4 mm on a D435i cloud at 0.5 m.
+    dense reference leaves, ~4 mm on a D435i cloud at 0.5 m.  When duplicates make
+    that distance 0 it is measured on the distinct points.
     """
     from scipy.spatial import cKDTree
 
@@ -464,4 +465,11 @@ def auto_radius(points, neighbours: int = 20, sample: int = 500, seed: int = 0) 
     rng = np.random.default_rng(seed)
     q = P if P.shape[0] <= sample else P[rng.choice(P.shape[0], sample, replace=False)]
     d, _ = cKDTree(P).query(q, k=k)
-    return float(np.median(d[:, -1]))
+    r = float(np.median(d[:, -1]))
+    if r > 0.0:
+        return r
+    # most points repeated k times or more (duplicated scans): measure on the distinct points
+    U = np.unique(P, axis=0)
+    if U.shape[0] < 4 or U.shape[0] == P.shape[0]:
+        raise InvalidParameter(f"auto_radius needs at least 4 distinct points, got {U.shape[0]}")
+    return auto_radius(U, neighbours, sample, seed)

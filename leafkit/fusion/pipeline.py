@@ -300,8 +300,14 @@ def _component_medians(angles, comp, means, var, weights, order, min_points):
     return out[resort], var[resort], weights[resort], comp, order[resort]
 
 
-def _estimate_from_normals(points, normals, p: FusionParams, component_dbscan, box=None, inter=None) -> LeafEstimate:
-    """Angles -> G-means -> EM -> classes -> per-component DBSCAN -> grasp points."""
+def _estimate_from_normals(points, normals, p: FusionParams, component_dbscan, box=None, inter=None,
+                           sort_angles: bool = False) -> LeafEstimate:
+    """Angles -> G-means -> EM -> classes -> per-component DBSCAN -> grasp points.
+
+    ``sort_angles`` (estimate_leaf): G-means and EM see the angles sorted by value before the
+    subsample is drawn, so that their fit depends on the angles alone, not on the order of the
+    points (G-means' k can jump between 1 and 6 with the subsample on a curved leaf).
+    """
     inter = {} if inter is None else inter
     angles = rolling_angles(normals, p.reference)
     good = np.isfinite(angles)
@@ -310,7 +316,7 @@ def _estimate_from_normals(points, normals, p: FusionParams, component_dbscan, b
     if n_good < max(p.min_component_size, 10):
         return _empty(f"only {n_good} points have a normal (need {max(p.min_component_size, 10)})", box,
                       points.shape[0], **inter)
-    a = angles[good]
+    a = np.sort(angles[good]) if sort_angles else angles[good]
     rng = np.random.default_rng(p.random_state)
     fit = a if a.size <= p.fit_samples else a[rng.choice(a.size, p.fit_samples, replace=False)]
     gm = GMeans(alpha=p.gmeans_alpha, max_clusters=p.max_components, min_cluster_size=p.min_component_size,
@@ -337,21 +343,38 @@ def _estimate_from_normals(points, normals, p: FusionParams, component_dbscan, b
     )
 
 
+# One leaf spans well under this (metres); a cloud wider than this is in another unit (millimetres).
+MAX_LEAF_EXTENT = 5.0
+
+
 def estimate_leaf(points, viewpoint=(0.0, 0.0, 0.0), params: FusionParams | None = None, normals=None,
                   **overrides: Any) -> LeafEstimate:
     """Everything after the cluster choice, on one leaf's points.
 
     Parameters
     ----------
-    points : (N, 3) float, one leaf's points (m), any frame.
-    viewpoint : (3,) the camera's position in that frame; normals point towards it.
+    points : (N, 3) float, one leaf's points in metres, any frame (an array or nested lists;
+        float32 is fine).  Rows with a NaN or inf are dropped.  A cloud whose bounding box is
+        wider than ``MAX_LEAF_EXTENT`` = 5 m is refused as a unit mistake (millimetres: pass
+        ``points / 1000``): ``eps``, ``normal_radius`` and the grasp points are metres.
+    viewpoint : (3,) the camera's position in that frame (metres); normals point towards it.
     params : FusionParams (keyword overrides allowed, e.g. ``normal_radius=0.008``).
     normals : (N, 3) optional precomputed normals (then only oriented to the viewpoint).
+
+    The result depends on the set of points, not on their order: the points are put in a
+    canonical (sorted) order first, and the intermediate arrays are returned in the order of
+    the input's finite rows.  Exact duplicate points get one normal, computed from the distinct
+    points (a duplicated cloud would otherwise shrink the auto radius to a few distinct
+    neighbours, or to zero).  The grasp points need DBSCAN clusters of ``min_samples`` points
+    within ``eps`` (8 mm): on a sparser cloud every component is noise, ``best`` is -1 and the
+    grasp points are NaN (pass a larger ``eps``).
 
     Returns a LeafEstimate (status "empty" with a reason for too few points).
     """
     p = _params(params, overrides)
     def array(name, value):
+        if np.iscomplexobj(value):
+            raise InvalidParameter(f"{name} must be an (N, 3) array of real numbers, got complex values")
         try:
             a = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):
@@ -372,24 +395,43 @@ def estimate_leaf(points, viewpoint=(0.0, 0.0, 0.0), params: FusionParams | None
         if normals.shape != P.shape:
             raise InvalidParameter(f"normals must have one row per point ({P.shape[0]}), got {normals.shape[0]}")
     finite = np.isfinite(P).all(axis=1)
-    P = P[finite]
+    P = P[finite] + 0.0  # + 0.0: -0.0 becomes 0.0, so that equal points sort and compare as equal
     if P.shape[0] == 0:
         return _empty("no points (or only NaN points)")
+    extent = float(np.ptp(P, axis=0).max())
+    if extent > MAX_LEAF_EXTENT:
+        raise InvalidParameter(
+            f"points span {extent:.4g} along one axis, but estimate_leaf takes metres and one leaf spans well "
+            f"under {MAX_LEAF_EXTENT:g} m: millimetres? pass points / 1000 (and the viewpoint in metres)")
+    # canonical order (sorted rows, duplicates side by side): the result is a function of the point set
+    uniq, inv = np.unique(P, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    order = np.argsort(inv, kind="stable")
+    Ps = uniq[inv[order]]
     if normals is None:
-        if P.shape[0] < 4:
-            return _empty(f"only {P.shape[0]} points", n_points=P.shape[0])
-        if float(np.ptp(P, axis=0).max()) == 0.0:
+        if extent == 0.0:
             return _empty(f"all {P.shape[0]} points lie at one place: no surface", n_points=P.shape[0])
-        radius = p.normal_radius or auto_radius(P, p.normal_neighbours, seed=p.random_state)
-        N = estimate_normals(P, radius, vp)
+        if uniq.shape[0] < 4:
+            return _empty(f"only {uniq.shape[0]} distinct points", n_points=P.shape[0])
+        # every point up to 20k (the radius then does not depend on the points' order or a rigid move)
+        radius = p.normal_radius or auto_radius(uniq, p.normal_neighbours, sample=20000, seed=p.random_state)
+        Ns = estimate_normals(uniq, radius, vp)[inv[order]]
     else:
-        N = normals[finite]
-        flip = np.einsum("ij,ij->i", N, vp - P) < 0
-        N = np.where(flip[:, None], -N, N)
+        Ns = normals[finite][order]
+        flip = np.einsum("ij,ij->i", Ns, vp - Ps) < 0
+        Ns = np.where(flip[:, None], -Ns, Ns)
     ceps = p.component_eps or p.eps
     cmin = p.component_min_samples or p.min_samples
 
-    return _estimate_from_normals(P, N, p, _component_dbscan(ceps, cmin))
+    est = _estimate_from_normals(Ps, Ns, p, _component_dbscan(ceps, cmin), sort_angles=True)
+    # per-point intermediate arrays back in the order of the input's finite rows
+    back = np.empty_like(order)
+    back[order] = np.arange(order.size)
+    for key in ("points", "normals", "angles_deg", "component", "kept"):
+        a = est.intermediate.get(key)
+        if isinstance(a, np.ndarray) and a.shape[:1] == (order.size,):
+            est.intermediate[key] = a[back]
+    return est
 
 
 def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: float | None = None,
@@ -487,4 +529,4 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
     return _estimate_from_normals(P, N, p, _component_dbscan(ceps, cmin, p.depth_stretch), bp.box, inter)
 
 
-__all__ = ["FusionParams", "LeafEstimate", "estimate_leaf", "fuse", "Y_AXIS"]
+__all__ = ["MAX_LEAF_EXTENT", "FusionParams", "LeafEstimate", "estimate_leaf", "fuse", "Y_AXIS"]
