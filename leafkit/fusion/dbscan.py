@@ -116,8 +116,8 @@ class FDBSCAN(ClusterMixin, BaseEstimator):
 
     Parameters
     ----------
-    eps : float, default 0.005
-        Neighbourhood radius in the points' unit (m).
+    eps : float, default 0.008
+        Neighbourhood radius in the points' unit (m); the default is ``FusionParams.eps``.
     min_samples : int, default 10
         MinPts, the point itself included.
 
@@ -133,7 +133,7 @@ class FDBSCAN(ClusterMixin, BaseEstimator):
         D.
     """
 
-    def __init__(self, eps: float = 0.005, min_samples: int = 10):
+    def __init__(self, eps: float = 0.008, min_samples: int = 10):
         self.eps = eps
         self.min_samples = min_samples
 
