@@ -29,9 +29,10 @@ def register(sub) -> None:
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--amp", choices=("off", "bf16", "auto"),
                    help="bfloat16 autocast of the forward pass (auto: where the hardware has it; quick's default)")
-    p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
+    p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt (to its own number of epochs "
+                   "unless --epochs is given)")
     p.add_argument("--force", action="store_true", help="start a new run in RUN even if it holds a trained model "
-                   "(model.pt and last.pt are replaced when the new run saves)")
+                   "(its model.pt, last.pt, curves.csv and metrics.json are removed once the data has been read)")
     p.add_argument("--json", action="store_true", help="print the final metrics as JSON")
     p.set_defaults(func=run)
 
@@ -46,7 +47,6 @@ def run(args) -> int:
         value = getattr(args, key)
         if value is not None:
             overrides[key] = value
-    cfg = get_config(args.config, **overrides)
     from pathlib import Path
 
     from leafkit.errors import OutputError
@@ -55,11 +55,24 @@ def run(args) -> int:
     if held and not (args.resume or args.force):
         raise OutputError(f"--out {args.out} holds a trained run ({', '.join(held)}): --resume continues it, "
                           "--force starts over in it, or name another folder")
-    if held and args.force and not args.resume:  # starting over: the old run's files go first, not at the end
-        for n in ("model.pt", "last.pt", "curves.csv", "metrics.json"):
-            (Path(args.out) / n).unlink(missing_ok=True)
+    if args.resume and held == ["model.pt"] and not args.force:
+        # training would start a new run and replace the finished model.pt that --force protects
+        raise OutputError(f"--out {args.out} holds model.pt but no last.pt to resume from: --force starts a new "
+                          "run in it, or name another folder")
+    if args.resume and args.epochs is None and "last.pt" in held:
+        # continue the run to its own length, not to the named configuration's default
+        from leafkit.detect.infer import load_checkpoint
+
+        saved = load_checkpoint(Path(args.out) / "last.pt").get("config", {}).get("epochs")
+        if isinstance(saved, int) and not isinstance(saved, bool) and saved >= 1:
+            overrides["epochs"] = saved
+    cfg = get_config(args.config, **overrides)
+    # starting over: the old run's files go before the first epoch (not at the end, so that an interrupted
+    # new run leaves no old model.pt beside its last.pt), but only once the data has been read, so that a
+    # mistyped --data does not cost the trained model
+    start_over = bool(held) and args.force and not args.resume
     result = train(args.data, cfg, args.out, resume=args.resume, progress=True,
-                   log=lambda msg: print(msg, file=sys.stderr))
+                   log=lambda msg: print(msg, file=sys.stderr), start_over=start_over)
     if args.json:
         from leafkit.cli import print_json
 

@@ -60,11 +60,18 @@ def parse_cfg(source: str | Path) -> list[Section]:
     """A Darknet ``.cfg`` (path or text) -> list of sections (dicts with a ``type`` key)."""
     if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source and source.endswith(".cfg")):
         path = Path(source)
+        if path.is_dir():
+            raise DataNotFound(f"Darknet cfg file {path} is a folder; name the .cfg file in it")
         if not path.is_file():
             raise DataNotFound(f"Darknet cfg file {path} does not exist")
-        text, where = path.read_text(), str(path)
+        raw = path.read_bytes()
+        if b"\0" in raw:
+            raise FileFormatError(f"{path}: not a Darknet .cfg text file (binary data; is it the .weights file?)")
+        # utf-8-sig: a byte-order mark written by a Windows editor is not part of "[net]"; a comment in
+        # another encoding is still only a comment
+        text, where = raw.decode("utf-8-sig", errors="replace"), str(path)
     else:
-        text, where = str(source), "cfg text"
+        text, where = str(source).removeprefix("\ufeff"), "cfg text"
     sections: list[Section] = []
     for lineno, raw in enumerate(text.splitlines(), 1):
         line = raw.split("#", 1)[0].split(";", 1)[0].strip()
@@ -116,6 +123,8 @@ def _conv_layers(model: YOLO):
 def load_weights(model: YOLO, path: str | Path) -> dict:
     """Read Darknet ``.weights`` into ``model`` (built from the matching cfg); returns the header."""
     path = Path(path)
+    if path.is_dir():
+        raise DataNotFound(f"Darknet weights file {path} is a folder; name the .weights file in it")
     if not path.is_file():
         raise DataNotFound(f"Darknet weights file {path} does not exist")
     with open(path, "rb") as fh:

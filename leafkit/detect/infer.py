@@ -36,8 +36,8 @@ def default_device() -> torch.device:
 def resolve_device(name: str | torch.device | None = None) -> torch.device:
     """``None`` or ``"auto"`` -> :func:`default_device`; otherwise the named device, checked.
 
-    InvalidParameter for a name torch does not know, DeviceError for a CUDA device this
-    machine (or this torch build) does not have.
+    InvalidParameter for a name torch does not know, DeviceError for a CUDA (or Apple MPS)
+    device this machine (or this torch build) does not have.
     """
     from leafkit.errors import DeviceError
 
@@ -52,7 +52,10 @@ def resolve_device(name: str | torch.device | None = None) -> torch.device:
             raise DeviceError(f"device {name!r}: no CUDA GPU is available to this torch build ({torch.__version__})")
         if dev.index is not None and dev.index >= torch.cuda.device_count():
             raise DeviceError(f"device {name!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
-    elif dev.type not in ("cpu", "mps"):
+    elif dev.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise DeviceError(f"device {name!r}: no Apple MPS device is available to this torch build ({torch.__version__})")
+    elif dev.type != "cpu":
         raise InvalidParameter(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {name!r}")
     return dev
 
@@ -111,6 +114,12 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # torch raises several types for a non-checkpoint file
+        darknet = _darknet_kind(path)
+        if darknet:
+            raise FileFormatError(
+                f"weights file {path}: a Darknet {darknet} file, not a leafkit checkpoint; load the pair with "
+                "leafkit.detect.darknet.from_darknet(cfg, weights) and save_checkpoint it (docs/detection.md)"
+            ) from None
         raise FileFormatError(f"weights file {path}: not a leafkit checkpoint readable with weights_only=True ({type(exc).__name__})") from None
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
@@ -121,12 +130,24 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return state
 
 
+def _darknet_kind(path: Path) -> str:
+    """".weights" or ".cfg" when ``path`` looks like that half of a Darknet model, else ""."""
+    if path.suffix.lower() in (".weights", ".cfg"):
+        return path.suffix.lower()
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return ""
+    return ".cfg" if b"[net]" in head or b"[network]" in head else ""
+
+
 def model_from_checkpoint(state: dict, path: str | Path = "checkpoint") -> YOLO:
     """Rebuild the network of a loaded checkpoint and load its weights."""
     try:
         model = YOLO(state["sections"])
     except LeafkitError as exc:
-        raise FileFormatError(f"weights file {path}: {exc}") from None
+        raise FileFormatError(f"weights file {path}: its network description is malformed: {exc}") from None
     except (AttributeError, KeyError, TypeError, ValueError, IndexError) as exc:
         raise FileFormatError(f"weights file {path}: its network description is malformed ({type(exc).__name__}: {exc})") from None
     try:
@@ -155,6 +176,30 @@ def _conf(value) -> float:
     if v >= 1.0:  # scores are below 1: nothing would pass
         raise InvalidParameter(f"conf_threshold must be a number in [0, 1), got {value!r}")
     return v
+
+
+#: the smallest side an image may have: below it letterboxing to the input square would
+#: shrink the other side to nothing (a 2 x 4000 strip at 320 px is 0.16 px tall)
+MIN_SIDE = 8
+
+
+def check_image(image: np.ndarray, name: str = "image", min_side: int = MIN_SIDE) -> np.ndarray:
+    """The (H, W, 3) uint8 RGB view of ``image`` a :class:`Detector` takes; InvalidParameter naming
+    ``name`` otherwise.  A grey (H, W) image is repeated into three channels and an alpha channel dropped.
+    """
+    image = np.asarray(image)
+    if image.ndim == 2:
+        image = np.repeat(image[..., None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise InvalidParameter(f"{name} must be (H, W, 3) RGB, got shape {image.shape}")
+    if image.dtype != np.uint8:
+        raise InvalidParameter(f"{name} must be uint8 RGB, got dtype {image.dtype}")
+    if min(image.shape[:2]) < min_side:
+        raise InvalidParameter(
+            f"{name} is {image.shape[1]} x {image.shape[0]} pixels; the detector needs at least "
+            f"{min_side} pixels on each side"
+        )
+    return image[..., :3]
 
 
 class Detector:
@@ -218,28 +263,15 @@ class Detector:
         det.meta = {k: v for k, v in state.items() if k not in ("state_dict", "sections", "optimizer")}
         return det
 
-    #: the smallest side an image may have: below it letterboxing to the input square would
-    #: shrink the other side to nothing (a 2 x 4000 strip at 320 px is 0.16 px tall)
-    MIN_SIDE = 8
+    #: the smallest side an image may have (see :func:`check_image`)
+    MIN_SIDE = MIN_SIDE
 
     def check_image(self, image: np.ndarray, name: str = "image") -> np.ndarray:
         """The (H, W, 3) uint8 RGB view the network takes; InvalidParameter naming ``name`` otherwise.
 
         A grey (H, W) image is repeated into three channels and an alpha channel dropped.
         """
-        image = np.asarray(image)
-        if image.ndim == 2:
-            image = np.repeat(image[..., None], 3, axis=2)
-        if image.ndim != 3 or image.shape[2] not in (3, 4):
-            raise InvalidParameter(f"{name} must be (H, W, 3) RGB, got shape {image.shape}")
-        if image.dtype != np.uint8:
-            raise InvalidParameter(f"{name} must be uint8 RGB, got dtype {image.dtype}")
-        if min(image.shape[:2]) < self.MIN_SIDE:
-            raise InvalidParameter(
-                f"{name} is {image.shape[1]} x {image.shape[0]} pixels; the detector needs at least "
-                f"{self.MIN_SIDE} pixels on each side"
-            )
-        return image[..., :3]
+        return check_image(image, name, self.MIN_SIDE)
 
     @torch.no_grad()
     def predict_batch(self, images: Sequence[np.ndarray], conf_threshold: float | None = None):
@@ -288,7 +320,9 @@ def evaluate_dataset(detector: Detector, dataset, batch_size: int = 8, score_thr
     idx = range(0, len(dataset), batch_size)
     for start in tqdm(idx, desc="evaluate", disable=not progress, leave=False):
         ids = range(start, min(start + batch_size, len(dataset)))
-        images = [dataset.image(i) for i in ids]
+        files = getattr(dataset, "files", None)
+        images = [detector.check_image(dataset.image(i), name=str(files[i]) if files is not None else f"image {i}")
+                  for i in ids]
         for (b, s), i in zip(detector.predict_batch(images, conf_threshold=0.001), ids, strict=True):
             preds.append(b)
             scores.append(s)

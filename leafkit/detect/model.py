@@ -215,15 +215,23 @@ class _Upsample(nn.Module):
 
 
 class _MaxPool(nn.Module):
-    def __init__(self, size: int, stride: int):
+    """Darknet's ``[maxpool]``: ``padding`` (default ``size - 1``) cells around the input, ``padding // 2``
+    of them before it, the rest after; the output is ``(w + padding - size) // stride + 1`` wide and padded
+    cells never win the max (Darknet's ``maxpool_layer.c``).  So a stride-1 pool keeps the size, with its
+    window centred for the odd sizes of YOLOv3-SPP (5, 9, 13) and reaching right/down for YOLOv3-tiny's 2."""
+
+    def __init__(self, size: int, stride: int, padding: int | None = None):
         super().__init__()
         self.size, self.stride = size, stride
+        self.padding = size - 1 if padding is None else padding
 
     def forward(self, x):
-        if self.stride == 1:
-            # Darknet pads the right/bottom border so a stride-1 pool keeps the size; padded cells
-            # never win the max, which replicate padding reproduces.
-            x = F.pad(x, (0, self.size - 1, 0, self.size - 1), mode="replicate")
+        h, w = x.shape[-2:]
+        lo, hi = self.padding // 2, self.padding - self.padding // 2
+        plain = lo == 0 and all((n + self.padding - self.size) // self.stride == (n - self.size) // self.stride
+                                for n in (h, w))
+        if not plain:  # (a stride-2 pool of an even map never reaches the padding: no copy then)
+            x = F.pad(x, (lo, hi, lo, hi), value=float("-inf"))
         return F.max_pool2d(x, self.size, self.stride)
 
 
@@ -237,6 +245,52 @@ class _YoloLayer(nn.Module):
         b, _, h, w = x.shape
         a = self.anchors.shape[0]
         return x.view(b, a, 5 + self.num_classes, h, w).permute(0, 1, 3, 4, 2).contiguous()
+
+
+#: Darknet options that change what a layer computes, with the only value leafkit builds.  A cfg
+#: that sets another value (YOLOv4's grouped routes and scale_x_y, a leaky shortcut, a downsampling
+#: upsample...) is refused: ignoring the option would load the weights into a different network.
+_FIXED_OPTIONS: dict[str, dict[str, Any]] = {
+    "convolutional": {"groups": 1, "dilation": 1, "binary": 0, "xnor": 0, "antialiasing": 0, "deform": 0},
+    "shortcut": {"activation": "linear", "weights_type": "none"},
+    "route": {"groups": 1, "group_id": 0},
+    "upsample": {"scale": 1},
+    "maxpool": {"maxpool_depth": 0, "antialiasing": 0},
+    "yolo": {"scale_x_y": 1, "new_coords": 0},
+}
+
+
+def _same(value, fixed) -> bool:
+    if isinstance(fixed, str):
+        return str(value).strip().lower() == fixed
+    try:
+        return float(value) == float(fixed)
+    except (TypeError, ValueError):
+        return False
+
+
+def _check_options(i: int, sec: Section) -> None:
+    """FileFormatError for a Darknet option whose value this module does not implement."""
+    kind = sec.get("type")
+
+    def refuse(key: str, what: str) -> None:
+        raise FileFormatError(f"Darknet layer {i}: [{kind}] option {key}={_shown(sec[key])} is not supported ({what})")
+
+    for key, fixed in _FIXED_OPTIONS.get(kind, {}).items():
+        if key in sec and not _same(sec[key], fixed):
+            refuse(key, f"leafkit builds only {key}={fixed}")
+    if kind == "convolutional":
+        for key in ("stride_x", "stride_y"):
+            if key in sec and not _same(sec[key], sec.get("stride", 1)):
+                refuse(key, "leafkit builds only equal strides in x and y")
+    elif kind == "upsample" and not int(sec.get("stride", 2)) > 0:
+        refuse("stride", "a negative stride downsamples; leafkit builds only upsampling")
+    elif kind == "shortcut" and len(_as_list(sec.get("from", [0]))) != 1:
+        refuse("from", "leafkit builds only shortcuts from one layer")
+
+
+def _shown(v) -> str:
+    return ",".join(map(str, v)) if isinstance(v, (list, tuple)) else str(v)
 
 
 def _layer_ref(i: int, ref: int) -> int:
@@ -265,59 +319,74 @@ class YOLO(nn.Module):
         self.yolo_indices: list[int] = []
         self.num_classes = None
         for i, sec in enumerate(self.sections[1:]):
-            kind = sec.get("type")
-            cin = out_ch[-1] if out_ch else channels[0]
-            if kind == "convolutional":
-                bn = bool(int(sec.get("batch_normalize", 0)))
-                size, stride, f = int(sec["size"]), int(sec.get("stride", 1)), int(sec["filters"])
-                pad = size // 2 if int(sec.get("pad", 0)) else int(sec.get("padding", 0))
-                mods = OrderedDict(conv=nn.Conv2d(cin, f, size, stride, pad, bias=not bn))
-                if bn:
-                    # Darknet's batch norm: eps 1e-5 (its normalize_cpu uses .000001; the difference
-                    # is below float32 noise for real variances), momentum as torch's default.
-                    mods["bn"] = nn.BatchNorm2d(f, eps=1e-5, momentum=0.03)
-                act = sec.get("activation", "linear")
-                if act == "leaky":
-                    mods["act"] = nn.LeakyReLU(0.1)
-                elif act == "relu":
-                    mods["act"] = nn.ReLU()
-                elif act == "mish":
-                    mods["act"] = nn.Mish()
-                elif act != "linear":
-                    raise FileFormatError(f"Darknet layer {i}: activation {act!r} is not supported")
-                self.layers.append(nn.Sequential(mods))
-                out_ch.append(f)
-            elif kind == "shortcut":
-                src = _layer_ref(i, int(_first(sec["from"])))
-                self.layers.append(_Shortcut(src))
-                out_ch.append(out_ch[src])
-            elif kind == "route":
-                refs = [_layer_ref(i, int(r)) for r in _as_list(sec["layers"])]
-                if any(r < 0 or r >= i for r in refs):
-                    raise FileFormatError(f"Darknet layer {i}: route {sec['layers']} points outside 0..{i - 1}")
-                self.layers.append(_Route(refs))
-                out_ch.append(sum(out_ch[r] for r in refs))
-            elif kind == "upsample":
-                self.layers.append(_Upsample(int(sec.get("stride", 2))))
-                out_ch.append(cin)
-            elif kind == "maxpool":
-                self.layers.append(_MaxPool(int(sec.get("size", 2)), int(sec.get("stride", 2))))
-                out_ch.append(cin)
-            elif kind == "yolo":
-                all_anchors = [tuple(a) for a in sec["anchors"]]
-                mask = [int(m) for m in _as_list(sec.get("mask", list(range(len(all_anchors)))))]
-                nc = int(sec["classes"])
-                if cin != len(mask) * (5 + nc):
-                    raise FileFormatError(
-                        f"Darknet layer {i}: [yolo] expects {len(mask) * (5 + nc)} input channels "
-                        f"({len(mask)} anchors x (5 + {nc} classes)), the previous layer gives {cin}"
-                    )
-                self.num_classes = nc
-                self.layers.append(_YoloLayer(torch.tensor([all_anchors[m] for m in mask]), nc))
-                self.yolo_indices.append(i)
-                out_ch.append(cin)
-            else:
-                raise FileFormatError(f"Darknet layer {i}: section [{kind}] is not supported")
+            try:
+                kind = sec.get("type")
+                _check_options(i, sec)
+                cin = out_ch[-1] if out_ch else channels[0]
+                if kind == "convolutional":
+                    bn = bool(int(sec.get("batch_normalize", 0)))
+                    size, stride, f = int(sec["size"]), int(sec.get("stride", 1)), int(sec["filters"])
+                    pad = size // 2 if int(sec.get("pad", 0)) else int(sec.get("padding", 0))
+                    mods = OrderedDict(conv=nn.Conv2d(cin, f, size, stride, pad, bias=not bn))
+                    if bn:
+                        # Darknet's batch norm: eps 1e-5 (its normalize_cpu uses .000001; the difference
+                        # is below float32 noise for real variances), momentum as torch's default.
+                        mods["bn"] = nn.BatchNorm2d(f, eps=1e-5, momentum=0.03)
+                    act = sec.get("activation", "linear")
+                    if act == "leaky":
+                        mods["act"] = nn.LeakyReLU(0.1)
+                    elif act == "relu":
+                        mods["act"] = nn.ReLU()
+                    elif act == "mish":
+                        mods["act"] = nn.Mish()
+                    elif act != "linear":
+                        raise FileFormatError(f"Darknet layer {i}: activation {act!r} is not supported")
+                    self.layers.append(nn.Sequential(mods))
+                    out_ch.append(f)
+                elif kind == "shortcut":
+                    src = _layer_ref(i, int(_first(sec["from"])))
+                    if not 0 <= src < i:
+                        raise FileFormatError(f"Darknet layer {i}: shortcut from={_shown(sec['from'])} points outside 0..{i - 1}")
+                    if out_ch[src] != cin:
+                        raise FileFormatError(f"Darknet layer {i}: shortcut adds layer {src}'s {out_ch[src]} channels "
+                                              f"to the previous layer's {cin}")
+                    self.layers.append(_Shortcut(src))
+                    out_ch.append(out_ch[src])
+                elif kind == "route":
+                    refs = [_layer_ref(i, int(r)) for r in _as_list(sec["layers"])]
+                    if any(r < 0 or r >= i for r in refs):
+                        raise FileFormatError(f"Darknet layer {i}: route {sec['layers']} points outside 0..{i - 1}")
+                    self.layers.append(_Route(refs))
+                    out_ch.append(sum(out_ch[r] for r in refs))
+                elif kind == "upsample":
+                    self.layers.append(_Upsample(int(sec.get("stride", 2))))
+                    out_ch.append(cin)
+                elif kind == "maxpool":
+                    size = int(sec.get("size", 2))
+                    self.layers.append(_MaxPool(size, int(sec.get("stride", 2)), int(sec.get("padding", size - 1))))
+                    out_ch.append(cin)
+                elif kind == "yolo":
+                    all_anchors = [tuple(a) for a in sec["anchors"]]
+                    mask = [int(m) for m in _as_list(sec.get("mask", list(range(len(all_anchors)))))]
+                    nc = int(sec["classes"])
+                    if cin != len(mask) * (5 + nc):
+                        raise FileFormatError(
+                            f"Darknet layer {i}: [yolo] expects {len(mask) * (5 + nc)} input channels "
+                            f"({len(mask)} anchors x (5 + {nc} classes)), the previous layer gives {cin}"
+                        )
+                    self.num_classes = nc
+                    self.layers.append(_YoloLayer(torch.tensor([all_anchors[m] for m in mask]), nc))
+                    self.yolo_indices.append(i)
+                    out_ch.append(cin)
+                else:
+                    raise FileFormatError(f"Darknet layer {i}: section [{kind}] is not supported")
+            except KeyError as exc:
+                raise FileFormatError(f"Darknet layer {i}: [{sec.get('type')}] has no {exc.args[0]!r} option") from None
+            except IndexError:
+                raise FileFormatError(f"Darknet layer {i}: [{sec.get('type')}] names an anchor (mask) or layer that "
+                                      "does not exist") from None
+            except (TypeError, ValueError) as exc:
+                raise FileFormatError(f"Darknet layer {i}: [{sec.get('type')}] has a malformed option ({exc})") from None
         if not self.yolo_indices:
             raise FileFormatError("Darknet sections contain no [yolo] layer")
         self._keep = {r for layer in self.layers for r in _refs(layer)}
@@ -343,7 +412,14 @@ class YOLO(nn.Module):
             self.layers[i].anchors.copy_(torch.tensor([anchors[m] for m in mask]))
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """(B, 3, S, S) -> list of raw head outputs (B, A, S/stride, S/stride, 5 + nc)."""
+        """(B, 3, S, S) -> list of raw head outputs (B, A, S/stride, S/stride, 5 + nc).
+
+        S must be a multiple of 32, the network's largest stride (as in Darknet); leafkit's
+        Detector letterboxes any image to such a size.
+        """
+        if x.ndim != 4 or x.shape[-1] % 32 or x.shape[-2] % 32:
+            raise InvalidParameter(f"the network takes (B, C, H, W) input with H and W multiples of 32, "
+                                   f"got shape {tuple(x.shape)}")
         cache: dict[int, torch.Tensor] = {}
         heads = []
         for i, layer in enumerate(self.layers):

@@ -338,6 +338,7 @@ def train(
     progress: bool = True,
     synthetic: bool | None = None,
     log: Callable[[str], None] | None = None,
+    start_over: bool = False,
 ) -> TrainResult:
     """Train a detector on the YOLO-layout dataset ``data`` (its train split; AP on its test split).
 
@@ -348,13 +349,15 @@ def train(
     and ``metrics.json`` (final test AP@0.5, precision, recall, n_images).
 
     ``synthetic`` labels the outputs; by default it is read from ``data.yaml`` (key
-    ``synthetic``) and otherwise false.
+    ``synthetic``) and otherwise false.  ``start_over`` removes an earlier run's ``model.pt``,
+    ``last.pt``, ``curves.csv`` and ``metrics.json`` from ``out_dir`` once the data has been read
+    (not with ``resume``).
     """
     import torch
 
     from leafkit.detect.anchors import kmeans_anchors
     from leafkit.detect.data import Augment, YoloDataset, is_synthetic, read_data_yaml
-    from leafkit.detect.infer import Detector, evaluate_dataset, load_checkpoint, save_checkpoint
+    from leafkit.detect.infer import Detector, check_image, evaluate_dataset, load_checkpoint, save_checkpoint
     from leafkit.detect.loss import LossConfig, yolo_loss
     from leafkit.detect.model import YOLOV3_ANCHORS, YOLOV3_TINY_ANCHORS, build_model, num_anchors
     from leafkit.fsutil import atomic_write, write_json
@@ -386,10 +389,17 @@ def train(
             n, files = sum(split_set.duplicates.values()), list(split_set.duplicates)
             log(f"{split_set.split}: {n} duplicate label line(s) counted once, in {len(files)} file(s) "
                 f"(first {files[0]})")
+    # every test image is read (and checked) once now: one the detector cannot take (unreadable, or
+    # under Detector.MIN_SIDE pixels) would otherwise stop the run at the first evaluation, an epoch in
+    for i in range(len(test_set)):
+        check_image(test_set.image(i), name=str(test_set.files[i]))
     k = num_anchors(cfg.arch)
     from leafkit.fsutil import make_dir
 
     make_dir(out, "run folder")  # only once the data has been found and read
+    if start_over and not resume:
+        for name in ("model.pt", "last.pt", "curves.csv", "metrics.json"):
+            (out / name).unlink(missing_ok=True)
 
     start_epoch = 0
     last_path = out / "last.pt"
@@ -421,6 +431,15 @@ def train(
                 f"{k} ({getattr(saved_cfg, k)!r} -> {getattr(cfg, k)!r})" for k in moved))
         anchors = [tuple(a) for a in state["anchors"]]
         start_epoch = int(state["epoch"]) + 1
+        if cfg.epochs < start_epoch:
+            # the loop would not run and model.pt would claim fewer epochs than its weights have seen
+            raise InvalidParameter(
+                f"cannot resume {last_path}: it has trained {start_epoch} epochs, more than the {cfg.epochs} "
+                f"asked for (--epochs {cfg.epochs}); ask for {start_epoch} or more"
+            )
+        if saved_cfg.epochs != cfg.epochs:
+            log(f"resuming {last_path} (epoch {start_epoch} done) with another number of "
+                f"epochs ({saved_cfg.epochs} -> {cfg.epochs})")
     else:
         wh = train_set.all_box_sizes()
         if cfg.fit_anchors and len(wh) >= k:
