@@ -47,6 +47,17 @@ def test_evaluate_detector_json_keys(trained, capsys):
     assert out["n_images"] == 4 and 0.0 <= out["ap50"] <= 1.0 and out["synthetic"] is True
     # The same number as training wrote (same weights, same test split).
     assert out["ap50"] == pytest.approx(json.loads((run / "metrics.json").read_text())["ap50"])
+    assert out["split"] == "test" and out["images"] == str(data / "images" / "test")
+
+
+def test_evaluate_detector_names_the_folder_it_read_for_a_missing_val_split(trained, capsys):
+    # the data set has train and test only: "val" is served by the test split, and the JSON says so
+    data, run = trained
+    capsys.readouterr()
+    assert main(["evaluate-detector", "--weights", str(run / "model.pt"), "--data", str(data), "--json",
+                 "--split", "val"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["split"] == "val" and out["images"] == str(data / "images" / "test")
 
 
 def test_detect_json_and_overlays(trained, tmp_path, capsys):

@@ -27,13 +27,14 @@ def run(args) -> int:
     if threshold is None:
         threshold = float(det.meta.get("config", {}).get("score_threshold", 0.5))
     m = evaluate_dataset(det, ds, score_threshold=threshold, progress=not args.json)
-    out = {**m.as_dict(), "split": args.split, "data": str(args.data), "weights": str(args.weights),
-           "synthetic": is_synthetic(read_data_yaml(ds.root), ds.root / "data.yaml")}
+    # "images": the folder actually read (a dataset without a "val" split serves its test split for it)
+    out = {**m.as_dict(), "split": args.split, "images": str(ds.images_dir), "data": str(args.data),
+           "weights": str(args.weights), "synthetic": is_synthetic(read_data_yaml(ds.root), ds.root / "data.yaml")}
     if args.json:
         from leafkit.cli import print_json
 
         print_json(out)
     else:
         print(f"AP@0.5 {m.ap50:.4f}  precision {m.precision:.3f}  recall {m.recall:.3f}  "
-              f"({m.n_images} images, {m.n_ground_truth} boxes)")
+              f"({m.n_images} images, {m.n_ground_truth} boxes, from {ds.images_dir})")
     return 0
