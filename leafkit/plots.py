@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from leafkit.errors import InvalidParameter
+
 SYNTHETIC_LABEL = "SYNTHETIC DATA"
 
 STYLE = {
@@ -45,19 +47,34 @@ def figure(*args: Any, **kwargs: Any):
     return plt.subplots(*args, **kwargs)
 
 
-def mark_synthetic(ax, text: str = SYNTHETIC_LABEL) -> None:
-    """Stamp ``text`` in the corner of ``ax`` so the figure is never taken for field data.
+# Where mark_synthetic can put its stamp: axes-fraction x, y and the text's alignment.
+STAMP_CORNERS = {
+    "lower right": (0.99, 0.01, "right", "bottom"),
+    "lower left": (0.01, 0.01, "left", "bottom"),
+    "upper right": (0.99, 0.99, "right", "top"),
+    "upper left": (0.01, 0.99, "left", "top"),
+}
 
-    Works on 3-D axes too (their ``text`` takes x, y, z; the stamp goes through ``text2D``).
+
+def mark_synthetic(ax, text: str = SYNTHETIC_LABEL, loc: str = "lower right") -> None:
+    """Stamp ``text`` in a corner of ``ax`` so the figure is never taken for field data.
+
+    ``loc`` is the corner (one of :data:`STAMP_CORNERS`, as matplotlib's legend names them):
+    choose one where the stamp hides no data, e.g. ``"upper right"`` over a bar chart whose
+    last bars stand in the lower right.  Works on 3-D axes too (their ``text`` takes x, y, z;
+    the stamp goes through ``text2D``).
     """
+    if loc not in STAMP_CORNERS:
+        raise InvalidParameter(f"mark_synthetic: loc must be one of {', '.join(STAMP_CORNERS)}, got {loc!r}")
+    x, y, ha, va = STAMP_CORNERS[loc]
     put = getattr(ax, "text2D", ax.text)
     put(
-        0.99,
-        0.01,
+        x,
+        y,
         text,
         transform=ax.transAxes,
-        ha="right",
-        va="bottom",
+        ha=ha,
+        va=va,
         fontsize=8,
         color="white",
         bbox={"boxstyle": "round,pad=0.2", "facecolor": "#b03a2e", "alpha": 0.85, "linewidth": 0},

@@ -1,0 +1,97 @@
+"""What the review of notebooks 01, 02, 03, 06 and 07 fixed, checked without running them whole.
+
+* A bad value in a notebook's parameters cell stops the notebook in the cell right after it, with
+  one InvalidParameter line that names the parameter (a student's typo in ``mode`` used to end in
+  ``KeyError: 'fast'``; a bad board size or threshold ran on into a traceback from deep inside
+  OpenCV or numpy).  Only the parameters cell and that setup cell are executed here.
+* ``plots.mark_synthetic`` takes the corner for its stamp, so that the stamp hides no data
+  (notebook 07's fault bars, notebook 01's histogram).
+"""
+
+from __future__ import annotations
+
+import re
+
+import nbformat
+import pytest
+
+from leafkit import paths, plots
+from leafkit.errors import InvalidParameter
+
+ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+# notebook -> one bad value a student might type, and what the message must name
+BAD_VALUES = {
+    "01_sizing": ({"holes": 7}, "holes=7"),
+    "02_end_effector_cad": ({"infill": 1.5}, "infill"),
+    "03_calibration": ({"board_cols": 2}, "board_cols"),
+    "06_field_evaluation": ({"iou_threshold": 50}, "iou_threshold"),
+    "07_end_effector_control": ({"seed": -1}, "seed"),
+}
+
+
+def _run_setup(name: str, parameters: dict, tmp_path, monkeypatch):
+    """Execute the parameters cell and the setup cell after it; return the error output or None."""
+    papermill = pytest.importorskip("papermill")
+    nb = nbformat.read(paths.repo_root() / "notebooks" / f"{name}.ipynb", as_version=4)
+    code = [i for i, c in enumerate(nb.cells) if c.cell_type == "code"]
+    p = next(i for i in code if "parameters" in nb.cells[i].metadata.get("tags", []))
+    setup = next(i for i in code if i > p)
+    nb.cells = nb.cells[: setup + 1]
+    src, dst = tmp_path / "in.ipynb", tmp_path / "out.ipynb"
+    nbformat.write(nb, src)
+    monkeypatch.setenv("LEAFKIT_REPORTS", str(tmp_path / "reports"))
+    monkeypatch.setenv("LEAFKIT_GENERATED", str(tmp_path / "generated"))
+    monkeypatch.setenv("LEAFKIT_CAD_OUT", str(tmp_path / "cad_out"))
+    try:
+        papermill.execute_notebook(str(src), str(dst), parameters=parameters, progress_bar=False,
+                                   kernel_name="python3", cwd=str(paths.repo_root() / "notebooks"))
+    except papermill.PapermillExecutionError:
+        pass
+    done = nbformat.read(dst, as_version=4)
+    errors = [(i, o) for i, c in enumerate(done.cells) if c.cell_type == "code"
+              for o in c.get("outputs", []) if o.output_type == "error"]
+    return errors, done
+
+
+@pytest.mark.parametrize("name", sorted(BAD_VALUES))
+@pytest.mark.parametrize("case", ["mode", "value"])
+def test_bad_parameter_stops_in_the_setup_cell_with_one_line(name, case, tmp_path, monkeypatch):
+    if case == "mode":
+        parameters, names = {"mode": "fast"}, "mode must be one of smoke, quick, thesis, got 'fast'"
+    else:
+        parameters, names = BAD_VALUES[name]
+        parameters = {"mode": "smoke", **parameters}
+    errors, done = _run_setup(name, parameters, tmp_path, monkeypatch)
+    assert errors, f"{name}: {parameters} was accepted by the setup cell"
+    (index, err), = errors
+    code = [i for i, c in enumerate(done.cells) if c.cell_type == "code"]
+    assert index == code[-1], "the error comes from the setup cell right after the parameters"
+    assert err.ename == "InvalidParameter", (err.ename, err.evalue)
+    assert err.evalue.startswith("parameters cell: ") and names in err.evalue, err.evalue
+    text = ANSI.sub("", "\n".join(err.traceback))
+    assert len(text.splitlines()) < 20, "a short traceback: the setup cell only, not the library's frames"
+
+
+def test_mark_synthetic_corners():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    fig, axes = plots.figure(1, 5)
+    for ax, loc in zip(axes, [None, *plots.STAMP_CORNERS]):
+        plots.mark_synthetic(ax) if loc is None else plots.mark_synthetic(ax, loc=loc)
+    (t0,), *rest = [ax.texts for ax in axes]
+    assert t0.get_position() == (0.99, 0.01) and t0.get_ha() == "right" and t0.get_va() == "bottom"
+    for (t,), (loc, (x, y, ha, va)) in zip(rest, plots.STAMP_CORNERS.items()):
+        assert t.get_text() == plots.SYNTHETIC_LABEL
+        assert (t.get_position(), t.get_ha(), t.get_va()) == ((x, y), ha, va), loc
+
+
+def test_mark_synthetic_refuses_an_unknown_corner():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    fig, ax = plots.figure()
+    with pytest.raises(InvalidParameter, match="loc must be one of lower right, lower left, upper right, upper left, got 'top'"):
+        plots.mark_synthetic(ax, loc="top")
+    assert not ax.texts
