@@ -16,6 +16,11 @@ from typing import Any
 class LeafkitError(Exception):
     """Base class of every error leafkit raises for bad input or state."""
 
+    def _render_traceback_(self) -> list[str]:
+        """IPython and Jupyter show this instead of the traceback: the message says what is wrong
+        (a notebook's bad parameter reads as one line, as on the command line)."""
+        return [f"{type(self).__name__}: {self}"]
+
 
 class InvalidParameter(LeafkitError, ValueError):
     """A parameter value is out of range or of the wrong kind."""

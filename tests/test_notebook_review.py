@@ -95,3 +95,18 @@ def test_mark_synthetic_refuses_an_unknown_corner():
     with pytest.raises(InvalidParameter, match="loc must be one of lower right, lower left, upper right, upper left, got 'top'"):
         plots.mark_synthetic(ax, loc="top")
     assert not ax.texts
+
+
+def test_a_leafkit_error_in_ipython_shows_one_line_not_a_traceback(capsys):
+    from IPython.core.interactiveshell import InteractiveShell
+
+    shell = InteractiveShell.instance()
+    shell.run_cell("from leafkit.errors import InvalidParameter\n"
+                   "def deep():\n    raise InvalidParameter('holes must be one of 10, 20, got 7')\n"
+                   "deep()")
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out == ["InvalidParameter: holes must be one of 10, 20, got 7"]
+    # any other error keeps IPython's full traceback
+    shell.run_cell("def deep():\n    raise ValueError('a bug')\ndeep()")
+    other = re.sub(r"\x1b\[[0-9;]*m", "", capsys.readouterr().out)
+    assert "ValueError: a bug" in other and "deep()" in other and len(other.splitlines()) > 5
