@@ -94,11 +94,15 @@ def _pair(measured: Any, computed: Any) -> tuple[np.ndarray, np.ndarray]:
     return m, c
 
 
-def _check_seed(seed: Any) -> None:
-    """A seed numpy accepts: a Generator, or an integer >= 0 (negative seeds raise ValueError in numpy)."""
+def _check_seed(seed: Any) -> int | np.random.Generator:
+    """A seed numpy accepts: a Generator, or an integer >= 0 (negative seeds raise ValueError in numpy).
+
+    Returns it as numpy takes it: ``2.0`` (an integer) as ``2``, since ``np.random.default_rng(2.0)`` is a
+    TypeError.
+    """
     if isinstance(seed, np.random.Generator):
-        return
-    number("seed", seed, 0, integer=True)
+        return seed
+    return number("seed", seed, 0, integer=True)
 
 
 def rmse(measured: Any, computed: Any) -> float:
@@ -170,12 +174,12 @@ def bootstrap_ci(
     from scipy import stats
 
     m, c = _pair(measured, computed)
-    if statistic not in _STATS:
+    if not isinstance(statistic, str) or statistic not in _STATS:
         raise InvalidParameter(f"statistic must be one of {sorted(_STATS)}, got {statistic!r}")
-    if not 0 < level < 1:
-        raise InvalidParameter(f"level must be in (0, 1), got {level!r}")
+    if isinstance(level, bool | str | bytes) or not isinstance(level, int | float | np.number) or not 0 < level < 1:
+        raise InvalidParameter(f"level must be a number in (0, 1), got {level!r}")
     number("n_resamples", n_resamples, 100, integer=True)
-    _check_seed(seed)
+    seed = _check_seed(seed)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     fn = _STATS[statistic]
     if groups is None:
@@ -287,6 +291,7 @@ def angle_metrics(
 ) -> AngleMetrics:
     """RMSE, MAE, bias, max |error|, bootstrap 95 % intervals and Bland–Altman of (N,) angle pairs."""
     m, c = _pair(measured, computed)
+    seed = _check_seed(seed)
     ci: dict[str, tuple[float, float]] = {}
     used: dict[str, str] = {}
     for name in _STATS if m.size >= 2 else ():
@@ -458,7 +463,7 @@ def table_5_1_summary(
     thesis prints and ``discrepancies`` says where they disagree with the rows.
     ``seed`` must be an integer >= 0 and ``n_resamples`` at least 100 (InvalidParameter).
     """
-    _check_seed(seed)
+    seed = _check_seed(seed)
     number("n_resamples", n_resamples, 100, integer=True)
     df = load_table_5_1(path)
     m, c = df["measured_deg"].to_numpy(), df["computed_deg"].to_numpy()
@@ -599,25 +604,49 @@ def match_angles(estimated_deg: Any, truth_deg: Any, max_error_deg: float | None
     Rolling angles (0..180°, the normal oriented towards the camera) are not
     periodic, so the cost is the plain absolute difference.  Every estimate is
     paired when N <= M (and every truth when N >= M); ``max_error_deg``, if
-    given, turns pairs further apart than that into unmatched items.
+    given, leaves pairs further apart than that unmatched: the assignment pairs as
+    many angles within it as it can, then minimises their total |difference| (it is
+    not the unconstrained optimum with its far pairs dropped afterwards).
 
     The total |difference| often has several optimal assignments (two estimates
     both below two truths: either pairing gives the same sum); the one with the
     smaller sum of squared differences is taken -- in one dimension the
-    order-preserving one -- so the pairs, and the RMSE computed from them, do not
-    depend on the order the angles are given in.
+    order-preserving one.  Ties of both sums (truth 10°, estimates 0° and 20°) are
+    broken on the sorted angles, so the pairs, and every statistic computed from
+    them, do not depend on the order the angles are given in.
     """
-    e = np.asarray(estimated_deg, dtype=float).ravel()
-    t = np.asarray(truth_deg, dtype=float).ravel()
+    try:
+        e = np.asarray(estimated_deg, dtype=float)
+        t = np.asarray(truth_deg, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidParameter("angles to match: expected numbers (degrees)") from None
+    if e.ndim > 1 or t.ndim > 1:  # flattening would pair angles of different rows
+        raise InvalidParameter(f"angles to match must be 1-D, got shapes {e.shape} and {t.shape}")
+    e, t = e.ravel(), t.ravel()
     if not (np.isfinite(e).all() and np.isfinite(t).all()):
         raise InvalidParameter("angles to match: expected finite values, got NaN or infinity")
-    if max_error_deg is not None and not float(max_error_deg) > 0:
-        raise InvalidParameter(f"max_error_deg must be > 0, got {max_error_deg!r}")
-    diff = np.abs(e[:, None] - t[None, :])
-    keep = None if max_error_deg is None else diff <= float(max_error_deg)
+    if max_error_deg is not None:
+        max_error_deg = number("max_error_deg", max_error_deg, 0.0, low_open=True)
+    # the assignment runs on the sorted angles, so that exact ties are resolved on the values alone
+    oe, ot = np.argsort(e, kind="stable"), np.argsort(t, kind="stable")
+    diff = np.abs(e[oe][:, None] - t[ot][None, :])
     # ties of the total |difference| broken by the sum of squares (at most 180^2 * 1e-9 = 3e-5 deg per
     # pair, far below any real difference between two assignments' totals)
-    return _assign(diff + 1e-9 * diff**2, keep, diff)
+    cost = diff + 1e-9 * diff**2
+    keep = None
+    if max_error_deg is not None:
+        keep = diff <= max_error_deg
+        # a pair outside the gate costs more than any set of pairs inside it: the most pairs within it first
+        cost = np.where(keep, cost, 200.0 * (min(diff.shape) + 1))
+    a = _assign(cost, keep, diff)
+    pairs = np.stack([oe[a.pairs[:, 0]], ot[a.pairs[:, 1]]], axis=1).astype(int) if len(a.pairs) else a.pairs
+    order = np.argsort(pairs[:, 0], kind="stable")  # in estimate order, as linear_sum_assignment gives them
+    return Assignment(
+        pairs=pairs[order],
+        scores=a.scores[order],
+        unmatched_a=np.sort(oe[a.unmatched_a]).astype(int),
+        unmatched_b=np.sort(ot[a.unmatched_b]).astype(int),
+    )
 
 
 # --------------------------------------------------------------------------- frames
@@ -906,8 +935,16 @@ def match_frame(
         est = estimates[bi]
         a = _get(est, "angles_deg", None)
         w = _get(est, "weights", None)
-        angles = np.asarray(a if a is not None else [], dtype=float).ravel()
-        w = np.asarray(w if w is not None else [], dtype=float).ravel()
+        at = f"{f'frame {frame}, ' if frame else ''}estimate {int(bi)}"
+        try:
+            angles = np.asarray(a if a is not None else [], dtype=float).ravel()
+            w = np.asarray(w if w is not None else [], dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise InvalidParameter(f"{at}: angles_deg and weights must be numbers") from None
+        if not np.isfinite(angles).all():
+            raise InvalidParameter(f"{at}: angles_deg must be finite, got {angles.tolist()}")
+        if w.size and w.size != angles.size:  # a weight filter or "heaviest" on the wrong angles
+            raise InvalidParameter(f"{at}: {w.size} weights for {angles.size} angles_deg; expected one per angle")
         if angles.size == 0:  # fusion found no leaf surface in the box (status says why)
             n_failed += 1
         segs = segments[ti]
@@ -1009,7 +1046,10 @@ def summarize_matches(
         )  # fmt: skip
         metrics.update({k: v for k, v in am.to_dict().items() if k != "n"})
     else:
-        metrics.update({"rmse_deg": None, "mae_deg": None, "bias_deg": None, "ci95": {}})
+        metrics.update({  # the keys of angle_metrics, so that a reader of the JSON finds them either way
+            "rmse_deg": None, "mae_deg": None, "bias_deg": None, "max_abs_error_deg": None, "ci95": {},
+            "ci95_method": "not computed: no angle was matched", "bland_altman": {},
+        })  # fmt: skip
     return table, metrics
 
 
@@ -1129,8 +1169,7 @@ def synthetic_field_evaluation(
     from leafkit.errors import DataNotFound
 
     n_frames = number("n_frames", n_frames, 1, integer=True)
-    _check_seed(seed)
-    seed = int(seed)
+    seed = number("seed", seed, 0, integer=True)  # a scene seed: an integer, not a Generator
     number("n_resamples", n_resamples, 100, integer=True)
     number("score_threshold", score_threshold, 0.0, 1.0, none=True)
     _check_rule(
@@ -1239,7 +1278,8 @@ def synthetic_field_evaluation(
         metrics[source] = met
     metrics["failed_frames"] = {source: list(f) for source, f in failed.items()}
     if "detector_boxes" not in steps:
-        metrics["rmse_deg_detector_boxes"] = None
+        for key in ("rmse_deg", "mae_deg", "bias_deg", "ci95_rmse_deg", "n_segments", "segment_recall"):
+            metrics[f"{key}_detector_boxes"] = None
         metrics["detector_boxes_missing"] = (
             "not requested (detector=False)"
             if detector is False

@@ -165,7 +165,8 @@ def run_synthetic(args) -> int:
     print(
         f"  scored: {m['n_truth_leaves']} {rule}, their {m['n_truth_segments']} parts of >= "
         f"{m['min_segment_pixels']} px; not scored: {m['n_excluded_far']} far and "
-        f"{m['n_excluded_occluded']} occluded target leaves, {m['n_hidden_segments']} smaller parts"
+        f"{m['n_excluded_occluded']} occluded target leaves, {m['n_hidden_segments']} smaller, "
+        f"{m['n_edge_on_segments']} edge-on and {m['n_merged_segments']} merged parts"
     )
 
     def f(x, spec=".3f"):
@@ -177,8 +178,10 @@ def run_synthetic(args) -> int:
             print(f"  {name:15s} missing: {m.get('detector_boxes_missing')}")
             continue
         sm = m[src]
+        ci = sm.get("ci95", {}).get("rmse_deg")
+        ci_text = f" (95% CI {ci[0]:.3f}-{ci[1]:.3f})" if ci else ""
         print(
-            f"  {name:15s} RMSE {f(sm.get('rmse_deg'))} deg, MAE {f(sm.get('mae_deg'))}, bias {f(sm.get('bias_deg'))} "
+            f"  {name:15s} RMSE {f(sm.get('rmse_deg'))} deg{ci_text}, MAE {f(sm.get('mae_deg'))}, bias {f(sm.get('bias_deg'))} "
             f"over {sm['n_segments']} segments; leaf recall {f(sm['recall'])}, segment recall {f(sm['segment_recall'])}"
         )
         failed = res.failed[src]
