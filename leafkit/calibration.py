@@ -1141,29 +1141,8 @@ def transform_error(T_est: Any, T_true: Any) -> tuple[float, float]:
     return rotation_angle_deg(A[:3, :3], B[:3, :3]), float(np.linalg.norm(A[:3, 3] - B[:3, 3]))
 
 
-@contextlib.contextmanager
-def _c_stderr() -> Iterator[list[str]]:
-    """Collect what C code writes to file descriptor 2 inside the block (the lines are in the
-    yielded list once the block ends), instead of letting it reach the terminal."""
-    import sys
-    import tempfile
-
-    said: list[str] = []
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile() as tmp:
-        os.dup2(tmp.fileno(), 2)
-        try:
-            yield said
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            tmp.seek(0)
-            said.extend(ln.strip() for ln in tmp.read().decode(errors="replace").splitlines() if ln.strip())
-
-
 def load_points(path: str | PathLike) -> np.ndarray:
-    """(N, 3) points from .npy, .txt/.csv/.xyz (x y z per line) or .pcd/.ply (open3d).
+    """(N, 3) points from .npy, .txt/.csv/.xyz (x y z per line) or .pcd/.ply (:func:`leafkit.io.pointclouds.read_point_cloud`).
 
     Extra columns (intensity, ring...) are ignored.  Rows with NaN or inf are kept
     (:func:`calibrate_extrinsic` drops and counts them).  Raises
@@ -1191,19 +1170,10 @@ def load_points(path: str | PathLike) -> np.ndarray:
                 warnings.simplefilter("ignore", UserWarning)
                 arr = np.loadtxt(p, delimiter="," if suffix == ".csv" else None, ndmin=2)
         elif suffix in (".pcd", ".ply"):
-            import open3d as o3d
+            from leafkit.io.pointclouds import read_point_cloud
 
-            # open3d prints a warning for a file it cannot parse and returns no points, and its
-            # PLY reader (RPly) writes to the C stderr and may return zeros for a truncated file:
-            # keep both quiet and say what went wrong in the one error line instead
-            with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error), _c_stderr() as said:
-                arr = np.asarray(o3d.io.read_point_cloud(str(p)).points)
-            if said:
-                raise FileFormatError(f"point file {p}: open3d cannot read it ({said[0]})")
-            if arr.size == 0:
-                raise FileFormatError(
-                    f"point file {p}: no points read (empty, or not a {suffix} file open3d can parse)"
-                )
+            # every PCD/PLY layout other tools write (open3d's own readers misread several)
+            arr = read_point_cloud(p).points
         else:
             raise FileFormatError(f"point file {p}: expected .npy, .txt, .csv, .xyz, .pcd or .ply, found {suffix!r}")
     except (ValueError, OSError, EOFError) as exc:

@@ -10,6 +10,7 @@ leaves a truncated file where a good one was expected.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import tempfile
@@ -20,6 +21,9 @@ from typing import IO, Any
 
 from leafkit.errors import OutputError
 
+#: errno values that mean the destination cannot take the data (disk full, quota, read-only file system)
+_WRITE_ERRNOS = frozenset(getattr(errno, n) for n in ("ENOSPC", "EDQUOT", "EFBIG", "EROFS") if hasattr(errno, n))
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
@@ -28,28 +32,56 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     For libraries that insist on writing a file by name (cv2.imwrite, cadquery
     exporters, papermill).  The temporary name keeps ``path``'s suffix so that
     writers that pick the format from the suffix still work.  On an exception
-    the temporary file is removed and ``path`` is left as it was.
+    the temporary file is removed and ``path`` is left as it was.  A full disk, a
+    quota or a read-only file system (while the block writes, or at the final
+    fsync and rename) is an :class:`~leafkit.errors.OutputError` naming ``path``.
+    When ``path`` is a symbolic link the file it points to is replaced, not the link.
     """
     path = Path(path)
+    if path.is_symlink():  # write through the link (a dangling one creates its target)
+        path = Path(os.path.realpath(path))
     if path.is_dir():
         raise OutputError(f"cannot write {path}: it is a folder (name a file inside it)")
     make_dir(path.parent)
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    try:  # the stem is shortened so that the temporary name stays within NAME_MAX when path's does
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem[:64]}.", suffix=f".tmp{path.suffix[:32]}",
+                                   dir=path.parent)
     except OSError as exc:
         raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
-        yield tmp_path
-        with open(tmp_path, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.chmod(tmp_path, _mode_for(path))
-        os.replace(tmp_path, path)
+        try:
+            yield tmp_path
+        except OSError as exc:
+            if isinstance(exc, OutputError) or exc.errno not in _WRITE_ERRNOS:
+                raise
+            raise OutputError(f"cannot write {path}: {exc.strerror or exc}; it is left as it was") from None
+        try:
+            with open(tmp_path, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.chmod(tmp_path, _mode_for(path))
+            os.replace(tmp_path, path)
+        except OSError as exc:
+            raise OutputError(f"cannot write {path}: {exc.strerror or exc}; it is left as it was") from None
+        _fsync_dir(path.parent)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
         raise
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (best effort: not every platform opens folders)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        with contextlib.suppress(OSError):
+            os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def make_dir(path: str | os.PathLike, what: str = "output folder") -> Path:
@@ -244,9 +276,26 @@ def _mode_for(path: Path) -> int:
     try:
         return path.stat().st_mode & 0o7777
     except FileNotFoundError:
-        umask = os.umask(0)
+        return 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    """The process umask, read without setting it where the system says it (Linux /proc): setting
+    it to read it back would, for that moment, give files other threads create the mode 0666/0777."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _umask_lock:
+        umask = os.umask(0o077)  # the safe value while it is read back
         os.umask(umask)
-        return 0o666 & ~umask
+    return umask
+
+
+_umask_lock = threading.Lock()
 
 
 @contextlib.contextmanager

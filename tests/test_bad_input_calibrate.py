@@ -259,9 +259,9 @@ def test_extrinsic_refuses_a_cloud_of_strings(lidar_session, tmp_path, capsys):
         ("archive.npy", lambda p: p.write_bytes(_npz_bytes()), [".npz archive"]),
         ("empty.txt", lambda p: p.write_text(""), ["no points"]),
         ("words.txt", lambda p: p.write_text("a b c\n"), ["cannot read"]),
-        ("junk.pcd", lambda p: p.write_text("garbage\n"), ["no points read"]),
-        ("junk.ply", lambda p: p.write_text("garbage\n"), ["cannot read it", "RPly"]),
-        ("cut.ply", lambda p: p.write_text(_PLY_HEAD + "1 2 3\n"), ["cannot read it", "RPly"]),
+        ("junk.pcd", lambda p: p.write_text("garbage\n"), ["expected a PCD header"]),
+        ("junk.ply", lambda p: p.write_text("garbage\n"), ["expected a PLY header"]),
+        ("cut.ply", lambda p: p.write_text(_PLY_HEAD + "1 2 3\n"), ["not a readable PLY file"]),
         ("folder.npy", lambda p: p.mkdir(), ["is a folder"]),
     ],
 )

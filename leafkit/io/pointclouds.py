@@ -1,10 +1,13 @@
-"""Point-cloud files: PLY and PCD (through open3d), and the reference-leaf text format.
+"""Point-cloud files: PLY and PCD, and the reference-leaf text format.
 
 * :func:`read_point_cloud` / :func:`write_point_cloud`: ``.ply`` and ``.pcd``,
-  ASCII or binary, with optional normals and colours (open3d.io does the
-  parsing; we add the checks open3d leaves out: it returns an empty cloud instead
-  of failing on a missing or malformed file).  Coordinates are written as given
-  (leafkit uses metres).
+  ASCII or binary, with optional normals and colours; other per-point fields are kept
+  in ``extra``.  PLY is read and written with plyfile.  PCD is read here with numpy
+  (LZF by python-neo-lzf) and written with open3d: open3d's PCD and PLY readers
+  return wrong values silently for many files other tools write (see
+  :func:`read_point_cloud`), and pypcd4 needs a POINTS line and parses ascii packed
+  colours through float32, which loses the low bits of PCL's integer ``rgb``.
+  Coordinates are written as given (leafkit uses metres).
 * :func:`read_reference_leaf`: the real leaf clouds of ../shared/reference/leaves
   (Ando, Ozasa & Guo 2021, MIT licence).  Comma-separated text, no header,
   millimetres: soybean files have 10 columns ``x, y, z, nx, ny, nz, r, g, b, w``
@@ -15,6 +18,8 @@
 
 from __future__ import annotations
 
+import io
+import re
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -34,7 +39,8 @@ class PointCloud:
     points: np.ndarray
     normals: np.ndarray | None = None
     colors: np.ndarray | None = None
-    extra: np.ndarray | None = None  # further per-point columns (reference leaves)
+    extra: np.ndarray | None = None  # further per-point columns (N, k): intensity, ring...
+    extra_names: tuple[str, ...] = ()  # the names of extra's columns
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -58,99 +64,238 @@ def _check_array(name: str, a, n: int | None) -> np.ndarray | None:
 
 
 def read_point_cloud(path: str | PathLike) -> PointCloud:
-    """Read a .ply or .pcd file (ASCII or binary)."""
-    import open3d as o3d
+    """Read a .ply or .pcd file (PLY ascii / binary little or big endian, PCD ascii / binary /
+    binary_compressed).
 
+    Read with plyfile (PLY) and numpy (PCD), not by open3d, whose readers return wrong values without a word for
+    files other tools write (double PCD fields read as zeros, PLY properties in another order than
+    x y z read as garbage, float PLY colours divided by 255, PCD ascii ``rgb`` written as an
+    integer misread).  Points keep the file's order, organized clouds (WIDTH x HEIGHT) row by row,
+    NaN points included.  Normals: ``nx ny nz`` (PLY) or ``normal_x normal_y normal_z``.  Colours
+    in 0..1: PLY ``red green blue`` (integers scaled by their type's maximum, floats taken as
+    0..1, or as 0..255 when one exceeds 1), PCD ``rgb``/``rgba`` packed in a float or an integer.
+    Every other per-point value (intensity, ring, alpha, curvature...; a field of COUNT k gives k
+    columns ``name[i]``) is kept in ``extra``, named by ``extra_names``; PCD padding ``_`` is dropped.
+    """
     path = Path(path)
-    _suffix(path)
+    suffix = _suffix(path)
     if not path.is_file():
         raise DataNotFound(f"point-cloud file {path} does not exist")
-    with open(path, "rb") as fh:  # the header only: the points are open3d's to read
-        head = fh.read(_HEADER_BYTES)
-    want = b"ply" if path.suffix.lower() == ".ply" else None
-    if want is not None and not head.startswith(want):
-        raise FileFormatError(f"point-cloud file {path}: expected a PLY header ('ply'), found {head[:16]!r}")
-    if want is None and not any(k in head for k in (b"VERSION", b"FIELDS", b"# .PCD")):
-        raise FileFormatError(f"point-cloud file {path}: expected a PCD header (VERSION/FIELDS), found {head[:16]!r}")
-    _check_declared_size(path, head, path.stat().st_size)
-    pc = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
-    pts = np.asarray(pc.points, dtype=np.float64)
-    if pts.shape[0] == 0 and path.stat().st_size > 200:
-        raise FileFormatError(f"point-cloud file {path}: no points could be read (malformed or unsupported fields)")
-    normals = np.asarray(pc.normals, dtype=np.float64) if pc.has_normals() else None
-    colors = np.asarray(pc.colors, dtype=np.float64) if pc.has_colors() else None
-    return PointCloud(pts.copy(), None if normals is None else normals.copy(), None if colors is None else colors.copy())
-
-
-_PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
-              "int": 4, "uint": 4, "float": 4, "int32": 4, "uint32": 4, "float32": 4, "double": 8, "float64": 8}
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise FileFormatError(f"point-cloud file {path} cannot be read: {exc.strerror or exc}") from None
+    return _read_ply(path, data) if suffix == ".ply" else _read_pcd(path, data)
 
 
 _HEADER_BYTES = 65536  # a PLY or PCD header is a few hundred bytes
 
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+_PLY_NORMALS = (("nx", "ny", "nz"), ("normal_x", "normal_y", "normal_z"))
+_PLY_COLORS = (("red", "green", "blue"), ("diffuse_red", "diffuse_green", "diffuse_blue"), ("r", "g", "b"))
 
-def _check_declared_size(path: Path, data: bytes, file_size: int) -> None:
-    """FileFormatError when the header declares no point count, or more points than the file can hold.
 
-    ``data`` is the file's first bytes (its header), ``file_size`` its size in bytes.
+def _bad(path: Path, what: str) -> FileFormatError:
+    return FileFormatError(f"point-cloud file {path}: {what}")
 
-    open3d trusts the header: a PCD with no POINTS line allocates millions of garbage points and a
-    truncated PLY comes back padded, with only a message on stderr.  Written here because neither
-    open3d nor another kept library checks a point-cloud header against the file's size.
-    """
-    ply = path.suffix.lower() == ".ply"
-    end = data.find(b"end_header\n" if ply else b"\nDATA ")
-    if end < 0:
-        raise FileFormatError(f"point-cloud file {path}: no {'end_header' if ply else 'DATA'} line ends the header")
-    if ply:
-        body_start = end + len(b"end_header\n")
-    else:
-        nl = data.find(b"\n", end + 1)
-        body_start = file_size if nl < 0 else nl + 1
-    header = data[:body_start].decode("latin-1").splitlines()
-    n, fmt, point_bytes, in_vertex = None, "ascii", 0, False
-    sizes, counts = [], []
-    for line in header:
-        f = line.split()
-        if ply and f[:1] == ["element"]:
-            in_vertex = f[1:2] == ["vertex"]
-            if in_vertex and len(f) == 3:
-                n = f[2]
-        elif ply and f[:1] == ["property"] and in_vertex and len(f) == 3:
-            point_bytes += _PLY_SIZES.get(f[1], 0)
-        elif ply and f[:1] == ["format"] and len(f) >= 2:
-            fmt = "ascii" if f[1] == "ascii" else "binary"
-        elif not ply and f[:1] == ["POINTS"] and len(f) == 2:
-            n = f[1]
-        elif not ply and f[:1] == ["DATA"] and len(f) == 2:
-            fmt = f[1]
-        elif not ply and f[:1] == ["SIZE"]:
-            sizes = f[1:]
-        elif not ply and f[:1] == ["COUNT"]:
-            counts = f[1:]
-    if not ply:
-        try:
-            point_bytes = sum(int(a) * int(b) for a, b in zip(sizes, counts or ["1"] * len(sizes)))
-        except ValueError:
-            point_bytes = 0
+
+def _cloud(path: Path, cols: dict[str, np.ndarray], kinds: dict[str, str], normal_names, color_names,
+           colors: np.ndarray | None = None) -> PointCloud:
+    """A PointCloud from named per-point columns (``kinds``: numpy kind and size of each, e.g. 'u1')."""
+    missing = [c for c in "xyz" if c not in cols]
+    if missing:
+        raise _bad(path, f"no {'/'.join(missing)} values (fields found: {' '.join(cols) or 'none'})")
+    used = {"x", "y", "z"}
+    pts = np.column_stack([cols[c].astype(np.float64) for c in "xyz"])
+    normals = None
+    for names in normal_names:
+        if all(n in cols for n in names):
+            normals = np.column_stack([cols[n].astype(np.float64) for n in names])
+            used.update(names)
+            break
+    if colors is None:
+        for names in color_names:
+            if all(n in cols for n in names):
+                c = np.column_stack([cols[n].astype(np.float64) for n in names])
+                kind = kinds[names[0]]
+                if kind[0] in "iu":
+                    c = c / float(np.iinfo(np.dtype(kind)).max)
+                elif c.size and np.nanmax(c) > 1:  # float colours written on a 0..255 scale
+                    c = c / 255.0
+                colors = c
+                used.update(names)
+                break
+    rest = [n for n in cols if n not in used]
+    extra = np.column_stack([cols[n].astype(np.float64) for n in rest]) if rest else None
+    return PointCloud(pts, normals, colors, extra, tuple(rest))
+
+
+def _read_ply(path: Path, data: bytes) -> PointCloud:
+    """PLY through plyfile: any format, property order and type, other elements, comments."""
+    import plyfile
+
+    if not re.match(rb"ply\r?\n", data):
+        raise _bad(path, f"expected a PLY header ('ply'), found {data[:16]!r}")
+    if b"\r\n" in data[:_HEADER_BYTES].split(b"end_header", 1)[0]:
+        # Windows line endings in the header (open3d and CloudCompare read them; plyfile does not)
+        head, sep, body = data.partition(b"end_header\r\n")
+        if sep:
+            data = head.replace(b"\r\n", b"\n") + b"end_header\n" + body
     try:
-        n = int(n)
-    except (TypeError, ValueError):
-        raise FileFormatError(f"point-cloud file {path}: the header declares no point count "
-                              f"({'element vertex N' if ply else 'POINTS N'})") from None
-    body = file_size - body_start
-    need = n * (max(point_bytes, 12) if fmt == "binary" else 6)  # the fields' bytes, or "0 0 0\n" at the least
-    if n < 0 or (fmt in ("ascii", "binary") and body < need):
-        raise FileFormatError(f"point-cloud file {path}: the header declares {n} points but the file holds "
-                              f"{body} bytes of data, too few for them (truncated?)")
+        ply = plyfile.PlyData.read(io.BytesIO(data))
+    except (plyfile.PlyParseError, plyfile.PlyHeaderParseError, ValueError, EOFError, IndexError) as exc:
+        first = " ".join(str(exc).split())[:160] or type(exc).__name__
+        raise _bad(path, f"not a readable PLY file ({first}; truncated?)") from None
+    if "vertex" not in ply:
+        raise _bad(path, "the header declares no 'element vertex N'")
+    vertex = ply["vertex"]
+    table = vertex.data
+    if any(isinstance(p, plyfile.PlyListProperty) for p in vertex.properties):
+        raise _bad(path, "list properties in the vertex element are not supported")
+    names = [p.name for p in vertex.properties]
+    cols = {n: np.asarray(table[n]) for n in names}
+    kinds = {n: np.dtype(table.dtype[n]).newbyteorder("=").str[1:] for n in names}
+    return _cloud(path, cols, kinds, _PLY_NORMALS, _PLY_COLORS)
+
+
+_PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4", ("I", 8): "i8",
+              ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}
+
+
+def _read_pcd(path: Path, data: bytes) -> PointCloud:
+    head: dict[str, list[str]] = {}
+    off = 0
+    while "DATA" not in head:
+        nl = data.find(b"\n", off)
+        if nl < 0 or nl > _HEADER_BYTES:
+            if not head.keys() & {"VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "POINTS"}:
+                raise _bad(path, f"expected a PCD header (VERSION/FIELDS), found {data[:16]!r}")
+            raise _bad(path, "no DATA line ends the header")
+        line, off = data[off:nl].decode("latin-1").strip(), nl + 1
+        if line and not line.startswith("#"):
+            key, *vals = line.split()
+            head[key.upper()] = vals
+    fields = head.get("FIELDS") or head.get("COLUMNS")
+    if not fields:
+        raise _bad(path, f"expected a PCD header (VERSION/FIELDS), found {data[:16]!r}")
+    sizes, types = head.get("SIZE", []), head.get("TYPE", [])
+    counts = head.get("COUNT", ["1"] * len(fields))
+    if not len(fields) == len(sizes) == len(types) == len(counts):
+        raise _bad(path, f"FIELDS, SIZE, TYPE and COUNT must list as many entries ({len(fields)}, {len(sizes)}, "
+                         f"{len(types)}, {len(counts)})")
+    try:
+        width = int(head.get("WIDTH", ["0"])[0])
+        height = int(head.get("HEIGHT", ["1"])[0])
+        n = int(head["POINTS"][0]) if "POINTS" in head else width * height
+        dts = [_PCD_TYPES[(t.upper(), int(s))] for t, s in zip(types, sizes, strict=True)]
+        counts = [int(c) for c in counts]
+    except (KeyError, ValueError, IndexError):
+        raise _bad(path, f"header not understood (SIZE {' '.join(sizes)}; TYPE {' '.join(types)}; COUNT "
+                         f"{' '.join(head.get('COUNT', []))}; WIDTH/HEIGHT/POINTS must be whole numbers)") from None
+    if n < 0 or min(counts, default=1) < 1:
+        raise _bad(path, "POINTS and COUNT must not be negative or zero")
+    keys = [f if f != "_" else f"_{i}" for i, f in enumerate(fields)]  # padding fields may repeat
+    if len(set(keys)) != len(keys):
+        raise _bad(path, f"FIELDS repeats a name ({' '.join(fields)})")
+    dt = np.dtype([(k, "<" + t, (c,)) if c > 1 else (k, "<" + t) for k, t, c in zip(keys, dts, counts, strict=True)])
+    mode = (head["DATA"] or [""])[0].lower()
+    if mode == "ascii":
+        rows = [ln for ln in data[off:].splitlines() if ln.strip()][:n]
+        if len(rows) < n:
+            raise _bad(path, f"the header declares {n} points but the file holds {len(rows)} rows (truncated?)")
+        try:
+            table = (np.loadtxt(io.BytesIO(b"\n".join(rows)), dtype=np.float64, ndmin=2) if n
+                     else np.zeros((0, sum(counts))))
+        except ValueError as exc:
+            raise _bad(path, f"rows are not {sum(counts)} numbers each ({exc})") from None
+        if table.shape[1] != sum(counts):
+            raise _bad(path, f"rows hold {table.shape[1]} values, the header declares {sum(counts)}")
+        # the text's values, not rounded to the declared float32 (except packed colours, kept as bits)
+        arr = np.zeros(n, [(k, "<f4" if k in ("rgb", "rgba") and t == "f4" else "<f8", (c,)) if c > 1 else
+                           (k, "<f4" if k in ("rgb", "rgba") and t == "f4" else "<f8")
+                           for k, t, c in zip(keys, dts, counts, strict=True)])
+        at = 0
+        for k, t, c in zip(keys, dts, counts, strict=True):
+            v = table[:, at:at + c].reshape(n, c) if c > 1 else table[:, at]
+            at += c
+            if k in ("rgb", "rgba") and t == "f4":  # packed colour: PCL writes its bits as an integer
+                v = np.asarray(v, dtype=np.float64)
+                whole = np.isfinite(v) & (v == np.round(v)) & (v >= 0) & (v < 2 ** 32)
+                bits = np.where(whole, np.where(whole, v, 0).astype(np.uint64).astype(np.uint32),
+                                v.astype(np.float32).view(np.uint32))
+                arr[k] = bits.view(np.float32)
+            else:
+                arr[k] = v
+    elif mode == "binary":
+        if off + n * dt.itemsize > len(data):
+            raise _bad(path, f"the header declares {n} points of {dt.itemsize} bytes but the file holds "
+                             f"{len(data) - off} bytes for them (truncated?)")
+        arr = np.frombuffer(data, dt, n, off)
+    elif mode == "binary_compressed":
+        if off + 8 > len(data):
+            raise _bad(path, "binary_compressed data without its sizes (truncated?)")
+        csize, usize = (int(v) for v in np.frombuffer(data, "<u4", 2, off))
+        if off + 8 + csize > len(data):
+            raise _bad(path, f"binary_compressed data of {csize} bytes, the file holds {len(data) - off - 8} "
+                             "(truncated?)")
+        if usize != n * dt.itemsize:
+            raise _bad(path, f"binary_compressed data unpacks to {usize} bytes, {n} points need {n * dt.itemsize}")
+        if usize > 90 * csize + 64:  # LZF packs at most 264 bytes into 3: a corrupt size, not a huge cloud
+            raise _bad(path, f"binary_compressed data of {csize} bytes cannot unpack to {usize} (corrupt)")
+        raw = _lzf_decompress(data[off + 8:off + 8 + csize], usize, path)
+        arr = np.zeros(n, dt)
+        at = 0
+        for k in keys:  # stored field by field: all x, then all y...
+            sub = dt[k]
+            arr[k] = np.frombuffer(raw, sub, n, at)
+            at += n * sub.itemsize
+    else:
+        raise _bad(path, f"DATA must be ascii, binary or binary_compressed, got {mode!r}")
+    cols: dict[str, np.ndarray] = {}
+    kinds: dict[str, str] = {}
+    colors = None
+    for k, f, t, c in zip(keys, fields, dts, counts, strict=True):
+        if f == "_":
+            continue
+        if f in ("rgb", "rgba") and c == 1 and t in ("f4", "u4", "i4") and colors is None:
+            a = np.ascontiguousarray(arr[k])
+            bits = a.view(np.uint32) if a.dtype == np.float32 else (a.astype(np.int64) & 0xFFFFFFFF).astype(np.uint32)
+            colors = np.column_stack([(bits >> s) & 255 for s in (16, 8, 0)]).astype(np.float64) / 255.0
+            if f == "rgba":
+                cols["alpha"], kinds["alpha"] = ((bits >> 24) & 255).astype(np.float64), "u1"
+            continue
+        if c == 1:
+            cols[f], kinds[f] = arr[k], t
+        else:
+            for i in range(c):
+                cols[f"{f}[{i}]"], kinds[f"{f}[{i}]"] = arr[k][:, i], t
+    return _cloud(path, cols, kinds, (("normal_x", "normal_y", "normal_z"),), (), colors)
+
+
+def _lzf_decompress(src: bytes, size: int, path: Path) -> bytes:
+    """LZF (liblzf, as PCL's binary_compressed uses it) -> ``size`` bytes; FileFormatError when corrupt."""
+    import lzf  # python-neo-lzf: liblzf's own C code
+
+    try:
+        out = lzf.decompress(src, size)
+    except (ValueError, TypeError):
+        out = None
+    if out is None or len(out) != size:
+        raise _bad(path, "binary_compressed data is corrupt (LZF stream does not decode to the declared size)")
+    return bytes(out)
 
 
 def write_point_cloud(path: str | PathLike, points, normals=None, colors=None, binary: bool = True) -> Path:
-    """Write points (N, 3) [+ normals (N, 3), colours (N, 3) in 0..1] as .ply or .pcd, atomically."""
-    import open3d as o3d
+    """Write points (N, 3) [+ normals (N, 3), colours (N, 3) in 0..1] as .ply or .pcd, atomically.
 
+    PLY (written here): coordinates and normals as double, in full precision in ascii too, colours
+    as uchar.  PCD (open3d, the PCL convention): float32 fields, so points whose coordinates float32
+    cannot hold to 0.1 mm (beyond about 1.6 km from the origin) are refused instead of rounded.
+    """
     path = Path(path)
-    _suffix(path)
+    suffix = _suffix(path)
     P = _check_array("points", points, None)
     n = P.shape[0]
     N = _check_array("normals", normals, n)
@@ -159,6 +304,18 @@ def write_point_cloud(path: str | PathLike, points, normals=None, colors=None, b
         raise InvalidParameter("colors must be finite numbers in 0..1")
     if N is not None and not np.isfinite(N).all():
         raise InvalidParameter("normals must be finite numbers")
+    if suffix == ".ply":
+        _write_ply(path, P, N, C, binary)
+        return path
+    finite = P[np.isfinite(P)]
+    loss = float(np.abs(finite.astype(np.float32).astype(np.float64) - finite).max(initial=0))
+    if loss > 1e-4:
+        raise InvalidParameter(f"points reach {np.abs(finite).max():.6g}: a .pcd stores float32, which would move "
+                               f"them by up to {loss:.3g}; write a .ply (double) or subtract an origin first")
+    if n == 0:
+        raise InvalidParameter("a .pcd needs at least one point (open3d writes no empty cloud); write a .ply")
+    import open3d as o3d
+
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
     if N is not None:
         pc.normals = o3d.utility.Vector3dVector(N)
@@ -168,6 +325,31 @@ def write_point_cloud(path: str | PathLike, points, normals=None, colors=None, b
         if not o3d.io.write_point_cloud(str(tmp), pc, write_ascii=not binary):
             raise FileFormatError(f"could not write point-cloud file {path}")
     return path
+
+
+def _write_ply(path: Path, P: np.ndarray, N: np.ndarray | None, C: np.ndarray | None, binary: bool) -> None:
+    """PLY through plyfile: doubles for coordinates and normals (ascii keeps every digit), uchar colours."""
+    import plyfile
+
+    from leafkit.fsutil import atomic_write
+
+    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    if N is not None:
+        fields += [("nx", "<f8"), ("ny", "<f8"), ("nz", "<f8")]
+    if C is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    table = np.zeros(P.shape[0], fields)
+    for i, c in enumerate("xyz"):
+        table[c] = P[:, i]
+        if N is not None:
+            table["n" + c] = N[:, i]
+    if C is not None:
+        rgb = np.round(C * 255).astype(np.uint8)
+        table["red"], table["green"], table["blue"] = rgb.T
+    ply = plyfile.PlyData([plyfile.PlyElement.describe(table, "vertex")], text=not binary, byte_order="<",
+                          comments=["written by leafkit"])
+    with atomic_write(path, "wb") as fh:
+        ply.write(fh)
 
 
 def read_reference_leaf(path: str | PathLike) -> PointCloud:
@@ -193,7 +375,7 @@ def read_reference_leaf(path: str | PathLike) -> PointCloud:
         colors = data[:, 6:9]
     if data.shape[1] == 10:
         extra = data[:, 9:10]
-    return PointCloud(pts, normals, colors, extra)
+    return PointCloud(pts, normals, colors, extra, ("w",) if extra is not None else ())
 
 
 def reference_leaves(species: str | None = None) -> list[Path]:
