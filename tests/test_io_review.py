@@ -280,3 +280,17 @@ def test_rename_is_made_durable(tmp_path, monkeypatch):
     with atomic_write(tmp_path / "d.txt") as fh:
         fh.write("1")
     assert synced == [False, True]  # the file, then its folder (the rename)
+
+
+def test_a_frame_written_again_without_depth_or_truth_does_not_keep_the_old_ones(tmp_path):
+    from leafkit.io import dataset as layout
+
+    rng = np.random.default_rng(0)
+    old_rgb = rng.integers(0, 255, (4, 4, 3), dtype=np.uint8)
+    layout.write_frame(tmp_path, "train", "f", old_rgb, depth_mm=np.full((4, 4), 500, np.uint16),
+                       truth={"synthetic": True, "seed": 1})
+    new_rgb = rng.integers(0, 255, (8, 8, 3), dtype=np.uint8)
+    layout.write_frame(tmp_path, "train", "f", new_rgb)
+    rec = layout.read_frame(tmp_path, "train", "f")
+    assert np.array_equal(rec.rgb, new_rgb)
+    assert rec.depth_mm is None and rec.truth is None  # not the 4 x 4 depth and the truth of the old frame

@@ -194,7 +194,9 @@ def write_frame(
     boxes : (N, 4) xyxy colour-image pixels of class ``classes`` (default all 0).
     ``name`` is a file stem (no folder).  The colour image, which makes the frame
     part of the data set (:func:`list_frames`), is written last, so an interrupted
-    call never leaves a frame listed without its depth, labels or truth.
+    call never leaves a frame listed without its depth, labels or truth.  Writing a frame again
+    replaces all of it: a depth image or truth file of the earlier frame that this call does not
+    give is removed.
     """
     import cv2
 
@@ -220,6 +222,11 @@ def write_frame(
         except (TypeError, ValueError) as exc:
             raise InvalidParameter(f"truth of frame {name!r} is not JSON ({exc})") from None
     opts = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
+    # a frame written again without depth or truth loses the earlier frame's: read_frame would pair them
+    # with the new image
+    for key, given in (("depth", d is not None), ("truth", truth_text is not None)):
+        if not given:
+            paths[key].unlink(missing_ok=True)
     if d is not None:
         _imwrite(paths["depth"], d, opts)
     with atomic_write(paths["label"]) as fh:
