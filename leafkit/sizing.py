@@ -380,8 +380,11 @@ def force_monte_carlo(
     """Probability that a solenoid of ``capacity_N`` punches a random leaf.
 
     Thickness ~ Normal(127.82 um, 9.12 um) (Table 2.1, no shading), truncated at > 0;
-    PSS drawn uniformly from the 18 cells of Table 2.2 plus Normal noise with the spread of
-    the cells within their internode (a crude but data-driven model of an unseen leaf).
+    PSS drawn uniformly from the 18 cells of Table 2.2 plus Normal noise with half the spread
+    of the cells within their internode (the mean of the internodes' standard deviations): the
+    drawn cell already carries the spread between cells, so the noise only smooths the 18 values
+    into a density instead of adding that spread a second time (a crude but data-driven model of
+    an unseen leaf).
     """
     positive("capacity", capacity_N, "N")
     positive("sample diameter", diameter_m, "m")
