@@ -222,7 +222,7 @@ def test_point_cloud_headers_are_checked_against_the_file(tmp_path):
     data = (tmp_path / "good1.ply").read_bytes()
     short = tmp_path / "short.ply"
     short.write_bytes(data[: len(data) - 300])  # the last 25 points cut off
-    with pytest.raises(FileFormatError, match="declares 50 points but the file holds .* bytes .*truncated"):
+    with pytest.raises(FileFormatError, match=r"short.ply: .*vertex.*row 37: early end-of-file; truncated"):
         read_point_cloud(short)
     with pytest.raises(InvalidParameter, match="colors must be finite numbers in 0..1"):
         write_point_cloud(tmp_path / "c.ply", pts, colors=np.full((50, 3), np.nan))

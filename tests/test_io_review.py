@@ -294,3 +294,41 @@ def test_a_frame_written_again_without_depth_or_truth_does_not_keep_the_old_ones
     rec = layout.read_frame(tmp_path, "train", "f")
     assert np.array_equal(rec.rgb, new_rgb)
     assert rec.depth_mm is None and rec.truth is None  # not the 4 x 4 depth and the truth of the old frame
+
+
+def test_binary_bodies_are_read_from_the_file_not_through_python_bytes(tmp_path, monkeypatch):
+    # a LiDAR session can be GBs: only the header is read in Python, the body by numpy / plyfile
+    import builtins
+
+    pts = np.random.default_rng(4).normal(size=(30000, 3))
+    ply = write_point_cloud(tmp_path / "big.ply", pts)
+    t = _xyz(n=30000)
+    _pcd(tmp_path / "big.pcd", t, "binary")
+    real_open, reads = builtins.open, []
+
+    class Spy:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def read(self, n=-1):
+            out = self.fh.read(n)
+            reads.append(len(out))
+            return out
+
+        def __getattr__(self, name):
+            return getattr(self.fh, name)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *a):
+            self.fh.close()
+
+    def spy_open(file, mode="r", *a, **k):
+        fh = real_open(file, mode, *a, **k)
+        return Spy(fh) if str(file).startswith(str(tmp_path)) and "b" in mode and "r" in mode else fh
+
+    monkeypatch.setattr(builtins, "open", spy_open)
+    assert np.array_equal(read_point_cloud(ply).points, pts)
+    assert np.allclose(read_point_cloud(tmp_path / "big.pcd").points, np.column_stack([t["x"], t["y"], t["z"]]))
+    assert reads and max(reads) <= 65537  # the header's bytes, never the 720 kB body

@@ -23,6 +23,7 @@ import re
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -81,11 +82,20 @@ def read_point_cloud(path: str | PathLike) -> PointCloud:
     suffix = _suffix(path)
     if not path.is_file():
         raise DataNotFound(f"point-cloud file {path} does not exist")
-    try:
-        data = path.read_bytes()
+    try:  # the header only: the data is read by numpy / plyfile from the file (a cloud may be GBs)
+        with open(path, "rb") as fh:
+            head = fh.read(_HEADER_BYTES + 1)
+        size = path.stat().st_size
+        return _read_ply(path, head) if suffix == ".ply" else _read_pcd(path, head, size)
     except OSError as exc:
         raise FileFormatError(f"point-cloud file {path} cannot be read: {exc.strerror or exc}") from None
-    return _read_ply(path, data) if suffix == ".ply" else _read_pcd(path, data)
+
+
+def _read_range(path: Path, offset: int, count: int | None = None) -> bytes:
+    """``count`` bytes of ``path`` from ``offset`` (to the end when None)."""
+    with open(path, "rb") as fh:
+        fh.seek(offset)
+        return fh.read() if count is None else fh.read(count)
 
 
 _HEADER_BYTES = 65536  # a PLY or PCD header is a few hundred bytes
@@ -132,19 +142,20 @@ def _cloud(path: Path, cols: dict[str, np.ndarray], kinds: dict[str, str], norma
     return PointCloud(pts, normals, colors, extra, tuple(rest))
 
 
-def _read_ply(path: Path, data: bytes) -> PointCloud:
+def _read_ply(path: Path, head: bytes) -> PointCloud:
     """PLY through plyfile: any format, property order and type, other elements, comments."""
     import plyfile
 
-    if not re.match(rb"ply\r?\n", data):
-        raise _bad(path, f"expected a PLY header ('ply'), found {data[:16]!r}")
-    if b"\r\n" in data[:_HEADER_BYTES].split(b"end_header", 1)[0]:
+    if not re.match(rb"ply\r?\n", head):
+        raise _bad(path, f"expected a PLY header ('ply'), found {head[:16]!r}")
+    source: Any = str(path)  # plyfile maps a binary body from the file
+    if b"\r\n" in head.split(b"end_header", 1)[0]:
         # Windows line endings in the header (open3d and CloudCompare read them; plyfile does not)
-        head, sep, body = data.partition(b"end_header\r\n")
+        top, sep, body = _read_range(path, 0).partition(b"end_header\r\n")
         if sep:
-            data = head.replace(b"\r\n", b"\n") + b"end_header\n" + body
+            source = io.BytesIO(top.replace(b"\r\n", b"\n") + b"end_header\n" + body)
     try:
-        ply = plyfile.PlyData.read(io.BytesIO(data))
+        ply = plyfile.PlyData.read(source)
     except (plyfile.PlyParseError, plyfile.PlyHeaderParseError, ValueError, EOFError, IndexError) as exc:
         first = " ".join(str(exc).split())[:160] or type(exc).__name__
         raise _bad(path, f"not a readable PLY file ({first}; truncated?)") from None
@@ -164,7 +175,8 @@ _PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("
               ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}
 
 
-def _read_pcd(path: Path, data: bytes) -> PointCloud:
+def _read_pcd(path: Path, data: bytes, size: int) -> PointCloud:
+    """PCD: ``data`` is the file's first bytes (the header), ``size`` its length."""
     head: dict[str, list[str]] = {}
     off = 0
     while "DATA" not in head:
@@ -194,6 +206,8 @@ def _read_pcd(path: Path, data: bytes) -> PointCloud:
     except (KeyError, ValueError, IndexError):
         raise _bad(path, f"header not understood (SIZE {' '.join(sizes)}; TYPE {' '.join(types)}; COUNT "
                          f"{' '.join(head.get('COUNT', []))}; WIDTH/HEIGHT/POINTS must be whole numbers)") from None
+    if "POINTS" not in head and "WIDTH" not in head:
+        raise _bad(path, "the header declares no point count (POINTS, or WIDTH and HEIGHT)")
     if n < 0 or min(counts, default=1) < 1:
         raise _bad(path, "POINTS and COUNT must not be negative or zero")
     keys = [f if f != "_" else f"_{i}" for i, f in enumerate(fields)]  # padding fields may repeat
@@ -202,7 +216,7 @@ def _read_pcd(path: Path, data: bytes) -> PointCloud:
     dt = np.dtype([(k, "<" + t, (c,)) if c > 1 else (k, "<" + t) for k, t, c in zip(keys, dts, counts, strict=True)])
     mode = (head["DATA"] or [""])[0].lower()
     if mode == "ascii":
-        rows = [ln for ln in data[off:].splitlines() if ln.strip()][:n]
+        rows = [ln for ln in _read_range(path, off).splitlines() if ln.strip()][:n]
         if len(rows) < n:
             raise _bad(path, f"the header declares {n} points but the file holds {len(rows)} rows (truncated?)")
         try:
@@ -229,22 +243,22 @@ def _read_pcd(path: Path, data: bytes) -> PointCloud:
             else:
                 arr[k] = v
     elif mode == "binary":
-        if off + n * dt.itemsize > len(data):
+        if off + n * dt.itemsize > size:
             raise _bad(path, f"the header declares {n} points of {dt.itemsize} bytes but the file holds "
-                             f"{len(data) - off} bytes for them (truncated?)")
-        arr = np.frombuffer(data, dt, n, off)
+                             f"{size - off} bytes for them (truncated?)")
+        arr = np.fromfile(path, dt, n, offset=off) if n else np.zeros(0, dt)
     elif mode == "binary_compressed":
-        if off + 8 > len(data):
+        if off + 8 > size:
             raise _bad(path, "binary_compressed data without its sizes (truncated?)")
-        csize, usize = (int(v) for v in np.frombuffer(data, "<u4", 2, off))
-        if off + 8 + csize > len(data):
-            raise _bad(path, f"binary_compressed data of {csize} bytes, the file holds {len(data) - off - 8} "
+        csize, usize = (int(v) for v in np.frombuffer(_read_range(path, off, 8), "<u4", 2))
+        if off + 8 + csize > size:
+            raise _bad(path, f"binary_compressed data of {csize} bytes, the file holds {size - off - 8} "
                              "(truncated?)")
         if usize != n * dt.itemsize:
             raise _bad(path, f"binary_compressed data unpacks to {usize} bytes, {n} points need {n * dt.itemsize}")
         if usize > 90 * csize + 64:  # LZF packs at most 264 bytes into 3: a corrupt size, not a huge cloud
             raise _bad(path, f"binary_compressed data of {csize} bytes cannot unpack to {usize} (corrupt)")
-        raw = _lzf_decompress(data[off + 8:off + 8 + csize], usize, path)
+        raw = _lzf_decompress(_read_range(path, off + 8, csize), usize, path)
         arr = np.zeros(n, dt)
         at = 0
         for k in keys:  # stored field by field: all x, then all y...
