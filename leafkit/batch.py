@@ -996,9 +996,9 @@ def detector_operating_point(weights: str | os.PathLike) -> float:
         from leafkit.detect.infer import load_checkpoint
 
         meta = load_checkpoint(weights)
-    cfg = meta.get("config") if isinstance(meta, dict) else None
-    value = cfg.get("score_threshold") if isinstance(cfg, dict) else None
-    return 0.5 if value is None else float(value)
+    from leafkit.detect.infer import operating_point
+
+    return operating_point(meta)
 
 
 @dataclass

@@ -101,3 +101,26 @@ def test_detector_boxes_go_through_fusion(dataset, capsys, monkeypatch, tmp_path
     out = json.loads(capsys.readouterr().out)
     assert out["boxes"] == "detector" and [lf["score"] for lf in out["leaves"]] == [0.9, 0.7]
     assert calls == {"shape": f.rgb.shape, "conf": 0.6}
+
+
+def test_detector_boxes_default_to_the_detectors_operating_point(dataset, capsys, monkeypatch, tmp_path):
+    """Without --score-threshold, fuse keeps boxes at the score the detector was trained for (as batch does)."""
+    infer = pytest.importorskip("leafkit.detect.infer")
+    root, f = dataset
+    weights = tmp_path / "model.pt"
+    weights.write_bytes(b"stand-in")
+    calls = {}
+
+    class StandIn:
+        def __init__(self, meta):
+            self.meta = meta
+
+        def predict(self, image, conf_threshold=None):
+            calls.setdefault("conf", []).append(conf_threshold)
+            return f.boxes(targets_only=False)[:1], np.array([0.3])
+
+    for meta, want in (({"config": {"score_threshold": 0.25}}, 0.25), ({}, 0.5)):
+        monkeypatch.setattr(infer.Detector, "load", classmethod(lambda cls, path, m=meta, **kw: StandIn(m)))
+        assert main(["fuse", str(root / "images" / "test" / "f0.png"), "--boxes", str(weights), "--json"]) == 0
+        capsys.readouterr()
+        assert calls["conf"][-1] == want

@@ -23,7 +23,9 @@ def register(sub) -> None:
     p.add_argument("--boxes", required=True, metavar="truth|WEIGHTS", help="'truth' or a detector weights file")
     p.add_argument("--index", type=nonneg_int, default=None, help="frame index in a recording (default 0)")
     p.add_argument("--rig", metavar="YAML", help="camera rig file (default: the dataset's rig.yaml, else the thesis D435i)")
-    p.add_argument("--score-threshold", type=score_threshold, default=0.5, help="detector boxes below this score are dropped")
+    p.add_argument("--score-threshold", type=score_threshold, default=None,
+                   help="detector boxes below this score are dropped (default: the detector's operating point "
+                        "from training, else 0.5; as leafkit batch and evaluate synthetic)")
     p.add_argument("--max-depth", type=positive_float, default=None, help="drop points farther than this (m); default 1.0")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
@@ -134,9 +136,11 @@ def run(args) -> int:
             raise DataNotFound(f"--boxes {args.boxes!r} is a folder; name the detector weights file in it (model.pt)")
         if not weights.is_file():
             raise DataNotFound(f"--boxes {args.boxes!r}: expected 'truth' or a detector weights file, found neither")
-        from leafkit.detect.infer import Detector  # lazily: torch is heavy
+        from leafkit.detect.infer import Detector, operating_point  # lazily: torch is heavy
 
-        boxes, scores = Detector.load(weights).predict(rgb, conf_threshold=args.score_threshold)
+        det = Detector.load(weights)
+        threshold = operating_point(det.meta) if args.score_threshold is None else args.score_threshold
+        boxes, scores = det.predict(rgb, conf_threshold=threshold)
         boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
         scores = np.asarray(scores, dtype=float).ravel()
     params = FusionParams() if args.max_depth is None else FusionParams(max_depth=args.max_depth)

@@ -183,6 +183,14 @@ def _conf(value) -> float:
 MIN_SIDE = 8
 
 
+def operating_point(meta) -> float:
+    """The score threshold a checkpoint's detector is meant to be used at: its training
+    configuration's ``score_threshold`` (``leafkit train`` stores it), else 0.5."""
+    cfg = meta.get("config") if isinstance(meta, dict) else None
+    value = cfg.get("score_threshold") if isinstance(cfg, dict) else None
+    return 0.5 if value is None else float(value)
+
+
 def check_image(image: np.ndarray, name: str = "image", min_side: int = MIN_SIDE) -> np.ndarray:
     """The (H, W, 3) uint8 RGB view of ``image`` a :class:`Detector` takes; InvalidParameter naming
     ``name`` otherwise.  A grey (H, W) image is repeated into three channels and an alpha channel dropped.
