@@ -110,3 +110,50 @@ def test_a_leafkit_error_in_ipython_shows_one_line_not_a_traceback(capsys):
     shell.run_cell("def deep():\n    raise ValueError('a bug')\ndeep()")
     other = re.sub(r"\x1b\[[0-9;]*m", "", capsys.readouterr().out)
     assert "ValueError: a bug" in other and "deep()" in other and len(other.splitlines()) > 5
+
+
+# Notebooks 04 and 05 (review of chapter 3 and 4.3-4.5): the same one-line check in their setup cells.
+# notebook -> bad values a student might type, and what the message must name
+BAD_VALUES_04_05 = {
+    "04_detection_training": [({"mode": "fast"}, "mode must be one of smoke, quick, thesis, got 'fast'"),
+                              ({"seed": -1}, "seed must be an integer >= 0, got -1")],
+    "05_fusion": [({"mode": "fast"}, "mode must be one of smoke, quick, thesis, got 'fast'"),
+                  ({"seed": 7.5}, "seed must be an integer >= 0, got 7.5"),
+                  ({"n_boxes": 0}, "n_boxes must be an integer from 1 to 6, got 0"),
+                  ({"n_boxes": 12}, "n_boxes must be an integer from 1 to 6, got 12")],
+}
+
+
+@pytest.mark.parametrize("name, parameters, names",
+                         [(n, p, m) for n, cases in sorted(BAD_VALUES_04_05.items()) for p, m in cases])
+def test_bad_parameter_in_04_05_stops_in_the_setup_cell_with_one_line(name, parameters, names, tmp_path, monkeypatch):
+    errors, done = _run_setup(name, {"mode": "smoke", **parameters}, tmp_path, monkeypatch)
+    assert errors, f"{name}: {parameters} was accepted by the setup cell"
+    (index, err), = errors
+    code = [i for i, c in enumerate(done.cells) if c.cell_type == "code"]
+    assert index == code[-1], "the error comes from the setup cell right after the parameters"
+    assert err.ename == "InvalidParameter", (err.ename, err.evalue)
+    assert err.evalue == f"parameters cell: {names}", err.evalue
+    text = ANSI.sub("", "\n".join(err.traceback))
+    assert len(text.splitlines()) < 20, "a short traceback: the setup cell only, not the library's frames"
+
+
+@pytest.mark.parametrize("name, parameters", [("04_detection_training", {"seed": 3.0}),
+                                              ("05_fusion", {"seed": 7.0, "n_boxes": 2.0})])
+def test_whole_number_floats_in_04_05_go_on_as_integers(name, parameters, tmp_path, monkeypatch):
+    """``seed = 7.0`` is accepted, and the notebook goes on with 7 (range(seed, ...) and [:n_boxes] need ints)."""
+    papermill = pytest.importorskip("papermill")
+    nb = nbformat.read(paths.repo_root() / "notebooks" / f"{name}.ipynb", as_version=4)
+    code = [i for i, c in enumerate(nb.cells) if c.cell_type == "code"]
+    p = next(i for i in code if "parameters" in nb.cells[i].metadata.get("tags", []))
+    setup = next(i for i in code if i > p)
+    nb.cells = nb.cells[: setup + 1] + [nbformat.v4.new_code_cell(
+        f"print({{k: type(v).__name__ for k, v in {{k: globals()[k] for k in {sorted(parameters)!r}}}.items()}})")]
+    src, dst = tmp_path / "in.ipynb", tmp_path / "out.ipynb"
+    nbformat.write(nb, src)
+    monkeypatch.setenv("LEAFKIT_REPORTS", str(tmp_path / "reports"))
+    monkeypatch.setenv("LEAFKIT_GENERATED", str(tmp_path / "generated"))
+    papermill.execute_notebook(str(src), str(dst), parameters={"mode": "smoke", **parameters}, progress_bar=False,
+                               kernel_name="python3", cwd=str(paths.repo_root() / "notebooks"))
+    out = nbformat.read(dst, as_version=4).cells[-1].outputs[0].text.strip()
+    assert out == repr({k: "int" for k in sorted(parameters)}), out
