@@ -3,7 +3,10 @@
     .venv/bin/python benchmarks/bench_detector.py --json [--weights reports/detection/model.pt]
 
 Times the whole of :meth:`leafkit.detect.infer.Detector.predict` (letterbox, network,
-decoding, NMS) on one 640 x 480 RGB frame, median of ``--repeat`` runs after warm-up.
+decoding, NMS) on one 640 x 480 RGB frame, median of ``--repeat`` runs after warm-up, the
+quick model and the YOLOv3 baseline alternating (one YOLOv3 call after every third quick call,
+so that load from other programs on a shared machine falls on both); ``*_range_ms`` give the
+fastest and slowest call.  ``torch.set_num_threads(--threads)`` is set before any model is built.
 The quick model is the ``quick`` training configuration's network (trained weights when
 ``--weights`` is given; the time does not depend on the weight values); the baseline is
 the full YOLOv3 (Darknet-53, three scales) at the same input size, and also at the
@@ -17,18 +20,36 @@ import argparse
 import json
 import os
 import statistics
+import sys
 import time
+
+
+def _time_ms(det, frame) -> float:
+    t0 = time.perf_counter()
+    det.predict(frame)
+    return (time.perf_counter() - t0) * 1000
 
 
 def _median_ms(det, frame, repeat: int, warmup: int = 2) -> float:
     for _ in range(warmup):
         det.predict(frame)
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        det.predict(frame)
-        times.append((time.perf_counter() - t0) * 1000)
-    return statistics.median(times)
+    return statistics.median(_time_ms(det, frame) for _ in range(repeat))
+
+
+def _interleaved_ms(quick, full, frame, repeat: int, full_repeat: int, warmup: int = 2) -> tuple[list[float], list[float]]:
+    """Milliseconds of ``repeat`` quick calls and ``full_repeat`` baseline calls, interleaved, after warm-up."""
+    for _ in range(warmup):
+        quick.predict(frame)
+        full.predict(frame)
+    tq: list[float] = []
+    tf: list[float] = []
+    every = max(1, repeat // full_repeat)
+    while len(tq) < repeat or len(tf) < full_repeat:
+        if len(tq) < repeat:
+            tq.append(_time_ms(quick, frame))
+        if len(tf) < full_repeat and (len(tq) % every == 0 or len(tq) >= repeat):
+            tf.append(_time_ms(full, frame))
+    return tq, tf
 
 
 def main(argv=None) -> int:
@@ -46,6 +67,7 @@ def main(argv=None) -> int:
     from leafkit.detect.infer import Detector
     from leafkit.detect.model import build_model, count_parameters
     from leafkit.detect.train import get_config
+    from leafkit.errors import LeafkitError
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -53,7 +75,12 @@ def main(argv=None) -> int:
     quick = get_config("quick")
     arch, width = quick.arch, quick.width
     if args.weights:
-        q = Detector.load(args.weights, device="cpu")
+        try:
+            q = Detector.load(args.weights, device="cpu")
+        except LeafkitError as exc:
+            print(f"bench_detector: {exc} (train the quick model first: notebook 04 or `leafkit train --config quick --data DIR --out RUN`, "
+                  "or leave out --weights to time the freshly initialised quick network)", file=sys.stderr)
+            return 2
         saved = torch.load(args.weights, map_location="cpu", weights_only=True).get("config") or {}
         arch, width = saved.get("arch", "?"), saved.get("width", "?")  # what the file holds, not quick's
     else:
@@ -70,8 +97,14 @@ def main(argv=None) -> int:
         "baseline": {"arch": "yolov3", "width": 1.0, "img_size": size, "parameters": count_parameters(full.model)},
     }
     with torch.inference_mode():
-        res["quick_ms"] = _median_ms(q, frame, args.repeat)
-        res["yolov3_ms"] = _median_ms(full, frame, max(3, args.repeat // 3))
+        tq, tf = _interleaved_ms(q, full, frame, args.repeat, max(3, args.repeat // 3))
+        res["quick_ms"] = statistics.median(tq)
+        res["yolov3_ms"] = statistics.median(tf)
+        res["quick_range_ms"] = [min(tq), max(tq)]
+        res["yolov3_range_ms"] = [min(tf), max(tf)]
+        res["yolov3_repeat"] = len(tf)
+        # NMS work grows with the boxes that pass conf_threshold: a freshly initialised network passes none
+        res["quick_boxes_on_frame"] = int(len(q.predict(frame)[0]))
         if not args.no_thesis_size:
             thesis = Detector(build_model("yolov3", 1, None, 1.0, 1.0, 736), 736, device="cpu")
             res["yolov3_736_ms"] = _median_ms(thesis, frame, 3, warmup=1)

@@ -13,14 +13,19 @@ rms = z^2 * 0.08 / (f * 0.05 m), and the depth is rounded to millimetres.
   average is printed too); ``ms_per_frame_one_thread_per_box`` is
   ``fuse(..., workers=None)`` (boxes in parallel threads, up to the CPU count).
 * ``baseline_ms_per_frame``: the same steps composed from libraries: the same
-  points in boxes, open3d ``cluster_dbscan`` on each box, the same cluster
+  points in boxes, open3d ``cluster_dbscan`` on each box (``fuse``'s eps,
+  MinPts and depth stretch, as in every DBSCAN below), the same cluster
   choice, open3d ``estimate_normals`` (radius 8 mm, max 30 neighbours) oriented
   to the camera, scikit-learn ``GaussianMixture`` with k from 1..6 by BIC on the
   angles, classification, open3d ``cluster_dbscan`` per component and the mean
-  of the biggest cluster.
+  of the biggest cluster.  open3d and the BLAS run with their default threads
+  (every core), ``fuse`` on one.  After one untimed call of each, ``fuse``,
+  ``fuse(workers=None)`` and the baseline run interleaved, in rounds whose order
+  is reversed every other round, so that load from other programs on a shared
+  machine falls on all three; ``*_range`` keys give the fastest and slowest call.
 * ``dbscan_growth_1e5_to_1e6``: time of :func:`leafkit.fusion.dbscan` on 1e6
   points over 1e5 points at the same density (points on a plane, 1.5 mm
-  apart, eps 4 mm): 10 means linear.
+  apart, eps 4 mm; the two sizes interleaved, medians of 5 and 3): 10 means linear.
 
 Usage: ``python benchmarks/bench_fusion.py --json [--repeats 15] [--baseline-repeats 3]``
 """
@@ -82,26 +87,39 @@ def make_frame(seed: int = 0, noise: bool = True):
     return np.round(depth * 1000).astype(np.uint16), np.array(boxes), rig, truth
 
 
-def baseline_fuse(depth, boxes, rig, eps=0.012, min_samples=10, max_depth=1.0):
-    """The same steps composed from open3d and scikit-learn (see the module text)."""
+def baseline_fuse(depth, boxes, rig, params=None):
+    """The same steps composed from open3d and scikit-learn (see the module text), with ``fuse``'s
+    settings (:class:`~leafkit.fusion.FusionParams` defaults unless ``params``): its DBSCAN radius
+    and MinPts, its depth stretch on both DBSCANs, its max depth, cluster score and minimum size."""
     import open3d as o3d
     from sklearn.mixture import GaussianMixture
 
+    from leafkit.fusion import FusionParams
     from leafkit.fusion.angles import rolling_angles
     from leafkit.fusion.points import points_in_boxes
     from leafkit.fusion.select import choose_cluster
 
+    p = params or FusionParams()
+    eps, min_samples = p.eps, p.min_samples
+    ceps = p.component_eps or eps
+    cmin = p.component_min_samples or min_samples
+    stretch = np.array([1.0, 1.0, 1.0 / p.depth_stretch])
+
+    def cluster(P, e, m):
+        return np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P * stretch)).cluster_dbscan(e, m))
+
     out = []
-    for bp in points_in_boxes(depth, boxes, rig, max_depth=max_depth):
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(bp.points))
-        labels = np.asarray(pc.cluster_dbscan(eps=eps, min_points=min_samples))
-        ch = choose_cluster(bp.points, labels, uv=bp.uv, box=bp.box, coverage_power=2.0, min_size=50)
+    for bp in points_in_boxes(depth, boxes, rig, max_depth=p.max_depth):
+        labels = cluster(bp.points, eps, min_samples)
+        ch = choose_cluster(bp.points, labels, uv=bp.uv, box=bp.box, size_power=p.size_power,
+                            distance_power=p.distance_power, coverage_power=p.coverage_power,
+                            min_size=p.min_cluster_points)
         P = bp.points[labels == ch.label]
         cl = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
         cl.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.008, max_nn=30))
         cl.orient_normals_towards_camera_location(np.zeros(3))
         a = rolling_angles(np.asarray(cl.normals))[:, None]
-        fits = [GaussianMixture(k, random_state=0).fit(a) for k in range(1, 7)]
+        fits = [GaussianMixture(k, random_state=0).fit(a) for k in range(1, p.max_components + 1)]
         gm = min(fits, key=lambda g: g.bic(a))
         comp = gm.predict(a)
         grasp = []
@@ -110,22 +128,44 @@ def baseline_fuse(depth, boxes, rig, eps=0.012, min_samples=10, max_depth=1.0):
             if len(Q) == 0:
                 grasp.append(np.full(3, np.nan))
                 continue
-            lab = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(Q)).cluster_dbscan(eps, min_samples))
+            lab = cluster(Q, ceps, cmin)
             good = lab[lab >= 0]
             grasp.append(Q[lab == np.argmax(np.bincount(good))].mean(0) if good.size else np.full(3, np.nan))
         out.append((gm.means_.ravel(), np.array(grasp)))
     return out
 
 
-def _median_ms(fn, repeats, cpu=False):
-    """Median wall-clock (or, with cpu=True, this process's CPU) milliseconds of fn()."""
-    clock = time.process_time if cpu else time.perf_counter
-    ts = []
-    for _ in range(repeats):
-        t0 = clock()
-        fn()
-        ts.append(clock() - t0)
-    return 1e3 * float(np.median(ts))
+def _time_ms(fn) -> tuple[float, float]:
+    """(wall, this process's CPU) milliseconds of one call of fn()."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    fn()
+    return 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
+
+
+def time_interleaved(fns: dict, repeats: dict, warmup: bool = True) -> dict:
+    """{name: [(wall ms, cpu ms), ...]}: ``repeats[name]`` calls of each ``fns[name]``, in rounds that
+    run each function its share of calls, the order of the functions reversed every other round, so
+    that load from other programs on a shared machine falls on all of them (one untimed call each
+    first when ``warmup``)."""
+    if warmup:
+        for fn in fns.values():
+            fn()
+    rounds = max(1, min(repeats.values()))
+    got: dict = {k: [] for k in fns}
+    names = list(fns)
+    for r in range(rounds):
+        for k in names if r % 2 == 0 else names[::-1]:
+            share = repeats[k] * (r + 1) // rounds - repeats[k] * r // rounds
+            got[k] += [_time_ms(fns[k]) for _ in range(share)]
+    return got
+
+
+def _med(ts, i=0) -> float:
+    return float(np.median([t[i] for t in ts]))
+
+
+def _range(ts, i=0) -> list[float]:
+    return [round(min(t[i] for t in ts), 2), round(max(t[i] for t in ts), 2)]
 
 
 def _plane(n, rng, spacing=0.0015):
@@ -146,17 +186,19 @@ def main(argv=None) -> int:
     depth, boxes, rig, truth = make_frame()
     est = fuse(depth, boxes, rig)  # warm-up (numba compiles or loads its cache)
     points_per_box = [int(e.intermediate["box_points"].shape[0]) for e in est]
-    ms = _median_ms(lambda: fuse(depth, boxes, rig), args.repeats)
-    cpu_ms = _median_ms(lambda: fuse(depth, boxes, rig), args.repeats, cpu=True)
-    ms_threads = _median_ms(lambda: fuse(depth, boxes, rig, workers=None), args.repeats)
-    baseline_fuse(depth, boxes, rig)
-    base = _median_ms(lambda: baseline_fuse(depth, boxes, rig), args.baseline_repeats)
+    # fuse (one thread), fuse with a thread per box and the baseline, interleaved
+    t = time_interleaved(
+        {"fuse": lambda: fuse(depth, boxes, rig), "threads": lambda: fuse(depth, boxes, rig, workers=None),
+         "baseline": lambda: baseline_fuse(depth, boxes, rig)},
+        {"fuse": args.repeats, "threads": args.repeats, "baseline": args.baseline_repeats},
+    )
+    ms, cpu_ms, ms_threads, base = _med(t["fuse"]), _med(t["fuse"], 1), _med(t["threads"]), _med(t["baseline"])
 
     rng = np.random.default_rng(0)
     small, large = _plane(100_000, rng), _plane(1_000_000, rng)
-    dbscan(small, 0.004, 10)
-    t_small = _median_ms(lambda: dbscan(small, 0.004, 10), 5)
-    t_large = _median_ms(lambda: dbscan(large, 0.004, 10), 3)
+    td = time_interleaved({"small": lambda: dbscan(small, 0.004, 10), "large": lambda: dbscan(large, 0.004, 10)},
+                          {"small": 5, "large": 3})
+    t_small, t_large = _med(td["small"]), _med(td["large"])
 
     errors = []
     for e, ang in zip(est, truth, strict=True):
@@ -165,13 +207,20 @@ def main(argv=None) -> int:
         "synthetic": True,
         "frame": "640x480 D435i depth, 3 target boxes (analytic folded sheets, D435i noise)",
         "points_per_box": points_per_box,
+        "repeats": args.repeats,
+        "baseline_repeats": args.baseline_repeats,
         "ms_per_frame": round(ms, 2),
+        "ms_per_frame_range": _range(t["fuse"]),
         "cpu_ms_per_frame": round(cpu_ms, 2),
         "ms_per_frame_one_thread_per_box": round(ms_threads, 2),
         "load_average_1min": round(os.getloadavg()[0], 2),
         "cpus": os.cpu_count(),
         "baseline_ms_per_frame": round(base, 1),
-        "baseline": "open3d cluster_dbscan + estimate_normals, sklearn GaussianMixture (k by BIC 1..6)",
+        "baseline_ms_per_frame_range": _range(t["baseline"]),
+        # open3d's OpenMP threads: the baseline's CPU time can exceed its wall time (fuse uses one core)
+        "baseline_cpu_ms_per_frame": round(_med(t["baseline"], 1), 1),
+        "baseline": "open3d cluster_dbscan + estimate_normals, sklearn GaussianMixture (k by BIC 1..6), "
+                    "fuse's DBSCAN settings; open3d's and the BLAS's default threads",
         "speedup_vs_baseline": round(base / ms, 1),
         "dbscan_ms_1e5": round(t_small, 1),
         "dbscan_ms_1e6": round(t_large, 1),

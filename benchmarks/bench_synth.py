@@ -4,13 +4,19 @@ Prints one JSON object:
 
 * ``frame_s_1thread`` / ``frame_s_all_threads``: median seconds to render one
   640x480 RGB-D frame with truth (``render_frame``), ray caster on one thread
-  and on all threads; ``frames_per_s_1thread`` is the goal ">= 2 frames/s on one core";
-* ``write_frame_s``: median seconds per frame of ``ensure_dataset`` (render +
-  four files), one process;
+  (and OpenCV and the BLAS held to one thread too, so that nothing runs on a second
+  core) and on all threads; the two settings render the same scenes, alternating
+  frame by frame; ``frames_per_s_1thread`` is the goal ">= 2 frames/s on one core";
+  ``frame_s_*_range`` give the fastest and slowest frame, ``frame_cpu_s_1thread`` this
+  process's CPU seconds per one-thread frame (median: the work, without the waiting for a
+  core on a loaded machine);
+* ``write_frame_s``: mean seconds per frame of ``ensure_dataset`` (render +
+  four files), one process, over ``--frames`` frames written at once;
 * the ray-casting baseline measured in the same run: a first-hit Moller-Trumbore
   ray/triangle test in plain numpy (no acceleration structure: what one writes
   without a ray-casting library) on a sample of the same frame's colour rays,
-  against open3d's ``RaycastingScene``; ``raycast_speedup`` is the ratio of
+  against open3d's ``RaycastingScene`` (its BVH built by an untimed first cast;
+  the two alternate, medians of 3); ``raycast_speedup`` is the ratio of
   rays per second, and ``raycast_agreement`` the share of sampled rays on which
   both hit the same triangle (a correctness check);
 * with ``--full``: ``leafkit synth --n 1100 --split 1000/100`` timed end to end
@@ -34,13 +40,27 @@ from pathlib import Path
 import numpy as np
 
 
-def _median_time(fn, n: int) -> float:
-    ts = []
+def _time(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def _render_times(render, n: int) -> tuple[list[float], list[float], list[float]]:
+    """Seconds per frame of ``render(seed, one_thread)`` on one thread and on all, the same ``n`` scenes
+    for both, alternating (the one-thread frame first on even frames) so that load from other programs
+    on a shared machine falls on both."""
+    one: list[float] = []
+    every: list[float] = []
+    one_cpu: list[float] = []
     for i in range(n):
-        t = time.perf_counter()
-        fn(i)
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+        order = ((True, one), (False, every)) if i % 2 == 0 else ((False, every), (True, one))
+        for single, ts in order:
+            c0 = time.process_time()
+            ts.append(_time(lambda single=single, i=i: render(1000 + i, single)))
+            if single:
+                one_cpu.append(time.process_time() - c0)
+    return one, every, one_cpu
 
 
 def _numpy_first_hit(orig: np.ndarray, dirs: np.ndarray, V: np.ndarray, F: np.ndarray, chunk: int = 64) -> np.ndarray:
@@ -82,10 +102,32 @@ def main(argv=None) -> int:
     from leafkit.synth.render import _ray_grid
 
     rig = CameraRig.thesis_d435i()
-    render_frame(0)  # warm-up: imports, ray grids
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    cv_threads = cv2.getNumThreads()
+
+    def render(seed: int, single: bool) -> None:
+        if not single:
+            render_frame(seed, nthreads=0)
+            return
+        cv2.setNumThreads(1)
+        try:
+            with threadpool_limits(1):
+                render_frame(seed, nthreads=1)
+        finally:
+            cv2.setNumThreads(cv_threads)
+
+    render(0, True)  # warm-up: imports, ray grids
+    render(0, False)
     res: dict = {"synthetic": True, "image": list(rig.color.size), "frames_timed": args.frames}
-    res["frame_s_1thread"] = _median_time(lambda i: render_frame(1000 + i, nthreads=1), args.frames)
-    res["frame_s_all_threads"] = _median_time(lambda i: render_frame(2000 + i, nthreads=0), args.frames)
+    one, every, one_cpu = _render_times(render, args.frames)
+    res["frame_s_1thread"] = statistics.median(one)
+    # CPU time tells the work apart from waiting for a core on a loaded machine
+    res["frame_cpu_s_1thread"] = statistics.median(one_cpu)
+    res["frame_s_all_threads"] = statistics.median(every)
+    res["frame_s_1thread_range"] = [min(one), max(one)]
+    res["frame_s_all_threads_range"] = [min(every), max(every)]
     res["frames_per_s_1thread"] = 1.0 / res["frame_s_1thread"]
     res["goal_frames_per_s_1thread"] = 2.0
     res["meets_goal"] = res["frames_per_s_1thread"] >= 2.0
@@ -104,14 +146,20 @@ def main(argv=None) -> int:
     rs.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
     full = np.concatenate([np.zeros_like(rays), rays], 1).astype(np.float32)
     pick = np.random.default_rng(0).choice(len(rays), args.rays, replace=False)
+    out = rs.cast_rays(o3d.core.Tensor(full), nthreads=1)  # warm-up: open3d builds its BVH on the first cast
+    got: dict = {}
     t_o3d_runs, t_np_runs = [], []
-    for _ in range(3):  # alternating, medians of 3 (the machine may be shared)
-        t = time.perf_counter()
-        out = rs.cast_rays(o3d.core.Tensor(full), nthreads=1)
-        t_o3d_runs.append(time.perf_counter() - t)
-        t = time.perf_counter()
-        ref = _numpy_first_hit(np.zeros((len(pick), 3)), rays[pick], V, F)
-        t_np_runs.append(time.perf_counter() - t)
+
+    def cast_o3d():
+        got["out"] = rs.cast_rays(o3d.core.Tensor(full), nthreads=1)
+
+    def cast_np():
+        got["ref"] = _numpy_first_hit(np.zeros((len(pick), 3)), rays[pick], V, F)
+
+    for r in range(3):  # alternating, medians of 3 (the machine may be shared)
+        for fn, ts in ((cast_o3d, t_o3d_runs), (cast_np, t_np_runs))[:: 1 if r % 2 == 0 else -1]:
+            ts.append(_time(fn))
+    out, ref = got["out"], got["ref"]
     t_o3d, t_np = statistics.median(t_o3d_runs), statistics.median(t_np_runs)
     prim = np.where(np.isfinite(out["t_hit"].numpy()), out["primitive_ids"].numpy().astype(int), -1)
     res["raycast_baseline"] = "numpy brute-force Moller-Trumbore first hit (no BVH), one thread"
