@@ -146,7 +146,7 @@ def main(argv=None) -> int:
     rs.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
     full = np.concatenate([np.zeros_like(rays), rays], 1).astype(np.float32)
     pick = np.random.default_rng(0).choice(len(rays), args.rays, replace=False)
-    out = rs.cast_rays(o3d.core.Tensor(full), nthreads=1)  # warm-up: open3d builds its BVH on the first cast
+    rs.cast_rays(o3d.core.Tensor(full), nthreads=1)  # warm-up: open3d builds its BVH on the first cast
     got: dict = {}
     t_o3d_runs, t_np_runs = [], []
 

@@ -518,22 +518,19 @@ def _flow(values: np.ndarray) -> str:
     return "[" + ", ".join(repr(float(v)) for v in np.ravel(values)) + "]"
 
 
-def _yaml_scalar(text: str) -> str:
-    """``text`` as one line of YAML: plain or quoted as PyYAML would write it, double-quoted with
-    escapes where that takes several lines (a long name is folded at 80 columns, a newline breaks it)."""
+def _yaml_scalar(value: Any) -> str:
+    """``value`` (a text, number or list) as one line of YAML: as PyYAML would write it (lists in flow
+    style), JSON (valid YAML, double-quoted with escapes) where that takes several lines (a long name is
+    folded at 80 columns, a newline breaks it)."""
     import json
 
     import yaml
 
-    lines = [ln for ln in yaml.safe_dump(text, width=math.inf).splitlines() if ln != "..."]
-    return lines[0] if len(lines) == 1 else json.dumps(text)
+    lines = [ln for ln in yaml.safe_dump(value, default_flow_style=True, width=math.inf).splitlines() if ln != "..."]
+    return lines[0] if len(lines) == 1 else json.dumps(value)
 
 
 def _write_ros(path: Path, cam: CameraModel, comment: str | None, extra: Mapping[str, Any]) -> None:
-    import json
-
-    import yaml
-
     from leafkit.fsutil import atomic_write
 
     d = cam.dist
@@ -573,8 +570,7 @@ def _write_ros(path: Path, cam: CameraModel, comment: str | None, extra: Mapping
     for k, v in extra.items():
         # a block mapping entry like the fields above ("key: value", lists in flow style on one line)
         v = v.tolist() if isinstance(v, np.ndarray | np.generic) else v
-        value = [ln for ln in yaml.safe_dump(v, default_flow_style=True, width=math.inf).splitlines() if ln != "..."]
-        lines.append(f"{_yaml_scalar(str(k))}: {value[0] if len(value) == 1 else json.dumps(v)}")
+        lines.append(f"{_yaml_scalar(str(k))}: {_yaml_scalar(v)}")
     with atomic_write(path) as fh:
         fh.write("\n".join(lines) + "\n")
 

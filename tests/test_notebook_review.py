@@ -139,9 +139,14 @@ def test_bad_parameter_in_04_05_stops_in_the_setup_cell_with_one_line(name, para
 
 
 @pytest.mark.parametrize("name, parameters", [("04_detection_training", {"seed": 3.0}),
-                                              ("05_fusion", {"seed": 7.0, "n_boxes": 2.0})])
+                                              ("05_fusion", {"seed": 7.0, "n_boxes": 2.0}),
+                                              ("01_sizing", {"seed": 3.0, "holes": 20.0}),
+                                              ("03_calibration", {"seed": 1.0, "board_cols": 9.0}),
+                                              ("06_field_evaluation", {"seed": 2021.0}),
+                                              ("07_end_effector_control", {"seed": 2.0})])
 def test_whole_number_floats_in_04_05_go_on_as_integers(name, parameters, tmp_path, monkeypatch):
-    """``seed = 7.0`` is accepted, and the notebook goes on with 7 (range(seed, ...) and [:n_boxes] need ints)."""
+    """``seed = 7.0`` is accepted, and the notebook goes on with 7 (range(seed, ...) and [:n_boxes] need ints;
+    numpy's default_rng(3.0) is a TypeError).  The other notebooks' setup cells do the same."""
     papermill = pytest.importorskip("papermill")
     nb = nbformat.read(paths.repo_root() / "notebooks" / f"{name}.ipynb", as_version=4)
     code = [i for i, c in enumerate(nb.cells) if c.cell_type == "code"]

@@ -19,13 +19,11 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from leafkit.detect.data import YoloDataset, is_synthetic, read_data_yaml
-    from leafkit.detect.infer import Detector, evaluate_dataset
+    from leafkit.detect.infer import Detector, evaluate_dataset, operating_point
 
     det = Detector.load(args.weights, device=args.device)
     ds = YoloDataset(args.data, args.split, det.img_size, cache=False)
-    threshold = args.score_threshold
-    if threshold is None:
-        threshold = float(det.meta.get("config", {}).get("score_threshold", 0.5))
+    threshold = operating_point(det.meta) if args.score_threshold is None else args.score_threshold
     m = evaluate_dataset(det, ds, score_threshold=threshold, progress=not args.json)
     # "images": the folder actually read (a dataset without a "val" split serves its test split for it)
     out = {**m.as_dict(), "split": args.split, "images": str(ds.images_dir), "data": str(args.data),
