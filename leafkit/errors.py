@@ -8,8 +8,10 @@ and exit with status 2 instead of a traceback.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import numbers
+from collections.abc import Iterator
 from typing import Any
 
 
@@ -45,6 +47,28 @@ class DeviceError(LeafkitError):
 class OutputError(LeafkitError, OSError):
     """An output cannot be written where it was asked for (a folder in the way, a file where a
     folder should be, no permission)."""
+
+
+def choice(name: str, value: Any, options) -> Any:
+    """Return ``value`` if it is one of ``options`` (a sequence, or a mapping's keys), else raise
+    InvalidParameter naming them."""
+    try:
+        ok = value in options
+    except TypeError:  # an unhashable value looked up in a mapping
+        ok = False
+    if not ok:
+        raise InvalidParameter(f"{name} must be one of {', '.join(map(str, options))}, got {value!r}")
+    return value
+
+
+@contextlib.contextmanager
+def parameters_cell() -> Iterator[None]:
+    """A notebook's setup cell checks its parameters inside this block: any LeafkitError becomes one
+    InvalidParameter line, ``parameters cell: <what is wrong>``."""
+    try:
+        yield
+    except LeafkitError as exc:
+        raise InvalidParameter(f"parameters cell: {exc}") from None
 
 
 def check(condition: bool, message: str, exc: type[LeafkitError] = InvalidParameter) -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import choice
 
 SYNTHETIC_LABEL = "SYNTHETIC DATA"
 
@@ -64,8 +64,7 @@ def mark_synthetic(ax, text: str = SYNTHETIC_LABEL, loc: str = "lower right") ->
     last bars stand in the lower right.  Works on 3-D axes too (their ``text`` takes x, y, z;
     the stamp goes through ``text2D``).
     """
-    if loc not in STAMP_CORNERS:
-        raise InvalidParameter(f"mark_synthetic: loc must be one of {', '.join(STAMP_CORNERS)}, got {loc!r}")
+    choice("mark_synthetic: loc", loc, STAMP_CORNERS)
     x, y, ha, va = STAMP_CORNERS[loc]
     put = getattr(ax, "text2D", ax.text)
     put(

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Iterable, Sequence
 
 from leafkit import paths
-from leafkit.errors import DataNotFound, InvalidParameter
+from leafkit.errors import DataNotFound, InvalidParameter, choice
 from leafkit.fsutil import atomic_path, atomic_write, write_json
 
 MODES = ("smoke", "quick", "thesis")
@@ -249,8 +249,7 @@ def run(
     progress: bool = True,
 ) -> list[NotebookResult]:
     """Run the selected notebooks in order, then rewrite status.json and index.html."""
-    if mode not in MODES:
-        raise InvalidParameter(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+    choice("--mode", mode, MODES)
     out = Path(out_dir or paths.reports_dir())
     out.mkdir(parents=True, exist_ok=True)
     chosen = select(list_notebooks(notebooks_dir), only)

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import nbformat
 import pytest
@@ -162,3 +163,35 @@ def test_whole_number_floats_in_04_05_go_on_as_integers(name, parameters, tmp_pa
                                kernel_name="python3", cwd=str(paths.repo_root() / "notebooks"))
     out = nbformat.read(dst, as_version=4).cells[-1].outputs[0].text.strip()
     assert out == repr({k: "int" for k in sorted(parameters)}), out
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb")),
+                         ids=lambda p: p.stem)
+def test_papermill_sees_every_parameter_of_the_parameters_cell(path):
+    # papermill skips a line with two '=' (a '>=' in its comment, or a, b = 1, 2): it warns "Unable to parse
+    # line" and "Passed unknown parameter" at every run, and `papermill --help-notebook` does not list it
+    import ast
+
+    import papermill
+
+    nb = nbformat.read(path, as_version=4)
+    cell = next(c for c in nb.cells if "parameters" in c.metadata.get("tags", []))
+    assigned = [t.id for node in ast.parse(cell.source).body if isinstance(node, ast.Assign)
+                for t in node.targets if isinstance(t, ast.Name)]
+    assert assigned and len(assigned) == sum(isinstance(n, ast.Assign) for n in ast.parse(cell.source).body)
+    assert set(papermill.inspect_notebook(str(path))) == set(assigned)
+
+
+def test_choice_and_parameters_cell():
+    from leafkit.errors import InvalidParameter, choice, number, parameters_cell
+
+    assert choice("mode", "quick", {"smoke": 1, "quick": 2}) == "quick"
+    for bad in ("fast", ["quick"], None):
+        with pytest.raises(InvalidParameter, match=r"^mode must be one of smoke, quick, got "):
+            choice("mode", bad, {"smoke": 1, "quick": 2})
+    with pytest.raises(InvalidParameter, match=r"^parameters cell: seed must be"):
+        with parameters_cell():
+            number("seed", -1, 0, integer=True)
+    with pytest.raises(ZeroDivisionError):  # not a leafkit error: left as it is
+        with parameters_cell():
+            1 / 0

@@ -42,7 +42,7 @@ from typing import Callable
 
 import numpy as np
 
-from leafkit.errors import FileFormatError, InvalidParameter, number
+from leafkit.errors import FileFormatError, InvalidParameter, choice, number
 
 
 def max_threads() -> int:
@@ -236,8 +236,7 @@ CONFIGS: dict[str, Callable[[], TrainConfig]] = {
 
 def get_config(name: str, **overrides) -> TrainConfig:
     """A named configuration with some fields replaced."""
-    if name not in CONFIGS:
-        raise InvalidParameter(f"training config must be one of {', '.join(CONFIGS)}, got {name!r}")
+    choice("training config", name, CONFIGS)
     if name == "thesis-multistep" and "epochs" in overrides and "milestones" not in overrides:
         # the drops stay at 80 % and 90 % of however many epochs are asked for
         return replace(thesis_multistep_config(int(overrides["epochs"])), **overrides)
