@@ -26,10 +26,14 @@ if bad:
     sys.exit("lock.sh: these need a later Python than 3.11.0 (Debian 12 has 3.11.2); bound each on the pip install line "
              "of scripts/lock.sh (as soupsieve<3):\n  " + "\n  ".join(bad))
 EOF
+# pip freeze into a file of its own first: in a pipeline its failure would go unnoticed (sh has no
+# pipefail) and leave a lock of comment lines only
+"$tmp/venv/bin/pip" freeze --all --exclude-editable --disable-pip-version-check > "$tmp/freeze.txt"
+grep -q '^torch==' "$tmp/freeze.txt" || { echo "lock.sh: pip freeze lists no torch; environment.lock left as it was" >&2; exit 1; }
 {
   echo "# leafkit environment: every package pinned. Regenerate with 'make lock' (scripts/lock.sh)."
   echo "# torch is pinned to 2.13.0, the CPU build (pip takes it as 2.13.0+cpu where that wheel is offered)."
-  "$tmp/venv/bin/pip" freeze --all --exclude-editable --disable-pip-version-check | grep -v -e "^leafkit" -e "^pip==" | sed 's/^torch==2.13.0+cpu$/torch==2.13.0/'
+  grep -v -e "^leafkit" -e "^pip==" "$tmp/freeze.txt" | sed 's/^torch==2.13.0+cpu$/torch==2.13.0/'
 } > environment.lock.tmp
 mv environment.lock.tmp environment.lock
 echo "environment.lock: $(grep -vc '^#' environment.lock) packages"

@@ -315,3 +315,26 @@ def test_network_input_not_a_multiple_of_32_is_refused_in_one_line():
     with pytest.raises(InvalidParameter, match="multiples of 32"):
         m(torch.zeros(1, 3, 100, 96))
     assert [t.shape[2] for t in m(torch.zeros(1, 3, 96, 96))] == [3, 6]
+
+
+def test_resume_and_force_together_are_refused_before_anything_is_touched(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "model.pt").write_bytes(b"a trained model")
+    assert main(["train", "--data", str(tmp_path / "nodata"), "--config", "smoke", "--out", str(run),
+                 "--resume", "--force"]) == 2
+    assert "give one of them" in capsys.readouterr().err
+    assert (run / "model.pt").read_bytes() == b"a trained model"
+
+
+def test_resume_from_a_last_pt_without_random_state_goes_on_and_says_so(toy, tmp_path):
+    run = tmp_path / "run"
+    train(toy, _cfg(epochs=1), run, progress=False)
+    state = torch.load(run / "last.pt", weights_only=True)
+    del state["torch_rng"]  # an older or hand-made checkpoint
+    torch.save(state, run / "last.pt")
+    msgs = []
+    train(toy, _cfg(epochs=2), run, resume=True, progress=False, log=msgs.append)
+    assert any("holds no random state" in m for m in msgs)
+    rows = list(csv.DictReader(open(run / "curves.csv")))
+    assert [r["epoch"] for r in rows] == ["1", "2"]

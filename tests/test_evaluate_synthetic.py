@@ -152,7 +152,10 @@ def test_cli_synthetic_json(field, capsys):
         every["n_excluded_leaves"] == 0 and every["n_truth_leaves"] == out["n_truth_leaves"] + out["n_excluded_leaves"]
     )
     assert cli.main(["evaluate", "synthetic", "--dataset", str(field), "--frames", "3", "--no-detector"]) == 0
-    assert "not scored" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "not scored" in text and "Synthetic field: 3 frames of" in text
+    assert cli.main(["evaluate", "synthetic", "--dataset", str(field), "--frames", "1", "--no-detector"]) == 0
+    assert "Synthetic field: 1 frame of" in capsys.readouterr().out
 
 
 def test_missing_detector_weights_are_named(field, tmp_path):

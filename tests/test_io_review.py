@@ -332,3 +332,17 @@ def test_binary_bodies_are_read_from_the_file_not_through_python_bytes(tmp_path,
     assert np.array_equal(read_point_cloud(ply).points, pts)
     assert np.allclose(read_point_cloud(tmp_path / "big.pcd").points, np.column_stack([t["x"], t["y"], t["z"]]))
     assert reads and max(reads) <= 65537  # the header's bytes, never the 720 kB body
+
+
+def test_binary_label_or_truth_files_are_named_in_one_error(tmp_path):
+    from leafkit.io import dataset as layout
+
+    rgb = np.zeros((4, 4, 3), np.uint8)
+    paths = layout.write_frame(tmp_path, "train", "f", rgb, truth={"synthetic": True})
+    paths["label"].write_bytes(b"\xff\xfe\x00\x89PNG")
+    with pytest.raises(FileFormatError, match=r"label file .*f\.txt: not text"):
+        layout.read_frame(tmp_path, "train", "f")
+    paths["label"].write_text("")
+    paths["truth"].write_bytes(b"\x89PNG\r\n\x1a\n\xff")
+    with pytest.raises(FileFormatError, match=r"truth file .*f\.json is not text"):
+        layout.read_frame(tmp_path, "train", "f")

@@ -194,4 +194,4 @@ def test_choice_and_parameters_cell():
             number("seed", -1, 0, integer=True)
     with pytest.raises(ZeroDivisionError):  # not a leafkit error: left as it is
         with parameters_cell():
-            1 / 0
+            raise ZeroDivisionError("a bug")

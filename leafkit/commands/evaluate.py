@@ -156,7 +156,7 @@ def run_synthetic(args) -> int:
     if args.json:
         print_json(m)
         return code
-    print(f"Synthetic field: {m['n_frames']} frames of {m['dataset']} (SYNTHETIC DATA)")
+    print(f"Synthetic field: {_count(m['n_frames'], 'frame')} of {m['dataset']} (SYNTHETIC DATA)")
     rule = (
         "every target leaf"
         if m["max_distance_m"] is None and m["min_visible_fraction"] is None
@@ -186,7 +186,7 @@ def run_synthetic(args) -> int:
         )
         failed = res.failed[src]
         if failed:
-            print(f"  {'':15s} {len(failed)} of {m['n_frames']} frames failed (not scored):")
+            print(f"  {'':15s} {len(failed)} of {_count(m['n_frames'], 'frame')} failed (not scored):")
             for line in failed[:SHOW_FAILED]:
                 print(f"    {line}")
             if len(failed) > SHOW_FAILED:
@@ -194,3 +194,8 @@ def run_synthetic(args) -> int:
     if all_failed:
         print(f"every frame failed with {' and '.join(s.replace('_', ' ') for s in all_failed)}: nothing was measured")
     return code
+
+
+def _count(n: int, noun: str) -> str:
+    """``1 frame``, ``2 frames``."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"

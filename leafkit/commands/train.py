@@ -52,6 +52,8 @@ def run(args) -> int:
     from leafkit.errors import OutputError
 
     held = [n for n in ("model.pt", "last.pt") if (Path(args.out) / n).is_file()]
+    if args.resume and args.force:
+        raise OutputError("--resume continues the run in --out and --force starts it over: give one of them")
     if held and not (args.resume or args.force):
         raise OutputError(f"--out {args.out} holds a trained run ({', '.join(held)}): --resume continues it, "
                           "--force starts over in it, or name another folder")

@@ -457,7 +457,10 @@ def train(
         model.load_state_dict(state["state_dict"])
         optimizer.load_state_dict(state["optimizer"])
         rows = [dict(r) for r in state.get("curves", [])]
-        torch.set_rng_state(state["torch_rng"])
+        if "torch_rng" in state:  # a last.pt of leafkit's own; a hand-made or older one starts a fresh stream
+            torch.set_rng_state(state["torch_rng"])
+        else:
+            log(f"{last_path} holds no random state: the resumed run's augmentation differs from an unbroken one")
     ema = None
     if cfg.ema_decay is not None:
         ema = WeightEMA(model, cfg.ema_decay, cfg.ema_ramp)

@@ -149,7 +149,11 @@ def read_yolo(path: str | PathLike, size: tuple[int, int]) -> tuple[np.ndarray, 
     if not path.exists():
         return np.zeros((0, 4)), np.zeros(0, int)
     rows = []
-    for k, line in enumerate(path.read_text().splitlines(), 1):
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise FileFormatError(f"label file {path}: not text (a YOLO label file has lines 'class cx cy w h')") from None
+    for k, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         parts = line.split()
@@ -284,6 +288,8 @@ def read_frame(root: str | PathLike, split: str, name: str) -> FrameRecord:
     if p["truth"].exists():
         try:
             truth = json.loads(p["truth"].read_text())
+        except UnicodeDecodeError:
+            raise FileFormatError(f"truth file {p['truth']} is not text (expected JSON)") from None
         except json.JSONDecodeError as exc:
             raise FileFormatError(f"truth file {p['truth']} is not valid JSON: {exc}") from None
     return FrameRecord(name, split, rgb, depth, boxes, classes, truth)
