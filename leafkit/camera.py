@@ -329,11 +329,13 @@ class CameraModel:
         rays = self.rays(pixels)
         d = np.asarray(depth, dtype=float)
         try:
-            return rays * d[..., None]
+            out = rays * d[..., None]
         except ValueError:
             raise InvalidParameter(
                 f"depth must be a scalar or have shape {rays.shape[:-1]} (one per pixel), got shape {d.shape}"
             ) from None
+        # a NaN pixel (a missing detection) gives no point at all, not (nan, nan, depth)
+        return np.where(np.isfinite(rays).all(axis=-1, keepdims=True), out, np.nan)
 
     # ------------------------------------------------------------------ depth images
     def pixel_grid(self, stride: int = 1) -> np.ndarray:

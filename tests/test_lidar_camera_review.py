@@ -239,3 +239,11 @@ def test_project_of_non_finite_points_gives_nan_without_runtime_warnings():
         uv, ok = cam.project([[np.inf, 0.0, 1.0], [np.nan, 0.0, 1.0], [1e200, 0.0, 1e-200], [0.0, 0.0, 1.0]],
                              return_valid=True)
     assert np.isnan(uv[:3]).all() and ok.tolist() == [False, False, False, True]
+
+
+def test_unproject_of_a_nan_pixel_is_all_nan():
+    from leafkit.camera import CameraModel
+
+    cam = CameraModel([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], np.zeros(5), (640, 480))
+    P = cam.unproject([[np.nan, 240.0], [320.0, 240.0]], [0.5, 0.5])
+    assert np.isnan(P[0]).all() and np.allclose(P[1], [0.0, 0.0, 0.5])
