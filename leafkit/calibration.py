@@ -918,6 +918,9 @@ class ExtrinsicResult:
 #: and fit a "plane" tangent to that cone (through the sensor) far better than the board itself:
 #: a confidently wrong normal, 60-90 deg off.  A board seen edge-on gives the same.
 MIN_PLANE_GRAZING_DEG = 5.0
+#: Sensor points farther than this (median, metres) are taken for another unit: a VLP-16 ranges to
+#: 100 m, and a calibration board is a few metres away.
+MAX_SENSOR_RANGE_M = 200.0
 #: Above these one-sigma uncertainties :func:`calibrate_extrinsic` warns that the transform is poorly
 #: determined (near-parallel boards, few scan lines per board) although the RMS looks normal.
 WEAK_EXTRINSIC_ROTATION_STD_DEG = 0.3
@@ -1054,6 +1057,12 @@ def calibrate_extrinsic(
             raise CalibrationError(
                 f"{label}: expected at least 10 finite sensor points on the board, got {len(P)} "
                 f"({dropped[-1]} NaN or infinite points dropped)"
+            )
+        reach = float(np.median(np.linalg.norm(P, axis=1)))
+        if reach > MAX_SENSOR_RANGE_M:
+            raise CalibrationError(
+                f"{label}: the board's points lie {reach:.4g} from the sensor; sensor points are metres "
+                f"(a VLP-16 reaches {MAX_SENSOR_RANGE_M:g} m): millimetres? divide them by 1000"
             )
         try:
             n, d, inl = fit_plane(P)

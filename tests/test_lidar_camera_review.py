@@ -247,3 +247,12 @@ def test_unproject_of_a_nan_pixel_is_all_nan():
     cam = CameraModel([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]], np.zeros(5), (640, 480))
     P = cam.unproject([[np.nan, 240.0], [320.0, 240.0]], [0.5, 0.5])
     assert np.isnan(P[0]).all() and np.allclose(P[1], [0.0, 0.0, 0.5])
+
+
+def test_sensor_points_in_millimetres_are_refused_naming_the_unit():
+    poses = _board_poses(25.0)
+    rng = np.random.default_rng(5)
+    clouds = [_ray_cast_board(T, rng=rng)[0] for T in poses]
+    with pytest.raises(CalibrationError, match=r"view 0: the board's points lie .* millimetres\? divide them by 1000"):
+        cal.calibrate_extrinsic(poses, [c * 1000.0 for c in clouds])
+    assert cal.transform_error(cal.calibrate_extrinsic(poses, clouds).T_sensor_to_camera, T_TRUE)[0] < 0.5
