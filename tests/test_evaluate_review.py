@@ -181,3 +181,18 @@ def test_synthetic_text_output_gives_the_interval_and_every_count(one_frame, cap
     out = capsys.readouterr().out
     assert "SYNTHETIC DATA" in out and "edge-on" in out and "merged parts" in out
     assert "RMSE" in out and "(95% CI " in out
+
+
+
+def test_box_matching_keeps_the_best_total_iou_then_drops_pairs_under_the_threshold(monkeypatch):
+    # docs/evaluation.md's example: IoU A-a 0.95, A-b 0.52, B-a 0.52, B-b 0.30 -> one match (A-a), as
+    # PASCAL VOC's greedy matching gives, not the two 0.52 pairs a most-pairs rule would take
+    from leafkit import evaluate
+
+    iou = np.array([[0.95, 0.52], [0.52, 0.30]])
+    monkeypatch.setattr(evaluate, "box_iou", lambda p, t: iou)
+    m = evaluate.match_boxes(np.zeros((2, 4)), np.zeros((2, 4)), iou_threshold=0.5)
+    assert m.pairs.tolist() == [[0, 0]] and m.unmatched_a.tolist() == [1] and m.unmatched_b.tolist() == [1]
+    # with B-b at 0.6 both boxes match their own leaves
+    iou[1, 1] = 0.6
+    assert sorted(evaluate.match_boxes(np.zeros((2, 4)), np.zeros((2, 4))).pairs.tolist()) == [[0, 0], [1, 1]]
