@@ -118,6 +118,8 @@ def test_a_leafkit_error_in_ipython_shows_one_line_not_a_traceback(capsys):
 BAD_VALUES_04_05 = {
     "04_detection_training": [({"mode": "fast"}, "mode must be one of smoke, quick, thesis, got 'fast'"),
                               ({"seed": -1}, "seed must be an integer >= 0, got -1")],
+    "03b_synthetic_scenes": [({"mode": "fast"}, "mode must be one of smoke, quick, thesis, got 'fast'"),
+                             ({"seed": -1}, "seed must be an integer >= 0, got -1")],
     "05_fusion": [({"mode": "fast"}, "mode must be one of smoke, quick, thesis, got 'fast'"),
                   ({"seed": 7.5}, "seed must be an integer >= 0, got 7.5"),
                   ({"n_boxes": 0}, "n_boxes must be an integer from 1 to 6, got 0"),
