@@ -81,46 +81,42 @@ def test_console_script(dataset):
     assert json.loads(r.stdout)["leaves"]
 
 
-def test_detector_boxes_go_through_fusion(dataset, capsys, monkeypatch, tmp_path):
-    """--boxes WEIGHTS: Detector.load(path).predict(image) gives the boxes (a stand-in detector here)."""
+def _stand_in_detector(monkeypatch, tmp_path, boxes, scores, meta=None):
+    """Detector.load(path) returns a stand-in whose predict gives ``boxes`` and ``scores`` and records
+    each call's image shape and threshold; returns (weights path, calls)."""
     infer = pytest.importorskip("leafkit.detect.infer")
-    root, f = dataset
     weights = tmp_path / "model.pt"
     weights.write_bytes(b"stand-in")
-    calls = {}
+    calls = []
 
     class StandIn:
+        def __init__(self):
+            self.meta = {} if meta is None else meta
+
         def predict(self, image, conf_threshold=None):
-            calls["shape"], calls["conf"] = image.shape, conf_threshold
-            b = f.boxes(targets_only=False)[:2]
-            return b, np.array([0.9, 0.7])
+            calls.append((image.shape, conf_threshold))
+            return boxes, np.asarray(scores)
 
     monkeypatch.setattr(infer.Detector, "load", classmethod(lambda cls, path, **kw: StandIn()))
+    return weights, calls
+
+
+def test_detector_boxes_go_through_fusion(dataset, capsys, monkeypatch, tmp_path):
+    """--boxes WEIGHTS: Detector.load(path).predict(image) gives the boxes (a stand-in detector here)."""
+    root, f = dataset
+    weights, calls = _stand_in_detector(monkeypatch, tmp_path, f.boxes(targets_only=False)[:2], [0.9, 0.7])
     argv = ["fuse", str(root / "images" / "test" / "f0.png"), "--boxes", str(weights), "--score-threshold", "0.6", "--json"]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["boxes"] == "detector" and [lf["score"] for lf in out["leaves"]] == [0.9, 0.7]
-    assert calls == {"shape": f.rgb.shape, "conf": 0.6}
+    assert calls == [(f.rgb.shape, 0.6)]
 
 
 def test_detector_boxes_default_to_the_detectors_operating_point(dataset, capsys, monkeypatch, tmp_path):
     """Without --score-threshold, fuse keeps boxes at the score the detector was trained for (as batch does)."""
-    infer = pytest.importorskip("leafkit.detect.infer")
     root, f = dataset
-    weights = tmp_path / "model.pt"
-    weights.write_bytes(b"stand-in")
-    calls = {}
-
-    class StandIn:
-        def __init__(self, meta):
-            self.meta = meta
-
-        def predict(self, image, conf_threshold=None):
-            calls.setdefault("conf", []).append(conf_threshold)
-            return f.boxes(targets_only=False)[:1], np.array([0.3])
-
     for meta, want in (({"config": {"score_threshold": 0.25}}, 0.25), ({}, 0.5)):
-        monkeypatch.setattr(infer.Detector, "load", classmethod(lambda cls, path, m=meta, **kw: StandIn(m)))
+        weights, calls = _stand_in_detector(monkeypatch, tmp_path, f.boxes(targets_only=False)[:1], [0.3], meta)
         assert main(["fuse", str(root / "images" / "test" / "f0.png"), "--boxes", str(weights), "--json"]) == 0
         capsys.readouterr()
-        assert calls["conf"][-1] == want
+        assert calls == [(f.rgb.shape, want)]
