@@ -227,9 +227,8 @@ def _read_pcd(path: Path, data: bytes, size: int) -> PointCloud:
         if table.shape[1] != sum(counts):
             raise _bad(path, f"rows hold {table.shape[1]} values, the header declares {sum(counts)}")
         # the text's values, not rounded to the declared float32 (except packed colours, kept as bits)
-        arr = np.zeros(n, [(k, "<f4" if k in ("rgb", "rgba") and t == "f4" else "<f8", (c,)) if c > 1 else
-                           (k, "<f4" if k in ("rgb", "rgba") and t == "f4" else "<f8")
-                           for k, t, c in zip(keys, dts, counts, strict=True)])
+        kinds = ["<f4" if k in ("rgb", "rgba") and t == "f4" else "<f8" for k, t in zip(keys, dts, strict=True)]
+        arr = np.zeros(n, [(k, f, (c,)) if c > 1 else (k, f) for k, f, c in zip(keys, kinds, counts, strict=True)])
         at = 0
         for k, t, c in zip(keys, dts, counts, strict=True):
             v = table[:, at:at + c].reshape(n, c) if c > 1 else table[:, at]

@@ -308,7 +308,7 @@ def _run_workers(out: Path, jobs, seed, params, noise, rig, workers: int, bar) -
         spec_path.write_text(json.dumps(spec))
         events: queue.Queue = queue.Queue()
         stderr_tails: list[collections.deque] = []
-        readers: list[threading.Thread] = []
+        readers: list[list[threading.Thread]] = []
         procs: list[subprocess.Popen] = []
 
         def pump(k, stream):  # stdout: one event per line, then None at its end
@@ -331,10 +331,11 @@ def _run_workers(out: Path, jobs, seed, params, noise, rig, workers: int, bar) -
                 procs.append(pr)
                 tail: collections.deque = collections.deque(maxlen=50)
                 stderr_tails.append(tail)
-                for target, args in ((pump, (k, pr.stdout)), (drain, (tail, pr.stderr))):
-                    t = threading.Thread(target=target, args=args, daemon=True)
+                pair = [threading.Thread(target=pump, args=(k, pr.stdout), daemon=True),
+                        threading.Thread(target=drain, args=(tail, pr.stderr), daemon=True)]
+                for t in pair:
                     t.start()
-                    readers.append(t)
+                readers.append(pair)  # readers[k]: worker k's (stdout, stderr) threads
             running = len(procs)
             while running:
                 try:
@@ -347,7 +348,7 @@ def _run_workers(out: Path, jobs, seed, params, noise, rig, workers: int, bar) -
                     continue
                 running -= 1
                 if procs[k].wait() != 0:
-                    readers[2 * k + 1].join(timeout=5)
+                    readers[k][1].join(timeout=5)  # its stderr, read to the end
                     err = "".join(stderr_tails[k]).strip()
                     last = err.splitlines()[-1] if err else f"exit status {procs[k].returncode}"
                     raise OutputError(f"rendering synthetic frames failed in a worker process: {last}")
@@ -361,8 +362,9 @@ def _run_workers(out: Path, jobs, seed, params, noise, rig, workers: int, bar) -
                 except subprocess.TimeoutExpired:
                     pr.kill()
                     pr.wait()
-            for t in readers:
-                t.join(timeout=5)
+            for pair in readers:
+                for t in pair:
+                    t.join(timeout=5)
 
 
 def _worker_main(argv) -> int:
