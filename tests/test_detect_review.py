@@ -157,7 +157,11 @@ def test_the_published_values_of_those_options_still_load():
             s["groups"], s["dilation"] = 1, 1
         if s["type"] == "upsample":
             s["scale"] = 1
-    YOLO(parse_cfg(write_cfg(sections)))
+    with_options = YOLO(parse_cfg(write_cfg(sections)))
+    plain = build_model("yolov3", 1, width=0.125, depth=0.2, img_size=64)
+    # the defaults written out build the very same network: same layers, same parameter shapes
+    assert [type(m).__name__ for m in with_options.layers] == [type(m).__name__ for m in plain.layers]
+    assert {k: v.shape for k, v in with_options.state_dict().items()} == {k: v.shape for k, v in plain.state_dict().items()}
 
 
 # --- bad images inside a dataset -----------------------------------------------------------------
