@@ -1055,8 +1055,11 @@ class FusionStep:
             return float(self.score_threshold)
         return detector_operating_point(self.boxes) if self.boxes != "truth" else 0.5
 
-    def frame_boxes(self, frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | None]:
-        """(N, 4) xyxy boxes and (N,) scores (None for truth boxes) of one loaded frame."""
+    def frame_boxes(self, frame: dict[str, Any], rig=None) -> tuple[np.ndarray, np.ndarray | None]:
+        """(N, 4) xyxy boxes and (N,) scores (None for truth boxes) of one loaded frame.
+
+        ``rig`` (a CameraRig or a rig file; None = the thesis D435i) registers the depth cue of a
+        detector trained with ``input="rgbh"``; the frame's sizes are checked against it first."""
         if self.boxes == "truth":
             truth = frame.get("truth")
             if truth is None:
@@ -1069,7 +1072,15 @@ class FusionStep:
             raise DataNotFound("detector boxes requested but the frame has no colour image")
         det = _detector(self.boxes)
         threshold = self.threshold()
-        boxes, scores = det.predict(frame["rgb"], conf_threshold=threshold)
+        cue = None
+        if det.input == "rgbh":
+            from leafkit.camera import check_frame_sizes
+            from leafkit.detect.cue import up_from_truth
+
+            cam_rig = _rig(rig)
+            check_frame_sizes(cam_rig, frame["rgb"], frame["depth_m"], where="frame (depth cue of the detector)")
+            cue = det.cue(frame["depth_m"], cam_rig, up_from_truth(frame.get("truth")))
+        boxes, scores = det.predict(frame["rgb"], conf_threshold=threshold, cue=cue)
         boxes, scores = np.asarray(boxes, float).reshape(-1, 4), np.asarray(scores, float).ravel()
         keep = scores >= threshold
         return boxes[keep], scores[keep]
@@ -1086,7 +1097,7 @@ class FusionStep:
             )
         from leafkit.camera import check_frame_sizes
 
-        boxes, scores = self.frame_boxes(frame)
+        boxes, scores = self.frame_boxes(frame, rig)
         if len(boxes) == 0:
             return []
         cam_rig = _rig(rig)

@@ -460,7 +460,7 @@ def test_batch_frame_whose_colour_image_is_not_the_rigs_size_fails_naming_both(t
 
     monkeypatch.setattr(recordings, "read_frame", read_frame)
     # one box, as a detector would give (a recording has no truth)
-    monkeypatch.setattr(batch.FusionStep, "frame_boxes", lambda self, frame: (np.array([[10.0, 10, 60, 60]]), None))
+    monkeypatch.setattr(batch.FusionStep, "frame_boxes", lambda self, frame, rig=None: (np.array([[10.0, 10, 60, 60]]), None))
     ref = batch.FrameRef(frame="run1.db3/000000", source=str(tmp_path / "run1.db3"), kind="recording", index=0)
     (row,) = batch.process_one(batch.FusionStep(boxes="truth"), ref)
     assert row["status"] == "failed"

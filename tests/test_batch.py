@@ -321,10 +321,12 @@ def test_png_depth_reads_back_as_fusion_converts_the_uint16_image(tmp_path):
 class _StandInDetector:
     """Three boxes scored 0.9, 0.3 and 0.1; trained (meta) to be used at 0.25."""
 
+    input = "rgb"  # colour only: no depth cue
+
     def __init__(self, meta):
         self.meta = meta
 
-    def predict(self, rgb, conf_threshold=None):
+    def predict(self, rgb, conf_threshold=None, cue=None):
         return np.array([[0, 0, 10, 10], [20, 0, 30, 10], [40, 0, 50, 10]], float), np.array([0.9, 0.3, 0.1])
 
 

@@ -64,10 +64,12 @@ def test_cad_baseline_gets_shapes_without_an_earlier_triangulation(tmp_path):
 # --- bench_detector -----------------------------------------------------------------------------
 
 class _FakeDetector:
+    input = "rgb"
+
     def __init__(self, name, log):
         self.name, self.log = name, log
 
-    def predict(self, frame):
+    def predict(self, frame, depth=None):
         self.log.append(self.name)
         return np.zeros((0, 4)), np.zeros(0)
 
@@ -75,12 +77,12 @@ class _FakeDetector:
 def test_detector_quick_and_baseline_interleave_after_warmup():
     bd = _load("bench_detector")
     log: list[str] = []
-    tq, tf = bd._interleaved_ms(_FakeDetector("q", log), _FakeDetector("f", log), None, 15, 5, warmup=2)
+    tq, tf = bd._interleaved_ms(_FakeDetector("q", log), _FakeDetector("f", log), (None, None), 15, 5, warmup=2)
     assert len(tq) == 15 and len(tf) == 5
     timed = "".join(log[4:])
     assert log[:4] == ["q", "f", "q", "f"]
     assert timed == "qqqf" * 5  # one baseline call after every third quick call
-    tq, tf = bd._interleaved_ms(_FakeDetector("q", log), _FakeDetector("f", log), None, 2, 3, warmup=0)
+    tq, tf = bd._interleaved_ms(_FakeDetector("q", log), _FakeDetector("f", log), (None, None), 2, 3, warmup=0)
     assert len(tq) == 2 and len(tf) == 3
 
 

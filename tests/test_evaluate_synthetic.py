@@ -173,7 +173,9 @@ class _ShiftedTruthDetector:
         self.by_checksum = {}
         self.truths = {p.stem: json.loads(p.read_text()) for p in sorted((field / "truth" / "test").glob("*.json"))}
 
-    def predict(self, rgb, conf_threshold=None):
+    input = "rgb"  # colour only: no depth cue
+
+    def predict(self, rgb, conf_threshold=None, cue=None):
         key = int(rgb.astype(np.int64).sum())
         truth = self.truths[self.by_checksum[key]]
         boxes = [np.add(leaf["box"], [2, 2, 2, 2]) for leaf in truth["leaves"] if leaf["target"]]

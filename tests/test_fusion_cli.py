@@ -90,10 +90,13 @@ def _stand_in_detector(monkeypatch, tmp_path, boxes, scores, meta=None):
     calls = []
 
     class StandIn:
+        input = "rgb"  # a colour-only detector: no depth cue asked for
+
         def __init__(self):
             self.meta = {} if meta is None else meta
 
-        def predict(self, image, conf_threshold=None):
+        def predict(self, image, conf_threshold=None, cue=None):
+            assert cue is None
             calls.append((image.shape, conf_threshold))
             return boxes, np.asarray(scores)
 

@@ -7,7 +7,9 @@ from leafkit.commands._args import nms_iou, score_threshold
 
 def register(sub) -> None:
     p = sub.add_parser("detect", help="detect leaves in images with a trained model")
-    p.add_argument("images", nargs="+", help="image files (PNG/JPEG)")
+    p.add_argument("images", nargs="+", help="image files (PNG/JPEG); for a detector trained with --input rgbh, "
+                   "colour images in the dataset layout (DIR/images/SPLIT/NAME.png, their depth in "
+                   "DIR/depth/SPLIT/NAME.png)")
     p.add_argument("--weights", required=True, help="checkpoint written by `leafkit train` (model.pt)")
     p.add_argument("--conf", type=score_threshold, default=0.25, help="minimum score of a reported box (default 0.25)")
     p.add_argument("--iou", type=nms_iou, default=0.45, help="NMS IoU threshold (default 0.45)")
@@ -31,6 +33,14 @@ def run(args) -> int:
             raise DataNotFound(f"image {p} is a folder; name the image files (e.g. {p}/*.png)")
         if not p.is_file():
             raise DataNotFound(f"image {p} does not exist")
+    if det.input == "rgbh":  # every image's depth is looked for before anything is written
+        from leafkit.detect.cue import cue_sources
+
+        for p in paths:
+            depth = cue_sources(p)[0]
+            if not depth.is_file():
+                raise DataNotFound(f"image {p}: {args.weights} was trained with the depth cue (input rgbh) and needs "
+                                   f"the frame's depth image {depth}, which does not exist")
     if args.save_overlays:
         # Decode (and check) every image before anything is written, so that a bad one among
         # many leaves no overlays of the others behind; one image at a time, so that thousands
@@ -44,7 +54,12 @@ def run(args) -> int:
     results = []
     for i, p in enumerate(paths):
         img = det.check_image(read_image(p), name=str(p))
-        boxes, scores = det.predict(img)
+        cue = None
+        if det.input == "rgbh":
+            from leafkit.detect.cue import image_cue
+
+            cue = image_cue(p, img.shape)
+        boxes, scores = det.predict(img, cue=cue)
         results.append({"path": str(p), "width": img.shape[1], "height": img.shape[0],
                         "boxes": boxes.round(2).tolist(), "scores": scores.round(4).tolist()})
         if args.save_overlays:

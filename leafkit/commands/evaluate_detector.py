@@ -22,7 +22,7 @@ def run(args) -> int:
     from leafkit.detect.infer import Detector, evaluate_dataset, operating_point
 
     det = Detector.load(args.weights, device=args.device)
-    ds = YoloDataset(args.data, args.split, det.img_size, cache=False)
+    ds = YoloDataset(args.data, args.split, det.img_size, cache=False, input=det.input)
     threshold = operating_point(det.meta) if args.score_threshold is None else args.score_threshold
     m = evaluate_dataset(det, ds, score_threshold=threshold, progress=not args.json)
     # "images": the folder actually read (a dataset without a "val" split serves its test split for it)

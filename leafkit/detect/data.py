@@ -40,6 +40,8 @@ from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 PAD_VALUE = 114
+#: network inputs: the colour image, or colour and the depth cue (leafkit.detect.cue)
+INPUTS = {"rgb": 3, "rgbh": 4}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -47,8 +49,11 @@ PAD_VALUE = 114
 # ---------------------------------------------------------------------------------------------
 
 
-def letterbox(image: np.ndarray, size: int, pad_value: int = PAD_VALUE) -> tuple[np.ndarray, float, tuple[float, float]]:
-    """Resize ``image`` (H, W, 3) to fit a ``size`` x ``size`` square, keeping its aspect ratio.
+def letterbox(image: np.ndarray, size: int, pad_value: int | None = None) -> tuple[np.ndarray, float, tuple[float, float]]:
+    """Resize ``image`` (H, W, C) to fit a ``size`` x ``size`` square, keeping its aspect ratio.
+
+    The padding is grey 114 in the colour channels and 0 in a fourth (the depth cue: no
+    surface there); ``pad_value`` sets one value for every channel.
 
     Returns the square image, the scale ``r`` (new = old * r) and the padding ``(px, py)``
     added on the left and top, so that ``x_square = x_image * r + px``.
@@ -61,7 +66,9 @@ def letterbox(image: np.ndarray, size: int, pad_value: int = PAD_VALUE) -> tuple
     interp = cv2.INTER_AREA if r < 1 else cv2.INTER_LINEAR
     resized = cv2.resize(image, (nw, nh), interpolation=interp) if (nw, nh) != (w, h) else image
     px, py = (size - nw) // 2, (size - nh) // 2
-    out = np.full((size, size, image.shape[2]), pad_value, dtype=image.dtype)
+    out = np.full((size, size, image.shape[2]), PAD_VALUE if pad_value is None else pad_value, dtype=image.dtype)
+    if pad_value is None and image.shape[2] == 4:
+        out[..., 3] = 0
     out[py : py + nh, px : px + nw] = resized
     return out, r, (float(px), float(py))
 
@@ -102,7 +109,9 @@ class Augment:
                 raise InvalidParameter(f"augmentation {name} must be in [0, 1), got {v!r}")
 
     def __call__(self, image: np.ndarray, boxes: np.ndarray, rng: np.random.Generator):
-        """Augment a square (S, S, 3) uint8 RGB image and its (N, 4) xyxy boxes.
+        """Augment a square (S, S, 3) uint8 RGB image (or (S, S, 4): RGB and the depth cue) and its (N, 4) xyxy boxes.
+
+        Brightness changes the colour channels only; the geometric changes move every channel.
 
         Returns ``(image, boxes, keep)``: the new image, the surviving boxes and the boolean
         mask of which input boxes survived (to filter their classes).
@@ -113,10 +122,11 @@ class Augment:
         boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
         if self.brightness > 0:
             gain = 1.0 + rng.uniform(-self.brightness, self.brightness)
-            hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
+            hsv = cv2.cvtColor(np.ascontiguousarray(img[..., :3]), cv2.COLOR_RGB2HSV)
             lut = np.clip(np.arange(256) * gain, 0, 255).astype(np.uint8)
             hsv[..., 2] = cv2.LUT(hsv[..., 2], lut)
-            img = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+            rgb = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+            img = np.concatenate((rgb, img[..., 3:]), axis=2) if img.shape[2] > 3 else rgb
         size_h, size_w = img.shape[:2]
         s = 1.0 + rng.uniform(-self.scale, self.scale) if self.scale > 0 else 1.0
         tx = rng.uniform(-self.translate, self.translate) * size_w if self.translate > 0 else 0.0
@@ -126,7 +136,7 @@ class Augment:
             m = np.array([[s, 0, (1 - s) * size_w / 2 + tx], [0, s, (1 - s) * size_h / 2 + ty]])
             img = cv2.warpAffine(
                 img, m, (size_w, size_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                borderValue=(PAD_VALUE,) * 3,
+                borderValue=(PAD_VALUE,) * 3 + (0,) * (img.shape[2] - 3),
             )
             moved = boxes * s
             moved[:, 0::2] += m[0, 2]
@@ -326,6 +336,9 @@ class YoloDataset:
     cache : keep every letterboxed image in memory (600 images at S=320 take ~180 MB);
         reading PNGs every epoch would cost more than the training step on a 2-core CPU
     limit : use only the first ``limit`` images (sorted by name)
+    input : ``"rgb"`` (the thesis's colour images) or ``"rgbh"``: a fourth channel, the
+        horizontality of the surface at each pixel from the frame's depth image
+        (:mod:`leafkit.detect.cue`; the depth must lie beside the images, DIR/depth/SPLIT/NAME.png)
     """
 
     def __init__(
@@ -336,7 +349,11 @@ class YoloDataset:
         augment: Augment | None = None,
         cache: bool = True,
         limit: int | None = None,
+        input: str = "rgb",
     ):
+        from leafkit.errors import choice
+
+        self.input = choice("input", input, INPUTS)
         self.root = Path(root)
         self.split = split
         self.img_size = int(img_size)
@@ -379,7 +396,18 @@ class YoloDataset:
         self.duplicates = {lab: n for lab, (_, _, n) in zip(self.label_files, read, strict=True) if n}
         self._shapes: list[tuple[int, int] | None] = [None] * len(files)
         self._cache: list[tuple[np.ndarray, float, tuple[float, float]] | None] = [None] * len(files)
+        self._cues: dict[int, np.ndarray] = {}
         self.cache = cache
+        if self.input == "rgbh":  # every depth image is looked for now, not an epoch into training
+            from leafkit.detect.cue import cue_sources
+
+            missing = [cue_sources(f)[0] for f in files]
+            missing = [d for d in missing if not d.is_file()]
+            if missing:
+                raise DataNotFound(
+                    f"dataset {self.root}: input rgbh (colour and the depth cue) needs each image's depth image, "
+                    f"but {len(missing)} of the {len(files)} in {self.images_dir} have none (e.g. {missing[0]}); "
+                    "use input rgb (leafkit train --input rgb) for colour only")
 
     def __len__(self) -> int:
         return len(self.files)
@@ -392,6 +420,25 @@ class YoloDataset:
         """The original image ``i``, (H, W, 3) uint8 RGB."""
         img = read_image(self.files[i])
         self._shapes[i] = img.shape[:2]
+        return img
+
+    def cue(self, i: int) -> np.ndarray:
+        """The horizontality channel of image ``i``, (H, W) uint8 (:func:`leafkit.detect.cue.image_cue`)."""
+        from leafkit.detect.cue import image_cue
+
+        c = self._cues.get(i)
+        if c is None:
+            # kept also with cache=False (1 byte per pixel; computing it costs tens of ms): the
+            # test split is evaluated every few epochs
+            c = self._cues[i] = image_cue(self.files[i], self._shapes[i] or read_image(self.files[i]).shape)
+        return c
+
+    def network_image(self, i: int) -> np.ndarray:
+        """Image ``i`` as the network takes it before letterboxing: (H, W, 3) RGB, or (H, W, 4)
+        RGB and the cue with ``input="rgbh"``."""
+        img = self.image(i)
+        if self.input == "rgbh":
+            img = np.concatenate((img, self.cue(i)[..., None]), axis=2)
         return img
 
     def classes(self, i: int) -> np.ndarray:
@@ -426,7 +473,7 @@ class YoloDataset:
     def _letterboxed(self, i: int):
         item = self._cache[i]
         if item is None:
-            item = letterbox(self.image(i), self.img_size)
+            item = letterbox(self.network_image(i), self.img_size)
             if self.cache:
                 self._cache[i] = item
         return item
@@ -434,7 +481,8 @@ class YoloDataset:
     def load(self, i: int, rng: np.random.Generator | None = None):
         """Image ``i`` letterboxed (and augmented when the dataset has ``augment`` and ``rng`` is given).
 
-        Returns ``(image (S, S, 3) uint8 RGB, boxes (N, 4) xyxy input pixels, classes (N,))``.
+        Returns ``(image (S, S, C) uint8 (RGB, and the cue with input rgbh), boxes (N, 4) xyxy input
+        pixels, classes (N,))``.
         """
         img, r, pad = self._letterboxed(i)
         boxes = boxes_to_letterbox(self.gt_boxes(i), r, pad)
@@ -445,7 +493,7 @@ class YoloDataset:
         return img, boxes, cls
 
     def batches(self, batch_size: int, rng: np.random.Generator | None = None, shuffle: bool = False) -> Iterator:
-        """Yield ``(images (B, 3, S, S) float in [0, 1], targets (N, 6), indices)`` torch batches.
+        """Yield ``(images (B, C, S, S) float in [0, 1], targets (N, 6), indices)`` torch batches.
 
         ``targets`` rows are ``[index in batch, class, cx, cy, w, h]`` normalised by S, the
         format :func:`leafkit.detect.loss.yolo_loss` takes.

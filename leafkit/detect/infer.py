@@ -7,6 +7,11 @@
 ``cv2.cvtColor(img, cv2.COLOR_BGR2RGB)``) and returns ``boxes`` ``(N, 4)`` xyxy in
 that image's pixels and ``scores`` ``(N,)`` (objectness x class probability), highest first.
 
+A detector trained with ``input="rgbh"`` (``Detector.input``) also reads the frame's
+depth, as the horizontality cue of :mod:`leafkit.detect.cue`:
+
+>>> det.predict(rgb_image, depth=depth_mm, rig=rig)             # doctest: +SKIP
+
 Checkpoints are ``torch.save`` dicts of plain data (state_dict, Darknet sections,
 anchors, training config) and are read with ``torch.load(weights_only=True)``, so
 loading a file never runs code from it.
@@ -253,6 +258,14 @@ class Detector:
         self.max_det = max_det
         self.names = list(names)
         self.meta: dict = {}
+        if self.model.in_channels not in (3, 4):
+            raise InvalidParameter(f"the network takes {self.model.in_channels} input channels; a Detector "
+                                   "takes 3 (RGB) or 4 (RGB and the horizontality cue)")
+
+    @property
+    def input(self) -> str:
+        """``"rgb"``, or ``"rgbh"`` for a network that also takes the depth cue (leafkit.detect.cue)."""
+        return "rgbh" if self.model.in_channels == 4 else "rgb"
 
     @classmethod
     def load(cls, path: str | Path, **kwargs) -> Detector:
@@ -281,9 +294,23 @@ class Detector:
         """
         return check_image(image, name, self.MIN_SIDE)
 
+    def cue(self, depth, rig=None, up=None) -> np.ndarray | None:
+        """The horizontality channel of a frame for this detector (None for an RGB one):
+        :func:`leafkit.detect.cue.horizontality` of ``depth`` with ``rig`` (default the thesis's
+        D435i) and the vertical ``up`` (default the camera's -y axis)."""
+        if self.input == "rgb":
+            return None
+        from leafkit.detect.cue import _rig, horizontality
+
+        return horizontality(depth, _rig(None) if rig is None else rig, up)
+
     @torch.no_grad()
-    def predict_batch(self, images: Sequence[np.ndarray], conf_threshold: float | None = None):
-        """Detect on several images; returns a list of ``(boxes (N, 4) xyxy, scores (N,))`` numpy pairs."""
+    def predict_batch(self, images: Sequence[np.ndarray], conf_threshold: float | None = None, cues=None):
+        """Detect on several images; returns a list of ``(boxes (N, 4) xyxy, scores (N,))`` numpy pairs.
+
+        ``cues``: for an ``"rgbh"`` detector, one (H, W) uint8 horizontality channel per image
+        (:meth:`cue`); an RGB detector ignores them.
+        """
         from leafkit.detect.data import boxes_from_letterbox, letterbox
 
         if isinstance(images, np.ndarray) and images.ndim == 3:
@@ -295,7 +322,21 @@ class Detector:
             return []
         conf = self.conf_threshold if conf_threshold is None else _conf(conf_threshold)
         self.model.eval()  # batch-norm running statistics, also when called from inside a training loop
-        boxed = [letterbox(self.check_image(im), self.img_size) for im in images]
+        checked = [self.check_image(im) for im in images]
+        if self.input == "rgbh":
+            if cues is None or len(cues) != len(checked):
+                raise InvalidParameter(
+                    "this detector takes the depth cue as well as colour (it was trained with input rgbh): give "
+                    "predict depth= (and rig=), or predict_batch one cue per image (Detector.cue)")
+            merged = []
+            for k, (im, c) in enumerate(zip(checked, cues, strict=True)):
+                c = np.asarray(c)
+                if c.shape != im.shape[:2] or c.dtype != np.uint8:
+                    raise InvalidParameter(f"cue {k} must be a {im.shape[0]} x {im.shape[1]} uint8 channel like its "
+                                           f"image, got {c.dtype} {c.shape} (the rig's colour camera must match the image)")
+                merged.append(np.concatenate((im, c[..., None]), axis=2))
+            checked = merged
+        boxed = [letterbox(im, self.img_size) for im in checked]
         x = torch.from_numpy(np.stack([b[0] for b in boxed])).to(self.device).permute(0, 3, 1, 2).float().div_(255.0)
         decoded = decode(self.model(x), self.model, self.img_size)
         results = []
@@ -309,9 +350,16 @@ class Detector:
             results.append((b[keep].astype(np.float32), s[keep].astype(np.float32)))
         return results
 
-    def predict(self, image: np.ndarray, conf_threshold: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Detect leaves in one (H, W, 3) uint8 RGB image -> (boxes (N, 4) xyxy pixels, scores (N,))."""
-        return self.predict_batch([image], conf_threshold)[0]
+    def predict(self, image: np.ndarray, conf_threshold: float | None = None, depth=None, rig=None, up=None,
+                cue=None) -> tuple[np.ndarray, np.ndarray]:
+        """Detect leaves in one (H, W, 3) uint8 RGB image -> (boxes (N, 4) xyxy pixels, scores (N,)).
+
+        An ``"rgbh"`` detector also needs the frame's ``depth`` (with its ``rig`` and, when known,
+        the vertical ``up``; see :meth:`cue`) or the ``cue`` itself; an RGB one ignores them.
+        """
+        if self.input == "rgbh" and cue is None and depth is not None:
+            cue = self.cue(depth, rig, up)
+        return self.predict_batch([image], conf_threshold, None if cue is None else [cue])[0]
 
 
 def evaluate_dataset(detector: Detector, dataset, batch_size: int = 8, score_threshold: float = 0.5, progress: bool = False):
@@ -331,7 +379,8 @@ def evaluate_dataset(detector: Detector, dataset, batch_size: int = 8, score_thr
         files = getattr(dataset, "files", None)
         images = [detector.check_image(dataset.image(i), name=str(files[i]) if files is not None else f"image {i}")
                   for i in ids]
-        for (b, s), i in zip(detector.predict_batch(images, conf_threshold=0.001), ids, strict=True):
+        cues = [dataset.cue(i) for i in ids] if detector.input == "rgbh" else None
+        for (b, s), i in zip(detector.predict_batch(images, conf_threshold=0.001, cues=cues), ids, strict=True):
             preds.append(b)
             scores.append(s)
             gts.append(dataset.gt_boxes(i))

@@ -11,7 +11,8 @@ Because the module follows the sections one to one, a ``.cfg`` written by
 Darknet can be loaded and its ``.weights`` read in file order
 (:mod:`leafkit.detect.darknet`).
 
-Shapes: the network takes ``(B, 3, S, S)`` float images in [0, 1] (RGB) and
+Shapes: the network takes ``(B, C, S, S)`` float images in [0, 1] (C = 3: RGB; C = 4:
+RGB and the horizontality cue of :mod:`leafkit.detect.cue`, ``[net] channels=4``) and
 returns one raw tensor per ``[yolo]`` section, ``(B, A, S/stride, S/stride,
 5 + num_classes)`` holding (tx, ty, tw, th, objectness, class logits).
 :func:`decode` turns them into boxes in input pixels (Redmon & Farhadi 2018):
@@ -396,6 +397,11 @@ class YOLO(nn.Module):
         return int(self.sections[0].get("width", 416))
 
     @property
+    def in_channels(self) -> int:
+        """Input channels: 3 (RGB) or 4 (RGB and the depth cue of leafkit.detect.cue)."""
+        return int(self.sections[0].get("channels", 3))
+
+    @property
     def anchors(self) -> list[torch.Tensor]:
         """Per head, (A, 2) anchor sizes in input pixels."""
         return [self.layers[i].anchors for i in self.yolo_indices]
@@ -412,7 +418,7 @@ class YOLO(nn.Module):
             self.layers[i].anchors.copy_(torch.tensor([anchors[m] for m in mask]))
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """(B, 3, S, S) -> list of raw head outputs (B, A, S/stride, S/stride, 5 + nc).
+        """(B, C, S, S) -> list of raw head outputs (B, A, S/stride, S/stride, 5 + nc).
 
         S must be a multiple of 32, the network's largest stride (as in Darknet); leafkit's
         Detector letterboxes any image to such a size.
@@ -441,7 +447,7 @@ class YOLO(nn.Module):
         was = self.training
         self.eval()
         with torch.no_grad():
-            outs = self.forward(torch.zeros(1, 3, size, size, device=self.anchors[0].device))
+            outs = self.forward(torch.zeros(1, self.in_channels, size, size, device=self.anchors[0].device))
         self.train(was)
         return [size // o.shape[2] for o in outs]
 
@@ -471,15 +477,22 @@ def build_model(
     width: float = 1.0,
     depth: float = 1.0,
     img_size: int = 416,
+    channels: int = 3,
 ) -> YOLO:
     """A freshly initialised YOLOv3 (``arch="yolov3"``) or YOLOv3-tiny (``"yolov3-tiny"``).
+
+    ``channels``: 3 for RGB input, 4 for RGB and the horizontality cue (leafkit.detect.cue).
 
     The objectness bias starts low (prior probability ~1 %), as in RetinaNet and most YOLO
     code bases: without it the first iterations are spent unlearning "object everywhere".
     """
     if anchors is None:
         anchors = YOLOV3_TINY_ANCHORS if num_anchors(arch) == 6 else YOLOV3_ANCHORS
-    model = YOLO(build_sections(arch, num_classes, anchors, width, depth, img_size))
+    if channels not in (3, 4):
+        raise InvalidParameter(f"channels must be 3 (RGB) or 4 (RGB and horizontality), got {channels!r}")
+    sections = build_sections(arch, num_classes, anchors, width, depth, img_size)
+    sections[0]["channels"] = int(channels)
+    model = YOLO(sections)
     init_heads(model)
     return model
 

@@ -17,7 +17,10 @@ Named configurations (:data:`CONFIGS`):
     Use it when you want the 200 epochs to count.
 ``quick``
     What runs on a 2-core laptop CPU in under 15 minutes on 600 synthetic images:
-    YOLOv3-tiny at width 0.5, image size 320, 45 epochs of batch 8, AdamW with a cosine
+    YOLOv3-tiny at width 0.5, image size 320, input ``rgbh`` (the colour image and the
+    horizontality of the surface from the depth image, :mod:`leafkit.detect.cue`: the
+    class is a nearly horizontal leaf, which colour alone hardly tells apart from a
+    steeper one), 45 epochs of batch 8, AdamW with a cosine
     schedule, an exponential moving average of the weights, GIoU box loss weighted x5,
     objectness target = IoU of the predicted box, the Table 3.1 augmentations, and
     bfloat16 autocast where the CPU runs it natively (``amp="auto"``; AVX512-BF16 or
@@ -60,6 +63,7 @@ class TrainConfig:
     width: float = 1.0
     depth: float = 1.0
     img_size: int = 736
+    input: str = "rgb"  # "rgb" (the thesis) or "rgbh": colour and the depth cue (leafkit.detect.cue)
     fit_anchors: bool = True
     # schedule
     epochs: int = 200
@@ -115,6 +119,8 @@ class TrainConfig:
             raise InvalidParameter(f"ema_decay must be in (0, 1) or None, got {self.ema_decay!r}")
         number("threads (None: torch's default)", self.threads, 1, integer=True, none=True)
         number("seed", self.seed, 0, integer=True)
+        if self.input not in ("rgb", "rgbh"):
+            raise InvalidParameter(f"input must be rgb or rgbh (colour and the depth cue), got {self.input!r}")
         if self.amp not in ("off", "bf16", "auto"):
             raise InvalidParameter(f"amp must be off, bf16 or auto, got {self.amp!r}")
         if self.box_loss not in ("mse", "giou"):
@@ -189,6 +195,7 @@ def quick_config() -> TrainConfig:
         arch="yolov3-tiny",
         width=0.5,
         img_size=320,
+        input="rgbh",  # colour and the depth cue: AP@0.5 about 0.34 instead of 0.19 (docs/detection.md)
         epochs=45,  # with bfloat16 autocast ~11-12 min on the 2-core Xeon (30 epochs in float32: 10 min)
         batch_size=8,
         optimizer="adamw",
@@ -377,8 +384,9 @@ def train(
 
     device = resolve_device(cfg.device)
 
-    train_set = YoloDataset(data, "train", cfg.img_size, Augment(cfg.brightness, cfg.translate, cfg.scale, cfg.flip), limit=cfg.max_train_images)
-    test_set = YoloDataset(data, "test", cfg.img_size, None, cache=False, limit=cfg.max_test_images)
+    train_set = YoloDataset(data, "train", cfg.img_size, Augment(cfg.brightness, cfg.translate, cfg.scale, cfg.flip),
+                            limit=cfg.max_train_images, input=cfg.input)
+    test_set = YoloDataset(data, "test", cfg.img_size, None, cache=False, limit=cfg.max_test_images, input=cfg.input)
     names = train_set.names
     if not any(len(train_set.classes(i)) for i in range(len(train_set))):
         raise FileFormatError(f"dataset {data}: no labelled boxes in the {len(train_set)} training images "
@@ -392,6 +400,8 @@ def train(
     # under Detector.MIN_SIDE pixels) would otherwise stop the run at the first evaluation, an epoch in
     for i in range(len(test_set)):
         check_image(test_set.image(i), name=str(test_set.files[i]))
+        if cfg.input == "rgbh":
+            test_set.cue(i)
     k = num_anchors(cfg.arch)
     from leafkit.fsutil import make_dir
 
@@ -448,7 +458,8 @@ def train(
             anchors = [(w * cfg.img_size / 416, h * cfg.img_size / 416) for w, h in default]
 
     torch.manual_seed(cfg.seed)
-    model = build_model(cfg.arch, len(names), anchors, cfg.width, cfg.depth, cfg.img_size).to(device)
+    model = build_model(cfg.arch, len(names), anchors, cfg.width, cfg.depth, cfg.img_size,
+                        channels=4 if cfg.input == "rgbh" else 3).to(device)
     # NHWC tensors: the CPU convolutions of these thin networks run ~1.5x faster (same results).
     model = model.to(memory_format=torch.channels_last)
     optimizer = _make_optimizer(model, cfg)
