@@ -12,6 +12,12 @@ The quick model is the ``quick`` training configuration's network (trained weigh
 the full YOLOv3 (Darknet-53, three scales) at the same input size, and also at the
 thesis's 736 px.  Goal: quick model <= 40 ms per frame.  The machine may be shared:
 the load average is printed beside the times.
+
+The ``quick`` configuration's network takes the depth cue too (``input="rgbh"``,
+:mod:`leafkit.detect.cue`): its timed call is ``predict(rgb, depth=depth)``, the cue computed
+from the frame's depth image inside it, and the baseline networks take the same input.  The
+frame is a synthetic one (``leafkit.synth.render_frame(0)``, exact depth); ``cue_ms`` is the
+cue alone (median), so ``quick_ms - cue_ms`` is the network's share.
 """
 
 from __future__ import annotations
@@ -26,21 +32,27 @@ import time
 
 def _time_ms(det, frame) -> float:
     t0 = time.perf_counter()
-    det.predict(frame)
+    _call(det, frame)
     return (time.perf_counter() - t0) * 1000
+
+
+def _call(det, frame):
+    """``frame``: (rgb, depth); the depth is read by an rgbh detector only."""
+    rgb, depth = frame
+    return det.predict(rgb, depth=depth if det.input == "rgbh" else None)
 
 
 def _median_ms(det, frame, repeat: int, warmup: int = 2) -> float:
     for _ in range(warmup):
-        det.predict(frame)
+        _call(det, frame)
     return statistics.median(_time_ms(det, frame) for _ in range(repeat))
 
 
 def _interleaved_ms(quick, full, frame, repeat: int, full_repeat: int, warmup: int = 2) -> tuple[list[float], list[float]]:
     """Milliseconds of ``repeat`` quick calls and ``full_repeat`` baseline calls, interleaved, after warm-up."""
     for _ in range(warmup):
-        quick.predict(frame)
-        full.predict(frame)
+        _call(quick, frame)
+        _call(full, frame)
     tq: list[float] = []
     tf: list[float] = []
     every = max(1, repeat // full_repeat)
@@ -61,7 +73,6 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
-    import numpy as np
     import torch
 
     from leafkit.detect.infer import Detector
@@ -71,7 +82,10 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    frame = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    from leafkit.synth import render_frame
+
+    rendered = render_frame(0, noise=False)
+    frame = (rendered.rgb, rendered.depth_mm)
     quick = get_config("quick")
     arch, width = quick.arch, quick.width
     if args.weights:
@@ -84,16 +98,18 @@ def main(argv=None) -> int:
         saved = torch.load(args.weights, map_location="cpu", weights_only=True).get("config") or {}
         arch, width = saved.get("arch", "?"), saved.get("width", "?")  # what the file holds, not quick's
     else:
-        q = Detector(build_model(quick.arch, 1, None, quick.width, quick.depth, quick.img_size), quick.img_size, device="cpu")
-    size = q.img_size  # the baseline runs at the same input size
-    full = Detector(build_model("yolov3", 1, None, 1.0, 1.0, size), size, device="cpu")
+        q = Detector(build_model(quick.arch, 1, None, quick.width, quick.depth, quick.img_size,
+                                 channels=4 if quick.input == "rgbh" else 3), quick.img_size, device="cpu")
+    size = q.img_size  # the baseline runs at the same input size, on the same input
+    channels = q.model.in_channels
+    full = Detector(build_model("yolov3", 1, None, 1.0, 1.0, size, channels=channels), size, device="cpu")
     res = {
         "benchmark": "detector inference per 640x480 frame (letterbox + network + NMS), median",
         "threads": args.threads,
         "repeat": args.repeat,
         "load_average_1min": os.getloadavg()[0],
-        "quick": {"arch": arch, "width": width, "img_size": size, "parameters": count_parameters(q.model),
-                  "weights": args.weights or "initialised"},
+        "quick": {"arch": arch, "width": width, "img_size": size, "input": q.input,
+                  "parameters": count_parameters(q.model), "weights": args.weights or "initialised"},
         "baseline": {"arch": "yolov3", "width": 1.0, "img_size": size, "parameters": count_parameters(full.model)},
     }
     with torch.inference_mode():
@@ -104,9 +120,17 @@ def main(argv=None) -> int:
         res["yolov3_range_ms"] = [min(tf), max(tf)]
         res["yolov3_repeat"] = len(tf)
         # NMS work grows with the boxes that pass conf_threshold: a freshly initialised network passes none
-        res["quick_boxes_on_frame"] = int(len(q.predict(frame)[0]))
+        res["quick_boxes_on_frame"] = int(len(_call(q, frame)[0]))
+        if q.input == "rgbh":
+            def cue_ms() -> float:
+                t0 = time.perf_counter()
+                q.cue(frame[1])
+                return (time.perf_counter() - t0) * 1000
+
+            cue_ms()
+            res["cue_ms"] = statistics.median(cue_ms() for _ in range(args.repeat))
         if not args.no_thesis_size:
-            thesis = Detector(build_model("yolov3", 1, None, 1.0, 1.0, 736), 736, device="cpu")
+            thesis = Detector(build_model("yolov3", 1, None, 1.0, 1.0, 736, channels=channels), 736, device="cpu")
             res["yolov3_736_ms"] = _median_ms(thesis, frame, 3, warmup=1)
     res["speedup_vs_yolov3"] = res["yolov3_ms"] / res["quick_ms"]
     res["goal_ms"] = 40.0
@@ -114,7 +138,8 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(res, indent=2))
     else:
-        print(f"quick {res['quick_ms']:.1f} ms, YOLOv3 at {size} px {res['yolov3_ms']:.1f} ms "
+        cue = f" (the depth cue {res['cue_ms']:.1f} ms of it)" if "cue_ms" in res else ""
+        print(f"quick {res['quick_ms']:.1f} ms{cue}, YOLOv3 at {size} px {res['yolov3_ms']:.1f} ms "
               f"(x{res['speedup_vs_yolov3']:.1f}), goal <= 40 ms: {'met' if res['meets_goal'] else 'NOT met'}")
     return 0
 
