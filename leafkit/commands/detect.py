@@ -48,7 +48,11 @@ def run(args) -> int:
         from leafkit.fsutil import make_dir
 
         for p in paths:
-            det.check_image(read_image(p), name=str(p))
+            img = det.check_image(read_image(p), name=str(p))
+            if det.input == "rgbh":  # its depth too (size, unit, the rig's colour size)
+                from leafkit.detect.cue import image_cue
+
+                image_cue(p, img.shape)
         make_dir(args.save_overlays, "overlay folder")
         overlays = overlay_names(paths)
     results = []

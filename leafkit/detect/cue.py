@@ -24,7 +24,8 @@ from 3 x 3 of those pixels, about the 7 x 7 full-resolution window) on a colour 
 times coarser, and the result is resized to the colour image: about 10 ms a frame on the
 2-core machine instead of about 80 ms at full resolution (``stride=1``), so that detection
 with the cue stays within 40 ms a frame; the tilt it gives matches the full-resolution one
-to 0.01-0.04 in |cos| on rendered leaves (tests/test_detect_cue.py).  A detector trained with ``input="rgbh"`` (leafkit.detect.train) reads this as
+to 0.01-0.04 in |cos| on rendered leaves (more on a thin strip beside a nearer leaf: 0.12 on one segment of
+94; tests/test_detect_cue.py).  A detector trained with ``input="rgbh"`` (leafkit.detect.train) reads this as
 its fourth input channel; docs/detection.md says what it gains.
 """
 
@@ -48,8 +49,8 @@ def _splat(uv, z, val, H, W, out, zbuf):
         v = val[i]
         if not np.isfinite(v):
             continue
-        u0 = int(np.floor(uv[i, 0] - 0.5))  # the 2 x 2 pixels around the projection
-        v0 = int(np.floor(uv[i, 1] - 0.5))
+        u0 = int(np.floor(uv[i, 0]))  # the 2 x 2 pixels around the projection (centres at integers)
+        v0 = int(np.floor(uv[i, 1]))
         for dv in range(2):
             r = v0 + dv
             if r < 0 or r >= H:
@@ -215,6 +216,9 @@ def image_cue(image_path, shape=None, rig=None) -> np.ndarray:
             up = up_from_truth(json.loads(truth_path.read_text()))
         except (ValueError, AttributeError) as exc:
             raise FileFormatError(f"truth file {truth_path}: {exc}") from None
-    return horizontality(read_depth_png(depth_path), rig, up)
+    try:
+        return horizontality(read_depth_png(depth_path), rig, up)
+    except InvalidParameter as exc:  # another size or unit than the rig's depth camera: name the file
+        raise InvalidParameter(f"depth image {depth_path} of {image_path}: {exc}") from None
 
 __all__ = ["CAMERA_UP", "cue_sources", "horizontality", "image_cue", "up_from_pose", "up_from_truth", "up_vector"]

@@ -294,15 +294,16 @@ class Detector:
         """
         return check_image(image, name, self.MIN_SIDE)
 
-    def cue(self, depth, rig=None, up=None) -> np.ndarray | None:
+    def cue(self, depth, rig=None, up=None, depth_scale: float | None = None) -> np.ndarray | None:
         """The horizontality channel of a frame for this detector (None for an RGB one):
-        :func:`leafkit.detect.cue.horizontality` of ``depth`` with ``rig`` (default the thesis's
+        :func:`leafkit.detect.cue.horizontality` of ``depth`` (uint16 mm or float m unless
+        ``depth_scale``, metres per unit, says otherwise) with ``rig`` (default the thesis's
         D435i) and the vertical ``up`` (default the camera's -y axis)."""
         if self.input == "rgb":
             return None
         from leafkit.detect.cue import _rig, horizontality
 
-        return horizontality(depth, _rig(None) if rig is None else rig, up)
+        return horizontality(depth, _rig(None) if rig is None else rig, up, depth_scale)
 
     @torch.no_grad()
     def predict_batch(self, images: Sequence[np.ndarray], conf_threshold: float | None = None, cues=None):
@@ -324,10 +325,13 @@ class Detector:
         self.model.eval()  # batch-norm running statistics, also when called from inside a training loop
         checked = [self.check_image(im) for im in images]
         if self.input == "rgbh":
+            if cues is not None and not isinstance(cues, (list, tuple, np.ndarray)):
+                cues = list(cues)  # a generator
             if cues is None or len(cues) != len(checked):
                 raise InvalidParameter(
                     "this detector takes the depth cue as well as colour (it was trained with input rgbh): give "
-                    "predict depth= (and rig=), or predict_batch one cue per image (Detector.cue)")
+                    "predict depth= (and rig=), or predict_batch one cue per image (Detector.cue); got "
+                    f"{'no cues' if cues is None else len(cues)} for {len(checked)} image(s)")
             merged = []
             for k, (im, c) in enumerate(zip(checked, cues, strict=True)):
                 c = np.asarray(c)
@@ -351,14 +355,14 @@ class Detector:
         return results
 
     def predict(self, image: np.ndarray, conf_threshold: float | None = None, depth=None, rig=None, up=None,
-                cue=None) -> tuple[np.ndarray, np.ndarray]:
+                cue=None, depth_scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Detect leaves in one (H, W, 3) uint8 RGB image -> (boxes (N, 4) xyxy pixels, scores (N,)).
 
-        An ``"rgbh"`` detector also needs the frame's ``depth`` (with its ``rig`` and, when known,
-        the vertical ``up``; see :meth:`cue`) or the ``cue`` itself; an RGB one ignores them.
+        An ``"rgbh"`` detector also needs the frame's ``depth`` (with its ``rig``, ``depth_scale``
+        and, when known, the vertical ``up``; see :meth:`cue`) or the ``cue`` itself; an RGB one ignores them.
         """
         if self.input == "rgbh" and cue is None and depth is not None:
-            cue = self.cue(depth, rig, up)
+            cue = self.cue(depth, rig, up, depth_scale)
         return self.predict_batch([image], conf_threshold, None if cue is None else [cue])[0]
 
 

@@ -402,6 +402,11 @@ def train(
         check_image(test_set.image(i), name=str(test_set.files[i]))
         if cfg.input == "rgbh":
             test_set.cue(i)
+    if cfg.input == "rgbh":
+        # every training image's depth cue too (kept for the first epoch): a depth image of another size or
+        # unit stops the run here, before --force removes the old run's files
+        for i in range(len(train_set)):
+            train_set.cue(i)
     k = num_anchors(cfg.arch)
     from leafkit.fsutil import make_dir
 
@@ -430,9 +435,11 @@ def train(
         old, new = {**saved_cfg.to_dict(), **run_only}, {**cfg.to_dict(), **run_only}
         if saved and old != new:
             changed = ", ".join(sorted(k for k in new if old.get(k) != new[k]))
+            hint = (f"; resume it with --input {old['input']}" if old.get("input") != new["input"]
+                    and changed == "input" else "")  # e.g. a colour-only quick run from before the depth cue
             raise InvalidParameter(
                 f"cannot resume {last_path}: it was trained with a different configuration "
-                f"({saved.get('name')!r}; changed: {changed})"
+                f"({saved.get('name')!r}; changed: {changed}){hint}"
             )
         moved = [k for k in ("device", "threads", "amp") if getattr(saved_cfg, k) != getattr(cfg, k)]
         if moved:
