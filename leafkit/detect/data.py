@@ -428,8 +428,8 @@ class YoloDataset:
 
         c = self._cues.get(i)
         if c is None:
-            # kept also with cache=False (1 byte per pixel; computing it costs tens of ms): the
-            # test split is evaluated every few epochs
+            # kept also with cache=False (1 byte per pixel; computing it costs ~10 ms): the test split
+            # is evaluated every few epochs; with cache=True the letterboxed image holds it instead
             c = self._cues[i] = image_cue(self.files[i], self._shapes[i] or read_image(self.files[i]).shape)
         return c
 
@@ -476,6 +476,7 @@ class YoloDataset:
             item = letterbox(self.network_image(i), self.img_size)
             if self.cache:
                 self._cache[i] = item
+                self._cues.pop(i, None)  # held in the letterboxed image now
         return item
 
     def load(self, i: int, rng: np.random.Generator | None = None):

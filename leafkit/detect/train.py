@@ -403,10 +403,10 @@ def train(
         if cfg.input == "rgbh":
             test_set.cue(i)
     if cfg.input == "rgbh":
-        # every training image's depth cue too (kept for the first epoch): a depth image of another size or
-        # unit stops the run here, before --force removes the old run's files
+        # every training image's depth cue too: a depth image of another size or unit stops the run here,
+        # before --force removes the old run's files (load() keeps the letterboxed image for the epochs)
         for i in range(len(train_set)):
-            train_set.cue(i)
+            train_set.load(i)
     k = num_anchors(cfg.arch)
     from leafkit.fsutil import make_dir
 
