@@ -336,3 +336,56 @@ def test_predict_takes_the_depth_scale_and_cues_from_a_generator(synth_set):
     assert np.array_equal(a[1], c[1])
     with pytest.raises(InvalidParameter, match="got 2 for 1 image"):
         det.predict_batch([rgb], cues=[det.cue(depth)] * 2)
+
+
+def test_rig_option_of_detect_and_evaluate_detector(synth_set, tmp_path, capsys):
+    """--rig registers the cue with another camera: another rig gives other boxes, a missing file one line."""
+    import torch
+
+    from leafkit import cli
+    from leafkit.detect.infer import save_checkpoint
+    from leafkit.detect.model import build_model
+
+    torch.manual_seed(0)
+    weights = tmp_path / "m.pt"
+    save_checkpoint(weights, build_model("yolov3-tiny", 1, None, 0.25, 1.0, 96, channels=4),
+                    {"config": {"score_threshold": 0.001}})
+    img = sorted((synth_set / "images" / "test").glob("*.png"))[0]
+    base = ["detect", "--weights", str(weights), "--conf", "0.001", str(img), "--json"]
+    assert cli.main(base) == 0
+    own = json.loads(capsys.readouterr().out)["images"][0]
+    # the same rig given explicitly: the same boxes
+    assert cli.main(base + ["--rig", str(synth_set / "rig.yaml")]) == 0
+    assert json.loads(capsys.readouterr().out)["images"][0]["scores"] == own["scores"]
+    # the rig given is the one used: a colour camera of another size cannot register this image's cue
+    small = CameraRig(color=RIG.color.scaled((320, 240)), depth=RIG.depth, T_depth_to_color=RIG.T_depth_to_color)
+    small.to_file(tmp_path / "small.yaml")
+    assert cli.main(base + ["--rig", str(tmp_path / "small.yaml")]) == 2
+    assert "320 x 240" in capsys.readouterr().err
+    assert cli.main(base + ["--rig", str(tmp_path / "none.yaml")]) == 2
+    assert "--rig" in capsys.readouterr().err
+    ev = ["evaluate-detector", "--weights", str(weights), "--data", str(synth_set), "--json"]
+    assert cli.main(ev + ["--rig", str(tmp_path / "small.yaml")]) == 2
+    assert "320 x 240" in capsys.readouterr().err
+    assert cli.main(ev + ["--rig", str(synth_set / "rig.yaml")]) == 0
+    assert json.loads(capsys.readouterr().out)["n_images"] == 1
+    # a depth camera with other intrinsics (same size) moves the cue the dataset gives
+    from leafkit.detect.data import YoloDataset
+
+    other = CameraRig(color=RIG.color, depth=RIG.depth.replace(K=np.array([[300.0, 0, 300], [0, 300, 230], [0, 0, 1]])),
+                      T_depth_to_color=RIG.T_depth_to_color)
+    a = YoloDataset(synth_set, "test", 96, input="rgbh").cue(0)
+    b = YoloDataset(synth_set, "test", 96, input="rgbh", rig=other).cue(0)
+    assert a.shape == b.shape and np.mean(a != b) > 0.1
+
+
+def test_a_checkpoint_with_another_channel_count_is_named(tmp_path):
+    from leafkit.detect.infer import Detector, save_checkpoint
+    from leafkit.detect.model import YOLO, YOLOV3_TINY_ANCHORS, build_sections
+    from leafkit.errors import FileFormatError
+
+    sections = build_sections("yolov3-tiny", 1, YOLOV3_TINY_ANCHORS, 0.25, 1.0, 96)
+    sections[0]["channels"] = 1  # a grey Darknet network, say
+    save_checkpoint(tmp_path / "grey.pt", YOLO(sections))
+    with pytest.raises(FileFormatError, match=r"grey\.pt.*1 input channels"):
+        Detector.load(tmp_path / "grey.pt")

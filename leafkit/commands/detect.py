@@ -13,6 +13,8 @@ def register(sub) -> None:
     p.add_argument("--weights", required=True, help="checkpoint written by `leafkit train` (model.pt)")
     p.add_argument("--conf", type=score_threshold, default=0.25, help="minimum score of a reported box (default 0.25)")
     p.add_argument("--iou", type=nms_iou, default=0.45, help="NMS IoU threshold (default 0.45)")
+    p.add_argument("--rig", metavar="YAML", help="camera rig of the depth cue of an rgbh detector (default: the "
+                   "dataset's rig.yaml, else the thesis D435i)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--save-overlays", metavar="DIR", help="write each image with its boxes drawn to DIR")
     p.add_argument("--json", action="store_true", help="print the boxes as JSON")
@@ -27,6 +29,7 @@ def run(args) -> int:
     from leafkit.errors import DataNotFound
 
     det = Detector.load(args.weights, conf_threshold=args.conf, iou_threshold=args.iou, device=args.device)
+    rig = _rig_file(args.rig)
     paths = [Path(p) for p in args.images]
     for p in paths:
         if p.is_dir():
@@ -52,7 +55,7 @@ def run(args) -> int:
             if det.input == "rgbh":  # its depth too (size, unit, the rig's colour size)
                 from leafkit.detect.cue import image_cue
 
-                image_cue(p, img.shape)
+                image_cue(p, img.shape, rig)
         make_dir(args.save_overlays, "overlay folder")
         overlays = overlay_names(paths)
     results = []
@@ -62,7 +65,7 @@ def run(args) -> int:
         if det.input == "rgbh":
             from leafkit.detect.cue import image_cue
 
-            cue = image_cue(p, img.shape)
+            cue = image_cue(p, img.shape, rig)
         boxes, scores = det.predict(img, cue=cue)
         results.append({"path": str(p), "width": img.shape[1], "height": img.shape[0],
                         "boxes": boxes.round(2).tolist(), "scores": scores.round(4).tolist()})
@@ -88,6 +91,20 @@ def run(args) -> int:
             for b, s in zip(r["boxes"], r["scores"], strict=True):
                 print(f"  {s:.3f}  x1 {b[0]:.1f}  y1 {b[1]:.1f}  x2 {b[2]:.1f}  y2 {b[3]:.1f}")
     return 0
+
+
+def _rig_file(path):
+    """The CameraRig of a --rig file, or None (then each image's dataset rig.yaml, else the thesis D435i)."""
+    if path is None:
+        return None
+    from pathlib import Path
+
+    from leafkit.camera import CameraRig
+    from leafkit.errors import DataNotFound
+
+    if not Path(path).is_file():
+        raise DataNotFound(f"--rig {path} is not a file (a rig YAML, e.g. DIR/rig.yaml)")
+    return CameraRig.from_file(path)
 
 
 def overlay_names(paths) -> list[str]:

@@ -12,6 +12,8 @@ def register(sub) -> None:
     p.add_argument("--split", default="test", help="split to evaluate (default test)")
     p.add_argument("--score-threshold", type=unit_float,
                    help="operating point for precision/recall (default: the training configuration's, else 0.5)")
+    p.add_argument("--rig", metavar="YAML", help="camera rig of the depth cue of an rgbh detector (default: the "
+                   "dataset's rig.yaml, else the thesis D435i)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=run)
@@ -22,7 +24,9 @@ def run(args) -> int:
     from leafkit.detect.infer import Detector, evaluate_dataset, operating_point
 
     det = Detector.load(args.weights, device=args.device)
-    ds = YoloDataset(args.data, args.split, det.img_size, cache=False, input=det.input)
+    from leafkit.commands.detect import _rig_file
+
+    ds = YoloDataset(args.data, args.split, det.img_size, cache=False, input=det.input, rig=_rig_file(args.rig))
     threshold = operating_point(det.meta) if args.score_threshold is None else args.score_threshold
     m = evaluate_dataset(det, ds, score_threshold=threshold, progress=not args.json)
     # "images": the folder actually read (a dataset without a "val" split serves its test split for it)

@@ -339,6 +339,8 @@ class YoloDataset:
     input : ``"rgb"`` (the thesis's colour images) or ``"rgbh"``: a fourth channel, the
         horizontality of the surface at each pixel from the frame's depth image
         (:mod:`leafkit.detect.cue`; the depth must lie beside the images, DIR/depth/SPLIT/NAME.png)
+    rig : the :class:`~leafkit.camera.CameraRig` that registers the cue (default: DIR/rig.yaml,
+        else the thesis's D435i)
     """
 
     def __init__(
@@ -350,10 +352,12 @@ class YoloDataset:
         cache: bool = True,
         limit: int | None = None,
         input: str = "rgb",
+        rig=None,
     ):
         from leafkit.errors import choice
 
         self.input = choice("input", input, INPUTS)
+        self.rig = rig  # of the depth cue; None: DIR/rig.yaml, else the thesis D435i
         self.root = Path(root)
         self.split = split
         self.img_size = int(img_size)
@@ -430,7 +434,7 @@ class YoloDataset:
         if c is None:
             # kept also with cache=False (1 byte per pixel; computing it costs ~10 ms): the test split
             # is evaluated every few epochs; with cache=True the letterboxed image holds it instead
-            c = self._cues[i] = image_cue(self.files[i], self._shapes[i] or read_image(self.files[i]).shape)
+            c = self._cues[i] = image_cue(self.files[i], self._shapes[i] or read_image(self.files[i]).shape, self.rig)
         return c
 
     def network_image(self, i: int) -> np.ndarray:

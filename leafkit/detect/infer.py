@@ -277,6 +277,9 @@ class Detector:
         except (TypeError, ValueError):
             raise FileFormatError(f"weights file {path}: img_size {state.get('img_size')!r} is not an integer") from None
         kwargs.setdefault("names", state.get("names", ["leaf"]))
+        if model.in_channels not in (3, 4):
+            raise FileFormatError(f"weights file {path}: its network takes {model.in_channels} input channels; a "
+                                  "Detector takes 3 (RGB) or 4 (RGB and the horizontality cue)")
         try:
             det = cls(model, **kwargs)
         except TypeError as exc:  # an unknown keyword
