@@ -940,22 +940,6 @@ def _read_depth_mm(path: Path) -> np.ndarray:
     return d
 
 
-_RIGS: dict[str, Any] = {}
-
-
-def _rig(path: Any):
-    """A camera rig: a CameraRig as is, a rig file (cached per worker), or None -> the thesis's D435i."""
-    if path is not None and not isinstance(path, str | os.PathLike):
-        return path  # already a CameraRig (a recording's own)
-    key = str(path or "")
-    rig = _RIGS.get(key)
-    if rig is None:
-        from leafkit.camera import CameraRig
-
-        rig = _RIGS[key] = CameraRig.from_file(key) if key else CameraRig.thesis_d435i()
-    return rig
-
-
 def _recording_rig_problem(source: str) -> str:
     """Why a recording gave no rig (leafkit.io.recordings' own reason where it has one)."""
     from leafkit.io import recordings as recording
@@ -1074,10 +1058,10 @@ class FusionStep:
         threshold = self.threshold()
         cue = None
         if det.input == "rgbh":
-            from leafkit.camera import check_frame_sizes
+            from leafkit.camera import check_frame_sizes, rig_of
             from leafkit.detect.cue import up_from_truth
 
-            cam_rig = _rig(rig)
+            cam_rig = rig_of(rig)
             check_frame_sizes(cam_rig, frame["rgb"], frame["depth_m"], where="frame (depth cue of the detector)")
             cue = det.cue(frame["depth_m"], cam_rig, up_from_truth(frame.get("truth")))
         boxes, scores = det.predict(frame["rgb"], conf_threshold=threshold, cue=cue)
@@ -1095,12 +1079,12 @@ class FusionStep:
                 f"{_recording_rig_problem(ref.source)}; batch does not guess a rig for a recording: give one with "
                 "--rig RIG.yaml (FusionStep(rig=...))"
             )
-        from leafkit.camera import check_frame_sizes
+        from leafkit.camera import check_frame_sizes, rig_of
 
         boxes, scores = self.frame_boxes(frame, rig)
         if len(boxes) == 0:
             return []
-        cam_rig = _rig(rig)
+        cam_rig = rig_of(rig)  # a CameraRig, a rig file (read once per worker), or None: the thesis's D435i
         check_frame_sizes(cam_rig, frame.get("rgb"), frame["depth_m"], where=f"frame {ref.frame}",
                           rig_name=str(rig) if isinstance(rig, str | os.PathLike) else
                           "the recording's camera_info" if rig is not None else "the thesis D435i rig")

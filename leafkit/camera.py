@@ -40,6 +40,7 @@ from leafkit.errors import InvalidParameter
 __all__ = [
     "CameraModel",
     "CameraRig",
+    "rig_of",
     "transform_points",
     "invert_transform",
     "make_transform",
@@ -720,6 +721,21 @@ def check_rig(rig: Any, name: str = "rig") -> CameraRig:
     if not isinstance(rig, CameraRig):
         raise InvalidParameter(f"{name} must be a leafkit.camera.CameraRig (colour and depth camera), "
                                f"got {type(rig).__name__}")
+    return rig
+
+
+_RIG_FILES: dict[str, CameraRig] = {}
+
+
+def rig_of(spec: Any = None) -> CameraRig:
+    """A CameraRig from ``spec``: a CameraRig as it is, a rig file (read once per process and
+    path), or None for the thesis's D435i."""
+    if isinstance(spec, CameraRig):
+        return spec
+    key = "" if spec is None else str(spec)
+    rig = _RIG_FILES.get(key)
+    if rig is None:
+        rig = _RIG_FILES[key] = CameraRig.from_file(key) if key else CameraRig.thesis_d435i()
     return rig
 
 

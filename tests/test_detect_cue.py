@@ -389,3 +389,15 @@ def test_a_checkpoint_with_another_channel_count_is_named(tmp_path):
     save_checkpoint(tmp_path / "grey.pt", YOLO(sections))
     with pytest.raises(FileFormatError, match=r"grey\.pt.*1 input channels"):
         Detector.load(tmp_path / "grey.pt")
+
+
+def test_rig_of_reads_each_rig_file_once(tmp_path):
+    from leafkit.camera import rig_of
+
+    assert rig_of(None) is rig_of(None)
+    assert rig_of(RIG) is RIG
+    RIG.to_file(tmp_path / "r.yaml")
+    a = rig_of(tmp_path / "r.yaml")
+    assert a is rig_of(str(tmp_path / "r.yaml")) and a is not RIG
+    assert np.allclose(a.color.K, RIG.color.K) and np.allclose(a.T_depth_to_color, RIG.T_depth_to_color)
+    assert np.allclose(rig_of(None).color.K, CameraRig.thesis_d435i().color.K)

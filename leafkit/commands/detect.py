@@ -37,13 +37,12 @@ def run(args) -> int:
         if not p.is_file():
             raise DataNotFound(f"image {p} does not exist")
     if det.input == "rgbh":  # every image's depth is looked for before anything is written
-        from leafkit.detect.cue import cue_sources
+        from leafkit.detect.cue import missing_depth
 
-        for p in paths:
-            depth = cue_sources(p)[0]
-            if not depth.is_file():
-                raise DataNotFound(f"image {p}: {args.weights} was trained with the depth cue (input rgbh) and needs "
-                                   f"the frame's depth image {depth}, which does not exist")
+        missing = missing_depth(paths)
+        if missing:
+            raise DataNotFound(f"{args.weights} was trained with the depth cue (input rgbh) and needs each image's "
+                               f"depth image: {len(missing)} of the {len(paths)} are missing (e.g. {missing[0]})")
     if args.save_overlays:
         # Decode (and check) every image before anything is written, so that a bad one among
         # many leaves no overlays of the others behind; one image at a time, so that thousands

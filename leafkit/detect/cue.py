@@ -153,9 +153,6 @@ def horizontality(depth, rig, up=None, depth_scale: float | None = None, stride:
     return cue if stride == 1 else cv2.resize(cue, (W, H), interpolation=cv2.INTER_LINEAR)
 
 
-
-
-
 # ---------------------------------------------------------------------------------------------
 # The cue of a colour image in the dataset layout
 # ---------------------------------------------------------------------------------------------
@@ -179,16 +176,9 @@ def cue_sources(image_path):
             root / "rig.yaml")
 
 
-_RIGS: dict = {}
-
-
-def _rig(path):
-    from leafkit.camera import CameraRig
-
-    key = None if path is None else str(path)
-    if key not in _RIGS:
-        _RIGS[key] = CameraRig.thesis_d435i() if path is None else CameraRig.from_file(path)
-    return _RIGS[key]
+def missing_depth(image_paths) -> list:
+    """The depth images (:func:`cue_sources`) of ``image_paths`` that do not exist."""
+    return [d for d in (cue_sources(p)[0] for p in image_paths) if not d.is_file()]
 
 
 def image_cue(image_path, shape=None, rig=None) -> np.ndarray:
@@ -206,7 +196,9 @@ def image_cue(image_path, shape=None, rig=None) -> np.ndarray:
         raise DataNotFound(f"{image_path}: a detector with the depth cue (input rgbh) needs the frame's depth image "
                            f"{depth_path}, which does not exist (train with --input rgb for colour only)")
     if rig is None:
-        rig = _rig(rig_path if rig_path.is_file() else None)
+        from leafkit.camera import rig_of
+
+        rig = rig_of(rig_path if rig_path.is_file() else None)
     if shape is not None and tuple(shape[:2]) != (rig.color.height, rig.color.width):
         raise InvalidParameter(f"{image_path}: {shape[1]} x {shape[0]} pixels, but the rig's colour camera is "
                                f"{rig.color.width} x {rig.color.height}: the depth cue cannot be registered to it")
@@ -221,4 +213,6 @@ def image_cue(image_path, shape=None, rig=None) -> np.ndarray:
     except InvalidParameter as exc:  # another size or unit than the rig's depth camera: name the file
         raise InvalidParameter(f"depth image {depth_path} of {image_path}: {exc}") from None
 
-__all__ = ["CAMERA_UP", "cue_sources", "horizontality", "image_cue", "up_from_pose", "up_from_truth", "up_vector"]
+
+__all__ = ["CAMERA_UP", "cue_sources", "horizontality", "image_cue", "missing_depth", "up_from_pose", "up_from_truth",
+           "up_vector"]

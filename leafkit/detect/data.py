@@ -403,10 +403,9 @@ class YoloDataset:
         self._cues: dict[int, np.ndarray] = {}
         self.cache = cache
         if self.input == "rgbh":  # every depth image is looked for now, not an epoch into training
-            from leafkit.detect.cue import cue_sources
+            from leafkit.detect.cue import missing_depth
 
-            missing = [cue_sources(f)[0] for f in files]
-            missing = [d for d in missing if not d.is_file()]
+            missing = missing_depth(files)
             if missing:
                 raise DataNotFound(
                     f"dataset {self.root}: input rgbh (colour and the depth cue) needs each image's depth image, "

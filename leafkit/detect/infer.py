@@ -304,9 +304,10 @@ class Detector:
         D435i) and the vertical ``up`` (default the camera's -y axis)."""
         if self.input == "rgb":
             return None
-        from leafkit.detect.cue import _rig, horizontality
+        from leafkit.camera import rig_of
+        from leafkit.detect.cue import horizontality
 
-        return horizontality(depth, _rig(None) if rig is None else rig, up, depth_scale)
+        return horizontality(depth, rig_of(rig), up, depth_scale)
 
     @torch.no_grad()
     def predict_batch(self, images: Sequence[np.ndarray], conf_threshold: float | None = None, cues=None):
