@@ -13,11 +13,11 @@ the full YOLOv3 (Darknet-53, three scales) at the same input size, and also at t
 thesis's 736 px.  Goal: quick model <= 40 ms per frame.  The machine may be shared:
 the load average is printed beside the times.
 
-The ``quick`` configuration's network takes the depth cue too (``input="rgbh"``,
-:mod:`leafkit.detect.cue`): its timed call is ``predict(rgb, depth=depth)``, the cue computed
-from the frame's depth image inside it, and the baseline networks take the same input.  The
+The ``quick`` configuration's network takes depth cues too (``input="rgbhv"``: horizontality and
+facing, :mod:`leafkit.detect.cue`): its timed call is ``predict(rgb, depth=depth)``, the cues
+computed from the frame's depth image inside it, and the baseline networks take the same input.  The
 frame is a synthetic one (``leafkit.synth.render_frame(0)``, exact depth); ``cue_ms`` is the
-cue alone (median), so ``quick_ms - cue_ms`` is the network's share.
+cues alone (median), so ``quick_ms - cue_ms`` is the network's share.
 """
 
 from __future__ import annotations
@@ -37,9 +37,9 @@ def _time_ms(det, frame) -> float:
 
 
 def _call(det, frame):
-    """``frame``: (rgb, depth); the depth is read by an rgbh detector only."""
+    """``frame``: (rgb, depth); the depth is read by a detector with depth cues only."""
     rgb, depth = frame
-    return det.predict(rgb, depth=depth if det.input == "rgbh" else None)
+    return det.predict(rgb, depth=depth if det.input != "rgb" else None)
 
 
 def _median_ms(det, frame, repeat: int, warmup: int = 2) -> float:
@@ -75,6 +75,7 @@ def main(argv=None) -> int:
 
     import torch
 
+    from leafkit.detect.data import INPUTS
     from leafkit.detect.infer import Detector
     from leafkit.detect.model import build_model, count_parameters
     from leafkit.detect.train import get_config
@@ -99,7 +100,7 @@ def main(argv=None) -> int:
         arch, width = saved.get("arch", "?"), saved.get("width", "?")  # what the file holds, not quick's
     else:
         q = Detector(build_model(quick.arch, 1, None, quick.width, quick.depth, quick.img_size,
-                                 channels=4 if quick.input == "rgbh" else 3), quick.img_size, device="cpu")
+                                 channels=INPUTS[quick.input]), quick.img_size, device="cpu")
     size = q.img_size  # the baseline runs at the same input size, on the same input
     channels = q.model.in_channels
     full = Detector(build_model("yolov3", 1, None, 1.0, 1.0, size, channels=channels), size, device="cpu")
@@ -121,7 +122,7 @@ def main(argv=None) -> int:
         res["yolov3_repeat"] = len(tf)
         # NMS work grows with the boxes that pass conf_threshold: a freshly initialised network passes none
         res["quick_boxes_on_frame"] = int(len(_call(q, frame)[0]))
-        if q.input == "rgbh":
+        if q.input != "rgb":
             def cue_ms() -> float:
                 t0 = time.perf_counter()
                 q.cue(frame[1])
@@ -138,7 +139,7 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(res, indent=2))
     else:
-        cue = f" (the depth cue {res['cue_ms']:.1f} ms of it)" if "cue_ms" in res else ""
+        cue = f" (the depth cues {res['cue_ms']:.1f} ms of it)" if "cue_ms" in res else ""
         print(f"quick {res['quick_ms']:.1f} ms{cue}, YOLOv3 at {size} px {res['yolov3_ms']:.1f} ms "
               f"(x{res['speedup_vs_yolov3']:.1f}), goal <= 40 ms: {'met' if res['meets_goal'] else 'NOT met'}")
     return 0

@@ -1043,7 +1043,7 @@ class FusionStep:
         """(N, 4) xyxy boxes and (N,) scores (None for truth boxes) of one loaded frame.
 
         ``rig`` (a CameraRig or a rig file; None = the thesis D435i) registers the depth cue of a
-        detector trained with ``input="rgbh"``; the frame's sizes are checked against it first."""
+        detector trained with ``input="rgbh"`` or ``"rgbhv"``; the frame's sizes are checked against it first."""
         if self.boxes == "truth":
             truth = frame.get("truth")
             if truth is None:
@@ -1057,7 +1057,7 @@ class FusionStep:
         det = _detector(self.boxes)
         threshold = self.threshold()
         cue = None
-        if det.input == "rgbh":
+        if det.input != "rgb":
             from leafkit.camera import check_frame_sizes, rig_of
             from leafkit.detect.cue import up_from_truth
 

@@ -218,8 +218,8 @@ def test_rgbh_training_and_the_cli(synth_set, tmp_path, capsys):
     from leafkit.detect.infer import Detector
     from leafkit.detect.train import get_config, train
 
-    assert get_config("quick").input == "rgbh" and get_config("thesis").input == "rgb"
-    with pytest.raises(InvalidParameter, match="input must be rgb or rgbh"):
+    assert get_config("quick").input == "rgbhv" and get_config("thesis").input == "rgb"
+    with pytest.raises(InvalidParameter, match="input must be rgb, rgbh .* or rgbhv"):
         get_config("smoke", input="depth")
     res = train(synth_set, get_config("smoke", input="rgbh", img_size=64), tmp_path / "run", progress=False)
     assert np.isfinite(res.metrics["ap50"])

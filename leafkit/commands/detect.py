@@ -7,13 +7,13 @@ from leafkit.commands._args import nms_iou, score_threshold
 
 def register(sub) -> None:
     p = sub.add_parser("detect", help="detect leaves in images with a trained model")
-    p.add_argument("images", nargs="+", help="image files (PNG/JPEG); for a detector trained with --input rgbh, "
+    p.add_argument("images", nargs="+", help="image files (PNG/JPEG); for a detector trained with --input rgbh or rgbhv, "
                    "colour images in the dataset layout (DIR/images/SPLIT/NAME.png, their depth in "
                    "DIR/depth/SPLIT/NAME.png)")
     p.add_argument("--weights", required=True, help="checkpoint written by `leafkit train` (model.pt)")
     p.add_argument("--conf", type=score_threshold, default=0.25, help="minimum score of a reported box (default 0.25)")
     p.add_argument("--iou", type=nms_iou, default=0.45, help="NMS IoU threshold (default 0.45)")
-    p.add_argument("--rig", metavar="YAML", help="camera rig of the depth cue of an rgbh detector (default: the "
+    p.add_argument("--rig", metavar="YAML", help="camera rig of the depth cues of an rgbh or rgbhv detector (default: the "
                    "dataset's rig.yaml, else the thesis D435i)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--save-overlays", metavar="DIR", help="write each image with its boxes drawn to DIR")
@@ -36,12 +36,12 @@ def run(args) -> int:
             raise DataNotFound(f"image {p} is a folder; name the image files (e.g. {p}/*.png)")
         if not p.is_file():
             raise DataNotFound(f"image {p} does not exist")
-    if det.input == "rgbh":  # every image's depth is looked for before anything is written
+    if det.input != "rgb":  # every image's depth is looked for before anything is written
         from leafkit.detect.cue import missing_depth
 
         missing = missing_depth(paths)
         if missing:
-            raise DataNotFound(f"{args.weights} was trained with the depth cue (input rgbh) and needs each image's "
+            raise DataNotFound(f"{args.weights} was trained with depth cues (input {det.input}) and needs each image's "
                                f"depth image: {len(missing)} of the {len(paths)} are missing (e.g. {missing[0]})")
     if args.save_overlays:
         # Decode (and check) every image before anything is written, so that a bad one among
@@ -51,20 +51,20 @@ def run(args) -> int:
 
         for p in paths:
             img = det.check_image(read_image(p), name=str(p))
-            if det.input == "rgbh":  # its depth too (size, unit, the rig's colour size)
+            if det.input != "rgb":  # its depth too (size, unit, the rig's colour size)
                 from leafkit.detect.cue import image_cue
 
-                image_cue(p, img.shape, rig)
+                image_cue(p, img.shape, rig, det.input)
         make_dir(args.save_overlays, "overlay folder")
         overlays = overlay_names(paths)
     results = []
     for i, p in enumerate(paths):
         img = det.check_image(read_image(p), name=str(p))
         cue = None
-        if det.input == "rgbh":
+        if det.input != "rgb":
             from leafkit.detect.cue import image_cue
 
-            cue = image_cue(p, img.shape, rig)
+            cue = image_cue(p, img.shape, rig, det.input)
         boxes, scores = det.predict(img, cue=cue)
         results.append({"path": str(p), "width": img.shape[1], "height": img.shape[0],
                         "boxes": boxes.round(2).tolist(), "scores": scores.round(4).tolist()})

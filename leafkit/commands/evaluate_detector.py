@@ -12,7 +12,7 @@ def register(sub) -> None:
     p.add_argument("--split", default="test", help="split to evaluate (default test)")
     p.add_argument("--score-threshold", type=unit_float,
                    help="operating point for precision/recall (default: the training configuration's, else 0.5)")
-    p.add_argument("--rig", metavar="YAML", help="camera rig of the depth cue of an rgbh detector (default: the "
+    p.add_argument("--rig", metavar="YAML", help="camera rig of the depth cues of an rgbh or rgbhv detector (default: the "
                    "dataset's rig.yaml, else the thesis D435i)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")

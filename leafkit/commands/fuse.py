@@ -142,8 +142,8 @@ def run(args) -> int:
         threshold = operating_point(det.meta) if args.score_threshold is None else args.score_threshold
         from leafkit.detect.cue import up_from_truth
 
-        # an rgbh detector reads the frame's depth too (the vertical from a synthetic frame's pose)
-        cue = det.cue(depth_m, rig, up_from_truth(truth)) if det.input == "rgbh" else None
+        # a detector with depth cues reads the frame's depth too (the vertical from a synthetic frame's pose)
+        cue = det.cue(depth_m, rig, up_from_truth(truth)) if det.input != "rgb" else None
         boxes, scores = det.predict(rgb, conf_threshold=threshold, cue=cue)
         boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
         scores = np.asarray(scores, dtype=float).ravel()

@@ -26,9 +26,10 @@ def register(sub) -> None:
     p.add_argument("--seed", type=seed, help="override the seed")
     p.add_argument("--threads", type=threads, help="override the CPU threads (1 is faster when other jobs share the cores; "
                    "at most 4x the CPUs)")
-    p.add_argument("--input", choices=("rgb", "rgbh"),
-                   help="network input: rgb (colour) or rgbh (colour and the horizontality of the surface from the "
-                        "frame's depth image, DIR/depth/SPLIT/NAME.png); default the configuration's")
+    p.add_argument("--input", choices=("rgb", "rgbh", "rgbhv"),
+                   help="network input: rgb (colour), rgbh (colour and the horizontality of the surface from the "
+                        "frame's depth image, DIR/depth/SPLIT/NAME.png) or rgbhv (colour, horizontality and facing: "
+                        "the cosine of the view angle); default the configuration's")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--amp", choices=("off", "bf16", "auto"),
                    help="bfloat16 autocast of the forward pass (auto: where the hardware has it; quick's default)")

@@ -27,6 +27,16 @@ with the cue stays within 40 ms a frame; the tilt it gives matches the full-reso
 to 0.01-0.04 in |cos| on rendered leaves (more on a thin strip beside a nearer leaf: 0.12 on one segment of
 94; tests/test_detect_cue.py).  A detector trained with ``input="rgbh"`` (leafkit.detect.train) reads this as
 its fourth input channel; docs/detection.md says what it gains.
+
+A second cue, *facing* (:func:`surface_cues` with ``input="rgbhv"``, a fifth channel):
+
+    f = 255 |n . r|,
+
+with ``r`` the unit line of sight from the colour camera to the surface: the cosine of the view
+angle, 255 for a surface seen face-on and 0 for one seen edge-on.  A leaf is a target only when
+the camera sees its face (leafkit.synth: view angle at most 75 degrees), and a far horizontal leaf
+at about the camera's height is a thin edge-on sliver; horizontality alone is 255 for both.  It
+comes from the same normals and the same z-buffer, at almost no extra cost.
 """
 
 from __future__ import annotations
@@ -41,6 +51,8 @@ from leafkit.errors import InvalidParameter
 CAMERA_UP = (0.0, -1.0, 0.0)
 WINDOW = 7  # px of the full-resolution depth image, the PCA window of the normals
 STRIDE = 3  # the cue is computed on every third depth pixel (see horizontality)
+#: the depth cues each detector input takes after its three colour channels (leafkit.detect.data.INPUTS)
+CUES = {"rgb": (), "rgbh": ("horizontality",), "rgbhv": ("horizontality", "facing")}
 
 
 @nb.njit(cache=True, nogil=True)
@@ -113,6 +125,27 @@ def horizontality(depth, rig, up=None, depth_scale: float | None = None, stride:
         ``stride`` times coarser, then resized to the colour image (default 3, module text;
         1: full resolution).
     """
+    return _surface_cues(depth, rig, up, depth_scale, stride, facing=False)[..., 0]
+
+
+def surface_cues(depth, rig, up=None, depth_scale: float | None = None, stride: int = STRIDE,
+                 input: str = "rgbhv") -> np.ndarray:
+    """The depth cues of a detector ``input`` (:data:`CUES`) for one frame, registered to the colour image.
+
+    ``"rgbh"``: the (H, W) horizontality channel (:func:`horizontality`); ``"rgbhv"``: (H, W, 2),
+    horizontality and *facing*, 255 |n . r| with ``r`` the unit line of sight from the colour
+    camera to the surface (the cosine of the view angle: 255 for a surface seen face-on, 0 edge-on),
+    from the same normals and the same z-buffer.  Other arguments as :func:`horizontality`.
+    """
+    from leafkit.errors import choice
+
+    choice("detector input with depth cues", input, [k for k in CUES if CUES[k]])
+    out = _surface_cues(depth, rig, up, depth_scale, stride, facing=len(CUES[input]) > 1)
+    return out[..., 0] if out.shape[2] == 1 else out
+
+
+def _surface_cues(depth, rig, up, depth_scale, stride, facing: bool) -> np.ndarray:
+    """(H, W, 1 or 2) uint8: horizontality, and facing when asked (see :func:`surface_cues`)."""
     import cv2
 
     from leafkit.camera import CameraRig
@@ -138,7 +171,8 @@ def horizontality(depth, rig, up=None, depth_scale: float | None = None, stride:
                                               T_depth_to_color=rig.T_depth_to_color)
         rig = coarse
     Hs, Ws = rig.color.height, rig.color.width
-    out = np.zeros((Hs, Ws), np.float64)
+    k = 2 if facing else 1
+    out = np.zeros((k, Hs, Ws), np.float64)
     bp = select_points(d, np.array([[0.0, 0.0, Ws, Hs]]), rig, np.inf)[0]
     if bp.n:
         valid = np.isfinite(d) & (d > 0)
@@ -146,11 +180,18 @@ def horizontality(depth, rig, up=None, depth_scale: float | None = None, stride:
         window = max(3, (WINDOW // stride) | 1)  # about the same size in the scene: 7 px, 5 at stride 2, 3 at stride 3
         N = estimate_normals_window(P, valid, window).reshape(-1, 3)[bp.index]
         R = np.asarray(rig.T_depth_to_color, dtype=np.float64)[:3, :3]
-        val = np.abs(N @ (R.T @ u))  # up in the depth frame
-        _splat(np.ascontiguousarray(bp.uv), np.ascontiguousarray(bp.points[:, 2]), np.ascontiguousarray(val),
-               Hs, Ws, out, np.full((Hs, Ws), np.inf))
-    cue = np.clip(np.rint(out * 255.0), 0, 255).astype(np.uint8)
-    return cue if stride == 1 else cv2.resize(cue, (W, H), interpolation=cv2.INTER_LINEAR)
+        vals = [np.abs(N @ (R.T @ u))]  # up in the depth frame
+        if facing:  # the line of sight from the colour camera (bp.points are in its frame), normals turned into it
+            Pc = bp.points
+            vals.append(np.abs(np.einsum("ij,ij->i", N @ R.T, Pc)) / np.maximum(np.linalg.norm(Pc, axis=1), 1e-12))
+        uv, z = np.ascontiguousarray(bp.uv), np.ascontiguousarray(bp.points[:, 2])
+        for c, val in enumerate(vals):  # the same z-buffer for every channel: one surface per pixel
+            _splat(uv, z, np.ascontiguousarray(val), Hs, Ws, out[c], np.full((Hs, Ws), np.inf))
+    cue = np.clip(np.rint(out * 255.0), 0, 255).astype(np.uint8).transpose(1, 2, 0)
+    if stride == 1:
+        return np.ascontiguousarray(cue)
+    big = cv2.resize(np.ascontiguousarray(cue), (W, H), interpolation=cv2.INTER_LINEAR)
+    return big[..., None] if big.ndim == 2 else big
 
 
 # ---------------------------------------------------------------------------------------------
@@ -168,7 +209,7 @@ def cue_sources(image_path):
     p = Path(image_path)
     parts = list(p.parts)
     if "images" not in parts[:-1]:
-        raise DataNotFound(f"{p}: a detector with the depth cue (input rgbh) needs the frame's depth, found beside "
+        raise DataNotFound(f"{p}: a detector with the depth cues (input rgbh or rgbhv) needs the frame's depth, found beside "
                            "images in the dataset layout DIR/images/SPLIT/NAME.png -> DIR/depth/SPLIT/NAME.png")
     i = len(parts) - 1 - parts[-2::-1].index("images") - 1
     root, sub = Path(*parts[:i]) if i else Path("."), parts[i + 1:-1]
@@ -181,11 +222,12 @@ def missing_depth(image_paths) -> list:
     return [d for d in (cue_sources(p)[0] for p in image_paths) if not d.is_file()]
 
 
-def image_cue(image_path, shape=None, rig=None) -> np.ndarray:
-    """The horizontality channel of a dataset image (:func:`cue_sources`): its depth image, the
-    vertical of its truth's camera pose when there is a truth file (else the camera's -y axis),
-    and ``rig`` (default: the dataset's ``rig.yaml``, else the thesis's D435i).  ``shape`` (H, W)
-    of the colour image is checked against the rig's colour camera."""
+def image_cue(image_path, shape=None, rig=None, input: str = "rgbh") -> np.ndarray:
+    """The depth cues of a dataset image (:func:`cue_sources`) for a detector ``input``
+    (:func:`surface_cues`: (H, W) horizontality for ``"rgbh"``, (H, W, 2) with facing for
+    ``"rgbhv"``): its depth image, the vertical of its truth's camera pose when there is a truth
+    file (else the camera's -y axis), and ``rig`` (default: the dataset's ``rig.yaml``, else the
+    thesis's D435i).  ``shape`` (H, W) of the colour image is checked against the rig's colour camera."""
     import json
 
     from leafkit.errors import DataNotFound, FileFormatError
@@ -193,7 +235,7 @@ def image_cue(image_path, shape=None, rig=None) -> np.ndarray:
 
     depth_path, truth_path, rig_path = cue_sources(image_path)
     if not depth_path.is_file():
-        raise DataNotFound(f"{image_path}: a detector with the depth cue (input rgbh) needs the frame's depth image "
+        raise DataNotFound(f"{image_path}: a detector with the depth cues (input rgbh or rgbhv) needs the frame's depth image "
                            f"{depth_path}, which does not exist (train with --input rgb for colour only)")
     if rig is None:
         from leafkit.camera import rig_of
@@ -209,10 +251,10 @@ def image_cue(image_path, shape=None, rig=None) -> np.ndarray:
         except (ValueError, AttributeError) as exc:
             raise FileFormatError(f"truth file {truth_path}: {exc}") from None
     try:
-        return horizontality(read_depth_png(depth_path), rig, up)
+        return surface_cues(read_depth_png(depth_path), rig, up, input=input)
     except InvalidParameter as exc:  # another size or unit than the rig's depth camera: name the file
         raise InvalidParameter(f"depth image {depth_path} of {image_path}: {exc}") from None
 
 
-__all__ = ["CAMERA_UP", "cue_sources", "horizontality", "image_cue", "missing_depth", "up_from_pose", "up_from_truth",
-           "up_vector"]
+__all__ = ["CAMERA_UP", "CUES", "cue_sources", "horizontality", "image_cue", "missing_depth", "surface_cues",
+           "up_from_pose", "up_from_truth", "up_vector"]

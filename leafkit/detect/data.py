@@ -40,8 +40,9 @@ from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 PAD_VALUE = 114
-#: network inputs: the colour image, or colour and the depth cue (leafkit.detect.cue)
-INPUTS = {"rgb": 3, "rgbh": 4}
+#: network inputs and their channels: the colour image, colour and the horizontality cue, or colour,
+#: horizontality and facing (leafkit.detect.cue.CUES)
+INPUTS = {"rgb": 3, "rgbh": 4, "rgbhv": 5}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -52,7 +53,7 @@ INPUTS = {"rgb": 3, "rgbh": 4}
 def letterbox(image: np.ndarray, size: int, pad_value: int | None = None) -> tuple[np.ndarray, float, tuple[float, float]]:
     """Resize ``image`` (H, W, C) to fit a ``size`` x ``size`` square, keeping its aspect ratio.
 
-    The padding is grey 114 in the colour channels and 0 in a fourth (the depth cue: no
+    The padding is grey 114 in the colour channels and 0 in the others (the depth cues: no
     surface there); ``pad_value`` sets one value for every channel.
 
     Returns the square image, the scale ``r`` (new = old * r) and the padding ``(px, py)``
@@ -64,11 +65,18 @@ def letterbox(image: np.ndarray, size: int, pad_value: int | None = None) -> tup
     r = min(size / h, size / w)
     nw, nh = max(1, int(round(w * r))), max(1, int(round(h * r)))
     interp = cv2.INTER_AREA if r < 1 else cv2.INTER_LINEAR
-    resized = cv2.resize(image, (nw, nh), interpolation=interp) if (nw, nh) != (w, h) else image
+    if (nw, nh) == (w, h):
+        resized = image
+    elif image.shape[2] <= 4:
+        resized = cv2.resize(image, (nw, nh), interpolation=interp)
+    else:  # OpenCV resizes at most 4 channels at a time: colour and cues apart (each channel is its own)
+        parts = [cv2.resize(np.ascontiguousarray(image[..., k:k + 3]), (nw, nh), interpolation=interp)
+                 for k in range(0, image.shape[2], 3)]
+        resized = np.concatenate([q if q.ndim == 3 else q[..., None] for q in parts], axis=2)
     px, py = (size - nw) // 2, (size - nh) // 2
     out = np.full((size, size, image.shape[2]), PAD_VALUE if pad_value is None else pad_value, dtype=image.dtype)
-    if pad_value is None and image.shape[2] == 4:
-        out[..., 3] = 0
+    if pad_value is None and image.shape[2] > 3:
+        out[..., 3:] = 0
     out[py : py + nh, px : px + nw] = resized
     return out, r, (float(px), float(py))
 
@@ -109,7 +117,7 @@ class Augment:
                 raise InvalidParameter(f"augmentation {name} must be in [0, 1), got {v!r}")
 
     def __call__(self, image: np.ndarray, boxes: np.ndarray, rng: np.random.Generator):
-        """Augment a square (S, S, 3) uint8 RGB image (or (S, S, 4): RGB and the depth cue) and its (N, 4) xyxy boxes.
+        """Augment a square (S, S, 3) uint8 RGB image (or (S, S, 4 or 5): RGB and the depth cues) and its (N, 4) xyxy boxes.
 
         Brightness changes the colour channels only; the geometric changes move every channel.
 
@@ -134,10 +142,13 @@ class Augment:
         keep = np.ones(len(boxes), dtype=bool)
         if s != 1.0 or tx != 0.0 or ty != 0.0:
             m = np.array([[s, 0, (1 - s) * size_w / 2 + tx], [0, s, (1 - s) * size_h / 2 + ty]])
-            img = cv2.warpAffine(
-                img, m, (size_w, size_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                borderValue=(PAD_VALUE,) * 3 + (0,) * (img.shape[2] - 3),
-            )
+            # the colour and each cue warped apart: OpenCV's border value has at most 4 entries (a fifth
+            # channel would be padded with grey), and the cues are padded with 0
+            parts = [np.ascontiguousarray(img[..., :3])] + [np.ascontiguousarray(img[..., k]) for k in range(3, img.shape[2])]
+            warped = [cv2.warpAffine(q, m, (size_w, size_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                     borderValue=(PAD_VALUE,) * 3 if k == 0 else 0)
+                      for k, q in enumerate(parts)]
+            img = np.concatenate([w if w.ndim == 3 else w[..., None] for w in warped], axis=2)
             moved = boxes * s
             moved[:, 0::2] += m[0, 2]
             moved[:, 1::2] += m[1, 2]
@@ -336,9 +347,10 @@ class YoloDataset:
     cache : keep every letterboxed image in memory (600 images at S=320 take ~180 MB);
         reading PNGs every epoch would cost more than the training step on a 2-core CPU
     limit : use only the first ``limit`` images (sorted by name)
-    input : ``"rgb"`` (the thesis's colour images) or ``"rgbh"``: a fourth channel, the
-        horizontality of the surface at each pixel from the frame's depth image
-        (:mod:`leafkit.detect.cue`; the depth must lie beside the images, DIR/depth/SPLIT/NAME.png)
+    input : ``"rgb"`` (the thesis's colour images), ``"rgbh"``: a fourth channel, the
+        horizontality of the surface at each pixel from the frame's depth image, or ``"rgbhv"``:
+        horizontality and facing, five channels (:mod:`leafkit.detect.cue`; the depth must lie
+        beside the images, DIR/depth/SPLIT/NAME.png)
     rig : the :class:`~leafkit.camera.CameraRig` that registers the cue (default: DIR/rig.yaml,
         else the thesis's D435i)
     """
@@ -402,13 +414,13 @@ class YoloDataset:
         self._cache: list[tuple[np.ndarray, float, tuple[float, float]] | None] = [None] * len(files)
         self._cues: dict[int, np.ndarray] = {}
         self.cache = cache
-        if self.input == "rgbh":  # every depth image is looked for now, not an epoch into training
+        if self.input != "rgb":  # every depth image is looked for now, not an epoch into training
             from leafkit.detect.cue import missing_depth
 
             missing = missing_depth(files)
             if missing:
                 raise DataNotFound(
-                    f"dataset {self.root}: input rgbh (colour and the depth cue) needs each image's depth image, "
+                    f"dataset {self.root}: input {self.input} (colour and depth cues) needs each image's depth image, "
                     f"but {len(missing)} of the {len(files)} in {self.images_dir} have none (e.g. {missing[0]}); "
                     "use input rgb (leafkit train --input rgb) for colour only")
 
@@ -426,22 +438,25 @@ class YoloDataset:
         return img
 
     def cue(self, i: int) -> np.ndarray:
-        """The horizontality channel of image ``i``, (H, W) uint8 (:func:`leafkit.detect.cue.image_cue`)."""
+        """The depth cues of image ``i`` (:func:`leafkit.detect.cue.image_cue`): (H, W) uint8
+        horizontality for input ``"rgbh"``, (H, W, 2) horizontality and facing for ``"rgbhv"``."""
         from leafkit.detect.cue import image_cue
 
         c = self._cues.get(i)
         if c is None:
             # kept also with cache=False (1 byte per pixel; computing it costs ~10 ms): the test split
             # is evaluated every few epochs; with cache=True the letterboxed image holds it instead
-            c = self._cues[i] = image_cue(self.files[i], self._shapes[i] or read_image(self.files[i]).shape, self.rig)
+            c = self._cues[i] = image_cue(self.files[i], self._shapes[i] or read_image(self.files[i]).shape, self.rig,
+                                          self.input)
         return c
 
     def network_image(self, i: int) -> np.ndarray:
-        """Image ``i`` as the network takes it before letterboxing: (H, W, 3) RGB, or (H, W, 4)
-        RGB and the cue with ``input="rgbh"``."""
+        """Image ``i`` as the network takes it before letterboxing: (H, W, 3) RGB, or RGB and the
+        depth cues, (H, W, 4) with ``input="rgbh"`` and (H, W, 5) with ``"rgbhv"``."""
         img = self.image(i)
-        if self.input == "rgbh":
-            img = np.concatenate((img, self.cue(i)[..., None]), axis=2)
+        if self.input != "rgb":
+            c = self.cue(i)
+            img = np.concatenate((img, c[..., None] if c.ndim == 2 else c), axis=2)
         return img
 
     def classes(self, i: int) -> np.ndarray:

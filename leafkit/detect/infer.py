@@ -7,8 +7,8 @@
 ``cv2.cvtColor(img, cv2.COLOR_BGR2RGB)``) and returns ``boxes`` ``(N, 4)`` xyxy in
 that image's pixels and ``scores`` ``(N,)`` (objectness x class probability), highest first.
 
-A detector trained with ``input="rgbh"`` (``Detector.input``) also reads the frame's
-depth, as the horizontality cue of :mod:`leafkit.detect.cue`:
+A detector trained with ``input="rgbh"`` or ``"rgbhv"`` (``Detector.input``) also reads the
+frame's depth, as the cues of :mod:`leafkit.detect.cue` (horizontality; and facing with rgbhv):
 
 >>> det.predict(rgb_image, depth=depth_mm, rig=rig)             # doctest: +SKIP
 
@@ -28,6 +28,10 @@ import torch
 from leafkit.detect.boxes import batched_nms, cxcywh_to_xyxy
 from leafkit.detect.model import YOLO, decode
 from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, LeafkitError, number
+
+#: a network's input kind from its input channels (leafkit.detect.data.INPUTS)
+_INPUT_OF = {3: "rgb", 4: "rgbh", 5: "rgbhv"}
+_CHANNELS_TEXT = "3 (RGB), 4 (RGB and the horizontality cue) or 5 (RGB, horizontality and facing)"
 
 CHECKPOINT_FORMAT = "leafkit-yolo"
 CHECKPOINT_VERSION = 1
@@ -258,14 +262,15 @@ class Detector:
         self.max_det = max_det
         self.names = list(names)
         self.meta: dict = {}
-        if self.model.in_channels not in (3, 4):
+        if self.model.in_channels not in _INPUT_OF:
             raise InvalidParameter(f"the network takes {self.model.in_channels} input channels; a Detector "
-                                   "takes 3 (RGB) or 4 (RGB and the horizontality cue)")
+                                   f"takes {_CHANNELS_TEXT}")
 
     @property
     def input(self) -> str:
-        """``"rgb"``, or ``"rgbh"`` for a network that also takes the depth cue (leafkit.detect.cue)."""
-        return "rgbh" if self.model.in_channels == 4 else "rgb"
+        """``"rgb"``, ``"rgbh"`` for a network that also takes the horizontality cue, or ``"rgbhv"``
+        for one that takes horizontality and facing (leafkit.detect.cue), from its input channels."""
+        return _INPUT_OF[self.model.in_channels]
 
     @classmethod
     def load(cls, path: str | Path, **kwargs) -> Detector:
@@ -277,9 +282,9 @@ class Detector:
         except (TypeError, ValueError):
             raise FileFormatError(f"weights file {path}: img_size {state.get('img_size')!r} is not an integer") from None
         kwargs.setdefault("names", state.get("names", ["leaf"]))
-        if model.in_channels not in (3, 4):
+        if model.in_channels not in _INPUT_OF:
             raise FileFormatError(f"weights file {path}: its network takes {model.in_channels} input channels; a "
-                                  "Detector takes 3 (RGB) or 4 (RGB and the horizontality cue)")
+                                  f"Detector takes {_CHANNELS_TEXT}")
         try:
             det = cls(model, **kwargs)
         except TypeError as exc:  # an unknown keyword
@@ -298,23 +303,24 @@ class Detector:
         return check_image(image, name, self.MIN_SIDE)
 
     def cue(self, depth, rig=None, up=None, depth_scale: float | None = None) -> np.ndarray | None:
-        """The horizontality channel of a frame for this detector (None for an RGB one):
-        :func:`leafkit.detect.cue.horizontality` of ``depth`` (uint16 mm or float m unless
+        """The depth cues of a frame for this detector (None for an RGB one):
+        :func:`leafkit.detect.cue.surface_cues` of ``depth`` (uint16 mm or float m unless
         ``depth_scale``, metres per unit, says otherwise) with ``rig`` (default the thesis's
-        D435i) and the vertical ``up`` (default the camera's -y axis)."""
+        D435i) and the vertical ``up`` (default the camera's -y axis): (H, W) horizontality for
+        an ``"rgbh"`` detector, (H, W, 2) horizontality and facing for an ``"rgbhv"`` one."""
         if self.input == "rgb":
             return None
         from leafkit.camera import rig_of
-        from leafkit.detect.cue import horizontality
+        from leafkit.detect.cue import surface_cues
 
-        return horizontality(depth, rig_of(rig), up, depth_scale)
+        return surface_cues(depth, rig_of(rig), up, depth_scale, input=self.input)
 
     @torch.no_grad()
     def predict_batch(self, images: Sequence[np.ndarray], conf_threshold: float | None = None, cues=None):
         """Detect on several images; returns a list of ``(boxes (N, 4) xyxy, scores (N,))`` numpy pairs.
 
-        ``cues``: for an ``"rgbh"`` detector, one (H, W) uint8 horizontality channel per image
-        (:meth:`cue`); an RGB detector ignores them.
+        ``cues``: for a detector with depth cues, one per image (:meth:`cue`): (H, W) uint8
+        horizontality for ``"rgbh"``, (H, W, 2) for ``"rgbhv"``; an RGB detector ignores them.
         """
         from leafkit.detect.data import boxes_from_letterbox, letterbox
 
@@ -328,21 +334,25 @@ class Detector:
         conf = self.conf_threshold if conf_threshold is None else _conf(conf_threshold)
         self.model.eval()  # batch-norm running statistics, also when called from inside a training loop
         checked = [self.check_image(im) for im in images]
-        if self.input == "rgbh":
+        if self.input != "rgb":
+            k = self.model.in_channels - 3
             if cues is not None and not isinstance(cues, (list, tuple, np.ndarray)):
                 cues = list(cues)  # a generator
             if cues is None or len(cues) != len(checked):
                 raise InvalidParameter(
-                    "this detector takes the depth cue as well as colour (it was trained with input rgbh): give "
+                    f"this detector takes depth cues as well as colour (it was trained with input {self.input}): give "
                     "predict depth= (and rig=), or predict_batch one cue per image (Detector.cue); got "
                     f"{'no cues' if cues is None else len(cues)} for {len(checked)} image(s)")
             merged = []
-            for k, (im, c) in enumerate(zip(checked, cues, strict=True)):
+            for j, (im, c) in enumerate(zip(checked, cues, strict=True)):
                 c = np.asarray(c)
-                if c.shape != im.shape[:2] or c.dtype != np.uint8:
-                    raise InvalidParameter(f"cue {k} must be a {im.shape[0]} x {im.shape[1]} uint8 channel like its "
-                                           f"image, got {c.dtype} {c.shape} (the rig's colour camera must match the image)")
-                merged.append(np.concatenate((im, c[..., None]), axis=2))
+                c = c[..., None] if c.ndim == 2 else c
+                if c.shape != im.shape[:2] + (k,) or c.dtype != np.uint8:
+                    what = "channel" if k == 1 else f"x {k} channels"
+                    raise InvalidParameter(f"cue {j} must be {im.shape[0]} x {im.shape[1]} uint8 {what} like its "
+                                           f"image ({self.input}), got {c.dtype} {np.asarray(cues[j]).shape} (the rig's "
+                                           "colour camera must match the image)")
+                merged.append(np.concatenate((im, c), axis=2))
             checked = merged
         boxed = [letterbox(im, self.img_size) for im in checked]
         x = torch.from_numpy(np.stack([b[0] for b in boxed])).to(self.device).permute(0, 3, 1, 2).float().div_(255.0)
@@ -362,10 +372,10 @@ class Detector:
                 cue=None, depth_scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Detect leaves in one (H, W, 3) uint8 RGB image -> (boxes (N, 4) xyxy pixels, scores (N,)).
 
-        An ``"rgbh"`` detector also needs the frame's ``depth`` (with its ``rig``, ``depth_scale``
+        A detector with depth cues (``"rgbh"``, ``"rgbhv"``) also needs the frame's ``depth`` (with its ``rig``, ``depth_scale``
         and, when known, the vertical ``up``; see :meth:`cue`) or the ``cue`` itself; an RGB one ignores them.
         """
-        if self.input == "rgbh" and cue is None and depth is not None:
+        if self.input != "rgb" and cue is None and depth is not None:
             cue = self.cue(depth, rig, up, depth_scale)
         return self.predict_batch([image], conf_threshold, None if cue is None else [cue])[0]
 
@@ -387,7 +397,7 @@ def evaluate_dataset(detector: Detector, dataset, batch_size: int = 8, score_thr
         files = getattr(dataset, "files", None)
         images = [detector.check_image(dataset.image(i), name=str(files[i]) if files is not None else f"image {i}")
                   for i in ids]
-        cues = [dataset.cue(i) for i in ids] if detector.input == "rgbh" else None
+        cues = [dataset.cue(i) for i in ids] if detector.input != "rgb" else None
         for (b, s), i in zip(detector.predict_batch(images, conf_threshold=0.001, cues=cues), ids, strict=True):
             preds.append(b)
             scores.append(s)

@@ -12,7 +12,8 @@ Darknet can be loaded and its ``.weights`` read in file order
 (:mod:`leafkit.detect.darknet`).
 
 Shapes: the network takes ``(B, C, S, S)`` float images in [0, 1] (C = 3: RGB; C = 4:
-RGB and the horizontality cue of :mod:`leafkit.detect.cue`, ``[net] channels=4``) and
+RGB and the horizontality cue of :mod:`leafkit.detect.cue`, ``[net] channels=4``; C = 5: RGB,
+horizontality and facing, ``channels=5``) and
 returns one raw tensor per ``[yolo]`` section, ``(B, A, S/stride, S/stride,
 5 + num_classes)`` holding (tx, ty, tw, th, objectness, class logits).
 :func:`decode` turns them into boxes in input pixels (Redmon & Farhadi 2018):
@@ -481,15 +482,17 @@ def build_model(
 ) -> YOLO:
     """A freshly initialised YOLOv3 (``arch="yolov3"``) or YOLOv3-tiny (``"yolov3-tiny"``).
 
-    ``channels``: 3 for RGB input, 4 for RGB and the horizontality cue (leafkit.detect.cue).
+    ``channels``: 3 for RGB input, 4 for RGB and the horizontality cue, 5 for RGB, horizontality
+    and facing (leafkit.detect.cue).
 
     The objectness bias starts low (prior probability ~1 %), as in RetinaNet and most YOLO
     code bases: without it the first iterations are spent unlearning "object everywhere".
     """
     if anchors is None:
         anchors = YOLOV3_TINY_ANCHORS if num_anchors(arch) == 6 else YOLOV3_ANCHORS
-    if channels not in (3, 4):
-        raise InvalidParameter(f"channels must be 3 (RGB) or 4 (RGB and horizontality), got {channels!r}")
+    if channels not in (3, 4, 5):
+        raise InvalidParameter(f"channels must be 3 (RGB), 4 (RGB and horizontality) or 5 (RGB, horizontality and "
+                               f"facing), got {channels!r}")
     sections = build_sections(arch, num_classes, anchors, width, depth, img_size)
     sections[0]["channels"] = int(channels)
     model = YOLO(sections)

@@ -17,14 +17,15 @@ Named configurations (:data:`CONFIGS`):
     Use it when you want the 200 epochs to count.
 ``quick``
     What runs on a 2-core laptop CPU in under 15 minutes on 600 synthetic images:
-    YOLOv3-tiny at width 0.5, image size 320, input ``rgbh`` (the colour image and the
-    horizontality of the surface from the depth image, :mod:`leafkit.detect.cue`: the
-    class is a nearly horizontal leaf, which colour alone hardly tells apart from a
-    steeper one), 45 epochs of batch 8, AdamW with a cosine
-    schedule, an exponential moving average of the weights, GIoU box loss weighted x5,
-    objectness target = IoU of the predicted box, the Table 3.1 augmentations, and
-    bfloat16 autocast where the CPU runs it natively (``amp="auto"``; AVX512-BF16 or
-    AMX; without it the same 45 epochs take ~1.45x as long).
+    YOLOv3 (the Darknet-53 layout, three scales) at width 0.25 and depth 0.5 (12 of its 23
+    residual blocks), image size 320, input ``rgbhv`` (the colour image, the horizontality
+    of the surface from the depth image and how squarely the camera sees it,
+    :mod:`leafkit.detect.cue`: the class is a nearly horizontal leaf seen face-on, which
+    colour alone hardly tells apart from a steeper one or one seen edge-on), 35 epochs of
+    batch 8, AdamW with a cosine schedule, an exponential moving average of the weights,
+    GIoU box loss weighted x5, objectness target = IoU of the predicted box, the Table 3.1
+    augmentations, and bfloat16 autocast where the CPU runs it natively (``amp="auto"``;
+    AVX512-BF16 or AMX; without it the same epochs take ~1.45x as long).
 ``smoke``
     Seconds: a tiny network on a handful of images, to check that everything runs.
 
@@ -63,7 +64,7 @@ class TrainConfig:
     width: float = 1.0
     depth: float = 1.0
     img_size: int = 736
-    input: str = "rgb"  # "rgb" (the thesis) or "rgbh": colour and the depth cue (leafkit.detect.cue)
+    input: str = "rgb"  # "rgb" (the thesis), "rgbh" (colour and horizontality) or "rgbhv" (and facing; leafkit.detect.cue)
     fit_anchors: bool = True
     # schedule
     epochs: int = 200
@@ -119,8 +120,9 @@ class TrainConfig:
             raise InvalidParameter(f"ema_decay must be in (0, 1) or None, got {self.ema_decay!r}")
         number("threads (None: torch's default)", self.threads, 1, integer=True, none=True)
         number("seed", self.seed, 0, integer=True)
-        if self.input not in ("rgb", "rgbh"):
-            raise InvalidParameter(f"input must be rgb or rgbh (colour and the depth cue), got {self.input!r}")
+        if self.input not in ("rgb", "rgbh", "rgbhv"):
+            raise InvalidParameter(f"input must be rgb, rgbh (colour and horizontality) or rgbhv (colour, horizontality "
+                                   f"and facing), got {self.input!r}")
         if self.amp not in ("off", "bf16", "auto"):
             raise InvalidParameter(f"amp must be off, bf16 or auto, got {self.amp!r}")
         if self.box_loss not in ("mse", "giou"):
@@ -192,11 +194,14 @@ def quick_config() -> TrainConfig:
     """Trains on a 2-core CPU in under 15 minutes on 600 synthetic images."""
     return TrainConfig(
         name="quick",
-        arch="yolov3-tiny",
-        width=0.5,
+        # a deep, narrow network: at 20 epochs YOLOv3 x0.25 beat YOLOv3-tiny x0.5, x0.75 and at 416 px
+        # (docs/detection.md); half its residual blocks cost 0.004 AP and 4 ms a frame less
+        arch="yolov3",
+        width=0.25,
+        depth=0.5,
         img_size=320,
-        input="rgbh",  # colour and the depth cue: AP@0.5 about 0.34 instead of 0.19 (docs/detection.md)
-        epochs=45,  # with bfloat16 autocast ~11-12 min on the 2-core Xeon (30 epochs in float32: 10 min)
+        input="rgbhv",  # colour, horizontality and facing: AP@0.5 ~0.52 against 0.38 (rgbh, tiny), 0.19 (rgb)
+        epochs=35,  # ~21 s an epoch with bfloat16 autocast on the 2-core Xeon
         batch_size=8,
         optimizer="adamw",
         lr=0.002,
@@ -362,7 +367,7 @@ def train(
     import torch
 
     from leafkit.detect.anchors import kmeans_anchors
-    from leafkit.detect.data import Augment, YoloDataset, is_synthetic, read_data_yaml
+    from leafkit.detect.data import INPUTS, Augment, YoloDataset, is_synthetic, read_data_yaml
     from leafkit.detect.infer import Detector, check_image, evaluate_dataset, load_checkpoint, save_checkpoint
     from leafkit.detect.loss import LossConfig, yolo_loss
     from leafkit.detect.model import YOLOV3_ANCHORS, YOLOV3_TINY_ANCHORS, build_model, num_anchors
@@ -400,9 +405,9 @@ def train(
     # under Detector.MIN_SIDE pixels) would otherwise stop the run at the first evaluation, an epoch in
     for i in range(len(test_set)):
         check_image(test_set.image(i), name=str(test_set.files[i]))
-        if cfg.input == "rgbh":
+        if cfg.input != "rgb":
             test_set.cue(i)
-    if cfg.input == "rgbh":
+    if cfg.input != "rgb":
         # every training image's depth cue too: a depth image of another size or unit stops the run here,
         # before --force removes the old run's files (load() keeps the letterboxed image for the epochs)
         for i in range(len(train_set)):
@@ -466,7 +471,7 @@ def train(
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, len(names), anchors, cfg.width, cfg.depth, cfg.img_size,
-                        channels=4 if cfg.input == "rgbh" else 3).to(device)
+                        channels=INPUTS[cfg.input]).to(device)
     # NHWC tensors: the CPU convolutions of these thin networks run ~1.5x faster (same results).
     model = model.to(memory_format=torch.channels_last)
     optimizer = _make_optimizer(model, cfg)
