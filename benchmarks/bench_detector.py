@@ -88,7 +88,7 @@ def main(argv=None) -> int:
     rendered = render_frame(0, noise=False)
     frame = (rendered.rgb, rendered.depth_mm)
     quick = get_config("quick")
-    arch, width = quick.arch, quick.width
+    arch, width, depth = quick.arch, quick.width, quick.depth
     if args.weights:
         try:
             q = Detector.load(args.weights, device="cpu")
@@ -97,7 +97,8 @@ def main(argv=None) -> int:
                   "or leave out --weights to time the freshly initialised quick network)", file=sys.stderr)
             return 2
         saved = torch.load(args.weights, map_location="cpu", weights_only=True).get("config") or {}
-        arch, width = saved.get("arch", "?"), saved.get("width", "?")  # what the file holds, not quick's
+        # what the file holds, not quick's
+        arch, width, depth = saved.get("arch", "?"), saved.get("width", "?"), saved.get("depth", "?")
     else:
         q = Detector(build_model(quick.arch, 1, None, quick.width, quick.depth, quick.img_size,
                                  channels=INPUTS[quick.input]), quick.img_size, device="cpu")
@@ -109,7 +110,7 @@ def main(argv=None) -> int:
         "threads": args.threads,
         "repeat": args.repeat,
         "load_average_1min": os.getloadavg()[0],
-        "quick": {"arch": arch, "width": width, "img_size": size, "input": q.input,
+        "quick": {"arch": arch, "width": width, "depth": depth, "img_size": size, "input": q.input,
                   "parameters": count_parameters(q.model), "weights": args.weights or "initialised"},
         "baseline": {"arch": "yolov3", "width": 1.0, "img_size": size, "parameters": count_parameters(full.model)},
     }

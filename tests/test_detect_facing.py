@@ -146,7 +146,7 @@ def test_rgbhv_detector_takes_both_cues_and_round_trips(synth_set, tmp_path):
     with pytest.raises(InvalidParameter, match="trained with input rgbhv"):
         det.predict(rgb)
     # the horizontality alone (an rgbh cue) is not enough: named
-    with pytest.raises(InvalidParameter, match="x 2 channels"):
+    with pytest.raises(InvalidParameter, match=r"x 2 channels.*a cue of another kind"):
         det.predict(rgb, cue=cue[..., 0])
     a = det.predict(rgb, cue=cue)
     b = det.predict(rgb, depth=depth, rig=RIG, up=up)
@@ -187,3 +187,85 @@ def test_rgbhv_training_and_the_cli(synth_set, tmp_path, capsys):
     assert cli.main(["train", "--data", str(synth_set), "--config", "smoke", "--input", "rgbhv", "--img-size", "64",
                      "--out", str(tmp_path / "cli"), "--json"]) == 0
     assert Detector.load(tmp_path / "cli" / "model.pt").input == "rgbhv"
+
+
+# --- review: upgrading from rgbh / the earlier quick configuration --------------------------------
+
+
+def test_resuming_a_last_pt_without_its_config_in_another_input_is_one_line(synth_set, tmp_path):
+    """A hand-made or older last.pt (no saved configuration) of an rgbh run, resumed as rgbhv: the
+    network's input channels differ; that is named, not a raw torch size-mismatch traceback."""
+    import torch
+
+    from leafkit.detect.train import get_config, train
+
+    run = tmp_path / "run"
+    train(synth_set, get_config("smoke", input="rgbh", img_size=64), run, progress=False)
+    state = torch.load(run / "last.pt", weights_only=True)
+    del state["config"]
+    torch.save(state, run / "last.pt")
+    with pytest.raises(InvalidParameter, match=r"4 input channels \(input rgbh\).*rgbhv.*--input rgbh"):
+        train(synth_set, get_config("smoke", input="rgbhv", img_size=64, epochs=2), run, resume=True, progress=False)
+
+
+def test_resuming_a_quick_run_from_before_the_facing_cue_says_how(synth_set, tmp_path):
+    """An interrupted run of the earlier quick (YOLOv3-tiny x0.5, rgbh): today's quick differs in arch,
+    width and depth too, none of which leafkit train takes, so --input alone cannot resume it; the
+    refusal says how to resume it with its own settings, and that way works."""
+    from dataclasses import replace
+
+    from leafkit.detect.infer import load_checkpoint
+    from leafkit.detect.train import TrainConfig, get_config, train
+
+    now = dict(img_size=64, epochs=1, threads=1, amp="off", eval_every=1)
+    old = replace(get_config("quick", **now), arch="yolov3-tiny", width=0.5, depth=1.0, input="rgbh")
+    run = tmp_path / "run"
+    train(synth_set, old, run, progress=False)
+    with pytest.raises(InvalidParameter, match=r"changed: arch, depth, input, width\).*--resume without --config.*"
+                                               r"TrainConfig\.from_dict"):
+        train(synth_set, get_config("quick", **{**now, "epochs": 2}), run, resume=True, progress=False)
+    saved = load_checkpoint(run / "last.pt")["config"]
+    res = train(synth_set, TrainConfig.from_dict({**saved, "epochs": 2}), run, resume=True, progress=False)
+    assert res.metrics["epochs"] == 2
+    # the command line: --resume without --config continues the run with the settings it was trained with
+    from leafkit import cli
+    from leafkit.detect.infer import Detector
+
+    assert cli.main(["train", "--data", str(synth_set), "--out", str(run), "--resume", "--epochs", "3", "--json"]) == 0
+    back = Detector.load(run / "model.pt")
+    assert back.input == "rgbh" and back.meta["config"]["arch"] == "yolov3-tiny" and back.meta["config"]["epochs"] == 3
+    # a named --config is still the one used (and refused here, as above)
+    assert cli.main(["train", "--data", str(synth_set), "--out", str(run), "--resume", "--config", "quick",
+                     "--epochs", "4"]) == 2
+
+
+def test_the_training_configurations_table_describes_quick_as_it_is():
+    from pathlib import Path
+
+    from leafkit.detect.train import get_config
+
+    q = get_config("quick")
+    text = (Path(__file__).resolve().parents[1] / "docs" / "detection.md").read_text()
+    (row,) = [line for line in text.splitlines() if line.startswith("| `quick` |")]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert "YOLOv3 x0.25" in cells[1] and "depth 0.5" in cells[1] and "tiny" not in cells[1]
+    assert f'input="{q.input}"' in cells[1]
+    assert cells[2] == str(q.img_size) and cells[3] == str(q.epochs)
+
+
+def test_bench_detector_reports_the_depth_of_the_quick_network(capsys):
+    """quick is YOLOv3 x0.25 at depth 0.5; the full depth at the same width times differently
+    (docs/detection.md), so the record names the depth as well as the arch and width."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_detector.py"
+    spec = importlib.util.spec_from_file_location("_bench_detector_facing", path)
+    bd = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = bd
+    spec.loader.exec_module(bd)
+    assert bd.main(["--repeat", "1", "--no-thesis-size", "--threads", "1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["quick"]["arch"] == "yolov3" and res["quick"]["width"] == 0.25 and res["quick"]["depth"] == 0.5
+    assert res["quick"]["input"] == "rgbhv"

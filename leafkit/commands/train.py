@@ -18,7 +18,8 @@ threads = _ranged(int, lambda v: 1 <= v <= _max_threads(), "an integer from 1 to
 def register(sub) -> None:
     p = sub.add_parser("train", help="train the leaf detector (YOLOv3 family) on a YOLO-layout dataset")
     p.add_argument("--data", required=True, help="dataset folder (DIR/images/train, DIR/labels/train, ...)")
-    p.add_argument("--config", default="quick", help="named configuration: quick (CPU minutes), thesis (Table 3.1, GPU), thesis-multistep, smoke")
+    p.add_argument("--config", help="named configuration: quick (CPU minutes; the default), thesis (Table 3.1, GPU), "
+                   "thesis-multistep, smoke; with --resume and no --config, the run's own settings")
     p.add_argument("--out", required=True, help="run folder for model.pt, last.pt, curves.csv, metrics.json")
     p.add_argument("--epochs", type=positive_int, help="override the number of epochs")
     p.add_argument("--img-size", type=img_size, help="override the network input size (a multiple of 32, 64..2048)")
@@ -72,7 +73,19 @@ def run(args) -> int:
         saved = load_checkpoint(Path(args.out) / "last.pt").get("config", {}).get("epochs")
         if isinstance(saved, int) and not isinstance(saved, bool) and saved >= 1:
             overrides["epochs"] = saved
-    cfg = get_config(args.config, **overrides)
+    saved_cfg = None
+    if args.resume and args.config is None and "last.pt" in held:
+        # continue the run with the settings it was trained with, also when the named configuration
+        # has changed since (quick was YOLOv3-tiny with input rgbh before the facing cue)
+        from leafkit.detect.infer import load_checkpoint
+
+        saved_cfg = load_checkpoint(Path(args.out) / "last.pt").get("config") or None
+    if saved_cfg:
+        from leafkit.detect.train import TrainConfig
+
+        cfg = TrainConfig.from_dict({**saved_cfg, **overrides})
+    else:
+        cfg = get_config(args.config or "quick", **overrides)
     # starting over: the old run's files go before the first epoch (not at the end, so that an interrupted
     # new run leaves no old model.pt beside its last.pt), but only once the data has been read, so that a
     # mistyped --data does not cost the trained model

@@ -7,7 +7,7 @@ One concern per module:
 - :mod:`~leafkit.detect.boxes` -- IoU, NMS and box formats in torch
 - :mod:`~leafkit.detect.anchors` -- anchors fitted to the training boxes by k-means
 - :mod:`~leafkit.detect.data` -- the YOLO dataset layout, letterboxing and the Table 3.1 augmentations
-- :mod:`~leafkit.detect.cue` -- the depth cue (horizontality of the surface at each pixel), the fourth input of ``rgbh`` models
+- :mod:`~leafkit.detect.cue` -- the depth cues (horizontality and facing of the surface at each pixel), the inputs of ``rgbh`` / ``rgbhv`` models
 - :mod:`~leafkit.detect.train` -- training configurations (``thesis``, ``quick``, ``smoke``) and the loop
 - :mod:`~leafkit.detect.metrics` -- AP@0.5 with all-point interpolation
 - :mod:`~leafkit.detect.darknet` -- reading and writing Darknet ``.cfg`` and ``.weights``

@@ -344,7 +344,8 @@ class YoloDataset:
     split : "train" or "test" (any folder name under images/)
     img_size : side S of the square network input
     augment : an :class:`Augment`, or None for none (evaluation)
-    cache : keep every letterboxed image in memory (600 images at S=320 take ~180 MB);
+    cache : keep every letterboxed image in memory (600 images at S=320 take ~180 MB, ~300 MB with
+        the five channels of rgbhv);
         reading PNGs every epoch would cost more than the training step on a 2-core CPU
     limit : use only the first ``limit`` images (sorted by name)
     input : ``"rgb"`` (the thesis's colour images), ``"rgbh"``: a fourth channel, the
@@ -500,7 +501,7 @@ class YoloDataset:
     def load(self, i: int, rng: np.random.Generator | None = None):
         """Image ``i`` letterboxed (and augmented when the dataset has ``augment`` and ``rng`` is given).
 
-        Returns ``(image (S, S, C) uint8 (RGB, and the cue with input rgbh), boxes (N, 4) xyxy input
+        Returns ``(image (S, S, C) uint8 (RGB, and the depth cues with input rgbh / rgbhv), boxes (N, 4) xyxy input
         pixels, classes (N,))``.
         """
         img, r, pad = self._letterboxed(i)

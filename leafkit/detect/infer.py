@@ -349,9 +349,10 @@ class Detector:
                 c = c[..., None] if c.ndim == 2 else c
                 if c.shape != im.shape[:2] + (k,) or c.dtype != np.uint8:
                     what = "channel" if k == 1 else f"x {k} channels"
+                    why = (" (the rig's colour camera must match the image)" if c.shape[:2] != im.shape[:2] else
+                           " (a cue of another kind: Detector.cue gives this detector's)" if c.shape[2] != k else "")
                     raise InvalidParameter(f"cue {j} must be {im.shape[0]} x {im.shape[1]} uint8 {what} like its "
-                                           f"image ({self.input}), got {c.dtype} {np.asarray(cues[j]).shape} (the rig's "
-                                           "colour camera must match the image)")
+                                           f"image ({self.input}), got {c.dtype} {np.asarray(cues[j]).shape}{why}")
                 merged.append(np.concatenate((im, c), axis=2))
             checked = merged
         boxed = [letterbox(im, self.img_size) for im in checked]

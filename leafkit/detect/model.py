@@ -399,7 +399,7 @@ class YOLO(nn.Module):
 
     @property
     def in_channels(self) -> int:
-        """Input channels: 3 (RGB) or 4 (RGB and the depth cue of leafkit.detect.cue)."""
+        """Input channels: 3 (RGB), 4 (RGB and horizontality) or 5 (and facing; leafkit.detect.cue)."""
         return int(self.sections[0].get("channels", 3))
 
     @property

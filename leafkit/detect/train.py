@@ -442,6 +442,10 @@ def train(
             changed = ", ".join(sorted(k for k in new if old.get(k) != new[k]))
             hint = (f"; resume it with --input {old['input']}" if old.get("input") != new["input"]
                     and changed == "input" else "")  # e.g. a colour-only quick run from before the depth cue
+            if not hint:  # e.g. a run of a named configuration that has changed since (quick: tiny rgbh -> rgbhv)
+                hint = ("; resume it with its own settings: leafkit train --resume without --config, or in Python "
+                        f"train(DATA, TrainConfig.from_dict(load_checkpoint({str(last_path)!r})['config']), "
+                        f"{str(out)!r}, resume=True)")
             raise InvalidParameter(
                 f"cannot resume {last_path}: it was trained with a different configuration "
                 f"({saved.get('name')!r}; changed: {changed}){hint}"
@@ -450,6 +454,12 @@ def train(
         if moved:
             log(f"resuming {last_path} with another " + ", ".join(
                 f"{k} ({getattr(saved_cfg, k)!r} -> {getattr(cfg, k)!r})" for k in moved))
+        held = int((state["sections"] or [{}])[0].get("channels", 3))
+        if held != INPUTS[cfg.input]:  # e.g. a last.pt without its configuration: named, not a size mismatch
+            kind = {c: k for k, c in INPUTS.items()}.get(held)
+            raise InvalidParameter(f"cannot resume {last_path}: its network takes {held} input channels (input "
+                                   f"{kind or '?'}), this run's input {cfg.input} takes {INPUTS[cfg.input]}"
+                                   + (f"; resume it with --input {kind}" if kind else ""))
         anchors = [tuple(a) for a in state["anchors"]]
         start_epoch = int(state["epoch"]) + 1
         if cfg.epochs < start_epoch:
