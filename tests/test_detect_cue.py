@@ -172,12 +172,11 @@ def test_rgbh_dataset_without_depth_is_refused_up_front(synth_set, tmp_path):
         YoloDataset(copy, "train", 128, input="rgbd")
 
 
-def test_rgbh_detector_needs_the_cue_and_round_trips(synth_set, tmp_path):
+def test_rgbh_detector_needs_the_cue(synth_set):
     import torch
 
-    from leafkit.detect.darknet import from_darknet, to_darknet
     from leafkit.detect.data import read_image
-    from leafkit.detect.infer import Detector, save_checkpoint
+    from leafkit.detect.infer import Detector
     from leafkit.detect.model import build_model
 
     torch.manual_seed(0)
@@ -201,14 +200,7 @@ def test_rgbh_detector_needs_the_cue_and_round_trips(synth_set, tmp_path):
     # the cue matters to the network: another cue, other scores
     c = det.predict(rgb, cue=np.full_like(cue, 255))
     assert len(c[1]) != len(a[1]) or not np.allclose(c[1], a[1])
-    # checkpoint and Darknet round trips keep the fourth channel
-    save_checkpoint(tmp_path / "m.pt", model)
-    back = Detector.load(tmp_path / "m.pt", conf_threshold=0.001)
-    assert back.input == "rgbh" and np.array_equal(back.predict(rgb, cue=cue)[1], a[1])
-    to_darknet(model, tmp_path / "m.cfg", tmp_path / "m.weights")
-    assert "channels=4" in (tmp_path / "m.cfg").read_text()
-    dk = Detector(from_darknet(tmp_path / "m.cfg", tmp_path / "m.weights"), 96, conf_threshold=0.001)
-    assert dk.input == "rgbh" and np.allclose(dk.predict(rgb, cue=cue)[1], a[1], atol=1e-5)
+    # checkpoint and Darknet round trips: test_detect_facing.test_round_trips_keep_the_cue_channels
     with pytest.raises(InvalidParameter, match="channels must be 3"):
         build_model("yolov3-tiny", 1, None, 0.25, 1.0, 96, channels=1)
 

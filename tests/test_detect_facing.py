@@ -124,12 +124,11 @@ def test_rgbhv_dataset_has_five_channels_and_augments_them_as_cues(synth_set):
     assert np.array_equal(bright[..., 3:], img[..., 3:])
 
 
-def test_rgbhv_detector_takes_both_cues_and_round_trips(synth_set, tmp_path):
+def test_rgbhv_detector_takes_both_cues(synth_set):
     import torch
 
-    from leafkit.detect.darknet import from_darknet, to_darknet
     from leafkit.detect.data import read_image
-    from leafkit.detect.infer import Detector, save_checkpoint
+    from leafkit.detect.infer import Detector
     from leafkit.detect.model import build_model
 
     torch.manual_seed(0)
@@ -155,13 +154,33 @@ def test_rgbhv_detector_takes_both_cues_and_round_trips(synth_set, tmp_path):
     other[..., 1] = 255
     c = det.predict(rgb, cue=other)  # the facing channel reaches the network
     assert len(c[1]) != len(a[1]) or not np.allclose(c[1], a[1])
+
+
+@pytest.mark.parametrize("input", ["rgbh", "rgbhv"])
+def test_round_trips_keep_the_cue_channels(synth_set, tmp_path, input):
+    """A leafkit checkpoint and a Darknet cfg/weights pair keep the network's cue channels and its outputs."""
+    import torch
+
+    from leafkit.detect.darknet import from_darknet, to_darknet
+    from leafkit.detect.data import INPUTS, read_image
+    from leafkit.detect.infer import Detector, save_checkpoint
+    from leafkit.detect.model import build_model
+
+    torch.manual_seed(0)
+    model = build_model("yolov3-tiny", 1, None, 0.25, 1.0, 96, channels=INPUTS[input])
+    det = Detector(model, 96, conf_threshold=0.001)
+    img_path = sorted((synth_set / "images" / "train").glob("*.png"))[0]
+    rgb = read_image(img_path)
+    cue = image_cue(img_path, rgb.shape, input=input)
+    a = det.predict(rgb, cue=cue)
+    assert len(a[0]) > 0
     save_checkpoint(tmp_path / "m.pt", model)
     back = Detector.load(tmp_path / "m.pt", conf_threshold=0.001)
-    assert back.input == "rgbhv" and np.array_equal(back.predict(rgb, cue=cue)[1], a[1])
+    assert back.input == input and np.array_equal(back.predict(rgb, cue=cue)[1], a[1])
     to_darknet(model, tmp_path / "m.cfg", tmp_path / "m.weights")
-    assert "channels=5" in (tmp_path / "m.cfg").read_text()
+    assert f"channels={INPUTS[input]}" in (tmp_path / "m.cfg").read_text()
     dk = Detector(from_darknet(tmp_path / "m.cfg", tmp_path / "m.weights"), 96, conf_threshold=0.001)
-    assert dk.input == "rgbhv" and np.allclose(dk.predict(rgb, cue=cue)[1], a[1], atol=1e-5)
+    assert dk.input == input and np.allclose(dk.predict(rgb, cue=cue)[1], a[1], atol=1e-5)
 
 
 def test_rgbhv_training_and_the_cli(synth_set, tmp_path, capsys):
