@@ -70,19 +70,11 @@ def test_no_depth_gives_zero_and_the_nearer_surface_wins():
 
 def test_cue_matches_the_truth_tilt_of_a_rendered_frame():
     """Independent reference: the renderer's own segment normals (tilt to the world vertical)."""
-    from leafkit import synth
+    from _rendered import rendered_frame, segment_interiors
 
-    f = synth.render_frame(5, noise=False)
+    f = rendered_frame(5)
     h = horizontality(f.depth_mm, RIG, up_from_truth(f.truth)).astype(float) / 255
-    errs = []
-    for leaf in f.truth["leaves"]:
-        for s in leaf["segments"]:
-            if s["n_pixels"] < 2000:
-                continue
-            m = (f.color_leaf == leaf["id"]) & (f.color_segment == s["index"])
-            m = cv2.erode(m.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)  # away from edges
-            if m.sum() >= 500:
-                errs.append(np.median(h[m]) - np.cos(np.radians(s["tilt_deg"])))
+    errs = [np.median(h[m]) - np.cos(np.radians(s["tilt_deg"])) for s, m in segment_interiors(f)]
     assert len(errs) >= 5
     errs = np.abs(errs)
     # the coarse cue (stride 3, 3 px per cell) blurs a thin strip beside a nearer leaf: here one segment, 0.12

@@ -67,25 +67,20 @@ def test_a_wall_seen_face_on_is_255_at_the_centre_and_less_towards_the_corners()
 
 def test_facing_matches_the_truth_view_angle_of_a_rendered_frame():
     """Independent reference: the renderer's segment normals against the colour camera's rays (its view angle)."""
-    from leafkit import synth
+    from _rendered import rendered_frame, segment_interiors
 
-    f = synth.render_frame(5, noise=False)
+    f = rendered_frame(5)
     cues = surface_cues(f.depth_mm, RIG, up_from_truth(f.truth), input="rgbhv").astype(float) / 255
     rays = _colour_rays()
     errs = []
-    for leaf in f.truth["leaves"]:
-        for s in leaf["segments"]:
-            if s["n_pixels"] < 2000:
-                continue
-            m = (f.color_leaf == leaf["id"]) & (f.color_segment == s["index"])
-            m = cv2.erode(m.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)  # away from edges
-            # beyond 1 m the segments of this frame are strips a few depth pixels wide, partly hidden
-            # from the depth camera, which the coarse grid blurs (as it does the horizontality)
-            if m.sum() >= 500 and np.median(f.color_depth_m[m]) < 1.0:
-                want = np.abs(rays[m] @ np.asarray(s["normal"]))
-                errs.append(np.median(cues[..., 1][m]) - np.median(want))
-                # the truth's view angle is that of the segment's centre: the same to within the spread
-                assert abs(np.median(want) - np.cos(np.radians(s["view_angle_deg"]))) <= 0.03
+    for s, m in segment_interiors(f):
+        # beyond 1 m the segments of this frame are strips a few depth pixels wide, partly hidden
+        # from the depth camera, which the coarse grid blurs (as it does the horizontality)
+        if np.median(f.color_depth_m[m]) < 1.0:
+            want = np.abs(rays[m] @ np.asarray(s["normal"]))
+            errs.append(np.median(cues[..., 1][m]) - np.median(want))
+            # the truth's view angle is that of the segment's centre: the same to within the spread
+            assert abs(np.median(want) - np.cos(np.radians(s["view_angle_deg"]))) <= 0.03
     assert len(errs) >= 8
     errs = np.abs(errs)
     assert np.median(errs) <= 0.01 and np.max(errs) <= 0.05

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from leafkit.commands._args import _ranged, img_size, positive_int, seed
+from leafkit.detect.data import INPUTS
 
 
 def _max_threads() -> int:
@@ -27,7 +28,7 @@ def register(sub) -> None:
     p.add_argument("--seed", type=seed, help="override the seed")
     p.add_argument("--threads", type=threads, help="override the CPU threads (1 is faster when other jobs share the cores; "
                    "at most 4x the CPUs)")
-    p.add_argument("--input", choices=("rgb", "rgbh", "rgbhv"),
+    p.add_argument("--input", choices=tuple(INPUTS),
                    help="network input: rgb (colour), rgbh (colour and the horizontality of the surface from the "
                         "frame's depth image, DIR/depth/SPLIT/NAME.png) or rgbhv (colour, horizontality and facing: "
                         "the cosine of the view angle); default the configuration's")
@@ -66,21 +67,19 @@ def run(args) -> int:
         # training would start a new run and replace the finished model.pt that --force protects
         raise OutputError(f"--out {args.out} holds model.pt but no last.pt to resume from: --force starts a new "
                           "run in it, or name another folder")
-    if args.resume and args.epochs is None and "last.pt" in held:
-        # continue the run to its own length, not to the named configuration's default
-        from leafkit.detect.infer import load_checkpoint
-
-        saved = load_checkpoint(Path(args.out) / "last.pt").get("config", {}).get("epochs")
-        if isinstance(saved, int) and not isinstance(saved, bool) and saved >= 1:
-            overrides["epochs"] = saved
     saved_cfg = None
-    if args.resume and args.config is None and "last.pt" in held:
-        # continue the run with the settings it was trained with, also when the named configuration
-        # has changed since (quick was YOLOv3-tiny with input rgbh before the facing cue)
+    if args.resume and "last.pt" in held:
         from leafkit.detect.infer import load_checkpoint
 
         saved_cfg = load_checkpoint(Path(args.out) / "last.pt").get("config") or None
-    if saved_cfg:
+    if saved_cfg and args.epochs is None:
+        # continue the run to its own length, not to the named configuration's default
+        saved = saved_cfg.get("epochs")
+        if isinstance(saved, int) and not isinstance(saved, bool) and saved >= 1:
+            overrides["epochs"] = saved
+    if saved_cfg and args.config is None:
+        # continue the run with the settings it was trained with, also when the named configuration
+        # has changed since (quick was YOLOv3-tiny with input rgbh before the facing cue)
         from leafkit.detect.train import TrainConfig
 
         cfg = TrainConfig.from_dict({**saved_cfg, **overrides})

@@ -43,6 +43,8 @@ PAD_VALUE = 114
 #: network inputs and their channels: the colour image, colour and the horizontality cue, or colour,
 #: horizontality and facing (leafkit.detect.cue.CUES)
 INPUTS = {"rgb": 3, "rgbh": 4, "rgbhv": 5}
+#: the input kind of a network from its input channels
+INPUT_OF = {c: k for k, c in INPUTS.items()}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -26,11 +26,10 @@ import numpy as np
 import torch
 
 from leafkit.detect.boxes import batched_nms, cxcywh_to_xyxy
+from leafkit.detect.data import INPUT_OF as _INPUT_OF
 from leafkit.detect.model import YOLO, decode
 from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, LeafkitError, number
 
-#: a network's input kind from its input channels (leafkit.detect.data.INPUTS)
-_INPUT_OF = {3: "rgb", 4: "rgbh", 5: "rgbhv"}
 _CHANNELS_TEXT = "3 (RGB), 4 (RGB and the horizontality cue) or 5 (RGB, horizontality and facing)"
 
 CHECKPOINT_FORMAT = "leafkit-yolo"

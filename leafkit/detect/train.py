@@ -120,7 +120,9 @@ class TrainConfig:
             raise InvalidParameter(f"ema_decay must be in (0, 1) or None, got {self.ema_decay!r}")
         number("threads (None: torch's default)", self.threads, 1, integer=True, none=True)
         number("seed", self.seed, 0, integer=True)
-        if self.input not in ("rgb", "rgbh", "rgbhv"):
+        from leafkit.detect.data import INPUTS
+
+        if self.input not in INPUTS:
             raise InvalidParameter(f"input must be rgb, rgbh (colour and horizontality) or rgbhv (colour, horizontality "
                                    f"and facing), got {self.input!r}")
         if self.amp not in ("off", "bf16", "auto"):
@@ -367,7 +369,7 @@ def train(
     import torch
 
     from leafkit.detect.anchors import kmeans_anchors
-    from leafkit.detect.data import INPUTS, Augment, YoloDataset, is_synthetic, read_data_yaml
+    from leafkit.detect.data import INPUT_OF, INPUTS, Augment, YoloDataset, is_synthetic, read_data_yaml
     from leafkit.detect.infer import Detector, check_image, evaluate_dataset, load_checkpoint, save_checkpoint
     from leafkit.detect.loss import LossConfig, yolo_loss
     from leafkit.detect.model import YOLOV3_ANCHORS, YOLOV3_TINY_ANCHORS, build_model, num_anchors
@@ -456,7 +458,7 @@ def train(
                 f"{k} ({getattr(saved_cfg, k)!r} -> {getattr(cfg, k)!r})" for k in moved))
         held = int((state["sections"] or [{}])[0].get("channels", 3))
         if held != INPUTS[cfg.input]:  # e.g. a last.pt without its configuration: named, not a size mismatch
-            kind = {c: k for k, c in INPUTS.items()}.get(held)
+            kind = INPUT_OF.get(held)
             raise InvalidParameter(f"cannot resume {last_path}: its network takes {held} input channels (input "
                                    f"{kind or '?'}), this run's input {cfg.input} takes {INPUTS[cfg.input]}"
                                    + (f"; resume it with --input {kind}" if kind else ""))
