@@ -86,7 +86,7 @@ def test_fuse_parameters_are_checked():
     rig = CameraRig.thesis_d435i()
     depth = np.zeros((rig.depth.height, rig.depth.width), np.uint16)
     for bad in ({"fragment_gap_px": -1}, {"fragment_gap_px": 2.5}, {"fragment_depth_tol": -0.1},
-                {"fragment_max_behind_share": 1.5}):
+                {"fragment_max_behind_share": 1.5}, {"stalk_part_points": -1}, {"stalk_part_points": 2.5}):
         with pytest.raises(InvalidParameter, match=next(iter(bad))):
             fuse(depth, [[0, 0, 10, 10]], rig, **bad)
 
@@ -176,3 +176,45 @@ def test_a_box_holding_only_a_stalk_is_empty_and_says_why():
     assert e.status == "empty" and "stalk-like" in e.reason
     e0 = fuse(depth, [box], rig, stalk_max_width=0.0)[0]
     assert e0.status == "ok"
+
+
+def test_stalk_part_finds_a_stalk_joined_to_a_leaf_and_nothing_on_leaves():
+    from leafkit.fusion.select import stalk_part
+
+    rng = np.random.default_rng(2)
+    stalk = _cylinder(0.012, 0.3, "y", n=3000)
+    # a leaf growing out of the stalk: a 8 cm wide, 20 cm long strip, nearly horizontal, touching it
+    n = 4000
+    leaf = np.c_[rng.uniform(0.0, 0.2, n), rng.uniform(-0.04, 0.04, n) * 0.3, 0.6 + rng.uniform(-0.04, 0.04, n)]
+    leaf[:, 0] -= 0.01  # its base runs into the stalk
+    P = np.r_[stalk, leaf]
+    part = stalk_part(P)
+    assert part[:3000].mean() > 0.5  # most of the stalk, and the part above and below the leaf
+    # of the leaf only its base inside the stalk's tube (1.75 cm around the fitted line, near x = z - 0.6 = 0)
+    axis_dist = np.hypot(leaf[:, 0], leaf[:, 2] - 0.6)
+    assert part[3000:].mean() < 0.08 and not part[3000:][axis_dist > 0.03].any()
+    assert not stalk_part(P, max_width=0.0).any()
+    # a leaf face-on standing upright (8 cm wide, 30 cm long) is wider than the tube: no stalk in it
+    upright = np.c_[rng.uniform(-0.04, 0.04, n), rng.uniform(-0.15, 0.15, n), 0.6 + rng.normal(0, 0.001, n)]
+    assert not stalk_part(upright).any()
+    # a stub as long as it is wide is no stalk, and a lying cylinder is not upright
+    assert not stalk_part(np.r_[_cylinder(0.012, 0.05, "y"), leaf]).any()
+    assert not stalk_part(np.r_[_cylinder(0.012, 0.3, "x"), leaf]).any()
+
+
+def _chosen_ids(seed, leaf_id, noise=False, **kw):
+    synth = pytest.importorskip("leafkit.synth")
+    rig = CameraRig.thesis_d435i()
+    f = synth.render_frame(seed, noise=noise)
+    leaf = next(lf for lf in f.truth["leaves"] if lf["id"] == leaf_id)
+    e = fuse(f.depth_mm, [leaf["box"]], rig, **kw)[0]
+    return f.depth_leaf.ravel()[e.intermediate["box_depth_index"]][e.intermediate["chosen"]]
+
+
+def test_a_stalk_joined_to_a_nearer_leaf_no_longer_wins_the_box():
+    """Tuning seed 219, leaf 42 (exact depth): a nearer leaf and the stalk it grows from are one DBSCAN
+    cluster spanning the box (coverage 0.67); without the stretch of stalk it covers 0.20."""
+    before = _chosen_ids(219, 42, stalk_part_points=0)
+    after = _chosen_ids(219, 42)
+    assert np.mean(before == 42) < 0.1 and np.mean(before == -1) > 0.3
+    assert np.mean(after == 42) > 0.95

@@ -52,8 +52,8 @@ def test_population_is_measurable_parts(rows):
         assert all(r["depth_points"] >= MEASURABLE["min_depth_points"] for r in m)
 
 
-@pytest.mark.xfail(strict=True, reason="accuracy goal not reached: 6 of 41 parts off by more than 2 deg "
-                   "(max 43.8 deg; docs/fusion.md, Accuracy)")
+@pytest.mark.xfail(strict=True, reason="accuracy goal not reached: 5 of 41 parts off by more than 2 deg, "
+                   "two leaves whose chosen cluster holds other leaves (max 43.8 deg; docs/fusion.md, Accuracy)")
 def test_noise_free_every_measurable_part_within_two_degrees(rows):
     s = summarize(rows[False])
     assert s["unmatched"] == 0
@@ -61,8 +61,9 @@ def test_noise_free_every_measurable_part_within_two_degrees(rows):
 
 
 def test_d435i_noise_rmse_of_every_measurable_part_within_four_degrees(rows):
-    """The noisy accuracy goal, reached with each component's median angle: 3.97 deg (4.63 with
-    the mixture means, ``component_angle="mean"``); the margin is small and docs/fusion.md says so."""
+    """The noisy accuracy goal, reached with each component's median angle and the stretches of stalk
+    dropped from leaf clusters: 3.86 deg (3.97 keeping them, 4.63 also with the mixture means,
+    ``component_angle="mean"``); the margin is small and docs/fusion.md says so."""
     s = summarize(rows[True])
     assert s["unmatched"] == 0
     assert s["all"]["rmse_deg"] <= 4.0
@@ -73,14 +74,39 @@ def test_cluster_choice_and_angles_given_the_right_cluster(rows):
     exact, noisy = summarize(rows[False]), summarize(rows[True])
     for s in (exact, noisy):
         # joined pieces (leafkit.fusion.fragments) sometimes carry a piece of another leaf, which can make
-        # the target less than half of the chosen points: 0.80 / 0.85 here, 0.88 / 0.90 without joining
+        # the target less than half of the chosen points: 0.85 / 0.85 here, 0.88 / 0.90 without joining
         assert s["cluster_is_leaf_rate"] >= 0.75
         assert s["right_cluster"]["n"] >= 25
     assert exact["right_cluster"]["median_abs_deg"] <= 0.5
     assert noisy["right_cluster"]["median_abs_deg"] <= 1.5
     assert noisy["right_cluster"]["rmse_deg"] <= 4.0
-    # 3.97 (4.63 with the mixture means, 7.10 also without joining pieces and excluding stalks)
+    # 3.86 (3.97 keeping stalk parts, 4.63 also with the mixture means, 7.10 also without joining pieces
+    # and excluding stalks)
     assert noisy["all"]["rmse_deg"] <= 4.0
-    # most parts are within the goal's bounds: 35 of 41 (33 with the mixture means)
+    # most parts are within the goal's bounds: 36 of 41 (35 keeping stalk parts, 33 also with the mixture means)
     e = np.abs([r["error_deg"] for r in rows[False] if r["measurable"]])
     assert np.mean(e <= 2.0) >= 0.85
+
+
+def test_the_command_line_summary_and_its_rows_agree_with_the_functions(rows, tmp_path, capsys):
+    """``python -m leafkit.fusion.synthetic --seeds A-B --rows CSV``: the JSON summary is that of the
+    rows these tests score, and the CSV holds those rows; an override reaches fuse."""
+    import json
+
+    import pandas as pd
+
+    from leafkit.fusion.synthetic import main
+
+    out = tmp_path / "rows.csv"
+    assert main(["--seeds", "9301-9304", "--rows", str(out)]) == 0
+    s = json.loads(capsys.readouterr().out)
+    mine = [r for r in rows[False] if r["frame"] <= 9304]
+    assert s["synthetic"] is True and s["segments"] == summarize(mine)["segments"]
+    assert s["all"]["rmse_deg"] == pytest.approx(summarize(mine)["all"]["rmse_deg"])
+    table = pd.read_csv(out)
+    assert len(table) == len(mine) and set(table["frame"]) == {r["frame"] for r in mine}
+    assert np.allclose(table["error_deg"].to_numpy(float), [r["error_deg"] for r in mine], equal_nan=True)
+    assert main(["--seeds", "9301-9304", "--set", "component_angle=mean"]) == 0
+    assert json.loads(capsys.readouterr().out)["overrides"] == {"component_angle": "mean"}
+    with pytest.raises(SystemExit):
+        main(["--seeds", "9301", "--set", "no_such=1"])

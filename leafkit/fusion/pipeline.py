@@ -53,7 +53,7 @@ from leafkit.fusion.grasp import grasp_points
 from leafkit.fusion.mixture import GaussianMixtureEM
 from leafkit.fusion.normals import _cluster_window_normals, auto_radius, estimate_normals
 from leafkit.fusion.points import BoxPoints, check_boxes, depth_in_metres, select_points
-from leafkit.fusion.select import choose_cluster, stalk_like
+from leafkit.fusion.select import choose_cluster, stalk_like, stalk_part
 
 
 @dataclass(frozen=True)
@@ -92,6 +92,7 @@ class FusionParams:
     fragment_slope: float = 4.0  # depth difference allowed per metre of gap between the pieces (fragments.py)
     fragment_max_behind_share: float = 0.2
     stalk_max_width: float = 0.035  # m: thin upright clusters (stalks, select.stalk_like) are never chosen or joined; 0 = off
+    stalk_part_points: int = 50  # a stretch of stalk DBSCAN joined to a leaf (select.stalk_part, this many points) is dropped; 0 = kept
     depth_stretch: float = 2.0  # first DBSCAN on (x, y, z / this): eps along the depth axis x this (docs/fusion.md)
     random_state: int = 0
     reference: tuple[float, float, float] = (0.0, 1.0, 0.0)  # rolling-angle reference direction
@@ -109,6 +110,7 @@ class FusionParams:
                      "min_separation_deg", "em_tol_deg"):
             num(name)
         num("fragment_gap_px", integer=True)  # 0: no joining of pieces
+        num("stalk_part_points", integer=True)  # 0: stalks joined to a leaf are kept
         for name in ("min_samples", "min_cluster_points", "normal_neighbours", "max_components",
                      "min_component_size", "test_samples", "em_max_iter", "fit_samples"):
             num(name, 1, integer=True)
@@ -485,6 +487,26 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
         return list(pool.map(lambda bp: _fuse_box(bp, d, rig, p, organized, rays, R, vp_d), selections))
 
 
+def _drop_stalk_parts(points, labels, stalks, p: FusionParams) -> np.ndarray:
+    """Labels with the stretch of stalk that DBSCAN joined to each leaf cluster made noise (-1).
+
+    Every cluster of at least ``min_cluster_points`` that is not itself stalk-like
+    is searched for a stalk part (:func:`~leafkit.fusion.select.stalk_part`); those
+    points then count neither in the cluster's score (size, distance, coverage)
+    nor among the points whose normals give the angles.
+    """
+    sizes = np.bincount(labels[labels >= 0], minlength=stalks.size)
+    out = labels
+    for c in np.flatnonzero((sizes >= p.min_cluster_points) & ~stalks[:sizes.size]):
+        idx = np.flatnonzero(labels == c)
+        part = stalk_part(points[idx], p.stalk_max_width, min_points=p.stalk_part_points, seed=p.random_state)
+        if part.any():
+            if out is labels:
+                out = labels.copy()
+            out[idx[part]] = -1
+    return out
+
+
 def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) -> LeafEstimate:
     inter: dict[str, Any] = {"box_points": bp.points, "box_uv": bp.uv, "box_depth_index": bp.index}
     if bp.n == 0:
@@ -493,6 +515,8 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
     labels = dbscan_cells(Q, p.eps, p.min_samples)[0]  # finite by construction: no input checks
     stalks = stalk_like(bp.points, labels, p.stalk_max_width, min_size=p.min_cluster_points) \
         if p.stalk_max_width > 0 else None
+    if stalks is not None and p.stalk_part_points > 0:
+        labels = _drop_stalk_parts(bp.points, labels, stalks, p)
     if p.fragment_gap_px > 0:
         labels = join_fragments(labels, bp.mask, bp.points[:, 2], 1.0 / rig.depth.fx, int(p.fragment_gap_px),
                                 p.min_cluster_points, p.fragment_max_behind_share, depth_tol=p.fragment_depth_tol,

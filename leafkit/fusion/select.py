@@ -192,3 +192,70 @@ def stalk_like(points, labels, max_width: float = 0.035, axis=(0.0, 1.0, 0.0), m
         width, length = hi2 - lo2, hi1 - lo1
         out[c] = width <= max_width and length >= 2 * width
     return out
+
+
+def stalk_part(points, max_width: float = 0.035, axis=(0.0, 1.0, 0.0), max_axis_deg: float = 25.0,
+               min_points: int = 50, trials: int = 200, max_fit_points: int = 2000, seed: int = 0) -> np.ndarray:
+    """(N,) bool: the points of one cluster that belong to a stalk DBSCAN joined to it (our addition).
+
+    A leaf grows out of its stalk and touches it, so DBSCAN often gives a leaf
+    and a stretch of stalk one cluster, which :func:`stalk_like` (a whole
+    cluster that is a stalk) does not catch.  Here a line within ``max_axis_deg``
+    of ``axis`` is fitted by RANSAC (``trials`` pairs of points at least 3 cm
+    apart along it, drawn with ``seed`` from at most ``max_fit_points`` points)
+    to the most points within ``max_width / 2`` of it (the tube), then refitted
+    (PCA) to those points.  Along the line, in 1 cm slices, the tube's points
+    are a stalk where the cluster is thin: the shell around the tube (up to
+    ``max_width`` from the line) holds at most a tenth as many points as the
+    tube.  A leaf face-on that runs along the line is wider than the tube and
+    fills the shell; a leaf crossing the stalk fills it only in a few slices.
+    The thin slices must add up to at least twice ``max_width`` (the stalk test's
+    length rule) and ``min_points`` points, else nothing is a stalk.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(P.shape[0], bool)
+    if P.shape[0] < min_points or max_width <= 0:
+        return out
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    cos_max = np.cos(np.radians(max_axis_deg))
+    rng = np.random.default_rng(seed)
+    Q = P[rng.choice(P.shape[0], max_fit_points, replace=False)] if P.shape[0] > max_fit_points else P
+    i, j = rng.integers(0, Q.shape[0], (2, trials))
+    d = Q[j] - Q[i]
+    length = np.linalg.norm(d, axis=1)
+    keep = (length >= 0.03) & (np.abs(d @ a) >= cos_max * length)
+    if not keep.any():
+        return out
+    i, u = i[keep], d[keep] / length[keep, None]
+    t = 0.5 * max_width
+    best, best_n = -1, 0
+    for k in range(i.size):  # tube counts of each candidate line (a few hundred lines, ~2000 points)
+        r = Q - Q[i[k]]
+        dist2 = np.einsum("ij,ij->i", r, r) - (r @ u[k]) ** 2
+        n = int(np.count_nonzero(dist2 <= t * t))
+        if n > best_n:
+            best, best_n = k, n
+    if best_n < min(min_points, Q.shape[0]) // 2:
+        return out
+    r = Q - Q[i[best]]
+    tube = np.einsum("ij,ij->i", r, r) - (r @ u[best]) ** 2 <= t * t
+    c = Q[tube].mean(axis=0)
+    v = np.linalg.eigh(np.cov((Q[tube] - c).T))[1][:, 2]  # refitted axis
+    if abs(v @ a) < cos_max:
+        return out
+    r = P - c
+    s = r @ v
+    dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", r, r) - s**2, 0.0))
+    in_tube, in_shell = dist <= t, (dist > t) & (dist <= max_width)
+    bins = np.floor(s / 0.01).astype(np.int64)
+    bins -= bins.min()
+    n_tube = np.bincount(bins[in_tube], minlength=bins.max() + 1)
+    n_shell = np.bincount(bins[in_shell], minlength=bins.max() + 1)
+    thin = (n_tube >= 3) & (n_shell <= 0.1 * n_tube)
+    if thin.sum() * 0.01 < 2 * max_width:
+        return out
+    first, last = np.flatnonzero(thin)[[0, -1]]
+    thin[first:last + 1] = True  # the stalk runs on behind the leaves that cross it
+    out = in_tube & thin[bins]
+    return out if out.sum() >= min_points else np.zeros(P.shape[0], bool)
