@@ -152,7 +152,7 @@ def summarize(rows: list[dict]) -> dict:
 
 
 def main(argv=None) -> int:
-    """``python -m leafkit.fusion.synthetic --seeds 9301-9320 [--noise] [--set depth_stretch=1]``: summary JSON."""
+    """``python -m leafkit.fusion.synthetic --seeds 9301-9320 [--noise] [--set depth_stretch=1] [--rows CSV]``: summary JSON."""
     import argparse
     import json
 
@@ -164,6 +164,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="9301-9320", help="first-last (inclusive)")
     ap.add_argument("--noise", action="store_true", help="D435i noise model (default: exact depth)")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a FusionParams override")
+    ap.add_argument("--rows", metavar="CSV", help="also write one row per truth part (frame, leaf, error, ...) here")
     args = ap.parse_args(argv)
     a, _, b = args.seeds.partition("-")
     from dataclasses import asdict
@@ -192,6 +193,13 @@ def main(argv=None) -> int:
     s = summarize(rows)
     e = np.abs([r["error_deg"] for r in rows if r["measurable"]])
     s.update(seeds=args.seeds, noise=args.noise, overrides=overrides, within_2_deg=float(np.mean(e <= 2.0)) if e.size else None)
+    if args.rows:
+        import pandas as pd
+
+        from leafkit.fsutil import atomic_path
+
+        with atomic_path(args.rows) as tmp:
+            pd.DataFrame(rows).to_csv(tmp, index=False)
     print(json.dumps(s, indent=2))
     return 0
 
