@@ -328,3 +328,30 @@ def test_bad_files(tmp_path):
     bad = TINY_CFG.replace("filters=18", "filters=17", 1)
     with pytest.raises(FileFormatError, match="expects 18 input channels"):
         YOLO(parse_cfg(bad))
+
+
+def test_scale_x_y_is_kept_through_darknet_files_and_decoded_by_its_formula(tmp_path):
+    """YOLOv4's ``[yolo] scale_x_y``: centre = (sigmoid(t) * s - (s - 1) / 2 + cell) * stride."""
+    from leafkit.detect.model import decode
+
+    torch.manual_seed(0)
+    model = build_model("yolov3-tiny", 1, width=0.125, img_size=64, scale_xy=2.0).eval()
+    assert model.scales_xy == [2.0, 2.0]
+    to_darknet(model, tmp_path / "m.cfg", tmp_path / "m.weights")
+    assert (tmp_path / "m.cfg").read_text().count("scale_x_y=2") == 2
+    again = from_darknet(tmp_path / "m.cfg", tmp_path / "m.weights")
+    assert again.scales_xy == [2.0, 2.0]
+    raw = [torch.randn(1, 3, 2, 2, 6) * 3, torch.randn(1, 3, 4, 4, 6) * 3]
+    out = decode(raw, again, 64)
+    t = raw[1][0, 2, 3, 1, :2]  # fine head (stride 16), anchor 2, row 3, column 1
+    want = (torch.sigmoid(t) * 2.0 - 0.5 + torch.tensor([1.0, 3.0])) * 16.0
+    torch.testing.assert_close(out[0, 3 * 4 + 2 * 16 + 3 * 4 + 1, :2], want)
+    # the default decoding is YOLOv3's and writes no option
+    plain = build_model("yolov3-tiny", 1, width=0.125, img_size=64)
+    assert plain.scales_xy == [1.0, 1.0] and "scale_x_y" not in write_cfg(plain.sections)
+    sections = [dict(s) for s in model.sections]
+    for s in sections:
+        if s["type"] == "yolo":
+            s["scale_x_y"] = 5.0
+    with pytest.raises(FileFormatError, match=r"scale_x_y=5.*\[1, 4\]"):
+        YOLO(parse_cfg(write_cfg(sections)))

@@ -131,7 +131,7 @@ def test_a_darknet_weights_file_given_to_detect_says_how_to_load_it(tmp_path):
     [
         ("shortcut", "activation", "leaky"),
         ("route", "groups", 2),
-        ("yolo", "scale_x_y", 1.05),
+        ("yolo", "new_coords", 1),
         ("upsample", "stride", -2),
         ("upsample", "scale", 2.0),
         ("convolutional", "groups", 2),

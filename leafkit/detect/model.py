@@ -17,7 +17,8 @@ horizontality and facing, ``channels=5``) and
 returns one raw tensor per ``[yolo]`` section, ``(B, A, S/stride, S/stride,
 5 + num_classes)`` holding (tx, ty, tw, th, objectness, class logits).
 :func:`decode` turns them into boxes in input pixels (Redmon & Farhadi 2018):
-``x = (sigmoid(tx) + col) * stride``, ``w = anchor_w * exp(tw)``.
+``x = (sigmoid(tx) + col) * stride``, ``w = anchor_w * exp(tw)``; a ``[yolo]`` section's
+``scale_x_y = s`` (YOLOv4's option) widens the centre's reach to ``sigmoid(tx) * s - (s - 1) / 2``.
 """
 
 from __future__ import annotations
@@ -238,10 +239,11 @@ class _MaxPool(nn.Module):
 
 
 class _YoloLayer(nn.Module):
-    def __init__(self, anchors: torch.Tensor, num_classes: int):
+    def __init__(self, anchors: torch.Tensor, num_classes: int, scale_xy: float = 1.0):
         super().__init__()
         self.register_buffer("anchors", anchors.float())  # (A, 2) pixels at the network input size
         self.num_classes = num_classes
+        self.scale_xy = float(scale_xy)  # Darknet's scale_x_y (YOLOv4): centre = sigmoid * s - (s - 1) / 2
 
     def forward(self, x):
         b, _, h, w = x.shape
@@ -250,7 +252,7 @@ class _YoloLayer(nn.Module):
 
 
 #: Darknet options that change what a layer computes, with the only value leafkit builds.  A cfg
-#: that sets another value (YOLOv4's grouped routes and scale_x_y, a leaky shortcut, a downsampling
+#: that sets another value (YOLOv4's grouped routes, a leaky shortcut, a downsampling
 #: upsample...) is refused: ignoring the option would load the weights into a different network.
 _FIXED_OPTIONS: dict[str, dict[str, Any]] = {
     "convolutional": {"groups": 1, "dilation": 1, "binary": 0, "xnor": 0, "antialiasing": 0, "deform": 0},
@@ -258,7 +260,7 @@ _FIXED_OPTIONS: dict[str, dict[str, Any]] = {
     "route": {"groups": 1, "group_id": 0},
     "upsample": {"scale": 1},
     "maxpool": {"maxpool_depth": 0, "antialiasing": 0},
-    "yolo": {"scale_x_y": 1, "new_coords": 0},
+    "yolo": {"new_coords": 0},
 }
 
 
@@ -377,7 +379,11 @@ class YOLO(nn.Module):
                             f"({len(mask)} anchors x (5 + {nc} classes)), the previous layer gives {cin}"
                         )
                     self.num_classes = nc
-                    self.layers.append(_YoloLayer(torch.tensor([all_anchors[m] for m in mask]), nc))
+                    sxy = float(sec.get("scale_x_y", 1.0))
+                    if not 1.0 <= sxy <= 4.0:
+                        raise FileFormatError(f"Darknet layer {i}: [yolo] scale_x_y={sec['scale_x_y']} lies outside "
+                                              "[1, 4] (1: YOLOv3; YOLOv4 uses 1.05-1.2, YOLOv5's layout 2)")
+                    self.layers.append(_YoloLayer(torch.tensor([all_anchors[m] for m in mask]), nc, sxy))
                     self.yolo_indices.append(i)
                     out_ch.append(cin)
                 else:
@@ -406,6 +412,11 @@ class YOLO(nn.Module):
     def anchors(self) -> list[torch.Tensor]:
         """Per head, (A, 2) anchor sizes in input pixels."""
         return [self.layers[i].anchors for i in self.yolo_indices]
+
+    @property
+    def scales_xy(self) -> list[float]:
+        """Per head, Darknet's ``scale_x_y`` (1 for YOLOv3: the centre stays inside its cell)."""
+        return [self.layers[i].scale_xy for i in self.yolo_indices]
 
     def set_anchors(self, anchors: Sequence[tuple[float, float]]) -> None:
         """Replace every head's anchors (all anchors, smallest first; heads pick theirs by mask)."""
@@ -479,11 +490,13 @@ def build_model(
     depth: float = 1.0,
     img_size: int = 416,
     channels: int = 3,
+    scale_xy: float = 1.0,
 ) -> YOLO:
     """A freshly initialised YOLOv3 (``arch="yolov3"``) or YOLOv3-tiny (``"yolov3-tiny"``).
 
     ``channels``: 3 for RGB input, 4 for RGB and the horizontality cue, 5 for RGB, horizontality
-    and facing (leafkit.detect.cue).
+    and facing (leafkit.detect.cue).  ``scale_xy``: every head's Darknet ``scale_x_y`` (see
+    :func:`cell_offset`; 1 is YOLOv3's own decoding, and the option is then left out of the cfg).
 
     The objectness bias starts low (prior probability ~1 %), as in RetinaNet and most YOLO
     code bases: without it the first iterations are spent unlearning "object everywhere".
@@ -495,6 +508,10 @@ def build_model(
                                f"facing), got {channels!r}")
     sections = build_sections(arch, num_classes, anchors, width, depth, img_size)
     sections[0]["channels"] = int(channels)
+    if float(scale_xy) != 1.0:
+        for sec in sections:
+            if sec["type"] == "yolo":
+                sec["scale_x_y"] = float(scale_xy)
     model = YOLO(sections)
     init_heads(model)
     return model
@@ -511,15 +528,26 @@ def init_heads(model: YOLO, prior: float = 0.01) -> None:
             b[:, 5:] = 0.0
 
 
+def cell_offset(txy: torch.Tensor, scale_xy: float = 1.0) -> torch.Tensor:
+    """A box centre's offset in its grid cell: ``sigmoid(t) * s - (s - 1) / 2`` (Darknet's ``scale_x_y``).
+
+    ``s = 1`` is YOLOv3's ``sigmoid(t)`` in (0, 1); ``s = 2`` reaches (-0.5, 1.5), so a cell can also
+    predict a centre that lies just beyond its edge (what the loss's ``neighbour_cells`` asks of it).
+    """
+    if scale_xy == 1.0:
+        return txy.sigmoid()
+    return txy.sigmoid() * scale_xy - 0.5 * (scale_xy - 1.0)
+
+
 def decode(heads: list[torch.Tensor], model: YOLO, img_size: int) -> torch.Tensor:
     """Raw head outputs -> (B, N, 5 + nc): cx, cy, w, h (input pixels), objectness, class probabilities."""
     out = []
-    for raw, anchors in zip(heads, model.anchors, strict=True):
+    for raw, anchors, s_xy in zip(heads, model.anchors, model.scales_xy, strict=True):
         b, a, h, w, _ = raw.shape
         stride = img_size / h
         gy, gx = torch.meshgrid(torch.arange(h, device=raw.device), torch.arange(w, device=raw.device), indexing="ij")
         grid = torch.stack((gx, gy), -1).view(1, 1, h, w, 2).to(raw.dtype)
-        xy = (raw[..., :2].sigmoid() + grid) * stride
+        xy = (cell_offset(raw[..., :2], s_xy) + grid) * stride
         wh = raw[..., 2:4].clamp(max=8.0).exp() * anchors.view(1, a, 1, 1, 2)
         rest = raw[..., 4:].sigmoid()
         out.append(torch.cat((xy, wh, rest), -1).view(b, -1, raw.shape[-1]))
