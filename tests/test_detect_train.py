@@ -284,3 +284,58 @@ def test_boxes_that_clip_to_nothing_are_dropped(monkeypatch):
     boxes, scores = det.predict(np.zeros((32, 64, 3), np.uint8))
     assert boxes.tolist() == [[10.0, 4.0, 30.0, 24.0]]  # the two boxes in the padding (below, above) are gone
     assert scores.tolist() == pytest.approx([0.9])
+
+
+def _positives(heads, target, cfg, scales):
+    """Cells whose objectness the loss pushes up: the gradient of BCE(0.5 -> 1) is negative there."""
+    heads = [h.clone().requires_grad_(True) for h in heads]
+    model = build_model("yolov3-tiny", 1, [(8, 8), (16, 16), (24, 24), (32, 32), (48, 48), (64, 64)], 0.25, img_size=64)
+    loss, _ = yolo_loss(heads, target, model.anchors, 64, cfg, scales)
+    loss.backward()
+    return [{tuple(int(v) for v in idx) for idx in torch.nonzero(h.grad[..., 4] < 0)} for h in heads]
+
+
+def test_neighbour_cells_match_the_geometric_rule():
+    """YOLOv5's assignment: a box is learnt by every cell (of its anchor) whose centre lies within one
+    cell along one axis and half a cell along the other of the box's centre -- its own cell and the
+    two neighbours across the nearer edges -- checked against that rule cell by cell."""
+    gen = torch.Generator().manual_seed(4)
+    for _ in range(20):
+        heads = [torch.zeros(2, 3, 2, 2, 6), torch.zeros(2, 3, 4, 4, 6)]
+        # one box per image, shaped like anchor 1 of the fine head (16 x 16): only that anchor learns it
+        c = torch.rand(2, 2, generator=gen) * 0.96 + 0.02
+        target = torch.tensor([[b, 0, float(c[b, 0]), float(c[b, 1]), 0.25, 0.25] for b in range(2)])
+        cfg = LossConfig(box="giou", ignore_thresh=1.0, neighbour_cells=True)
+        coarse, fine = _positives(heads, target, cfg, [2.0, 2.0])
+        assert coarse == set()
+        want = set()
+        for b in range(2):
+            cx, cy = float(c[b, 0]) * 4, float(c[b, 1]) * 4  # in fine-head cells
+            for j in range(4):
+                for i in range(4):
+                    dx, dy = abs(cx - (i + 0.5)), abs(cy - (j + 0.5))
+                    if (dx < 1.0 and dy < 0.5) or (dx < 0.5 and dy < 1.0):
+                        want.add((b, 1, j, i))
+        assert fine == want
+        # without the option only the cell holding the centre learns the box
+        _, own = _positives(heads, target, LossConfig(box="giou", ignore_thresh=1.0), [2.0, 2.0])
+        assert own == {(b, 1, int(c[b, 1] * 4), int(c[b, 0] * 4)) for b in range(2)}
+
+
+def test_neighbour_cells_need_wide_centres_and_the_giou_loss(toy, tmp_path):
+    heads = [torch.zeros(1, 3, 2, 2, 6), torch.zeros(1, 3, 4, 4, 6)]
+    target = torch.tensor([[0, 0, 0.4, 0.4, 0.25, 0.25]])
+    anchors = build_model("yolov3-tiny", 1, width=0.25, img_size=64).anchors
+    with pytest.raises(InvalidParameter, match="scale_x_y >= 2"):
+        yolo_loss(heads, target, anchors, 64, LossConfig(box="giou", neighbour_cells=True))
+    with pytest.raises(InvalidParameter, match="giou"):
+        yolo_loss(heads, target, anchors, 64, LossConfig(box="mse", neighbour_cells=True), [2.0, 2.0])
+    for bad in (dict(neighbour_cells=True), dict(neighbour_cells=True, scale_xy=2.0, box_loss="mse"),
+                dict(scale_xy=0.5), dict(scale_xy=5.0)):
+        with pytest.raises(InvalidParameter, match="scale_xy|neighbour_cells"):
+            TrainConfig(**bad)
+    # a run with both trains, and its checkpoint decodes as it was trained
+    result = train(toy, _cfg(scale_xy=2.0, neighbour_cells=True, box_loss="giou"), tmp_path / "n", progress=False)
+    rows = list(csv.DictReader(open(result.curves_path)))
+    assert float(rows[1]["train_loss"]) < float(rows[0]["train_loss"]) and math.isfinite(result.metrics["ap50"])
+    assert Detector.load(tmp_path / "n" / "model.pt").model.scales_xy == [2.0, 2.0]

@@ -7,6 +7,12 @@ For every ground-truth box:
   ``multi_anchor_iou`` optionally also makes every other anchor with a shape IoU above
   that value responsible (Darknet's later ``iou_thresh``; it speeds up training of
   small models and is off in the ``thesis`` configuration);
+* ``neighbour_cells`` (YOLOv5's assignment, Jocher et al. 2020) also makes the two
+  neighbouring cells nearest the centre (one across the nearer vertical cell edge, one
+  across the nearer horizontal one) responsible with the same anchors: three times the
+  positive examples per box, which shortens training.  Those cells must be able to
+  reach the centre, so it needs heads with ``scale_x_y`` 2 (centre offsets in
+  (-0.5, 1.5); :func:`leafkit.detect.model.cell_offset`) and the GIoU box loss;
 * the responsible prediction gets a box loss, an objectness target of 1 and a class loss.
 
 Every other prediction gets an objectness target of 0, *except* predictions
@@ -29,6 +35,8 @@ import torch
 from torch.nn import functional as F
 
 from leafkit.detect.boxes import box_iou, cxcywh_to_xyxy, elementwise_iou, wh_iou
+from leafkit.detect.model import cell_offset
+from leafkit.errors import InvalidParameter
 
 
 @dataclass
@@ -43,6 +51,7 @@ class LossConfig:
     ignore_thresh: float = 0.7  # Darknet's yolov3.cfg value (the paper's text says 0.5)
     multi_anchor_iou: float | None = None
     obj_iou_target: bool = False  # objectness target = IoU of the responsible prediction (else 1)
+    neighbour_cells: bool = False  # also the two nearest neighbouring cells (needs scale_x_y 2 and GIoU)
 
 
 def yolo_loss(
@@ -51,6 +60,7 @@ def yolo_loss(
     anchors: list[torch.Tensor],
     img_size: int,
     config: LossConfig | None = None,
+    scales_xy: list[float] | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """YOLOv3 loss of one batch.
 
@@ -60,6 +70,7 @@ def yolo_loss(
     targets : (N, 6) rows ``[image index in batch, class, cx, cy, w, h]``, box in [0, 1] of the input
     anchors : per head, (A, 2) anchor sizes in input pixels (``model.anchors``)
     img_size : network input size S (pixels)
+    scales_xy : per head, the model's ``scale_x_y`` (``model.scales_xy``; default 1 for every head)
 
     Returns
     -------
@@ -67,6 +78,10 @@ def yolo_loss(
     (floats, per image).
     """
     cfg = config or LossConfig()
+    scales_xy = [1.0] * len(heads) if scales_xy is None else [float(v) for v in scales_xy]
+    if cfg.neighbour_cells and (cfg.box != "giou" or min(scales_xy) < 2.0):
+        raise InvalidParameter("neighbour_cells needs the giou box loss and heads with scale_x_y >= 2 (a cell "
+                               "then reaches a centre half a cell beyond its edge)")
     device = heads[0].device
     batch = heads[0].shape[0]
     targets = targets.to(device)
@@ -97,7 +112,7 @@ def yolo_loss(
         anc = anchors[h].to(device)
         gy, gx = torch.meshgrid(torch.arange(hh, device=device), torch.arange(ww, device=device), indexing="ij")
         grid = torch.stack((gx, gy), -1).view(1, 1, hh, ww, 2).to(raw.dtype)
-        pxy = (raw[..., :2].sigmoid() + grid) * stride
+        pxy = (cell_offset(raw[..., :2], scales_xy[h]) + grid) * stride
         pwh = raw[..., 2:4].clamp(max=8.0).exp() * anc.view(1, a, 1, 1, 2)
         pbox = cxcywh_to_xyxy(torch.cat((pxy, pwh), -1))  # (B, A, H, W, 4)
 
@@ -114,18 +129,29 @@ def yolo_loss(
         tj, k = torch.nonzero(responsible & (head_of == h)[None, :], as_tuple=True)
         if tj.numel():
             ai = k - first[h]
-            bi = img_idx[tj]
             gi = (gxy[tj, 0] / stride).long().clamp(0, ww - 1)
             gj = (gxy[tj, 1] / stride).long().clamp(0, hh - 1)
+            if cfg.neighbour_cells:
+                fx = gxy[tj, 0] / stride - gi
+                fy = gxy[tj, 1] / stride - gj
+                di = torch.where(fx < 0.5, -1, 1)
+                dj = torch.where(fy < 0.5, -1, 1)
+                ni, nj = gi + di, gj + dj
+                okx = (ni >= 0) & (ni < ww)
+                oky = (nj >= 0) & (nj < hh)
+                tj = torch.cat((tj, tj[okx], tj[oky]))
+                ai = torch.cat((ai, ai[okx], ai[oky]))
+                gi, gj = torch.cat((gi, ni[okx], gi[oky])), torch.cat((gj, gj[okx], nj[oky]))
+            bi = img_idx[tj]
             p = raw[bi, ai, gj, gi]  # (M, 5 + nc)
             pb = pbox[bi, ai, gj, gi]
             if cfg.box == "giou":
                 box_l = box_l + (1.0 - elementwise_iou(pb, gt_xyxy[tj], giou=True)).sum()
             else:
-                txy = gxy[tj] / stride - torch.stack((gi, gj), 1).to(raw.dtype)
+                txy = gxy[tj] / stride - torch.stack((gi, gj), 1).to(raw.dtype)  # (neighbour cells: giou only)
                 twh = torch.log(gwh[tj] / anc[ai] + 1e-9)
                 scale = 2.0 - (gwh[tj, 0] * gwh[tj, 1]) / float(img_size * img_size)
-                err = (p[:, :2].sigmoid() - txy).pow(2).sum(1) + (p[:, 2:4] - twh).pow(2).sum(1)
+                err = (cell_offset(p[:, :2], scales_xy[h]) - txy).pow(2).sum(1) + (p[:, 2:4] - twh).pow(2).sum(1)
                 box_l = box_l + (scale * err).sum()
             if p.shape[1] > 5:
                 cls_t = F.one_hot(cls_idx[tj], p.shape[1] - 5).to(raw.dtype)

@@ -91,6 +91,8 @@ class TrainConfig:
     ignore_thresh: float = 0.7
     multi_anchor_iou: float | None = None
     obj_iou_target: bool = False
+    scale_xy: float = 1.0  # Darknet's [yolo] scale_x_y: the centre offset's reach (leafkit.detect.model.cell_offset)
+    neighbour_cells: bool = False  # YOLOv5's assignment: also the two nearest neighbouring cells (leafkit.detect.loss)
     lambda_box: float = 1.0
     lambda_noobj: float = 1.0
     # evaluation
@@ -129,6 +131,10 @@ class TrainConfig:
             raise InvalidParameter(f"amp must be off, bf16 or auto, got {self.amp!r}")
         if self.box_loss not in ("mse", "giou"):
             raise InvalidParameter(f"box_loss must be mse or giou, got {self.box_loss!r}")
+        number("scale_xy (Darknet's scale_x_y)", self.scale_xy, 1.0, 4.0)
+        if self.neighbour_cells and (self.box_loss != "giou" or self.scale_xy < 2.0):
+            raise InvalidParameter("neighbour_cells needs box_loss giou and scale_xy >= 2: a neighbouring cell must "
+                                   f"reach the box's centre (got box_loss {self.box_loss}, scale_xy {self.scale_xy})")
         self.milestones = tuple(int(m) for m in self.milestones)
         if self.lr_schedule == "multistep" and self.epochs > 1 and not any(0 < m < self.epochs for m in self.milestones):
             raise InvalidParameter(
@@ -483,7 +489,7 @@ def train(
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, len(names), anchors, cfg.width, cfg.depth, cfg.img_size,
-                        channels=INPUTS[cfg.input]).to(device)
+                        channels=INPUTS[cfg.input], scale_xy=cfg.scale_xy).to(device)
     # NHWC tensors: the CPU convolutions of these thin networks run ~1.5x faster (same results).
     model = model.to(memory_format=torch.channels_last)
     optimizer = _make_optimizer(model, cfg)
@@ -506,6 +512,7 @@ def train(
     loss_cfg = LossConfig(
         box=cfg.box_loss, lambda_box=cfg.lambda_box, lambda_noobj=cfg.lambda_noobj,
         ignore_thresh=cfg.ignore_thresh, multi_anchor_iou=cfg.multi_anchor_iou, obj_iou_target=cfg.obj_iou_target,
+        neighbour_cells=cfg.neighbour_cells,
     )
     detector = Detector(evaluated, cfg.img_size, conf_threshold=0.001, iou_threshold=cfg.nms_iou, device=device, names=names)
     n_batches = math.ceil(len(train_set) / cfg.batch_size)
@@ -530,7 +537,7 @@ def train(
                 pred = model(x)
             # the loss in float32 (bfloat16 keeps 8 bits of mantissa: too few for IoUs and sums)
             pred = [o.float() for o in pred]
-            loss, parts = yolo_loss(pred, t, model.anchors, cfg.img_size, loss_cfg)
+            loss, parts = yolo_loss(pred, t, model.anchors, cfg.img_size, loss_cfg, model.scales_xy)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
