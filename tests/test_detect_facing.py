@@ -265,6 +265,7 @@ def test_the_training_configurations_table_describes_quick_as_it_is():
     assert "YOLOv3 x0.25" in cells[1] and "depth 0.5" in cells[1] and "tiny" not in cells[1]
     assert f'input="{q.input}"' in cells[1]
     assert cells[2] == str(q.img_size) and cells[3] == str(q.epochs)
+    assert ("neighbour cells" in cells[4]) == q.neighbour_cells and (f"`scale_xy` {q.scale_xy:g}" in cells[4]) == (q.scale_xy != 1)
 
 
 def test_bench_detector_reports_the_depth_of_the_quick_network(capsys):

@@ -208,7 +208,7 @@ def quick_config() -> TrainConfig:
         width=0.25,
         depth=0.5,
         img_size=320,
-        input="rgbhv",  # colour, horizontality and facing: AP@0.5 0.55 against 0.38 (rgbh, tiny), 0.19 (rgb)
+        input="rgbhv",  # colour, horizontality and facing: AP@0.5 0.55 against 0.38 (rgbh, tiny), 0.19 (rgb) before neighbour cells
         epochs=35,  # ~21 s an epoch with bfloat16 autocast on the 2-core Xeon
         batch_size=8,
         optimizer="adamw",
@@ -221,6 +221,10 @@ def quick_config() -> TrainConfig:
         lambda_box=5.0,
         multi_anchor_iou=0.3,
         obj_iou_target=True,
+        # YOLOv5's assignment (three cells learn each box) with the centre offsets it needs:
+        # +0.02 test AP at 20 and at 35 epochs on the same frames, at the same cost (docs/detection.md)
+        scale_xy=2.0,
+        neighbour_cells=True,
         eval_every=5,
         score_threshold=0.25,  # scores are IoU estimates here, not probabilities: 0.5 would be strict
         threads=2,
