@@ -157,3 +157,32 @@ def test_training_on_labels_without_boxes_is_refused(tmp_path, capsys):
     assert main(["train", "--data", str(data), "--config", "smoke", "--out", str(tmp_path / "run")]) == 2
     assert "no labelled boxes" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_train_set_changes_any_other_setting_and_refuses_what_it_cannot_take(trained, tmp_path, capsys):
+    """--set NAME=VALUE reaches every TrainConfig field without a flag of its own: the run trains with the
+    values given (the checkpoint's network decodes with scale_x_y 2, its config records them)."""
+    from leafkit.detect.infer import Detector
+
+    data, _ = trained
+    run = tmp_path / "nb"
+    assert main(["train", "--data", str(data), "--config", "smoke", "--out", str(run), "--img-size", "64",
+                 "--set", "neighbour_cells=true", "--set", "scale_xy=2", "--set", "ema_decay=0.9"]) == 0
+    det = Detector.load(run / "model.pt")
+    assert det.model.scales_xy == [2.0, 2.0]
+    cfg = det.meta["config"]
+    assert cfg["neighbour_cells"] is True and cfg["scale_xy"] == 2.0 and cfg["ema_decay"] == 0.9
+    assert cfg["box_loss"] == "giou" and cfg["name"] == "smoke"  # the rest is smoke's
+    capsys.readouterr()
+    for bad, said in ((["--set", "nope=1"], "no TrainConfig setting 'nope'; the settings: arch"),
+                      (["--set", "epochs=3"], "no TrainConfig setting 'epochs'"),  # it has --epochs
+                      (["--set", "neighbour_cells=maybe"], "neighbour_cells takes true or false"),
+                      (["--set", "lr"], "expected NAME=VALUE")):
+        with pytest.raises(SystemExit) as e:
+            main(["train", "--data", str(data), "--config", "smoke", "--out", str(tmp_path / "x"), *bad])
+        assert e.value.code == 2 and said in capsys.readouterr().err
+    # a value TrainConfig refuses is one error line, and nothing is written
+    assert main(["train", "--data", str(data), "--config", "smoke", "--out", str(tmp_path / "y"),
+                 "--set", "neighbour_cells=true"]) == 2
+    assert "neighbour_cells needs box_loss giou and scale_xy >= 2" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()

@@ -49,3 +49,60 @@ resamples = _ranged(int, lambda v: 100 <= v <= 1_000_000, "an integer in [100, 1
 img_size = _ranged(int, lambda v: 64 <= v <= 2048 and v % 32 == 0, "a multiple of 32 in [64, 2048]",
                    "A detector input size in pixels: a multiple of 32 (the network's stride), 64 to 2048.")
 angle_deg = _ranged(float, lambda v: 0.0 <= v <= 180.0, "an angle in [0, 180] degrees", "An angle in degrees, 0 to 180.")
+
+
+def _field_value(name: str, kind, text: str):
+    """``text`` as a value of the annotation ``kind`` (bool, int, float, str, ``X | None``, tuples)."""
+    import types
+    import typing
+
+    args = typing.get_args(kind)
+    if isinstance(kind, types.UnionType) or typing.get_origin(kind) is typing.Union:
+        if text.strip().lower() == "none":
+            return None
+        (kind,) = [a for a in args if a is not type(None)]
+        return _field_value(name, kind, text)
+    if typing.get_origin(kind) is tuple:
+        parts = [p for p in text.split(",") if p.strip()]
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_field_value(name, args[0], p) for p in parts)
+        if len(parts) != len(args):
+            raise argparse.ArgumentTypeError(f"{name} takes {len(args)} comma-separated values, got {text!r}")
+        return tuple(_field_value(name, a, p) for a, p in zip(args, parts, strict=True))
+    if kind is bool:
+        low = text.strip().lower()
+        if low not in ("true", "false", "1", "0", "yes", "no", "on", "off"):
+            raise argparse.ArgumentTypeError(f"{name} takes true or false, got {text!r}")
+        return low in ("true", "1", "yes", "on")
+    if kind in (int, float):
+        try:
+            return _number(text, kind)
+        except argparse.ArgumentTypeError as e:
+            raise argparse.ArgumentTypeError(f"{name}: {e}") from None
+    return text
+
+
+def setting(load, exclude: tuple[str, ...] = ()):
+    """An argparse type for ``NAME=VALUE``: a field of a dataclass and its value, parsed by the field's
+    annotation (``true``/``false``, numbers, ``none`` where the field may be None, tuples as ``1,2,3``).
+
+    ``load()`` returns the dataclass; it is called at the first value, so that a command's module need
+    not import it (torch) to build its parser.  Range checks stay with the dataclass (its
+    ``__post_init__``); an unknown name is a usage error listing the known ones.
+    """
+    import dataclasses
+    import typing
+
+    def parse(text: str):
+        cls = load()
+        names = [f.name for f in dataclasses.fields(cls) if f.name not in exclude]
+        key, eq, value = text.partition("=")
+        key = key.strip()
+        if not eq:
+            raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+        if key not in names:
+            raise argparse.ArgumentTypeError(f"no {cls.__name__} setting {key!r}; the settings: {', '.join(names)}")
+        return key, _field_value(key, typing.get_type_hints(cls)[key], value)
+
+    parse.__doc__ = "A dataclass setting as NAME=VALUE."
+    return parse

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from leafkit.commands._args import _ranged, img_size, positive_int, seed
+from leafkit.commands._args import _ranged, img_size, positive_int, seed, setting
 from leafkit.detect.data import INPUTS
 
 
@@ -11,6 +11,15 @@ def _max_threads() -> int:
 
     return max_threads()
 
+
+def _train_config():
+    from leafkit.detect.train import TrainConfig  # lazily: torch is heavy
+
+    return TrainConfig
+
+
+#: the options with a flag of their own (and the configuration's name) are not --set
+_FLAGS = ("epochs", "img_size", "batch_size", "seed", "threads", "device", "amp", "input")
 
 threads = _ranged(int, lambda v: 1 <= v <= _max_threads(), "an integer from 1 to 4x the CPUs",
                   "CPU threads for training: 1 to 4x the CPUs.")
@@ -32,6 +41,10 @@ def register(sub) -> None:
                    help="network input: rgb (colour), rgbh (colour and the horizontality of the surface from the "
                         "frame's depth image, DIR/depth/SPLIT/NAME.png) or rgbhv (colour, horizontality and facing: "
                         "the cosine of the view angle); default the configuration's")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   type=setting(_train_config, exclude=("name",) + _FLAGS),
+                   help="any other TrainConfig setting (repeatable), e.g. --set neighbour_cells=true --set scale_xy=2 "
+                        "--set box_loss=giou; none for an optional one (--set ema_decay=none); docs/detection.md")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
     p.add_argument("--amp", choices=("off", "bf16", "auto"),
                    help="bfloat16 autocast of the forward pass (auto: where the hardware has it; quick's default)")
@@ -48,8 +61,8 @@ def run(args) -> int:
 
     from leafkit.detect.train import get_config, train
 
-    overrides = {}
-    for key in ("epochs", "img_size", "batch_size", "seed", "threads", "device", "amp", "input"):
+    overrides = dict(args.set)
+    for key in _FLAGS:
         value = getattr(args, key)
         if value is not None:
             overrides[key] = value

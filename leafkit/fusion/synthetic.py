@@ -157,31 +157,19 @@ def main(argv=None) -> int:
     import json
 
     from leafkit.camera import CameraRig
-    from leafkit.fusion import fuse
+    from leafkit.commands._args import setting
+    from leafkit.fusion import FusionParams, fuse
     from leafkit.synth import render_frame
 
     ap = argparse.ArgumentParser(description="fusion against synthetic truth (measurable parts, truth boxes)")
     ap.add_argument("--seeds", default="9301-9320", help="first-last (inclusive)")
     ap.add_argument("--noise", action="store_true", help="D435i noise model (default: exact depth)")
-    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a FusionParams override")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    type=setting(lambda: FusionParams), help="a FusionParams override")
     ap.add_argument("--rows", metavar="CSV", help="also write one row per truth part (frame, leaf, error, ...) here")
     args = ap.parse_args(argv)
     a, _, b = args.seeds.partition("-")
-    from dataclasses import asdict
-
-    from leafkit.fusion import FusionParams
-
-    defaults = asdict(FusionParams())
-    overrides = {}
-    for item in args.set:
-        k, _, v = item.partition("=")
-        if k not in defaults:
-            ap.error(f"--set {item}: no fusion parameter {k!r}")
-        kind = type(defaults[k])
-        try:
-            overrides[k] = v if kind is str else int(v) if kind is int else float(v)
-        except ValueError:
-            ap.error(f"--set {item}: {k} takes a {kind.__name__}")
+    overrides = dict(args.set)
     rig = CameraRig.thesis_d435i()
     rows = []
     for seed in range(int(a), int(b or a) + 1):
