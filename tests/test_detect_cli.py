@@ -175,7 +175,7 @@ def test_train_set_changes_any_other_setting_and_refuses_what_it_cannot_take(tra
     assert cfg["box_loss"] == "giou" and cfg["name"] == "smoke"  # the rest is smoke's
     capsys.readouterr()
     for bad, said in ((["--set", "nope=1"], "no TrainConfig setting 'nope'; the settings: arch"),
-                      (["--set", "epochs=3"], "no TrainConfig setting 'epochs'"),  # it has --epochs
+                      (["--set", "epochs=3"], "no TrainConfig setting 'epochs' for --set: it has an option of its own, --epochs"),
                       (["--set", "neighbour_cells=maybe"], "neighbour_cells takes true or false"),
                       (["--set", "lr"], "expected NAME=VALUE")):
         with pytest.raises(SystemExit) as e:

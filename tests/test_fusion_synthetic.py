@@ -107,6 +107,8 @@ def test_the_command_line_summary_and_its_rows_agree_with_the_functions(rows, tm
     assert len(table) == len(mine) and set(table["frame"]) == {r["frame"] for r in mine}
     assert np.allclose(table["error_deg"].to_numpy(float), [r["error_deg"] for r in mine], equal_nan=True)
     assert main(["--seeds", "9301-9304", "--set", "component_angle=mean"]) == 0
-    assert json.loads(capsys.readouterr().out)["overrides"] == {"component_angle": "mean"}
+    s_mean = json.loads(capsys.readouterr().out)
+    assert s_mean["overrides"] == {"component_angle": "mean"}
+    assert s_mean["all"]["rmse_deg"] != pytest.approx(s["all"]["rmse_deg"])  # the mixture means give other angles
     with pytest.raises(SystemExit):
         main(["--seeds", "9301", "--set", "no_such=1"])

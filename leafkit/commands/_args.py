@@ -82,24 +82,29 @@ def _field_value(name: str, kind, text: str):
     return text
 
 
-def setting(load, exclude: tuple[str, ...] = ()):
+def setting(load, exclude: dict[str, str] | None = None):
     """An argparse type for ``NAME=VALUE``: a field of a dataclass and its value, parsed by the field's
     annotation (``true``/``false``, numbers, ``none`` where the field may be None, tuples as ``1,2,3``).
 
     ``load()`` returns the dataclass; it is called at the first value, so that a command's module need
     not import it (torch) to build its parser.  Range checks stay with the dataclass (its
-    ``__post_init__``); an unknown name is a usage error listing the known ones.
+    ``__post_init__``); an unknown name is a usage error listing the known ones.  ``exclude`` maps the
+    fields that a command sets with an option of its own to that option, which the error then names.
     """
     import dataclasses
     import typing
 
     def parse(text: str):
         cls = load()
-        names = [f.name for f in dataclasses.fields(cls) if f.name not in exclude]
+        own = exclude or {}
+        names = [f.name for f in dataclasses.fields(cls) if f.name not in own]
         key, eq, value = text.partition("=")
         key = key.strip()
         if not eq:
             raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+        if key in own:
+            raise argparse.ArgumentTypeError(f"no {cls.__name__} setting {key!r} for --set: it has an option of "
+                                             f"its own, {own[key]}")
         if key not in names:
             raise argparse.ArgumentTypeError(f"no {cls.__name__} setting {key!r}; the settings: {', '.join(names)}")
         return key, _field_value(key, typing.get_type_hints(cls)[key], value)

@@ -42,7 +42,7 @@ def register(sub) -> None:
                         "frame's depth image, DIR/depth/SPLIT/NAME.png) or rgbhv (colour, horizontality and facing: "
                         "the cosine of the view angle); default the configuration's")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   type=setting(_train_config, exclude=("name",) + _FLAGS),
+                   type=setting(_train_config, {"name": "--config", **{k: "--" + k.replace("_", "-") for k in _FLAGS}}),
                    help="any other TrainConfig setting (repeatable), e.g. --set neighbour_cells=true --set scale_xy=2 "
                         "--set box_loss=giou; none for an optional one (--set ema_decay=none); docs/detection.md")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")

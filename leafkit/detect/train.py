@@ -208,7 +208,7 @@ def quick_config() -> TrainConfig:
         width=0.25,
         depth=0.5,
         img_size=320,
-        input="rgbhv",  # colour, horizontality and facing: AP@0.5 0.55 against 0.38 (rgbh, tiny), 0.19 (rgb) before neighbour cells
+        input="rgbhv",  # colour, horizontality and facing: AP@0.5 0.55 against 0.38 (rgbh, tiny), 0.19 (rgb), all before neighbour cells
         epochs=35,  # ~21 s an epoch with bfloat16 autocast on the 2-core Xeon
         batch_size=8,
         optimizer="adamw",
