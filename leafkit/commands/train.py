@@ -32,7 +32,8 @@ def register(sub) -> None:
                    "thesis-multistep, smoke; with --resume and no --config, the run's own settings")
     p.add_argument("--out", required=True, help="run folder for model.pt, last.pt, curves.csv, metrics.json")
     p.add_argument("--epochs", type=positive_int, help="override the number of epochs")
-    p.add_argument("--img-size", type=img_size, help="override the network input size (a multiple of 32, 64..2048)")
+    p.add_argument("--img-size", type=img_size, help="override the network input size: S for a square or WIDTHxHEIGHT (e.g. 384x288 for 4:3 "
+                   "images, no padding rows); each a multiple of 32, 64..2048")
     p.add_argument("--batch-size", type=positive_int, help="override the batch size")
     p.add_argument("--seed", type=seed, help="override the seed")
     p.add_argument("--threads", type=threads, help="override the CPU threads (1 is faster when other jobs share the cores; "

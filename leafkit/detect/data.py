@@ -9,7 +9,8 @@ Layout (what ``leafkit.synth`` writes and what Darknet/Ultralytics tools read)::
 An image without a label file, or with an empty one, has no boxes (a background image).
 What a labelling tool's export may hold (and what is refused) is in docs/detection.md.
 Images are handed to the network in RGB order, ``(S, S, 3)`` uint8 after letterboxing
-(resize keeping the aspect ratio, pad the short side with grey 114 to a square of side S).
+(resize keeping the aspect ratio, pad the short side with grey 114 to a square of side S, or
+to a ``(width, height)`` rectangle: ``(384, 288)`` takes a 4:3 image without padding rows).
 
 Augmentation (Table 3.1; no rotation, no hue or saturation change, since the leaf angle
 and colour are what the detector must see):
@@ -52,8 +53,17 @@ INPUT_OF = {c: k for k, c in INPUTS.items()}
 # ---------------------------------------------------------------------------------------------
 
 
-def letterbox(image: np.ndarray, size: int, pad_value: int | None = None) -> tuple[np.ndarray, float, tuple[float, float]]:
-    """Resize ``image`` (H, W, C) to fit a ``size`` x ``size`` square, keeping its aspect ratio.
+def input_wh(size) -> tuple[int, int]:
+    """The network input ``(width, height)`` of ``size``: an int S (the square S x S) or ``(width, height)``."""
+    if isinstance(size, (tuple, list)):
+        w, h = size
+        return int(w), int(h)
+    return int(size), int(size)
+
+
+def letterbox(image: np.ndarray, size, pad_value: int | None = None) -> tuple[np.ndarray, float, tuple[float, float]]:
+    """Resize ``image`` (H, W, C) to fit a ``size`` x ``size`` square (or, with ``size = (width,
+    height)``, that rectangle), keeping its aspect ratio.
 
     The padding is grey 114 in the colour channels and 0 in the others (the depth cues: no
     surface there); ``pad_value`` sets one value for every channel.
@@ -64,7 +74,8 @@ def letterbox(image: np.ndarray, size: int, pad_value: int | None = None) -> tup
     import cv2
 
     h, w = image.shape[:2]
-    r = min(size / h, size / w)
+    sw, sh = input_wh(size)
+    r = min(sh / h, sw / w)
     nw, nh = max(1, int(round(w * r))), max(1, int(round(h * r)))
     interp = cv2.INTER_AREA if r < 1 else cv2.INTER_LINEAR
     if (nw, nh) == (w, h):
@@ -75,8 +86,8 @@ def letterbox(image: np.ndarray, size: int, pad_value: int | None = None) -> tup
         parts = [cv2.resize(np.ascontiguousarray(image[..., k:k + 3]), (nw, nh), interpolation=interp)
                  for k in range(0, image.shape[2], 3)]
         resized = np.concatenate([q if q.ndim == 3 else q[..., None] for q in parts], axis=2)
-    px, py = (size - nw) // 2, (size - nh) // 2
-    out = np.full((size, size, image.shape[2]), PAD_VALUE if pad_value is None else pad_value, dtype=image.dtype)
+    px, py = (sw - nw) // 2, (sh - nh) // 2
+    out = np.full((sh, sw, image.shape[2]), PAD_VALUE if pad_value is None else pad_value, dtype=image.dtype)
     if pad_value is None and image.shape[2] > 3:
         out[..., 3:] = 0
     out[py : py + nh, px : px + nw] = resized
@@ -344,7 +355,8 @@ class YoloDataset:
     ----------
     root : dataset folder (see module docstring)
     split : "train" or "test" (any folder name under images/)
-    img_size : side S of the square network input
+    img_size : side S of the square network input, or ``(width, height)`` of a rectangular one
+        (e.g. ``(384, 288)`` for 4:3 images: no padding rows)
     augment : an :class:`Augment`, or None for none (evaluation)
     cache : keep every letterboxed image in memory (600 images at S=320 take ~180 MB, ~300 MB with
         the five channels of rgbhv);
@@ -375,7 +387,7 @@ class YoloDataset:
         self.rig = rig  # of the depth cue; None: DIR/rig.yaml, else the thesis D435i
         self.root = Path(root)
         self.split = split
-        self.img_size = int(img_size)
+        self.img_size = input_wh(img_size) if isinstance(img_size, (tuple, list)) else int(img_size)
         self.augment = augment
         self.images_dir, self.labels_dir = split_dirs(self.root, split)
         # sub-folders are read too (their labels sit at the same place under labels/); hidden entries are
@@ -503,7 +515,7 @@ class YoloDataset:
     def load(self, i: int, rng: np.random.Generator | None = None):
         """Image ``i`` letterboxed (and augmented when the dataset has ``augment`` and ``rng`` is given).
 
-        Returns ``(image (S, S, C) uint8 (RGB, and the depth cues with input rgbh / rgbhv), boxes (N, 4) xyxy input
+        Returns ``(image (H, W, C) uint8 (the input's height and width) (RGB, and the depth cues with input rgbh / rgbhv), boxes (N, 4) xyxy input
         pixels, classes (N,))``.
         """
         img, r, pad = self._letterboxed(i)
@@ -515,15 +527,15 @@ class YoloDataset:
         return img, boxes, cls
 
     def batches(self, batch_size: int, rng: np.random.Generator | None = None, shuffle: bool = False) -> Iterator:
-        """Yield ``(images (B, C, S, S) float in [0, 1], targets (N, 6), indices)`` torch batches.
+        """Yield ``(images (B, C, H, W) float in [0, 1], targets (N, 6), indices)`` torch batches.
 
-        ``targets`` rows are ``[index in batch, class, cx, cy, w, h]`` normalised by S, the
-        format :func:`leafkit.detect.loss.yolo_loss` takes.
+        ``targets`` rows are ``[index in batch, class, cx, cy, w, h]`` normalised by the input's
+        width and height, the format :func:`leafkit.detect.loss.yolo_loss` takes.
         """
         import torch
 
         order = rng.permutation(len(self)) if (shuffle and rng is not None) else np.arange(len(self))
-        s = float(self.img_size)
+        s = np.array(input_wh(self.img_size), dtype=float)
         for start in range(0, len(order), batch_size):
             idx = order[start : start + batch_size]
             imgs, rows = [], []

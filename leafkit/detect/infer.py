@@ -27,6 +27,7 @@ import torch
 
 from leafkit.detect.boxes import batched_nms, cxcywh_to_xyxy
 from leafkit.detect.data import INPUT_OF as _INPUT_OF
+from leafkit.detect.data import input_wh
 from leafkit.detect.model import YOLO, decode
 from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, LeafkitError, number
 
@@ -103,7 +104,8 @@ def save_checkpoint(path: str | Path, model: YOLO, extra: dict | None = None) ->
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "sections": [_plain(s) for s in model.sections],
         "anchors": [list(map(float, a)) for a in model.sections[model.yolo_indices[0] + 1]["anchors"]],
-        "img_size": model.img_size,
+        "img_size": input_wh(model.img_size)[0],  # the input's width (its side when square)
+        "img_height": input_wh(model.img_size)[1],
     }
     state.update(extra or {})
     path = Path(path)
@@ -218,13 +220,27 @@ def check_image(image: np.ndarray, name: str = "image", min_side: int = MIN_SIDE
     return image[..., :3]
 
 
+def _input_size(size):
+    """``size`` (S or ``(width, height)``, each a multiple of 32) as the Detector keeps it: S when square."""
+    if isinstance(size, (tuple, list)):
+        if len(size) != 2:
+            raise InvalidParameter(f"img_size must be S or (width, height), got {size!r}")
+        w, h = (number(name, v, 32, integer=True) for name, v in zip(("img_size width", "img_size height"), size))
+    else:
+        w = h = number("img_size", size, 32, integer=True)
+    if w % 32 or h % 32:
+        raise InvalidParameter(f"img_size must be a multiple of 32 (width and height), got {size!r}")
+    return int(w) if w == h else (int(w), int(h))
+
+
 class Detector:
     """A trained YOLO network with its pre- and post-processing.
 
     Parameters
     ----------
     model : the network
-    img_size : network input side S (images are letterboxed to S x S)
+    img_size : network input side S (images are letterboxed to S x S), or ``(width, height)`` of a
+        rectangular input; default the network's own (its ``[net]`` width and height)
     conf_threshold : minimum score of a returned box
     iou_threshold : NMS overlap threshold
     max_det : most boxes per image
@@ -235,7 +251,7 @@ class Detector:
     def __init__(
         self,
         model: YOLO,
-        img_size: int | None = None,
+        img_size: int | tuple[int, int] | None = None,
         conf_threshold: float = 0.25,
         iou_threshold: float = 0.45,
         max_det: int = 100,
@@ -245,17 +261,14 @@ class Detector:
         conf_threshold = _conf(conf_threshold)
         iou_threshold = number("iou_threshold", iou_threshold, 0.0, 1.0, low_open=True)
         max_det = number("max_det", max_det, 1, integer=True)
-        if img_size is not None:
-            img_size = number("img_size", img_size, 32, integer=True)
+        img_size = _input_size(model.img_size if img_size is None else img_size)
         if isinstance(names, str) or not all(isinstance(n, str) for n in names):
             raise InvalidParameter(f"names must be a list of class names, got {names!r}")
         self.device = resolve_device(device)
         # Channels-last (NHWC) layout: the letterboxed images already are NHWC, and the CPU
         # convolutions of the thin networks run ~1.5x faster in it.
         self.model = model.to(self.device).to(memory_format=torch.channels_last).eval()
-        self.img_size = int(img_size or model.img_size)
-        if self.img_size % 32:
-            raise InvalidParameter(f"img_size must be a multiple of 32, got {self.img_size}")
+        self.img_size = img_size  # S, or (width, height)
         self.conf_threshold = conf_threshold
         self.iou_threshold = iou_threshold
         self.max_det = max_det
@@ -276,10 +289,17 @@ class Detector:
         """A Detector from a leafkit checkpoint (``model.pt`` written by training)."""
         state = load_checkpoint(path)
         model = model_from_checkpoint(state, path)
-        try:
-            kwargs.setdefault("img_size", int(state.get("img_size", model.img_size)))
-        except (TypeError, ValueError):
-            raise FileFormatError(f"weights file {path}: img_size {state.get('img_size')!r} is not an integer") from None
+        # the input's width and height: a checkpoint without img_height is square, one without img_size the network's
+        net_w, net_h = input_wh(model.img_size)
+        raw = {"img_size": state.get("img_size", net_w)}
+        raw["img_height"] = state.get("img_height", raw["img_size"] if "img_size" in state else net_h)
+        for key, value in raw.items():
+            try:
+                raw[key] = int(value)
+            except (TypeError, ValueError):
+                raise FileFormatError(f"weights file {path}: {key} {value!r} is not an integer") from None
+        w, h = raw["img_size"], raw["img_height"]
+        kwargs.setdefault("img_size", w if w == h else (w, h))
         kwargs.setdefault("names", state.get("names", ["leaf"]))
         if model.in_channels not in _INPUT_OF:
             raise FileFormatError(f"weights file {path}: its network takes {model.in_channels} input channels; a "

@@ -58,7 +58,7 @@ def yolo_loss(
     heads: list[torch.Tensor],
     targets: torch.Tensor,
     anchors: list[torch.Tensor],
-    img_size: int,
+    img_size,
     config: LossConfig | None = None,
     scales_xy: list[float] | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
@@ -69,7 +69,7 @@ def yolo_loss(
     heads : raw outputs of :class:`~leafkit.detect.model.YOLO`, each (B, A, H, W, 5 + nc)
     targets : (N, 6) rows ``[image index in batch, class, cx, cy, w, h]``, box in [0, 1] of the input
     anchors : per head, (A, 2) anchor sizes in input pixels (``model.anchors``)
-    img_size : network input size S (pixels)
+    img_size : network input size S (pixels), or ``(width, height)`` of a rectangular input
     scales_xy : per head, the model's ``scale_x_y`` (``model.scales_xy``; default 1 for every head)
 
     Returns
@@ -86,8 +86,12 @@ def yolo_loss(
     batch = heads[0].shape[0]
     targets = targets.to(device)
     n = targets.shape[0]
-    gxy = targets[:, 2:4] * img_size
-    gwh = targets[:, 4:6] * img_size
+    from leafkit.detect.data import input_wh
+
+    in_w, in_h = input_wh(img_size)
+    in_wh = torch.tensor([float(in_w), float(in_h)], device=device)
+    gxy = targets[:, 2:4] * in_wh
+    gwh = targets[:, 4:6] * in_wh
     gt_xyxy = cxcywh_to_xyxy(torch.cat((gxy, gwh), 1))
     img_idx = targets[:, 0].long()
     cls_idx = targets[:, 1].long()
@@ -108,7 +112,7 @@ def yolo_loss(
     cls_l = torch.zeros((), device=device)
     for h, raw in enumerate(heads):
         b, a, hh, ww, _ = raw.shape
-        stride = img_size / hh
+        stride = in_w / ww
         anc = anchors[h].to(device)
         gy, gx = torch.meshgrid(torch.arange(hh, device=device), torch.arange(ww, device=device), indexing="ij")
         grid = torch.stack((gx, gy), -1).view(1, 1, hh, ww, 2).to(raw.dtype)
@@ -150,7 +154,7 @@ def yolo_loss(
             else:
                 txy = gxy[tj] / stride - torch.stack((gi, gj), 1).to(raw.dtype)  # (neighbour cells: giou only)
                 twh = torch.log(gwh[tj] / anc[ai] + 1e-9)
-                scale = 2.0 - (gwh[tj, 0] * gwh[tj, 1]) / float(img_size * img_size)
+                scale = 2.0 - (gwh[tj, 0] * gwh[tj, 1]) / float(in_w * in_h)
                 err = (cell_offset(p[:, :2], scales_xy[h]) - txy).pow(2).sum(1) + (p[:, 2:4] - twh).pow(2).sum(1)
                 box_l = box_l + (scale * err).sum()
             if p.shape[1] > 5:

@@ -71,8 +71,12 @@ def _yolo(mask: Sequence[int], anchors: Sequence[tuple[float, float]], num_class
     }
 
 
-def _net(img_size: int) -> Section:
-    return {"type": "net", "batch": 16, "subdivisions": 1, "width": img_size, "height": img_size, "channels": 3}
+def _net(img_size) -> Section:
+    """Darknet's ``[net]`` of an input ``img_size`` (S, or ``(width, height)``)."""
+    from leafkit.detect.data import input_wh
+
+    w, h = input_wh(img_size)
+    return {"type": "net", "batch": 16, "subdivisions": 1, "width": w, "height": h, "channels": 3}
 
 
 def yolov3_sections(
@@ -80,7 +84,7 @@ def yolov3_sections(
     anchors: Sequence[tuple[float, float]] = YOLOV3_ANCHORS,
     width: float = 1.0,
     depth: float = 1.0,
-    img_size: int = 416,
+    img_size: int | tuple[int, int] = 416,
 ) -> list[Section]:
     """Sections of Darknet's ``yolov3.cfg`` (Darknet-53 + three-scale head).
 
@@ -122,7 +126,7 @@ def yolov3_tiny_sections(
     num_classes: int = 1,
     anchors: Sequence[tuple[float, float]] = YOLOV3_TINY_ANCHORS,
     width: float = 1.0,
-    img_size: int = 416,
+    img_size: int | tuple[int, int] = 416,
 ) -> list[Section]:
     """Sections of Darknet's ``yolov3-tiny.cfg`` (two scales, strides 32 and 16), width-scaled.
 
@@ -156,7 +160,7 @@ def yolov3_tiny_3l_sections(
     num_classes: int = 1,
     anchors: Sequence[tuple[float, float]] = YOLOV3_ANCHORS,
     width: float = 1.0,
-    img_size: int = 416,
+    img_size: int | tuple[int, int] = 416,
 ) -> list[Section]:
     """Sections of Darknet's ``yolov3-tiny_3l.cfg``: YOLOv3-tiny with a third, stride-8 head.
 
@@ -180,7 +184,7 @@ def yolov3_tiny_3l_sections(
     return s
 
 
-def build_sections(arch: str, num_classes: int, anchors, width: float = 1.0, depth: float = 1.0, img_size: int = 416):
+def build_sections(arch: str, num_classes: int, anchors, width: float = 1.0, depth: float = 1.0, img_size: int | tuple[int, int] = 416):
     """Sections for ``arch`` in {"yolov3", "yolov3-tiny", "yolov3-tiny-3l"} (``"tiny"`` is an alias)."""
     if arch == "yolov3":
         return yolov3_sections(num_classes, anchors, width, depth, img_size)
@@ -400,8 +404,11 @@ class YOLO(nn.Module):
         self._keep = {r for layer in self.layers for r in _refs(layer)}
 
     @property
-    def img_size(self) -> int:
-        return int(self.sections[0].get("width", 416))
+    def img_size(self):
+        """The input size of the ``[net]`` section: S when square, else ``(width, height)``."""
+        w = int(self.sections[0].get("width", 416))
+        h = int(self.sections[0].get("height", w))
+        return w if w == h else (w, h)
 
     @property
     def in_channels(self) -> int:
@@ -453,15 +460,17 @@ class YOLO(nn.Module):
                 cache[i] = x
         return heads
 
-    def strides(self, img_size: int | None = None) -> list[int]:
-        """Stride of each head for an input of ``img_size`` (computed by a dry run on a tiny input)."""
-        size = img_size or self.img_size
+    def strides(self, img_size=None) -> list[int]:
+        """Stride of each head for an input of ``img_size`` (S or ``(width, height)``; computed by a dry run)."""
+        from leafkit.detect.data import input_wh
+
+        w, h = input_wh(img_size or self.img_size)
         was = self.training
         self.eval()
         with torch.no_grad():
-            outs = self.forward(torch.zeros(1, self.in_channels, size, size, device=self.anchors[0].device))
+            outs = self.forward(torch.zeros(1, self.in_channels, h, w, device=self.anchors[0].device))
         self.train(was)
-        return [size // o.shape[2] for o in outs]
+        return [w // o.shape[3] for o in outs]
 
 
 def _as_list(v) -> list:
@@ -488,7 +497,7 @@ def build_model(
     anchors: Sequence[tuple[float, float]] | None = None,
     width: float = 1.0,
     depth: float = 1.0,
-    img_size: int = 416,
+    img_size=416,
     channels: int = 3,
     scale_xy: float = 1.0,
 ) -> YOLO:
@@ -539,12 +548,18 @@ def cell_offset(txy: torch.Tensor, scale_xy: float = 1.0) -> torch.Tensor:
     return txy.sigmoid() * scale_xy - 0.5 * (scale_xy - 1.0)
 
 
-def decode(heads: list[torch.Tensor], model: YOLO, img_size: int) -> torch.Tensor:
-    """Raw head outputs -> (B, N, 5 + nc): cx, cy, w, h (input pixels), objectness, class probabilities."""
+def decode(heads: list[torch.Tensor], model: YOLO, img_size) -> torch.Tensor:
+    """Raw head outputs -> (B, N, 5 + nc): cx, cy, w, h (input pixels), objectness, class probabilities.
+
+    ``img_size``: the input's S, or its ``(width, height)``.
+    """
+    from leafkit.detect.data import input_wh
+
+    in_w = input_wh(img_size)[0]
     out = []
     for raw, anchors, s_xy in zip(heads, model.anchors, model.scales_xy, strict=True):
         b, a, h, w, _ = raw.shape
-        stride = img_size / h
+        stride = in_w / w
         gy, gx = torch.meshgrid(torch.arange(h, device=raw.device), torch.arange(w, device=raw.device), indexing="ij")
         grid = torch.stack((gx, gy), -1).view(1, 1, h, w, 2).to(raw.dtype)
         xy = (cell_offset(raw[..., :2], s_xy) + grid) * stride

@@ -63,7 +63,7 @@ class TrainConfig:
     arch: str = "yolov3"  # "yolov3", "yolov3-tiny" or "yolov3-tiny-3l"
     width: float = 1.0
     depth: float = 1.0
-    img_size: int = 736
+    img_size: int | tuple[int, int] = 736  # the square input's side, or (width, height): (384, 288) for 4:3 images
     input: str = "rgb"  # "rgb" (the thesis), "rgbh" (colour and horizontality) or "rgbhv" (and facing; leafkit.detect.cue)
     fit_anchors: bool = True
     # schedule
@@ -108,9 +108,7 @@ class TrainConfig:
     max_test_images: int | None = None
 
     def __post_init__(self):
-        # below 64 px the smallest head's map is 1x1 (batch norm fails); above 2048 px one image is ~50 MB
-        if number("img_size", self.img_size, 64, 2048, integer=True) % 32:
-            raise InvalidParameter(f"img_size must be a multiple of 32 in [64, 2048], got {self.img_size!r}")
+        self.img_size = _img_size(self.img_size)
         for name in ("epochs", "batch_size"):
             if int(getattr(self, name)) < 1:
                 raise InvalidParameter(f"{name} must be >= 1, got {getattr(self, name)!r}")
@@ -160,6 +158,8 @@ class TrainConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["milestones"] = list(self.milestones)
+        if isinstance(self.img_size, tuple):
+            d["img_size"] = list(self.img_size)
         return d
 
     @classmethod
@@ -196,6 +196,25 @@ def thesis_multistep_config(epochs: int = 200) -> TrainConfig:
         name="thesis-multistep", epochs=epochs, lr_schedule="multistep",
         milestones=_multistep_milestones(epochs), warmup_epochs=1.0,
     )
+
+
+def _img_size(size) -> int | tuple[int, int]:
+    """``size`` checked: S, or ``(width, height)`` (a list too, as a saved run holds it), each a multiple of
+    32 in [64, 2048]; a rectangle with equal sides is the square S."""
+    # below 64 px the smallest head's map is 1x1 (batch norm fails); above 2048 px one image is ~50 MB
+    sides = list(size) if isinstance(size, (tuple, list)) else [size]
+    if len(sides) not in (1, 2):
+        raise InvalidParameter(f"img_size must be S or (width, height), got {size!r}")
+    for v in sides:
+        if number("img_size", v, 64, 2048, integer=True) % 32:
+            raise InvalidParameter(f"img_size must be a multiple of 32 in [64, 2048] (width and height), got {size!r}")
+    w, h = int(sides[0]), int(sides[-1])
+    return w if w == h else (w, h)
+
+
+def _size_text(size) -> str:
+    """``320px`` or ``384x288px``."""
+    return f"{size}px" if isinstance(size, int) else f"{size[0]}x{size[1]}px"
 
 
 def quick_config() -> TrainConfig:
@@ -379,7 +398,7 @@ def train(
     import torch
 
     from leafkit.detect.anchors import kmeans_anchors
-    from leafkit.detect.data import INPUT_OF, INPUTS, Augment, YoloDataset, is_synthetic, read_data_yaml
+    from leafkit.detect.data import INPUT_OF, INPUTS, Augment, YoloDataset, input_wh, is_synthetic, read_data_yaml
     from leafkit.detect.infer import Detector, check_image, evaluate_dataset, load_checkpoint, save_checkpoint
     from leafkit.detect.loss import LossConfig, yolo_loss
     from leafkit.detect.model import YOLOV3_ANCHORS, YOLOV3_TINY_ANCHORS, build_model, num_anchors
@@ -489,7 +508,8 @@ def train(
             anchors = [tuple(map(float, a)) for a in kmeans_anchors(wh, k, seed=cfg.seed)]
         else:
             default = YOLOV3_ANCHORS if k == 9 else YOLOV3_TINY_ANCHORS
-            anchors = [(w * cfg.img_size / 416, h * cfg.img_size / 416) for w, h in default]
+            side = input_wh(cfg.img_size)[0]  # Darknet's anchors are for 416 x 416: scaled by the width
+            anchors = [(w * side / 416, h * side / 416) for w, h in default]
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, len(names), anchors, cfg.width, cfg.depth, cfg.img_size,
@@ -523,7 +543,7 @@ def train(
     use_amp = amp_enabled(cfg.amp, device)
     extra_base = {"config": cfg.to_dict(), "names": names, "synthetic": synthetic}
     t0 = time.perf_counter()
-    log(f"training {cfg.name}: {cfg.arch} width {cfg.width} at {cfg.img_size}px on {len(train_set)} images, "
+    log(f"training {cfg.name}: {cfg.arch} width {cfg.width} at {_size_text(cfg.img_size)} on {len(train_set)} images, "
         f"{cfg.epochs} epochs, device {device}")
     for epoch in range(start_epoch, cfg.epochs):
         te = time.perf_counter()
