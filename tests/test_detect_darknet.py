@@ -279,7 +279,7 @@ def from_darknet_from_sections(sections, weights):
     return model.eval()
 
 
-@pytest.mark.parametrize("arch", ["yolov3", "yolov3-tiny", "yolov3-tiny-3l"])
+@pytest.mark.parametrize("arch", ["yolov3", "yolov3-spp", "yolov3-tiny", "yolov3-tiny-3l"])
 def test_save_load_round_trip_gives_identical_outputs(tmp_path, arch):
     torch.manual_seed(0)
     model = build_model(arch, 1, width=0.125, depth=0.2, img_size=64).eval()
@@ -310,6 +310,23 @@ def test_full_yolov3_has_darknet_layer_numbering():
     assert model.yolo_indices == [82, 94, 106]
     routes = [(i, m.sources) for i, m in enumerate(model.layers) if hasattr(m, "sources") and type(m).__name__ == "_Route"]
     assert routes == [(83, [79]), (86, [85, 61]), (95, [91]), (98, [97, 36])]
+
+
+def test_yolov3_spp_has_the_layers_of_darknets_yolov3_spp_cfg():
+    """yolov3-spp.cfg: 1x1, 3x3, 1x1 after the backbone (layers 75-77), max-pools of 5, 9, 13 at 78,
+    80, 82 with routes back to 77 at 79 and 81, their join at 83, then 1x1, 3x3, 1x1, 3x3 and the
+    output (84-88); [yolo] at 89, 101 and 113, and the later heads route as in yolov3.cfg, 7 on."""
+    model = build_model("yolov3-spp", 80, width=0.125, img_size=64)
+    assert model.yolo_indices == [89, 101, 113]
+    sec = model.sections[1:]  # Darknet numbers the layers after [net]
+    assert [(sec[i]["size"], sec[i]["stride"]) for i in (78, 80, 82)] == [(5, 1), (9, 1), (13, 1)]
+    routes = [(i, m.sources) for i, m in enumerate(model.layers) if hasattr(m, "sources") and type(m).__name__ == "_Route"]
+    assert routes == [(79, [77]), (81, [77]), (83, [82, 80, 78, 77]), (90, [86]), (93, [92, 61]), (102, [98]),
+                      (105, [104, 36])]
+    assert [sec[i]["size"] for i in range(75, 78)] + [sec[i]["size"] for i in range(84, 89)] == [1, 3, 1, 1, 3, 1, 3, 1]
+    # the pools keep the map's size (stride 1, centred), so the join has 4 x 256 channels at width 0.5
+    half = build_model("yolov3-spp", 1, width=0.5, img_size=64)
+    assert half.layers[84].conv.in_channels == 4 * 256 and half.strides() == [32, 16, 8]
 
 
 def test_bad_files(tmp_path):

@@ -85,8 +85,11 @@ def yolov3_sections(
     width: float = 1.0,
     depth: float = 1.0,
     img_size: int | tuple[int, int] = 416,
+    spp: bool = False,
 ) -> list[Section]:
-    """Sections of Darknet's ``yolov3.cfg`` (Darknet-53 + three-scale head).
+    """Sections of Darknet's ``yolov3.cfg`` (Darknet-53 + three-scale head), or with ``spp`` of
+    ``yolov3-spp.cfg`` (spatial pyramid pooling in the first head: stride-1 max-pools of 5, 9 and
+    13 cells beside the input, joined, before its last four convolutions).
 
     ``width`` scales every channel count and ``depth`` the residual repeats
     (1, 2, 8, 8, 4); width = depth = 1 is exactly the published network.
@@ -113,6 +116,15 @@ def yolov3_sections(
             s.append({"type": "upsample", "stride": 2})
             s.append({"type": "route", "layers": [-1, taps[4 - k]]})
         for _ in range(2):
+            s.append(_conv(c(base), 1))
+            s.append(_conv(c(base * 2), 3))
+        if spp and k == 0:  # yolov3-spp.cfg: 1x1, 3x3, 1x1, SPP, then 1x1, 3x3 before the usual 1x1, 3x3, output
+            s.pop()
+            for size, back in ((5, -2), (9, -4), (13, None)):
+                s.append({"type": "maxpool", "size": size, "stride": 1})
+                if back is not None:
+                    s.append({"type": "route", "layers": [back]})
+            s.append({"type": "route", "layers": [-1, -3, -5, -6]})
             s.append(_conv(c(base), 1))
             s.append(_conv(c(base * 2), 3))
         s.append(_conv(c(base), 1))
@@ -185,14 +197,15 @@ def yolov3_tiny_3l_sections(
 
 
 def build_sections(arch: str, num_classes: int, anchors, width: float = 1.0, depth: float = 1.0, img_size: int | tuple[int, int] = 416):
-    """Sections for ``arch`` in {"yolov3", "yolov3-tiny", "yolov3-tiny-3l"} (``"tiny"`` is an alias)."""
-    if arch == "yolov3":
-        return yolov3_sections(num_classes, anchors, width, depth, img_size)
+    """Sections for ``arch`` in {"yolov3", "yolov3-spp", "yolov3-tiny", "yolov3-tiny-3l"} (``"tiny"`` is an alias)."""
+    if arch in ("yolov3", "yolov3-spp"):
+        return yolov3_sections(num_classes, anchors, width, depth, img_size, spp=arch == "yolov3-spp")
     if arch in ("yolov3-tiny", "tiny"):
         return yolov3_tiny_sections(num_classes, anchors, width, img_size)
     if arch == "yolov3-tiny-3l":
         return yolov3_tiny_3l_sections(num_classes, anchors, width, img_size)
-    raise InvalidParameter(f"model architecture must be 'yolov3', 'yolov3-tiny' or 'yolov3-tiny-3l', got {arch!r}")
+    raise InvalidParameter(f"model architecture must be 'yolov3', 'yolov3-spp', 'yolov3-tiny' or 'yolov3-tiny-3l', "
+                           f"got {arch!r}")
 
 
 def num_anchors(arch: str) -> int:

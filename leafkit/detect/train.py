@@ -60,7 +60,7 @@ class TrainConfig:
 
     name: str = "custom"
     # model
-    arch: str = "yolov3"  # "yolov3", "yolov3-tiny" or "yolov3-tiny-3l"
+    arch: str = "yolov3"  # "yolov3", "yolov3-spp", "yolov3-tiny" or "yolov3-tiny-3l"
     width: float = 1.0
     depth: float = 1.0
     img_size: int | tuple[int, int] = 736  # the square input's side, or (width, height): (384, 288) for 4:3 images
