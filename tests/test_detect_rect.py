@@ -131,3 +131,19 @@ def test_training_at_a_rectangle_saves_and_loads_it(toy, tmp_path):
     back = Detector(from_darknet(tmp_path / "m.cfg", tmp_path / "m.weights"), conf_threshold=0.001)
     assert back.img_size == (128, 96)
     np.testing.assert_allclose(back.predict(img)[0], boxes, atol=1e-3)
+
+
+def test_cli_trains_and_evaluates_at_a_rectangle(toy, tmp_path, capsys):
+    import json
+
+    from leafkit.cli import main
+
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(toy), "--config", "smoke", "--out", str(run), "--img-size", "128x96"]) == 0
+    assert load_checkpoint(run / "model.pt")["img_height"] == 96
+    capsys.readouterr()
+    assert main(["evaluate-detector", "--weights", str(run / "model.pt"), "--data", str(toy), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["n_images"] == 4
+    with pytest.raises(SystemExit) as exc:  # a usage error
+        main(["train", "--data", str(toy), "--config", "smoke", "--out", str(tmp_path / "r2"), "--img-size", "128x90"])
+    assert exc.value.code == 2 and "WIDTHxHEIGHT" in capsys.readouterr().err
