@@ -46,21 +46,20 @@ nms_iou = _ranged(float, lambda v: 0.0 < v <= 1.0, "a number in (0, 1]",
                   "An NMS overlap threshold: in (0, 1] (0 would suppress every overlapping box).")
 resamples = _ranged(int, lambda v: 100 <= v <= 1_000_000, "an integer in [100, 1000000]",
                     "Bootstrap resamples: at least 100 (the interval needs them), at most a million (memory).")
-_side = _ranged(int, lambda v: 64 <= v <= 2048 and v % 32 == 0, "a multiple of 32 in [64, 2048]",
-                "A detector input side in pixels: a multiple of 32 (the network's stride), 64 to 2048.")
 
 
 def img_size(text: str):
-    """A detector input size: S (a square, a multiple of 32 in [64, 2048]) or WIDTHxHEIGHT (e.g. 384x288)."""
-    parts = text.lower().split("x")
-    if len(parts) > 2:
-        raise argparse.ArgumentTypeError(f"must be S or WIDTHxHEIGHT (e.g. 320 or 384x288), got {text!r}")
+    """A detector input size: S (a square) or WIDTHxHEIGHT (e.g. 384x288), each a multiple of 32 in [64, 2048]."""
+    from leafkit.detect.data import input_size
+    from leafkit.errors import InvalidParameter
+
     try:
-        sides = [_side(p.strip()) for p in parts]
-    except argparse.ArgumentTypeError:
+        return input_size([_number(p.strip(), int) for p in text.lower().split("x")], 64, 2048)
+    except (argparse.ArgumentTypeError, InvalidParameter):
         raise argparse.ArgumentTypeError(f"must be S or WIDTHxHEIGHT, each a multiple of 32 in [64, 2048] "
                                          f"(e.g. 320 or 384x288), got {text!r}") from None
-    return sides[0] if len(sides) == 1 or sides[0] == sides[1] else (sides[0], sides[1])
+
+
 angle_deg = _ranged(float, lambda v: 0.0 <= v <= 180.0, "an angle in [0, 180] degrees", "An angle in degrees, 0 to 180.")
 
 

@@ -61,6 +61,22 @@ def input_wh(size) -> tuple[int, int]:
     return int(size), int(size)
 
 
+def input_size(size, low: int = 32, high: float = float("inf")) -> int | tuple[int, int]:
+    """``size`` checked as a network input: S, or ``(width, height)`` (a list too, as a saved run holds
+    it), each side a multiple of 32 (the network's largest stride) in [low, high]; returned as S when
+    square, else ``(width, height)``.  InvalidParameter otherwise."""
+    from leafkit.errors import number
+
+    sides = list(size) if isinstance(size, (tuple, list)) else [size]
+    if len(sides) not in (1, 2):
+        raise InvalidParameter(f"img_size must be S or (width, height), got {size!r}")
+    for v in sides:
+        if number("img_size", v, low, high, integer=True) % 32:
+            raise InvalidParameter(f"img_size must be a multiple of 32 (width and height), got {size!r}")
+    w, h = int(sides[0]), int(sides[-1])
+    return w if w == h else (w, h)
+
+
 def letterbox(image: np.ndarray, size, pad_value: int | None = None) -> tuple[np.ndarray, float, tuple[float, float]]:
     """Resize ``image`` (H, W, C) to fit a ``size`` x ``size`` square (or, with ``size = (width,
     height)``, that rectangle), keeping its aspect ratio.

@@ -27,7 +27,7 @@ import torch
 
 from leafkit.detect.boxes import batched_nms, cxcywh_to_xyxy
 from leafkit.detect.data import INPUT_OF as _INPUT_OF
-from leafkit.detect.data import input_wh
+from leafkit.detect.data import input_size, input_wh
 from leafkit.detect.model import YOLO, decode
 from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, LeafkitError, number
 
@@ -220,19 +220,6 @@ def check_image(image: np.ndarray, name: str = "image", min_side: int = MIN_SIDE
     return image[..., :3]
 
 
-def _input_size(size):
-    """``size`` (S or ``(width, height)``, each a multiple of 32) as the Detector keeps it: S when square."""
-    if isinstance(size, (tuple, list)):
-        if len(size) != 2:
-            raise InvalidParameter(f"img_size must be S or (width, height), got {size!r}")
-        w, h = (number(name, v, 32, integer=True) for name, v in zip(("img_size width", "img_size height"), size))
-    else:
-        w = h = number("img_size", size, 32, integer=True)
-    if w % 32 or h % 32:
-        raise InvalidParameter(f"img_size must be a multiple of 32 (width and height), got {size!r}")
-    return int(w) if w == h else (int(w), int(h))
-
-
 class Detector:
     """A trained YOLO network with its pre- and post-processing.
 
@@ -261,7 +248,7 @@ class Detector:
         conf_threshold = _conf(conf_threshold)
         iou_threshold = number("iou_threshold", iou_threshold, 0.0, 1.0, low_open=True)
         max_det = number("max_det", max_det, 1, integer=True)
-        img_size = _input_size(model.img_size if img_size is None else img_size)
+        img_size = input_size(model.img_size if img_size is None else img_size)
         if isinstance(names, str) or not all(isinstance(n, str) for n in names):
             raise InvalidParameter(f"names must be a list of class names, got {names!r}")
         self.device = resolve_device(device)

@@ -35,6 +35,7 @@ import torch
 from torch.nn import functional as F
 
 from leafkit.detect.boxes import box_iou, cxcywh_to_xyxy, elementwise_iou, wh_iou
+from leafkit.detect.data import input_wh
 from leafkit.detect.model import cell_offset
 from leafkit.errors import InvalidParameter
 
@@ -86,8 +87,6 @@ def yolo_loss(
     batch = heads[0].shape[0]
     targets = targets.to(device)
     n = targets.shape[0]
-    from leafkit.detect.data import input_wh
-
     in_w, in_h = input_wh(img_size)
     in_wh = torch.tensor([float(in_w), float(in_h)], device=device)
     gxy = targets[:, 2:4] * in_wh

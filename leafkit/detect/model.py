@@ -31,6 +31,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from leafkit.detect.data import input_wh
 from leafkit.errors import FileFormatError, InvalidParameter
 
 # Darknet's COCO anchors (pixels at 416 x 416), used until anchors are fitted to a dataset.
@@ -73,8 +74,6 @@ def _yolo(mask: Sequence[int], anchors: Sequence[tuple[float, float]], num_class
 
 def _net(img_size) -> Section:
     """Darknet's ``[net]`` of an input ``img_size`` (S, or ``(width, height)``)."""
-    from leafkit.detect.data import input_wh
-
     w, h = input_wh(img_size)
     return {"type": "net", "batch": 16, "subdivisions": 1, "width": w, "height": h, "channels": 3}
 
@@ -475,8 +474,6 @@ class YOLO(nn.Module):
 
     def strides(self, img_size=None) -> list[int]:
         """Stride of each head for an input of ``img_size`` (S or ``(width, height)``; computed by a dry run)."""
-        from leafkit.detect.data import input_wh
-
         w, h = input_wh(img_size or self.img_size)
         was = self.training
         self.eval()
@@ -566,8 +563,6 @@ def decode(heads: list[torch.Tensor], model: YOLO, img_size) -> torch.Tensor:
 
     ``img_size``: the input's S, or its ``(width, height)``.
     """
-    from leafkit.detect.data import input_wh
-
     in_w = input_wh(img_size)[0]
     out = []
     for raw, anchors, s_xy in zip(heads, model.anchors, model.scales_xy, strict=True):

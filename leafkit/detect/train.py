@@ -108,7 +108,10 @@ class TrainConfig:
     max_test_images: int | None = None
 
     def __post_init__(self):
-        self.img_size = _img_size(self.img_size)
+        from leafkit.detect.data import input_size
+
+        # below 64 px the smallest head's map is 1x1 (batch norm fails); above 2048 px one image is ~50 MB
+        self.img_size = input_size(self.img_size, 64, 2048)
         for name in ("epochs", "batch_size"):
             if int(getattr(self, name)) < 1:
                 raise InvalidParameter(f"{name} must be >= 1, got {getattr(self, name)!r}")
@@ -196,20 +199,6 @@ def thesis_multistep_config(epochs: int = 200) -> TrainConfig:
         name="thesis-multistep", epochs=epochs, lr_schedule="multistep",
         milestones=_multistep_milestones(epochs), warmup_epochs=1.0,
     )
-
-
-def _img_size(size) -> int | tuple[int, int]:
-    """``size`` checked: S, or ``(width, height)`` (a list too, as a saved run holds it), each a multiple of
-    32 in [64, 2048]; a rectangle with equal sides is the square S."""
-    # below 64 px the smallest head's map is 1x1 (batch norm fails); above 2048 px one image is ~50 MB
-    sides = list(size) if isinstance(size, (tuple, list)) else [size]
-    if len(sides) not in (1, 2):
-        raise InvalidParameter(f"img_size must be S or (width, height), got {size!r}")
-    for v in sides:
-        if number("img_size", v, 64, 2048, integer=True) % 32:
-            raise InvalidParameter(f"img_size must be a multiple of 32 in [64, 2048] (width and height), got {size!r}")
-    w, h = int(sides[0]), int(sides[-1])
-    return w if w == h else (w, h)
 
 
 def _size_text(size) -> str:
