@@ -147,3 +147,17 @@ def test_cli_trains_and_evaluates_at_a_rectangle(toy, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:  # a usage error
         main(["train", "--data", str(toy), "--config", "smoke", "--out", str(tmp_path / "r2"), "--img-size", "128x90"])
     assert exc.value.code == 2 and "WIDTHxHEIGHT" in capsys.readouterr().err
+
+
+def test_set_parses_a_field_of_two_types_by_the_first_that_fits():
+    """``--set`` reads a field annotated ``int | tuple[int, int]`` (TrainConfig.img_size) as either, and a
+    value neither parses as is a usage error, not a traceback."""
+    from leafkit.commands._args import setting
+
+    parse = setting(lambda: TrainConfig)
+    assert parse("img_size=320") == ("img_size", 320)
+    assert parse("img_size=384,288") == ("img_size", (384, 288))
+    assert TrainConfig(img_size=parse("img_size=384,288")[1]).img_size == (384, 288)
+    with pytest.raises(argparse.ArgumentTypeError, match="img_size"):
+        parse("img_size=big")
+    assert parse("ema_decay=none") == ("ema_decay", None) and parse("ema_decay=0.9") == ("ema_decay", 0.9)

@@ -70,10 +70,15 @@ def _field_value(name: str, kind, text: str):
 
     args = typing.get_args(kind)
     if isinstance(kind, types.UnionType) or typing.get_origin(kind) is typing.Union:
-        if text.strip().lower() == "none":
+        if type(None) in args and text.strip().lower() == "none":
             return None
-        (kind,) = [a for a in args if a is not type(None)]
-        return _field_value(name, kind, text)
+        error = None
+        for a in (a for a in args if a is not type(None)):  # the first type the text parses as (int | tuple: 320, 384,288)
+            try:
+                return _field_value(name, a, text)
+            except argparse.ArgumentTypeError as e:
+                error = error or e
+        raise error
     if typing.get_origin(kind) is tuple:
         parts = [p for p in text.split(",") if p.strip()]
         if len(args) == 2 and args[1] is Ellipsis:

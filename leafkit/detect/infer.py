@@ -104,9 +104,8 @@ def save_checkpoint(path: str | Path, model: YOLO, extra: dict | None = None) ->
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "sections": [_plain(s) for s in model.sections],
         "anchors": [list(map(float, a)) for a in model.sections[model.yolo_indices[0] + 1]["anchors"]],
-        "img_size": input_wh(model.img_size)[0],  # the input's width (its side when square)
-        "img_height": input_wh(model.img_size)[1],
     }
+    state["img_size"], state["img_height"] = input_wh(model.img_size)  # the input's width (its side when square)
     state.update(extra or {})
     path = Path(path)
     with atomic_path(path) as tmp:
