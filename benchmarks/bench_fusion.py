@@ -16,8 +16,8 @@ rms = z^2 * 0.08 / (f * 0.05 m), and the depth is rounded to millimetres.
   points in boxes, open3d ``cluster_dbscan`` on each box (``fuse``'s eps,
   MinPts and depth stretch, as in every DBSCAN below), the same cluster
   choice, open3d ``estimate_normals`` (radius 8 mm, max 30 neighbours) oriented
-  to the camera, scikit-learn ``GaussianMixture`` with k from 1..6 by BIC on the
-  angles, classification, open3d ``cluster_dbscan`` per component and the mean
+  to the camera, scikit-learn ``GaussianMixture`` with k by BIC from 1 to
+  ``fuse``'s ``max_components`` (8) on the angles, classification, open3d ``cluster_dbscan`` per component and the mean
   of the biggest cluster.  open3d and the BLAS run with their default threads
   (every core), ``fuse`` on one.  After one untimed call of each, ``fuse``,
   ``fuse(workers=None)`` and the baseline run interleaved, in rounds whose order
@@ -181,7 +181,7 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline-repeats", type=int, default=3)
     args = ap.parse_args(argv)
 
-    from leafkit.fusion import dbscan, fuse
+    from leafkit.fusion import FusionParams, dbscan, fuse
 
     depth, boxes, rig, truth = make_frame()
     est = fuse(depth, boxes, rig)  # warm-up (numba compiles or loads its cache)
@@ -219,7 +219,7 @@ def main(argv=None) -> int:
         "baseline_ms_per_frame_range": _range(t["baseline"]),
         # open3d's OpenMP threads: the baseline's CPU time can exceed its wall time (fuse uses one core)
         "baseline_cpu_ms_per_frame": round(_med(t["baseline"], 1), 1),
-        "baseline": "open3d cluster_dbscan + estimate_normals, sklearn GaussianMixture (k by BIC 1..6), "
+        "baseline": f"open3d cluster_dbscan + estimate_normals, sklearn GaussianMixture (k by BIC 1..{FusionParams().max_components}), "
                     "fuse's DBSCAN settings; open3d's and the BLAS's default threads",
         "speedup_vs_baseline": round(base / ms, 1),
         "dbscan_ms_1e5": round(t_small, 1),

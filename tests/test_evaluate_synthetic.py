@@ -215,8 +215,8 @@ def test_detector_boxes_are_scored_and_counted(field, tmp_path, monkeypatch):
 
 def test_truth_box_field_rmse_within_four_degrees(tmp_path):
     """The truth-box accuracy goal on the quick field's first 12 frames (seed 2021, never used in
-    training or tuning): RMSE <= 4 deg over every scored part (2.04 deg over 27 parts at the time of
-    writing; 1.79 deg over 81 parts on notebook 06's 40 frames, docs/evaluation.md)."""
+    training or tuning): RMSE <= 4 deg over every scored part (1.90 deg over 27 parts at the time of
+    writing; 1.69 deg over 81 parts on notebook 06's 40 frames, docs/evaluation.md)."""
     root = synth.ensure_dataset(tmp_path / "field", n=12, seed=2021, split=(0, 12), progress=False)
     res = evaluate.synthetic_field_evaluation(root, n_frames=12, detector=False, progress=False, n_resamples=200)
     m = res.metrics

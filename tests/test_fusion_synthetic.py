@@ -53,7 +53,7 @@ def test_population_is_measurable_parts(rows):
 
 
 @pytest.mark.xfail(strict=True, reason="accuracy goal not reached: 5 of 41 parts off by more than 2 deg, "
-                   "two leaves whose chosen cluster holds other leaves (max 43.8 deg; docs/fusion.md, Accuracy)")
+                   "two leaves whose chosen cluster holds other leaves (max 43.0 deg; docs/fusion.md, Accuracy)")
 def test_noise_free_every_measurable_part_within_two_degrees(rows):
     s = summarize(rows[False])
     assert s["unmatched"] == 0
@@ -62,7 +62,8 @@ def test_noise_free_every_measurable_part_within_two_degrees(rows):
 
 def test_d435i_noise_rmse_of_every_measurable_part_within_four_degrees(rows):
     """The noisy accuracy goal, reached with each component's median angle and the stretches of stalk
-    dropped from leaf clusters: 3.86 deg (3.97 keeping them, 4.63 also with the mixture means,
+    dropped from leaf clusters: 3.70 deg (3.86 with at most 6 components, 3.97 also keeping the stalk
+    parts, 4.63 also with the mixture means,
     ``component_angle="mean"``); the margin is small and docs/fusion.md says so."""
     s = summarize(rows[True])
     assert s["unmatched"] == 0
@@ -80,8 +81,8 @@ def test_cluster_choice_and_angles_given_the_right_cluster(rows):
     assert exact["right_cluster"]["median_abs_deg"] <= 0.5
     assert noisy["right_cluster"]["median_abs_deg"] <= 1.5
     assert noisy["right_cluster"]["rmse_deg"] <= 4.0
-    # 3.86 (3.97 keeping stalk parts, 4.63 also with the mixture means, 7.10 also without joining pieces
-    # and excluding stalks)
+    # 3.70 (3.86 with at most 6 components, 3.97 also keeping stalk parts, 4.63 also with the mixture
+    # means, 7.10 also without joining pieces and excluding stalks)
     assert noisy["all"]["rmse_deg"] <= 4.0
     # most parts are within the goal's bounds: 36 of 41 (35 keeping stalk parts, 33 also with the mixture means)
     e = np.abs([r["error_deg"] for r in rows[False] if r["measurable"]])

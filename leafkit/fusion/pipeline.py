@@ -77,7 +77,7 @@ class FusionParams:
     normal_window: int = 7  # px, PCA neighbourhood of fuse (organized pixels)
     normals: str = "window"  # fuse: "window" (pixel windows, real time) or "radius" (3-D ball, as estimate_leaf)
     gmeans_alpha: float = 1e-6  # significance of the Anderson-Darling tests
-    max_components: int = 6
+    max_components: int = 8  # G-means cap; 6 left small parts without a component (docs/fusion.md, Accuracy)
     min_component_size: int = 25
     test_samples: int = 400  # points per Anderson-Darling test
     min_separation_deg: float = 6.0  # G-means does not split a cluster into children closer than this
