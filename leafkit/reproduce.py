@@ -148,6 +148,14 @@ def environ(values: dict[str, str]):
                 os.environ[k] = v
 
 
+# A kernel that dies while it starts, before any cell: nbclient's message.  Jupyter picks a kernel's
+# ports by binding and releasing them, so two kernels started at the same moment (parallel test
+# workers, another Jupyter on the machine) can pick the same port, and one dies with ZMQError "Address
+# already in use" (a known race: nteract/papermill#511).  Nothing has run, so it is started again.
+KERNEL_START_FAILED = "Kernel died before replying to kernel_info"
+KERNEL_START_RETRIES = 1
+
+
 def run_notebook(
     path: Path, out_dir: Path, mode: str = "quick", timeout_s: float | None = None, progress: bool = False
 ) -> NotebookResult:
@@ -162,22 +170,31 @@ def run_notebook(
     t0 = time.perf_counter()
     status, failed_cell, error = "ok", None, None
     with atomic_path(target) as tmp, environ(KERNEL_ENV):  # a kernel copies this process's environment
-        try:
-            pm.execute_notebook(
-                str(path),
-                str(tmp),
-                parameters={"mode": mode},
-                kernel_name="python3",
-                cwd=str(paths.repo_root()),
-                progress_bar=progress,
-                execution_timeout=timeout_s,
-                log_output=False,
-                report_mode=False,
-            )
-        except pm.PapermillExecutionError as exc:
-            status, error = "failed", f"{exc.ename}: {exc.evalue}"
-        except Exception as exc:  # kernel died, timeout, bad notebook: still a report
-            status, error = "failed", f"{type(exc).__name__}: {exc}"
+        for attempt in range(1 + KERNEL_START_RETRIES):
+            status, error = "ok", None
+            try:
+                pm.execute_notebook(
+                    str(path),
+                    str(tmp),
+                    parameters={"mode": mode},
+                    kernel_name="python3",
+                    cwd=str(paths.repo_root()),
+                    progress_bar=progress,
+                    execution_timeout=timeout_s,
+                    log_output=False,
+                    report_mode=False,
+                )
+            except pm.PapermillExecutionError as exc:
+                status, error = "failed", f"{exc.ename}: {exc.evalue}"
+            except Exception as exc:  # kernel died, timeout, bad notebook: still a report
+                status, error = "failed", f"{type(exc).__name__}: {exc}"
+                if KERNEL_START_FAILED in str(exc) and attempt < KERNEL_START_RETRIES:
+                    # no cell has run: start a fresh kernel (new ports) rather than report a failure
+                    import sys
+
+                    print(f"{path.name}: the kernel did not start ({exc}); starting another", file=sys.stderr)
+                    continue
+            break
         if status != "ok" and tmp.exists() and tmp.stat().st_size:
             try:
                 failed_cell, err2 = _failing_cell(nbformat.read(tmp, as_version=4))

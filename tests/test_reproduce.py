@@ -106,6 +106,55 @@ def test_report_kernels_show_no_frozen_progress_bars(tmp_path, monkeypatch):
     assert "TQDM_DISABLE" not in __import__("os").environ  # this process's environment is as it was
 
 
+def _failing_starts(monkeypatch, n_failures):
+    """papermill.execute_notebook whose first ``n_failures`` calls die as a kernel that lost the port race."""
+    import papermill as pm
+
+    real, calls = pm.execute_notebook, []
+
+    def execute(*args, **kwargs):
+        calls.append(args[0])
+        if len(calls) <= n_failures:
+            raise RuntimeError(reproduce.KERNEL_START_FAILED)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pm, "execute_notebook", execute)
+    return calls
+
+
+def test_a_kernel_that_dies_while_starting_is_started_again(tmp_path, monkeypatch, capsys):
+    d = tmp_path / "notebooks"
+    d.mkdir()
+    _nb(d / "01_ok.ipynb", ["print('value', 6 * 7)"])
+    calls = _failing_starts(monkeypatch, 1)
+    [res] = reproduce.run(mode="smoke", out_dir=tmp_path / "reports", notebooks_dir=d, progress=False)
+    assert res.ok and res.error is None and len(calls) == 2
+    executed = nbformat.read(tmp_path / "reports" / "01_ok.ipynb", as_version=4)
+    assert "value 42" in "".join(o.get("text", "") for c in executed.cells if c.cell_type == "code" for o in c.outputs)
+    assert "01_ok.ipynb: the kernel did not start" in capsys.readouterr().err
+
+
+def test_a_kernel_that_never_starts_is_reported_after_one_more_try(tmp_path, monkeypatch):
+    d = tmp_path / "notebooks"
+    d.mkdir()
+    _nb(d / "01_ok.ipynb", ["print('value', 6 * 7)"])
+    calls = _failing_starts(monkeypatch, 10)
+    out = tmp_path / "reports"
+    [res] = reproduce.run(mode="smoke", out_dir=out, notebooks_dir=d, progress=False)
+    assert not res.ok and len(calls) == 1 + reproduce.KERNEL_START_RETRIES
+    assert reproduce.KERNEL_START_FAILED in res.error and res.failed_cell is None
+    assert (out / "01_ok.ipynb").exists() and not list(out.glob(".*tmp*"))
+
+
+def test_a_failing_cell_is_not_run_again(tmp_path, monkeypatch):
+    d = tmp_path / "notebooks"
+    d.mkdir()
+    _nb(d / "01_bad.ipynb", ["raise RuntimeError('boom')"])
+    calls = _failing_starts(monkeypatch, 0)
+    [res] = reproduce.run(mode="smoke", out_dir=tmp_path / "reports", notebooks_dir=d, progress=False)
+    assert not res.ok and "boom" in res.error and len(calls) == 1
+
+
 def test_dead_kernel_names_the_cell_it_died_in(tmp_path):
     """A kernel that dies leaves no error output: the report still names the cell the run stopped in."""
     d = tmp_path / "notebooks"
