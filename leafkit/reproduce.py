@@ -36,6 +36,7 @@ import csv
 import html
 import json
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -190,8 +191,6 @@ def run_notebook(
                 status, error = "failed", f"{type(exc).__name__}: {exc}"
                 if KERNEL_START_FAILED in str(exc) and attempt < KERNEL_START_RETRIES:
                     # no cell has run: start a fresh kernel (new ports) rather than report a failure
-                    import sys
-
                     print(f"{path.name}: the kernel did not start ({exc}); starting another", file=sys.stderr)
                     continue
             break
