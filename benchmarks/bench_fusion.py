@@ -17,8 +17,8 @@ rms = z^2 * 0.08 / (f * 0.05 m), and the depth is rounded to millimetres.
   MinPts and depth stretch, as in every DBSCAN below), the same cluster
   choice, open3d ``estimate_normals`` (radius 8 mm, max 30 neighbours) oriented
   to the camera, scikit-learn ``GaussianMixture`` with k by BIC from 1 to
-  ``fuse``'s ``max_components`` (8) on the angles, classification, open3d ``cluster_dbscan`` per component and the mean
-  of the biggest cluster.  open3d and the BLAS run with their default threads
+  ``fuse``'s ``max_components`` on the angles, classification, open3d
+  ``cluster_dbscan`` per component and the mean of the biggest cluster.  open3d and the BLAS run with their default threads
   (every core), ``fuse`` on one.  After one untimed call of each, ``fuse``,
   ``fuse(workers=None)`` and the baseline run interleaved, in rounds whose order
   is reversed every other round, so that load from other programs on a shared
