@@ -61,6 +61,10 @@ def test_status_run_export_new_tray(dev, tmp_path, capsys):
     (["device", "run", "--port", "sim://", "--log", "{log}", "--samples", "2", "--targets", "{tmp}/none.json"],
      "none.json"),
     (["device", "run", "--port", "sim://", "--log", "{log}", "--samples", "2", "--timeout", "0"], "--timeout"),
+    (["device", "run", "--port", "sim://", "--log", "{log}", "--samples", "0"], "--samples"),
+    (["device", "run", "--port", "/dev/ttyNOPE", "--log", "{log}", "--samples", "2"], "/dev/ttyNOPE"),
+    (["device", "run", "--port", "sim://", "--gps", "garbage://", "--log", "{log}", "--samples", "2"], "garbage://"),
+    (["device", "new-tray", "--port", "/dev/ttyNOPE", "--log", "{log}"], "/dev/ttyNOPE"),
     (["device", "status", "--port", "/dev/ttyNOPE"], "/dev/ttyNOPE"),
     (["samples", "export", "--log", "{tmp}/missing.sqlite", "--csv", "{tmp}/x.csv"], "missing.sqlite"),
 ])
@@ -69,6 +73,39 @@ def test_errors_are_one_line(argv, needle, tmp_path, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err and "Traceback" not in err
+    # a command that fails before its first run leaves no new, empty sample log behind
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("s.sqlite")) == []
+
+
+def test_failing_run_keeps_an_existing_log(dev, tmp_path, capsys):
+    url, log = dev
+    assert main(["device", "run", "--port", url, "--log", str(log), "--samples", "2", "--json"]) == 0
+    capsys.readouterr()
+    # a wrong port, a bad GPS and too many samples on the log that holds the first run: it stays as it was
+    for argv in (["--port", "/dev/ttyNOPE", "--samples", "1"], ["--port", url, "--gps", "garbage://", "--samples", "1"],
+                 ["--port", url, "--samples", "21"]):
+        assert main(["device", "run", "--log", str(log), *argv]) == 2
+    capsys.readouterr()
+    assert main(["samples", "list", "--log", str(log), "--json"]) == 0
+    assert [r["hole"] for r in _json(capsys)] == [1, 2]
+
+
+def test_export_replaces_a_label_sheet_but_not_another_file(dev, tmp_path, capsys):
+    url, log = dev
+    assert main(["device", "run", "--port", url, "--log", str(log), "--samples", "1"]) == 0
+    sheet = tmp_path / "labels.csv"
+    assert main(["samples", "export", "--log", str(log), "--csv", str(sheet)]) == 0
+    assert main(["device", "run", "--port", url, "--log", str(log), "--samples", "1"]) == 0
+    assert main(["samples", "export", "--log", str(log), "--csv", str(sheet)]) == 0  # an earlier sheet: replaced
+    assert [r["hole"] for r in csv.DictReader(open(sheet, newline=""))] == ["1", "2"]
+    capsys.readouterr()
+    mine = tmp_path / "mine.csv"
+    mine.write_text("plot,row\n1,2\n")
+    assert main(["samples", "export", "--log", str(log), "--csv", str(mine)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--force" in err and mine.read_text() == "plot,row\n1,2\n"
+    assert main(["samples", "export", "--log", str(log), "--csv", str(mine), "--force"]) == 0
+    assert len(list(csv.DictReader(open(mine, newline="")))) == 2
 
 
 def test_full_tray_at_start(dev, capsys):
@@ -88,3 +125,13 @@ def test_unwritable_state_file_is_one_line(tmp_path, capsys):
                "--samples", "1"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("text", ["[]", '{"nv": {"bogus": 1}}', '{"world": 3}'])
+def test_a_state_file_that_is_not_a_simulators_is_one_line(tmp_path, capsys, text):
+    state = tmp_path / "dev.json"
+    state.write_text(text)
+    assert main(["device", "status", "--port", f"sim://?state={state}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not a leafkit simulator state" in err and "Traceback" not in err
+    assert state.read_text() == text  # not replaced

@@ -6,6 +6,7 @@ Exit status: 0 done, 2 bad input or a device error (one line on stderr),
 
 from __future__ import annotations
 
+import os
 import sys
 
 EXIT_TRAY_FULL = 3
@@ -123,10 +124,15 @@ def _run(args) -> int:
     positive("--timeout", args.timeout, "s")
     positive("--gps-wait", args.gps_wait, "s")
     number("--retries", args.retries, 0, 1000, integer=True)
+    number("--samples", args.samples, 1, integer=True)
     targets, key = _load_targets(args.targets) if args.targets else (None, None)
     if targets is not None and len(targets) < args.samples:
         print(f"leafkit device run: {len(targets)} target(s) for {args.samples} samples: the last "
               f"{args.samples - len(targets)} are logged without a leaf angle or grasp point", file=sys.stderr)
+    # the log is opened (and locked) before the port, so that a second run on the same log never
+    # touches a device the first one is driving; a log this command created is removed again when
+    # it fails before a run starts (a wrong port, GPS or --samples), so that no empty log is left
+    created = not os.path.lexists(args.log)
     log = SampleLog(args.log)
     ee = gps = None
     try:
@@ -164,7 +170,7 @@ def _run(args) -> int:
             gps.close()
         if ee is not None:
             ee.close()
-        log.close()
+        log.close(remove_if_empty=created)
 
 
 def _status(args) -> int:
@@ -197,13 +203,14 @@ def _new_tray(args) -> int:
     from leafkit.device.run import new_tray
     from leafkit.device.samplelog import SampleLog
 
+    created = bool(args.log) and not os.path.lexists(args.log)
     log = SampleLog(args.log) if args.log else None
     try:
         with EndEffector(args.port) as ee:
             tray = new_tray(ee, log)
     finally:
         if log is not None:
-            log.close()
+            log.close(remove_if_empty=created)  # a wrong port leaves no new, empty log
     if args.json:
         print_json({"port": args.port, "tray": tray, "hole": 1})
     else:

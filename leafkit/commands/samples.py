@@ -9,7 +9,8 @@ def register(sub) -> None:
     ssub = p.add_subparsers(dest="samples_command", metavar="ACTION", required=True)
     e = ssub.add_parser("export", help="write the label sheet: one row per sample in a tray, by run and hole")
     e.add_argument("--log", required=True, help="sample log (SQLite) written by `leafkit device run`")
-    e.add_argument("--csv", required=True, help="output CSV file")
+    e.add_argument("--csv", required=True, help="output CSV file (an earlier label sheet there is replaced; any other file only with --force)")
+    e.add_argument("--force", action="store_true", help="replace --csv even if it is not an earlier label sheet")
     e.add_argument("--json", action="store_true", help="print a summary as JSON")
     e.set_defaults(func=_export)
     ls = ssub.add_parser("list", help="print every sample of the log, including interrupted and aborted ones")
@@ -24,7 +25,7 @@ def _export(args) -> int:
 
     with SampleLog(args.log, create=False) as log:
         rows = log.export_rows()
-        n = log.export_csv(args.csv)
+        n = log.export_csv(args.csv, force=args.force)
     flagged = sum(1 for r in rows if r["status"] == "flagged")
     if args.json:
         print_json({"csv": args.csv, "samples": n, "flagged": flagged, "runs": len({r["run"] for r in rows})})

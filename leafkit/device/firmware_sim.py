@@ -559,9 +559,14 @@ class SimHardware(Hardware):
     def read_state(path: Path) -> tuple[NvState | None, World]:
         with open(path, encoding="utf-8") as fh:
             doc = json.load(fh)
-        nv = NvState(**doc["nv"]) if doc.get("nv") else None
-        w = doc.get("world") or {}
-        world = World(**{k: v for k, v in w.items() if k in World.__dataclass_fields__})
+        try:
+            nv = NvState(**doc["nv"]) if doc.get("nv") else None
+            w = doc.get("world") or {}
+            world = World(**{k: v for k, v in w.items() if k in World.__dataclass_fields__})
+        except (AttributeError, KeyError, TypeError) as exc:  # a JSON file, but not a simulator's state
+            from leafkit.errors import FileFormatError
+
+            raise FileFormatError(f"simulator state file {path}: not a leafkit simulator state ({exc})") from None
         world.coil_on_ms = -1
         world.lid_open_until = -1
         return nv, world

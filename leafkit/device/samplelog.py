@@ -80,6 +80,16 @@ def utc_now() -> str:
     return dt.datetime.now(dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
+def _is_label_sheet(path: Path) -> bool:
+    """The file's first line is the label sheet's header (an earlier ``export_csv``)."""
+    try:
+        with open(path, encoding="utf-8", newline="") as fh:
+            first = fh.readline(4096)
+    except (OSError, UnicodeDecodeError):
+        return False
+    return first.rstrip("\r\n") == ",".join(EXPORT_COLUMNS)
+
+
 class SampleLog:
     """An open sample log.
 
@@ -188,12 +198,27 @@ class SampleLog:
         if self.writable:
             self.db.execute(f"PRAGMA wal_checkpoint({mode})")
 
-    def close(self) -> None:
+    def close(self, remove_if_empty: bool = False) -> None:
+        """Close the log.  ``remove_if_empty``: a log that holds no run is deleted (a command that
+        created it and failed before its first run leaves nothing), while the lock is still held, so
+        that no other writer can have opened it in between."""
+        empty = False
+        if remove_if_empty and str(self.path) != ":memory:":
+            try:
+                empty = not self.runs()
+            except sqlite3.Error:  # a failing disk: keep whatever is there
+                empty = False
         try:
             self._checkpoint("TRUNCATE")
         except sqlite3.Error:  # noqa: S110 - another reader holds the WAL: the next writer checkpoints it
             pass
         self.db.close()
+        if empty:
+            for sfx in ("-wal", "-shm", "-journal", ""):
+                try:
+                    os.unlink(str(self.path) + sfx)
+                except OSError:
+                    pass
         if self._lock_fd is not None:
             os.close(self._lock_fd)  # releases the flock
             self._lock_fd = None
@@ -309,8 +334,11 @@ class SampleLog:
                         "grasp_z_m": s["grasp_z"], "note": s["note"], "synthetic": bool(s["synthetic"])})
         return out
 
-    def export_csv(self, out: str | os.PathLike) -> int:
-        """Write the label sheet as CSV (atomically); returns the number of samples."""
+    def export_csv(self, out: str | os.PathLike, force: bool = False) -> int:
+        """Write the label sheet as CSV (atomically); returns the number of samples.
+
+        An existing file is replaced when it is an earlier label sheet (its header is this one's:
+        exporting again after each run is the usual way), otherwise only with ``force``."""
         from leafkit.fsutil import atomic_write
 
         target = Path(out)
@@ -323,6 +351,9 @@ class SampleLog:
                 if fh.read(16) == b"SQLite format 3\x00":
                     raise InvalidParameter(f"{out} is an SQLite database (a sample log?), not a CSV: "
                                            "it is not overwritten; name another file")
+            if not force and target.stat().st_size and not _is_label_sheet(target):
+                raise InvalidParameter(f"{out} exists and is not a label sheet of leafkit's; pass --force to "
+                                       "replace it, or name another file")
         rows = self.export_rows()
         with atomic_write(out) as fh:
             w = csv.DictWriter(fh, fieldnames=EXPORT_COLUMNS, lineterminator="\n")
