@@ -155,3 +155,49 @@ def test_file_names_encode_parameters(p):
     assert export.file_stem("tray", q) == "tray_N20_d21_R92p25"
     assert export.file_stem("assembly", q) != export.file_stem("assembly", p)
     assert not math.isnan(float(export._num(1.5).replace("p", ".")))
+
+
+def test_a_folder_of_ones_own_is_refused_before_anything_is_written(tmp_path, p, exported, capsys):
+    import shutil
+
+    again = tmp_path / "again"
+    shutil.copytree(exported[0], again)
+    m = export.export(p, again, "stl", "punch", assembly=False, progress=False)  # an earlier export: replaced
+    assert [f["file"] for f in m["files"]] == ["punch_d20.stl"]
+    assert json.loads((again / "manifest.json").read_text())["files"] == m["files"]
+
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("my notes")
+    (mine / "manifest.json").write_text('{"my": "manifest"}')
+    assert main(["cad", "export", "--parts", "punch", "--format", "stl", "--no-assembly", "--out", str(mine)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "notes.txt" in err[0] and "refusing to overwrite" in err[0]
+    assert sorted(q.name for q in mine.iterdir()) == ["manifest.json", "notes.txt"]
+    (mine / "notes.txt").unlink()  # a manifest.json alone, but not an export's
+    with pytest.raises(InvalidParameter, match="not a leafkit CAD manifest"):
+        export.export(p, mine, "stl", "punch", assembly=False, progress=False)
+    assert (mine / "manifest.json").read_text() == '{"my": "manifest"}'
+
+
+def test_a_full_disk_is_named_and_leaves_no_folder(tmp_path, p, monkeypatch):
+    import errno
+    import tempfile
+
+    import cadquery as cq
+
+    from leafkit.errors import OutputError
+
+    monkeypatch.setattr(cq.Shape, "exportStl", lambda self, *a, **k: False)  # what OpenCASCADE says on a full disk
+    with monkeypatch.context() as m:
+        def full(*a, **k):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        m.setattr(tempfile, "TemporaryFile", full)
+        with pytest.raises(OutputError, match=r"punch_d20\.stl: No space left on device"):
+            export.export(p, tmp_path / "new", "stl", "punch", assembly=False, progress=False)
+    assert not (tmp_path / "new").exists()
+    # with room on the disk, a False from the mesher is the mesher's
+    with pytest.raises(InvalidParameter, match="OpenCASCADE could not mesh the part"):
+        export.export(p, tmp_path / "new", "stl", "punch", assembly=False, progress=False)
+    assert not (tmp_path / "new").exists()

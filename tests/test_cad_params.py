@@ -219,3 +219,30 @@ def test_auto_radius_always_gives_a_buildable_set(holes, diameter):
     smaller = p.with_overrides({"tray.radius": p.tray_radius - 0.5}, validate=False)
     with pytest.raises(InvalidParameter):
         smaller.validate()
+
+
+def test_a_file_in_other_units_is_refused(tmp_path):
+    p = P.save(EndEffector(), tmp_path / "ee.yaml")
+    assert P.load(p) == EndEffector()  # what save writes says units: mm
+    inch = tmp_path / "inch.yaml"
+    inch.write_text(p.read_text().replace("units: mm", "units: inch"))
+    with pytest.raises(InvalidParameter, match=r"units must be mm .*'inch'"):
+        P.load(inch)
+    bare = tmp_path / "bare.yaml"
+    bare.write_text("tray:\n  holes: 16\n  radius: auto\n")  # no units line: millimetres
+    assert P.load(bare).tray.holes == 16
+
+
+def test_cli_params_save_keeps_an_existing_file(tmp_path, capsys):
+    target = tmp_path / "mine.yaml"
+    target.write_text("# my own effector\ntray:\n  holes: 16\n  radius: auto\n")
+    before = target.read_text()
+    assert main(["cad", "params", "--set", "sample.diameter=15", "--save", str(target)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--force" in err[0] and target.read_text() == before
+    assert main(["cad", "params", "--params", str(target), "--set", "sample.diameter=15", "--set", "tray.radius=auto",
+                 "--save", str(target), "--force"]) == 0
+    q = P.load(target)
+    assert q.tray.holes == 16 and q.sample.diameter == 15.0
+    assert main(["cad", "params", "--save", str(tmp_path)]) == 2  # a folder
+    assert "names a folder" in capsys.readouterr().err

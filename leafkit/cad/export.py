@@ -100,6 +100,7 @@ def write_stl(shape, path: str | Path, tolerance: float = DEFAULT_TOLERANCE_MM,
     with atomic_path(path) as tmp:
         ok = shape.exportStl(str(tmp), tolerance=tolerance, angularTolerance=angular_tolerance, ascii=False, relative=False)
         if not ok:
+            _check_writable(path.parent, path.name)  # OpenCASCADE says False for a full disk too
             raise InvalidParameter(f"{path.name}: OpenCASCADE could not mesh the part")
         rep = mesh_report(tmp)
         cad_vol = float(shape.Volume())
@@ -135,6 +136,22 @@ def write_step(shape_or_assy, path: str | Path) -> None:
         _readable(tmp)
 
 
+def _check_writable(folder: Path, name: str, probe_bytes: int = 1 << 20) -> None:
+    """OutputError when ``folder`` cannot take ``probe_bytes`` more (a full or read-only disk): what
+    an exporter that only returns False leaves unsaid."""
+    import tempfile
+
+    from leafkit.errors import OutputError
+
+    try:
+        with tempfile.TemporaryFile(dir=folder) as fh:
+            fh.write(b"\0" * probe_bytes)
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as exc:
+        raise OutputError(f"cannot write {folder / name}: {exc.strerror or exc}") from None
+
+
 def _readable(tmp: Path) -> None:
     """Give a finished file the usual rw-r--r-- (less the umask); temporary files start as 0600."""
     mask = os.umask(0)
@@ -164,6 +181,42 @@ def parse_parts(parts: str | Iterable[str] | None) -> tuple[str, ...]:
     return tuple(dict.fromkeys(items))
 
 
+def _ours(entry: Path) -> bool:
+    """An entry an export writes: ``manifest.json`` or a part's STL/STEP (by its name's part prefix)."""
+    if entry.name == "manifest.json":
+        return True
+    prefixes = (*PRINTABLE, "end_effector")
+    return entry.is_file() and entry.suffix in (".stl", ".step") and entry.stem.startswith(prefixes)
+
+
+def _check_foreign(out: Path) -> None:
+    """InvalidParameter when ``out`` holds files an export did not write, or a manifest.json of something else.
+
+    An export replaces ``manifest.json`` and same-named part files; in a folder of one's own that
+    would overwrite them, so such a folder is refused before anything is written."""
+    import json
+
+    from leafkit.fsutil import user_entries
+
+    entries = user_entries(out)
+    if not entries:
+        return
+    foreign = [e.name for e in entries if not _ours(e)]
+    manifest = out / "manifest.json"
+    if not foreign and manifest.is_file():
+        try:
+            have = json.loads(manifest.read_text())
+        except (OSError, UnicodeDecodeError, ValueError):
+            have = None
+        if not (isinstance(have, dict) and "params_digest" in have and isinstance(have.get("files"), list)):
+            foreign = ["manifest.json (not a leafkit CAD manifest)"]
+    if foreign:
+        raise InvalidParameter(
+            f"CAD output folder {out} holds files a CAD export did not write ({', '.join(foreign[:3])}"
+            f"{', ...' if len(foreign) > 3 else ''}); name an empty folder or an earlier export's (refusing to overwrite them)"
+        )
+
+
 def export(
     p: EndEffector,
     out_dir: str | Path,
@@ -177,19 +230,34 @@ def export(
 ) -> dict[str, Any]:
     """Write the printable parts (and the assembly STEP) under ``out_dir``; returns the manifest.
 
-    The manifest is also written as ``out_dir/manifest.json`` (it replaces an earlier one).
+    The manifest is also written as ``out_dir/manifest.json`` (it replaces an earlier one).  A
+    folder holding files an export did not write is refused before anything is written.
     """
-    from leafkit.cad.assembly import assembly as build_assembly
-    from leafkit.fsutil import write_json
-    from leafkit.progress import tqdm
-
     fmts = parse_formats(formats)
     names = parse_parts(parts)
     if not 0 < tolerance <= 0.05:
         raise InvalidParameter(f"STL chord tolerance must be in (0, 0.05] mm for printing, got {tolerance!r}")
     from leafkit.fsutil import make_dir
 
+    _check_foreign(Path(out_dir))
+    created = not Path(out_dir).exists()
     out = make_dir(out_dir, "CAD output folder")  # a file in the way is one line, not FileExistsError
+    try:
+        return _export(p, out, fmts, names, assembly, tolerance, angular_tolerance, progress)
+    except BaseException:
+        if created and not any(out.iterdir()):  # a failed export into a new folder leaves none
+            try:
+                out.rmdir()
+            except OSError:
+                pass
+        raise
+
+
+def _export(p, out, fmts, names, assembly, tolerance, angular_tolerance, progress) -> dict[str, Any]:
+    from leafkit.cad.assembly import assembly as build_assembly
+    from leafkit.fsutil import write_json
+    from leafkit.progress import tqdm
+
     t0 = time.perf_counter()
     files = []
     jobs = [(n, f) for n in names for f in fmts]

@@ -322,7 +322,11 @@ class EndEffector:
     def from_dict(cls, data: dict[str, Any] | None, *, validate: bool = True) -> EndEffector:
         """Build from a nested mapping ``{section: {field: value}}``; missing fields take defaults."""
         data = dict(data or {})
-        data.pop("units", None)
+        units = data.pop("units", "mm")
+        if units not in ("mm", None):
+            # every length is built as millimetres: a file in other units would print at the wrong size
+            raise InvalidParameter(f"units must be mm (every length is in millimetres), got {units!r}; "
+                                   "convert the file's lengths to mm")
         unknown = sorted(set(data) - set(SECTIONS))
         if unknown:
             raise InvalidParameter(f"unknown parameter section {unknown[0]!r}; sections: {', '.join(SECTIONS)}")

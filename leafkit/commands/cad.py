@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import sys
+from pathlib import Path
 
 
 def _common(p) -> None:
@@ -39,7 +41,8 @@ def register(sub) -> None:
 
     pa = cad_sub.add_parser("params", help="print (or save) the parameters with the --set overrides applied (tray.radius: auto stays auto; cad check prints the radius it gives)")
     _common(pa)
-    pa.add_argument("--save", metavar="YAML", help="write them to this YAML file")
+    pa.add_argument("--save", metavar="YAML", help="write them to this YAML file (an existing one is kept unless --force)")
+    pa.add_argument("--force", action="store_true", help="replace --save's file if it exists")
     pa.set_defaults(func=run_params)
 
     parser.set_defaults(func=lambda args: _usage(parser))
@@ -110,6 +113,15 @@ def run_params(args) -> int:
 
     from leafkit.cad import params
 
+    if args.save:
+        from leafkit.errors import OutputError
+
+        target = Path(args.save)
+        if target.is_dir() or args.save.endswith(("/", os.sep)):
+            raise OutputError(f"cannot write {target}: it names a folder (name a file inside it, e.g. {target / 'my_effector.yaml'})")
+        if target.exists() and not args.force:
+            # most likely a parameter file of one's own, with comments that a rewrite would drop
+            raise OutputError(f"--save {target} already exists; pass --force to replace it, or name another file")
     p = _load(args)
     if args.save:
         params.save(p, args.save)
