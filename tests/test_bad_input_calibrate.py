@@ -536,3 +536,24 @@ def test_board_found_nowhere_explains_the_corner_count(boards, tmp_path, capsys)
     assert cli.main(["calibrate", "intrinsics", str(boards), "--board", "10x7", "--square", "0.025",
                      "--out", str(tmp_path / "c.yaml")]) == 2
     _one_error_line(capsys, "not found in any of the 6 views", "inner corners", "11x8 squares has 10x7")
+
+
+def test_synth_keeps_ones_own_board_photos_and_truth(tmp_path, capsys):
+    out = tmp_path / "boards"
+    assert cli.main(["calibrate", "synth", "--out", str(out), "--n", "3", "--seed", "1"]) == 0
+    assert cli.main(["calibrate", "synth", "--out", str(out), "--n", "2", "--seed", "2"]) == 0  # an earlier set: replaced
+    assert json.loads((out / "truth.json").read_text())["seed"] == 2
+    assert sorted(p.name for p in out.iterdir()) == ["board_000.png", "board_001.png", "truth.json"]
+    capsys.readouterr()
+    # real photographs named like the views, and a truth.json of one's own: refused, nothing changed
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "board_000.png").write_bytes(b"my photo")
+    assert cli.main(["calibrate", "synth", "--out", str(mine), "--n", "2"]) == 2
+    _one_error_line(capsys, "board_000.png", "another folder")
+    (mine / "truth.json").write_text('{"mine": true}')
+    (mine / "board_000.png").rename(mine / "board_009.png")  # beyond --n 2: not written, but truth.json is
+    assert cli.main(["calibrate", "synth", "--out", str(mine), "--n", "2"]) == 2
+    _one_error_line(capsys, "truth.json")
+    assert (mine / "truth.json").read_text() == '{"mine": true}' and (mine / "board_009.png").read_bytes() == b"my photo"
+    assert sorted(p.name for p in mine.iterdir()) == ["board_009.png", "truth.json"]

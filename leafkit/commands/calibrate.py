@@ -392,6 +392,18 @@ def run_synth(args) -> int:
         return name == "truth.json" or (m is not None and int(m.group(1)) < args.n)
 
     out = _check_out_dir(args.out, will_write)
+    if out.is_dir():
+        # only an earlier synthetic set is replaced: a truth.json or board_NNN.png of one's own (real
+        # photographs of the board) is refused before anything is rendered
+        earlier = _old_synth_views(out)
+        truth_is_ours = bool(earlier) or not (out / "truth.json").exists()
+        mine = sorted(q.name for q in out.iterdir() if q.is_file() and will_write(q.name)
+                      and q.name not in earlier and (q.name != "truth.json" or not truth_is_ours))
+        if mine:
+            raise OutputError(
+                f"--out {out} holds {', '.join(mine[:3])}{', ...' if len(mine) > 3 else ''}, which are not an earlier "
+                "'calibrate synth' set's: they would be replaced; name another folder"
+            )
     rng = np.random.default_rng(args.seed)
     truth = {
         "synthetic": True,
