@@ -416,9 +416,12 @@ def read_manifest(out: str | os.PathLike) -> dict[str, Any]:
     if not path.exists():
         raise DataNotFound(f"batch output {out}: {MANIFEST} is missing")
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise FileFormatError(f"batch manifest {path}: expected JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise FileFormatError(f"batch manifest {path}: expected a JSON object, got {type(doc).__name__}")
+    return doc
 
 
 def first_line(error: Any) -> str:

@@ -13,6 +13,7 @@ input (set ``LEAFKIT_DEBUG=1`` to see one).
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import json
 import os
@@ -86,6 +87,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_OK
+    except OSError as exc:
+        # a read-only or full disk under a write a command did not wrap itself: one line, not a traceback
+        if exc.errno not in _DISK_ERRNOS or os.environ.get("LEAFKIT_DEBUG"):
+            raise
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"leafkit {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+#: errors of the disk, not of leafkit, that the CLI reports in one line
+_DISK_ERRNOS = frozenset({errno.EROFS, errno.ENOSPC, errno.EDQUOT})
 
 
 def entry() -> None:  # console script

@@ -267,10 +267,12 @@ def run(
     """Run the selected notebooks in order, then rewrite status.json and index.html."""
     choice("--mode", mode, MODES)
     out = Path(out_dir or paths.reports_dir())
-    out.mkdir(parents=True, exist_ok=True)
-    chosen = select(list_notebooks(notebooks_dir), only)
+    chosen = select(list_notebooks(notebooks_dir), only)  # a mistyped --only creates no report folder
     if not chosen:
         raise DataNotFound(f"no notebooks found in {notebooks_dir or paths.notebooks_dir()}")
+    from leafkit.fsutil import make_dir
+
+    out = make_dir(out, "report folder")
     results = []
     from tqdm.auto import tqdm
 

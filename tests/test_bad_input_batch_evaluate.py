@@ -465,3 +465,15 @@ def test_batch_frame_whose_colour_image_is_not_the_rigs_size_fails_naming_both(t
     (row,) = batch.process_one(batch.FusionStep(boxes="truth"), ref)
     assert row["status"] == "failed"
     assert "colour image is 1280x720" in row["error"] and "640x480" in row["error"] and "camera_info" in row["error"]
+
+
+@pytest.mark.parametrize("text", ["[1, 2]", '"str"', "null", "\xff\xfe"])
+def test_a_manifest_that_is_not_an_object_is_one_error(tmp_path, text):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / batch.MANIFEST).write_bytes(text.encode("latin-1"))
+    with pytest.raises(FileFormatError, match=r"batch manifest .*expected (a JSON object|JSON)"):
+        batch.read_manifest(out)
+    with pytest.raises(FileFormatError):
+        batch._check_out(out, {"f": "good"}, resume=True)
+    assert (out / batch.MANIFEST).read_bytes() == text.encode("latin-1")  # left as it was

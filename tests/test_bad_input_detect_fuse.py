@@ -107,6 +107,20 @@ def test_malformed_checkpoints_are_file_format_errors(weights, tmp_path):
             Detector.load(path)
     with pytest.raises(FileFormatError, match="network description"):
         model_from_checkpoint(dict(state, sections=[{"type": "net"}, {"type": "convolutional"}]), "x.pt")
+    # a tampered input size or operating point: named with the file at load, not a MemoryError or
+    # a ValueError at the first frame
+    for change, match in (({"img_size": 10**6}, r"bad_size\.pt: img_size must be an integer from 32 to 4096"),
+                          ({"config": {"score_threshold": "high"}}, r"bad_conf\.pt: its configuration's score_threshold"),
+                          ({"config": {"score_threshold": 1.5}}, r"bad_conf\.pt: its configuration's score_threshold")):
+        path = tmp_path / ("bad_size.pt" if "img_size" in change else "bad_conf.pt")
+        torch.save(dict(state, **change), path)
+        with pytest.raises(FileFormatError, match=match):
+            Detector.load(path)
+    torch.save(dict(state, config={"score_threshold": 0.3}), tmp_path / "ok.pt")
+    from leafkit.detect.infer import operating_point
+
+    assert operating_point(Detector.load(tmp_path / "ok.pt").meta) == 0.3
+    assert main(["detect", "--weights", str(tmp_path / "bad_size.pt"), str(tmp_path / "none.png")]) == 2
 
 
 def test_labels_classes_and_yaml(toy, tmp_path):

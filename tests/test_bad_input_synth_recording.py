@@ -87,6 +87,27 @@ def test_ensure_dataset_checks_every_parameter_before_touching_the_folder(synth_
     assert _files(synth_copy) == before
 
 
+def test_a_rig_too_large_to_render_is_refused_at_once(synth_copy, tmp_path, capsys):
+    import dataclasses
+
+    from leafkit.camera import CameraModel
+    from leafkit.synth import ensure_dataset
+    from leafkit.synth.render import default_rig
+
+    rig = default_rig()
+    bad = dataclasses.replace(rig, color=CameraModel(rig.color.K, rig.color.dist, (1_000_000_000, 480)))
+    before = _files(synth_copy)
+
+    with pytest.raises(InvalidParameter, match=r"colour camera's 1000000000x480 px is too large to render"):
+        ensure_dataset(synth_copy, n=2, rig=bad, progress=False)
+    assert _files(synth_copy) == before
+    path = tmp_path / "rig.yaml"
+    bad.to_file(path)
+    assert _cli(["synth", "--n", "1", "--workers", "1", "--rig", str(path), "--out", str(tmp_path / "s")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "too large to render" in err[0] and not (tmp_path / "s").exists()
+
+
 def test_frame_seed_refuses_a_negative_seed():
     from leafkit.synth.dataset import frame_seed
 

@@ -84,6 +84,11 @@ def test_a_truth_file_without_leaves_is_not_one():
     with pytest.raises(FileFormatError, match="expected 'leaves'"):
         target_boxes({}, "truth of x")
     assert target_boxes({"leaves": []}).shape == (0, 4)  # a frame without leaves is fine
+    leaves = [{"box": [0, 0, 10, 10], "target": True}, {"box": [5, 5, 20, 20], "target": False}, {"box": [1, 1, 2, 2]}]
+    assert target_boxes({"leaves": leaves}).tolist() == [[0, 0, 10, 10], [1, 1, 2, 2]]  # no 'target': a target
+    for flag in ("yes", "false", 1, None):  # a string or a number is not a flag: "false" would read as true
+        with pytest.raises(FileFormatError, match=r"'target' must be true or false, got"):
+            target_boxes({"leaves": [{"box": [0, 0, 1, 1], "target": flag}]}, "truth of x")
 
 
 def test_an_own_table_is_not_compared_with_the_thesis(tmp_path, capsys, monkeypatch):

@@ -85,6 +85,30 @@ def test_cli_exit_codes(nbdir, tmp_path, monkeypatch, capsys):
     assert "02_bad failed at code cell 4" in err
     assert main(["reproduce", "--only", "nope", "--out", str(out)]) == 2
     assert "no such notebook" in capsys.readouterr().err
+    assert main(["reproduce", "--only", "nope", "--out", str(tmp_path / "new")]) == 2
+    assert not (tmp_path / "new").exists()  # a mistyped --only creates no report folder
+    capsys.readouterr()
+
+
+def test_a_read_only_or_full_disk_is_one_line(nbdir, tmp_path, monkeypatch, capsys):
+    import errno
+
+    monkeypatch.setenv("LEAFKIT_NOTEBOOKS", str(nbdir))
+
+    def read_only(*a, **k):
+        raise OSError(errno.EROFS, "Read-only file system", str(tmp_path / "r"))
+
+    monkeypatch.setattr(reproduce, "run_notebook", read_only)
+    assert main(["reproduce", "--only", "01", "--mode", "smoke", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"leafkit reproduce: error: Read-only file system: {tmp_path / 'r'}"]
+
+    def other(*a, **k):
+        raise OSError(errno.EIO, "Input/output error")  # not a disk-space or read-only error: a traceback
+
+    monkeypatch.setattr(reproduce, "run_notebook", other)
+    with pytest.raises(OSError, match="Input/output"):
+        main(["reproduce", "--only", "01", "--mode", "smoke", "--out", str(tmp_path / "r")])
 
 
 def test_report_kernels_show_no_frozen_progress_bars(tmp_path, monkeypatch):

@@ -187,6 +187,10 @@ def _conf(value) -> float:
     return v
 
 
+#: the largest side of a network input (a typing error, or a tampered checkpoint, of 10^6 would
+#: ask for terabytes; Darknet's own configurations stop at 1 280)
+MAX_INPUT = 4096
+
 #: the smallest side an image may have: below it letterboxing to the input square would
 #: shrink the other side to nothing (a 2 x 4000 strip at 320 px is 0.16 px tall)
 MIN_SIDE = 8
@@ -197,7 +201,11 @@ def operating_point(meta) -> float:
     configuration's ``score_threshold`` (``leafkit train`` stores it), else 0.5."""
     cfg = meta.get("config") if isinstance(meta, dict) else None
     value = cfg.get("score_threshold") if isinstance(cfg, dict) else None
-    return 0.5 if value is None else float(value)
+    if value is None:
+        return 0.5
+    if isinstance(value, bool):
+        raise InvalidParameter(f"its configuration's score_threshold must be a number in [0, 1], got {value!r}")
+    return float(number("its configuration's score_threshold", value, 0.0, 1.0))
 
 
 def check_image(image: np.ndarray, name: str = "image", min_side: int = MIN_SIDE) -> np.ndarray:
@@ -247,7 +255,7 @@ class Detector:
         conf_threshold = _conf(conf_threshold)
         iou_threshold = number("iou_threshold", iou_threshold, 0.0, 1.0, low_open=True)
         max_det = number("max_det", max_det, 1, integer=True)
-        img_size = input_size(model.img_size if img_size is None else img_size)
+        img_size = input_size(model.img_size if img_size is None else img_size, high=MAX_INPUT)
         if isinstance(names, str) or not all(isinstance(n, str) for n in names):
             raise InvalidParameter(f"names must be a list of class names, got {names!r}")
         self.device = resolve_device(device)
@@ -285,7 +293,12 @@ class Detector:
             except (TypeError, ValueError):
                 raise FileFormatError(f"weights file {path}: {key} {value!r} is not an integer") from None
         w, h = raw["img_size"], raw["img_height"]
-        kwargs.setdefault("img_size", w if w == h else (w, h))
+        try:
+            if "img_size" not in kwargs:
+                kwargs["img_size"] = input_size((w, h), high=MAX_INPUT)
+            operating_point(state)
+        except InvalidParameter as exc:
+            raise FileFormatError(f"weights file {path}: {exc}") from None
         kwargs.setdefault("names", state.get("names", ["leaf"]))
         if model.in_channels not in _INPUT_OF:
             raise FileFormatError(f"weights file {path}: its network takes {model.in_channels} input channels; a "

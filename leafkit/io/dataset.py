@@ -352,7 +352,11 @@ def target_boxes(truth: dict, where: str = "truth") -> np.ndarray:
     leaves = truth.get("leaves") if isinstance(truth, dict) else None  # a truth without 'leaves' is not one
     if not isinstance(leaves, list) or not all(isinstance(leaf, dict) and "box" in leaf for leaf in leaves):
         raise FileFormatError(f"{where}: expected 'leaves', a list of objects with a 'box' [x1, y1, x2, y2]")
-    leaves = [leaf for leaf in leaves if leaf.get("target", True)]
+    flags = [leaf.get("target", True) for leaf in leaves]
+    bad = [f for f in flags if not isinstance(f, bool)]
+    if bad:  # "yes" or "false" would read as true and fuse every leaf
+        raise FileFormatError(f"{where}: a leaf's 'target' must be true or false, got {bad[0]!r}")
+    leaves = [leaf for leaf, f in zip(leaves, flags, strict=True) if f]
     try:
         boxes = np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4)
     except (TypeError, ValueError):

@@ -46,6 +46,12 @@ def frame_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1, dtype=np.uint32)[0])
 
 
+#: Largest camera image the synthetic scenes render (per camera): 16 MP is 4x the D435i's largest
+#: colour mode (1920 x 1080); rendering holds several float arrays per pixel, so a mistyped
+#: image size (10^9 px wide) would otherwise exhaust memory instead of failing at once.
+MAX_RENDER_PIXELS = 16_000_000
+
+
 def _checked(n, seed, split, params, noise, rig, workers):
     """Every parameter of a dataset, checked before any file is touched -> (n, seed, split, params, rig, workers)."""
     from leafkit.camera import CameraRig
@@ -66,6 +72,11 @@ def _checked(n, seed, split, params, noise, rig, workers):
         rig = default_rig()
     if not isinstance(rig, CameraRig):
         raise InvalidParameter(f"rig must be a leafkit.camera.CameraRig, got {type(rig).__name__}")
+    for name, cam in (("colour", rig.color), ("depth", rig.depth)):
+        w, h = cam.size
+        if w * h > MAX_RENDER_PIXELS:  # a mistyped image size would exhaust memory while rendering
+            raise InvalidParameter(f"rig: the {name} camera's {w}x{h} px is too large to render "
+                                   f"(at most {MAX_RENDER_PIXELS / 1e6:g} megapixels a camera)")
     workers = number("workers (0 = one per CPU core)", workers, 0, integer=True)
     return n, seed, sp, params, rig, workers
 
