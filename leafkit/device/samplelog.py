@@ -81,13 +81,15 @@ def utc_now() -> str:
 
 
 def _is_label_sheet(path: Path) -> bool:
-    """The file's first line is the label sheet's header (an earlier ``export_csv``)."""
+    """The file's first line is a label sheet's header (an earlier ``export_csv``, also of a version
+    with other columns after the first six)."""
     try:
         with open(path, encoding="utf-8", newline="") as fh:
             first = fh.readline(4096)
     except (OSError, UnicodeDecodeError):
         return False
-    return first.rstrip("\r\n") == ",".join(EXPORT_COLUMNS)
+    head = first.rstrip("\r\n").split(",")
+    return head[:6] == list(EXPORT_COLUMNS[:6])
 
 
 class SampleLog:
