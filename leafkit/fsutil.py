@@ -98,6 +98,30 @@ def make_dir(path: str | os.PathLike, what: str = "output folder") -> Path:
     return path
 
 
+def check_out_file(out: str | os.PathLike, example: str, inputs=(), force: bool = False, option: str = "--out") -> Path:
+    """Refuse an output file (the command's ``option``) that cannot become a file, or that is one of
+    the ``inputs``, before any work.
+
+    ``atomic_path`` would refuse it too, but only after the work ran; a folder named as the
+    output, or a file where one of its folders should be, is a typing error worth one line at
+    once, and so is an output that would replace an input (a board image, the camera file).  An
+    existing file is kept unless ``force``: it is most likely an earlier result, or a file of
+    one's own, which a rerun would silently replace.  Nothing is created here.
+    """
+    text = os.fspath(out)
+    p = Path(text)
+    if not text or text.endswith(("/", os.sep)) or p.is_dir():
+        raise OutputError(f"cannot write {p}: it names a folder (name a file inside it, e.g. {p / example})")
+    check_dir_path(p.parent, f"folder of {p}")
+    if p.exists():
+        same = [q for q in inputs if Path(q).exists() and os.path.samefile(q, p)]
+        if same:
+            raise OutputError(f"{option} {p} is also an input ({same[0]}); it would be replaced: name another file")
+        if not force:
+            raise OutputError(f"{option} {p} already exists; pass --force to replace it, or name another file")
+    return p
+
+
 def check_dir_path(path: str | os.PathLike, what: str = "output folder") -> Path:
     """``path`` if it can be (or is) a folder: OutputError when it, or one of its parents, is a file.
 

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import os
 import sys
-from pathlib import Path
 
 
 def _common(p) -> None:
@@ -113,15 +111,10 @@ def run_params(args) -> int:
 
     from leafkit.cad import params
 
-    if args.save:
-        from leafkit.errors import OutputError
+    if args.save:  # an existing file is most likely one's own, with comments a rewrite would drop
+        from leafkit.fsutil import check_out_file
 
-        target = Path(args.save)
-        if target.is_dir() or args.save.endswith(("/", os.sep)):
-            raise OutputError(f"cannot write {target}: it names a folder (name a file inside it, e.g. {target / 'my_effector.yaml'})")
-        if target.exists() and not args.force:
-            # most likely a parameter file of one's own, with comments that a rewrite would drop
-            raise OutputError(f"--save {target} already exists; pass --force to replace it, or name another file")
+        check_out_file(args.save, "my_effector.yaml", force=args.force, option="--save")
     p = _load(args)
     if args.save:
         params.save(p, args.save)

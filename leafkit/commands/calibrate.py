@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 
 from leafkit.commands._args import nonneg_float, positive_float, positive_int, seed
+from leafkit.fsutil import check_out_file
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"}
 #: Largest image ``synth`` renders: rendering takes about 220 bytes of memory per pixel,
@@ -132,32 +132,6 @@ def _board(args, default: str, default_square: float):
     return Chessboard(cols, rows, square)
 
 
-def _check_out_file(out: str, example: str, inputs=(), force: bool = False) -> Path:
-    """Refuse an ``--out`` that cannot become a file, or that is one of the ``inputs``, before any work.
-
-    ``atomic_path`` would refuse it too, but only after the whole calibration ran; a folder
-    named as the output, or a file where one of its folders should be, is a typing error
-    worth one line at once, and so is an output that would replace an input (a board image,
-    the camera file).  An existing file is kept unless ``force``: it is most likely an earlier
-    calibration, which a rerun with another camera or board would silently replace.  Nothing is
-    created here.
-    """
-    from leafkit.errors import OutputError
-    from leafkit.fsutil import check_dir_path
-
-    p = Path(out)
-    if not out or out.endswith(("/", os.sep)) or p.is_dir():
-        raise OutputError(f"cannot write {p}: it names a folder (name a file inside it, e.g. {p / example})")
-    check_dir_path(p.parent, f"folder of {p}")
-    if p.exists():
-        same = [q for q in inputs if Path(q).exists() and os.path.samefile(q, p)]
-        if same:
-            raise OutputError(f"--out {p} is also an input ({same[0]}); it would be replaced: name another file")
-        if not force:
-            raise OutputError(f"--out {p} already exists; pass --force to replace it, or name another file")
-    return p
-
-
 def _check_out_dir(out: str, will_write) -> Path:
     """Refuse an output folder that is a file (or lies under one), or that holds a folder named
     like a file about to be written (``will_write(name)``), before anything is rendered or
@@ -238,7 +212,7 @@ def run_intrinsics(args) -> int:
 
     board = _board(args, "9x6", 0.025)
     images = _expand_images(args.images)
-    _check_out_file(args.out, "cam.yaml", images, force=args.force)
+    check_out_file(args.out, "cam.yaml", images, force=args.force)
     res = calibrate_intrinsics(
         [str(p) for p in images],
         board,
@@ -299,7 +273,7 @@ def run_extrinsic(args) -> int:
         raise InvalidParameter(
             f"--images and --clouds must pair up one per view, got {len(args.images)} images and {len(args.clouds)} clouds"
         )
-    _check_out_file(args.out, "T_lidar_to_camera.yaml", [args.camera, *args.images, *args.clouds], force=args.force)
+    check_out_file(args.out, "T_lidar_to_camera.yaml", [args.camera, *args.images, *args.clouds], force=args.force)
     # a missing file is a typing error: say so before detecting anything
     for what, items in (("image", args.images), ("point file", args.clouds)):
         for it in items:
