@@ -339,8 +339,8 @@ class SampleLog:
     def export_csv(self, out: str | os.PathLike, force: bool = False) -> int:
         """Write the label sheet as CSV (atomically); returns the number of samples.
 
-        An existing file is replaced when it is an earlier label sheet (its header is this one's:
-        exporting again after each run is the usual way), otherwise only with ``force``."""
+        An existing file is replaced when it is empty or an earlier label sheet (its header starts
+        as this one's: exporting again after each run is the usual way), otherwise only with ``force``."""
         from leafkit.fsutil import atomic_write
 
         target = Path(out)
