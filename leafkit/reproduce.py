@@ -170,7 +170,10 @@ def run_notebook(
     started = time.time()
     t0 = time.perf_counter()
     status, failed_cell, error = "ok", None, None
-    with atomic_path(target) as tmp, environ(KERNEL_ENV):  # a kernel copies this process's environment
+    # a kernel copies this process's environment; LEAFKIT_REPORTS points the notebook's own figures and
+    # metrics (leafkit.paths.reports_dir()) at out_dir too, so that `--out DIR` holds the whole report
+    kernel_env = {**KERNEL_ENV, "LEAFKIT_REPORTS": str(out_dir.resolve())}
+    with atomic_path(target) as tmp, environ(kernel_env):
         for attempt in range(1 + KERNEL_START_RETRIES):
             status, error = "ok", None
             try:

@@ -394,3 +394,21 @@ def test_a_page_that_cannot_be_written_is_a_failure_after_the_cells_ran(tmp_path
     assert "failed after its cells ran, writing its HTML page" in index
     assert "before its first code cell" not in index
     assert "template missing" in (out / "01_fine.html").read_text()  # the stand-in page says what went wrong
+
+
+def test_out_holds_the_figures_the_notebooks_write(tmp_path, monkeypatch):
+    """`--out DIR`: a notebook's own figures (written under leafkit.paths.reports_dir()) go to DIR too,
+    so that the index's links to them resolve, and nothing lands in the default reports folder."""
+    default = tmp_path / "default_reports"
+    monkeypatch.setenv("LEAFKIT_REPORTS", str(default))
+    d = tmp_path / "notebooks"
+    d.mkdir()
+    _nb(d / "01_fig.ipynb", ["from leafkit import paths\n"
+                             "f = paths.reports_dir() / 'figs' / 'a.txt'\n"
+                             "f.parent.mkdir(parents=True, exist_ok=True)\n"
+                             "f.write_text('figure')"])
+    out = tmp_path / "elsewhere"
+    res = reproduce.run(mode="smoke", out_dir=out, notebooks_dir=d, progress=False)
+    assert [r.ok for r in res] == [True]
+    assert (out / "figs" / "a.txt").read_text() == "figure"
+    assert not default.exists()
