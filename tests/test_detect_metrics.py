@@ -82,3 +82,43 @@ def test_all_point_against_explicit_integral():
 def test_mismatched_lengths_raise():
     with pytest.raises(InvalidParameter, match="same images"):
         evaluate_detections([BOX], [np.array([0.9])], [BOX, OTHER])
+
+
+def test_a_data_set_not_split_into_images_is_refused_not_read_row_by_row():
+    two = np.concatenate([BOX, OTHER])
+    # (2, 4) arrays without the per-image list: each row would have been one image, AP 0 instead of 1
+    with pytest.raises(InvalidParameter, match=r"pred_boxes\[0\] must be an \(N, 4\) array .*one array per image"):
+        evaluate_detections(two[::-1], np.array([0.9, 0.8]), two)
+    assert evaluate_detections([two[::-1]], [np.array([0.9, 0.8])], [two]).ap50 == 1.0
+
+
+@pytest.mark.parametrize("scores, match", [
+    ([np.array([0.9])], r"pred_scores\[0\] must be 2 finite scores"),  # would drop a box
+    ([np.array([0.9, 0.8, 0.7])], r"pred_scores\[0\] must be 2 finite scores"),
+    ([np.array([0.9, np.nan])], "NaN"),
+    ([["a", "b"]], "must be numbers"),
+])
+def test_one_score_per_box(scores, match):
+    two = np.concatenate([BOX, OTHER])
+    with pytest.raises(InvalidParameter, match=match):
+        evaluate_detections([two], scores, [two])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"iou_threshold": 50}, r"iou_threshold must be a number in \(0, 1\]"),  # a percentage: AP 0 before
+    ({"iou_threshold": 0}, "iou_threshold"), ({"iou_threshold": "0.5"}, "iou_threshold"),
+    ({"score_threshold": 25}, r"score_threshold must be a number in \[0, 1\]"),
+])
+def test_thresholds_are_fractions(kwargs, match):
+    with pytest.raises(InvalidParameter, match=match):
+        evaluate_detections([BOX], [np.array([0.9])], [BOX], **kwargs)
+
+
+def test_average_precision_wants_matching_fractions():
+    with pytest.raises(InvalidParameter, match="one value per ranked detection"):
+        average_precision([0.5, 1.0], [1.0])
+    with pytest.raises(InvalidParameter, match=r"recall must be fractions in \[0, 1\] \(not percentages\)"):
+        average_precision([50, 100], [100, 100])
+    with pytest.raises(InvalidParameter, match="precision"):
+        average_precision([0.5, 1.0], [np.nan, 1.0])
+    assert average_precision([0.5, 1.0], [1.0, 1.0]) == 1.0

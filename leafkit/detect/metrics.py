@@ -37,8 +37,20 @@ def average_precision(recall: np.ndarray, precision: np.ndarray) -> float:
     -------
     AP in [0, 1].  With no detections (K == 0) AP is 0.
     """
-    recall = np.asarray(recall, dtype=float)
-    precision = np.asarray(precision, dtype=float)
+    from leafkit.errors import InvalidParameter
+
+    try:
+        recall = np.asarray(recall, dtype=float).reshape(-1)
+        precision = np.asarray(precision, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InvalidParameter("recall and precision must be sequences of numbers") from None
+    if recall.shape != precision.shape:
+        raise InvalidParameter(f"recall and precision must have one value per ranked detection each, got "
+                               f"{recall.size} and {precision.size}")
+    for name, v in (("recall", recall), ("precision", precision)):
+        if not (np.isfinite(v).all() and (v >= 0).all() and (v <= 1).all()):
+            raise InvalidParameter(f"{name} must be fractions in [0, 1] (not percentages), got values from "
+                                   f"{np.nanmin(v) if v.size else 0:g} to {np.nanmax(v) if v.size else 0:g}")
     if recall.size == 0:
         return 0.0
     # Sentinels: recall runs from 0 to the last value, precision envelope ends at 0.
@@ -91,6 +103,25 @@ class DetectionMetrics:
         }
 
 
+def _boxes(b, name: str) -> np.ndarray:
+    """One image's boxes as (N, 4) finite xyxy; InvalidParameter naming ``name`` otherwise (a flat array
+    of 4 per row passed for a whole data set, without the per-image list, would read each row as an image)."""
+    from leafkit.errors import InvalidParameter
+
+    try:
+        a = np.asarray(b, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidParameter(f"{name} must be an (N, 4) array of xyxy boxes") from None
+    if a.size == 0:
+        return a.reshape(0, 4)
+    if a.ndim != 2 or a.shape[1] != 4:
+        raise InvalidParameter(f"{name} must be an (N, 4) array of xyxy boxes, got shape {a.shape} (one array per "
+                               "image, in a list)")
+    if not np.isfinite(a).all():
+        raise InvalidParameter(f"{name} holds NaN or inf")
+    return a
+
+
 def match_detections(
     pred_boxes: Sequence[np.ndarray],
     pred_scores: Sequence[np.ndarray],
@@ -110,25 +141,30 @@ def match_detections(
     -------
     scores (K,) sorted decreasing, tp (K,) bool, total number of ground-truth boxes.
     """
-    if not (len(pred_boxes) == len(pred_scores) == len(gt_boxes)):
-        from leafkit.errors import InvalidParameter
+    from leafkit.errors import InvalidParameter, number
 
+    iou_threshold = number("iou_threshold", iou_threshold, 0.0, 1.0, low_open=True)
+    if not (len(pred_boxes) == len(pred_scores) == len(gt_boxes)):
         raise InvalidParameter(
             f"predictions and ground truth must cover the same images, got {len(pred_boxes)} box sets, "
             f"{len(pred_scores)} score sets and {len(gt_boxes)} ground-truth sets"
         )
+    pbs = [_boxes(b, f"pred_boxes[{i}]") for i, b in enumerate(pred_boxes)]
+    gbs = [_boxes(b, f"gt_boxes[{i}]") for i, b in enumerate(gt_boxes)]
     records = []  # (score, image index, detection index)
     for i, s in enumerate(pred_scores):
-        s = np.asarray(s, dtype=float).reshape(-1)
+        try:
+            s = np.asarray(s, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise InvalidParameter(f"pred_scores[{i}] must be numbers, one per box") from None
+        if s.size != len(pbs[i]) or not np.isfinite(s).all():
+            raise InvalidParameter(f"pred_scores[{i}] must be {len(pbs[i])} finite scores, one per box of pred_boxes[{i}], "
+                                   f"got {s.size}{'' if np.isfinite(s).all() else ' with NaN or inf'}")
         records.extend((float(v), i, j) for j, v in enumerate(s))
     # Sort by score, ties by image then detection index, so the result never depends on hash order.
     records.sort(key=lambda r: (-r[0], r[1], r[2]))
-    ious = []
-    for pb, gb in zip(pred_boxes, gt_boxes, strict=True):
-        pb = np.asarray(pb, dtype=float).reshape(-1, 4)
-        gb = np.asarray(gb, dtype=float).reshape(-1, 4)
-        ious.append(_iou_matrix(pb, gb) if len(pb) and len(gb) else np.zeros((len(pb), len(gb))))
-    matched = [np.zeros(np.asarray(g).reshape(-1, 4).shape[0], dtype=bool) for g in gt_boxes]
+    ious = [_iou_matrix(pb, gb) if len(pb) and len(gb) else np.zeros((len(pb), len(gb))) for pb, gb in zip(pbs, gbs)]
+    matched = [np.zeros(len(g), dtype=bool) for g in gbs]
     tp = np.zeros(len(records), dtype=bool)
     for k, (_, i, j) in enumerate(records):
         row = ious[i][j] if ious[i].shape[1] else np.zeros(0)
@@ -156,6 +192,9 @@ def evaluate_detections(
     detections (a low confidence cut such as 0.001) so the curve reaches its
     full recall; the operating point is applied here.
     """
+    from leafkit.errors import number
+
+    score_threshold = number("score_threshold", score_threshold, 0.0, 1.0)
     scores, tp, n_gt = match_detections(pred_boxes, pred_scores, gt_boxes, iou_threshold)
     ctp = np.cumsum(tp)
     cfp = np.cumsum(~tp)
