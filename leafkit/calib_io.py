@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from leafkit.camera import DIST_NAMES, CameraModel, CameraRig, is_rigid
+from leafkit.camera import DIST_NAMES, MAX_RIG_BASELINE_M, CameraModel, CameraRig, is_rigid
 from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
 
 __all__ = [
@@ -623,10 +623,6 @@ def write_transform(
 
 
 _RIG_FORMAT = "leafkit-rig/1"
-
-#: Largest distance (m) between a rig's colour and depth cameras read from a file; a farther
-#: translation is taken to be in millimetres (a D435i's 15 mm baseline written as 15).
-MAX_RIG_BASELINE_M = 1.0
 
 
 def _check_baseline(p: Path, field: str, T: np.ndarray) -> None:

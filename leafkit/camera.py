@@ -619,6 +619,11 @@ def rotation_angle_deg(R1: Any, R2: Any | None = None) -> float:
 
 
 # ---------------------------------------------------------------------- rig
+#: Largest distance (m) between a rig's colour and depth cameras; a farther translation is taken to be
+#: in millimetres (a D435i's 15 mm baseline written as 15).
+MAX_RIG_BASELINE_M = 1.0
+
+
 @dataclass(frozen=True, eq=False)
 class CameraRig:
     """A colour camera and a depth camera with the rigid transform between them.
@@ -641,6 +646,12 @@ class CameraRig:
         T = _check_T(self.T_depth_to_color, "T_depth_to_color")
         if not is_rigid(T, atol=1e-5):
             raise InvalidParameter("T_depth_to_color must be a rigid transform (orthonormal rotation, det +1)")
+        dist = float(np.linalg.norm(T[:3, 3]))
+        if dist > MAX_RIG_BASELINE_M:  # a D435i's 15 mm baseline written as 15: every depth point misplaced
+            raise InvalidParameter(
+                f"T_depth_to_color's translation {np.round(T[:3, 3], 6).tolist()} puts the cameras {dist:g} m apart "
+                f"(more than {MAX_RIG_BASELINE_M:g} m); the translation is in metres (millimetres / 1000?)"
+            )
         T.setflags(write=False)
         object.__setattr__(self, "T_depth_to_color", T)
 

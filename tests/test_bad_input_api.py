@@ -259,3 +259,13 @@ def test_targets_take_numpy_coordinates_and_point_clouds_read_only_their_header(
     path = pointclouds.write_point_cloud(tmp_path / "big.ply", pts)
     monkeypatch.setattr(type(path), "read_bytes", lambda self: pytest.fail("the whole file was read in Python"))
     assert np.allclose(pointclouds.read_point_cloud(path).points, pts)
+
+
+def test_a_rig_with_its_translation_in_millimetres_is_refused(tmp_path):
+    rig = CameraRig.thesis_d435i()
+    T = np.array(rig.T_depth_to_color)
+    T[:3, 3] *= 1000  # the D435i's 15 mm written as 15: every depth point 15 m off, fuse would find none
+    with pytest.raises(InvalidParameter, match=r"puts the cameras 14\.78\d* m apart .*millimetres / 1000"):
+        CameraRig(rig.color, rig.depth, T)
+    T[:3, 3] /= 1000
+    assert np.allclose(CameraRig(rig.color, rig.depth, T).T_depth_to_color, rig.T_depth_to_color)
