@@ -42,6 +42,11 @@ def test_fuse_refuses_depth_in_the_wrong_unit_or_type(frame):
     ({"boxes": [[1, 2, 3, "a"]]}, "array of xyxy pixel numbers"),
     ({"workers": 2.7}, "workers must be an integer"),
     ({"workers": "a"}, "workers must be an integer"),
+    ({"reference": "y"}, "reference must be a direction of 3 finite numbers"),
+    ({"reference": (0, 0, 0)}, "reference must be a direction"),
+    ({"random_state": -1}, "random_state must be an integer"),
+    ({"random_state": "a"}, "random_state must be an integer"),
+    ({"max_components": 8.5}, "max_components must be an integer"),
 ])
 def test_fuse_names_bad_arguments(frame, kwargs, needle):
     from leafkit.fusion import fuse
@@ -51,6 +56,18 @@ def test_fuse_names_bad_arguments(frame, kwargs, needle):
     with pytest.raises(InvalidParameter) as ei:
         fuse(args.pop("depth"), args.pop("boxes"), args.pop("rig"), **args)
     assert needle in str(ei.value)
+
+
+def test_whole_float_counts_and_an_array_reference_are_taken(frame):
+    from leafkit.fusion import FusionParams, fuse
+
+    p = FusionParams(fit_samples=2000.0, max_components=8.0, reference=np.array([0, 1, 0]))
+    assert (p.fit_samples, p.max_components, p.reference) == (2000, 8, (0.0, 1.0, 0.0))
+    assert isinstance(p.fit_samples, int) and p == FusionParams()  # the defaults, spelt otherwise
+    f, boxes, rig = frame
+    a = fuse(f.depth_mm, boxes, rig, fit_samples=2000.0)  # numpy took 2000.0 as a count and failed before
+    b = fuse(f.depth_mm, boxes, rig)
+    assert [e.angles_deg.tolist() for e in a] == [e.angles_deg.tolist() for e in b]
 
 
 def test_fuse_takes_one_box_and_params_as_a_dict(frame):

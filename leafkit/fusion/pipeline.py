@@ -100,7 +100,9 @@ class FusionParams:
     def __post_init__(self):
         # every setting is checked here (the dataclass is frozen), so fuse and estimate_leaf need not
         def num(name, low=0.0, high=math.inf, **kw):
-            number(f"fusion parameter {name}", getattr(self, name), low, high, **kw)
+            v = number(f"fusion parameter {name}", getattr(self, name), low, high, **kw)
+            if kw.get("integer") and v is not None:  # 2000.0 is kept as 2000: numpy wants an int as a count
+                object.__setattr__(self, name, v)
 
         if self.max_depth != math.inf:  # inf: no depth limit
             num("max_depth", low_open=True)
@@ -127,6 +129,16 @@ class FusionParams:
             raise InvalidParameter(f"fusion parameter normals must be 'window' or 'radius', got {self.normals!r}")
         if self.component_angle not in ("median", "mean"):
             raise InvalidParameter(f"fusion parameter component_angle must be 'median' or 'mean', got {self.component_angle!r}")
+        num("random_state", 0, 2**32 - 1, integer=True)
+        ref = self.reference
+        try:
+            r = np.asarray(ref, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            r = np.zeros(0)
+        if isinstance(ref, str | bytes) or r.size != 3 or not np.isfinite(r).all() or not np.linalg.norm(r) > 0:
+            raise InvalidParameter(f"fusion parameter reference must be a direction of 3 finite numbers, not all 0 "
+                                   f"(e.g. (0, 1, 0)), got {ref!r}")
+        object.__setattr__(self, "reference", tuple(float(v) for v in r))
 
     def replace(self, **kw: Any) -> FusionParams:
         d = asdict(self)
