@@ -50,6 +50,7 @@ def test_plain_target_lists_still_read_and_bad_items_are_named():
                         ([{}, {"leaf_angle_deg": "12"}], "item 1: leaf angle"),
                         ([{"grasp": [0, 1]}], "grasp point must be [x, y, z]"),
                         ([{"grasp": [0, float("nan"), 1]}], "grasp point must be [x, y, z]"),
+                        ([{"grasp": [120, -40, 650]}], "in metres, each within 10 m"),  # millimetres
                         ([3], "item 0 is int, not an object"),
                         ({"leaves": 3}, "'leaves' must be a list of objects"),
                         ("x", "expected a JSON list or a fusion result object")]:

@@ -39,12 +39,35 @@ def test_one_live_sample_per_hole(tmp_path):
     log.confirm(sid2)
     with pytest.raises(InvalidParameter, match="stored"):
         log.confirm(sid2)
-    with pytest.raises(InvalidParameter, match="hole must be 1..20"):
+    with pytest.raises(InvalidParameter, match="hole must be an integer from 1 to 20"):
         log.intent(run, 21, OK)
     # the database itself refuses a duplicate, whoever writes it
     with pytest.raises(sqlite3.IntegrityError):
         log.db.execute("INSERT INTO samples(run, hole, utc, gps_state, status) VALUES (?, 3, 'x', 'none', 'stored')",
                        (run,))
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda log, run: log.open_run("sim://", 2, 40), "holes must be an integer from 1 to 32"),
+    (lambda log, run: log.open_run("sim://", 2.5, 20), "tray must be an integer"),
+    (lambda log, run: log.intent(run, 2.7, OK), "hole must be an integer"),  # int() made it hole 2
+    (lambda log, run: log.intent(run, "x", OK), "hole must be an integer"),
+    (lambda log, run: log.intent(run, 4, None), r"fix must be a leafkit\.device\.gps\.Fix"),
+    (lambda log, run: log.intent(run, 4, Fix(state="bogus")), "fix state must be one of ok, stale, none"),
+    (lambda log, run: log.intent(run, 4, OK, grasp=(120, -40, 650)), r"in metres.*millimetres / 1000"),
+    (lambda log, run: log.intent(run, 4, OK, grasp=(0.1, "a", 0.3)), "grasp point must be"),
+    (lambda log, run: log.intent(run, 4, OK, leaf_angle_deg=400), r"leaf_angle_deg must be a number in \[0, 180\]"),
+])
+def test_what_the_log_would_store_wrongly_is_refused(tmp_path, call, match):
+    log = SampleLog(tmp_path / "s.sqlite")
+    run = log.open_run("sim://", 1, 20)["id"]
+    with pytest.raises(InvalidParameter, match=match):
+        call(log, run)
+    # nothing was written, and the log still takes a good sample at that hole
+    assert log.samples() == [] and [r["id"] for r in log.runs()] == [run]
+    sid = log.intent(run, 4, OK, grasp=(0.12, -0.04, 0.65), leaf_angle_deg=12.5)
+    row = log.samples()[0]
+    assert row["id"] == sid and row["hole"] == 4 and (row["grasp_x"], row["leaf_angle_deg"]) == (0.12, 12.5)
 
 
 def test_open_run_follows_the_device_tray(tmp_path):

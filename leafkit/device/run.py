@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 from leafkit.device import protocol as P
 from leafkit.device.gps import Fix
 from leafkit.device.link import DeviceRefused, EndEffector, Status, TrayFull
-from leafkit.device.samplelog import SampleLog, utc_now
+from leafkit.device.samplelog import MAX_GRASP_M, SampleLog, utc_now
 from leafkit.errors import DeviceError, InvalidParameter, is_real, number
 
 TRAY_FULL_MESSAGE = "tray full: fit a new tray"
@@ -40,8 +40,9 @@ class Target:
         if self.grasp is not None:
             g = self.grasp
             if (isinstance(g, (str, bytes)) or not hasattr(g, "__len__") or len(g) != 3
-                    or any(not is_real(v) or not math.isfinite(v) for v in g)):
-                raise InvalidParameter(f"grasp point must be [x, y, z] in metres, got {g!r}")
+                    or any(not is_real(v) or not math.isfinite(v) or abs(v) > MAX_GRASP_M for v in g)):
+                raise InvalidParameter(f"grasp point must be [x, y, z] in metres, each within {MAX_GRASP_M:g} m of the "
+                                       f"camera, got {g!r}")
             self.grasp = tuple(float(v) for v in g)
 
     @classmethod

@@ -28,11 +28,12 @@ from __future__ import annotations
 
 import csv
 import datetime as dt
+import math
 import os
 import sqlite3
 from pathlib import Path
 
-from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, number
 
 SCHEMA_VERSION = 1
 STATUSES = ("intent", "stored", "flagged", "aborted")
@@ -69,6 +70,11 @@ CREATE UNIQUE INDEX IF NOT EXISTS one_live_sample_per_hole ON samples(run, hole)
   WHERE status IN ('intent', 'stored', 'flagged');
 CREATE INDEX IF NOT EXISTS samples_by_run ON samples(run, status);
 """
+
+#: the log's own limits (its CHECK constraints) and a sanity bound on a grasp point, camera frame
+MAX_HOLES = 32
+GPS_STATES = ("ok", "stale", "none")
+MAX_GRASP_M = 10.0
 
 EXPORT_COLUMNS = ("label", "run", "tray", "hole", "status", "utc", "lat", "lon", "alt", "fix_quality", "gps_state",
                   "gps_age_s", "gps_utc", "sats", "hdop", "leaf_angle_deg", "grasp_x_m", "grasp_y_m", "grasp_z_m",
@@ -238,8 +244,10 @@ class SampleLog:
             if run["tray"] == tray and run["holes"] == holes:
                 return run
             self.close_run(run["id"], f"device reports tray {tray}")
+        tray = number("tray", tray, 1, integer=True)
+        holes = number("holes", holes, 1, MAX_HOLES, integer=True)  # the log's own CHECK, as one clear line
         cur = self.db.execute("INSERT INTO runs(device, tray, holes, started_utc, synthetic) VALUES (?, ?, ?, ?, ?)",
-                              (device, int(tray), int(holes), utc_now(), int(bool(synthetic))))
+                              (device, tray, holes, utc_now(), int(bool(synthetic))))
         self._checkpoint()
         return self.run(cur.lastrowid)
 
@@ -268,18 +276,30 @@ class SampleLog:
         holes = self._holes.get(run_id)
         if holes is None:
             holes = self._holes[run_id] = self.run(run_id)["holes"]
-        if not 1 <= int(hole) <= holes:
-            raise InvalidParameter(f"hole must be 1..{holes}, got {hole!r}")
-        g = (None, None, None) if grasp is None else tuple(float(v) for v in grasp)
-        if len(g) != 3:
-            raise InvalidParameter(f"grasp point must be (x, y, z) in metres, got {grasp!r}")
+        hole = number("hole", hole, 1, holes, integer=True)  # 2.7 is not a hole (int() made it 2)
+        if fix is None or not hasattr(fix, "state"):
+            raise InvalidParameter(f"fix must be a leafkit.device.gps.Fix (Fix.missing() without a GPS), got {fix!r}")
+        if fix.state not in GPS_STATES:
+            raise InvalidParameter(f"fix state must be one of {', '.join(GPS_STATES)}, got {fix.state!r}")
+        if leaf_angle_deg is not None:  # a rolling angle (thesis: degrees to the vertical, 0..180)
+            leaf_angle_deg = number("leaf_angle_deg", leaf_angle_deg, 0.0, 180.0)
+        if grasp is None:
+            g = (None, None, None)
+        else:
+            try:
+                g = tuple(float(v) for v in grasp)
+            except (TypeError, ValueError):
+                g = ()
+            if len(g) != 3 or not all(math.isfinite(v) and abs(v) <= MAX_GRASP_M for v in g):
+                raise InvalidParameter(f"grasp point must be (x, y, z) in metres, each within {MAX_GRASP_M:g} m of the "
+                                       f"camera, got {grasp!r} (millimetres / 1000?)")
         try:
             cur = self.db.execute(
                 "INSERT INTO samples(run, hole, utc, lat, lon, alt, fix_quality, gps_state, gps_age_s, gps_utc, sats, hdop,"
                 " leaf_angle_deg, grasp_x, grasp_y, grasp_z, status, target)"
                 " VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?, 'intent', ?)",
                 (run_id, int(hole), utc or utc_now(), fix.lat, fix.lon, fix.alt, fix.quality, fix.state, fix.age_s,
-                 fix.gps_utc, fix.sats, fix.hdop, None if leaf_angle_deg is None else float(leaf_angle_deg), *g,
+                 fix.gps_utc, fix.sats, fix.hdop, leaf_angle_deg, *g,
                  target))
         except sqlite3.IntegrityError:
             raise InvalidParameter(f"run {run_id} already has a sample at hole {hole}") from None
