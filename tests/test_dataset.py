@@ -89,6 +89,9 @@ def test_bad_inputs_name_the_input(tmp_path):
         layout.read_depth_png(tmp_path / "d.png")
     with pytest.raises(DataNotFound, match="nothing"):
         list(layout.iter_frames(tmp_path / "nothing"))
+    for bad in (-1, 1.5, "2"):  # -1 gave all frames but the last
+        with pytest.raises(InvalidParameter, match="limit must be an integer >= 0"):
+            list(layout.iter_frames(tmp_path, "train", limit=bad))
 
 
 @pytest.mark.parametrize("kwargs, needle", [

@@ -319,3 +319,11 @@ def test_per_frame_access(kind, db3, tmp_path):
         assert fr["rig"].depth.size == (W, H)
     with pytest.raises(InvalidParameter, match="frame index"):
         recording.read_frame(path, N_FRAMES)
+    for bad in (1.5, -1, "x"):  # 1.5 read frame 1 and -1 the last one before
+        with pytest.raises(InvalidParameter, match=r"frame index must be an integer in \[0, "):
+            recording.read_frame(path, bad)
+    rec = open_recording(path)
+    assert [f.index for f in rec.frames(limit=2)] == [0, 1]
+    for kw in ({"limit": -1}, {"limit": "2"}, {"every": 1.5}):  # limit -1 gave every frame but the last
+        with pytest.raises(InvalidParameter, match="limit|every"):
+            list(rec.frames(**kw))

@@ -297,6 +297,9 @@ def read_frame(root: str | PathLike, split: str, name: str) -> FrameRecord:
 
 def iter_frames(root: str | PathLike, split: str = "train", limit: int | None = None) -> Iterator[FrameRecord]:
     """Iterate the frames of a split in name order (``limit`` = at most that many)."""
+    from leafkit.errors import number
+
+    limit = number("limit", limit, 0, integer=True, none=True)  # -1 would have meant all but the last
     root = Path(root)
     if not root.is_dir():
         raise DataNotFound(f"dataset folder {root} does not exist")

@@ -564,9 +564,12 @@ class Recording:
     def frame(self, index: int, max_dt: float = 0.02) -> RecordedFrame:
         """The ``index``-th depth/colour pair (random access; see :meth:`pairs`)."""
         pairs = self.pairs(max_dt)
-        if not 0 <= int(index) < len(pairs):
-            raise InvalidParameter(f"frame index must be in [0, {len(pairs)}) for recording {self.path}, got {index}")
-        i, j, td, tc = pairs[int(index)]
+        try:  # 1.7 is not a frame (int() made it frame 1), nor is "x"
+            index = number("frame index", index, 0, len(pairs) - 1, integer=True)
+        except InvalidParameter:
+            raise InvalidParameter(f"frame index must be an integer in [0, {len(pairs)}) for recording {self.path}, "
+                                   f"got {index!r}") from None
+        i, j, td, tc = pairs[index]
         d, c = self.depth_stream, self.color_stream
         src = self._src
         depth = self._decode_image(d, src.message_at(d.topic, *self._logs[d.topic][i]), i)
@@ -604,8 +607,8 @@ class Recording:
         recording whose header clock jumped back then holds no run of decoded frames in memory
         waiting for an earlier one (``extract`` reads so).
         """
-        if every < 1:
-            raise InvalidParameter(f"every must be >= 1, got {every}")
+        every = number("every", every, 1, integer=True)
+        limit = number("limit", limit, 0, integer=True, none=True)  # -1 would have meant all but the last
         d, c = self.depth_stream, self.color_stream
         if d is None or c is None:
             raise FileFormatError(
@@ -614,7 +617,7 @@ class Recording:
             )
         pairs = self.pairs(max_dt)[::every]
         if limit is not None:
-            pairs = pairs[: int(limit)]
+            pairs = pairs[:limit]
         want_d = {p[0]: k for k, p in enumerate(pairs)}
         want_c = {p[1]: k for k, p in enumerate(pairs)}
         got_d: dict[int, np.ndarray] = {}
