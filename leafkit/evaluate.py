@@ -663,10 +663,10 @@ def _truth_leaves(truth: Any, targets_only: bool, where: str = "") -> list[Mappi
     leaves = truth.get("leaves") if isinstance(truth, Mapping) else truth
     if leaves is None or isinstance(leaves, str | bytes | Mapping) or not isinstance(leaves, Iterable):
         raise FileFormatError(f"{at}truth: expected a mapping with a 'leaves' list, found {type(leaves).__name__}")
+    leaves = list(leaves)
+    check_truth({"leaves": leaves}, f"{at}truth")  # each box, segment angle and flag, before any is used
     out = []
-    for i, leaf in enumerate(leaves):
-        if not isinstance(leaf, Mapping) or "box" not in leaf or "segments" not in leaf:
-            raise FileFormatError(f"{at}truth leaf {i}: expected keys 'box' and 'segments', found {leaf!r:.80}")
+    for leaf in leaves:
         if targets_only and not leaf.get("target", True):
             continue
         out.append(leaf)
@@ -698,15 +698,17 @@ def check_truth(truth: Any, where: str = "truth") -> Mapping[str, Any]:
         if not isinstance(leaf, Mapping) or "box" not in leaf or "segments" not in leaf:
             raise FileFormatError(f"{where}: leaf {i}: expected keys 'box' and 'segments', found {leaf!r:.80}")
         box = leaf["box"]
-        if not isinstance(box, list | tuple) or len(box) != 4 or not all(is_number(v) for v in box):
+        if not isinstance(box, list | tuple | np.ndarray) or len(box) != 4 or not all(is_number(v) for v in box):
             raise FileFormatError(
                 f"{where}: leaf {i}: 'box' must be 4 finite numbers [x1, y1, x2, y2], found {box!r:.80}"
             )
         for key, none in (("distance_m", True), ("visible_fraction", False)):
             if key in leaf and not is_number(leaf[key], none):
                 raise FileFormatError(f"{where}: leaf {i}: {key!r} must be a number, found {leaf[key]!r:.40}")
+        if not isinstance(leaf.get("target", True), bool):  # "false" would read as true
+            raise FileFormatError(f"{where}: leaf {i}: 'target' must be true or false, found {leaf['target']!r:.40}")
         segs = leaf["segments"]
-        if not isinstance(segs, list):
+        if not isinstance(segs, list | tuple):
             raise FileFormatError(f"{where}: leaf {i}: 'segments' must be a list, found {type(segs).__name__}")
         for j, sg in enumerate(segs):
             if not isinstance(sg, Mapping) or not is_number(sg.get("rolling_angle_deg")):

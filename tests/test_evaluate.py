@@ -245,8 +245,18 @@ def test_match_frame_counts_everything():
 def test_match_frame_input_errors():
     with pytest.raises(InvalidParameter, match="one per box"):
         evaluate.match_frame([], [[0, 0, 1, 1]], _truth())
-    with pytest.raises(FileFormatError, match="truth leaf 0"):
+    with pytest.raises(FileFormatError, match="truth: leaf 0"):
         evaluate.match_frame([], np.zeros((0, 4)), {"leaves": [{"box": [0, 0, 1, 1]}]})
+    # what leaked a ValueError, KeyError or TypeError from inside, or read "false" as true
+    for leaf, needle in (({"box": [0, 10, 10], "segments": []}, "'box' must be 4 finite numbers"),
+                         ({"box": [0, 0, 1, 1], "segments": [{"n_pixels": 5}]}, "segment 0: expected a finite 'rolling_angle_deg'"),
+                         ({"box": [0, 0, 1, 1], "segments": None}, "'segments' must be a list"),
+                         ({"box": [0, 0, 1, 1], "segments": [], "target": "false"}, "'target' must be true or false")):
+        with pytest.raises(FileFormatError, match="frame f: truth: leaf 0[:,] " + needle):
+            evaluate.match_frame([], np.zeros((0, 4)), {"leaves": [leaf]}, frame="f")
+    # a box as a numpy row (a truth built in Python) is a box
+    fm = evaluate.match_frame([], np.zeros((0, 4)), {"leaves": [{"box": np.array([0, 0, 1, 1.0]), "segments": []}]})
+    assert fm is not None
 
 
 def test_summary_of_nothing_matched():
