@@ -77,12 +77,38 @@ def punch_force(
     Broadcasts over numpy arrays (for sensitivity studies); scalars are validated.
     """
     positive("pi", pi)
-    if np.ndim(diameter_m) == 0 and np.ndim(thickness_m) == 0 and np.ndim(pss_pa) == 0:
-        d = positive("sample diameter", diameter_m, "m")
-        t = positive("leaf thickness", thickness_m, "m")
-        s = positive("PSS", pss_pa, "Pa")
+    d = _inputs("sample diameter", diameter_m, "m")
+    t = _inputs("leaf thickness", thickness_m, "m")
+    s = _inputs("PSS", pss_pa, "Pa")
+    if np.ndim(d) == 0 and np.ndim(t) == 0 and np.ndim(s) == 0:
         return _finite_result("punch force", pi * d * t * s, "N")
-    return pi * np.asarray(diameter_m) * np.asarray(thickness_m) * np.asarray(pss_pa)
+    return pi * d * t * s
+
+
+#: Largest lengths the sizing equations take, in metres: a punch, a leaf and a tray of a field robot
+#: are far below them, so a larger value is a length in millimetres (15 for a 15 mm punch: 32 kN).
+MAX_LENGTH_M = {"sample diameter": 0.5, "leaf thickness": 0.01, "tray radius": 2.0}
+
+
+def _inputs(name: str, value, unit: str = ""):
+    """``value`` (a number or an array) checked finite and > 0, and for a length below its bound;
+    a float for a number, a float array otherwise."""
+    high = MAX_LENGTH_M.get(name)
+    hint = f" of at most {high:g} m (a length in millimetres / 1000?)" if high is not None else ""
+    if np.ndim(value) == 0:
+        v = positive(name, value, unit)
+        if high is not None and v > high:
+            raise InvalidParameter(f"{name} must be a length in metres{hint}, got {value!r} m")
+        return v
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidParameter(f"{name} must be positive numbers{f' ({unit})' if unit else ''}, got {value!r:.60}") from None
+    if not (np.isfinite(a).all() and (a > 0).all()):
+        raise InvalidParameter(f"{name} must be positive finite numbers{f' ({unit})' if unit else ''}, got {value!r:.60}")
+    if high is not None and (a > high).any():
+        raise InvalidParameter(f"{name} must be lengths in metres{hint}, got up to {a.max():g} m")
+    return a
 
 
 def _finite_result(name: str, value: float, unit: str) -> float:
@@ -107,12 +133,12 @@ def tray_torque(
     Broadcasts over numpy arrays.
     """
     positive("g", g, "m/s^2")
-    if np.ndim(friction) == 0 and np.ndim(mass_kg) == 0 and np.ndim(radius_m) == 0:
-        mu = positive("friction coefficient", friction)
-        m = positive("tray mass", mass_kg, "kg")
-        r = positive("tray radius", radius_m, "m")
+    mu = _inputs("friction coefficient", friction)
+    m = _inputs("tray mass", mass_kg, "kg")
+    r = _inputs("tray radius", radius_m, "m")
+    if np.ndim(mu) == 0 and np.ndim(m) == 0 and np.ndim(r) == 0:
         return _finite_result("tray torque", 2.0 / 3.0 * mu * m * g * r, "N m")
-    return 2.0 / 3.0 * np.asarray(friction) * np.asarray(mass_kg) * g * np.asarray(radius_m)
+    return 2.0 / 3.0 * mu * m * g * r
 
 
 @dataclass(frozen=True)
@@ -389,7 +415,7 @@ def force_monte_carlo(
     positive("capacity", capacity_N, "N")
     positive("sample diameter", diameter_m, "m")
     n = int(number("n", n, 1, integer=True))
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(number("seed", seed, 0, integer=True, none=True))
     t = rng.normal(LEAF_THICKNESS_M, LEAF_THICKNESS_SD_M, n)
     t = np.where(t > 0, t, LEAF_THICKNESS_M)
     cells = load_table_2_2().to_numpy(dtype=float)

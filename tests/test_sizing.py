@@ -229,11 +229,18 @@ def test_step_angle_that_does_not_divide_a_turn_suggests_nothing():
 @pytest.mark.parametrize(
     "call, word",
     [
-        (lambda: sizing.punch_force(1e305, 1.0, 1e10), "punch force"),
-        (lambda: sizing.tray_torque(1.0, 1e308, 1e308), "tray torque"),
+        (lambda: sizing.punch_force(0.015, 0.001, 1e-320), "punch force"),  # underflows to 0
+        (lambda: sizing.tray_torque(1e-200, 1e-200, 0.1), "tray torque"),
+        (lambda: sizing.punch_force(15), r"sample diameter must be a length in metres of at most 0\.5 m \(a length "
+                                         r"in millimetres / 1000\?\), got 15 m"),  # 15 mm: 32 kN before
+        (lambda: sizing.punch_force(0.015, 2), "leaf thickness must be a length in metres"),
+        (lambda: sizing.tray_torque(radius_m=88), "tray radius must be a length in metres"),
+        (lambda: sizing.punch_force([-0.015, float("nan")]), "sample diameter must be positive finite numbers"),
+        (lambda: sizing.punch_force([0.01, 15]), "sample diameter must be lengths in metres"),
         (lambda: sizing.punch_force(pi=0), "pi"),
         (lambda: sizing.force_monte_carlo(100.0, n=100, diameter_m=-0.02), "sample diameter"),
         (lambda: sizing.force_monte_carlo(100.0, n=2.5), "n must"),
+        (lambda: sizing.force_monte_carlo(100.0, n=10, seed=-1), "seed must be an integer >= 0"),
         (lambda: sizing.torque_grid([0.4, float("nan")], [0.7]), "finite"),
         (lambda: sizing.torque_grid([0.4], [0.7], radius_m=-0.1), "tray radius"),
         (lambda: sizing.size(sizing.SizingInputs(solenoid_min_margin=0.5)), "solenoid minimum margin"),
@@ -247,12 +254,13 @@ def test_bad_values_raise_leafkit_errors(call, word):
 @pytest.mark.parametrize(
     "argv, needle",
     [
-        (["--sample-diameter-mm", "1e308"], "punch force"),
-        (["--tray-mass-kg", "1e308", "--tray-radius-m", "1e308"], "tray torque"),
+        (["--sample-diameter-mm", "1e308"], "sample diameter must be a length in metres of at most 0.5 m"),
+        (["--tray-mass-kg", "1e308", "--tray-radius-m", "1e308"], "tray radius must be a length in metres"),
+        (["--tray-mass-kg", "1e308"], "tray torque"),  # out of floating-point range
         (["--solenoid-margin", "0.5"], "--solenoid-margin"),
         (["--stepper-margin", "0"], "--stepper-margin"),
         (["--step-angle-deg", "0.7"], "no hole count"),
-        (["--json", "--sample-diameter-mm", "1e308"], "punch force"),
+        (["--json", "--sample-diameter-mm", "1e308"], "sample diameter"),
     ],
 )
 def test_cli_more_bad_input(capsys, argv, needle):
