@@ -252,6 +252,7 @@ def bland_altman(measured: Any, computed: Any, z: float = 1.96) -> BlandAltman:
     m, c = _pair(measured, computed)
     if m.size < 2:
         raise InvalidParameter(f"Bland–Altman needs at least 2 pairs, got {m.size}")
+    z = number("z (standard deviations to each limit of agreement)", z, 0.0, low_open=True)  # -1.96 swapped them
     d = c - m
     b = float(d.mean())
     sd = float(d.std(ddof=1))
@@ -1073,6 +1074,11 @@ def estimates_from_rows(rows: Any) -> dict[str, tuple[np.ndarray, list[dict[str,
 
     df = rows if isinstance(rows, pd.DataFrame) else pd.DataFrame(list(rows))
     out: dict[str, tuple[np.ndarray, list[dict[str, Any]]]] = {}
+    if df.empty:  # no rows: no frames (a batch that wrote nothing)
+        return out
+    missing = [k for k in ("frame", "box_index", "box", "angles_deg", "weights", "status") if k not in df.columns]
+    if missing:
+        raise InvalidParameter(f"batch rows: expected the leafkit.batch columns, missing {', '.join(missing)}")
     for frame, g in df.groupby("frame", sort=False):
         g = g[g["box_index"] >= 0].sort_values("box_index")
         boxes = np.array([list(b) for b in g["box"]], dtype=float).reshape(-1, 4)

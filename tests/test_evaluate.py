@@ -89,6 +89,16 @@ def test_metrics_small_case_by_hand():
     assert ba.loa_low_deg == pytest.approx(-1 / 3 - 1.96 * sd)
     assert ba.loa_high_deg == pytest.approx(-1 / 3 + 1.96 * sd)
     np.testing.assert_allclose(ba.mean, [11, 18.5, 30])
+    assert evaluate.bland_altman(m, c, z=1.0).loa_high_deg == pytest.approx(-1 / 3 + sd)
+    for z in (-1.96, 0, float("nan"), "2"):  # -1.96 swapped the limits, NaN gave NaN limits
+        with pytest.raises(InvalidParameter, match="z .*must be a number > 0"):
+            evaluate.bland_altman(m, c, z=z)
+
+
+def test_batch_rows_without_the_batch_columns():
+    assert evaluate.estimates_from_rows([]) == {}  # a batch that wrote nothing: no frames (a KeyError before)
+    with pytest.raises(InvalidParameter, match="missing box_index, box"):
+        evaluate.estimates_from_rows([{"frame": "a", "angles_deg": [], "weights": [], "status": "ok"}])
 
 
 def test_metric_input_errors_name_the_input():
