@@ -346,7 +346,7 @@ def test_a_tray_reported_with_another_hole_count_opens_a_new_run(tmp_path):
         assert b["id"] != a["id"] and b["holes"] == 10
         assert log.run(a["id"])["ended_utc"] is not None and [r["id"] for r in log.open_runs()] == [b["id"]]
         log.intent(b["id"], 10, FIX)
-        with pytest.raises(InvalidParameter, match="1..10"):
+        with pytest.raises(InvalidParameter, match="from 1 to 10"):
             log.intent(b["id"], 11, FIX)
 
 
