@@ -539,14 +539,9 @@ def box_iou(a: Any, b: Any) -> np.ndarray:
 
 
 def _boxes(x: Any, name: str) -> np.ndarray:
-    arr = np.asarray(x, dtype=float)
-    if arr.size == 0:
-        return arr.reshape(0, 4)
-    if arr.ndim != 2 or arr.shape[1] != 4:
-        raise InvalidParameter(f"{name}: expected an (N, 4) xyxy array, got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise InvalidParameter(f"{name}: expected finite coordinates, got NaN or infinity")
-    return arr
+    from leafkit.detect.metrics import xyxy_array  # numpy only: no torch
+
+    return xyxy_array(x, name)
 
 
 @dataclass(frozen=True)

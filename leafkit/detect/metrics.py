@@ -103,23 +103,28 @@ class DetectionMetrics:
         }
 
 
-def _boxes(b, name: str) -> np.ndarray:
-    """One image's boxes as (N, 4) finite xyxy; InvalidParameter naming ``name`` otherwise (a flat array
-    of 4 per row passed for a whole data set, without the per-image list, would read each row as an image)."""
+def xyxy_array(b, name: str, hint: str = "") -> np.ndarray:
+    """Boxes as an (N, 4) finite float xyxy array (none: (0, 4)); InvalidParameter naming ``name`` otherwise,
+    with ``hint`` after the shape."""
     from leafkit.errors import InvalidParameter
 
     try:
         a = np.asarray(b, dtype=float)
     except (TypeError, ValueError):
-        raise InvalidParameter(f"{name} must be an (N, 4) array of xyxy boxes") from None
+        raise InvalidParameter(f"{name} must be an (N, 4) array of xyxy boxes, got {b!r:.60}") from None
     if a.size == 0:
         return a.reshape(0, 4)
     if a.ndim != 2 or a.shape[1] != 4:
-        raise InvalidParameter(f"{name} must be an (N, 4) array of xyxy boxes, got shape {a.shape} (one array per "
-                               "image, in a list)")
+        raise InvalidParameter(f"{name} must be an (N, 4) array of xyxy boxes, got shape {a.shape}{hint}")
     if not np.isfinite(a).all():
         raise InvalidParameter(f"{name} holds NaN or inf")
     return a
+
+
+def _boxes(b, name: str) -> np.ndarray:
+    """One image's boxes (a flat array of 4 per row passed for a whole data set, without the per-image
+    list, would read each row as an image)."""
+    return xyxy_array(b, name, " (one array per image, in a list)")
 
 
 def match_detections(
