@@ -38,14 +38,23 @@ from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, numb
 SCHEMA_VERSION = 1
 STATUSES = ("intent", "stored", "flagged", "aborted")
 LIVE = ("intent", "stored", "flagged")
+#: the log's own limits (its CHECK constraints, written from these) and a sanity bound on a grasp point
+MAX_HOLES = 32
+GPS_STATES = ("ok", "stale", "none")
+MAX_GRASP_M = 10.0
 
-_SCHEMA = """
+
+def _sql_list(values) -> str:
+    return ", ".join(f"'{v}'" for v in values)
+
+
+_SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS runs(
   id INTEGER PRIMARY KEY,
   device TEXT NOT NULL,
   tray INTEGER NOT NULL,
-  holes INTEGER NOT NULL CHECK (holes BETWEEN 1 AND 32),
+  holes INTEGER NOT NULL CHECK (holes BETWEEN 1 AND {MAX_HOLES}),
   started_utc TEXT NOT NULL,
   ended_utc TEXT,
   end_reason TEXT,
@@ -54,27 +63,22 @@ CREATE TABLE IF NOT EXISTS runs(
 CREATE TABLE IF NOT EXISTS samples(
   id INTEGER PRIMARY KEY,
   run INTEGER NOT NULL REFERENCES runs(id),
-  hole INTEGER NOT NULL CHECK (hole BETWEEN 1 AND 32),
+  hole INTEGER NOT NULL CHECK (hole BETWEEN 1 AND {MAX_HOLES}),
   utc TEXT NOT NULL,
   confirmed_utc TEXT,
   lat REAL, lon REAL, alt REAL,
   fix_quality INTEGER,
-  gps_state TEXT NOT NULL CHECK (gps_state IN ('ok', 'stale', 'none')),
+  gps_state TEXT NOT NULL CHECK (gps_state IN ({_sql_list(GPS_STATES)})),
   gps_age_s REAL, gps_utc TEXT, sats INTEGER, hdop REAL,
   leaf_angle_deg REAL, grasp_x REAL, grasp_y REAL, grasp_z REAL,
-  status TEXT NOT NULL CHECK (status IN ('intent', 'stored', 'flagged', 'aborted')),
+  status TEXT NOT NULL CHECK (status IN ({_sql_list(STATUSES)})),
   note TEXT,
   target TEXT
 );
 CREATE UNIQUE INDEX IF NOT EXISTS one_live_sample_per_hole ON samples(run, hole)
-  WHERE status IN ('intent', 'stored', 'flagged');
+  WHERE status IN ({_sql_list(LIVE)});
 CREATE INDEX IF NOT EXISTS samples_by_run ON samples(run, status);
 """
-
-#: the log's own limits (its CHECK constraints) and a sanity bound on a grasp point, camera frame
-MAX_HOLES = 32
-GPS_STATES = ("ok", "stale", "none")
-MAX_GRASP_M = 10.0
 
 EXPORT_COLUMNS = ("label", "run", "tray", "hole", "status", "utc", "lat", "lon", "alt", "fix_quality", "gps_state",
                   "gps_age_s", "gps_utc", "sats", "hdop", "leaf_angle_deg", "grasp_x_m", "grasp_y_m", "grasp_z_m",
