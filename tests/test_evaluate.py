@@ -264,9 +264,10 @@ def test_match_frame_input_errors():
                          ({"box": [0, 0, 1, 1], "segments": [], "target": "false"}, "'target' must be true or false")):
         with pytest.raises(FileFormatError, match="frame f: truth: leaf 0[:,] " + needle):
             evaluate.match_frame([], np.zeros((0, 4)), {"leaves": [leaf]}, frame="f")
-    # a box as a numpy row (a truth built in Python) is a box
-    fm = evaluate.match_frame([], np.zeros((0, 4)), {"leaves": [{"box": np.array([0, 0, 1, 1.0]), "segments": []}]})
-    assert fm is not None
+    # a box as a numpy row (a truth built in Python) is a box: the leaf is scored (and missed)
+    leaf = {"box": np.array([0, 0, 10, 10.0]), "segments": [{"rolling_angle_deg": 20.0, "n_pixels": 50}]}
+    fm = evaluate.match_frame([], np.zeros((0, 4)), {"leaves": [leaf]})
+    assert fm.n_truth_leaves == 1 and fm.rows == []
 
 
 def test_summary_of_nothing_matched():
