@@ -102,3 +102,33 @@ def test_batched_nms_keeps_overlapping_boxes_of_other_classes():
     classes = torch.tensor([0, 0, 1])
     assert batched_nms(boxes, scores, classes, 0.5).tolist() == [0, 2]
     assert nms(boxes, scores, 0.5).tolist() == [0]
+
+
+def test_box_utilities_refuse_bad_input_in_one_line():
+    from leafkit.detect.boxes import clip_boxes
+    from leafkit.errors import LeafkitError
+
+    good = torch.tensor([[0.0, 0.0, 10.0, 10.0], [5.0, 5.0, 15.0, 15.0]])
+    scores = torch.tensor([0.9, 0.8])
+    cases = [
+        (lambda: nms(good[:, :3], scores, 0.5), "shape (N, 4)"),
+        (lambda: nms(good.numpy(), scores, 0.5), "torch tensor"),
+        (lambda: nms(good, scores[:1], 0.5), "one per box"),
+        (lambda: nms(good, scores, 1.5), "iou_threshold"),
+        (lambda: nms(good, scores, float("nan")), "iou_threshold"),
+        (lambda: nms(good, torch.tensor([float("nan"), 0.8]), 0.5), "finite"),
+        (lambda: nms(good * float("inf"), scores, 0.5), "finite"),
+        (lambda: batched_nms(good, scores, torch.zeros(3), 0.5), "classes"),
+        (lambda: box_iou(good[0], good), "shape (N, 4)"),
+        (lambda: wh_iou(good, good[:, 2:]), "shape (N, 2)"),
+        (lambda: cxcywh_to_xyxy(torch.zeros(3, 5)), "(..., 4)"),
+        (lambda: clip_boxes(good, 0, 10), "width"),
+        (lambda: clip_boxes(good, 10, float("nan")), "height"),
+    ]
+    for call, words in cases:
+        with pytest.raises(LeafkitError, match=words.replace("(", r"\(").replace(")", r"\)").replace(".", r"\.")):
+            call()
+    # The checks let good input through unchanged: two overlapping boxes at IoU 25/175.
+    assert nms(good, scores, 0.1).tolist() == [0]
+    assert nms(good, scores, 0.2).tolist() == [0, 1]
+    assert clip_boxes(good, 12, 12).max().item() == 12.0

@@ -12,17 +12,35 @@ repeat); the tests compare it with a brute-force loop.
 
 from __future__ import annotations
 
+import math
+
 import torch
+
+from leafkit.errors import InvalidParameter, is_real
+
+
+def _check_boxes(name: str, boxes, cols: int = 4, ndim: int | None = 2) -> None:
+    """Refuse what is not a tensor of boxes, in one line (these run inside the loss too, so the
+    checks are shape and type only, no pass over the values)."""
+    if not isinstance(boxes, torch.Tensor):
+        raise InvalidParameter(f"{name} must be a torch tensor of boxes, got {type(boxes).__name__}")
+    if boxes.ndim < 1 or boxes.shape[-1] != cols or (ndim is not None and boxes.ndim != ndim):
+        want = f"(N, {cols})" if ndim == 2 else f"(..., {cols})"
+        raise InvalidParameter(f"{name} must have shape {want}, got {tuple(boxes.shape)}")
+    if not (boxes.is_floating_point() or boxes.dtype in (torch.int32, torch.int64)):
+        raise InvalidParameter(f"{name} must hold numbers, got dtype {boxes.dtype}")
 
 
 def cxcywh_to_xyxy(boxes: torch.Tensor) -> torch.Tensor:
     """(..., 4) centre/size boxes -> (..., 4) corner boxes."""
+    _check_boxes("boxes", boxes, ndim=None)
     cx, cy, w, h = boxes.unbind(-1)
     return torch.stack((cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), dim=-1)
 
 
 def xyxy_to_cxcywh(boxes: torch.Tensor) -> torch.Tensor:
     """(..., 4) corner boxes -> (..., 4) centre/size boxes."""
+    _check_boxes("boxes", boxes, ndim=None)
     x1, y1, x2, y2 = boxes.unbind(-1)
     return torch.stack(((x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1), dim=-1)
 
@@ -34,6 +52,8 @@ def box_area(boxes: torch.Tensor) -> torch.Tensor:
 
 def box_iou(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-9) -> torch.Tensor:
     """Pairwise IoU of xyxy boxes: (N, 4) and (M, 4) -> (N, M)."""
+    _check_boxes("a", a)
+    _check_boxes("b", b)
     lt = torch.maximum(a[:, None, :2], b[None, :, :2])
     rb = torch.minimum(a[:, None, 2:], b[None, :, 2:])
     inter = (rb - lt).clamp(min=0).prod(-1)
@@ -43,6 +63,8 @@ def box_iou(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-9) -> torch.Tensor
 
 def elementwise_iou(a: torch.Tensor, b: torch.Tensor, giou: bool = False, eps: float = 1e-9) -> torch.Tensor:
     """IoU (or generalised IoU) of matching rows: (..., 4) xyxy and (..., 4) xyxy -> (...,)."""
+    _check_boxes("a", a, ndim=None)
+    _check_boxes("b", b, ndim=None)
     lt = torch.maximum(a[..., :2], b[..., :2])
     rb = torch.minimum(a[..., 2:], b[..., 2:])
     inter = (rb - lt).clamp(min=0).prod(-1)
@@ -60,8 +82,22 @@ def wh_iou(wh1: torch.Tensor, wh2: torch.Tensor, eps: float = 1e-9) -> torch.Ten
 
     This is the overlap YOLOv3 uses to match a ground-truth box to an anchor.
     """
+    _check_boxes("wh1", wh1, cols=2)
+    _check_boxes("wh2", wh2, cols=2)
     inter = torch.minimum(wh1[:, None, :], wh2[None, :, :]).prod(-1)
     return inter / (wh1.prod(-1)[:, None] + wh2.prod(-1)[None, :] - inter + eps)
+
+
+def _check_nms_input(boxes, scores, iou_threshold) -> None:
+    _check_boxes("boxes", boxes)
+    if not isinstance(scores, torch.Tensor) or scores.shape != (boxes.shape[0],):
+        got = tuple(scores.shape) if isinstance(scores, torch.Tensor) else type(scores).__name__
+        raise InvalidParameter(f"scores must be a tensor of shape ({boxes.shape[0]},) (one per box), got {got}")
+    if not is_real(iou_threshold) or not 0 <= iou_threshold <= 1:
+        raise InvalidParameter(f"iou_threshold must be a number in [0, 1], got {iou_threshold!r}")
+    # Sorting puts NaN scores first and NaN boxes overlap nothing: both would be kept silently.
+    if boxes.numel() and not (bool(torch.isfinite(boxes).all()) and bool(torch.isfinite(scores).all())):
+        raise InvalidParameter("boxes and scores must be finite (got NaN or infinity)")
 
 
 def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float) -> torch.Tensor:
@@ -77,6 +113,7 @@ def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float) -> torc
     -------
     (K,) int64 tensor of kept indices, in decreasing score order (ties keep the lower index first).
     """
+    _check_nms_input(boxes, scores, iou_threshold)
     if boxes.numel() == 0:
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
     # Stable sort so equal scores are visited in index order, like the reference loop in the tests.
@@ -97,6 +134,10 @@ def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float) -> torc
 
 def batched_nms(boxes: torch.Tensor, scores: torch.Tensor, classes: torch.Tensor, iou_threshold: float) -> torch.Tensor:
     """NMS done independently per class (boxes of different classes never suppress each other)."""
+    _check_nms_input(boxes, scores, iou_threshold)
+    if not isinstance(classes, torch.Tensor) or classes.shape != scores.shape:
+        got = tuple(classes.shape) if isinstance(classes, torch.Tensor) else type(classes).__name__
+        raise InvalidParameter(f"classes must be a tensor of shape {tuple(scores.shape)} (one per box), got {got}")
     if boxes.numel() == 0:
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
     # Offset each class into its own region of the plane, the usual trick.
@@ -106,6 +147,10 @@ def batched_nms(boxes: torch.Tensor, scores: torch.Tensor, classes: torch.Tensor
 
 def clip_boxes(boxes: torch.Tensor, width: float, height: float) -> torch.Tensor:
     """Clip xyxy boxes to the image rectangle [0, width] x [0, height]."""
+    _check_boxes("boxes", boxes, ndim=None)
+    for name, v in (("width", width), ("height", height)):
+        if not is_real(v) or not math.isfinite(v) or v <= 0:
+            raise InvalidParameter(f"{name} must be a positive number of pixels, got {v!r}")
     out = boxes.clone()
     out[..., 0::2] = out[..., 0::2].clamp(0, width)
     out[..., 1::2] = out[..., 1::2].clamp(0, height)
