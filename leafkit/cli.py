@@ -13,13 +13,15 @@ input (set ``LEAFKIT_DEBUG=1`` to see one).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import importlib
 import json
 import os
 import pkgutil
 import sys
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 from leafkit import __version__
@@ -67,7 +69,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     try:
-        return int(args.func(args) or 0)
+        with _one_line_warnings(args.command):
+            return int(args.func(args) or 0)
     except LeafkitError as exc:
         if os.environ.get("LEAFKIT_DEBUG"):
             raise
@@ -94,6 +97,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f": {exc.filename}" if exc.filename else ""
         print(f"leafkit {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return EXIT_USAGE
+
+
+@contextlib.contextmanager
+def _one_line_warnings(command: str) -> Iterator[None]:
+    """leafkit's own warnings as one line each, ``leafkit CMD: warning: ...``, each message once
+    (a check that runs per statistic would otherwise print its source line five times); other
+    libraries' warnings are shown as Python shows them."""
+    package = os.path.dirname(os.path.abspath(__file__))
+    seen: set[str] = set()
+    original = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if not os.path.abspath(filename).startswith(package + os.sep):
+            return original(message, category, filename, lineno, file, line)
+        text = str(message)
+        if text not in seen:
+            seen.add(text)
+            print(f"leafkit {command}: warning: {text}", file=sys.stderr)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = original
 
 
 #: errors of the disk, not of leafkit, that the CLI reports in one line

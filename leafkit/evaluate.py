@@ -88,10 +88,26 @@ def _pair(measured: Any, computed: Any) -> tuple[np.ndarray, np.ndarray]:
     if not (np.isfinite(m).all() and np.isfinite(c).all()):
         raise InvalidParameter("measured/computed angles: expected finite values, got NaN or infinity")
     for name, a in (("measured", m), ("computed", c)):
-        if a.min() < 0.0 or a.max() > 180.0:  # rolling angles lie in 0..180 (radians? another convention?)
-            raise InvalidParameter(f"{name} angles must be rolling angles in degrees, 0..180, "
-                                   f"got values from {a.min():g} to {a.max():g}")
+        _check_rolling(name, a)
     return m, c
+
+
+#: At least this many angles, all within [0, pi], read as radians passed for degrees (a warning).
+_RADIANS_HINT_N = 5
+
+
+def _check_rolling(name: str, a: np.ndarray) -> None:
+    """Rolling angles in degrees lie in 0..180: refuse others; warn when they look like radians."""
+    if a.size == 0:
+        return
+    if a.min() < 0.0 or a.max() > 180.0:  # rolling angles lie in 0..180 (radians? another convention?)
+        raise InvalidParameter(f"{name} angles must be rolling angles in degrees, 0..180, "
+                               f"got values from {a.min():g} to {a.max():g}")
+    # Radians cannot be told from degrees for certain, but five or more leaves all within 3.14 deg of
+    # flat is rare in a field, and every angle in 0..pi is what radians look like.
+    if a.size >= _RADIANS_HINT_N and a.max() <= math.pi and a.max() > 0:
+        warnings.warn(f"all {a.size} {name} angles lie within 0..{math.pi:.4f}: radians? "
+                      "leafkit's rolling angles are in degrees (0..180)", UserWarning, stacklevel=3)
 
 
 def _check_seed(seed: Any) -> int | np.random.Generator:
@@ -621,6 +637,8 @@ def match_angles(estimated_deg: Any, truth_deg: Any, max_error_deg: float | None
     e, t = e.ravel(), t.ravel()
     if not (np.isfinite(e).all() and np.isfinite(t).all()):
         raise InvalidParameter("angles to match: expected finite values, got NaN or infinity")
+    _check_rolling("estimated", e)
+    _check_rolling("truth", t)
     if max_error_deg is not None:
         max_error_deg = number("max_error_deg", max_error_deg, 0.0, low_open=True)
     # the assignment runs on the sorted angles, so that exact ties are resolved on the values alone

@@ -402,6 +402,23 @@ def test_angles_must_be_one_dimensional_rolling_angles_in_degrees():
     assert evaluate.rmse(m, m + 1) == pytest.approx(1.0)
 
 
+def test_angles_that_look_like_radians_are_flagged():
+    deg = np.array([12.0, 25.0, 40.0, 8.0, 61.0])
+    with pytest.warns(UserWarning, match="radians"):
+        evaluate.rmse(np.radians(deg), deg)  # the hand measurements typed in radians
+    with pytest.warns(UserWarning, match="truth angles lie within"):
+        evaluate.match_angles(deg, np.radians(deg))
+    with pytest.raises(InvalidParameter, match="estimated angles must be rolling angles in degrees"):
+        evaluate.match_angles([200.0], [20.0])
+    # four angles, or angles past pi, are taken as they are: no warning
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert evaluate.rmse(np.radians(deg[:4]), np.radians(deg[:4])) == 0.0
+        assert evaluate.match_angles(deg, deg).pairs.shape[0] == 5
+
+
 # ------------------------------------------------------------------ a field team's own table
 
 
@@ -599,3 +616,12 @@ def test_interval_method_says_which_statistics_fell_back_to_percentile():
     assert met.ci95_method.startswith("paired BCa (rmse_deg, mae_deg: percentile")
     assert angle_metrics(m, [12, 22, 31, 41], n_resamples=200).ci95_method.startswith("paired BCa bootstrap")
     assert angle_metrics([10], [12]).ci95_method.startswith("not computed")
+
+
+def test_cli_prints_a_radians_warning_once_in_one_line(tmp_path, capsys):
+    table = tmp_path / "mine.csv"
+    table.write_text("leaf,measured_deg,computed_deg\n1,0.2,12\n2,0.4,24\n3,0.5,30\n4,0.1,5\n5,0.9,50\n")
+    assert cli.main(["evaluate", "table-5-1", "--csv", str(table), "--resamples", "200"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["leafkit evaluate: warning: all 5 measured angles lie within 0..3.1416: radians? "
+                   "leafkit's rolling angles are in degrees (0..180)"]
