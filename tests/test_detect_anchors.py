@@ -46,3 +46,10 @@ def test_bad_input():
         kmeans_anchors(np.ones((3, 2)), k=9)
     with pytest.raises(InvalidParameter, match="> 0"):
         kmeans_anchors(np.array([[1.0, 0.0]] * 10), k=2)
+    with pytest.raises(InvalidParameter, match=r"shape \(N, 2\)"):
+        kmeans_anchors(np.ones((10, 3)), k=2)  # reshaped, these would be 15 made-up boxes
+    for kw, words in (({"k": 2.5}, "number of anchors k"), ({"n_init": 0}, "n_init"),
+                      ({"max_iter": -1}, "max_iter"), ({"seed": -3}, "seed")):
+        with pytest.raises(InvalidParameter, match=words):
+            kmeans_anchors(np.ones((10, 2)), **{"k": 2, **kw})
+    assert kmeans_anchors(np.ones((10, 2)), k=2.0).shape == (2, 2)  # an integral float is an integer

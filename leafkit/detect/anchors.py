@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, number
 
 
 def shape_iou(wh: np.ndarray, centres: np.ndarray) -> np.ndarray:
@@ -45,16 +45,24 @@ def kmeans_anchors(
     -------
     (k, 2) anchors sorted by area, smallest first (the order the heads' masks expect).
     """
-    wh = np.asarray(wh, dtype=float).reshape(-1, 2)
-    if k < 1:
-        raise InvalidParameter(f"number of anchors must be >= 1, got {k}")
+    try:
+        wh = np.asarray(wh, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidParameter("box sizes for k-means: expected an (N, 2) array of numbers") from None
+    if wh.ndim != 2 or wh.shape[1] != 2:  # reshaping an (N, 3) array would pair the wrong numbers
+        raise InvalidParameter(f"box sizes for k-means must have shape (N, 2) (width, height), got {wh.shape}")
+    k = number("number of anchors k", k, 1, integer=True)
+    n_init = number("n_init", n_init, 1, integer=True)
+    max_iter = number("max_iter", max_iter, 1, integer=True)
+    if not isinstance(seed, np.random.Generator):
+        seed = number("seed", seed, 0, integer=True)
     if len(wh) < k:
         raise InvalidParameter(f"k-means needs at least k={k} boxes, got {len(wh)}")
     if not np.all(np.isfinite(wh)) or np.any(wh <= 0):
         raise InvalidParameter("box sizes for k-means must be finite and > 0")
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     best, best_score = None, -1.0
-    for _ in range(max(1, n_init)):
+    for _ in range(n_init):
         # k-means++ seeding with the 1 - IoU distance.
         centres = [wh[rng.integers(len(wh))]]
         for _ in range(1, k):
