@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 
 def register(sub) -> None:
     p = sub.add_parser("samples", help="the sample log: export the label sheet (CSV), list samples",
@@ -26,9 +28,16 @@ def _export(args) -> int:
     with SampleLog(args.log, create=False) as log:
         rows = log.export_rows()
         n = log.export_csv(args.csv, force=args.force)
+        in_flight = [(r["run"], r["hole"]) for r in log.samples(statuses=("intent",))]
     flagged = sum(1 for r in rows if r["status"] == "flagged")
+    if in_flight:  # not on the sheet: nobody has asked the device yet whether these holes hold a disc
+        where = ", ".join(f"run {run} hole {hole}" for run, hole in in_flight[:5]) + (" ..." if len(in_flight) > 5 else "")
+        print(f"leafkit samples: warning: {len(in_flight)} sample(s) still in flight, not on the sheet ({where}): "
+              "run `leafkit device run` (same --log, same device) or `leafkit device new-tray --log` to settle "
+              "them, then export again", file=sys.stderr)
     if args.json:
-        print_json({"csv": args.csv, "samples": n, "flagged": flagged, "runs": len({r["run"] for r in rows})})
+        print_json({"csv": args.csv, "samples": n, "flagged": flagged, "runs": len({r["run"] for r in rows}),
+                    "in_flight": len(in_flight)})
     else:
         print(f"wrote {n} sample label(s) ({flagged} flagged) to {args.csv}")
     return 0

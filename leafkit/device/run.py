@@ -126,11 +126,10 @@ class RunResult:
                 "already_logged": self.already_logged}
 
 
-def reconcile(log: SampleLog, run_id: int, st: Status, holes: int) -> list[dict]:
-    """Settle the run's ``intent`` rows with the device state; check stored rows against it."""
+def settle_intents(log: SampleLog, run_id: int, st: Status) -> list[dict]:
+    """Settle the run's ``intent`` rows with the device state (``st``, of the run's tray)."""
     changes = []
-    live = log.samples(run_id, statuses=("intent", "stored", "flagged"))
-    for row in (r for r in live if r["status"] == "intent"):
+    for row in log.samples(run_id, statuses=("intent",)):
         bit = 1 << (row["hole"] - 1)
         if st.unc & bit:
             log.flag(row["id"], "punch cut by a device reset: check this hole")
@@ -142,8 +141,15 @@ def reconcile(log: SampleLog, run_id: int, st: Status, holes: int) -> list[dict]
             log.abort(row["id"], "not punched (the device reports the hole empty)")
             status = "aborted"
         changes.append({"id": row["id"], "hole": row["hole"], "status": status})
+    return changes
+
+
+def reconcile(log: SampleLog, run_id: int, st: Status, holes: int) -> list[dict]:
+    """Settle the run's ``intent`` rows with the device state; check stored rows against it."""
+    changes = settle_intents(log, run_id, st)
+    live = log.samples(run_id, statuses=("stored", "flagged"))
     used = st.filled | st.unc
-    bad = [r["hole"] for r in live if r["status"] != "intent" and not used >> (r["hole"] - 1) & 1]
+    bad = [r["hole"] for r in live if not used >> (r["hole"] - 1) & 1]
     if bad:
         raise DeviceError(f"sample log says hole(s) {bad} of tray {st.tray} hold samples but the device reports them "
                           "empty: is this the log of this device and tray?")
@@ -242,7 +248,8 @@ def run_samples(ee: EndEffector, log: SampleLog, n: int, gps=None, targets: Iter
                 result = RunResult(run_id=run["id"], tray=st.tray, taken=result.taken,
                                    already_logged=result.already_logged)
             for ch in reconcile(log, result.run_id, st, holes):
-                result.reconciled.append(ch)
+                if ch["id"] not in mine:  # an earlier call's sample; this call's own refusals are retried
+                    result.reconciled.append(ch)
                 if ch["id"] in mine and ch["status"] in ("stored", "flagged"):
                     result.taken.append({"hole": ch["hole"], "status": ch["status"], "id": ch["id"], "t": ee.now()})
                     current = None
@@ -323,7 +330,7 @@ def _wait_lid(ee: EndEffector, limit_s: float) -> None:
 
 
 __all__ = ["RunResult", "Target", "TrayFull", "TRAY_FULL_MESSAGE", "new_tray", "reconcile", "run_samples",
-           "targets_from_fusion"]
+           "settle_intents", "targets_from_fusion"]
 
 
 def new_tray(ee: EndEffector, log: SampleLog | None = None, lid_wait_s: float = 120.0, tries: int = 40) -> int:
@@ -340,11 +347,17 @@ def new_tray(ee: EndEffector, log: SampleLog | None = None, lid_wait_s: float = 
         if not st.homed:
             _try(ee.command("HOME"), refusals)
             continue
+        if log is not None:
+            # a sample left in flight in the tray being taken out is settled while the device still
+            # knows that tray's holes (after NEWTRAY it reports the new, empty tray)
+            for run in log.open_runs():
+                if run["tray"] == st.tray and run["holes"] == ee.holes:
+                    settle_intents(log, run["id"], st)
         r = ee.command("NEWTRAY")
         if r.ok:
             tray = r.int("tray")
             if log is not None:
-                for run in log.open_runs():
+                for run in log.open_runs():  # closing flags what is still in flight (another tray's)
                     log.close_run(run["id"], f"new tray {tray} fitted")
             return tray
         _try(r, refusals)

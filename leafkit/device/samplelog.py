@@ -268,9 +268,31 @@ class SampleLog:
         return self.db.execute("SELECT * FROM runs WHERE ended_utc IS NULL ORDER BY id").fetchall()
 
     def close_run(self, run_id: int, reason: str) -> None:
-        self.db.execute("UPDATE runs SET ended_utc=?, end_reason=? WHERE id=? AND ended_utc IS NULL",
-                        (utc_now(), reason, run_id))
+        """End a run.  A sample of it still in flight (``intent``: nobody read the device's state for
+        it, e.g. a tray swapped after a power cut) is flagged in the same transaction, so that it
+        reaches the label sheet as a hole to check instead of staying unsettled for ever."""
+        now = utc_now()
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            open_ = self.db.execute("SELECT 1 FROM runs WHERE id=? AND ended_utc IS NULL", (run_id,)).fetchone()
+            if open_:
+                self.db.execute("UPDATE samples SET status='flagged', confirmed_utc=?, note=? "
+                                "WHERE run=? AND status='intent'",
+                                (now, f"in flight when its run ended ({reason}), not settled from the device: "
+                                 "check this hole", run_id))
+            self.db.execute("UPDATE runs SET ended_utc=?, end_reason=? WHERE id=? AND ended_utc IS NULL",
+                            (now, reason, run_id))
+            self.db.execute("COMMIT")
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
         self._checkpoint()
+
+    def unsettled(self) -> list[sqlite3.Row]:
+        """Samples still in flight (``intent``) in runs that have ended: a log written before
+        :meth:`close_run` flagged them.  They are not on the label sheet; check their holes."""
+        return self.db.execute("SELECT s.* FROM samples s JOIN runs r ON r.id = s.run "
+                               "WHERE s.status='intent' AND r.ended_utc IS NOT NULL ORDER BY s.run, s.hole").fetchall()
 
     # -- samples -------------------------------------------------------------------------
     def intent(self, run_id: int, hole: int, fix, utc: str | None = None, leaf_angle_deg: float | None = None,
