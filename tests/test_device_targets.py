@@ -135,3 +135,18 @@ def test_every_leaf_empty_is_refused_before_anything_moves(tmp_path, capsys):
     path.write_text("{not json")
     assert main(["device", "run", "--port", "sim://", "--log", str(log), "--samples", "1", "--targets", str(path)]) == 2
     assert "not JSON" in capsys.readouterr().err
+
+
+def test_more_targets_than_samples_and_missing_gps_are_said(tmp_path, capsys):
+    path = tmp_path / "targets.json"
+    path.write_text(json.dumps([{"leaf_angle_deg": 10 + i} for i in range(5)]))
+    log = tmp_path / "s.sqlite"
+    assert main(["device", "run", "--port", f"sim://?state={tmp_path / 'dev.json'}", "--log", str(log),
+                 "--samples", "3", "--targets", str(path)]) == 0
+    cap = capsys.readouterr()
+    assert "5 target(s) in" in cap.err and "--samples 3 takes targets 1-3" in cap.err
+    assert "GPS: 0 ok, 0 stale (last fix), 3 without a position (no --gps given)" in cap.out
+    assert main(["device", "run", "--port", f"sim://?state={tmp_path / 'dev.json'}", "--log", str(log),
+                 "--samples", "2", "--gps", "sim://gps?seed=1", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["gps_states"] == {"ok": 2, "stale": 0, "none": 0} and doc["gps_port_failures"] == 0

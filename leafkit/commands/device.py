@@ -129,6 +129,9 @@ def _run(args) -> int:
     if targets is not None and len(targets) < args.samples:
         print(f"leafkit device run: {len(targets)} target(s) for {args.samples} samples: the last "
               f"{args.samples - len(targets)} are logged without a leaf angle or grasp point", file=sys.stderr)
+    if targets is not None and len(targets) > args.samples:
+        print(f"leafkit device run: {len(targets)} target(s) in {args.targets}; --samples {args.samples} takes "
+              f"targets 1-{args.samples} (the others need a targets file of their own)", file=sys.stderr)
     # the log is opened (and locked) before the port, so that a second run on the same log never
     # touches a device the first one is driving; a log this command created is removed again when
     # it fails before a run starts (a wrong port, GPS or --samples), so that no empty log is left
@@ -153,6 +156,11 @@ def _run(args) -> int:
         summary = result.as_dict()
         summary["log"] = str(log.path)
         summary["exit"] = code
+        states = {r["id"]: r["gps_state"] for r in log.samples(result.run_id)}
+        gps_counts = {k: sum(1 for t in result.taken if states.get(t["id"]) == k) for k in ("ok", "stale", "none")}
+        summary["gps_states"] = gps_counts
+        if gps is not None:
+            summary["gps_port_failures"] = gps.port_failures
         if args.json:
             print_json(summary)
         else:
@@ -162,6 +170,11 @@ def _run(args) -> int:
             print(f"run {result.run_id} (tray {result.tray}): took {len(result.taken)} sample(s) at hole(s) {holes}: "
                   f"{stored} stored, {len(flagged)} flagged{' ' + str(flagged) if flagged else ''}; "
                   f"{result.holes_used} of {ee.holes} holes used; log {log.path}")
+            if result.taken and gps_counts["ok"] < len(result.taken):
+                why = " (no --gps given)" if gps is None else (
+                    f" (the GPS port failed {gps.port_failures} time(s))" if gps.port_failures else "")
+                print(f"  GPS: {gps_counts['ok']} ok, {gps_counts['stale']} stale (last fix), {gps_counts['none']} "
+                      f"without a position{why}")
             for ch in result.reconciled:
                 print(f"  settled from the device state: hole {ch['hole']} {ch['status']}")
         return code

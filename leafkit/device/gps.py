@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import datetime as dt
 import time
+import warnings
 from dataclasses import dataclass
 
 from leafkit.errors import DeviceError, InvalidParameter
@@ -71,9 +72,11 @@ class GpsReader:
 
         if not wait_s > 0:
             raise InvalidParameter(f"GPS wait_s must be > 0 s, got {wait_s!r}")
-        self.url, self.wait_s, self.flush = url, float(wait_s), bool(flush)
+        self.url, self.wait_s, self.flush, self.baudrate = url, float(wait_s), bool(flush), baudrate
+        self.port_failures = 0  # times the port failed during fix() (each answered with a stale or missing fix)
+        self._outage = False
         try:
-            self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=min(0.25, self.wait_s))
+            self.port = self._open()
         except (serial.SerialException, OSError, ValueError) as exc:
             if type(exc).__module__.startswith("leafkit"):
                 raise
@@ -82,10 +85,35 @@ class GpsReader:
         self._buf = bytearray()
         self._last_valid: tuple[float, object] | None = None  # (clock, GGA)
         self._date: dt.date | None = None
+        self._rmc: dt.datetime | None = None  # date and time of the latest RMC (naive UTC)
         self.bad_sentences = 0
 
     def close(self) -> None:
-        self.port.close()
+        if self.port is not None:
+            self.port.close()
+
+    def _open(self):
+        import serial
+
+        return serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=min(0.25, self.wait_s))
+
+    def _lost(self, exc: BaseException) -> None:
+        """The port failed: close it, warn once per outage, and try to open it again (for the next fix)."""
+        self.port_failures += 1
+        if not self._outage:
+            self._outage = True
+            warnings.warn(f"GPS port {self.url!r} failed ({exc}): samples are logged with the last fix as "
+                          "stale (or none) until it answers again", UserWarning, stacklevel=3)
+        try:
+            self.port.close()
+        except Exception:  # noqa: BLE001 - a port that failed may fail to close too; it is replaced below
+            pass
+        self.port = _DeadPort()
+        self._buf.clear()
+        try:
+            self.port = self._open()
+        except Exception:  # noqa: BLE001 - still gone: the next fix() tries again
+            pass
 
     def _feed(self, line: bytes):
         import pynmea2
@@ -103,10 +131,14 @@ class GpsReader:
                     raise ValueError("bad date")
                 if day is not None:
                     self._date = day
+                    t = getattr(msg, "timestamp", None)
+                    self._rmc = dt.datetime.combine(day, t).replace(tzinfo=None) if isinstance(t, dt.time) else None
                 return None
             if kind != "GGA":
                 return None
-            return _gga_fields(msg)
+            gga = _gga_fields(msg)
+            gga["utc"] = self._gga_utc(gga["time"])  # dated now: a stale fix keeps the day it was taken
+            return gga
         except (ValueError, TypeError, AttributeError, OverflowError):
             # a sentence whose checksum is right but whose fields are not numbers (sats "1x", an empty
             # coordinate with a fix, latitude 91 deg): counted and skipped, never a traceback or a 0,0 fix
@@ -133,11 +165,14 @@ class GpsReader:
                         latest = gga
                 if len(self._buf) > 1024:
                     self._buf.clear()
-        except serial.SerialException as exc:
-            raise DeviceError(f"GPS port {self.url!r} failed: {exc}") from None
+        except (serial.SerialException, OSError) as exc:
+            # A receiver unplugged or a dropped NMEA socket must not stop the sampling: the sample is
+            # recorded with the last fix as stale (or none), and the port is opened again for the next.
+            self._lost(exc)
         now = self._clock()
         quality = None
         if latest is not None:
+            self._outage = False
             quality = latest["quality"]
             if quality > 0 and latest["lat"] is not None:
                 self._last_valid = (now, latest)
@@ -147,13 +182,42 @@ class GpsReader:
             return self._make("stale", quality, gga, now - t)
         return Fix(state="none", quality=quality)
 
+    def _gga_utc(self, t: dt.time | None) -> str | None:
+        """A GGA time (no date in GGA) with the date of the latest RMC, in the sample log's format
+        (``2026-12-25T06:32:08.030Z``).  Across UTC midnight the two sentences of an epoch can carry
+        different days: the GGA time is put on the day that brings it within 12 h of the RMC's time."""
+        if t is None:
+            return None
+        t = t.replace(tzinfo=None)
+        if self._rmc is not None:
+            when = dt.datetime.combine(self._rmc.date(), t)
+            if when - self._rmc > dt.timedelta(hours=12):
+                when -= dt.timedelta(days=1)
+            elif self._rmc - when > dt.timedelta(hours=12):
+                when += dt.timedelta(days=1)
+        else:
+            when = dt.datetime.combine(self._date or dt.datetime.now(dt.UTC).date(), t)
+        return when.isoformat(timespec="milliseconds") + "Z"
+
     def _make(self, state: str, quality: int | None, gga: dict, age: float) -> Fix:
-        utc = None
-        if gga["time"] is not None:
-            day = self._date or dt.datetime.now(dt.UTC).date()
-            utc = dt.datetime.combine(day, gga["time"]).replace(tzinfo=dt.UTC).isoformat()
         return Fix(state=state, quality=quality, lat=round(gga["lat"], 9), lon=round(gga["lon"], 9), alt=gga["alt"],
-                   age_s=round(age, 3), gps_utc=utc, sats=gga["sats"], hdop=gga["hdop"])
+                   age_s=round(age, 3), gps_utc=gga.get("utc"), sats=gga["sats"], hdop=gga["hdop"])
+
+
+class _DeadPort:
+    """Stands in for a GPS port that failed and could not be opened again: every read fails, so
+    :meth:`GpsReader.fix` tries to open the real one again."""
+
+    in_waiting = 0
+
+    def reset_input_buffer(self) -> None:
+        raise OSError("port closed")
+
+    def read(self, n: int = 1) -> bytes:
+        raise OSError("port closed")
+
+    def close(self) -> None:
+        pass
 
 
 def _gga_fields(msg) -> dict:
