@@ -162,9 +162,13 @@ def test_a_folder_of_ones_own_is_refused_before_anything_is_written(tmp_path, p,
 
     again = tmp_path / "again"
     shutil.copytree(exported[0], again)
+    (again / ".tray_N20_d21_R88.gg95lzg5.tmp.stl").write_bytes(b"half a mesh")  # a killed export's
     m = export.export(p, again, "stl", "punch", assembly=False, progress=False)  # an earlier export: replaced
-    assert [f["file"] for f in m["files"]] == ["punch_d20.stl"]
+    # the same parameters: the part written again, and the earlier export's other files kept in the manifest
+    assert m["files"][0]["file"] == "punch_d20.stl" and "removed" not in m
+    assert sorted(f["file"] for f in m["files"]) == sorted(f["file"] for f in exported[1]["files"])
     assert json.loads((again / "manifest.json").read_text())["files"] == m["files"]
+    assert sorted(q.name for q in again.iterdir()) == sorted([f["file"] for f in m["files"]] + ["manifest.json"])
 
     mine = tmp_path / "mine"
     mine.mkdir()
@@ -201,3 +205,34 @@ def test_a_full_disk_is_named_and_leaves_no_folder(tmp_path, p, monkeypatch):
     with pytest.raises(InvalidParameter, match="OpenCASCADE could not mesh the part"):
         export.export(p, tmp_path / "new", "stl", "punch", assembly=False, progress=False)
     assert not (tmp_path / "new").exists()
+
+
+def test_an_export_of_other_parameters_replaces_the_earlier_set(tmp_path, p, exported, capsys):
+    import shutil
+
+    again = tmp_path / "again"
+    shutil.copytree(exported[0], again)
+    (again / "tray_mine.stl").write_bytes(b"solid mine")  # the user's own file, not in a manifest: kept
+    assert main(["cad", "export", "--set", "sample.diameter=15", "--set", "tray.holes=25", "--set", "tray.radius=auto",
+                 "--parts", "punch", "--format", "stl", "--no-assembly", "--out", str(again)]) == 0
+    out = capsys.readouterr().out
+    earlier = sorted(f["file"] for f in exported[1]["files"])
+    assert f"removed {len(earlier)} file(s) of an earlier export of other parameters" in out
+    m = json.loads((again / "manifest.json").read_text())
+    assert [f["file"] for f in m["files"]] == ["punch_d15.stl"] and "removed" not in m
+    assert sorted(q.name for q in again.iterdir()) == ["manifest.json", "punch_d15.stl", "tray_mine.stl"]
+
+
+def test_a_tray_past_the_firmware_limit_is_said(tmp_path, capsys):
+    rep = cad.checks.check(cad.load(overrides=["tray.holes=40", "tray.radius=auto"]), interference=False)
+    assert rep["indexing"]["ok"] is False and "at most 32" in rep["indexing"]["note"] and rep["ok"] is False
+    assert main(["cad", "export", "--set", "tray.holes=40", "--set", "tray.radius=auto", "--parts", "punch",
+                 "--format", "stl", "--no-assembly", "--out", str(tmp_path / "t40")]) == 0
+    assert "40 holes: the firmware and the sample log drive at most 32" in capsys.readouterr().err
+
+
+def test_requirement_b_is_the_designs_own_sample_diameter():
+    b20 = cad.checks.check(cad.load(), interference=False)["requirements"]["b"]
+    assert b20["ok"] and b20["limit"] == "== 20 mm"
+    b15 = cad.checks.check(cad.load(overrides=["sample.diameter=15"]), interference=False)["requirements"]["b"]
+    assert b15["ok"] and b15["figure"] == pytest.approx(15.0) and "the thesis asks 20 mm" in b15["limit"]

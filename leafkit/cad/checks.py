@@ -324,6 +324,22 @@ def tray_radius_study(p: EndEffector, radii_mm=None) -> list[dict[str, Any]]:
 # --------------------------------------------------------------------------- the report
 
 
+#: the thesis's requirement b, a 20 mm sample
+THESIS_SAMPLE_DIAMETER_MM = 20.0
+
+
+def firmware_max_holes() -> int:
+    """The most holes the firmware and the sample log drive (a 32-bit mask of used holes)."""
+    from leafkit.device.samplelog import MAX_HOLES
+
+    return MAX_HOLES
+
+
+def firmware_limit_note(holes: int) -> str:
+    return (f"{holes} holes: the firmware and the sample log drive at most {firmware_max_holes()} "
+            "(a 32-bit mask of used holes; firmware/end_effector/ee_config.h)")
+
+
 def _requirement_texts() -> dict[str, str]:
     try:
         from leafkit import sizing
@@ -384,6 +400,9 @@ def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
         indexing = {"ok": True, "degrees_per_sample": idx.degrees_per_sample, "steps_per_sample": idx.steps_per_sample, "note": ""}
     except InvalidParameter as exc:
         indexing = {"ok": False, "degrees_per_sample": 360.0 / max(holes["count"], 1), "steps_per_sample": None, "note": str(exc)}
+    if holes["count"] > firmware_max_holes():
+        indexing["ok"] = False
+        indexing["note"] = "; ".join(filter(None, [indexing["note"], firmware_limit_note(holes["count"])]))
 
     thesis_r = p.with_overrides({"tray.radius": THESIS_TRAY_RADIUS_MM}, validate=False)
     thesis_env = thesis_r.envelope_estimate()
@@ -408,9 +427,11 @@ def check(p: EndEffector, *, interference: bool = True) -> dict[str, Any]:
             "where on the leaf the punch lands is the grasp point of notebook 05 (fusion), not geometry",
         },
         "b": {
-            "ok": abs(punch_d - 20.0) < 1e-6 and hole_d > punch_d,
+            # against the design's own sample diameter: 20 mm is the thesis's, another is a maker's choice
+            "ok": abs(punch_d - p.sample.diameter) < 1e-6 and hole_d > punch_d,
             "figure": punch_d,
-            "limit": "== 20 mm",
+            "limit": f"== {p.sample.diameter:g} mm" + ("" if p.sample.diameter == THESIS_SAMPLE_DIAMETER_MM
+                                                      else f" (sample.diameter; the thesis asks {THESIS_SAMPLE_DIAMETER_MM:g} mm)"),
             "how": f"punch diameter measured on the punch; pockets measured {hole_d:.2f} mm",
         },
         "c": {"ok": holes["count"] >= 20, "figure": holes["count"], "limit": ">= 20 samples", "how": "pockets counted on the tray solid"},

@@ -182,11 +182,32 @@ def parse_parts(parts: str | Iterable[str] | None) -> tuple[str, ...]:
 
 
 def _ours(entry: Path) -> bool:
-    """An entry an export writes: ``manifest.json`` or a part's STL/STEP (by its name's part prefix)."""
-    if entry.name == "manifest.json":
+    """An entry an export writes: ``manifest.json`` or a part's STL/STEP (by its name's part prefix),
+    or the temporary file of one that a killed export left (:func:`_stale_temp`)."""
+    if entry.name == "manifest.json" or _stale_temp(entry):
         return True
     prefixes = (*PRINTABLE, "end_effector")
     return entry.is_file() and entry.suffix in (".stl", ".step") and entry.stem.startswith(prefixes)
+
+
+def _stale_temp(entry: Path) -> bool:
+    """A temporary file of :func:`leafkit.fsutil.atomic_path` for a part or the manifest
+    (``.tray_N20_d21_R88.gg95lzg5.tmp.stl``): what an export killed mid-write leaves behind."""
+    import re
+
+    prefixes = "|".join(re.escape(x) for x in (*PRINTABLE, "end_effector", "manifest"))
+    return entry.is_file() and re.fullmatch(rf"\.(?:{prefixes})[^/]*\.[A-Za-z0-9_]{{8}}\.tmp\.(?:stl|step|json)",
+                                            entry.name) is not None
+
+
+def _earlier_manifest(out: Path) -> dict | None:
+    import json
+
+    try:
+        have = json.loads((out / "manifest.json").read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    return have if isinstance(have, dict) and isinstance(have.get("files"), list) else None
 
 
 def _check_foreign(out: Path) -> None:
@@ -242,8 +263,9 @@ def export(
     _check_foreign(Path(out_dir))
     created = not Path(out_dir).exists()
     out = make_dir(out_dir, "CAD output folder")  # a file in the way is one line, not FileExistsError
+    earlier = _earlier_manifest(out)
     try:
-        return _export(p, out, fmts, names, assembly, tolerance, angular_tolerance, progress)
+        manifest = _export(p, out, fmts, names, assembly, tolerance, angular_tolerance, progress, earlier)
     except BaseException:
         if created and not any(out.iterdir()):  # a failed export into a new folder leaves none
             try:
@@ -251,9 +273,13 @@ def export(
             except OSError:
                 pass
         raise
+    for entry in out.iterdir():  # what an earlier, killed export left half-written
+        if _stale_temp(entry):
+            entry.unlink(missing_ok=True)
+    return manifest
 
 
-def _export(p, out, fmts, names, assembly, tolerance, angular_tolerance, progress) -> dict[str, Any]:
+def _export(p, out, fmts, names, assembly, tolerance, angular_tolerance, progress, earlier=None) -> dict[str, Any]:
     from leafkit.cad.assembly import assembly as build_assembly
     from leafkit.fsutil import write_json
     from leafkit.progress import tqdm
@@ -281,6 +307,26 @@ def _export(p, out, fmts, names, assembly, tolerance, angular_tolerance, progres
         files.append({"part": "assembly", "format": "step", "file": path.name, "bytes": path.stat().st_size, "sha256": _sha256(path)})
         bar.update(1)
     bar.close()
+    # An earlier export into this folder: its other files join the manifest when they are of the same
+    # parameters (exporting one part again keeps the set whole); of other parameters they are removed
+    # (unchanged since then, by checksum), so the folder never mixes two designs.
+    removed = []
+    if earlier is not None:
+        written = {f["file"] for f in files}
+        same = earlier.get("params_digest") == p.digest() and earlier.get("stl_tolerance_mm") == tolerance
+        for f in earlier["files"]:
+            name = f.get("file") if isinstance(f, dict) else None
+            if not isinstance(name, str) or name in written or Path(name).name != name:
+                continue
+            path = out / name
+            if not path.is_file() or f.get("sha256") != _sha256(path):
+                continue  # changed or gone since: not ours to list or remove
+            if same:
+                files.append(f)
+                written.add(name)
+            else:
+                path.unlink()
+                removed.append(name)
     manifest = {
         "units": "mm",
         "params_digest": p.digest(),
@@ -292,4 +338,6 @@ def _export(p, out, fmts, names, assembly, tolerance, angular_tolerance, progres
         "seconds": time.perf_counter() - t0,
     }
     write_json(out / "manifest.json", manifest)
+    if removed:
+        manifest = {**manifest, "removed": removed}  # said by the CLI; not a file of this export
     return manifest

@@ -60,6 +60,7 @@ def _load(args):
 def _warn_indexing(p) -> None:
     """Say so before exporting a tray the stepper cannot turn by one hole in whole steps (parts still written)."""
     from leafkit import sizing
+    from leafkit.cad.checks import firmware_limit_note, firmware_max_holes
     from leafkit.errors import InvalidParameter
 
     try:
@@ -67,6 +68,9 @@ def _warn_indexing(p) -> None:
     except InvalidParameter as exc:
         print(f"leafkit cad export: warning: {exc}; the firmware refuses such a tray (see 'leafkit cad check')",
               file=sys.stderr)
+    if p.tray.holes > firmware_max_holes():
+        print(f"leafkit cad export: warning: {firmware_limit_note(p.tray.holes)}: `leafkit device` cannot drive "
+              "this tray (parts still written)", file=sys.stderr)
 
 
 def run_export(args) -> int:
@@ -90,6 +94,9 @@ def run_export(args) -> int:
             note = f"  {mesh['triangles']} triangles, closed, consistent" if mesh else ""
             print(f"{out / f['file']}  ({f['bytes'] / 1024:.0f} KiB){note}")
         print(f"{len(manifest['files'])} files in {manifest['seconds']:.1f} s; manifest: {out / 'manifest.json'}")
+        if manifest.get("removed"):
+            print(f"removed {len(manifest['removed'])} file(s) of an earlier export of other parameters: "
+                  f"{', '.join(manifest['removed'])}")
     return 0
 
 
