@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from leafkit.camera import DIST_NAMES, MAX_RIG_BASELINE_M, CameraModel, CameraRig, is_rigid
-from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, yaml_problem
 
 __all__ = [
     "read_camera",
@@ -191,8 +191,7 @@ def _load_yaml(path: Path) -> tuple[Any, str]:
         # second YAML document: keep the non-empty documents, and require one
         docs = [d for d in yaml.load_all(body, Loader=_Loader) if d is not None]  # noqa: S506 - SafeLoader subclass
     except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise FileFormatError(f"{path}: not valid YAML ({first})") from None
+        raise FileFormatError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
     except RecursionError:  # PyYAML builds nested lists recursively: "[[[[..." thousands deep
         raise FileFormatError(f"{path}: not a calibration file (YAML nested too deeply)") from None
     if len(docs) > 1:

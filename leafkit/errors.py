@@ -138,3 +138,12 @@ def number(
 
 def _u(unit: str) -> str:
     return f" ({unit})" if unit else ""
+
+
+def yaml_problem(exc: BaseException) -> str:
+    """A PyYAML error in one line: ``at line L, column C: problem`` (its own text spans several lines,
+    with the offending line and a caret, which does not fit the CLI's one-line errors)."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or (str(exc).splitlines() or [type(exc).__name__])[0]
+    at = f"at line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return f"{at}{problem}"

@@ -136,7 +136,7 @@ def test_labels_classes_and_yaml(toy, tmp_path):
     with pytest.raises(FileFormatError, match="not a text file"):
         YoloDataset(root, "train", 64)
     (root / "data.yaml").write_text("train: [images/train\nnames: leaf\n")
-    with pytest.raises(FileFormatError, match=r"not valid YAML at line \d+, column \d+") as info:
+    with pytest.raises(FileFormatError, match=r"not valid YAML \(at line \d+, column \d+: ") as info:
         read_data_yaml(root)
     assert "\n" not in str(info.value)
     with pytest.raises(DataNotFound, match="is a file"):

@@ -246,3 +246,13 @@ def test_cli_params_save_keeps_an_existing_file(tmp_path, capsys):
     assert q.tray.holes == 16 and q.sample.diameter == 15.0
     assert main(["cad", "params", "--save", str(tmp_path)]) == 2  # a folder
     assert "names a folder" in capsys.readouterr().err
+
+
+def test_a_yaml_error_is_one_line_with_its_place(tmp_path, capsys):
+    from leafkit.cli import main
+
+    bad = tmp_path / "some.py"
+    bad.write_text("import os\ndef f(x):\n    return {x: [1, 2}\n")
+    assert main(["cad", "check", "--params", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not valid YAML (at line 2, column 9: mapping values are not allowed here)" in err

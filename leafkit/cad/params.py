@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Iterable
 
-from leafkit.errors import FileFormatError, InvalidParameter
+from leafkit.errors import FileFormatError, InvalidParameter, yaml_problem
 
 
 def _f(default: Any, doc: str, *, lo: float | None = 0.0, lo_open: bool = True, hi: float | None = None) -> Any:
@@ -828,7 +828,7 @@ def load(path: str | Path | None = None, overrides: Iterable[str] | dict[str, An
         try:
             data = yaml.safe_load(path.read_text())
         except yaml.YAMLError as exc:
-            raise FileFormatError(f"{path}: not valid YAML ({exc})") from None
+            raise FileFormatError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise FileFormatError(f"{path}: cannot be read as a YAML text ({exc})") from None
     if data is not None and not isinstance(data, dict):

@@ -37,7 +37,7 @@ from typing import Iterator
 
 import numpy as np
 
-from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, yaml_problem
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 PAD_VALUE = 114
@@ -209,9 +209,7 @@ def read_data_yaml(root: Path) -> dict:
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        where = getattr(exc, "problem_mark", None)
-        at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
-        raise FileFormatError(f"{path}: not valid YAML{at} ({getattr(exc, 'problem', None) or type(exc).__name__})") from None
+        raise FileFormatError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
     if not isinstance(data, dict):
         raise FileFormatError(f"{path}: expected a mapping with train/test/nc/names, found {type(data).__name__}")
     return data

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, yaml_problem
 from leafkit.fsutil import atomic_path, atomic_write
 
 SPLITS = ("train", "test")
@@ -343,7 +343,7 @@ def read_data_yaml(root: str | PathLike) -> dict:
     try:
         d = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        raise FileFormatError(f"{path} is not valid YAML: {exc}") from None
+        raise FileFormatError(f"{path} is not valid YAML: {yaml_problem(exc)}") from None
     if not isinstance(d, dict) or "train" not in d or "names" not in d:
         raise FileFormatError(f"{path}: expected a mapping with 'train', 'test', 'nc' and 'names', got {d!r}"[:300])
     return d
