@@ -150,3 +150,14 @@ def test_more_targets_than_samples_and_missing_gps_are_said(tmp_path, capsys):
                  "--samples", "2", "--gps", "sim://gps?seed=1", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["gps_states"] == {"ok": 2, "stale": 0, "none": 0} and doc["gps_port_failures"] == 0
+
+
+@pytest.mark.parametrize("doc", [[], {"frame": "a.png", "leaves": []}, [{"frame": "a.png", "leaves": []}]])
+def test_a_targets_file_without_leaves_is_refused_before_anything_moves(doc, tmp_path, capsys):
+    path = tmp_path / "zero.json"
+    path.write_text(json.dumps(doc))
+    log = tmp_path / "s.sqlite"
+    assert main(["device", "run", "--port", f"sim://?state={tmp_path / 'dev.json'}", "--log", str(log),
+                 "--samples", "2", "--targets", str(path)]) == 2
+    assert "no leaf to sample (it holds no leaf estimate)" in capsys.readouterr().err
+    assert not log.exists() and not (tmp_path / "dev.json").exists()  # no log left, the device never opened

@@ -104,6 +104,9 @@ def _load_targets(path):
                               f"objects or the output of 'leafkit fuse --json' ({exc})") from None
     if skipped and not targets:
         raise InvalidParameter(f"targets file {p}: no leaf to sample, all {skipped} leaf estimate(s) are empty")
+    if not targets:  # `fuse --json` of a frame without leaves, or []: punching would sample nothing known
+        raise InvalidParameter(f"targets file {p}: no leaf to sample (it holds no leaf estimate); leave out "
+                               "--targets to take samples without a leaf angle or grasp point")
     if skipped:
         print(f"leafkit device run: {p}: {skipped} empty leaf estimate(s) skipped, {len(targets)} target(s) left",
               file=sys.stderr)
