@@ -125,17 +125,32 @@ def dataset_frames(root: str | os.PathLike, split: str | None = None) -> list[Fr
     if not depth_root.is_dir():
         raise DataNotFound(f"dataset {root}: expected a depth/<split>/ folder (the synthetic layout), found none")
     splits = [split] if split else sorted(p.name for p in depth_root.iterdir() if p.is_dir())
+    if not splits:
+        loose = [p.name for p in depth_root.iterdir() if p.is_file() and not p.name.startswith(".")]
+        raise DataNotFound(f"dataset {root}: depth/ has no split folder"
+                           + (f" (it holds {len(loose)} file(s) directly, e.g. {loose[0]})" if loose else "")
+                           + ": expected depth/<split>/NAME.png beside images/<split>/NAME.png, e.g. depth/test/")
     refs: list[FrameRef] = []
     for sp in splits:
         d = depth_root / sp
         if not d.is_dir():
             raise DataNotFound(f"dataset {root}: split {sp!r} not found (expected folder {d})")
-        # depth files (.png, or .npy float metres) name the frames; a dot inside a name
-        # (row7.run2_00001, 2021-07-14.12.30) is part of it, and other files (Thumbs.db) are no frames
-        names = sorted({p.stem for p in d.iterdir()
-                        if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in (".png", ".npy")})
-        refs += [FrameRef(frame=f"{root.name}/{sp}/{n}", source=str(root), split=sp, name=n) for n in names]
+        # depth files (.png, or .npy float metres) and colour images name the frames; a dot inside a
+        # name (row7.run2_00001, 2021-07-14.12.30) is part of it, and other files (Thumbs.db) are no
+        # frames. A colour image without its depth is a frame too: it fails, named, and is counted.
+        names = _frame_names(d, (".png", ".npy")) | _frame_names(root / "images" / sp, (".png", ".jpg", ".jpeg"))
+        refs += [FrameRef(frame=f"{root.name}/{sp}/{n}", source=str(root), split=sp, name=n) for n in sorted(names)]
+    if not refs:  # an empty dataset is bad input, not an empty success
+        raise DataNotFound(f"dataset {root}: no frames in {', '.join(f'depth/{sp}/' for sp in splits)} "
+                           "(expected NAME.png depth images in millimetres, or NAME.npy in metres)")
     return refs
+
+
+def _frame_names(folder: Path, suffixes: Sequence[str]) -> set[str]:
+    if not folder.is_dir():
+        return set()
+    return {p.stem for p in folder.iterdir()
+            if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in suffixes}
 
 
 def recording_frames(path: str | os.PathLike) -> list[FrameRef]:
@@ -912,8 +927,9 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
         # (leafkit.fusion.points.depth_in_metres); read_depth_png's float32 metres differ by up to
         # 5e-7 m, which is enough to move DBSCAN borders and make disk and memory disagree.
         depth = _read_depth_mm(dp).astype(np.float64) * layout.DEPTH_SCALE_M
-    ip = _find(root / "images" / ref.split, ref.name, (".png", ".jpg", ".jpeg")) if rgb else None
-    image = layout.read_rgb(ip) if ip is not None else None
+    ip = _find(root / "images" / ref.split, ref.name, (".png", ".jpg", ".jpeg"))
+    image = layout.read_rgb(ip) if ip is not None and rgb else None
+    rgb_size = _image_size(ip) if ip is not None and not rgb else None
     truth = None
     tp = root / "truth" / ref.split / f"{ref.name}.json"
     if tp.exists():
@@ -929,7 +945,20 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
     if ts is None and truth is not None:
         ts = truth.get("timestamp")
     rig = root / "rig.yaml"
-    return {"rgb": image, "depth_m": depth, "truth": truth, "timestamp": ts, "rig": str(rig) if rig.is_file() else None}
+    return {"rgb": image, "depth_m": depth, "truth": truth, "timestamp": ts, "rig": str(rig) if rig.is_file() else None,
+            "rgb_size": rgb_size}
+
+
+def _image_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) of an image from its header only (Pillow opens lazily), for the size check of a
+    frame whose colour image is not needed (truth boxes); None when Pillow cannot tell."""
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            return im.size
+    except Exception:  # noqa: BLE001 - the check is skipped, as before, rather than the frame failed
+        return None
 
 
 def _read_depth_mm(path: Path) -> np.ndarray:
@@ -1088,7 +1117,11 @@ class FusionStep:
         if len(boxes) == 0:
             return []
         cam_rig = rig_of(rig)  # a CameraRig, a rig file (read once per worker), or None: the thesis's D435i
-        check_frame_sizes(cam_rig, frame.get("rgb"), frame["depth_m"], where=f"frame {ref.frame}",
+        colour = frame.get("rgb")
+        if colour is None and frame.get("rgb_size"):  # truth boxes: the colour image's size from its header
+            w, h = frame["rgb_size"]
+            colour = np.broadcast_to(np.zeros((), np.uint8), (h, w))  # the shape alone, no pixels
+        check_frame_sizes(cam_rig, colour, frame["depth_m"], where=f"frame {ref.frame}",
                           rig_name=str(rig) if isinstance(rig, str | os.PathLike) else
                           "the recording's camera_info" if rig is not None else "the thesis D435i rig")
         estimates = fuse(frame["depth_m"], boxes, cam_rig)

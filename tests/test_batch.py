@@ -349,3 +349,42 @@ def test_detector_boxes_use_the_detectors_operating_point(tmp_path, monkeypatch)
     assert given.frame_boxes(frame)[1].tolist() == [0.9] and given.describe()["score_threshold"] == 0.5
     monkeypatch.setitem(batch._DETECTORS, str(weights), _StandInDetector({}))  # a checkpoint without one
     assert batch.FusionStep(boxes=str(weights)).threshold() == 0.5
+
+
+def test_every_frame_of_a_dataset_is_listed_and_an_empty_layout_is_refused(tmp_path):
+    root = make_dataset(tmp_path / "ds", 3)
+    import cv2
+
+    for i in range(3):
+        cv2.imwrite(str(root / "images" / "field" / f"frame_{i:04d}.png"), np.zeros((48, 64, 3), np.uint8))
+    cv2.imwrite(str(root / "images" / "field" / "frame_0009.png"), np.zeros((48, 64, 3), np.uint8))  # no depth
+    refs = batch.dataset_frames(root)
+    assert [r.name for r in refs] == ["frame_0000", "frame_0001", "frame_0002", "frame_0009"]
+    with pytest.raises(DataNotFound, match=r"frame ds/field/frame_0009: no depth file frame_0009\.png"):
+        batch.load_frame(refs[-1])  # a failed frame, counted, not a frame left out
+
+    flat = tmp_path / "flat"
+    (flat / "depth").mkdir(parents=True)
+    np.save(flat / "depth" / "a.npy", np.ones((4, 4)))
+    with pytest.raises(DataNotFound, match=r"depth/ has no split folder \(it holds 1 file\(s\) directly, e.g. a\.npy\)"):
+        batch.discover_frames([flat])
+    empty = tmp_path / "empty"
+    (empty / "depth" / "test").mkdir(parents=True)
+    with pytest.raises(DataNotFound, match=r"no frames in depth/test/"):
+        batch.discover_frames([empty])
+
+
+def test_truth_boxes_still_check_the_colour_images_size(tmp_path):
+    synth = pytest.importorskip("leafkit.synth")
+    import cv2
+
+    from leafkit.io.dataset import write_frame
+
+    f = synth.render_frame(9301)
+    write_frame(tmp_path / "ds", "test", "f0", f.rgb, f.depth_mm, f.boxes(), truth=f.truth)
+    [ref] = batch.dataset_frames(tmp_path / "ds")
+    assert len(batch.FusionStep(boxes="truth")(ref)) == len(f.boxes())
+    big = cv2.resize(f.rgb, (1280, 720))
+    cv2.imwrite(str(tmp_path / "ds" / "images" / "test" / "f0.png"), big[..., ::-1])
+    with pytest.raises(InvalidParameter, match=r"its colour image is 1280x720 but the colour camera of .* is 640x480"):
+        batch.FusionStep(boxes="truth")(ref)
