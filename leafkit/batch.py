@@ -188,6 +188,29 @@ def recording_frames(path: str | os.PathLike) -> list[FrameRef]:
     ]
 
 
+def extrinsic_warnings(refs: Sequence[FrameRef]) -> list[str]:
+    """One line per input whose rig will use the identity depth-to-colour extrinsic: a recording without
+    one recorded, or a dataset extracted from such a recording (its data.yaml says so)."""
+    out = []
+    for source, kind in dict.fromkeys((r.source, r.kind) for r in refs):
+        if kind == "recording":
+            from leafkit.io import recordings
+
+            try:
+                missing = recordings.open_recording(source).T_depth_to_color is None
+            except Exception:  # noqa: BLE001 - a broken recording fails its frames, saying why
+                missing = False
+            if missing:
+                out.append(f"{source}: {recordings.NO_EXTRINSIC}")
+        else:
+            from leafkit.io import dataset as layout
+
+            warning = layout.dataset_info(source)["extrinsic_warning"]
+            if warning:
+                out.append(f"{source}: {warning}")
+    return out
+
+
 def _season_members(folder: Path) -> list[Path]:
     """The recordings and dataset folders directly inside ``folder`` (sorted by name)."""
     out = []
@@ -911,22 +934,16 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
     from leafkit.io import dataset as layout
 
     root = Path(ref.source)
-    dp = _find(root / "depth" / ref.split, ref.name, (".png", ".npy"))
+    dp = find_depth(root, ref.split, ref.name)
     if dp is None:
         raise DataNotFound(f"frame {ref.frame}: no depth file {ref.name}.png in {root / 'depth' / ref.split}")
     if dp.suffix.lower() == ".npy":
-        try:
-            depth = np.load(dp, allow_pickle=False)
-        except Exception as exc:
-            raise FileFormatError(f"depth file {dp}: expected a .npy array of metres ({exc})") from None
-        if depth.ndim != 2 or depth.dtype.kind not in "fiu":
-            raise FileFormatError(f"depth file {dp}: expected a 2-D array of metres, found {depth.dtype} {depth.shape}")
-        depth = depth.astype(np.float32)
+        depth = read_depth_npy(dp)
     else:
         # millimetres -> metres in float64, exactly as fusion converts an in-memory uint16 image
         # (leafkit.fusion.points.depth_in_metres); read_depth_png's float32 metres differ by up to
         # 5e-7 m, which is enough to move DBSCAN borders and make disk and memory disagree.
-        depth = _read_depth_mm(dp).astype(np.float64) * layout.DEPTH_SCALE_M
+        depth = _read_depth_mm(dp).astype(np.float64) * layout.dataset_info(root)["depth_scale_m"]
     ip = _find(root / "images" / ref.split, ref.name, (".png", ".jpg", ".jpeg"))
     image = layout.read_rgb(ip) if ip is not None and rgb else None
     rgb_size = _image_size(ip) if ip is not None and not rgb else None
@@ -946,7 +963,7 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
         ts = truth.get("timestamp")
     rig = root / "rig.yaml"
     return {"rgb": image, "depth_m": depth, "truth": truth, "timestamp": ts, "rig": str(rig) if rig.is_file() else None,
-            "rgb_size": rgb_size}
+            "rgb_size": rgb_size, "rig_note": layout.dataset_info(root)["rig_note"]}
 
 
 def _image_size(path: Path) -> tuple[int, int] | None:
@@ -959,6 +976,22 @@ def _image_size(path: Path) -> tuple[int, int] | None:
             return im.size
     except Exception:  # noqa: BLE001 - the check is skipped, as before, rather than the frame failed
         return None
+
+
+def read_depth_npy(path: Path) -> np.ndarray:
+    """A ``.npy`` depth image in metres as (H, W) float32, checked."""
+    try:
+        depth = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise FileFormatError(f"depth file {path}: expected a .npy array of metres ({exc})") from None
+    if depth.ndim != 2 or depth.dtype.kind not in "fiu":
+        raise FileFormatError(f"depth file {path}: expected a 2-D array of metres, found {depth.dtype} {depth.shape}")
+    return depth.astype(np.float32)
+
+
+def find_depth(root: Path, split: str, name: str) -> Path | None:
+    """The depth file of a dataset frame: ``depth/SPLIT/NAME.png`` (or ``.PNG``, or ``.npy`` in metres)."""
+    return _find(root / "depth" / split, name, (".png", ".npy"))
 
 
 def _read_depth_mm(path: Path) -> np.ndarray:
@@ -1023,7 +1056,7 @@ class FusionStep:
 
     Parameters
     ----------
-    boxes : ``"truth"`` (the target leaves' boxes from the frame's truth or labels)
+    boxes : ``"truth"`` (the target leaves' boxes from the frame's truth file)
         or the path of detector weights (:meth:`leafkit.detect.Detector.load`).
     score_threshold : detector boxes below this score are dropped; ``None`` (default):
         the detector's own operating point (:func:`detector_operating_point`).
@@ -1110,6 +1143,11 @@ class FusionStep:
             raise FileFormatError(
                 f"{_recording_rig_problem(ref.source)}; batch does not guess a rig for a recording: give one with "
                 "--rig RIG.yaml (FusionStep(rig=...))"
+            )
+        if rig is None and frame.get("rig_note"):  # a recording extracted without its calibration: the same
+            raise FileFormatError(
+                f"dataset {ref.source} was extracted from a recording without a usable rig ({frame['rig_note']}); "
+                "batch does not guess a rig for it: give one with --rig RIG.yaml (FusionStep(rig=...))"
             )
         from leafkit.camera import check_frame_sizes, rig_of
 

@@ -7,6 +7,8 @@ by an earlier one (each is printed with the first line of its error); 2 for bad 
 
 from __future__ import annotations
 
+import sys
+
 from leafkit.commands import _args
 
 #: Failed frames printed with their reason (the rest are counted; the output's error column has all).
@@ -99,6 +101,9 @@ def run(args) -> int:
     else:
         func = batch.FusionStep(boxes=args.boxes, score_threshold=args.score, rig=args.rig)
         config = None
+        if args.rig is None:
+            for warning in batch.extrinsic_warnings(frames):  # said once per input, before the cluster starts
+                print(f"leafkit batch: warning: {warning}", file=sys.stderr)
     summary = batch.run_batch(
         frames,
         func,

@@ -31,8 +31,8 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _dataset_frame(path: Path):
-    """(rgb, depth_mm, truth, rig_path) of a colour image in the dataset layout."""
+def _dataset_frame(path: Path, rig_given: bool = False):
+    """(rgb, depth_m, truth, rig_path, label) of a colour image in the dataset layout."""
     import json
 
     from leafkit.errors import DataNotFound, FileFormatError
@@ -41,13 +41,18 @@ def _dataset_frame(path: Path):
     if path.parent.parent.name != "images":
         raise DataNotFound(f"FRAME {path}: expected DIR/images/SPLIT/NAME.png (the dataset layout) or a recording")
     root, split, name = path.parent.parent.parent, path.parent.name, path.stem
+    from leafkit.batch import find_depth, read_depth_npy
+
     paths = {
-        "depth": root / "depth" / split / f"{name}.png",
+        "depth": find_depth(root, split, name),  # NAME.png, NAME.PNG or NAME.npy: what batch reads
         "truth": root / "truth" / split / f"{name}.json",
     }
-    if not paths["depth"].exists():
-        raise DataNotFound(f"FRAME {path}: its depth image {paths['depth']} does not exist")
-    depth_m = dataset.read_depth_png(paths["depth"])
+    if paths["depth"] is None:
+        raise DataNotFound(f"FRAME {path}: its depth image {root / 'depth' / split / (name + '.png')} does not exist")
+    if paths["depth"].suffix.lower() == ".npy":
+        depth_m = read_depth_npy(paths["depth"])
+    else:
+        depth_m = dataset.read_depth_png(paths["depth"])  # in the data.yaml's depth_units_m, else millimetres
     truth = None
     if paths["truth"].exists():
         try:
@@ -55,7 +60,16 @@ def _dataset_frame(path: Path):
         except json.JSONDecodeError as exc:
             raise FileFormatError(f"truth file {paths['truth']} is not valid JSON: {exc}") from None
     rig_path = root / "rig.yaml"
-    return dataset.read_rgb(path), depth_m, truth, (rig_path if rig_path.exists() else None), str(path)
+    info = dataset.dataset_info(root)
+    if info["rig_note"] and not rig_given:  # extracted from a recording without calibration: no guessing
+        raise DataNotFound(f"FRAME {path}: its dataset was extracted from a recording without a usable rig "
+                           f"({info['rig_note']}); fuse does not guess one: give --rig RIG.yaml")
+    rig = rig_path if rig_path.exists() else None
+    if info["extrinsic_warning"] and rig is not None and not rig_given:
+        import sys
+
+        print(f"leafkit fuse: warning: {root}: {info['extrinsic_warning']}", file=sys.stderr)
+    return dataset.read_rgb(path), depth_m, truth, rig, str(path)
 
 
 def _recording_frame(path: Path, index: int):
@@ -97,7 +111,7 @@ def run(args) -> int:
     else:
         if args.index is not None:
             raise InvalidParameter(f"--index picks a frame of a recording; FRAME {path} is one image of a dataset")
-        rgb, depth_m, truth, rig, label = _dataset_frame(path)
+        rgb, depth_m, truth, rig, label = _dataset_frame(path, rig_given=bool(args.rig))
     rig_label = "the thesis D435i rig"
     if args.rig:
         rig_label = f"--rig {args.rig}"

@@ -250,8 +250,12 @@ def _imwrite(path: Path, img: np.ndarray, opts) -> None:
             raise FileFormatError(f"could not write image {path}")
 
 
-def read_depth_png(path: str | PathLike) -> np.ndarray:
-    """A uint16 millimetre depth PNG -> (H, W) float32 metres (0 = missing)."""
+def read_depth_png(path: str | PathLike, scale_m: float | None = None) -> np.ndarray:
+    """A uint16 depth PNG -> (H, W) float32 metres (0 = missing).
+
+    One unit is ``scale_m`` metres; by default the ``depth_units_m`` of the dataset's ``data.yaml``
+    when the file sits in the layout (``ROOT/depth/SPLIT/NAME.png``; e.g. 0.0001 for a camera that
+    writes tenths of a millimetre), else 1 mm."""
     import cv2
 
     path = Path(path)
@@ -261,7 +265,68 @@ def read_depth_png(path: str | PathLike) -> np.ndarray:
     if d is None or d.dtype != np.uint16 or d.ndim != 2:
         found = "unreadable" if d is None else f"{d.dtype} {d.shape}"
         raise FileFormatError(f"depth image {path}: expected a one-channel 16-bit PNG (millimetres), found {found}")
-    return d.astype(np.float32) * DEPTH_SCALE_M
+    return d.astype(np.float32) * np.float32(depth_scale_of(path) if scale_m is None else scale_m)
+
+
+#: the depth units a data.yaml may give (m per unit): a micrometre to a centimetre
+DEPTH_UNITS_RANGE_M = (1e-6, 0.01)
+
+
+def _layout_root(depth_path: Path) -> Path | None:
+    """ROOT of ``ROOT/depth/SPLIT/NAME.png`` (sub-folders of the split too), else None."""
+    for parent in depth_path.parents:
+        if parent.name == "depth":
+            return parent.parent
+    return None
+
+
+_INFO_CACHE: dict[tuple[str, int], dict] = {}
+
+
+def dataset_info(root: str | PathLike) -> dict:
+    """What a dataset's ``data.yaml`` says about reading its frames: ``depth_scale_m`` (its
+    ``depth_units_m``, default 0.001), ``rig_note`` (why an extracted recording has no ``rig.yaml``,
+    else None) and ``extrinsic_warning`` (the extraction's warning of an identity depth-to-colour
+    extrinsic, else None).  A dataset without ``data.yaml`` gets the defaults.  Cached per file
+    and modification time."""
+    path = Path(root) / "data.yaml"
+    try:
+        key = (str(path.resolve()), path.stat().st_mtime_ns)
+    except OSError:
+        return {"depth_scale_m": DEPTH_SCALE_M, "rig_note": None, "extrinsic_warning": None}
+    if key in _INFO_CACHE:
+        return _INFO_CACHE[key]
+    import yaml
+
+    try:  # not read_data_yaml: a labelling tool's data.yaml without 'train' (val only) is fine here
+        d = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise FileFormatError(f"{path} is not valid YAML: {yaml_problem(exc)}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FileFormatError(f"{path}: cannot be read as a YAML text ({exc})") from None
+    if d is None:
+        d = {}
+    if not isinstance(d, dict):
+        raise FileFormatError(f"{path}: expected a mapping (train, test, names, ...), got {type(d).__name__}")
+    units = d.get("depth_units_m", DEPTH_SCALE_M)
+    lo, hi = DEPTH_UNITS_RANGE_M
+    if isinstance(units, bool) or not isinstance(units, (int, float)) or not lo <= units <= hi:
+        raise FileFormatError(f"{path}: depth_units_m must be the metres of one depth unit, {lo:g}..{hi:g} "
+                              f"(0.001 for millimetres), got {units!r}")
+    ext = d.get("extraction") if isinstance(d.get("extraction"), dict) else {}
+    rig_note = None
+    if "rig" in ext and not ext.get("rig") and not (Path(root) / "rig.yaml").is_file():
+        rig_note = str(ext.get("note") or "the recording it was extracted from had no usable camera_info")
+    info = {"depth_scale_m": float(units), "rig_note": rig_note,
+            "extrinsic_warning": str(ext["warning"]) if ext.get("warning") else None}
+    _INFO_CACHE[key] = info
+    return info
+
+
+def depth_scale_of(depth_path: str | PathLike) -> float:
+    """Metres per unit of a depth PNG: its dataset's ``depth_units_m`` (:func:`dataset_info`), else 1 mm."""
+    root = _layout_root(Path(depth_path))
+    return dataset_info(root)["depth_scale_m"] if root is not None else DEPTH_SCALE_M
 
 
 def read_rgb(path: str | PathLike) -> np.ndarray:

@@ -50,9 +50,9 @@ _DEPTH_ENCODINGS = ("16uc1", "mono16", "z16", "32fc1")
 
 #: What ``extract`` and ``info`` say when a recording holds no depth-to-colour extrinsic.
 NO_EXTRINSIC = ("the recording holds no depth-to-colour extrinsic (no /tf_static or RealSense extrinsic): "
-                "rig.yaml has the identity, but a D435's depth and colour imagers are about 15 mm apart; "
-                "replace camera/T_depth_to_color.yaml and rig.yaml with your calibration (leafkit calibrate) "
-                "or pass --rig to fuse and batch")
+                "its rig takes the identity, but a D435's depth and colour imagers are about 15 mm apart; "
+                "give your calibration (leafkit calibrate) with --rig to fuse and batch, or write it into an "
+                "extracted folder's camera/T_depth_to_color.yaml and rig.yaml")
 
 
 @dataclass

@@ -1,0 +1,109 @@
+"""What a dataset's data.yaml says about reading its frames: depth units, and a recording extracted
+without its calibration (fuse and batch then refuse to guess a rig)."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from leafkit import batch
+from leafkit.cli import main
+from leafkit.errors import FileFormatError
+from leafkit.io import dataset
+
+
+@pytest.fixture(scope="module")
+def frame_ds(tmp_path_factory):
+    synth = pytest.importorskip("leafkit.synth")
+    root = tmp_path_factory.mktemp("units") / "ds"
+    f = synth.render_frame(9302)
+    dataset.write_frame(root, "test", "f0", f.rgb, f.depth_mm, f.boxes(), truth=f.truth)
+    dataset.write_data_yaml(root, synthetic=True)
+    return root, f
+
+
+def _angles(rows):
+    return [r["angles_deg"] for r in rows]
+
+
+def _copy(src, dst):
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_depth_in_tenths_of_a_millimetre_reads_as_the_same_metres(frame_ds, tmp_path, capsys):
+    root, f = frame_ds
+    tenth = _copy(root, tmp_path / "tenth")
+    d = cv2.imread(str(root / "depth" / "test" / "f0.png"), cv2.IMREAD_UNCHANGED)
+    assert d.max() * 10 < 65536
+    cv2.imwrite(str(tenth / "depth" / "test" / "f0.png"), (d.astype(np.uint32) * 10).astype(np.uint16))
+    y = yaml.safe_load((tenth / "data.yaml").read_text())
+    y["depth_units_m"] = 0.0001
+    (tenth / "data.yaml").write_text(yaml.safe_dump(y))
+
+    assert dataset.read_depth_png(tenth / "depth" / "test" / "f0.png") == pytest.approx(
+        dataset.read_depth_png(root / "depth" / "test" / "f0.png"), abs=1e-6)
+    [ref0], [ref1] = batch.dataset_frames(root), batch.dataset_frames(tenth)
+    a0, a1 = _angles(batch.FusionStep()(ref0)), _angles(batch.FusionStep()(ref1))
+    assert len(a0) == len(f.boxes()) and len(a1) == len(a0)
+    for x, y_ in zip(a0, a1):
+        assert y_ == pytest.approx(x, abs=1e-6)
+    assert main(["fuse", str(tenth / "images" / "test" / "f0.png"), "--boxes", "truth", "--json"]) == 0
+    fused = json.loads(capsys.readouterr().out)
+    assert sum(lf["status"] == "ok" for lf in fused["leaves"]) == sum(bool(a) for a in a0)
+
+    y["depth_units_m"] = 5  # metres per unit: not a depth unit
+    (tenth / "data.yaml").write_text(yaml.safe_dump(y))
+    with pytest.raises(FileFormatError, match=r"depth_units_m must be the metres of one depth unit"):
+        dataset.read_depth_png(tenth / "depth" / "test" / "f0.png")
+
+
+def test_a_dataset_extracted_without_calibration_needs_a_rig(frame_ds, tmp_path, capsys):
+    root, _ = frame_ds
+    ext = _copy(root, tmp_path / "ext")
+    y = yaml.safe_load((ext / "data.yaml").read_text())
+    y["synthetic"] = False
+    y["extraction"] = {"frames": 1, "rig": None, "note": "recording row7.bag: no camera_info for the colour stream"}
+    (ext / "data.yaml").write_text(yaml.safe_dump(y))
+    assert not (ext / "rig.yaml").exists()
+    img = str(ext / "images" / "test" / "f0.png")
+    assert main(["fuse", img, "--boxes", "truth"]) == 2
+    err = capsys.readouterr().err
+    assert "extracted from a recording without a usable rig (recording row7.bag: no camera_info" in err
+    assert "--rig RIG.yaml" in err
+    [ref] = batch.dataset_frames(ext)
+    with pytest.raises(FileFormatError, match="batch does not guess a rig for it"):
+        batch.FusionStep()(ref)
+    from leafkit import calib_io
+    from leafkit.camera import CameraRig
+
+    calib_io.write_rig(tmp_path / "rig.yaml", CameraRig.thesis_d435i())
+    assert main(["fuse", img, "--boxes", "truth", "--rig", str(tmp_path / "rig.yaml"), "--json"]) == 0
+    capsys.readouterr()
+    assert len(batch.FusionStep(rig=str(tmp_path / "rig.yaml"))(ref)) > 0
+
+
+def test_fuse_finds_the_depth_files_batch_finds(frame_ds, tmp_path, capsys):
+    root, _ = frame_ds
+    up = _copy(root, tmp_path / "up")
+    (up / "depth" / "test" / "f0.png").rename(up / "depth" / "test" / "f0.PNG")
+    assert main(["fuse", str(up / "images" / "test" / "f0.png"), "--boxes", "truth", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["leaves"]
+
+
+def test_batch_names_an_identity_extrinsic_once_per_input(frame_ds, tmp_path):
+    from leafkit.io.recordings import NO_EXTRINSIC
+
+    root, _ = frame_ds
+    ext = _copy(root, tmp_path / "ext_notf")
+    y = yaml.safe_load((ext / "data.yaml").read_text())
+    y["extraction"] = {"frames": 1, "rig": "rig.yaml", "warning": NO_EXTRINSIC}
+    (ext / "data.yaml").write_text(yaml.safe_dump(y))
+    refs = batch.dataset_frames(ext) + batch.dataset_frames(root)
+    assert batch.extrinsic_warnings(refs) == [f"{ext}: {NO_EXTRINSIC}"]
