@@ -961,6 +961,8 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
     ts = ref.timestamp
     if ts is None and truth is not None:
         ts = truth.get("timestamp")
+    if ts is None:  # an extracted recording: its frames.csv keeps each frame's depth time
+        ts = layout.frame_times(root).get(ref.name)
     rig = root / "rig.yaml"
     return {"rgb": image, "depth_m": depth, "truth": truth, "timestamp": ts, "rig": str(rig) if rig.is_file() else None,
             "rgb_size": rgb_size, "rig_note": layout.dataset_info(root)["rig_note"]}

@@ -107,3 +107,16 @@ def test_batch_names_an_identity_extrinsic_once_per_input(frame_ds, tmp_path):
     (ext / "data.yaml").write_text(yaml.safe_dump(y))
     refs = batch.dataset_frames(ext) + batch.dataset_frames(root)
     assert batch.extrinsic_warnings(refs) == [f"{ext}: {NO_EXTRINSIC}"]
+
+
+def test_an_extracted_folders_frame_times_reach_the_rows(frame_ds, tmp_path):
+    root, _ = frame_ds
+    ext = _copy(root, tmp_path / "ext_t")
+    for p in (ext / "truth" / "test").iterdir():
+        p.unlink()  # a recording's frames have no truth: the time comes from frames.csv
+    (ext / "frames.csv").write_text("name,t_color_ns,t_depth_ns,dt_ms\nf0,1700000000033000000,1700000000030000000,3.0\n")
+    [ref] = batch.dataset_frames(ext)
+    assert batch.load_frame(ref)["timestamp"] == pytest.approx(1700000000.03)
+    (ext / "frames.csv").write_text("name,t_color_ns,t_depth_ns\nf0,1,x\n")
+    with pytest.raises(FileFormatError, match="expected columns name and t_depth_ns"):
+        batch.load_frame(ref)

@@ -323,6 +323,35 @@ def dataset_info(root: str | PathLike) -> dict:
     return info
 
 
+_TIMES_CACHE: dict[tuple[str, int], dict[str, float]] = {}
+
+
+def frame_times(root: str | PathLike) -> dict[str, float]:
+    """Each frame's depth time in seconds from ``ROOT/frames.csv`` (what ``leafkit recording extract``
+    writes: ``name, t_color_ns, t_depth_ns, dt_ms``); empty when there is none.  Cached per file."""
+    import csv
+
+    path = Path(root) / "frames.csv"
+    try:
+        key = (str(path.resolve()), path.stat().st_mtime_ns)
+    except OSError:
+        return {}
+    if key not in _TIMES_CACHE:
+        times: dict[str, float] = {}
+        try:
+            with open(path, newline="", encoding="utf-8") as fh:
+                for row in csv.DictReader(fh):
+                    try:
+                        times[row["name"]] = int(row["t_depth_ns"]) * 1e-9
+                    except (KeyError, TypeError, ValueError):
+                        raise FileFormatError(f"{path}: expected columns name and t_depth_ns (integer "
+                                              f"nanoseconds), found the row {row}") from None
+        except UnicodeDecodeError:
+            raise FileFormatError(f"{path}: not a text file (expected the CSV of leafkit recording extract)") from None
+        _TIMES_CACHE[key] = times
+    return _TIMES_CACHE[key]
+
+
 def depth_scale_of(depth_path: str | PathLike) -> float:
     """Metres per unit of a depth PNG: its dataset's ``depth_units_m`` (:func:`dataset_info`), else 1 mm."""
     root = _layout_root(Path(depth_path))
