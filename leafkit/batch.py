@@ -574,7 +574,7 @@ def input_fingerprints(refs: Sequence[FrameRef], func: Any = None) -> dict[str, 
                 out[key] = _stat(p)
             elif p.is_dir():
                 # a dataset: the files of the splits read (another split may change), or a ROS 2 bag's files
-                files = [q for sub in ("depth", "images", "truth") for sp in sorted(x for x in used if x)
+                files = [q for sub in ("depth", "images", "truth", "labels") for sp in sorted(x for x in used if x)
                          if (p / sub / sp).is_dir() for q in (p / sub / sp).iterdir() if q.is_file()] \
                     or [q for q in p.iterdir() if q.is_file()]
                 stats = [q.stat() for q in files]
@@ -1058,8 +1058,9 @@ class FusionStep:
 
     Parameters
     ----------
-    boxes : ``"truth"`` (the target leaves' boxes from the frame's truth file)
-        or the path of detector weights (:meth:`leafkit.detect.Detector.load`).
+    boxes : ``"truth"`` (the target leaves' boxes from the frame's truth file), ``"labels"`` (the
+        frame's YOLO label file, ``labels/<split>/NAME.txt``: hand-labelled boxes), or the path of
+        detector weights (:meth:`leafkit.detect.Detector.load`).
     score_threshold : detector boxes below this score are dropped; ``None`` (default):
         the detector's own operating point (:func:`detector_operating_point`).
     rig : a rig YAML file (:meth:`leafkit.camera.CameraRig.from_file`); default the
@@ -1073,8 +1074,9 @@ class FusionStep:
     rig: str | None = None
 
     def __post_init__(self) -> None:
-        if self.boxes != "truth" and not Path(self.boxes).is_file():
-            raise DataNotFound(f"--boxes {self.boxes!r}: expected 'truth' or a detector weights file, found neither")
+        if self.boxes not in ("truth", "labels") and not Path(self.boxes).is_file():
+            raise DataNotFound(f"--boxes {self.boxes!r}: expected 'truth', 'labels' or a detector weights file, "
+                               "found none of them")
         if self.score_threshold is not None and not 0 <= float(self.score_threshold) <= 1:
             raise InvalidParameter(f"score_threshold must be in [0, 1], got {self.score_threshold!r}")
         if self.rig is not None and not Path(self.rig).is_file():
@@ -1082,11 +1084,15 @@ class FusionStep:
 
     @property
     def boxes_source(self) -> str:
-        return "truth" if self.boxes == "truth" else "detector"
+        return self.boxes if self.boxes in ("truth", "labels") else "detector"
+
+    @property
+    def _network(self) -> bool:
+        return self.boxes not in ("truth", "labels")
 
     def describe(self) -> dict[str, Any]:
         d: dict[str, Any] = {"function": "leafkit.batch.FusionStep", "boxes": self.boxes_source}
-        if self.boxes != "truth":
+        if self._network:
             d["weights"] = str(Path(self.boxes).resolve())
             d["weights_sha1"] = hashlib.sha1(Path(self.boxes).read_bytes()).hexdigest()
             d["score_threshold"] = self.threshold()
@@ -1104,7 +1110,7 @@ class FusionStep:
         """The detector score threshold in use (the given one, else the detector's operating point)."""
         if self.score_threshold is not None:
             return float(self.score_threshold)
-        return detector_operating_point(self.boxes) if self.boxes != "truth" else 0.5
+        return detector_operating_point(self.boxes) if self._network else 0.5
 
     def frame_boxes(self, frame: dict[str, Any], rig=None) -> tuple[np.ndarray, np.ndarray | None]:
         """(N, 4) xyxy boxes and (N,) scores (None for truth boxes) of one loaded frame.
@@ -1119,6 +1125,16 @@ class FusionStep:
 
             boxes = target_boxes(truth)
             return boxes, None
+        if self.boxes == "labels":
+            if frame.get("ref") is None or frame["ref"].kind != "dataset":
+                raise DataNotFound("boxes from labels need a dataset frame (labels/<split>/NAME.txt); a recording has none")
+            size = frame.get("rgb_size") or (None if frame.get("rgb") is None else frame["rgb"].shape[1::-1])
+            if size is None:
+                raise DataNotFound("boxes from labels need the frame's colour image (its size scales the YOLO boxes)")
+            from leafkit.io.dataset import label_boxes
+
+            ref = frame["ref"]
+            return label_boxes(ref.source, ref.split, ref.name, tuple(int(v) for v in size)), None
         if frame.get("rgb") is None:
             raise DataNotFound("detector boxes requested but the frame has no colour image")
         det = _detector(self.boxes)
@@ -1139,7 +1155,8 @@ class FusionStep:
     def __call__(self, ref: FrameRef) -> list[dict[str, Any]]:
         from leafkit.fusion import fuse
 
-        frame = load_frame(ref, rgb=self.boxes != "truth")
+        frame = load_frame(ref, rgb=self._network)
+        frame["ref"] = ref
         rig = self.rig or frame.get("rig")
         if rig is None and ref.kind == "recording":  # as `leafkit fuse`: no silent fall-back to the thesis rig
             raise FileFormatError(

@@ -120,3 +120,30 @@ def test_an_extracted_folders_frame_times_reach_the_rows(frame_ds, tmp_path):
     (ext / "frames.csv").write_text("name,t_color_ns,t_depth_ns\nf0,1,x\n")
     with pytest.raises(FileFormatError, match="expected columns name and t_depth_ns"):
         batch.load_frame(ref)
+
+
+def test_hand_labelled_yolo_boxes_are_fused_like_truth_boxes(frame_ds, tmp_path, capsys):
+    root, f = frame_ds
+    lab = _copy(root, tmp_path / "lab")
+    for p in (lab / "truth" / "test").iterdir():
+        p.unlink()  # a field team's frames: labels, no truth
+    [ref] = batch.dataset_frames(lab)
+    [ref_truth] = batch.dataset_frames(root)
+    rows = batch.FusionStep(boxes="labels")(ref)
+    rows_truth = batch.FusionStep(boxes="truth")(ref_truth)
+    assert len(rows) == len(f.boxes()) > 0 and {r["boxes_source"] for r in rows} == {"labels"}
+    # write_frame's label file is the truth boxes normalised: the same boxes to rounding, the same leaves
+    for a, b in zip(rows, rows_truth):
+        assert a["box"] == pytest.approx(b["box"], abs=0.01)
+        assert len(a["angles_deg"]) == len(b["angles_deg"])
+    assert main(["fuse", str(lab / "images" / "test" / "f0.png"), "--boxes", "labels", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["boxes"] == "labels" and len(doc["leaves"]) == len(rows)
+    (lab / "labels" / "test" / "f0.txt").write_text("0 0.5 0.5 0.2\n")
+    assert main(["fuse", str(lab / "images" / "test" / "f0.png"), "--boxes", "labels"]) == 2
+    assert "expected 'class cx cy w h' (5 numbers)" in capsys.readouterr().err
+    import shutil
+
+    shutil.rmtree(lab / "labels")
+    with pytest.raises(Exception, match="has no labels folder"):
+        batch.FusionStep(boxes="labels")(ref)

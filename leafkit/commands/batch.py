@@ -20,7 +20,7 @@ def register(sub) -> None:
         "batch",
         help="detect + fuse every frame of datasets/recordings on a dask cluster; one Parquet row per leaf",
         description=(
-            "Runs boxes (truth labels or a detector) and fusion on every frame of the inputs on dask.distributed "
+            "Runs boxes (truth files, YOLO label files or a detector) and fusion on every frame of the inputs on dask.distributed "
             "(a LocalCluster unless --scheduler is given) and writes one row per leaf estimate to a Parquet "
             "folder. Re-running with the same --out skips frames already written. Exit status 1 when a frame "
             "failed (in this run, or recorded as failed by an earlier one), each printed with its reason."
@@ -31,7 +31,8 @@ def register(sub) -> None:
     p.add_argument(
         "--boxes",
         default="truth",
-        help="'truth' (the dataset's labelled boxes) or the path of detector weights (default truth)",
+        help="'truth' (the target leaves of each frame's truth file), 'labels' (its YOLO label file, "
+             "labels/<split>/NAME.txt: hand-labelled boxes) or the path of detector weights (default truth)",
     )
     p.add_argument("--split", default=None, help="only this split of each dataset (default: every split)")
     p.add_argument("--scheduler", default=None, help="address of an existing dask scheduler, e.g. tcp://host:8786")

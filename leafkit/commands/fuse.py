@@ -16,11 +16,13 @@ def register(sub) -> None:
             "(DIR/images/SPLIT/NAME.png; its depth DIR/depth/SPLIT/NAME.png and truth DIR/truth/SPLIT/NAME.json "
             "are found beside it, and DIR/rig.yaml when present) or a RealSense/ROS recording (.bag, .db3) "
             "with --index.  --boxes truth takes the target leaves' boxes from the truth file, in its order; "
+            "--boxes labels those of its YOLO label file (DIR/labels/SPLIT/NAME.txt: hand-labelled boxes); "
             "--boxes WEIGHTS runs the detector on the colour image."
         ),
     )
     p.add_argument("frame", metavar="FRAME", help="colour image in the dataset layout, or a recording file")
-    p.add_argument("--boxes", required=True, metavar="truth|WEIGHTS", help="'truth' or a detector weights file")
+    p.add_argument("--boxes", required=True, metavar="truth|labels|WEIGHTS",
+                   help="'truth', 'labels' (the frame's YOLO label file) or a detector weights file")
     p.add_argument("--index", type=nonneg_int, default=None, help="frame index in a recording (default 0)")
     p.add_argument("--rig", metavar="YAML", help="camera rig file (default: the dataset's rig.yaml, else the thesis D435i)")
     p.add_argument("--score-threshold", type=score_threshold, default=None,
@@ -106,7 +108,8 @@ def run(args) -> int:
     path = Path(args.frame)
     if not path.exists():
         raise DataNotFound(f"FRAME {path} does not exist")
-    if path.suffix.lower() in (".bag", ".db3") or path.is_dir():
+    from_recording = path.suffix.lower() in (".bag", ".db3") or path.is_dir()
+    if from_recording:
         rgb, depth_m, truth, rig, label = _recording_frame(path, args.index or 0)
     else:
         if args.index is not None:
@@ -144,6 +147,14 @@ def run(args) -> int:
         from leafkit.io.dataset import target_boxes
 
         boxes = target_boxes(truth, f"truth of {label}")
+    elif args.boxes == "labels":
+        if from_recording:
+            raise DataNotFound(f"--boxes labels: FRAME {label} is a recording frame; labels are read from a dataset's "
+                               "labels/<split>/NAME.txt")
+        from leafkit.io.dataset import label_boxes
+
+        root, split, name = path.parent.parent.parent, path.parent.name, path.stem
+        boxes = label_boxes(root, split, name, (rgb.shape[1], rgb.shape[0]))
     else:
         weights = Path(args.boxes)
         if weights.is_dir():
@@ -170,7 +181,7 @@ def run(args) -> int:
         if scores is not None:
             d["score"] = float(scores[i])
         leaves_out.append(d)
-    result = {"frame": label, "boxes": "truth" if args.boxes == "truth" else "detector",
+    result = {"frame": label, "boxes": args.boxes if args.boxes in ("truth", "labels") else "detector",
               "synthetic": bool(truth.get("synthetic", False)) if truth else False, "leaves": leaves_out}
     if args.json:
         from leafkit.cli import print_json

@@ -323,6 +323,28 @@ def dataset_info(root: str | PathLike) -> dict:
     return info
 
 
+def label_boxes(root: str | PathLike, split: str, name: str, size: tuple[int, int]) -> np.ndarray:
+    """(N, 4) xyxy pixel boxes of a frame's YOLO label file ``ROOT/labels/SPLIT/NAME.txt`` (hand-labelled
+    boxes, e.g. from a labelling tool), for an image of ``size`` (width, height); read as training reads
+    them (:func:`leafkit.detect.data.read_labels`: class 0 only, the target leaf).  A missing file in an
+    existing labels folder is a frame without boxes (the YOLO convention); no labels folder at all is
+    DataNotFound."""
+    from leafkit.detect.data import read_labels
+
+    folder = Path(root) / "labels" / split
+    if not folder.is_dir():
+        raise DataNotFound(f"boxes from labels: dataset {root} has no labels folder {folder}")
+    path = folder / f"{name}.txt"
+    _, b = read_labels(path, n_classes=1)
+    if not len(b):
+        return np.zeros((0, 4))
+    w, h = size
+    xyxy = np.stack((b[:, 0] - b[:, 2] / 2, b[:, 1] - b[:, 3] / 2, b[:, 0] + b[:, 2] / 2, b[:, 1] + b[:, 3] / 2), 1)
+    xyxy[:, 0::2] = (xyxy[:, 0::2] * w).clip(0, w)  # a box drawn past the border is the part inside
+    xyxy[:, 1::2] = (xyxy[:, 1::2] * h).clip(0, h)
+    return xyxy
+
+
 _TIMES_CACHE: dict[tuple[str, int], dict[str, float]] = {}
 
 
