@@ -674,6 +674,10 @@ def check_scheduler_address(address: str) -> str:
     return text
 
 
+#: LocalCluster worker processes per CPU core at most (frames are CPU-bound; more only waits)
+MAX_WORKERS_PER_CPU = 4
+
+
 @contextlib.contextmanager
 def _client(client=None, scheduler: str | None = None, n_workers: int | None = None, processes: bool = True):
     """The dask client to use: the one given, one connected to ``scheduler``, or a new LocalCluster."""
@@ -695,6 +699,11 @@ def _client(client=None, scheduler: str | None = None, n_workers: int | None = N
             yield c
         return
     n = n_workers or max(1, (os.cpu_count() or 1))
+    limit = MAX_WORKERS_PER_CPU * max(1, os.cpu_count() or 1)
+    if int(n) > limit:  # a LocalCluster of 100 000 processes would hang the machine, not fail
+        raise InvalidParameter(f"--workers {n}: a LocalCluster takes at most {limit} worker processes here "
+                               f"({MAX_WORKERS_PER_CPU} per CPU core); for more, start a dask cluster and give "
+                               "--scheduler")
     with (
         LocalCluster(
             n_workers=int(n), threads_per_worker=1, processes=processes, dashboard_address=None, silence_logs=40
@@ -815,6 +824,8 @@ def run_batch(
     errors: dict[str, str] = dict(failed_earlier)
     workers = 0
     sched = "local"
+    if n_workers is None and client is None and not scheduler:
+        n_workers = min(max(1, os.cpu_count() or 1), max(1, len(todo)))  # no more processes than frames to do
     with _client(client, scheduler, n_workers, processes) if todo else contextlib.nullcontext() as c, \
             contextlib.ExitStack() as locked:
         # the cluster is up (or not needed): only now is anything changed. A folder that did not exist

@@ -388,3 +388,13 @@ def test_truth_boxes_still_check_the_colour_images_size(tmp_path):
     cv2.imwrite(str(tmp_path / "ds" / "images" / "test" / "f0.png"), big[..., ::-1])
     with pytest.raises(InvalidParameter, match=r"its colour image is 1280x720 but the colour camera of .* is 640x480"):
         batch.FusionStep(boxes="truth")(ref)
+
+
+def test_local_workers_are_bounded_by_the_cpus_and_the_frames(tmp_path):
+    root = make_dataset(tmp_path / "few", 2)
+    refs = batch.discover_frames([root])
+    with pytest.raises(InvalidParameter, match=r"--workers 100000: a LocalCluster takes at most \d+ worker processes"):
+        batch.run_batch(refs, depth_stats, tmp_path / "o1", n_workers=100_000, config=CONFIG, progress=False)
+    assert not (tmp_path / "o1").exists()  # refused before anything was written
+    s = batch.run_batch(refs[:1], depth_stats, tmp_path / "o2", config=CONFIG, progress=False, processes=False)
+    assert s.workers == 1 and s.frames_processed == 1  # one frame: one worker, whatever the CPU count
