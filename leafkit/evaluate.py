@@ -1216,6 +1216,24 @@ def synthetic_field_evaluation(
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise FileFormatError(f"truth file {tp}: expected JSON ({exc})") from None
         truths[r.frame] = check_truth(truth, f"truth file {tp}")
+    # a dataset of one's own (hand-written truth) is not synthetic unless it says so; and the keys a
+    # scoring test reads may be missing there: such leaves and parts pass the test, and are counted
+    try:
+        from leafkit.io.dataset import read_data_yaml
+
+        declared = read_data_yaml(dataset_dir).get("synthetic")
+    except (DataNotFound, FileFormatError):
+        declared = None
+    synthetic = declared if isinstance(declared, bool) else bool(truths) and all(
+        t.get("synthetic") is True for t in truths.values())
+    unchecked = {"distance_m": 0, "visible_fraction": 0, "n_pixels": 0, "view_angle_deg": 0}
+    for t in truths.values():
+        for leaf in _truth_leaves(t, targets_only=True):
+            unchecked["distance_m"] += "distance_m" not in leaf and max_distance_m is not None
+            unchecked["visible_fraction"] += "visible_fraction" not in leaf and min_visible_fraction is not None
+            for sg in leaf.get("segments", []):
+                unchecked["n_pixels"] += "n_pixels" not in sg and min_segment_pixels > 0
+                unchecked["view_angle_deg"] += sg.get("view_angle_deg") is None and max_view_deg is not None
 
     weights: Path | None
     if detector is False:
@@ -1240,7 +1258,8 @@ def synthetic_field_evaluation(
     matches: dict[str, list[FrameMatch]] = {}
     failed: dict[str, list[str]] = {}
     metrics: dict[str, Any] = {
-        "synthetic": True,
+        "synthetic": synthetic,
+        "unchecked": {k: int(v) for k, v in unchecked.items()},
         "dataset": str(dataset_dir),
         "split": split,
         "n_frames": len(refs),

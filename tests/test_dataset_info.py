@@ -147,3 +147,33 @@ def test_hand_labelled_yolo_boxes_are_fused_like_truth_boxes(frame_ds, tmp_path,
     shutil.rmtree(lab / "labels")
     with pytest.raises(Exception, match="has no labels folder"):
         batch.FusionStep(boxes="labels")(ref)
+
+
+def test_evaluating_ones_own_truth_files_is_not_called_synthetic(frame_ds, tmp_path, capsys):
+    root, f = frame_ds
+    own = _copy(root, tmp_path / "own")
+    y = yaml.safe_load((own / "data.yaml").read_text())
+    y["synthetic"] = False
+    (own / "data.yaml").write_text(yaml.safe_dump(y))
+    tp = own / "truth" / "test" / "f0.json"
+    truth = json.loads(tp.read_text())
+    truth.pop("synthetic", None)
+    for leaf in truth["leaves"]:  # a hand-written truth: boxes, target flags and part angles only
+        for key in ("distance_m", "visible_fraction"):
+            leaf.pop(key, None)
+        for sg in leaf["segments"]:
+            sg.pop("n_pixels", None)
+    tp.write_text(json.dumps(truth))
+    n_targets = sum(1 for leaf in truth["leaves"] if leaf.get("target", True))
+    assert main(["evaluate", "synthetic", "--dataset", str(own), "--no-detector", "--frames", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "(its truth files; not synthetic)" in out and "SYNTHETIC" not in out
+    assert f"not checked (scored as passing): {n_targets} target leaves without distance_m" in out
+    assert main(["evaluate", "synthetic", "--dataset", str(own), "--no-detector", "--frames", "1", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["synthetic"] is False and m["unchecked"]["visible_fraction"] == n_targets
+    assert m["unchecked"]["n_pixels"] == sum(len(lf["segments"]) for lf in truth["leaves"] if lf.get("target", True))
+    # the rendered set says synthetic, and every key is there
+    assert main(["evaluate", "synthetic", "--dataset", str(root), "--no-detector", "--frames", "1", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["synthetic"] is True and not any(m["unchecked"].values())

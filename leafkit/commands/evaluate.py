@@ -156,7 +156,10 @@ def run_synthetic(args) -> int:
     if args.json:
         print_json(m)
         return code
-    print(f"Synthetic field: {_count(m['n_frames'], 'frame')} of {m['dataset']} (SYNTHETIC DATA)")
+    if m["synthetic"]:
+        print(f"Synthetic field: {_count(m['n_frames'], 'frame')} of {m['dataset']} (SYNTHETIC DATA)")
+    else:
+        print(f"Field evaluation: {_count(m['n_frames'], 'frame')} of {m['dataset']} (its truth files; not synthetic)")
     rule = (
         "every target leaf"
         if m["max_distance_m"] is None and m["min_visible_fraction"] is None
@@ -168,6 +171,11 @@ def run_synthetic(args) -> int:
         f"{m['n_excluded_occluded']} occluded target leaves, {m['n_hidden_segments']} smaller, "
         f"{m['n_edge_on_segments']} edge-on and {m['n_merged_segments']} merged parts"
     )
+    missing = {k: v for k, v in m.get("unchecked", {}).items() if v}
+    if missing:  # hand-written truth files: what the rule above could not check was scored
+        what = {"distance_m": "target leaves without distance_m", "visible_fraction": "target leaves without "
+                "visible_fraction", "n_pixels": "parts without n_pixels", "view_angle_deg": "parts without view_angle_deg"}
+        print("  not checked (scored as passing): " + ", ".join(f"{v} {what[k]}" for k, v in missing.items()))
 
     def f(x, spec=".3f"):
         return "n/a" if x is None else format(x, spec)
