@@ -241,6 +241,12 @@ def discover_frames(inputs: Iterable[str | os.PathLike], split: str | None = Non
             for q in members:
                 refs += recording_frames(q) if q.is_file() or (q / "metadata.yaml").exists() else dataset_frames(q, split)
         elif p.is_dir():
+            nested = [q for q in sorted(p.iterdir()) if q.is_dir() and not q.name.startswith(".")
+                      and _season_members(q)] if not (p / "depth").is_dir() else []
+            if nested:  # seasonB/day1/*.bag: a season folder is one level deep
+                raise DataNotFound(f"batch input {p}: neither a dataset (depth/<split>/) nor a season folder; its "
+                                   f"sub-folder(s) {', '.join(q.name for q in nested[:3])} hold recordings or datasets: "
+                                   f"give those as inputs (e.g. {nested[0]})")
             refs += dataset_frames(p, split)
         elif p.is_file():
             refs += recording_frames(p)
@@ -999,6 +1005,9 @@ def read_depth_npy(path: Path) -> np.ndarray:
         raise FileFormatError(f"depth file {path}: expected a .npy array of metres ({exc})") from None
     if depth.ndim != 2 or depth.dtype.kind not in "fiu":
         raise FileFormatError(f"depth file {path}: expected a 2-D array of metres, found {depth.dtype} {depth.shape}")
+    if depth.dtype.kind in "iu" and depth.size and depth.max() > 20:  # whole millimetres, not metres
+        raise FileFormatError(f"depth file {path}: integer values up to {depth.max()}: a .npy depth holds float "
+                              "metres; write millimetres as a 16-bit PNG (depth/<split>/NAME.png) or divide by 1000")
     return depth.astype(np.float32)
 
 
@@ -1107,7 +1116,9 @@ class FusionStep:
             d["weights"] = str(Path(self.boxes).resolve())
             d["weights_sha1"] = hashlib.sha1(Path(self.boxes).read_bytes()).hexdigest()
             d["score_threshold"] = self.threshold()
-        d["rig"] = str(Path(self.rig).resolve()) if self.rig else "dataset rig.yaml, else thesis_d435i"
+        d["rig"] = str(Path(self.rig).resolve()) if self.rig else (
+            "each dataset's rig.yaml, else thesis_d435i; each recording's camera_info "
+            "(identity extrinsic where none was recorded)")
         # the fusion settings, so that resuming a batch made with other ones (e.g. before the median
         # component angles) is refused instead of mixing rows of both
         from dataclasses import asdict

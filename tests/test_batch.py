@@ -288,6 +288,10 @@ def test_batch_reads_recordings_directly(client, tmp_path):
     s = batch.run_batch(refs, batch.FusionStep(boxes="truth"), tmp_path / "f", client=client, progress=False)
     bad = batch.read_results(tmp_path / "f")
     assert s.frames_failed == 3 and bad.error.str.contains("no truth").all()
+    with pytest.raises(DataNotFound, match=r"no frame with index 9 \(it has 3 depth/colour pair\(s\), --index 0 to 2\)"):
+        from leafkit.commands.fuse import _recording_frame
+
+        _recording_frame(rec, 9)
 
 
 def test_a_broken_recording_file_is_named(tmp_path):
@@ -398,3 +402,14 @@ def test_local_workers_are_bounded_by_the_cpus_and_the_frames(tmp_path):
     assert not (tmp_path / "o1").exists()  # refused before anything was written
     s = batch.run_batch(refs[:1], depth_stats, tmp_path / "o2", config=CONFIG, progress=False, processes=False)
     assert s.workers == 1 and s.frames_processed == 1  # one frame: one worker, whatever the CPU count
+
+
+def test_nested_season_folders_and_millimetre_npy_are_named(tmp_path):
+    root = make_dataset(tmp_path / "season" / "day1" / "run1", 1)
+    with pytest.raises(DataNotFound, match=r"sub-folder\(s\) day1 hold recordings or datasets: give those as inputs"):
+        batch.discover_frames([tmp_path / "season"])
+    assert len(batch.discover_frames([tmp_path / "season" / "day1"])) == 1  # one level deep: a season folder
+    np.save(root / "depth" / "field" / "frame_0000.npy", np.full((48, 64), 640, np.uint16))
+    [ref] = batch.discover_frames([root])
+    with pytest.raises(Exception, match=r"integer values up to 640: a \.npy depth holds float metres"):
+        batch.load_frame(ref)

@@ -204,6 +204,10 @@ def test_empty_boxes_give_a_reason_not_an_exception(rig):
     assert e.status == "empty" and "no depth points" in e.reason and e.angles_deg.size == 0
     e = fuse(np.full((H, W), np.nan), [box], rig)[0]
     assert e.status == "empty" and "no depth points" in e.reason
+    w, h = rig.color.size
+    for far in ([w + 10, 10, w + 50, 60], [-80, -60, -1, -2]):  # boxes off the image: said so, not "no depth"
+        e = fuse(np.full((H, W), 0.5), [far], rig)[0]
+        assert e.status == "empty" and e.reason == f"the box lies outside the colour image ({w}x{h} pixels)"
     # a few scattered points: only noise
     rng = np.random.default_rng(0)
     d = np.zeros((H, W))

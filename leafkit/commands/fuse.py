@@ -79,10 +79,13 @@ def _recording_frame(path: Path, index: int):
     from leafkit.io.recordings import open_recording
 
     rec = open_recording(path)
+    n = 0
     for fr in rec.frames():
         if fr.index == index:
             return fr.rgb, fr.depth_m, None, rec, f"{path}#{index}"  # the rig is read later: --rig wins
-    raise DataNotFound(f"recording {path}: no frame with index {index}")
+        n += 1
+    raise DataNotFound(f"recording {path}: no frame with index {index}"
+                       + (f" (it has {n} depth/colour pair(s), --index 0 to {n - 1})" if n else " (it has no depth/colour pair)"))
 
 
 def _check_frame(rgb, depth_m, rig, label: str, rig_label: str):

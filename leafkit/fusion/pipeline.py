@@ -521,6 +521,11 @@ def _drop_stalk_parts(points, labels, stalks, p: FusionParams) -> np.ndarray:
 
 def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) -> LeafEstimate:
     inter: dict[str, Any] = {"box_points": bp.points, "box_uv": bp.uv, "box_depth_index": bp.index}
+    w, h = rig.color.size
+    x1, y1, x2, y2 = (float(v) for v in bp.box)
+    if x2 <= 0 or y2 <= 0 or x1 >= w or y1 >= h:  # no leaf of the colour image is there (the depth camera
+        # sees wider, so depth points may project there): say so rather than fuse what no image shows
+        return _empty(f"the box lies outside the colour image ({w}x{h} pixels)", bp.box, **inter)
     if bp.n == 0:
         return _empty(f"no depth points inside the box nearer than max_depth = {p.max_depth} m", bp.box, **inter)
     Q = bp.points if p.depth_stretch == 1.0 else bp.points * np.array([1.0, 1.0, 1.0 / p.depth_stretch])
