@@ -316,11 +316,32 @@ def _dist_vector(path: Path, field: str, d: np.ndarray) -> np.ndarray:
     return d
 
 
-def _camera(path: Path, K: np.ndarray, dist: np.ndarray, size: tuple[int, int], name: str) -> CameraModel:
+#: A camera file's focal lengths, in units of the image's larger side: beyond this range the file is in
+#: another unit (a focal length in millimetres, 1.93) or of another image size, not a camera.
+FOCAL_RANGE_OF_SIZE = (0.05, 100.0)
+
+
+def _camera(path: Path, K: np.ndarray, dist: np.ndarray, size: tuple[int, int], name: str,
+            where: str = "") -> CameraModel:
     try:
-        return CameraModel(K, dist, size, name=name)
+        cam = CameraModel(K, dist, size, name=name)
     except InvalidParameter as exc:
-        raise FileFormatError(f"{path}: {exc}") from None
+        raise FileFormatError(f"{path}: {where}{exc}") from None
+    # values no real camera has: fusion would then find no point in any box and blame the depth
+    side = max(cam.width, cam.height)
+    lo, hi = FOCAL_RANGE_OF_SIZE
+    for nm, f in (("fx", cam.fx), ("fy", cam.fy)):
+        if not lo * side <= f <= hi * side:
+            raise FileFormatError(f"{path}: {where}{nm} = {f:g} px for a {cam.width}x{cam.height} image: a focal "
+                                  f"length in pixels lies within {lo:g}..{hi:g} x the image's larger side "
+                                  "(millimetres? another image size?)")
+    if not (0 <= cam.cx <= cam.width and 0 <= cam.cy <= cam.height):
+        raise FileFormatError(f"{path}: {where}principal point ({cam.cx:g}, {cam.cy:g}) lies outside the "
+                              f"{cam.width}x{cam.height} image (another image size? cx, cy swapped?)")
+    if abs(cam.skew) > 0.1 * cam.fx:
+        raise FileFormatError(f"{path}: {where}skew {cam.skew:g} px is over a tenth of fx ({cam.fx:g}); the "
+                              "camera_matrix is [[fx, skew, cx], [0, fy, cy], [0, 0, 1]], skew about 0")
+    return cam
 
 
 def read_camera(
@@ -353,36 +374,42 @@ def read_camera(
         raise InvalidParameter(f"fill is only for leafkit files with unknown values; {p} is a complete {fmt} file")
     if fmt == "opencv":
         K = _matrix(p, data, "camera_matrix", [(3, 3)])
-        dist = (
-            _dist_vector(p, "distortion_coefficients", _matrix(p, data, "distortion_coefficients"))
-            if "distortion_coefficients" in data
-            else np.zeros(0)
-        )
+        _require_dist(p, data, "distortion_coefficients")
+        dist = _dist_vector(p, "distortion_coefficients", _matrix(p, data, "distortion_coefficients"))
         file_size = (_int(p, data, "image_width"), _int(p, data, "image_height"))
         name = str(data.get("camera_name", data.get("name", "")) or "")
     elif fmt == "ros":
         K = _matrix(p, data, "camera_matrix", [(3, 3)])
         model = data.get("distortion_model", "plumb_bob")
-        dist = _ros_dist(
-            p,
-            model,
-            _matrix(p, data, "distortion_coefficients") if "distortion_coefficients" in data else np.zeros((1, 0)),
-        )
+        _require_dist(p, data, "distortion_coefficients")
+        dist = _ros_dist(p, model, _matrix(p, data, "distortion_coefficients"))
         file_size = (_int(p, data, "image_width"), _int(p, data, "image_height"))
         name = str(data.get("camera_name", "") or "")
     else:  # ros-msg
         kk = "K" if "K" in data else "k"
         dk = "D" if "D" in data else "d"
         K = _matrix(p, data, kk, [(3, 3)])
-        dist = _ros_dist(
-            p, data.get("distortion_model", "plumb_bob"), _matrix(p, data, dk) if dk in data else np.zeros((1, 0))
-        )
+        _require_dist(p, data, dk)
+        dist = _ros_dist(p, data.get("distortion_model", "plumb_bob"), _matrix(p, data, dk))
         file_size = (_int(p, data, "width"), _int(p, data, "height"))
         header = data.get("header")
         name = str(header.get("frame_id", "")) if isinstance(header, Mapping) else ""
     if size is not None and tuple(size) != file_size:
         raise InvalidParameter(f"size={tuple(size)} disagrees with {p}, which says {file_size}")
     return _camera(p, K, dist, file_size, name)
+
+
+def _require_dist(path: Path, data: Mapping, key: str, where: str = "") -> None:
+    """A camera's distortion must be written out: a missing or misspelled key would otherwise read as
+    no distortion at all (fusion then moves leaves near the image's edges by pixels)."""
+    name = f"{where}{key}"
+    if key not in data:
+        near = [k for k in data if "dist" in str(k).lower() or str(k) in ("D", "d")]
+        raise FileFormatError(f"{path}: field {name!r} is missing" + (f" (found {near[0]!r}: misspelled?)" if near else "")
+                              + "; write [] or [0, 0, 0, 0, 0] for a camera without distortion")
+    if data[key] is None:
+        raise FileFormatError(f"{path}: field {name!r} is null (unknown); write [] or [0, 0, 0, 0, 0] for a camera "
+                              "without distortion, or calibrate it (leafkit calibrate intrinsics)")
 
 
 def _ros_dist(path: Path, model: Any, d: np.ndarray) -> np.ndarray:
@@ -396,6 +423,8 @@ def _ros_dist(path: Path, model: Any, d: np.ndarray) -> np.ndarray:
 
 def _read_leafkit(path: Path, data: Mapping, fill: Mapping[str, Any], size: tuple[int, int] | None) -> CameraModel:
     K = _matrix(path, data, "camera_matrix", [(3, 3)])
+    if "distortion_coefficients" not in data:
+        _require_dist(path, data, "distortion_coefficients")
     dnode = data.get("distortion_coefficients", [])
     missing: list[str] = []
     if isinstance(dnode, Mapping):
@@ -659,20 +688,30 @@ def read_rig(path: str | PathLike) -> CameraRig:
     data, _ = _load_yaml(p)
     if not isinstance(data, Mapping) or data.get("format") != _RIG_FORMAT:
         found = data.get("format") if isinstance(data, Mapping) else type(data).__name__
-        raise FileFormatError(f"{p}: field 'format': expected {_RIG_FORMAT!r}, found {found!r}")
+        hint = ""
+        if isinstance(data, Mapping) and "camera_matrix" in data:  # one camera's file, not a rig
+            hint = ("; this is one camera's calibration: a rig holds the colour and the depth camera and "
+                    "T_depth_to_color (leafkit calibrate rig --color CAM.yaml --depth CAM.yaml --T T.yaml --out RIG.yaml)")
+        elif isinstance(data, Mapping) and any(str(k).startswith("T_") for k in data):
+            hint = "; this is a transform file, not a rig (leafkit calibrate rig builds one)"
+        raise FileFormatError(f"{p}: field 'format': expected {_RIG_FORMAT!r}, found {found!r}{hint}")
     cams = {}
     for key in ("color", "depth"):
         node = data.get(key)
         if not isinstance(node, Mapping):
             raise FileFormatError(f"{p}: field '{key}' is missing or not a mapping")
+        for field_ in ("camera_matrix", "image_width", "image_height"):
+            if field_ not in node:
+                raise FileFormatError(f"{p}: field '{key}.{field_}' is missing")
         K = _matrix(p, node, "camera_matrix", [(3, 3)])
+        _require_dist(p, node, "distortion_coefficients", where=f"{key}.")
         dist = _dist_vector(
             p,
             f"{key}.distortion_coefficients",
-            _matrix(p, node, "distortion_coefficients") if node.get("distortion_coefficients") else np.zeros(0),
+            _matrix(p, node, "distortion_coefficients") if node["distortion_coefficients"] else np.zeros(0),
         )
         size = (_int(p, node, "image_width"), _int(p, node, "image_height"))
-        cams[key] = _camera(p, K, dist, size, str(node.get("name", "") or ""))
+        cams[key] = _camera(p, K, dist, size, str(node.get("name", "") or ""), where=f"{key} camera: ")
     T = _matrix(p, data, "T_depth_to_color", [(4, 4)])
     if not is_rigid(T, atol=1e-5):
         raise FileFormatError(

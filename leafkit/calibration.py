@@ -61,10 +61,15 @@ __all__ = [
 #: a few dozen at most; far larger counts are typing errors, and OpenCV cannot even
 #: take a count beyond an int (``--board 99999999999x6`` failed inside cv2).
 MAX_INNER_CORNERS = 100
-#: Accepted square sizes in metres: 10 micrometres (microscope targets) to 10 m.
-#: Outside this range the pose computations lose all precision (a 1e300 m square
-#: gives NaN rotations) and the value is almost certainly in the wrong unit.
-SQUARE_RANGE_M = (1e-5, 10.0)
+#: Accepted square sizes in metres: 10 micrometres (microscope targets) to 1 m (the
+#: largest printed or painted boards).  Outside this range the value is almost certainly
+#: in the wrong unit (10 for 10 cm gave a transform 248 m off), and far outside it the pose
+#: computations lose all precision (a 1e300 m square gives NaN rotations).
+SQUARE_RANGE_M = (1e-5, 1.0)
+#: A view of the extrinsic calibration whose point-to-plane RMS is this many times the median
+#: of the views, and over OUTLIER_VIEW_MIN_M, is named in a warning (a wrong image/cloud pairing).
+OUTLIER_VIEW_FACTOR = 3.0
+OUTLIER_VIEW_MIN_M = 0.02
 #: Fewest pixels per square an image needs to hold the board at all; below this no
 #: corner can be resolved, and OpenCV's adaptive threshold asserts on images whose
 #: smaller side is under 15 px.
@@ -100,7 +105,7 @@ class Chessboard:
         lo, hi = SQUARE_RANGE_M
         if not lo <= self.square <= hi:
             raise InvalidParameter(
-                f"Chessboard square must be between {lo:g} and {hi:g} metres, got {self.square!r} (metres, not mm?)"
+                f"Chessboard square must be between {lo:g} and {hi:g} metres, got {self.square!r} (metres, not mm or cm?)"
             )
         if not (math.isfinite(self.margin) and self.margin >= 0):
             raise InvalidParameter(f"Chessboard margin must be >= 0 squares, got {self.margin!r}")
@@ -297,7 +302,9 @@ def _read_image(path: Path) -> np.ndarray:
     if not path.exists():
         raise DataNotFound(f"image {path} does not exist")
     with _quiet_opencv():
-        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH)
+        # the sensor's own pixel grid: a phone's EXIF orientation would rotate some views by 90 deg,
+        # giving views of two sizes (or, calibrated apart, a camera with fx/fy and cx/cy swapped)
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise FileFormatError(f"image {path}: not an image OpenCV can read")
     return _to_8bit(img)
@@ -1120,6 +1127,15 @@ def calibrate_extrinsic(
     all_r = np.concatenate(all_r)
     std_rot, std_t = _extrinsic_std(T, pts, n_c, d_c)
     warnings = []
+    med = float(np.median(per_view))
+    bad = [i for i, e in enumerate(per_view) if e > OUTLIER_VIEW_FACTOR * med and e > OUTLIER_VIEW_MIN_M]
+    if bad:
+        label = [names[i] if names is not None and i < len(names) else f"view {i}" for i in bad]
+        warnings.append(
+            f"{len(bad)} view(s) fit far worse than the others ({', '.join(f'{n}: {per_view[i] * 100:.1f} cm' for n, i in zip(label, bad))}; "
+            f"median {med * 100:.1f} cm): an image paired with another view's cloud, or points of something "
+            "else than the board in the cloud? check the pairing, or leave those views out"
+        )
     if not (std_rot <= WEAK_EXTRINSIC_ROTATION_STD_DEG and std_t <= WEAK_EXTRINSIC_TRANSLATION_STD_M):
         warnings.append(
             f"the transform is poorly determined: +-{std_rot:.2f} deg and +-{std_t * 100:.1f} cm (one sigma, "
@@ -1150,10 +1166,34 @@ def transform_error(T_est: Any, T_true: Any) -> tuple[float, float]:
     return rotation_angle_deg(A[:3, :3], B[:3, :3]), float(np.linalg.norm(A[:3, 3] - B[:3, 3]))
 
 
+def _text_layout(path: Path) -> tuple[str | None, int]:
+    """(delimiter, lines to skip) of a text point file: ``,`` or ``;`` when the first data line holds
+    one (else white space); comment lines (``#``) and one first row of column names (``x,y,z``) skipped."""
+    skip = 0
+    header = False
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for line in fh:
+            text = line.strip()
+            if not text or text.startswith("#"):
+                skip += 1
+                continue
+            delimiter = "," if "," in text else ";" if ";" in text else None
+            try:
+                [float(v) for v in (text.split(delimiter) if delimiter else text.split())]
+            except ValueError:
+                if not header:  # one header row: skipped, the layout read from the next line
+                    header = True
+                    skip += 1
+                    continue
+            return delimiter, skip
+    return None, skip
+
+
 def load_points(path: str | PathLike) -> np.ndarray:
     """(N, 3) points from .npy, .txt/.csv/.xyz (x y z per line) or .pcd/.ply (:func:`leafkit.io.pointclouds.read_point_cloud`).
 
-    Extra columns (intensity, ring...) are ignored.  Rows with NaN or inf are kept
+    Text files may start with a header row of column names (``x,y,z``) and separate values by
+    commas, semicolons or white space, whatever their suffix.  Extra columns (intensity, ring...) are ignored.  Rows with NaN or inf are kept
     (:func:`calibrate_extrinsic` drops and counts them).  Raises
     :class:`~leafkit.errors.DataNotFound` for a missing file and
     :class:`~leafkit.errors.FileFormatError` naming the file for anything that is
@@ -1177,7 +1217,8 @@ def load_points(path: str | PathLike) -> np.ndarray:
             with warnings.catch_warnings():
                 # an empty file is reported below, in the one error line, not as a UserWarning too
                 warnings.simplefilter("ignore", UserWarning)
-                arr = np.loadtxt(p, delimiter="," if suffix == ".csv" else None, ndmin=2)
+                delimiter, skip = _text_layout(p)
+                arr = np.loadtxt(p, delimiter=delimiter, skiprows=skip, ndmin=2)
         elif suffix in (".pcd", ".ply"):
             from leafkit.io.pointclouds import read_point_cloud
 

@@ -196,8 +196,7 @@ def test_synth_that_fails_leaves_no_folder(tmp_path, capsys):
     assert not out.exists()
     # a mistyped image size would exhaust memory when rendering: refused up front
     huge = tmp_path / "huge.yaml"
-    text = small.read_text().replace("image_width: 10\n", "image_width: 100000\n")
-    huge.write_text(text.replace("image_height: 10\n", "image_height: 100000\n"))
+    calib_io.write_camera(huge, CameraModel(np.array([[5e4, 0, 5e4], [0, 5e4, 5e4], [0, 0, 1]]), [], (100000, 100000)))
     assert cli.main(["calibrate", "synth", "--out", str(out), "--n", "1", "--camera", str(huge)]) == 2
     _one_error_line(capsys, "too large to render")
     assert not out.exists()
@@ -258,7 +257,7 @@ def test_extrinsic_refuses_a_cloud_of_strings(lidar_session, tmp_path, capsys):
         ("complex.npy", lambda p: np.save(p, np.ones((20, 3)) * 1j), ["dtype complex128"]),
         ("archive.npy", lambda p: p.write_bytes(_npz_bytes()), [".npz archive"]),
         ("empty.txt", lambda p: p.write_text(""), ["no points"]),
-        ("words.txt", lambda p: p.write_text("a b c\n"), ["cannot read"]),
+        ("words.txt", lambda p: p.write_text("a b c\nd e f\n"), ["cannot read"]),  # a header, then words
         ("junk.pcd", lambda p: p.write_text("garbage\n"), ["expected a PCD header"]),
         ("junk.ply", lambda p: p.write_text("garbage\n"), ["expected a PLY header"]),
         ("cut.ply", lambda p: p.write_text(_PLY_HEAD + "1 2 3\n"), ["not a readable PLY file"]),

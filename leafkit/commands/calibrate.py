@@ -8,7 +8,10 @@ from pathlib import Path
 from leafkit.commands._args import nonneg_float, positive_float, positive_int, seed
 from leafkit.fsutil import check_out_file
 
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"}
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
+#: photo formats a folder may hold that OpenCV cannot read: said, not skipped silently
+UNREADABLE_PHOTO_SUFFIXES = {".heic", ".heif", ".avif", ".gif", ".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf",
+                             ".orf", ".rw2", ".raw"}
 #: Largest image ``synth`` renders: rendering takes about 220 bytes of memory per pixel,
 #: so a camera file with a mistyped image size (100000 x 100000) would exhaust memory.
 MAX_SYNTH_PIXELS = 40_000_000
@@ -83,6 +86,27 @@ def register(sub) -> None:
     pe.add_argument("--json", action="store_true", help="print the result as JSON")
     pe.set_defaults(func=run_extrinsic)
 
+    pr = cs.add_parser(
+        "rig",
+        help="a rig file (colour + depth camera and T_depth_to_color) for fuse --rig, from your own calibration",
+        description=(
+            "Joins two camera calibrations (OpenCV, ROS or leafkit YAML, e.g. from `calibrate intrinsics`) and "
+            "the depth-to-colour transform (p_color = R p_depth + t, metres: a T_depth_to_color field, or the "
+            "one T_... field of a transform file such as `calibrate extrinsic` writes) into one rig YAML, "
+            "checked as fuse and batch read it. An existing --out is kept unless --force."
+        ),
+    )
+    pr.add_argument("--color", required=True, metavar="YAML", help="the colour camera's calibration")
+    pr.add_argument("--depth", required=True, metavar="YAML", help="the depth camera's calibration")
+    g = pr.add_mutually_exclusive_group(required=True)
+    g.add_argument("--T", dest="transform", metavar="YAML", help="the depth-to-colour transform file")
+    g.add_argument("--identity", action="store_true",
+                   help="depth already registered to colour (aligned streams): the identity transform")
+    pr.add_argument("--out", required=True, help="rig file to write, e.g. my_rig.yaml")
+    pr.add_argument("--force", action="store_true", help="replace --out if it exists")
+    pr.add_argument("--json", action="store_true", help="print the rig as JSON")
+    pr.set_defaults(func=run_rig)
+
     ps = cs.add_parser(
         "synth",
         help="render synthetic chessboard views (and VLP-16-like board scans) with known truth",
@@ -127,7 +151,7 @@ def _board(args, default: str, default_square: float):
     lo, hi = SQUARE_RANGE_M
     if not lo <= square <= hi:
         raise InvalidParameter(
-            f"--square must be between {lo:g} and {hi:g} metres, got {args.square!r} (metres, not mm?)"
+            f"--square must be between {lo:g} and {hi:g} metres, got {args.square!r} (metres, not mm or cm?)"
         )
     return Chessboard(cols, rows, square)
 
@@ -180,6 +204,14 @@ def _expand_images(items: list[str]) -> list[Path]:
         p = Path(it)
         if p.is_dir():
             found = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES and not q.is_dir())
+            # photos in formats OpenCV does not read (a phone's HEIC, a camera's raw files) are named, not
+            # silently left out; other files (a truth.json, the clouds beside the images) are not photos
+            unread = sorted(q.name for q in p.iterdir() if q.is_file() and not q.name.startswith(".")
+                            and q.suffix.lower() in UNREADABLE_PHOTO_SUFFIXES)
+            if unread:
+                _warn(f"folder {p}: {len(unread)} photo(s) left out (e.g. {unread[0]}): OpenCV cannot read "
+                      f"{', '.join(sorted({Path(n).suffix.lower() for n in unread}))} files; convert them to JPEG "
+                      "or PNG (a phone can be set to save JPEG)")
             if not found:
                 raise DataNotFound(f"folder {p} holds no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
             out.extend(found)
@@ -195,6 +227,53 @@ def _expand_images(items: list[str]) -> list[Path]:
             seen.add(key)
             unique.append(q)
     return unique
+
+
+CLOUD_SUFFIXES = {".npy", ".txt", ".csv", ".xyz", ".pcd", ".ply"}
+
+
+def _expand_files(items: list[str], suffixes, what: str) -> list[Path]:
+    """The files named, or inside the folders named (by suffix, sorted), in order."""
+    from leafkit.errors import DataNotFound
+
+    out: list[Path] = []
+    for it in items:
+        p = Path(it)
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() in suffixes and q.is_file())
+            if not found:
+                raise DataNotFound(f"folder {p} holds no {what} ({', '.join(sorted(suffixes))})")
+            out.extend(found)
+        elif p.exists():
+            out.append(p)
+        else:
+            raise DataNotFound(f"{what[:-1]} {p} does not exist")
+    return out
+
+
+def _number(name: str) -> int | None:
+    """The last run of digits in a file's stem (``img_12.png`` -> 12), or None."""
+    found = re.findall(r"\d+", Path(name).stem)
+    return int(found[-1]) if found else None
+
+
+def _pair_by_number(images: list[str], clouds: list[str]) -> tuple[list[str], list[str], str]:
+    """Images and clouds pair by position; when both are numbered (``img_1 .. img_11``, ``scan_01 ..
+    scan_11``) and the positions pair different numbers (a shell sorts ``img_10`` before ``img_2``),
+    they are paired by number instead, and the note says so.  Numbers that cannot pair up one to one
+    leave the order as given, with a note naming the first mismatch."""
+    ni, nc = [_number(p) for p in images], [_number(p) for p in clouds]
+    if None in ni or None in nc or ni == nc:
+        return images, clouds, ""
+    if sorted(ni) == sorted(nc) and len(set(ni)) == len(ni):
+        by_num = dict(zip(nc, clouds, strict=True))
+        order = sorted(range(len(images)), key=lambda i: ni[i])
+        return ([images[i] for i in order], [by_num[ni[i]] for i in order],
+                "images and clouds paired by the number in their names (the order given paired e.g. "
+                f"{Path(images[next(i for i in range(len(ni)) if ni[i] != nc[i])]).name} with another number's cloud)")
+    k = next(i for i in range(len(ni)) if ni[i] != nc[i])
+    return images, clouds, (f"paired by position: {Path(images[k]).name} with {Path(clouds[k]).name}; if these are "
+                            "not the same view, name the files so that they pair")
 
 
 def _warn(message: str) -> None:
@@ -265,22 +344,24 @@ def run_extrinsic(args) -> int:
     from leafkit import calib_io
     from leafkit.calibration import _read_image, board_pose, calibrate_extrinsic, detect_chessboard, load_points
     from leafkit.cli import print_json
-    from leafkit.errors import CalibrationError, DataNotFound, FileFormatError, InvalidParameter
+    from leafkit.errors import CalibrationError, FileFormatError, InvalidParameter
 
     board = _board(args, "7x5", 0.1)
     cam = calib_io.read_camera(args.camera)
-    if len(args.images) != len(args.clouds):
+    # a folder stands for its files (as in `intrinsics`); a missing file is a typing error: said
+    # before anything is detected
+    images = [str(q) for q in _expand_images(args.images)]
+    clouds_in = [str(q) for q in _expand_files(args.clouds, CLOUD_SUFFIXES, "point files")]
+    if len(images) != len(clouds_in):
         raise InvalidParameter(
-            f"--images and --clouds must pair up one per view, got {len(args.images)} images and {len(args.clouds)} clouds"
+            f"--images and --clouds must pair up one per view, got {len(images)} images and {len(clouds_in)} clouds"
         )
-    check_out_file(args.out, "T_lidar_to_camera.yaml", [args.camera, *args.images, *args.clouds], force=args.force)
-    # a missing file is a typing error: say so before detecting anything
-    for what, items in (("image", args.images), ("point file", args.clouds)):
-        for it in items:
-            if not Path(it).exists():
-                raise DataNotFound(f"{what} {it} does not exist")
+    images, clouds_in, note = _pair_by_number(images, clouds_in)
+    if note:
+        _warn(note)
+    check_out_file(args.out, "T_lidar_to_camera.yaml", [args.camera, *images, *clouds_in], force=args.force)
     planes, clouds, used, used_clouds, rejected = [], [], [], [], {}
-    for img_path, cloud_path in zip(args.images, args.clouds, strict=True):
+    for img_path, cloud_path in zip(images, clouds_in, strict=True):
         try:
             img = _read_image(Path(img_path))
         except FileFormatError as exc:  # an unreadable image is a rejected view, as in `intrinsics`
@@ -299,7 +380,7 @@ def run_extrinsic(args) -> int:
         used_clouds.append(cloud_path)
     if len(used) < 3:
         raise CalibrationError(
-            f"too few views with the board found: {len(used)} of {len(args.images)}, need at least 3"
+            f"too few views with the board found: {len(used)} of {len(images)}, need at least 3"
             + ("".join(f"; {k}: {v}" for k, v in list(rejected.items())[:3]))
         )
     res = calibrate_extrinsic(planes, clouds, refine=not args.no_refine, names=used_clouds)
@@ -332,12 +413,58 @@ def run_extrinsic(args) -> int:
             f"uncertainty (one sigma, worst axis) {res.std_rotation_deg:.3f} deg, "
             f"{res.std_translation_m * 100:.2f} cm"
         )
+        # worst first, as `intrinsics` lists them: a view paired with the wrong cloud stands out
+        for i in sorted(range(len(used)), key=lambda i: -res.per_view_rms_m[i]):
+            print(f"view {used[i]} + {used_clouds[i]}: RMS {res.per_view_rms_m[i] * 100:.2f} cm")
         for v, why in rejected.items():
             print(f"rejected {v}: {why}")
         for c, k in dropped.items():
             print(f"dropped {k} NaN or infinite points from {c}")
     for w in res.warnings:
         _warn(w)
+    return 0
+
+
+def _rig_transform(path: str):
+    """The depth-to-colour transform of a file: its ``T_depth_to_color``, else its only ``T_...`` field."""
+    from leafkit import calib_io
+    from leafkit.errors import FileFormatError
+
+    data, _ = calib_io._load_yaml(Path(path))
+    names = [k for k in data if isinstance(k, str) and k.startswith("T_")] if isinstance(data, dict) else []
+    if "T_depth_to_color" in names:
+        return calib_io.read_transform(path, "T_depth_to_color")
+    if len(names) == 1:
+        T = calib_io.read_transform(path, names[0])
+        calib_io._check_baseline(Path(path), names[0], T)  # a depth-to-colour baseline is centimetres
+        return T
+    raise FileFormatError(f"{path}: expected one transform field T_depth_to_color (or a single T_... field), "
+                          f"found {names or 'none'}")
+
+
+def run_rig(args) -> int:
+    import numpy as np
+
+    from leafkit import calib_io
+    from leafkit.camera import CameraRig
+    from leafkit.cli import print_json
+
+    inputs = [args.color, args.depth] + ([args.transform] if args.transform else [])
+    check_out_file(args.out, "my_rig.yaml", inputs, force=args.force)
+    color, depth = calib_io.read_camera(args.color), calib_io.read_camera(args.depth)
+    T = np.eye(4) if args.identity else _rig_transform(args.transform)
+    rig = CameraRig(color=color, depth=depth, T_depth_to_color=T)
+    src = "identity (aligned streams)" if args.identity else args.transform
+    calib_io.write_rig(args.out, rig, comment=f"leafkit calibrate rig: colour {args.color}, depth {args.depth}, "
+                                              f"T_depth_to_color {src}")
+    calib_io.read_rig(args.out)  # what fuse --rig will read: checked now
+    if args.json:
+        print_json({"out": str(args.out), "color": color.to_dict(), "depth": depth.to_dict(),
+                    "T_depth_to_color": np.asarray(T).tolist()})
+    else:
+        t = np.asarray(T)[:3, 3]
+        print(f"rig: colour {color.width}x{color.height} fx {color.fx:.2f}, depth {depth.width}x{depth.height} "
+              f"fx {depth.fx:.2f}, baseline {np.linalg.norm(t) * 100:.2f} cm -> {args.out}")
     return 0
 
 
