@@ -417,11 +417,16 @@ def _lookup(out: Path, ref: str):
 
 
 def _parse_thesis(text: str) -> tuple[str, str, str] | None:
-    """'punch force 42.95 N' -> ('punch force', '42.95', 'N')."""
+    """'punch force 42.95 N' -> ('punch force', '42.95', 'N'); a note after ';' is left out (:func:`_thesis_note`)."""
     import re
 
-    m = re.match(r"^(.*?)\s*(-?\d+(?:\.\d+)?)\s*(.*)$", text.strip())
+    m = re.match(r"^(.*?)\s*(-?\d+(?:\.\d+)?)\s*(.*)$", text.partition(";")[0].strip())
     return (m.group(1), m.group(2), m.group(3)) if m else None
+
+
+def _thesis_note(text: str) -> str:
+    """'tray torque 0.22 N m; the thesis truncates 0.228' -> 'the thesis truncates 0.228'."""
+    return text.partition(";")[2].strip()
 
 
 _CSS = """
@@ -533,8 +538,9 @@ def write_index(out: Path, notebooks_dir: Path | None = None) -> Path:
                 ours = _lookup(out, r["ours"]) if r["ours"] else None
                 digits = len(value.partition(".")[2]) + 1
                 ours_txt = f"{ours:.{digits}f} {unit}" if ours is not None else "not computed yet"
+                note = _thesis_note(r["thesis"])
                 where += (f"<div class=compare>{e(what)}: thesis <b>{e(value)} {e(unit)}</b>, "
-                          f"leafkit <b>{e(ours_txt)}</b></div>")
+                          f"leafkit <b>{e(ours_txt)}</b>{f' <span class=meta>({e(note)})</span>' if note else ''}</div>")
         fig_rows.append(f"<tr><td>{e(r['item'])}</td><td>{e(r['shows'])}</td><td>{where}</td></tr>")
     n_ok = sum(1 for s in ran.values() if s.get("status") == "ok")
     modes = sorted({s["mode"] for s in ran.values()}, key=lambda m: MODES.index(m) if m in MODES else 9)
