@@ -442,7 +442,8 @@ th,td{border-bottom:1px solid #ddd;padding:.35rem .5rem;text-align:left;vertical
 """
 
 _MODE_NOTE = {
-    "smoke": "smoke mode: a few frames and one training epoch, to show that every step runs; "
+    "smoke": "smoke mode: each notebook's smallest setting (a few frames, one training epoch, a small "
+    "Monte Carlo, coarse renders, a few simulated runs), to show that every step runs; "
     "its figures and numbers are not the thesis's results",
     "quick": "quick mode: reduced settings that run in minutes on a CPU; closer to the thesis's "
     "results than smoke, but not its full setting",
