@@ -102,7 +102,10 @@ def test_a_rig_too_large_to_render_is_refused_at_once(synth_copy, tmp_path, caps
         ensure_dataset(synth_copy, n=2, rig=bad, progress=False)
     assert _files(synth_copy) == before
     path = tmp_path / "rig.yaml"
-    bad.to_file(path)
+    # in a file the focal length must suit the image size (a camera's, not a typo's): scaled with it
+    K = rig.color.K.copy()
+    K[0, 0] = K[1, 1] = 1e8
+    dataclasses.replace(rig, color=CameraModel(K, rig.color.dist, (1_000_000_000, 480))).to_file(path)
     assert _cli(["synth", "--n", "1", "--workers", "1", "--rig", str(path), "--out", str(tmp_path / "s")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "too large to render" in err[0] and not (tmp_path / "s").exists()

@@ -326,7 +326,7 @@ def test_index_links_every_figure_file_and_says_what_is_behind_it(figmap):
     assert "stale" in old and "partly synthetic" in old and "the second half" in old
     failing = _row(index, "Fig 9.4")
     assert "(failed at code cell 3)" in failing and "fails/f.png</code> <span class=bad>missing" in failing
-    assert "smoke mode: a few frames" in index  # smoke results are not presented as the thesis's
+    assert "smoke mode: each notebook" in index and "small Monte Carlo" in index  # smoke results are not presented as the thesis's
     assert "not reproducible: photograph" in _row(index, "Fig 9.1")
 
 
@@ -412,3 +412,10 @@ def test_out_holds_the_figures_the_notebooks_write(tmp_path, monkeypatch):
     assert [r.ok for r in res] == [True]
     assert (out / "figs" / "a.txt").read_text() == "figure"
     assert not default.exists()
+
+
+def test_a_thesis_value_may_carry_a_note():
+    text = "tray torque 0.22 N m; 0.228 is 0.23 to two decimals: the thesis truncates it"
+    assert reproduce._parse_thesis(text) == ("tray torque", "0.22", "N m")  # the 0.228 of the note is not the value
+    assert reproduce._thesis_note(text) == "0.228 is 0.23 to two decimals: the thesis truncates it"
+    assert reproduce._thesis_note("punch force 42.95 N") == ""
