@@ -8,7 +8,7 @@ from leafkit.commands._args import positive_float, positive_int
 def register(sub) -> None:
     p = sub.add_parser(
         "recording",
-        help="inspect or extract RealSense (.db3) and ROS 1 (.bag) recordings",
+        help="inspect or extract RealSense (.db3), ROS 2 bag folders and ROS 1 (.bag) recordings",
         description="Read a RealSense SDK 2.5x .db3 recording, a ROS 2 bag folder or a ROS 1 .bag.",
     )
     s = p.add_subparsers(dest="recording_command", metavar="ACTION")
