@@ -359,3 +359,18 @@ def _json_default(obj: Any) -> Any:
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"cannot write {type(obj).__name__} as JSON")
+
+
+def read_config_text(path: str | os.PathLike) -> str:
+    """A small text file a tool of one's own wrote (a data.yaml): UTF-8 (a byte-order mark too), else
+    Windows-1252, the other encoding such files come in (a labelling tool's export on Windows with a
+    class named ``feuille_maïs``).  Bytes that are neither are a FileFormatError naming the file."""
+    from leafkit.errors import FileFormatError
+
+    raw = Path(path).read_bytes()
+    for encoding in ("utf-8-sig", "cp1252"):
+        try:
+            return raw.decode(encoding)
+        except UnicodeDecodeError:
+            continue
+    raise FileFormatError(f"{path}: not a text file (expected UTF-8 or Windows-1252 text)")

@@ -176,13 +176,17 @@ def test_detector_settings_are_checked(tmp_path):
     model = build_model("yolov3-tiny", 1, [(8, 8), (16, 16), (24, 24), (32, 32), (48, 48), (64, 64)], 0.25, img_size=64)
     path = save_checkpoint(tmp_path / "m.pt", model, {"synthetic": True})
     for kw, needle in [({"conf_threshold": 1.5}, "conf_threshold"), ({"conf_threshold": "0.5"}, "conf_threshold"),
-                       ({"iou_threshold": None}, "iou_threshold"), ({"max_det": 0}, "max_det"),
+                       ({"iou_threshold": 1.5}, "iou_threshold"), ({"max_det": 0}, "max_det"),
                        ({"img_size": -32}, "img_size"), ({"names": "leaf"}, "names must be a list"),
                        ({"bogus": 1}, "unexpected keyword")]:
         with pytest.raises(InvalidParameter) as ei:
             Detector.load(path, **kw)
         assert needle in str(ei.value), (kw, str(ei.value))
     det = Detector.load(path)
+    assert det.iou_threshold == 0.45  # a checkpoint without a training configuration: Darknet's NMS
+    trained = save_checkpoint(tmp_path / "t.pt", model, {"synthetic": True, "config": {"nms_iou": 0.6}})
+    assert Detector.load(trained).iou_threshold == 0.6  # the NMS it was trained and evaluated with
+    assert Detector.load(trained, iou_threshold=0.3).iou_threshold == 0.3
     img = np.zeros((48, 64, 3), np.uint8)
     with pytest.raises(InvalidParameter, match=r"conf_threshold must be a number in \[0, 1\)"):
         det.predict(img, conf_threshold=50)

@@ -339,3 +339,72 @@ def test_neighbour_cells_need_wide_centres_and_the_giou_loss(toy, tmp_path):
     rows = list(csv.DictReader(open(result.curves_path)))
     assert float(rows[1]["train_loss"]) < float(rows[0]["train_loss"]) and math.isfinite(result.metrics["ap50"])
     assert Detector.load(tmp_path / "n" / "model.pt").model.scales_xy == [2.0, 2.0]
+
+
+def _copy_toy(toy, dst):
+    import shutil
+
+    shutil.copytree(toy, dst)
+    return dst
+
+
+def test_force_keeps_the_old_run_until_the_new_one_can_start(toy, run2, tmp_path):
+    import shutil
+
+    _, old = run2
+    run = tmp_path / "run"
+    shutil.copytree(old, run)
+    before = (run / "model.pt").read_bytes()
+    bad = _copy_toy(toy, tmp_path / "bad")
+    (bad / "images" / "train" / "train_0005.png").write_bytes(b"not a png")  # an unreadable training image
+    with pytest.raises(FileFormatError, match="train_0005.png"):
+        train(bad, _cfg(), run, progress=False, start_over=True)
+    assert (run / "model.pt").read_bytes() == before and (run / "last.pt").exists()
+
+
+@pytest.mark.parametrize("kw, words", [
+    ({"lr": -1}, "lr must be a number in (0, 1]"), ({"momentum": 2}, "momentum"), ({"step_size": 0}, "step_size"),
+    ({"gamma": -1}, "gamma"), ({"weight_decay": -1}, "weight_decay"), ({"ignore_thresh": 5}, "ignore_thresh"),
+    ({"min_lr_ratio": -5}, "min_lr_ratio"), ({"warmup_epochs": -3}, "warmup_epochs"), ({"width": 0}, "width"),
+    ({"score_threshold": 1.5}, "score_threshold"), ({"nms_iou": 0}, "nms_iou"),
+])
+def test_settings_out_of_range_are_refused_before_training(kw, words):
+    with pytest.raises(InvalidParameter, match=words.replace("(", r"\(").replace("]", r"\]")):
+        _cfg(**kw)
+
+
+def test_label_files_that_pair_with_no_image_are_named(toy, tmp_path):
+    ds = _copy_toy(toy, tmp_path / "pm")
+    (ds / "labels" / "train" / "train_0001.txt").rename(ds / "labels" / "train" / "train_0001.png.txt")
+    with pytest.warns(UserWarning, match=r"1 label file\(s\) in .* pair with no image.*train_0001\.png\.txt"):
+        YoloDataset(ds, "train", 96)
+    (ds / "images" / "train" / "IMG_7.HEIC").write_bytes(b"\x00\x00\x00\x18ftypheic")
+    with pytest.warns(UserWarning, match=r"1 image\(s\) left out \(e\.g\. IMG_7\.HEIC\): OpenCV cannot read \.heic"):
+        YoloDataset(ds, "train", 96)
+
+
+def test_resume_refuses_other_data_and_counts_every_session(toy, tmp_path):
+    run = tmp_path / "r"
+    train(toy, _cfg(epochs=1), run, progress=False)
+    first = torch.load(run / "last.pt", weights_only=True)["train_seconds"]
+    other = _copy_toy(toy, tmp_path / "other")
+    lab = other / "labels" / "train" / "train_0000.txt"
+    lab.write_text(lab.read_text() + "0 0.5 0.5 0.1 0.1\n")  # one more box: other labels
+    with pytest.raises(InvalidParameter, match="it was trained on other data"):
+        train(other, _cfg(), run, resume=True, progress=False)
+    moved = _copy_toy(toy, tmp_path / "moved")  # the same data elsewhere resumes
+    logs = []
+    res = train(moved, _cfg(), run, resume=True, progress=False, log=logs.append)
+    assert res.metrics["train_seconds"] > first and res.metrics["epochs"] == 2
+    logs.clear()
+    train(moved, _cfg(), run, resume=True, progress=False, log=logs.append)  # finished: nothing to train
+    assert any("has trained all 2 epochs: nothing to train" in m for m in logs)
+
+
+def test_a_test_split_without_boxes_is_said(toy, tmp_path):
+    ds = _copy_toy(toy, tmp_path / "nogt")
+    for p in (ds / "labels" / "test").iterdir():
+        p.unlink()
+    logs = []
+    train(ds, _cfg(epochs=1), tmp_path / "r", progress=False, log=logs.append)
+    assert any("has no labelled box: its AP@0.5 is not defined" in m for m in logs)

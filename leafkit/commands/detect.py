@@ -12,7 +12,8 @@ def register(sub) -> None:
                    "DIR/depth/SPLIT/NAME.png)")
     p.add_argument("--weights", required=True, help="checkpoint written by `leafkit train` (model.pt)")
     p.add_argument("--conf", type=score_threshold, default=0.25, help="minimum score of a reported box (default 0.25)")
-    p.add_argument("--iou", type=nms_iou, default=0.45, help="NMS IoU threshold (default 0.45)")
+    p.add_argument("--iou", type=nms_iou, default=None,
+                   help="NMS IoU threshold (default: the one the model was trained with, else 0.45)")
     p.add_argument("--rig", metavar="YAML", help="camera rig of the depth cues of an rgbh or rgbhv detector (default: the "
                    "dataset's rig.yaml, else the thesis D435i)")
     p.add_argument("--device", help="torch device (default: the GPU when present, else the CPU)")
@@ -23,6 +24,8 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from pathlib import Path
+
+    import numpy as np
 
     from leafkit.detect.data import read_image
     from leafkit.detect.infer import Detector, draw_detections
@@ -67,7 +70,8 @@ def run(args) -> int:
             cue = image_cue(p, img.shape, rig, det.input)
         boxes, scores = det.predict(img, cue=cue)
         results.append({"path": str(p), "width": img.shape[1], "height": img.shape[0],
-                        "boxes": boxes.round(2).tolist(), "scores": scores.round(4).tolist()})
+                        "boxes": np.asarray(boxes, np.float64).round(2).tolist(),
+                        "scores": np.asarray(scores, np.float64).round(4).tolist()})
         if args.save_overlays:
             import cv2
 

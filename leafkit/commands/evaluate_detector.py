@@ -32,6 +32,11 @@ def run(args) -> int:
     # "images": the folder actually read (a dataset without a "val" split serves its test split for it)
     out = {**m.as_dict(), "split": args.split, "images": str(ds.images_dir), "data": str(args.data),
            "weights": str(args.weights), "synthetic": is_synthetic(read_data_yaml(ds.root), ds.root / "data.yaml")}
+    if m.n_ground_truth == 0:  # AP has nothing to measure against: say so rather than print a bare 0
+        import sys
+
+        print(f"leafkit evaluate-detector: warning: the {args.split} split ({ds.images_dir}) has no labelled box: "
+              "AP@0.5 is not defined and is reported as 0 (its label files missing from the export?)", file=sys.stderr)
     if args.json:
         from leafkit.cli import print_json
 

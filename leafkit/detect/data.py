@@ -38,8 +38,11 @@ from typing import Iterator
 import numpy as np
 
 from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, yaml_problem
+from leafkit.fsutil import read_config_text
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+#: photo formats an export may hold that OpenCV cannot read: named in a warning, not skipped silently
+UNREADABLE_SUFFIXES = (".heic", ".heif", ".avif", ".gif")
 PAD_VALUE = 114
 #: network inputs and their channels: the colour image, colour and the horizontality cue, or colour,
 #: horizontality and facing (leafkit.detect.cue.CUES)
@@ -207,7 +210,7 @@ def read_data_yaml(root: Path) -> dict:
     if not path.exists():
         return {}
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(read_config_text(path))
     except yaml.YAMLError as exc:
         raise FileFormatError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
     if not isinstance(data, dict):
@@ -435,6 +438,25 @@ class YoloDataset:
                     f"though {self.labels_dir} holds {len(stray)} .txt file(s) (e.g. {stray[0].name}); the label of "
                     f"{files[0].name} must be {self.label_files[0]}"
                 )
+        self.unpaired: list[Path] = []  # label files that pair with none of the images (their boxes are lost)
+        if limit is None:
+            mine = {lab.resolve() for lab in self.label_files}
+            self.unpaired = sorted(q for q in self.labels_dir.rglob("*.txt") if not q.name.startswith(".")
+                                   and q.resolve() not in mine and q.name != "classes.txt")
+            if self.unpaired:
+                import warnings
+
+                warnings.warn(f"dataset {self.root}, split {split}: {len(self.unpaired)} label file(s) in "
+                              f"{self.labels_dir} pair with no image, so their boxes are not used (e.g. "
+                              f"{self.unpaired[0].name}; the label of an image NAME.jpg is NAME.txt)",
+                              UserWarning, stacklevel=2)
+        unread = sorted(p.name for p in self.images_dir.rglob("*") if p.suffix.lower() in UNREADABLE_SUFFIXES)
+        if unread:
+            import warnings
+
+            warnings.warn(f"dataset {self.root}, split {split}: {len(unread)} image(s) left out (e.g. {unread[0]}): "
+                          f"OpenCV cannot read {', '.join(sorted({Path(n).suffix.lower() for n in unread}))} files; "
+                          "convert them to JPEG or PNG", UserWarning, stacklevel=2)
         read = [_read_labels(lab, len(self.names)) for lab in self.label_files]
         self._labels = [(cls, boxes) for cls, boxes, _ in read]
         #: label files with exact duplicate lines (counted once) and how many were dropped

@@ -208,6 +208,18 @@ def operating_point(meta) -> float:
     return float(number("its configuration's score_threshold", value, 0.0, 1.0))
 
 
+def nms_of(meta) -> float:
+    """The NMS overlap a checkpoint's detector was trained and evaluated with: its configuration's
+    ``nms_iou`` (``leafkit train`` stores it), else 0.45 (Darknet's)."""
+    cfg = meta.get("config") if isinstance(meta, dict) else None
+    value = cfg.get("nms_iou") if isinstance(cfg, dict) else None
+    if value is None:
+        return 0.45
+    if isinstance(value, bool):
+        raise InvalidParameter(f"its configuration's nms_iou must be a number in (0, 1], got {value!r}")
+    return float(number("its configuration's nms_iou", value, 0.0, 1.0, low_open=True))
+
+
 def check_image(image: np.ndarray, name: str = "image", min_side: int = MIN_SIDE) -> np.ndarray:
     """The (H, W, 3) uint8 RGB view of ``image`` a :class:`Detector` takes; InvalidParameter naming
     ``name`` otherwise.  A grey (H, W) image is repeated into three channels and an alpha channel dropped.
@@ -280,7 +292,8 @@ class Detector:
 
     @classmethod
     def load(cls, path: str | Path, **kwargs) -> Detector:
-        """A Detector from a leafkit checkpoint (``model.pt`` written by training)."""
+        """A Detector from a leafkit checkpoint (``model.pt`` written by training); its NMS overlap is
+        the training configuration's ``nms_iou`` unless ``iou_threshold`` is given."""
         state = load_checkpoint(path)
         model = model_from_checkpoint(state, path)
         # the input's width and height: a checkpoint without img_height is square, one without img_size the network's
@@ -297,6 +310,8 @@ class Detector:
             if "img_size" not in kwargs:
                 kwargs["img_size"] = input_size((w, h), high=MAX_INPUT)
             operating_point(state)
+            if kwargs.get("iou_threshold") is None:  # the NMS the model was evaluated with in training
+                kwargs["iou_threshold"] = nms_of(state)
         except InvalidParameter as exc:
             raise FileFormatError(f"weights file {path}: {exc}") from None
         kwargs.setdefault("names", state.get("names", ["leaf"]))

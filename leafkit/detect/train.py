@@ -123,6 +123,30 @@ class TrainConfig:
             raise InvalidParameter(f"ema_decay must be in (0, 1) or None, got {self.ema_decay!r}")
         number("threads (None: torch's default)", self.threads, 1, integer=True, none=True)
         number("seed", self.seed, 0, integer=True)
+        # the numbers a --set may give: a value outside these is a typing error (lr=-1, momentum=2) or
+        # trains nonsense without a word (gamma=-1 flips the rate's sign, ignore_thresh=5 ignores nothing)
+        number("lr", self.lr, 0.0, 1.0, low_open=True)
+        number("momentum (and Adam's beta1)", self.momentum, 0.0, 0.999)
+        number("weight_decay", self.weight_decay, 0.0, 1.0)
+        number("gamma (the step schedule's factor)", self.gamma, 0.0, 1.0, low_open=True)
+        number("step_size (epochs)", self.step_size, 1, integer=True)
+        number("warmup_epochs", self.warmup_epochs, 0.0)
+        number("min_lr_ratio", self.min_lr_ratio, 0.0, 1.0)
+        number("ema_ramp", self.ema_ramp, 0.0, low_open=True)
+        number("width (multiplier)", self.width, 0.0, 4.0, low_open=True)
+        number("depth (multiplier)", self.depth, 0.0, 1.0, low_open=True)
+        for name in ("brightness", "translate", "scale"):
+            number(name, getattr(self, name), 0.0, 0.99)
+        number("flip (probability)", self.flip, 0.0, 1.0)
+        number("ignore_thresh", self.ignore_thresh, 0.0, 1.0)
+        number("multi_anchor_iou", self.multi_anchor_iou, 0.0, 1.0, low_open=True, none=True)
+        number("lambda_box", self.lambda_box, 0.0)
+        number("lambda_noobj", self.lambda_noobj, 0.0)
+        number("eval_every (epochs; 0: at the end only)", self.eval_every, 0, integer=True)
+        number("score_threshold", self.score_threshold, 0.0, 1.0)
+        number("nms_iou", self.nms_iou, 0.0, 1.0, low_open=True)
+        number("max_train_images", self.max_train_images, 1, integer=True, none=True)
+        number("max_test_images", self.max_test_images, 1, integer=True, none=True)
         from leafkit.detect.data import INPUTS
 
         if self.input not in INPUTS:
@@ -289,6 +313,18 @@ class TrainResult:
     seconds: float
 
 
+def _data_fingerprint(train_set) -> str:
+    """What identifies a training split for resuming: its images' names and its label files' sizes
+    (a moved folder keeps it; another data set, or relabelled boxes, do not)."""
+    import hashlib
+
+    h = hashlib.sha1()
+    for img, lab in zip(train_set.files, train_set.label_files, strict=True):
+        size = lab.stat().st_size if lab.exists() else -1
+        h.update(f"{img.relative_to(train_set.images_dir).as_posix()}\t{size}\n".encode())
+    return h.hexdigest()[:16]
+
+
 def _make_optimizer(model, cfg: TrainConfig):
     import torch
 
@@ -427,18 +463,19 @@ def train(
         check_image(test_set.image(i), name=str(test_set.files[i]))
         if cfg.input != "rgb":
             test_set.cue(i)
-    if cfg.input != "rgb":
-        # every training image's depth cue too: a depth image of another size or unit stops the run here,
-        # before --force removes the old run's files (load() keeps the letterboxed image for the epochs)
-        for i in range(len(train_set)):
-            train_set.load(i)
+    # every training image (and its depth cue) too: an unreadable image, or a depth image of another size
+    # or unit, stops the run here, before --force removes the old run's files (load() keeps the
+    # letterboxed image for the epochs)
+    for i in range(len(train_set)):
+        train_set.load(i)
+    if not any(len(test_set.classes(i)) for i in range(len(test_set))):
+        log(f"warning: the {test_set.split} split ({len(test_set)} images in {test_set.images_dir}) has no labelled "
+            "box: its AP@0.5 is not defined and is reported as 0 (export its labels too)")
+    fingerprint = _data_fingerprint(train_set)
     k = num_anchors(cfg.arch)
     from leafkit.fsutil import make_dir
 
     make_dir(out, "run folder")  # only once the data has been found and read
-    if start_over and not resume:
-        for name in ("model.pt", "last.pt", "curves.csv", "metrics.json"):
-            (out / name).unlink(missing_ok=True)
 
     start_epoch = 0
     last_path = out / "last.pt"
@@ -474,6 +511,9 @@ def train(
         if moved:
             log(f"resuming {last_path} with another " + ", ".join(
                 f"{k} ({getattr(saved_cfg, k)!r} -> {getattr(cfg, k)!r})" for k in moved))
+        if state.get("data_fingerprint") not in (None, fingerprint):
+            raise InvalidParameter(f"cannot resume {last_path}: it was trained on other data (its training images "
+                                   f"and labels differ from those of {data}); name the data set it was trained on")
         held = int((state["sections"] or [{}])[0].get("channels", 3))
         if held != INPUTS[cfg.input]:  # e.g. a last.pt without its configuration: named, not a size mismatch
             kind = INPUT_OF.get(held)
@@ -491,6 +531,9 @@ def train(
         if saved_cfg.epochs != cfg.epochs:
             log(f"resuming {last_path} (epoch {start_epoch} done) with another number of "
                 f"epochs ({saved_cfg.epochs} -> {cfg.epochs})")
+        if start_epoch == cfg.epochs:
+            log(f"{last_path} has trained all {cfg.epochs} epochs: nothing to train; its model is evaluated again "
+                "(--epochs N with a larger N trains on)")
     else:
         wh = train_set.all_box_sizes()
         if cfg.fit_anchors and len(wh) >= k:
@@ -506,6 +549,9 @@ def train(
     # NHWC tensors: the CPU convolutions of these thin networks run ~1.5x faster (same results).
     model = model.to(memory_format=torch.channels_last)
     optimizer = _make_optimizer(model, cfg)
+    if start_over and not resume:  # the data, the settings and the network are all good: the old run goes
+        for name in ("model.pt", "last.pt", "curves.csv", "metrics.json"):
+            (out / name).unlink(missing_ok=True)
     rows: list[dict] = []
     if state is not None:
         model.load_state_dict(state["state_dict"])
@@ -530,8 +576,9 @@ def train(
     detector = Detector(evaluated, cfg.img_size, conf_threshold=0.001, iou_threshold=cfg.nms_iou, device=device, names=names)
     n_batches = math.ceil(len(train_set) / cfg.batch_size)
     use_amp = amp_enabled(cfg.amp, device)
-    extra_base = {"config": cfg.to_dict(), "names": names, "synthetic": synthetic}
+    extra_base = {"config": cfg.to_dict(), "names": names, "synthetic": synthetic, "data_fingerprint": fingerprint}
     t0 = time.perf_counter()
+    earlier_seconds = float(state.get("train_seconds", 0.0)) if state is not None else 0.0  # of the runs resumed
     log(f"training {cfg.name}: {cfg.arch} width {cfg.width} at {_size_text(cfg.img_size)} on {len(train_set)} images, "
         f"{cfg.epochs} epochs, device {device}")
     for epoch in range(start_epoch, cfg.epochs):
@@ -585,12 +632,13 @@ def train(
             w.writeheader()
             w.writerows(rows)
         resume_state = {**extra_base, "epoch": epoch, "optimizer": optimizer.state_dict(),
-                        "curves": rows, "torch_rng": torch.get_rng_state()}
+                        "curves": rows, "torch_rng": torch.get_rng_state(),
+                        "train_seconds": earlier_seconds + time.perf_counter() - t0}
         if ema is not None:
             resume_state.update(ema_state_dict={k: v.detach().cpu() for k, v in ema.model.state_dict().items()},
                                 ema_updates=ema.updates)
         save_checkpoint(last_path, model, resume_state)
-    seconds = time.perf_counter() - t0
+    seconds = earlier_seconds + time.perf_counter() - t0  # every session of the run, resumed ones too
     final = evaluate_dataset(detector, test_set, score_threshold=cfg.score_threshold)
     metrics = {
         **final.as_dict(),

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, yaml_problem
-from leafkit.fsutil import atomic_path, atomic_write
+from leafkit.fsutil import atomic_path, atomic_write, read_config_text
 
 SPLITS = ("train", "test")
 CLASS_NAMES = ("leaf",)
@@ -299,7 +299,7 @@ def dataset_info(root: str | PathLike) -> dict:
     import yaml
 
     try:  # not read_data_yaml: a labelling tool's data.yaml without 'train' (val only) is fine here
-        d = yaml.safe_load(path.read_text())
+        d = yaml.safe_load(read_config_text(path))
     except yaml.YAMLError as exc:
         raise FileFormatError(f"{path} is not valid YAML: {yaml_problem(exc)}") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -457,7 +457,7 @@ def read_data_yaml(root: str | PathLike) -> dict:
     if not path.exists():
         raise DataNotFound(f"{path} does not exist: not a leafkit dataset folder")
     try:
-        d = yaml.safe_load(path.read_text())
+        d = yaml.safe_load(read_config_text(path))
     except yaml.YAMLError as exc:
         raise FileFormatError(f"{path} is not valid YAML: {yaml_problem(exc)}") from None
     if not isinstance(d, dict) or "train" not in d or "names" not in d:
