@@ -197,13 +197,9 @@ def _expand_images(items: list[str]) -> list[Path]:
     A file named twice (``imgs imgs/v01.png``, or a shell glob that overlaps a folder) would
     otherwise count as two views of the same pose and weigh that view double in the fit.
     """
-    from leafkit.errors import DataNotFound
-
-    out: list[Path] = []
     for it in items:
         p = Path(it)
         if p.is_dir():
-            found = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES and not q.is_dir())
             # photos in formats OpenCV does not read (a phone's HEIC, a camera's raw files) are named, not
             # silently left out; other files (a truth.json, the clouds beside the images) are not photos
             unread = sorted(q.name for q in p.iterdir() if q.is_file() and not q.name.startswith(".")
@@ -212,16 +208,9 @@ def _expand_images(items: list[str]) -> list[Path]:
                 _warn(f"folder {p}: {len(unread)} photo(s) left out (e.g. {unread[0]}): OpenCV cannot read "
                       f"{', '.join(sorted({Path(n).suffix.lower() for n in unread}))} files; convert them to JPEG "
                       "or PNG (a phone can be set to save JPEG)")
-            if not found:
-                raise DataNotFound(f"folder {p} holds no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
-            out.extend(found)
-        elif p.exists():
-            out.append(p)
-        else:
-            raise DataNotFound(f"image {p} does not exist")
     seen: set[Path] = set()
     unique = []
-    for q in out:
+    for q in _expand_files(items, IMAGE_SUFFIXES, "images"):
         key = q.resolve()
         if key not in seen:
             seen.add(key)

@@ -196,28 +196,26 @@ MAX_INPUT = 4096
 MIN_SIDE = 8
 
 
+def _trained_setting(meta, key: str, default: float, low_open: bool) -> float:
+    """A number of a checkpoint's training configuration (``leafkit train`` stores it), in [0, 1]
+    ((0, 1] with ``low_open``), else ``default``."""
+    cfg = meta.get("config") if isinstance(meta, dict) else None
+    value = cfg.get(key) if isinstance(cfg, dict) else None
+    if value is None:
+        return default
+    return float(number(f"its configuration's {key}", value, 0.0, 1.0, low_open=low_open))
+
+
 def operating_point(meta) -> float:
     """The score threshold a checkpoint's detector is meant to be used at: its training
-    configuration's ``score_threshold`` (``leafkit train`` stores it), else 0.5."""
-    cfg = meta.get("config") if isinstance(meta, dict) else None
-    value = cfg.get("score_threshold") if isinstance(cfg, dict) else None
-    if value is None:
-        return 0.5
-    if isinstance(value, bool):
-        raise InvalidParameter(f"its configuration's score_threshold must be a number in [0, 1], got {value!r}")
-    return float(number("its configuration's score_threshold", value, 0.0, 1.0))
+    configuration's ``score_threshold``, else 0.5."""
+    return _trained_setting(meta, "score_threshold", 0.5, low_open=False)
 
 
 def nms_of(meta) -> float:
     """The NMS overlap a checkpoint's detector was trained and evaluated with: its configuration's
-    ``nms_iou`` (``leafkit train`` stores it), else 0.45 (Darknet's)."""
-    cfg = meta.get("config") if isinstance(meta, dict) else None
-    value = cfg.get("nms_iou") if isinstance(cfg, dict) else None
-    if value is None:
-        return 0.45
-    if isinstance(value, bool):
-        raise InvalidParameter(f"its configuration's nms_iou must be a number in (0, 1], got {value!r}")
-    return float(number("its configuration's nms_iou", value, 0.0, 1.0, low_open=True))
+    ``nms_iou``, else 0.45 (Darknet's)."""
+    return _trained_setting(meta, "nms_iou", 0.45, low_open=True)
 
 
 def check_image(image: np.ndarray, name: str = "image", min_side: int = MIN_SIDE) -> np.ndarray:
