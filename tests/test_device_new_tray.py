@@ -32,7 +32,7 @@ def test_new_tray_settles_a_punched_sample_from_the_old_tray(tmp_path):
         new_tray(ee, log)
         assert _status(log, sid) == "stored"  # the device said hole 3 of the old tray is filled
         assert [r["hole"] for r in log.export_rows()] == [1, 2, 3]
-        assert not log.open_runs() and not log.unsettled()
+        assert not log.open_runs() and not log.samples(statuses=("intent",))
 
 
 def test_new_tray_aborts_a_sample_that_was_never_punched(tmp_path):
@@ -54,7 +54,7 @@ def test_new_tray_without_the_log_then_a_run_flags_the_old_trays_sample(tmp_path
         sheet = log.export_rows()
         assert [(r["run"], r["hole"], r["status"]) for r in sheet if r["run"] == old_run] == [
             (old_run, 1, "stored"), (old_run, 2, "stored"), (old_run, 3, "flagged")]
-        assert not log.unsettled()
+        assert not log.samples(statuses=("intent",))
 
 
 def test_refusals_of_a_run_are_not_reported_as_an_earlier_runs_samples(tmp_path):

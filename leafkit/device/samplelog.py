@@ -288,12 +288,6 @@ class SampleLog:
             raise
         self._checkpoint()
 
-    def unsettled(self) -> list[sqlite3.Row]:
-        """Samples still in flight (``intent``) in runs that have ended: a log written before
-        :meth:`close_run` flagged them.  They are not on the label sheet; check their holes."""
-        return self.db.execute("SELECT s.* FROM samples s JOIN runs r ON r.id = s.run "
-                               "WHERE s.status='intent' AND r.ended_utc IS NOT NULL ORDER BY s.run, s.hole").fetchall()
-
     # -- samples -------------------------------------------------------------------------
     def intent(self, run_id: int, hole: int, fix, utc: str | None = None, leaf_angle_deg: float | None = None,
                grasp: tuple[float, float, float] | None = None, target: str | None = None) -> int:
