@@ -921,20 +921,12 @@ def run_sequential(
 # --------------------------------------------------------------------------- detection + fusion
 
 
-def _find(folder: Path, name: str, suffixes: Sequence[str]) -> Path | None:
-    for s in suffixes:
-        for sfx in (s, s.upper()):  # 0001.PNG as written by some cameras' software
-            p = folder / f"{name}{sfx}"
-            if p.exists():
-                return p
-    return None
-
-
 def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
-    """Read one frame: ``{"rgb", "depth_m", "truth", "timestamp", "rig"}`` (rgb, truth, rig may be None).
+    """Read one frame: ``{"rgb", "depth_m", "truth", "timestamp", "rig"}`` (rgb, truth, rig may be None);
+    a dataset frame also ``"rgb_size"`` (without ``rgb``), ``"rig_note"`` and its ``"ref"`` (for its labels).
 
-    Dataset frames follow :mod:`leafkit.io.dataset` (depth as a 16-bit PNG in
-    millimetres, returned as float64 metres equal to ``mm * 0.001`` -- the values fusion gets from
+    Dataset frames follow :mod:`leafkit.io.dataset` (depth as a 16-bit PNG in the dataset's
+    ``depth_units_m``, returned as float64 metres equal to ``mm * 0.001`` -- the values fusion gets from
     the uint16 image itself -- or a ``.npy`` array in metres; truth as JSON; the dataset's
     ``rig.yaml`` when there is one; ``rgb=False`` skips the colour image); recording frames come from
     :mod:`leafkit.io.recordings` (with the recording's own rig, None when its camera_info is missing
@@ -951,17 +943,18 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
     from leafkit.io import dataset as layout
 
     root = Path(ref.source)
-    dp = find_depth(root, ref.split, ref.name)
+    info = layout.dataset_info(root)
+    dp = layout.find_depth(root, ref.split, ref.name)
     if dp is None:
         raise DataNotFound(f"frame {ref.frame}: no depth file {ref.name}.png in {root / 'depth' / ref.split}")
     if dp.suffix.lower() == ".npy":
-        depth = read_depth_npy(dp)
+        depth = layout.read_depth_npy(dp)
     else:
         # millimetres -> metres in float64, exactly as fusion converts an in-memory uint16 image
         # (leafkit.fusion.points.depth_in_metres); read_depth_png's float32 metres differ by up to
         # 5e-7 m, which is enough to move DBSCAN borders and make disk and memory disagree.
-        depth = _read_depth_mm(dp).astype(np.float64) * layout.dataset_info(root)["depth_scale_m"]
-    ip = _find(root / "images" / ref.split, ref.name, (".png", ".jpg", ".jpeg"))
+        depth = _read_depth_mm(dp).astype(np.float64) * info["depth_scale_m"]
+    ip = layout.find_file(root / "images" / ref.split, ref.name, (".png", ".jpg", ".jpeg"))
     image = layout.read_rgb(ip) if ip is not None and rgb else None
     rgb_size = _image_size(ip) if ip is not None and not rgb else None
     truth = None
@@ -982,7 +975,7 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
         ts = layout.frame_times(root).get(ref.name)
     rig = root / "rig.yaml"
     return {"rgb": image, "depth_m": depth, "truth": truth, "timestamp": ts, "rig": str(rig) if rig.is_file() else None,
-            "rgb_size": rgb_size, "rig_note": layout.dataset_info(root)["rig_note"]}
+            "rgb_size": rgb_size, "rig_note": info["rig_note"], "ref": ref}
 
 
 def _image_size(path: Path) -> tuple[int, int] | None:
@@ -995,25 +988,6 @@ def _image_size(path: Path) -> tuple[int, int] | None:
             return im.size
     except Exception:  # noqa: BLE001 - the check is skipped, as before, rather than the frame failed
         return None
-
-
-def read_depth_npy(path: Path) -> np.ndarray:
-    """A ``.npy`` depth image in metres as (H, W) float32, checked."""
-    try:
-        depth = np.load(path, allow_pickle=False)
-    except Exception as exc:
-        raise FileFormatError(f"depth file {path}: expected a .npy array of metres ({exc})") from None
-    if depth.ndim != 2 or depth.dtype.kind not in "fiu":
-        raise FileFormatError(f"depth file {path}: expected a 2-D array of metres, found {depth.dtype} {depth.shape}")
-    if depth.dtype.kind in "iu" and depth.size and depth.max() > 20:  # whole millimetres, not metres
-        raise FileFormatError(f"depth file {path}: integer values up to {depth.max()}: a .npy depth holds float "
-                              "metres; write millimetres as a 16-bit PNG (depth/<split>/NAME.png) or divide by 1000")
-    return depth.astype(np.float32)
-
-
-def find_depth(root: Path, split: str, name: str) -> Path | None:
-    """The depth file of a dataset frame: ``depth/SPLIT/NAME.png`` (or ``.PNG``, or ``.npy`` in metres)."""
-    return _find(root / "depth" / split, name, (".png", ".npy"))
 
 
 def _read_depth_mm(path: Path) -> np.ndarray:
@@ -1148,7 +1122,7 @@ class FusionStep:
             boxes = target_boxes(truth)
             return boxes, None
         if self.boxes == "labels":
-            if frame.get("ref") is None or frame["ref"].kind != "dataset":
+            if frame.get("ref") is None:  # load_frame gives a dataset frame's ref; a recording has no labels
                 raise DataNotFound("boxes from labels need a dataset frame (labels/<split>/NAME.txt); a recording has none")
             size = frame.get("rgb_size") or (None if frame.get("rgb") is None else frame["rgb"].shape[1::-1])
             if size is None:
@@ -1178,7 +1152,6 @@ class FusionStep:
         from leafkit.fusion import fuse
 
         frame = load_frame(ref, rgb=self._network)
-        frame["ref"] = ref
         rig = self.rig or frame.get("rig")
         if rig is None and ref.kind == "recording":  # as `leafkit fuse`: no silent fall-back to the thesis rig
             raise FileFormatError(

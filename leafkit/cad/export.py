@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any, Iterable
@@ -190,14 +191,15 @@ def _ours(entry: Path) -> bool:
     return entry.is_file() and entry.suffix in (".stl", ".step") and entry.stem.startswith(prefixes)
 
 
-def _stale_temp(entry: Path) -> bool:
-    """A temporary file of :func:`leafkit.fsutil.atomic_path` for a part or the manifest
-    (``.tray_N20_d21_R88.gg95lzg5.tmp.stl``): what an export killed mid-write leaves behind."""
-    import re
+#: a temporary file of :func:`leafkit.fsutil.atomic_path` for a part or the manifest
+_STALE_TEMP = re.compile(r"\.(?:" + "|".join(re.escape(x) for x in (*PRINTABLE, "end_effector", "manifest"))
+                         + r")[^/]*\.[A-Za-z0-9_]{8}\.tmp\.(?:stl|step|json)")
 
-    prefixes = "|".join(re.escape(x) for x in (*PRINTABLE, "end_effector", "manifest"))
-    return entry.is_file() and re.fullmatch(rf"\.(?:{prefixes})[^/]*\.[A-Za-z0-9_]{{8}}\.tmp\.(?:stl|step|json)",
-                                            entry.name) is not None
+
+def _stale_temp(entry: Path) -> bool:
+    """A temporary file of a part or the manifest (``.tray_N20_d21_R88.gg95lzg5.tmp.stl``): what an
+    export killed mid-write leaves behind."""
+    return entry.is_file() and _STALE_TEMP.fullmatch(entry.name) is not None
 
 
 def _earlier_manifest(out: Path) -> dict | None:
@@ -215,21 +217,15 @@ def _check_foreign(out: Path) -> None:
 
     An export replaces ``manifest.json`` and same-named part files; in a folder of one's own that
     would overwrite them, so such a folder is refused before anything is written."""
-    import json
-
     from leafkit.fsutil import user_entries
 
     entries = user_entries(out)
     if not entries:
         return
     foreign = [e.name for e in entries if not _ours(e)]
-    manifest = out / "manifest.json"
-    if not foreign and manifest.is_file():
-        try:
-            have = json.loads(manifest.read_text())
-        except (OSError, UnicodeDecodeError, ValueError):
-            have = None
-        if not (isinstance(have, dict) and "params_digest" in have and isinstance(have.get("files"), list)):
+    if not foreign and (out / "manifest.json").is_file():
+        have = _earlier_manifest(out)
+        if have is None or "params_digest" not in have:
             foreign = ["manifest.json (not a leafkit CAD manifest)"]
     if foreign:
         raise InvalidParameter(

@@ -9,9 +9,7 @@ from leafkit.commands._args import nonneg_float, positive_float, positive_int, s
 from leafkit.fsutil import check_out_file
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
-#: photo formats a folder may hold that OpenCV cannot read: said, not skipped silently
-UNREADABLE_PHOTO_SUFFIXES = {".heic", ".heif", ".avif", ".gif", ".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf",
-                             ".orf", ".rw2", ".raw"}
+
 #: Largest image ``synth`` renders: rendering takes about 220 bytes of memory per pixel,
 #: so a camera file with a mistyped image size (100000 x 100000) would exhaust memory.
 MAX_SYNTH_PIXELS = 40_000_000
@@ -197,6 +195,8 @@ def _expand_images(items: list[str]) -> list[Path]:
     A file named twice (``imgs imgs/v01.png``, or a shell glob that overlaps a folder) would
     otherwise count as two views of the same pose and weigh that view double in the fit.
     """
+    from leafkit.io.dataset import UNREADABLE_PHOTO_SUFFIXES
+
     for it in items:
         p = Path(it)
         if p.is_dir():

@@ -43,16 +43,14 @@ def _dataset_frame(path: Path, rig_given: bool = False):
     if path.parent.parent.name != "images":
         raise DataNotFound(f"FRAME {path}: expected DIR/images/SPLIT/NAME.png (the dataset layout) or a recording")
     root, split, name = path.parent.parent.parent, path.parent.name, path.stem
-    from leafkit.batch import find_depth, read_depth_npy
-
     paths = {
-        "depth": find_depth(root, split, name),  # NAME.png, NAME.PNG or NAME.npy: what batch reads
+        "depth": dataset.find_depth(root, split, name),  # NAME.png, NAME.PNG or NAME.npy: what batch reads
         "truth": root / "truth" / split / f"{name}.json",
     }
     if paths["depth"] is None:
         raise DataNotFound(f"FRAME {path}: its depth image {root / 'depth' / split / (name + '.png')} does not exist")
     if paths["depth"].suffix.lower() == ".npy":
-        depth_m = read_depth_npy(paths["depth"])
+        depth_m = dataset.read_depth_npy(paths["depth"])
     else:
         depth_m = dataset.read_depth_png(paths["depth"])  # in the data.yaml's depth_units_m, else millimetres
     truth = None

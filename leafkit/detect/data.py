@@ -31,6 +31,7 @@ than 20 % of their area (or under 2 px of width or height) is left.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Iterator
@@ -39,10 +40,10 @@ import numpy as np
 
 from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, yaml_problem
 from leafkit.fsutil import read_config_text
+from leafkit.io.dataset import UNREADABLE_PHOTO_SUFFIXES
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
-#: photo formats an export may hold that OpenCV cannot read: named in a warning, not skipped silently
-UNREADABLE_SUFFIXES = (".heic", ".heif", ".avif", ".gif")
+
 PAD_VALUE = 114
 #: network inputs and their channels: the colour image, colour and the horizontality cue, or colour,
 #: horizontality and facing (leafkit.detect.cue.CUES)
@@ -444,16 +445,12 @@ class YoloDataset:
             self.unpaired = sorted(q for q in self.labels_dir.rglob("*.txt") if not q.name.startswith(".")
                                    and q.resolve() not in mine and q.name != "classes.txt")
             if self.unpaired:
-                import warnings
-
                 warnings.warn(f"dataset {self.root}, split {split}: {len(self.unpaired)} label file(s) in "
                               f"{self.labels_dir} pair with no image, so their boxes are not used (e.g. "
                               f"{self.unpaired[0].name}; the label of an image NAME.jpg is NAME.txt)",
                               UserWarning, stacklevel=2)
-        unread = sorted(p.name for p in self.images_dir.rglob("*") if p.suffix.lower() in UNREADABLE_SUFFIXES)
+        unread = sorted(p.name for p in self.images_dir.rglob("*") if p.suffix.lower() in UNREADABLE_PHOTO_SUFFIXES)
         if unread:
-            import warnings
-
             warnings.warn(f"dataset {self.root}, split {split}: {len(unread)} image(s) left out (e.g. {unread[0]}): "
                           f"OpenCV cannot read {', '.join(sorted({Path(n).suffix.lower() for n in unread}))} files; "
                           "convert them to JPEG or PNG", UserWarning, stacklevel=2)

@@ -15,15 +15,14 @@ retry, restart or reset can put two discs in one hole.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 
 from leafkit.device import protocol as P
 from leafkit.device.gps import Fix
 from leafkit.device.link import DeviceRefused, EndEffector, Status, TrayFull
-from leafkit.device.samplelog import MAX_GRASP_M, SampleLog, utc_now
-from leafkit.errors import DeviceError, InvalidParameter, is_real, number
+from leafkit.device.samplelog import SampleLog, check_grasp, utc_now
+from leafkit.errors import DeviceError, InvalidParameter, number
 
 TRAY_FULL_MESSAGE = "tray full: fit a new tray"
 
@@ -38,12 +37,7 @@ class Target:
     def __post_init__(self):
         self.leaf_angle_deg = number("leaf angle (degrees)", self.leaf_angle_deg, 0.0, 180.0, none=True)
         if self.grasp is not None:
-            g = self.grasp
-            if (isinstance(g, (str, bytes)) or not hasattr(g, "__len__") or len(g) != 3
-                    or any(not is_real(v) or not math.isfinite(v) or abs(v) > MAX_GRASP_M for v in g)):
-                raise InvalidParameter(f"grasp point must be [x, y, z] in metres, each within {MAX_GRASP_M:g} m of the "
-                                       f"camera, got {g!r}")
-            self.grasp = tuple(float(v) for v in g)
+            self.grasp = check_grasp(self.grasp)
 
     @classmethod
     def from_estimate(cls, estimate) -> Target:

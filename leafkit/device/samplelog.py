@@ -33,7 +33,7 @@ import os
 import sqlite3
 from pathlib import Path
 
-from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, number
+from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, is_real, number
 
 SCHEMA_VERSION = 1
 STATUSES = ("intent", "stored", "flagged", "aborted")
@@ -88,6 +88,20 @@ EXPORT_COLUMNS = ("label", "run", "tray", "hole", "status", "utc", "lat", "lon",
 def utc_now() -> str:
     """Current UTC time, ISO 8601 with milliseconds and 'Z'."""
     return dt.datetime.now(dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def check_grasp(grasp) -> tuple[float, float, float]:
+    """A grasp point ``(x, y, z)`` in metres, each within :data:`MAX_GRASP_M` of the camera, as floats;
+    InvalidParameter otherwise (a point in millimetres is the usual mistake)."""
+    try:
+        ok = not isinstance(grasp, str | bytes) and len(grasp) == 3 and all(
+            is_real(v) and math.isfinite(v) and abs(v) <= MAX_GRASP_M for v in grasp)
+    except TypeError:  # no len(): a number, None inside, ...
+        ok = False
+    if not ok:
+        raise InvalidParameter(f"grasp point must be [x, y, z] in metres, each within {MAX_GRASP_M:g} m of the "
+                               f"camera, got {grasp!r} (millimetres / 1000?)")
+    return tuple(float(v) for v in grasp)
 
 
 def _is_label_sheet(path: Path) -> bool:
@@ -303,16 +317,7 @@ class SampleLog:
             raise InvalidParameter(f"fix state must be one of {', '.join(GPS_STATES)}, got {fix.state!r}")
         if leaf_angle_deg is not None:  # a rolling angle (thesis: degrees to the vertical, 0..180)
             leaf_angle_deg = number("leaf_angle_deg", leaf_angle_deg, 0.0, 180.0)
-        if grasp is None:
-            g = (None, None, None)
-        else:
-            try:
-                g = tuple(float(v) for v in grasp)
-            except (TypeError, ValueError):
-                g = ()
-            if len(g) != 3 or not all(math.isfinite(v) and abs(v) <= MAX_GRASP_M for v in g):
-                raise InvalidParameter(f"grasp point must be (x, y, z) in metres, each within {MAX_GRASP_M:g} m of the "
-                                       f"camera, got {grasp!r} (millimetres / 1000?)")
+        g = (None, None, None) if grasp is None else check_grasp(grasp)
         try:
             cur = self.db.execute(
                 "INSERT INTO samples(run, hole, utc, lat, lon, alt, fix_quality, gps_state, gps_age_s, gps_utc, sats, hdop,"

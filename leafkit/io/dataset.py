@@ -280,7 +280,54 @@ def _layout_root(depth_path: Path) -> Path | None:
     return None
 
 
-_INFO_CACHE: dict[tuple[str, int], dict] = {}
+#: photo formats a folder of images may hold that OpenCV cannot read: named in a warning, not skipped silently
+UNREADABLE_PHOTO_SUFFIXES = (".heic", ".heif", ".avif", ".gif", ".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf",
+                             ".orf", ".rw2", ".raw")
+
+
+def find_file(folder: Path, name: str, suffixes: Sequence[str]) -> Path | None:
+    """``folder/NAME.suffix`` for the first suffix that exists, in lower or upper case (``0001.PNG`` as
+    some cameras' software writes it)."""
+    for s in suffixes:
+        for sfx in (s, s.upper()):
+            p = folder / f"{name}{sfx}"
+            if p.exists():
+                return p
+    return None
+
+
+def find_depth(root: str | PathLike, split: str, name: str) -> Path | None:
+    """The depth file of a dataset frame: ``depth/SPLIT/NAME.png`` (or ``.PNG``, or ``.npy`` in metres)."""
+    return find_file(Path(root) / "depth" / split, name, (".png", ".npy"))
+
+
+def read_depth_npy(path: str | PathLike) -> np.ndarray:
+    """A ``.npy`` depth image in metres as (H, W) float32, checked."""
+    try:
+        depth = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise FileFormatError(f"depth file {path}: expected a .npy array of metres ({exc})") from None
+    if depth.ndim != 2 or depth.dtype.kind not in "fiu":
+        raise FileFormatError(f"depth file {path}: expected a 2-D array of metres, found {depth.dtype} {depth.shape}")
+    if depth.dtype.kind in "iu" and depth.size and depth.max() > 20:  # whole millimetres, not metres
+        raise FileFormatError(f"depth file {path}: integer values up to {depth.max()}: a .npy depth holds float "
+                              "metres; write millimetres as a 16-bit PNG (depth/<split>/NAME.png) or divide by 1000")
+    return depth.astype(np.float32)
+
+
+_CACHE: dict[tuple[str, str, int], object] = {}
+
+
+def _cached(path: Path, parse, absent):
+    """``parse(path)``, read again only when the file changes (kept per resolved path and modification
+    time); ``absent`` when there is no such file."""
+    try:
+        key = (parse.__name__, str(path.resolve()), path.stat().st_mtime_ns)
+    except OSError:
+        return absent
+    if key not in _CACHE:
+        _CACHE[key] = parse(path)
+    return _CACHE[key]
 
 
 def dataset_info(root: str | PathLike) -> dict:
@@ -289,21 +336,17 @@ def dataset_info(root: str | PathLike) -> dict:
     else None) and ``extrinsic_warning`` (the extraction's warning of an identity depth-to-colour
     extrinsic, else None).  A dataset without ``data.yaml`` gets the defaults.  Cached per file
     and modification time."""
-    path = Path(root) / "data.yaml"
-    try:
-        key = (str(path.resolve()), path.stat().st_mtime_ns)
-    except OSError:
-        return {"depth_scale_m": DEPTH_SCALE_M, "rig_note": None, "extrinsic_warning": None}
-    if key in _INFO_CACHE:
-        return _INFO_CACHE[key]
+    return _cached(Path(root) / "data.yaml", _parse_dataset_info,
+                   {"depth_scale_m": DEPTH_SCALE_M, "rig_note": None, "extrinsic_warning": None})
+
+
+def _parse_dataset_info(path: Path) -> dict:
     import yaml
 
     try:  # not read_data_yaml: a labelling tool's data.yaml without 'train' (val only) is fine here
         d = yaml.safe_load(read_config_text(path))
     except yaml.YAMLError as exc:
         raise FileFormatError(f"{path} is not valid YAML: {yaml_problem(exc)}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise FileFormatError(f"{path}: cannot be read as a YAML text ({exc})") from None
     if d is None:
         d = {}
     if not isinstance(d, dict):
@@ -315,12 +358,10 @@ def dataset_info(root: str | PathLike) -> dict:
                               f"(0.001 for millimetres), got {units!r}")
     ext = d.get("extraction") if isinstance(d.get("extraction"), dict) else {}
     rig_note = None
-    if "rig" in ext and not ext.get("rig") and not (Path(root) / "rig.yaml").is_file():
+    if "rig" in ext and not ext.get("rig") and not (path.parent / "rig.yaml").is_file():
         rig_note = str(ext.get("note") or "the recording it was extracted from had no usable camera_info")
-    info = {"depth_scale_m": float(units), "rig_note": rig_note,
+    return {"depth_scale_m": float(units), "rig_note": rig_note,
             "extrinsic_warning": str(ext["warning"]) if ext.get("warning") else None}
-    _INFO_CACHE[key] = info
-    return info
 
 
 def label_boxes(root: str | PathLike, split: str, name: str, size: tuple[int, int]) -> np.ndarray:
@@ -345,33 +386,27 @@ def label_boxes(root: str | PathLike, split: str, name: str, size: tuple[int, in
     return xyxy
 
 
-_TIMES_CACHE: dict[tuple[str, int], dict[str, float]] = {}
-
-
 def frame_times(root: str | PathLike) -> dict[str, float]:
     """Each frame's depth time in seconds from ``ROOT/frames.csv`` (what ``leafkit recording extract``
     writes: ``name, t_color_ns, t_depth_ns, dt_ms``); empty when there is none.  Cached per file."""
+    return _cached(Path(root) / "frames.csv", _parse_frame_times, {})
+
+
+def _parse_frame_times(path: Path) -> dict[str, float]:
     import csv
 
-    path = Path(root) / "frames.csv"
+    times: dict[str, float] = {}
     try:
-        key = (str(path.resolve()), path.stat().st_mtime_ns)
-    except OSError:
-        return {}
-    if key not in _TIMES_CACHE:
-        times: dict[str, float] = {}
-        try:
-            with open(path, newline="", encoding="utf-8") as fh:
-                for row in csv.DictReader(fh):
-                    try:
-                        times[row["name"]] = int(row["t_depth_ns"]) * 1e-9
-                    except (KeyError, TypeError, ValueError):
-                        raise FileFormatError(f"{path}: expected columns name and t_depth_ns (integer "
-                                              f"nanoseconds), found the row {row}") from None
-        except UnicodeDecodeError:
-            raise FileFormatError(f"{path}: not a text file (expected the CSV of leafkit recording extract)") from None
-        _TIMES_CACHE[key] = times
-    return _TIMES_CACHE[key]
+        with open(path, newline="", encoding="utf-8") as fh:
+            for row in csv.DictReader(fh):
+                try:
+                    times[row["name"]] = int(row["t_depth_ns"]) * 1e-9
+                except (KeyError, TypeError, ValueError):
+                    raise FileFormatError(f"{path}: expected columns name and t_depth_ns (integer "
+                                          f"nanoseconds), found the row {row}") from None
+    except UnicodeDecodeError:
+        raise FileFormatError(f"{path}: not a text file (expected the CSV of leafkit recording extract)") from None
+    return times
 
 
 def depth_scale_of(depth_path: str | PathLike) -> float:
