@@ -96,6 +96,9 @@ def test_batch_equals_sequential_and_records_failure(client, dataset, tmp_path):
     out = tmp_path / "r.parquet"
     s = batch.run_batch(refs, depth_stats, out, client=client, config=CONFIG, progress=False)
     got = batch.read_results(out)
+    # which rows differ, if any (one CI run under load once lost a row here; this names it next time)
+    differ = set(zip(seq.frame, seq.box_index)) ^ set(zip(got.frame, got.box_index))
+    assert not differ, (sorted(differ), s, sorted(p.name for p in out.iterdir()))
     pd.testing.assert_frame_equal(got, seq)
     # the corrupt depth file is one failed row with its error; the other frames went on
     failed = got[got.status == "failed"]
