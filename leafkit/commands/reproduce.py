@@ -12,7 +12,7 @@ def register(sub) -> None:
     )
     p.add_argument("--only", nargs="+", metavar="NAME", help="run only these notebooks (e.g. 01, 01_sizing, sizing)")
     p.add_argument("--mode", choices=("smoke", "quick", "thesis"), default="quick", help="parameter set (default quick)")
-    p.add_argument("--out", default=None, help="reports folder: the executed notebooks, their pages and the figures and metrics they write (default reports/, or $LEAFKIT_REPORTS)")
+    p.add_argument("--out", default=None, help="reports folder: the executed notebooks, their pages and the figures and metrics they write (default reports/, or $LEAFKIT_REPORTS); the synthetic data sets they render stay in data/generated/ (or $LEAFKIT_GENERATED), where later runs reuse them")
     p.add_argument("--list", action="store_true", help="list the notebooks and exit")
     p.set_defaults(func=run)
 
