@@ -34,9 +34,23 @@ def test_anderson_darling_statistic_equals_scipy():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         a2 = stats.anderson(x, dist="norm").statistic
-    assert np.isclose(a_star / (1 + 4 / 500 + 25 / 500**2), a2, rtol=1e-10)
+    assert np.isclose(a_star / (1 + 0.75 / 500 + 2.25 / 500**2), a2, rtol=1e-10)
     assert p > 0.01
     assert anderson_darling_pvalue(np.random.default_rng(1).uniform(0, 1, 500))[1] < 1e-4
+
+
+@pytest.mark.parametrize("n, tol", [(25, 0.05), (50, 0.05), (400, 0.025)])
+def test_anderson_darling_pvalue_equals_scipy_monte_carlo(n, tol):
+    """The p-value against scipy's Monte Carlo p-value of the same statistic (normal samples with
+    estimated mean and variance), on normal and two-component samples.  D'Agostino & Stephens's
+    formulas are within 0.032 of it here; with Stephens 1974's correction 1 + 4/n - 25/n^2 in front
+    of them (as G-means papers print it) they were 0.15 off at n = 25 and 0.09 at n = 50, always low:
+    G-means split clusters of a few dozen angles too readily."""
+    rng = np.random.default_rng(3)
+    for k in range(12):
+        x = rng.normal(0, 1, n) if k % 2 == 0 else np.r_[rng.normal(0, 1, n // 2), rng.normal(rng.uniform(0, 2.5), 1, n - n // 2)]
+        ref = stats.anderson(x, "norm", method=stats.MonteCarloMethod(n_resamples=10000, rng=np.random.default_rng(k)))
+        assert abs(anderson_darling_pvalue(x)[1] - ref.pvalue) <= tol, (n, k, anderson_darling_pvalue(x)[1], ref.pvalue)
 
 
 def test_kmeans_equals_sklearn_from_the_same_start():

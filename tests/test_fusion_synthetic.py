@@ -62,7 +62,7 @@ def test_noise_free_every_measurable_part_within_two_degrees(rows):
 
 def test_d435i_noise_rmse_of_every_measurable_part_within_four_degrees(rows):
     """The noisy accuracy goal, reached with each component's median angle and the stretches of stalk
-    dropped from leaf clusters: 3.70 deg (3.86 with at most 6 components, 3.97 also keeping the stalk
+    dropped from leaf clusters: 3.72 deg (3.86 with at most 6 components, 3.97 also keeping the stalk
     parts, 4.63 also with the mixture means,
     ``component_angle="mean"``); the margin is small and docs/fusion.md says so."""
     s = summarize(rows[True])
@@ -81,7 +81,7 @@ def test_cluster_choice_and_angles_given_the_right_cluster(rows):
     assert exact["right_cluster"]["median_abs_deg"] <= 0.5
     assert noisy["right_cluster"]["median_abs_deg"] <= 1.5
     assert noisy["right_cluster"]["rmse_deg"] <= 4.0
-    # 3.70 (3.86 with at most 6 components, 3.97 also keeping stalk parts, 4.63 also with the mixture
+    # 3.72 (3.86 with at most 6 components, 3.97 also keeping stalk parts, 4.63 also with the mixture
     # means, 7.10 also without joining pieces and excluding stalks)
     assert noisy["all"]["rmse_deg"] <= 4.0
     # most parts are within the goal's bounds: 36 of 41 (35 keeping stalk parts, 33 also with the mixture means)

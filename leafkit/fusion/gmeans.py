@@ -16,8 +16,11 @@ What the thesis leaves open, and what we decided:
 
 * Algorithm 3 compares "ADstat" with alpha directly; we compare the
   Anderson-Darling p-value (statistic corrected for estimated mean and
-  variance, A*^2 = A^2 (1 + 4/n + 25/n^2), p-value by D'Agostino & Stephens 1986,
-  table 4.9) with the significance ``alpha``.
+  variance, A*^2 = A^2 (1 + 0.75/n + 2.25/n^2), and the p-value of that statistic, both
+  from D'Agostino & Stephens 1986, table 4.9) with the significance ``alpha``.  (Hamerly
+  & Elkan's G-means paper corrects with Stephens 1974's 1 + 4/n - 25/n^2, which goes
+  with that paper's critical values, not with these p-values; tested against
+  scipy's Monte Carlo p-value.)
 * The children start from the main axis (deterministic) instead of two random
   points, so the same data give the same k.
 * Anderson-Darling rejects any real distribution once n is large enough (tens of
@@ -148,8 +151,10 @@ def check_X(est, X, reset: bool, ensure_min_samples: int = 1) -> np.ndarray:
 def anderson_darling_pvalue(x) -> tuple[float, float]:
     """Anderson-Darling normality test (mean and variance estimated).
 
-    Returns (A*^2, p-value); A*^2 = A^2 (1 + 4/n + 25/n^2), the p-value from
-    D'Agostino & Stephens (1986).  A^2 equals scipy.stats.anderson's statistic (tested).
+    Returns (A*^2, p-value); A*^2 = A^2 (1 + 0.75/n + 2.25/n^2) and the p-value of
+    D'Agostino & Stephens (1986, table 4.9), whose formulas are for that correction.
+    A^2 equals scipy.stats.anderson's statistic, and the p-value scipy's Monte Carlo
+    p-value (tested).
     """
     x = np.asarray(x, dtype=np.float64).ravel()
     n = x.size
@@ -160,7 +165,7 @@ def anderson_darling_pvalue(x) -> tuple[float, float]:
     i = np.arange(1, n + 1)
     # log Phi(z) and log(1 - Phi(z)) = log Phi(-z), by scipy.special.log_ndtr (what scipy.stats.norm uses)
     a2 = float(-n - np.sum((2 * i - 1) * (special.log_ndtr(z) + special.log_ndtr(-z[::-1]))) / n)
-    a = a2 * (1.0 + 4.0 / n + 25.0 / n**2)
+    a = a2 * (1.0 + 0.75 / n + 2.25 / n**2)
     if a >= 0.6:
         p = np.exp(1.2937 - 5.709 * a + 0.0186 * a * a)
     elif a >= 0.34:
