@@ -1027,7 +1027,8 @@ def _detector(weights: str):
         from leafkit.detect.infer import Detector
 
         torch.set_num_threads(1)  # one thread per dask worker; the cluster gives the parallelism
-        det = _DETECTORS[weights] = Detector.load(weights)
+        # on the CPU: every worker process on one GPU would each open a CUDA context and load the model
+        det = _DETECTORS[weights] = Detector.load(weights, device="cpu")
     return det
 
 

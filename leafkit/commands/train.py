@@ -96,7 +96,8 @@ def run(args) -> int:
         # has changed since (quick was YOLOv3-tiny with input rgbh before the facing cue)
         from leafkit.detect.train import TrainConfig
 
-        cfg = TrainConfig.from_dict({**saved_cfg, **overrides})
+        # the device is the machine's, not the run's: a run begun on cuda:1 resumes here on what is here
+        cfg = TrainConfig.from_dict({**saved_cfg, "device": "auto", **overrides})
     else:
         cfg = get_config(args.config or "quick", **overrides)
     # starting over: the old run's files go before the first epoch (not at the end, so that an interrupted

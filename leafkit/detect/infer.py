@@ -64,6 +64,8 @@ def resolve_device(name: str | torch.device | None = None) -> torch.device:
     elif dev.type == "mps":
         if not torch.backends.mps.is_available():
             raise DeviceError(f"device {name!r}: no Apple MPS device is available to this torch build ({torch.__version__})")
+        if dev.index not in (None, 0):
+            raise DeviceError(f"device {name!r}: a Mac has one MPS device, 'mps' (or 'mps:0')")
     elif dev.type != "cpu":
         raise InvalidParameter(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {name!r}")
     return dev
@@ -89,6 +91,8 @@ def postprocess(
         if score.numel() > 10 * max_det:  # bound the NMS cost on an untrained network
             top = score.topk(10 * max_det).indices
             boxes, score, cls = boxes[top], score[top], cls[top]
+        # NMS on the CPU: its loop reads one flag per box, which on a GPU is a wait per box
+        boxes, score, cls = boxes.cpu(), score.cpu(), cls.cpu()
         keep = batched_nms(boxes, score, cls, iou_threshold)[:max_det]
         out.append((boxes[keep], score[keep], cls[keep]))
     return out

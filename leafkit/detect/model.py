@@ -354,7 +354,9 @@ class YOLO(nn.Module):
                         mods["bn"] = nn.BatchNorm2d(f, eps=1e-5, momentum=0.03)
                     act = sec.get("activation", "linear")
                     if act == "leaky":
-                        mods["act"] = nn.LeakyReLU(0.1)
+                        # in place: the batch norm's output is read by nothing else, and the backward pass
+                        # needs only the activation's output (its sign); a third less memory kept for it
+                        mods["act"] = nn.LeakyReLU(0.1, inplace=True)
                     elif act == "relu":
                         mods["act"] = nn.ReLU()
                     elif act == "mish":

@@ -36,6 +36,7 @@ shuffling and the augmentation (one numpy Generator per epoch, seeded by
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import os
@@ -388,13 +389,99 @@ def amp_enabled(amp: str, device) -> bool:
     if amp == "bf16":
         return True
     if device.type == "cuda":
-        return bool(torch.cuda.is_bf16_supported())
+        # native bfloat16 from compute capability 8 (Ampere) on; torch.cuda.is_bf16_supported() also says
+        # yes for the emulated bfloat16 of older GPUs (T4, V100), slower there than float32, and asks GPU 0
+        return torch.cuda.get_device_capability(device)[0] >= 8
     if device.type == "cpu":
         try:
             return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
         except (AttributeError, RuntimeError):  # private probe; absent in some builds
             return False
     return False
+
+
+#: cuBLAS's workspace setting for deterministic matrix products (NVIDIA's documented value); set
+#: before the first CUDA call of the process when training on a GPU, unless the user set it
+CUBLAS_WORKSPACE = ":4096:8"
+
+
+@contextlib.contextmanager
+def cuda_determinism(device):
+    """On a CUDA device, deterministic kernels for the block (restored afterwards); elsewhere nothing.
+
+    cuDNN picks its convolution algorithms by timing them (``benchmark``) and some of its backward
+    passes, and the scatter of the loss's targets (``t[b, a, j, i] = ...`` with repeated cells),
+    accumulate in whatever order the GPU runs them: an interrupted and resumed run would then not
+    repeat an unbroken one.  ``warn_only``: an operation without a deterministic CUDA kernel warns
+    instead of stopping the run.  TF32 convolutions stay on (torch's default): GPU results differ
+    from CPU results in the last bits either way, but repeat on the same GPU.
+    """
+    import torch
+
+    if getattr(device, "type", None) != "cuda":
+        yield
+        return
+    cudnn = torch.backends.cudnn
+    saved = (cudnn.deterministic, cudnn.benchmark, torch.are_deterministic_algorithms_enabled(),
+             torch.is_deterministic_algorithms_warn_only_enabled())
+    cudnn.deterministic, cudnn.benchmark = True, False
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        cudnn.deterministic, cudnn.benchmark = saved[0], saved[1]
+        torch.use_deterministic_algorithms(saved[2], warn_only=saved[3])
+
+
+def _is_out_of_memory(exc: BaseException) -> bool:
+    import torch
+
+    oom = getattr(torch, "OutOfMemoryError", None) or getattr(torch.cuda, "OutOfMemoryError", ())
+    # the CPU allocator raises a plain RuntimeError ("DefaultCPUAllocator: can't allocate memory")
+    return isinstance(exc, oom) or (isinstance(exc, RuntimeError) and "can't allocate memory" in str(exc))
+
+
+@contextlib.contextmanager
+def memory_hint(cfg: TrainConfig, device, amp: bool):
+    """Out of memory in the block -> one DeviceError line that says what to change."""
+    from leafkit.detect.data import input_wh
+    from leafkit.errors import DeviceError
+
+    try:
+        yield
+    except Exception as exc:
+        if not _is_out_of_memory(exc):
+            raise
+        tips = [f"--batch-size {cfg.batch_size // 2}"] if cfg.batch_size > 1 else []
+        if not amp:
+            tips.append("--amp bf16 (on a GPU with native bfloat16)" if device.type == "cuda" else "--amp bf16")
+        if max(input_wh(cfg.img_size)) > 320:
+            tips.append("a smaller --img-size")
+        raise DeviceError(
+            f"{device}: out of memory training {cfg.name} ({cfg.arch} width {cfg.width}, batch {cfg.batch_size} at "
+            f"{_size_text(cfg.img_size)}); try " + " or ".join(tips or ["a smaller network"])
+            + " (docs/detection.md, GPU memory)") from None
+
+
+def cpu_warning(cfg: TrainConfig, device) -> str | None:
+    """What to say when a configuration meant for a GPU is about to train on the CPU (else None)."""
+    if getattr(device, "type", None) != "cpu" or not cfg.name.startswith("thesis"):
+        return None
+    return (f"the {cfg.name} configuration is meant for a GPU ({cfg.arch} at {_size_text(cfg.img_size)}, "
+            f"{cfg.epochs} epochs): on this machine's CPU it takes weeks; `quick` trains in minutes "
+            "(docs/detection.md)")
+
+
+def _cpu_state(state):
+    """An optimizer's state_dict with its tensors (momentum buffers) on the CPU: a last.pt written on a
+    GPU then loads anywhere, also with a bare torch.load; load_state_dict moves them back."""
+    import torch
+
+    if isinstance(state, dict):
+        return {k: _cpu_state(v) for k, v in state.items()}
+    if isinstance(state, list | tuple):
+        return type(state)(_cpu_state(v) for v in state)
+    return state.detach().cpu() if isinstance(state, torch.Tensor) else state
 
 
 def train(
@@ -444,6 +531,11 @@ def train(
     from leafkit.detect.infer import resolve_device
 
     device = resolve_device(cfg.device)
+    if device.type == "cuda":
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", CUBLAS_WORKSPACE)  # before the first cuBLAS call
+    warn = cpu_warning(cfg, device)
+    if warn:
+        log(warn)
 
     train_set = YoloDataset(data, "train", cfg.img_size, Augment(cfg.brightness, cfg.translate, cfg.scale, cfg.flip),
                             limit=cfg.max_train_images, input=cfg.input)
@@ -581,65 +673,66 @@ def train(
     earlier_seconds = float(state.get("train_seconds", 0.0)) if state is not None else 0.0  # of the runs resumed
     log(f"training {cfg.name}: {cfg.arch} width {cfg.width} at {_size_text(cfg.img_size)} on {len(train_set)} images, "
         f"{cfg.epochs} epochs, device {device}")
-    for epoch in range(start_epoch, cfg.epochs):
-        te = time.perf_counter()
-        model.train()
-        rng = np.random.default_rng([cfg.seed, epoch])
-        sums = {"total": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0}
-        bar = tqdm(train_set.batches(cfg.batch_size, rng, shuffle=True), total=n_batches,
-                   desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
-        for it, (x, t, _) in enumerate(bar):
-            lr = cfg.lr_at(epoch + it / n_batches)
-            for g in optimizer.param_groups:
-                g["lr"] = lr
-            x = x.to(device).contiguous(memory_format=torch.channels_last)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
-                pred = model(x)
-            # the loss in float32 (bfloat16 keeps 8 bits of mantissa: too few for IoUs and sums)
-            pred = [o.float() for o in pred]
-            loss, parts = yolo_loss(pred, t, model.anchors, cfg.img_size, loss_cfg, model.scales_xy)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            optimizer.step()
+    with cuda_determinism(device), memory_hint(cfg, device, use_amp):
+        for epoch in range(start_epoch, cfg.epochs):
+            te = time.perf_counter()
+            model.train()
+            rng = np.random.default_rng([cfg.seed, epoch])
+            sums = {"total": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0}
+            bar = tqdm(train_set.batches(cfg.batch_size, rng, shuffle=True), total=n_batches,
+                       desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
+            for it, (x, t, _) in enumerate(bar):
+                lr = cfg.lr_at(epoch + it / n_batches)
+                for g in optimizer.param_groups:
+                    g["lr"] = lr
+                x = x.to(device).contiguous(memory_format=torch.channels_last)
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
+                    pred = model(x)
+                # the loss in float32 (bfloat16 keeps 8 bits of mantissa: too few for IoUs and sums)
+                pred = [o.float() for o in pred]
+                loss, parts = yolo_loss(pred, t, model.anchors, cfg.img_size, loss_cfg, model.scales_xy)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+                optimizer.step()
+                if ema is not None:
+                    ema.update(model)
+                for key in sums:
+                    sums[key] += parts[key]
+                bar.set_postfix(loss=f"{parts['total']:.3f}", lr=f"{lr:.2g}")
+            row = {
+                "epoch": epoch + 1,
+                "lr": cfg.lr_at(epoch),
+                "train_loss": sums["total"] / n_batches,
+                "box_loss": sums["box"] / n_batches,
+                "obj_loss": sums["obj"] / n_batches,
+                "cls_loss": sums["cls"] / n_batches,
+                "test_ap50": "",
+                "test_precision": "",
+                "test_recall": "",
+            }
+            last = epoch + 1 == cfg.epochs
+            if last or (cfg.eval_every and (epoch + 1) % cfg.eval_every == 0):
+                m = evaluate_dataset(detector, test_set, score_threshold=cfg.score_threshold)
+                row.update(test_ap50=m.ap50, test_precision=m.precision, test_recall=m.recall)
+                log(f"epoch {epoch + 1}: loss {row['train_loss']:.3f}, test AP@0.5 {m.ap50:.3f}")
+            else:
+                log(f"epoch {epoch + 1}: loss {row['train_loss']:.3f}")
+            row["seconds"] = time.perf_counter() - te
+            rows.append(row)
+            with atomic_write(out / "curves.csv") as fh:
+                w = csv.DictWriter(fh, fieldnames=CURVE_FIELDS)
+                w.writeheader()
+                w.writerows(rows)
+            resume_state = {**extra_base, "epoch": epoch, "optimizer": _cpu_state(optimizer.state_dict()),
+                            "curves": rows, "torch_rng": torch.get_rng_state(),
+                            "train_seconds": earlier_seconds + time.perf_counter() - t0}
             if ema is not None:
-                ema.update(model)
-            for key in sums:
-                sums[key] += parts[key]
-            bar.set_postfix(loss=f"{parts['total']:.3f}", lr=f"{lr:.2g}")
-        row = {
-            "epoch": epoch + 1,
-            "lr": cfg.lr_at(epoch),
-            "train_loss": sums["total"] / n_batches,
-            "box_loss": sums["box"] / n_batches,
-            "obj_loss": sums["obj"] / n_batches,
-            "cls_loss": sums["cls"] / n_batches,
-            "test_ap50": "",
-            "test_precision": "",
-            "test_recall": "",
-        }
-        last = epoch + 1 == cfg.epochs
-        if last or (cfg.eval_every and (epoch + 1) % cfg.eval_every == 0):
-            m = evaluate_dataset(detector, test_set, score_threshold=cfg.score_threshold)
-            row.update(test_ap50=m.ap50, test_precision=m.precision, test_recall=m.recall)
-            log(f"epoch {epoch + 1}: loss {row['train_loss']:.3f}, test AP@0.5 {m.ap50:.3f}")
-        else:
-            log(f"epoch {epoch + 1}: loss {row['train_loss']:.3f}")
-        row["seconds"] = time.perf_counter() - te
-        rows.append(row)
-        with atomic_write(out / "curves.csv") as fh:
-            w = csv.DictWriter(fh, fieldnames=CURVE_FIELDS)
-            w.writeheader()
-            w.writerows(rows)
-        resume_state = {**extra_base, "epoch": epoch, "optimizer": optimizer.state_dict(),
-                        "curves": rows, "torch_rng": torch.get_rng_state(),
-                        "train_seconds": earlier_seconds + time.perf_counter() - t0}
-        if ema is not None:
-            resume_state.update(ema_state_dict={k: v.detach().cpu() for k, v in ema.model.state_dict().items()},
-                                ema_updates=ema.updates)
-        save_checkpoint(last_path, model, resume_state)
-    seconds = earlier_seconds + time.perf_counter() - t0  # every session of the run, resumed ones too
-    final = evaluate_dataset(detector, test_set, score_threshold=cfg.score_threshold)
+                resume_state.update(ema_state_dict={k: v.detach().cpu() for k, v in ema.model.state_dict().items()},
+                                    ema_updates=ema.updates)
+            save_checkpoint(last_path, model, resume_state)
+        seconds = earlier_seconds + time.perf_counter() - t0  # every session of the run, resumed ones too
+        final = evaluate_dataset(detector, test_set, score_threshold=cfg.score_threshold)
     metrics = {
         **final.as_dict(),
         "synthetic": synthetic,
