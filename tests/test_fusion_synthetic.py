@@ -27,15 +27,16 @@ SEEDS = tuple(range(9301, 9321))
 def rows():
     synth = pytest.importorskip("leafkit.synth")
     rig = CameraRig.thesis_d435i()
-    out = {False: [], True: []}
+    out = {False: [], True: [], ("heaviest", False): [], ("heaviest", True): []}
     for seed in SEEDS:
         for noise in (False, True):
             f = synth.render_frame(seed, noise=noise)
             leaves = select_leaves(f.truth)
             if leaves:
                 est = fuse(f.depth_mm, [lf["box"] for lf in leaves], rig)
-                out[noise] += segment_errors(f.depth_leaf, leaves, est, frame=seed, depth_segment=f.depth_segment,
-                                             **MEASURABLE)
+                for pairing, key in (("all", noise), ("heaviest", ("heaviest", noise))):
+                    out[key] += segment_errors(f.depth_leaf, leaves, est, frame=seed, depth_segment=f.depth_segment,
+                                               pairing=pairing, **MEASURABLE)
     return out
 
 
@@ -89,6 +90,21 @@ def test_cluster_choice_and_angles_given_the_right_cluster(rows):
     assert np.mean(e <= 2.0) >= 0.85
 
 
+def test_what_a_user_who_reads_the_main_angles_gets(rows):
+    """The goals above score each part against whichever of its box's angles is nearest (about 4.5
+    angles per leaf for 1.3 measurable parts: the spare ones come from folds, stalks and other leaves
+    in the cluster). Paired only with each leaf's k heaviest components (k its measurable parts),
+    the figures are worse, and docs/fusion.md gives both: with noise 7.75 deg over every part and
+    2.12 deg given the right cluster; noise-free 17.5 and 4.0. These are floors of what is
+    reached, not goals."""
+    for noise, bound, right_bound in ((True, 8.5, 2.5), (False, 19.0, 4.5)):
+        s_all, s = summarize(rows[noise]), summarize(rows[("heaviest", noise)])
+        assert s["unmatched"] == 0 and s["segments"] == s_all["segments"]
+        assert s["all"]["rmse_deg"] >= s_all["all"]["rmse_deg"]  # fewer angles to choose from: never better
+        assert s["all"]["rmse_deg"] <= bound and s["right_cluster"]["rmse_deg"] <= right_bound
+        assert s["parts_per_leaf"] <= s["angles_per_leaf"] <= 5.0  # the spare angles are bounded too
+
+
 def test_the_command_line_summary_and_its_rows_agree_with_the_functions(rows, tmp_path, capsys):
     """``python -m leafkit.fusion.synthetic --seeds A-B --rows CSV``: the JSON summary is that of the
     rows these tests score, and the CSV holds those rows; an override reaches fuse."""
@@ -111,5 +127,10 @@ def test_the_command_line_summary_and_its_rows_agree_with_the_functions(rows, tm
     s_mean = json.loads(capsys.readouterr().out)
     assert s_mean["overrides"] == {"component_angle": "mean"}
     assert s_mean["all"]["rmse_deg"] != pytest.approx(s["all"]["rmse_deg"])  # the mixture means give other angles
+    assert main(["--seeds", "9301-9304", "--pairing", "heaviest"]) == 0
+    s_heavy = json.loads(capsys.readouterr().out)
+    mine_heavy = [r for r in rows[("heaviest", False)] if r["frame"] <= 9304]
+    assert s_heavy["pairing"] == "heaviest"
+    assert s_heavy["all"]["rmse_deg"] == pytest.approx(summarize(mine_heavy)["all"]["rmse_deg"])
     with pytest.raises(SystemExit):
         main(["--seeds", "9301", "--set", "no_such=1"])

@@ -49,7 +49,7 @@ MEASURABLE = {"merge_within_deg": 6.0, "max_view_deg": 75.0, "min_depth_points":
 
 def segment_errors(depth_leaf: np.ndarray, leaves: list[dict], estimates: list, min_segment_pixels: int = 400,
                    frame: Any = None, depth_segment: np.ndarray | None = None, merge_within_deg: float = 0.0,
-                   max_view_deg: float | None = None, min_depth_points: int = 0) -> list[dict]:
+                   max_view_deg: float | None = None, min_depth_points: int = 0, pairing: str = "all") -> list[dict]:
     """One row per truth segment (with at least ``min_segment_pixels`` colour pixels) of each leaf.
 
     Parameters
@@ -62,14 +62,21 @@ def segment_errors(depth_leaf: np.ndarray, leaves: list[dict], estimates: list, 
     merge_within_deg, max_view_deg, min_depth_points : the measurability rules
         (module text); the defaults score every segment (``**MEASURABLE`` for the
         accuracy checks' rules).
+    pairing : ``"all"`` (default): the parts are matched with all of the box's angles, so a
+        part may take whichever is nearest; ``"heaviest"``: only with the box's k heaviest
+        components (k its measurable parts), the angles a user who reads the main ones gets.
 
     Row keys: frame, leaf, distance_m, visible_fraction, segment, merged (segment
     indices of the part), truth_deg, estimate_deg (NaN when unmatched, empty or
     not measurable), error_deg, cluster_is_leaf (the chosen cluster's points are
     mostly this leaf), status, view_deg, depth_points (None without
-    ``depth_segment``), measurable, excluded (the reason, "" when measurable).
+    ``depth_segment``), measurable, excluded (the reason, "" when measurable), n_angles (the
+    box's angles, all components).
     """
+    from leafkit.errors import choice
     from leafkit.evaluate import match_angles, merge_parts
+
+    choice("pairing", pairing, ("all", "heaviest"))
 
     if min_depth_points and depth_segment is None:
         from leafkit.errors import InvalidParameter
@@ -105,9 +112,12 @@ def segment_errors(depth_leaf: np.ndarray, leaves: list[dict], estimates: list, 
         keep = [i for i, (_, why) in enumerate(excluded) if not why]
         t = np.array([segs[i]["rolling_angle_deg"] for i in keep], dtype=float)
         matched = {}
-        if est.ok and est.angles_deg.size and keep:
-            am = match_angles(est.angles_deg, t)
-            matched = {keep[si]: float(est.angles_deg[ai]) for ai, si in am.pairs}
+        angles = np.asarray(est.angles_deg, dtype=float)
+        if pairing == "heaviest" and angles.size > len(keep) and np.size(est.weights) == angles.size:
+            angles = angles[np.sort(np.argsort(-np.asarray(est.weights), kind="stable")[:len(keep)])]
+        if est.ok and angles.size and keep:
+            am = match_angles(angles, t)
+            matched = {keep[si]: float(angles[ai]) for ai, si in am.pairs}
         for si, s in enumerate(segs):
             e = matched.get(si, float("nan"))
             npts, why = excluded[si]
@@ -117,7 +127,7 @@ def segment_errors(depth_leaf: np.ndarray, leaves: list[dict], estimates: list, 
                 "merged": list(s.get("merged", [s["index"]])),
                 "truth_deg": float(s["rolling_angle_deg"]), "estimate_deg": e, "error_deg": e - float(s["rolling_angle_deg"]),
                 "cluster_is_leaf": right, "status": est.status, "view_deg": s.get("view_angle_deg"),
-                "depth_points": npts, "measurable": not why, "excluded": why,
+                "depth_points": npts, "measurable": not why, "excluded": why, "n_angles": int(est.angles_deg.size),
             })
     return rows
 
@@ -148,11 +158,24 @@ def summarize(rows: list[dict]) -> dict:
         "right_cluster": stats(err[good]),
         "wrong_cluster": stats(err[~right & np.isfinite(err)]),
         "unmatched": int((~np.isfinite(err)).sum()),
+        # angles (mixture components) per leaf beside its measurable parts: what "all" pairing chooses from
+        "angles_per_leaf": _per_leaf(meas, "n_angles"),
+        "parts_per_leaf": _per_leaf(meas, None),
     }
 
 
+def _per_leaf(rows: list[dict], key: str | None) -> float | None:
+    """Mean over the leaves of ``rows`` of ``key`` (one value per leaf), or of its row count (``key=None``)."""
+    leaves: dict = {}
+    for r in rows:
+        k = (r.get("frame"), r.get("leaf"))
+        leaves[k] = r.get(key, 0) if key else leaves.get(k, 0) + 1
+    return float(np.mean(list(leaves.values()))) if leaves else None
+
+
 def main(argv=None) -> int:
-    """``python -m leafkit.fusion.synthetic --seeds 9301-9320 [--noise] [--set depth_stretch=1] [--rows CSV]``: summary JSON."""
+    """``python -m leafkit.fusion.synthetic --seeds 9301-9320 [--noise] [--set depth_stretch=1] [--rows CSV]
+    [--pairing all|heaviest]``: summary JSON."""
     import argparse
     import json
 
@@ -167,6 +190,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     type=setting(lambda: FusionParams), help="a FusionParams override")
     ap.add_argument("--rows", metavar="CSV", help="also write one row per truth part (frame, leaf, error, ...) here")
+    ap.add_argument("--pairing", choices=("all", "heaviest"), default="all",
+                    help="match the parts with all of a box's angles (default) or only with its k heaviest (k parts)")
     args = ap.parse_args(argv)
     a, _, b = args.seeds.partition("-")
     overrides = dict(args.set)
@@ -177,10 +202,11 @@ def main(argv=None) -> int:
         leaves = select_leaves(f.truth)
         if leaves:
             est = fuse(f.depth_mm, [lf["box"] for lf in leaves], rig, **overrides)
-            rows += segment_errors(f.depth_leaf, leaves, est, frame=seed, depth_segment=f.depth_segment, **MEASURABLE)
+            rows += segment_errors(f.depth_leaf, leaves, est, frame=seed, depth_segment=f.depth_segment,
+                                   pairing=args.pairing, **MEASURABLE)
     s = summarize(rows)
     e = np.abs([r["error_deg"] for r in rows if r["measurable"]])
-    s.update(seeds=args.seeds, noise=args.noise, overrides=overrides, within_2_deg=float(np.mean(e <= 2.0)) if e.size else None)
+    s.update(seeds=args.seeds, noise=args.noise, overrides=overrides, pairing=args.pairing, within_2_deg=float(np.mean(e <= 2.0)) if e.size else None)
     if args.rows:
         import pandas as pd
 
