@@ -20,6 +20,15 @@ def reference_leaves() -> Path:
 
 
 @pytest.fixture
+def thesis_text() -> str:
+    """The thesis's text beside the checkout (../shared/thesis.txt, or $LEAFKIT_THESIS_TEXT); skip when absent."""
+    path = Path(os.environ.get("LEAFKIT_THESIS_TEXT") or paths.repo_root().parent / "shared" / "thesis.txt")
+    if not path.is_file():
+        pytest.skip(f"the thesis's text is not at {path} (set LEAFKIT_THESIS_TEXT to it)")
+    return path.read_text(encoding="utf-8", errors="replace")
+
+
+@pytest.fixture
 def tmp_reports(tmp_path, monkeypatch) -> Path:
     """Point leafkit.paths.reports_dir() (and child processes) at a fresh folder."""
     out = tmp_path / "reports"

@@ -64,15 +64,27 @@ def test_detect_json_and_overlays(trained, tmp_path, capsys):
     data, run = trained
     images = sorted((data / "images" / "test").glob("*.png"))[:2]
     capsys.readouterr()
-    rc = main(["detect", "--weights", str(run / "model.pt"), *map(str, images), "--json", "--conf", "0.01",
+    rc = main(["detect", "--weights", str(run / "model.pt"), *map(str, images), "--json", "--conf", "0.001",
                "--save-overlays", str(tmp_path / "ov")])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert [r["path"] for r in out["images"]] == [str(p) for p in images]
     for r in out["images"]:
         assert len(r["boxes"]) == len(r["scores"]) and (r["width"], r["height"]) == (128, 96)
-        assert all(len(b) == 4 for b in r["boxes"]) and all(s >= 0.01 for s in r["scores"])
+        assert all(len(b) == 4 for b in r["boxes"]) and all(s >= 0.001 for s in r["scores"])
         assert (tmp_path / "ov" / (r["path"].rsplit("/", 1)[-1][:-4] + "_detections.png")).is_file()
+    # the boxes and scores are the library's own: Detector.predict on the same image, rounded as the JSON is
+    import numpy as np
+
+    from leafkit.detect.data import read_image
+    from leafkit.detect.infer import Detector
+
+    det = Detector.load(run / "model.pt")
+    for path, r in zip(images, out["images"], strict=True):
+        boxes, scores = det.predict(read_image(path), conf_threshold=0.001)
+        assert r["boxes"] == np.asarray(boxes, np.float64).round(2).tolist()
+        assert r["scores"] == np.asarray(scores, np.float64).round(4).tolist()
+    assert sum(len(r["boxes"]) for r in out["images"]) > 0  # something to compare (the 1-epoch model scores ~0.005)
 
 
 def test_missing_weights_is_one_line_exit_2(trained, tmp_path, capsys):

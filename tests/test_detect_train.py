@@ -50,6 +50,19 @@ def test_two_epochs_loss_falls_and_ap_is_finite(run2):
     assert metrics["ap50"] == pytest.approx(result.metrics["ap50"])
 
 
+def test_a_trained_detector_finds_the_shapes(tmp_path):
+    """Training that learns: 200 steps on 16 drawn-shape images (no augmentation) take AP@0.5 from
+    ~0.015 (one epoch) to 0.60 on the training images and 0.45 on held-out ones; a falling loss alone
+    could be objectness learning that there is little to find."""
+    data = make_shapes_dataset(tmp_path / "d", n_train=16, n_test=4, seed=3)
+    cfg = get_config("smoke", epochs=50, img_size=96, width=0.5, batch_size=4, lr=0.003, eval_every=0, threads=2,
+                     brightness=0, translate=0, scale=0, flip=0)
+    result = train(data, cfg, tmp_path / "run", progress=False)
+    det = Detector.load(result.model_path)
+    on_train = evaluate_dataset(det, YoloDataset(data, "train", 96, cache=False)).ap50
+    assert on_train >= 0.4 and result.metrics["ap50"] >= 0.25, (on_train, result.metrics["ap50"])
+
+
 def test_checkpoint_loads_weights_only_and_predicts(run2, toy):
     result, _ = run2
     state = torch.load(result.model_path, weights_only=True)

@@ -30,6 +30,20 @@ def test_table_5_1_rows_as_printed_in_the_thesis():
     assert df[["measured_deg", "computed_deg"]].stack().between(0, 180).all()
 
 
+def test_table_5_1_cell_by_cell_against_the_thesis_text(thesis_text):
+    """Every row of Table 5.1 read from the thesis's own text (its two pages), not from leafkit's copy."""
+    import re
+
+    start = thesis_text.index("Table 5.1: The experimental result of leaf re")
+    block = thesis_text[start:thesis_text.index("RMSE", start)]
+    rows = [(int(a), float(b), float(c)) for a, b, c in re.findall(r"^(\d+)\t([\d.]+)\t([\d.]+)\s*$", block, re.M)]
+    assert len(rows) == 46
+    df = evaluate.load_table_5_1()
+    assert list(df.itertuples(index=False, name=None)) == rows
+    # and the RMSE line under it, as printed
+    assert re.search(r"RMSE\s+6\.53", thesis_text[start:])
+
+
 def test_table_5_1_rmse_matches_thesis_and_sklearn():
     from sklearn.metrics import mean_absolute_error, mean_squared_error
 

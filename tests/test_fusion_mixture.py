@@ -88,6 +88,11 @@ def test_em_means_equal_sklearn_within_a_tenth_of_a_degree():
     assert np.max(np.abs(ours.covariances_ - ref.covariances_)) < 1.0
     assert np.isclose(ours.score(x), ref.score(x), atol=1e-4)
     assert np.isclose(ours.bic(x), ref.bic(x), rtol=1e-5)
+    # the goal is 0.1 deg; what is reached is far closer (6.6e-4 deg, 7e-3 deg^2), and a change of 1 % in
+    # a variance must not pass unseen
+    assert np.max(np.abs(ours.means_ - ref.means_)) < 2e-3
+    assert np.max(np.abs(ours.covariances_ - ref.covariances_)) < 2e-2
+    assert np.max(np.abs(ours.weights_ - ref.weights_)) < 1e-4
     # and it recovers the thesis's moments from data drawn from them
     order = np.argsort(ours.means_[:, 0])
     t = np.argsort(THESIS_MEANS)

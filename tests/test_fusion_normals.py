@@ -33,7 +33,9 @@ def test_matches_open3d_radius_normals():
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamRadius(0.006))
     ref = np.asarray(pc.normals)
     dot = np.abs(np.sum(ours * ref, axis=1))  # open3d's sign is arbitrary
-    assert np.nanmin(dot) > 0.99999
+    has = np.linalg.norm(ref, axis=1) > 0.5  # open3d gives every point of this surface a normal
+    assert has.all() and np.isfinite(ours).all()  # and so do we: no NaN normal skipped by the check below
+    assert dot.min() > 0.99999
 
 
 def test_plane_normal_exact_and_oriented_to_viewpoint():

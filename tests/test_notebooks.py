@@ -104,6 +104,51 @@ def test_sizing_notebook_numbers(smoke_reports):
     assert (out / "sizing" / "force_sensitivity.png").stat().st_size > 10_000
 
 
+def test_what_the_notebooks_wrote_in_smoke_mode(smoke_reports):
+    """Each notebook's metrics against an independent figure: the thesis's own numbers, the synthetic
+    truth, the design's parameters, what the fault campaign must never do."""
+    import numpy as np
+
+    from leafkit.cad import params as cad_params
+    from leafkit.camera import CameraRig
+
+    out, _ = smoke_reports
+
+    def read(rel):
+        return json.loads((out / rel).read_text())
+
+    # 06: Table 5.1 as the thesis prints it (RMSE 6.53), the conclusion's 6.5535 named as a discrepancy
+    t = read("field_evaluation/metrics.json")["table_5_1"]
+    assert t["n"] == 46 and t["n_leaves"] == 24 and round(t["rmse_deg"], 2) == 6.53 and t["synthetic"] is False
+    assert t["thesis"]["rmse_conclusion_deg"] == 6.5535 and any("6.5535" in d for d in t["discrepancies"])
+    field = read("field_evaluation/metrics.json")
+    assert field["synthetic"] is True and 0 <= field["rmse_deg_truth_boxes"] <= 4.0
+    # 03: the calibrated colour camera is the synthetic camera it imaged (the thesis's P2), within 0.5 %
+    cal = read("calibration/metrics.json")["intrinsics"]
+    cam = CameraRig.thesis_d435i().color
+    assert abs(cal["fx"] / cam.fx - 1) < 0.005 and abs(cal["fy"] / cam.fy - 1) < 0.005
+    assert abs(cal["cx"] - cam.cx) < 2 and abs(cal["cy"] - cam.cy) < 2 and cal["rms_px"] < 0.2
+    assert all(cal["checks"].values())
+    # 03b: the depth noise measured on the rendered plane follows the model it was drawn from
+    for row in read("synthetic/metrics.json")["depth_noise"]:
+        assert abs(row["rms_measured_mm"] / row["rms_model_mm"] - 1) < 0.15, row
+    # 02: every part is one valid solid, printable but for the two bought ones; the tray spans the design's radius
+    cad = read("cad/metrics.json")
+    assert all(p["valid"] and p["solids"] == 1 for p in cad["parts"].values())
+    assert {n for n, p in cad["parts"].items() if not p["printable"]} == {"solenoid", "stepper"}
+    radius = float(cad_params.load().tray.radius)
+    assert np.allclose(cad["parts"]["tray"]["bbox_mm"][:2], 2 * radius, atol=1e-3)
+    # 07: the fault campaign lost, duplicated or double-punched nothing, though faults were injected
+    fc = read("device/fault_campaign.json")
+    tot = fc["totals"]
+    assert tot["stored"] == tot["samples"] == fc["runs"] * fc["samples_per_run"]
+    assert tot["lost"] == tot["duplicated"] == tot["double_punches"] == tot["phantom"] == 0
+    assert sum(fc["faults_injected"].values()) > 0
+    # 05: the fusion's figures are on synthetic frames, and the time per frame was measured
+    fu = read("fusion/metrics.json")
+    assert fu["synthetic"] is True and fu["ms_per_frame_median"] > 0 and fu["boxes_per_frame"] >= 1
+
+
 def test_paths_defaults_point_into_the_checkout():
     root = paths.repo_root()
     assert (root / "leafkit" / "paths.py").exists()

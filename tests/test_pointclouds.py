@@ -28,6 +28,25 @@ def test_round_trip(tmp_path, suffix, binary):
     assert only.normals is None and only.colors is None and len(only) == 50
 
 
+@pytest.mark.parametrize("suffix", [".ply", ".pcd"])
+@pytest.mark.parametrize("binary", [True, False])
+def test_written_files_read_by_open3d(tmp_path, suffix, binary):
+    """What leafkit writes (its own PLY writer, open3d's for PCD) as open3d's own reader sees it:
+    points, normals and colours, not only leafkit reading itself back."""
+    o3d = pytest.importorskip("open3d")
+    rng = np.random.default_rng(1)
+    P = rng.normal(0, 1, (40, 3))
+    N = rng.normal(0, 1, (40, 3))
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    C = rng.uniform(0, 1, (40, 3))
+    path = write_point_cloud(tmp_path / f"c{suffix}", P, N, C, binary=binary)
+    pc = o3d.io.read_point_cloud(str(path))
+    assert pc.has_normals() and pc.has_colors()
+    assert np.allclose(np.asarray(pc.points), P, atol=1e-6)
+    assert np.allclose(np.asarray(pc.normals), N, atol=1e-5)
+    assert np.allclose(np.asarray(pc.colors), C, atol=1 / 255 + 1e-6)
+
+
 def test_errors_name_the_file(tmp_path):
     with pytest.raises(DataNotFound, match="nope.ply"):
         read_point_cloud(tmp_path / "nope.ply")

@@ -97,6 +97,34 @@ def test_monte_carlo_probability_is_consistent():
     assert np.array_equal(same, sizing.force_monte_carlo(cap, n=500, seed=3).forces_N)
 
 
+def test_monte_carlo_against_its_model_integrated_numerically():
+    """The documented model, integrated without sampling: P(F <= cap) = mean over the 18 cells c of
+    the integral over the thickness t ~ N(127.82, 9.12) um of Phi((cap / (pi d t) - c) / s), s half
+    the mean within-internode spread; mean and spread of F = pi d t PSS from the moments of a product
+    of independent factors (the truncation at t > 0 and the clip at 0.1 MPa are 14 sd away)."""
+    from scipy import integrate, stats
+
+    cap = units.ozf_to_n(191)
+    mc = sizing.force_monte_carlo(cap, n=100_000, seed=2)
+    table = sizing.load_table_2_2().to_numpy(float)
+    cells, s = table.ravel(), float(np.mean(table.std(axis=1, ddof=1))) / 2
+    mt, st, k = sizing.LEAF_THICKNESS_M, sizing.LEAF_THICKNESS_SD_M, np.pi * sizing.SAMPLE_DIAMETER_M
+    assert (mt, st) == (127.82e-6, 9.12e-6)  # Table 2.1, no shading
+
+    def p_cell(c):
+        return integrate.quad(lambda t: stats.norm.pdf(t, mt, st) * stats.norm.cdf((cap / (k * t) / 1e6 - c) / s),
+                              mt - 8 * st, mt + 8 * st)[0]
+
+    p = float(np.mean([p_cell(c) for c in cells]))
+    se = np.sqrt(p * (1 - p) / mc.forces_N.size)
+    assert abs(mc.p_sufficient - p) <= 4.5 * se, (mc.p_sufficient, p)
+    mean = k * mt * cells.mean() * 1e6
+    sd = k * 1e6 * np.sqrt((mt**2 + st**2) * (np.mean(cells**2) + s**2) - mt**2 * cells.mean() ** 2)
+    assert mean == pytest.approx(42.998, abs=0.01)  # pi x 20 mm x 127.82 um x 5.354 MPa
+    assert abs(mc.forces_N.mean() - mean) <= 4.5 * sd / np.sqrt(mc.forces_N.size)
+    assert mc.forces_N.std() == pytest.approx(sd, rel=0.02)
+
+
 def test_requirements_table_has_a_to_h():
     req = sizing.load_requirements()
     assert list(req.index) == list("abcdefgh")
