@@ -131,6 +131,21 @@ def test_every_part_is_one_valid_solid_with_golden_bbox(solids, name):
     assert (bb.xmax, bb.ymax, bb.zmax) == pytest.approx(hi, abs=0.01)
 
 
+def test_shaft_bbox_from_its_profile_curve(solids, p):
+    """The shaft's golden box derived, not copied: the lobed curve r(t) = a + b cos(k t) sampled
+    densely in x and y, the index rib (a disc of its width centred on lobe 0's tip, +x) and the length."""
+    s = p.shaft
+    t = np.linspace(0, 2 * np.pi, 2_000_001)
+    r = s.mean_radius + s.lobe_amplitude * np.cos(s.lobes * t)
+    x, y = r * np.cos(t), r * np.sin(t)
+    want_lo = (x.min(), y.min(), 0.0)
+    want_hi = (max(x.max(), s.mean_radius + s.lobe_amplitude + s.index_rib / 2), y.max(), p.shaft_length)
+    bb = parts.bbox(solids["shaft"])
+    assert (bb.xmin, bb.ymin, bb.zmin) == pytest.approx(want_lo, abs=2e-3)
+    assert (bb.xmax, bb.ymax, bb.zmax) == pytest.approx(want_hi, abs=2e-3)
+    assert GOLDEN_BBOX["shaft"] == (pytest.approx(want_lo, abs=1e-3), pytest.approx(want_hi, abs=1e-3))
+
+
 def _mesh_volume(shape, tolerance: float = 0.01) -> float:
     import trimesh
 

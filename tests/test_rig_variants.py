@@ -105,7 +105,7 @@ def hd_dataset(tmp_path_factory):
     return root, f, rig
 
 
-def test_fuse_hd_rig_frame_against_synthetic_truth(hd_dataset, capsys, tmp_path):
+def test_fuse_cli_on_an_hd_rig_frame_equals_the_library_with_the_truth_boxes(hd_dataset, capsys, tmp_path):
     root, f, rig = hd_dataset
     frame = str(root / "images" / "test" / "f0.png")
     assert f.rgb.shape[:2] == (720, 1280) and f.depth_mm.shape == (480, 848)
@@ -128,28 +128,28 @@ def test_fuse_hd_rig_frame_against_synthetic_truth(hd_dataset, capsys, tmp_path)
             assert np.allclose(e["angles_deg"], want.angles_deg)
 
 
-def _angle_err(a, b):
-    d = abs(a - b) % 180.0
-    return min(d, 180.0 - d)
-
-
 @pytest.mark.parametrize("make", [hd_rig, odd_rig])
 def test_other_rigs_estimate_the_synthetic_rolling_angles(make):
+    """Scored as the accuracy checks score the thesis rig (tests/test_fusion_synthetic.py: candidate
+    leaves, measurable parts, each part against its box's angles), noise-free, seeds 9201-9208.
+    The thesis rig on the same seeds: 19 parts, RMSE 0.37 deg, median 0.05 deg given the right cluster;
+    the HD rig 25 parts, 1.66 deg; the odd rig 14 parts, 1.62 deg."""
     synth = pytest.importorskip("leafkit.synth")
     from leafkit.fusion import fuse
+    from leafkit.fusion.synthetic import MEASURABLE, segment_errors, select_leaves, summarize
 
     rig = make()
-    errs = []
-    for seed in range(9201, 9205):
+    rows = []
+    for seed in range(9201, 9209):
         f = synth.render_frame(seed, rig=rig, noise=False)
-        targets = [lf for lf in f.truth["leaves"] if lf["target"]]
-        for t, e in zip(targets, fuse(f.depth_mm, f.boxes(), rig) if targets else [], strict=True):
-            if e.ok:  # one of the two strongest components against any of the leaf's segments
-                errs.append(min(_angle_err(a, s["rolling_angle_deg"]) for a in e.angles_deg[:2] for s in t["segments"]))
-    errs = np.array(errs)
-    # the thesis rig on the same seeds: median 2 deg, 67 % within 5 deg (wrong clusters make the rest)
-    assert errs.size >= 10
-    assert np.median(errs) < 2.0 and np.mean(errs < 5.0) >= 0.6, np.round(errs, 1)
+        leaves = select_leaves(f.truth)
+        if leaves:
+            est = fuse(f.depth_mm, [lf["box"] for lf in leaves], rig)
+            rows += segment_errors(f.depth_leaf, leaves, est, frame=seed, depth_segment=f.depth_segment, **MEASURABLE)
+    s = summarize(rows)
+    assert s["segments"] >= 10 and s["unmatched"] == 0
+    assert s["cluster_is_leaf_rate"] >= 0.7
+    assert s["right_cluster"]["median_abs_deg"] <= 0.5 and s["all"]["rmse_deg"] <= 4.0, s
 
 
 def test_fuse_refuses_a_rig_of_another_image_size(hd_dataset, capsys, tmp_path):
