@@ -116,3 +116,56 @@ def test_one_mps_device(monkeypatch):
     assert resolve_device("mps") == torch.device("mps") and resolve_device("mps:0") == torch.device("mps:0")
     with pytest.raises(DeviceError, match="one MPS device"):
         resolve_device("mps:1")
+
+
+def test_uint8_batches_give_the_same_floats(toy):
+    import numpy as np
+
+    from leafkit.detect.data import Augment, YoloDataset
+
+    ds = YoloDataset(toy, "train", 64, Augment(0.18, 0.12, 0.16, 0.5))
+    floats = list(ds.batches(3, np.random.default_rng([0, 1]), shuffle=True))
+    ints = list(ds.batches(3, np.random.default_rng([0, 1]), shuffle=True, as_uint8=True))
+    assert len(floats) == len(ints) == 3
+    for (xf, tf, i_f), (xi, ti, ii) in zip(floats, ints, strict=True):
+        assert xi.dtype == torch.uint8 and xf.dtype == torch.float32
+        assert torch.equal(xi.float().div_(255.0), xf)  # bit for bit: what the GPU computes from the bytes
+        assert torch.equal(tf, ti) and list(i_f) == list(ii)
+
+
+def test_prefetch_keeps_the_order_raises_where_it_failed_and_stops_with_the_consumer():
+    import threading
+    import time
+
+    from leafkit.detect.data import prefetch
+
+    assert list(prefetch(iter(range(50)), depth=3)) == list(range(50))
+
+    def failing():
+        yield 1
+        yield 2
+        raise ValueError("bad image 3")
+
+    got = []
+    with pytest.raises(ValueError, match="bad image 3"):
+        for item in prefetch(failing()):
+            got.append(item)
+    assert got == [1, 2]
+
+    drawn = []
+
+    def endless():
+        i = 0
+        while True:
+            drawn.append(i)
+            yield i
+            i += 1
+
+    it = prefetch(endless(), depth=2)
+    assert [next(it) for _ in range(3)] == [0, 1, 2]
+    it.close()  # what a training step that raises does to the generator
+    deadline = time.monotonic() + 5
+    while any(t.name == "leafkit-prefetch" for t in threading.enumerate()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(t.name == "leafkit-prefetch" for t in threading.enumerate())
+    assert len(drawn) <= 3 + 2 + 1  # produced at most depth (+ the one in hand) ahead of the consumer

@@ -559,11 +559,14 @@ class YoloDataset:
             cls = cls[keep]
         return img, boxes, cls
 
-    def batches(self, batch_size: int, rng: np.random.Generator | None = None, shuffle: bool = False) -> Iterator:
+    def batches(self, batch_size: int, rng: np.random.Generator | None = None, shuffle: bool = False,
+                as_uint8: bool = False) -> Iterator:
         """Yield ``(images (B, C, H, W) float in [0, 1], targets (N, 6), indices)`` torch batches.
 
         ``targets`` rows are ``[index in batch, class, cx, cy, w, h]`` normalised by the input's
-        width and height, the format :func:`leafkit.detect.loss.yolo_loss` takes.
+        width and height, the format :func:`leafkit.detect.loss.yolo_loss` takes.  ``as_uint8``:
+        the images as uint8 0..255 instead (a quarter of the bytes to copy to a GPU, where
+        ``x.float() / 255`` gives the same floats).
         """
         import torch
 
@@ -579,6 +582,59 @@ class YoloDataset:
                     cxcy = (boxes[:, :2] + boxes[:, 2:]) / 2 / s
                     wh = (boxes[:, 2:] - boxes[:, :2]) / s
                     rows.append(np.column_stack((np.full(len(boxes), b), cls, cxcy, wh)))
-            x = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float().div_(255.0)
+            x = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2)
+            if not as_uint8:
+                x = x.float().div_(255.0)
             t = torch.from_numpy(np.concatenate(rows)).float() if rows else torch.zeros(0, 6)
             yield x, t, idx
+
+
+def prefetch(items: Iterator, depth: int = 2) -> Iterator:
+    """``items``, produced ``depth`` ahead in a background thread, in the same order.
+
+    For a GPU, which would otherwise wait while the next batch is letterboxed and augmented
+    (numpy and OpenCV release the GIL for most of that).  One producer draws from ``items``
+    in order, so a seeded augmentation draws exactly as without it.  An exception in the
+    producer is raised here, at the item where it happened; when the consumer stops early
+    (an exception in training, or ``close()``), the producer stops too.  By hand: neither
+    the standard library nor torch offers this for an iterator (torch's DataLoader wants a
+    Dataset and worker processes, whose random streams would change the augmentation).
+    """
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
+    stop = threading.Event()
+    done = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce():
+        try:
+            for item in items:
+                if not put((None, item)):
+                    return
+            put((None, done))
+        except BaseException as exc:  # handed to the consumer, raised there
+            put((exc, None))
+
+    thread = threading.Thread(target=produce, name="leafkit-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            exc, item = q.get()
+            if exc is not None:
+                raise exc
+            if item is done:
+                return
+            yield item
+    finally:
+        stop.set()
+        thread.join(timeout=5)

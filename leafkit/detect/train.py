@@ -509,6 +509,7 @@ def train(
     """
     import torch
 
+    from leafkit.detect import data as data_mod
     from leafkit.detect.anchors import kmeans_anchors
     from leafkit.detect.data import INPUT_OF, INPUTS, Augment, YoloDataset, input_wh, is_synthetic, read_data_yaml
     from leafkit.detect.infer import Detector, check_image, evaluate_dataset, load_checkpoint, save_checkpoint
@@ -679,12 +680,17 @@ def train(
             model.train()
             rng = np.random.default_rng([cfg.seed, epoch])
             sums = {"total": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0}
-            bar = tqdm(train_set.batches(cfg.batch_size, rng, shuffle=True), total=n_batches,
+            on_gpu = device.type == "cuda"
+            # on a GPU: batches prepared a step ahead in a thread, copied as uint8 from pinned memory
+            batches = train_set.batches(cfg.batch_size, rng, shuffle=True, as_uint8=on_gpu)
+            bar = tqdm(data_mod.prefetch(batches) if on_gpu else batches, total=n_batches,
                        desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
             for it, (x, t, _) in enumerate(bar):
                 lr = cfg.lr_at(epoch + it / n_batches)
                 for g in optimizer.param_groups:
                     g["lr"] = lr
+                if x.dtype == torch.uint8:  # the same floats as the CPU's x.float() / 255
+                    x = x.pin_memory().to(device, non_blocking=True).float().div_(255.0)
                 x = x.to(device).contiguous(memory_format=torch.channels_last)
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
                     pred = model(x)
