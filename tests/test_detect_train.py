@@ -50,6 +50,26 @@ def test_two_epochs_loss_falls_and_ap_is_finite(run2):
     assert metrics["ap50"] == pytest.approx(result.metrics["ap50"])
 
 
+def test_test_loss_is_the_loss_of_the_saved_model_on_the_test_split(run2, toy):
+    """curves.csv's test_loss (figure 3.3's held-out curve), recomputed from model.pt with the loss itself."""
+    result, out = run2
+    rows = list(csv.DictReader(open(out / "curves.csv")))
+    assert all(math.isfinite(float(r["test_loss"])) and float(r["test_loss"]) > 0 for r in rows)  # evaluated every epoch
+    state = torch.load(result.model_path, weights_only=True)
+    cfg = TrainConfig.from_dict(state["config"])
+    model = Detector.load(result.model_path).model.eval()
+    lc = LossConfig(box=cfg.box_loss, lambda_box=cfg.lambda_box, lambda_noobj=cfg.lambda_noobj,
+                    ignore_thresh=cfg.ignore_thresh, multi_anchor_iou=cfg.multi_anchor_iou,
+                    obj_iou_target=cfg.obj_iou_target, neighbour_cells=cfg.neighbour_cells)
+    totals = []
+    with torch.no_grad():
+        for x, t, _ in YoloDataset(toy, "test", cfg.img_size, cache=False).batches(cfg.batch_size):
+            totals.append(yolo_loss(model(x), t, model.anchors, cfg.img_size, lc, model.scales_xy)[1]["total"])
+    assert float(rows[-1]["test_loss"]) == pytest.approx(float(np.mean(totals)), rel=1e-5)
+    # the training loss is the augmented batches' in training mode: another number
+    assert float(rows[-1]["test_loss"]) != pytest.approx(float(rows[-1]["train_loss"]), rel=1e-3)
+
+
 def test_a_trained_detector_finds_the_shapes(tmp_path):
     """Training that learns: 200 steps on 16 drawn-shape images (no augmentation) take AP@0.5 from
     ~0.015 (one epoch) to 0.60 on the training images and 0.45 on held-out ones; a falling loss alone

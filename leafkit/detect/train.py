@@ -301,7 +301,8 @@ def get_config(name: str, **overrides) -> TrainConfig:
     return replace(cfg, **overrides) if overrides else cfg
 
 
-CURVE_FIELDS = ["epoch", "lr", "train_loss", "box_loss", "obj_loss", "cls_loss", "test_ap50", "test_precision", "test_recall", "seconds"]
+CURVE_FIELDS = ["epoch", "lr", "train_loss", "box_loss", "obj_loss", "cls_loss", "test_ap50", "test_precision", "test_recall",
+                "test_loss", "seconds"]
 
 
 @dataclass
@@ -482,6 +483,29 @@ def _cpu_state(state):
     if isinstance(state, list | tuple):
         return type(state)(_cpu_state(v) for v in state)
     return state.detach().cpu() if isinstance(state, torch.Tensor) else state
+
+
+def held_out_loss(model, test_set, cfg: TrainConfig, loss_cfg, device, amp: bool = False) -> float:
+    """The training loss of ``model`` on the test split (no augmentation, batch norm in eval mode),
+    per image as ``train_loss``: the held-out curve of the over-fitting picture (thesis figure 3.3),
+    which falls with the training loss until the network starts to memorise, then turns back up."""
+    import torch
+
+    from leafkit.detect.loss import yolo_loss
+
+    was_training = model.training
+    model.eval()
+    total, n = 0.0, 0
+    with torch.no_grad():
+        for x, t, _ in test_set.batches(cfg.batch_size):
+            x = x.to(device).contiguous(memory_format=torch.channels_last)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
+                pred = model(x)
+            _, parts = yolo_loss([o.float() for o in pred], t, model.anchors, cfg.img_size, loss_cfg, model.scales_xy)
+            total += parts["total"]
+            n += 1
+    model.train(was_training)
+    return total / n if n else float("nan")
 
 
 def train(
@@ -716,11 +740,13 @@ def train(
                 "test_ap50": "",
                 "test_precision": "",
                 "test_recall": "",
+                "test_loss": "",
             }
             last = epoch + 1 == cfg.epochs
             if last or (cfg.eval_every and (epoch + 1) % cfg.eval_every == 0):
                 m = evaluate_dataset(detector, test_set, score_threshold=cfg.score_threshold)
-                row.update(test_ap50=m.ap50, test_precision=m.precision, test_recall=m.recall)
+                row.update(test_ap50=m.ap50, test_precision=m.precision, test_recall=m.recall,
+                           test_loss=held_out_loss(evaluated, test_set, cfg, loss_cfg, device, use_amp))
                 log(f"epoch {epoch + 1}: loss {row['train_loss']:.3f}, test AP@0.5 {m.ap50:.3f}")
             else:
                 log(f"epoch {epoch + 1}: loss {row['train_loss']:.3f}")
