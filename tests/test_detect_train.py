@@ -157,7 +157,38 @@ def test_loss_is_lower_for_the_right_answer():
         good_heads = [h.clone() for h in heads]
         good_heads[1][0, 1, 1, 1, 4] = 8.0  # anchor 1 of the fine head is (16, 16): tw = th = 0, txy = 0.5
         good, parts = yolo_loss(good_heads, target, model.anchors, 64, cfg)
-        assert good < bad and parts["box"] == pytest.approx(0.0, abs=1e-6)
+        assert good < bad
+        if cfg.box == "giou":
+            assert parts["box"] == pytest.approx(0.0, abs=1e-6)
+        else:  # the centre term is a cross-entropy (Darknet's gradient): at its minimum, not at 0
+            g = good_heads[1].clone().requires_grad_(True)
+            loss, _ = yolo_loss([good_heads[0], g], target, model.anchors, 64, LossConfig(box="mse", lambda_obj=0.0))
+            loss.backward()
+            assert g.grad[0, 1, 1, 1, :4].abs().max() < 1e-6
+
+
+@pytest.mark.parametrize("s", [1.0, 2.0])
+def test_mse_box_loss_has_darknets_gradients(s):
+    """Darknet's yolo layer (delta_yolo_box; backward without the logistic's derivative) and the paper:
+    d loss / d t = scale * (offset - target) for the centre, scale * (tw - target) for the size, scale = 2 - w h."""
+    model = build_model("yolov3-tiny", 1, [(8, 8), (16, 16), (24, 24), (32, 32), (48, 48), (64, 64)], 0.25, img_size=64)
+    heads = [torch.zeros(1, 3, 2, 2, 6), torch.zeros(1, 3, 4, 4, 6, requires_grad=True)]
+    raw = torch.tensor([2.0, -1.0, 0.3, -0.2])
+    with torch.no_grad():
+        heads[1][0, 1, 1, 1, :4] = raw
+    cx, cy, w, h = 0.3, 0.36, 20 / 64, 14 / 64  # centre in cell (1, 1) at stride 16: offsets (0.2, 0.44)
+    target = torch.tensor([[0, 0, cx, cy, w, h]])
+    cfg = LossConfig(box="mse", lambda_obj=0.0, lambda_noobj=0.0, lambda_cls=0.0)
+    loss, _ = yolo_loss(heads, target, model.anchors, 64, cfg, [s, s])
+    loss.backward()
+    g = heads[1].grad[0, 1, 1, 1, :4]
+    scale = 2 - w * h
+    offset = torch.sigmoid(raw[:2]) * s - (s - 1) / 2
+    want_xy = scale * (offset - torch.tensor([cx * 64 / 16 - 1, cy * 64 / 16 - 1]))
+    want_wh = scale * (raw[2:] - torch.log(torch.tensor([20 / 16, 14 / 16])))  # anchor 1 of the fine head: 16 x 16
+    torch.testing.assert_close(g[:2], want_xy, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(g[2:], want_wh, rtol=1e-5, atol=1e-6)
+    assert heads[1].grad.abs().sum() == pytest.approx(g.abs().sum().item(), rel=1e-6)  # only that prediction
 
 
 def test_configs_and_schedule():

@@ -19,9 +19,16 @@ Every other prediction gets an objectness target of 0, *except* predictions
 whose decoded box already overlaps some ground truth by more than
 ``ignore_thresh``: they are ignored (neither pushed to 0 nor to 1).
 
-Box loss ``"mse"`` is the paper's: squared error on (sigmoid(tx), sigmoid(ty), tw, th)
-against the cell offset and ``log(w / anchor_w)``, scaled by ``2 - w h`` (relative size)
-so small boxes weigh more.  ``"giou"`` replaces it by ``1 - GIoU`` of the decoded box
+Box loss ``"mse"`` is the paper's: the error of (sigmoid(tx), sigmoid(ty), tw, th) against
+the cell offset and ``log(w / anchor_w)``, scaled by ``2 - w h`` (relative size) so small
+boxes weigh more, with Darknet's gradients: ``scale * (offset - target)`` for the centre and
+``scale * (tw - target)`` for the size, with respect to the raw outputs ("our gradient is
+t-hat - t", the paper says).  Darknet gets this by passing the error back without the
+logistic's derivative; here the centre term is a binary cross-entropy on the logit (whose
+gradient is exactly that; with ``scale_x_y`` s, s times the cross-entropy against
+``(t + (s - 1) / 2) / s``) and the size term half the squared error.  (A plain squared
+error on the sigmoid would give the centre ``sigmoid'`` times that gradient, vanishing as
+the sigmoid saturates, and the size twice it.)  ``"giou"`` replaces it by ``1 - GIoU`` of the decoded box
 (Rezatofighi et al. 2019), which is invariant to box scale and trains faster.
 Objectness and class terms are binary cross-entropy.  Terms are summed over
 predictions and divided by the batch size, as Darknet does.
@@ -154,7 +161,11 @@ def yolo_loss(
                 txy = gxy[tj] / stride - torch.stack((gi, gj), 1).to(raw.dtype)  # (neighbour cells: giou only)
                 twh = torch.log(gwh[tj] / anc[ai] + 1e-9)
                 scale = 2.0 - (gwh[tj, 0] * gwh[tj, 1]) / float(in_w * in_h)
-                err = (cell_offset(p[:, :2], scales_xy[h]) - txy).pow(2).sum(1) + (p[:, 2:4] - twh).pow(2).sum(1)
+                sxy = float(scales_xy[h])
+                # d/dt of s * BCE(t, (txy + (s - 1) / 2) / s) = cell_offset(t) - txy: Darknet's centre gradient
+                xy = sxy * F.binary_cross_entropy_with_logits(p[:, :2], (txy + 0.5 * (sxy - 1.0)) / sxy,
+                                                              reduction="none").sum(1)
+                err = xy + 0.5 * (p[:, 2:4] - twh).pow(2).sum(1)
                 box_l = box_l + (scale * err).sum()
             if p.shape[1] > 5:
                 cls_t = F.one_hot(cls_idx[tj], p.shape[1] - 5).to(raw.dtype)
