@@ -823,7 +823,7 @@ def fit_plane(points: Any, robust: bool = True, threshold: float | None = None) 
 
     The normal is oriented away from the origin (d >= 0), i.e. the sensor looks
     along +n at the plane.  With ``robust``, points farther than ``threshold``
-    (default 3 x the median absolute residual, at least 1 cm) from a first fit
+    (default 3 sigma, sigma estimated as 1.4826 x the median absolute residual; at least 1 cm) from a first fit
     are dropped and the plane refitted.  Non-finite points (NaN, inf: a LiDAR's
     missing returns) are ignored; the mask has one entry per input point, False
     for them, so that ``points[mask]`` is always valid.
