@@ -115,6 +115,16 @@ def test_choose_cluster_score():
     uv = np.r_[np.c_[np.full(1000, 50.0), np.linspace(0, 99, 1000)], np.c_[np.linspace(0, 99, 1500), np.linspace(0, 99, 1500)]]
     ch = choose_cluster(P, lab, uv=uv, box=[0, 0, 100, 100], coverage_power=2)
     assert ch.label == 1 and ch.coverage[0] < 0.05 < 0.9 < ch.coverage[1]
+    # a cluster with a point on every pixel of the box covers it all (pixel centres 10..49 are the box
+    # 10..50 of fusion.points' convention), one that misses the first column covers 39/40 of it
+    u, v = np.meshgrid(np.arange(10, 50, dtype=float), np.arange(20, 40, dtype=float))
+    full = np.c_[u.ravel(), v.ravel()]
+    Pf = np.tile([0, 0, 0.5], (len(full), 1))
+    ch = choose_cluster(Pf, np.zeros(len(full), int), uv=full, box=[10, 20, 50, 40])
+    assert ch.coverage[0] == pytest.approx(1.0)
+    keep = full[:, 0] > 10
+    ch = choose_cluster(Pf[keep], np.zeros(int(keep.sum()), int), uv=full[keep], box=[10, 20, 50, 40])
+    assert ch.coverage[0] == pytest.approx(39 / 40)
 
 
 # ----------------------------------------------------------------------------- through the camera

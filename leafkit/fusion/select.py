@@ -103,8 +103,10 @@ def choose_cluster(points, labels, viewpoint=(0.0, 0.0, 0.0), size_power: float 
     coverage = None
     if with_uv:
         x1, y1, x2, y2 = np.asarray(box, dtype=np.float64).reshape(4)
-        w = np.clip(np.minimum(hi[:, 0] + 0.5, x2) - np.maximum(lo[:, 0] - 0.5, x1), 0, None)
-        h = np.clip(np.minimum(hi[:, 1] + 0.5, y2) - np.maximum(lo[:, 1] - 0.5, y1), 0, None)
+        # pixel-centre coordinates throughout: a point is in the box when x1 - 0.5 <= u < x2 - 0.5
+        # (fusion.points), and a cluster's pixels span lo - 0.5 .. hi + 0.5
+        w = np.clip(np.minimum(hi[:, 0] + 0.5, x2 - 0.5) - np.maximum(lo[:, 0] - 0.5, x1 - 0.5), 0, None)
+        h = np.clip(np.minimum(hi[:, 1] + 0.5, y2 - 0.5) - np.maximum(lo[:, 1] - 0.5, y1 - 0.5), 0, None)
         coverage = w * h / max((x2 - x1) * (y2 - y1), 1e-9)
         if coverage_power > 0:
             scores = scores * coverage**coverage_power
