@@ -105,6 +105,13 @@ def test_a_run_begun_on_a_gpu_resumes_on_this_machine(toy, tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 0, err
     assert load_checkpoint(out / "model.pt")["metrics"]["device"] == str(resolve_device("auto"))
+    assert load_checkpoint(out / "model.pt")["config"]["device"] == "auto"
+    assert "resuming" in err and "'cuda:1' -> 'auto'" in err  # said
+    # a device this machine has stays the run's own (an explicit cpu stays cpu, also beside a GPU)
+    out2 = tmp_path / "run2"
+    train(toy, _cfg(device="cpu"), out2, progress=False)
+    assert main(["train", "--data", str(toy), "--out", str(out2), "--resume", "--epochs", "2"]) == 0
+    assert load_checkpoint(out2 / "model.pt")["config"]["device"] == "cpu"
     # the optimizer's state in last.pt is on the CPU (a GPU run's loads with a bare torch.load anywhere)
     opt = torch.load(out / "last.pt", weights_only=True)["optimizer"]
     tensors = [v for s in opt["state"].values() for v in s.values() if isinstance(v, torch.Tensor)]
@@ -163,9 +170,47 @@ def test_prefetch_keeps_the_order_raises_where_it_failed_and_stops_with_the_cons
 
     it = prefetch(endless(), depth=2)
     assert [next(it) for _ in range(3)] == [0, 1, 2]
-    it.close()  # what a training step that raises does to the generator
+    it.close()  # what leaving training's `with` block does
     deadline = time.monotonic() + 5
     while any(t.name == "leafkit-prefetch" for t in threading.enumerate()) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not any(t.name == "leafkit-prefetch" for t in threading.enumerate())
     assert len(drawn) <= 3 + 2 + 1  # produced at most depth (+ the one in hand) ahead of the consumer
+
+
+def test_a_failing_step_inside_the_with_block_stops_the_producer_though_the_traceback_lives():
+    """As training uses it: a progress bar over the prefetcher, a step that raises, the exception kept
+    (a notebook keeps the last one): leaving the `with` block has stopped the thread all the same."""
+    import threading
+
+    from leafkit.detect.data import prefetch
+    from leafkit.progress import tqdm
+
+    def batches():
+        i = 0
+        while True:
+            yield i
+            i += 1
+
+    kept = []
+    try:
+        with prefetch(batches()) as src:
+            for i in tqdm(src, total=100, disable=False, leave=False):
+                if i == 2:
+                    raise torch.OutOfMemoryError("CUDA out of memory")
+    except torch.OutOfMemoryError as exc:
+        kept.append(exc)  # its traceback holds the bar, which holds the prefetcher
+    assert kept and not any(t.name == "leafkit-prefetch" and t.is_alive() for t in threading.enumerate())
+
+
+def test_helpers_take_a_device_name_as_well():
+    cudnn = torch.backends.cudnn
+    with cuda_determinism("cuda:0"):
+        assert cudnn.deterministic is True
+    assert "meant for a GPU" in cpu_warning(get_config("thesis"), "cpu")
+    with pytest.raises(DeviceError, match="cuda:0: out of memory"), memory_hint(get_config("thesis"), "cuda:0", False):
+        raise torch.OutOfMemoryError("CUDA out of memory")
+    # cuDNN's and MPS's own words for it, and the hint for a resumed run (which keeps its batch size)
+    for words in ("CUDNN_STATUS_ALLOC_FAILED", "MPS backend out of memory (MPS allocated: 1.2 GB)"):
+        with pytest.raises(DeviceError, match="--force"), memory_hint(get_config("thesis"), CUDA, False, resumed=True):
+            raise RuntimeError(words)

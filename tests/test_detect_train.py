@@ -472,3 +472,24 @@ def test_a_test_split_without_boxes_is_said(toy, tmp_path):
     logs = []
     train(ds, _cfg(epochs=1), tmp_path / "r", progress=False, log=logs.append)
     assert any("has no labelled box: its AP@0.5 is not defined" in m for m in logs)
+
+
+def test_resuming_a_run_of_the_earlier_mse_box_loss_is_said(toy, tmp_path):
+    from leafkit.detect.infer import load_checkpoint, model_from_checkpoint, save_checkpoint
+    from leafkit.detect.loss import MSE_BOX_LOSS_VERSION
+
+    out = tmp_path / "mse"
+    train(toy, _cfg(epochs=1, box_loss="mse"), out, progress=False)
+    state = load_checkpoint(out / "last.pt")
+    assert state["mse_box_loss_version"] == MSE_BOX_LOSS_VERSION == 2
+    said = []
+    train(toy, _cfg(epochs=2, box_loss="mse"), out, resume=True, progress=False, log=said.append)
+    assert not any("earlier form" in m for m in said)
+    # a last.pt written before the version was recorded: the box loss then was version 1
+    state = load_checkpoint(out / "last.pt")
+    old = {k: v for k, v in state.items() if k not in ("state_dict", "sections", "anchors", "mse_box_loss_version")}
+    old["epoch"] = 0
+    save_checkpoint(out / "last.pt", model_from_checkpoint(state, out / "last.pt"), old)
+    said.clear()
+    train(toy, _cfg(epochs=2, box_loss="mse"), out, resume=True, progress=False, log=said.append)
+    assert any("earlier form of the mse box loss (version 1; now 2" in m for m in said), said

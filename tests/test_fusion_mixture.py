@@ -53,6 +53,16 @@ def test_anderson_darling_pvalue_equals_scipy_monte_carlo(n, tol):
         assert abs(anderson_darling_pvalue(x)[1] - ref.pvalue) <= tol, (n, k, anderson_darling_pvalue(x)[1], ref.pvalue)
 
 
+def test_anderson_darling_pvalue_stays_near_zero_for_a_plainly_bimodal_cluster():
+    """D'Agostino & Stephens's quadratic turns at A* = 153.5 and would climb back to p = 1: a cluster of
+    3 000 angles in two tight blobs (A* ~ 500) must still be rejected, and G-means split it."""
+    rng = np.random.default_rng(0)
+    x = np.r_[rng.normal(0, 0.01, 1500), rng.normal(5, 0.01, 1500)]
+    a_star, p = anderson_darling_pvalue(x)
+    assert a_star > 300 and p < 1e-100
+    assert GMeans(max_test_samples=3000, min_separation=0.0).fit(x[:, None]).n_clusters_ == 2
+
+
 def test_kmeans_equals_sklearn_from_the_same_start():
     rng = np.random.default_rng(2)
     X = np.r_[rng.normal(0, 1, (300, 2)), rng.normal(5, 1, (300, 2)), rng.normal([0, 6], 1, (300, 2))]

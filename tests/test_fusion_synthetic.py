@@ -134,3 +134,23 @@ def test_the_command_line_summary_and_its_rows_agree_with_the_functions(rows, tm
     assert s_heavy["all"]["rmse_deg"] == pytest.approx(summarize(mine_heavy)["all"]["rmse_deg"])
     with pytest.raises(SystemExit):
         main(["--seeds", "9301", "--set", "no_such=1"])
+
+
+def test_heaviest_pairing_takes_the_heaviest_and_refuses_weights_of_another_size():
+    from leafkit.errors import InvalidParameter
+    from leafkit.fusion import LeafEstimate
+
+    leaf = {"id": 1, "segments": [{"index": 0, "n_pixels": 900, "rolling_angle_deg": 80.0}]}
+    depth_leaf = np.ones((4, 4), int)
+
+    def est(weights):
+        return LeafEstimate(status="ok", angles_deg=np.array([10.0, 50.0, 80.0]), weights=np.array(weights))
+
+    ok = est([0.6, 0.3, 0.1])
+    assert segment_errors(depth_leaf, [leaf], [ok])[0]["error_deg"] == pytest.approx(0.0)  # the nearest: 80
+    heavy = segment_errors(depth_leaf, [leaf], [ok], pairing="heaviest")[0]
+    assert heavy["estimate_deg"] == 10.0 and heavy["error_deg"] == pytest.approx(-70.0)  # the heaviest: 10
+    with pytest.raises(InvalidParameter, match="2 weights for 3 angles"):
+        segment_errors(depth_leaf, [leaf], [est([0.7, 0.3])], pairing="heaviest")
+    with pytest.raises(InvalidParameter, match="pairing"):
+        segment_errors(depth_leaf, [leaf], [ok], pairing="nearest")

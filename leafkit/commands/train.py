@@ -94,10 +94,18 @@ def run(args) -> int:
     if saved_cfg and args.config is None:
         # continue the run with the settings it was trained with, also when the named configuration
         # has changed since (quick was YOLOv3-tiny with input rgbh before the facing cue)
+        # the run's own device where this machine has it (the same weights as an unbroken run); else what
+        # this machine has: a run begun on cuda:1 resumes on a laptop (train() says the device moved)
+        from leafkit.detect.infer import resolve_device
         from leafkit.detect.train import TrainConfig
+        from leafkit.errors import LeafkitError
 
-        # the device is the machine's, not the run's: a run begun on cuda:1 resumes here on what is here
-        cfg = TrainConfig.from_dict({**saved_cfg, "device": "auto", **overrides})
+        try:
+            resolve_device(saved_cfg.get("device", "auto"))
+            here = {}
+        except LeafkitError:
+            here = {"device": "auto"}
+        cfg = TrainConfig.from_dict({**saved_cfg, **here, **overrides})
     else:
         cfg = get_config(args.config or "quick", **overrides)
     # starting over: the old run's files go before the first epoch (not at the end, so that an interrupted

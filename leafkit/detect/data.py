@@ -589,52 +589,86 @@ class YoloDataset:
             yield x, t, idx
 
 
-def prefetch(items: Iterator, depth: int = 2) -> Iterator:
-    """``items``, produced ``depth`` ahead in a background thread, in the same order.
+def prefetch(items: Iterator, depth: int = 2) -> Prefetch:
+    """``items``, produced ``depth`` ahead in a background thread, in the same order (:class:`Prefetch`)."""
+    return Prefetch(items, depth)
+
+
+class Prefetch:
+    """An iterator over ``items`` produced ``depth`` ahead in a background thread, in the same order.
 
     For a GPU, which would otherwise wait while the next batch is letterboxed and augmented
     (numpy and OpenCV release the GIL for most of that).  One producer draws from ``items``
     in order, so a seeded augmentation draws exactly as without it.  An exception in the
-    producer is raised here, at the item where it happened; when the consumer stops early
-    (an exception in training, or ``close()``), the producer stops too.  By hand: neither
-    the standard library nor torch offers this for an iterator (torch's DataLoader wants a
-    Dataset and worker processes, whose random streams would change the augmentation).
+    producer is raised by ``next``, at the item where it happened.  ``close()`` (or leaving a
+    ``with`` block) stops the producer: use it as a context manager, since a step that raises
+    leaves a traceback that keeps the iterator, and with it the thread, alive otherwise.
+    By hand: neither the standard library nor torch offers this for an iterator (torch's
+    DataLoader wants a Dataset and worker processes, whose random streams would change the
+    augmentation).
     """
-    import queue
-    import threading
 
-    q: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
-    stop = threading.Event()
-    done = object()
+    _DONE = object()
 
-    def put(item) -> bool:
-        while not stop.is_set():
+    def __init__(self, items: Iterator, depth: int = 2):
+        import queue
+        import threading
+
+        self._q: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
+        self._stop = threading.Event()
+        self._finished = False
+        self._thread = threading.Thread(target=self._produce, args=(iter(items),), name="leafkit-prefetch",
+                                        daemon=True)
+        self._thread.start()
+
+    def _put(self, item) -> bool:
+        import queue
+
+        while not self._stop.is_set():
             try:
-                q.put(item, timeout=0.1)
+                self._q.put(item, timeout=0.1)
                 return True
             except queue.Full:
                 continue
         return False
 
-    def produce():
+    def _produce(self, items) -> None:
         try:
             for item in items:
-                if not put((None, item)):
+                if not self._put((None, item)):
                     return
-            put((None, done))
+            self._put((None, self._DONE))
         except BaseException as exc:  # handed to the consumer, raised there
-            put((exc, None))
+            self._put((exc, None))
 
-    thread = threading.Thread(target=produce, name="leafkit-prefetch", daemon=True)
-    thread.start()
-    try:
-        while True:
-            exc, item = q.get()
-            if exc is not None:
-                raise exc
-            if item is done:
-                return
-            yield item
-    finally:
-        stop.set()
-        thread.join(timeout=5)
+    def __iter__(self) -> Prefetch:
+        return self
+
+    def __next__(self):
+        if self._finished:
+            raise StopIteration
+        exc, item = self._q.get()
+        if exc is not None:
+            self.close()
+            raise exc
+        if item is self._DONE:
+            self.close()
+            raise StopIteration
+        return item
+
+    def close(self) -> None:
+        """Stop the producer (it finishes the item in hand) and wait for it."""
+        self._finished = True
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+    def __enter__(self) -> Prefetch:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # an iterator dropped without close(): the thread still stops
+        stop = getattr(self, "_stop", None)
+        if stop is not None:
+            stop.set()

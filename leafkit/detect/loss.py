@@ -46,6 +46,11 @@ from leafkit.detect.data import input_wh
 from leafkit.detect.model import cell_offset
 from leafkit.errors import InvalidParameter
 
+#: The version of the ``"mse"`` box loss: 2 since it has Darknet's gradients (a cross-entropy on the
+#: centre's logit, half the squared error on the size); 1 was a squared error on the sigmoid.
+#: Checkpoints record it, and resuming a run of another version is said.
+MSE_BOX_LOSS_VERSION = 2
+
 
 @dataclass
 class LossConfig:

@@ -419,7 +419,7 @@ def cuda_determinism(device):
     """
     import torch
 
-    if getattr(device, "type", None) != "cuda":
+    if torch.device(device).type != "cuda":  # a torch.device or its name
         yield
         return
     cudnn = torch.backends.cudnn
@@ -434,20 +434,30 @@ def cuda_determinism(device):
         torch.use_deterministic_algorithms(saved[2], warn_only=saved[3])
 
 
+#: what the allocators say in the RuntimeErrors that are not torch.OutOfMemoryError: the CPU's
+#: ("DefaultCPUAllocator: can't allocate memory"), cuDNN's and cuBLAS's (CUDNN_STATUS_ALLOC_FAILED,
+#: CUBLAS_STATUS_ALLOC_FAILED), Apple MPS's ("MPS backend out of memory")
+_OUT_OF_MEMORY_WORDS = ("can't allocate memory", "ALLOC_FAILED", "out of memory")
+
+
 def _is_out_of_memory(exc: BaseException) -> bool:
     import torch
 
     oom = getattr(torch, "OutOfMemoryError", None) or getattr(torch.cuda, "OutOfMemoryError", ())
-    # the CPU allocator raises a plain RuntimeError ("DefaultCPUAllocator: can't allocate memory")
-    return isinstance(exc, oom) or (isinstance(exc, RuntimeError) and "can't allocate memory" in str(exc))
+    return isinstance(exc, oom) or (isinstance(exc, RuntimeError) and any(w in str(exc) for w in _OUT_OF_MEMORY_WORDS))
 
 
 @contextlib.contextmanager
-def memory_hint(cfg: TrainConfig, device, amp: bool):
-    """Out of memory in the block -> one DeviceError line that says what to change."""
+def memory_hint(cfg: TrainConfig, device, amp: bool, resumed: bool = False):
+    """Out of memory in the block -> one DeviceError line that says what to change (``device``: a
+    torch.device or its name; ``resumed``: a resumed run, which keeps its settings, so the hint says
+    to start over)."""
+    import torch
+
     from leafkit.detect.data import input_wh
     from leafkit.errors import DeviceError
 
+    device = torch.device(device)
     try:
         yield
     except Exception as exc:
@@ -458,15 +468,18 @@ def memory_hint(cfg: TrainConfig, device, amp: bool):
             tips.append("--amp bf16 (on a GPU with native bfloat16)" if device.type == "cuda" else "--amp bf16")
         if max(input_wh(cfg.img_size)) > 320:
             tips.append("a smaller --img-size")
+        again = " in a new run (--force: a resumed run keeps its settings)" if resumed and cfg.batch_size > 1 else ""
         raise DeviceError(
             f"{device}: out of memory training {cfg.name} ({cfg.arch} width {cfg.width}, batch {cfg.batch_size} at "
-            f"{_size_text(cfg.img_size)}); try " + " or ".join(tips or ["a smaller network"])
-            + " (docs/detection.md, GPU memory)") from None
+            f"{_size_text(cfg.img_size)}); try " + " or ".join(tips or ["a smaller network"]) + again
+            + " (docs/detection.md, On a GPU)") from None
 
 
 def cpu_warning(cfg: TrainConfig, device) -> str | None:
     """What to say when a configuration meant for a GPU is about to train on the CPU (else None)."""
-    if getattr(device, "type", None) != "cpu" or not cfg.name.startswith("thesis"):
+    import torch
+
+    if torch.device(device).type != "cpu" or not cfg.name.startswith("thesis"):
         return None
     return (f"the {cfg.name} configuration is meant for a GPU ({cfg.arch} at {_size_text(cfg.img_size)}, "
             f"{cfg.epochs} epochs): on this machine's CPU it takes weeks; `quick` trains in minutes "
@@ -508,6 +521,41 @@ def held_out_loss(model, test_set, cfg: TrainConfig, loss_cfg, device, amp: bool
     return total / n if n else float("nan")
 
 
+def _train_epoch(bar, epoch: int, n_batches: int, cfg: TrainConfig, optimizer, model, ema, device, use_amp: bool,
+                 loss_cfg) -> dict[str, float]:
+    """One epoch's optimiser steps over the batches of ``bar``; the sums of the loss parts."""
+    import torch
+
+    from leafkit.detect.loss import yolo_loss
+
+    sums = {"total": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0}
+    for it, (x, t, _) in enumerate(bar):
+        lr = cfg.lr_at(epoch + it / n_batches)
+        for g in optimizer.param_groups:
+            g["lr"] = lr
+        if x.dtype == torch.uint8:
+            # divided by a tensor on the GPU: CUDA turns a division by a Python number into a
+            # multiplication by its reciprocal, one bit off the CPU's x.float() / 255 for half the bytes
+            x = x.pin_memory().to(device, non_blocking=True).float()
+            x = x.div_(torch.tensor(255.0, device=device))
+        x = x.to(device).contiguous(memory_format=torch.channels_last)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
+            pred = model(x)
+        # the loss in float32 (bfloat16 keeps 8 bits of mantissa: too few for IoUs and sums)
+        pred = [o.float() for o in pred]
+        loss, parts = yolo_loss(pred, t, model.anchors, cfg.img_size, loss_cfg, model.scales_xy)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        optimizer.step()
+        if ema is not None:
+            ema.update(model)
+        for key in sums:
+            sums[key] += parts[key]
+        bar.set_postfix(loss=f"{parts['total']:.3f}", lr=f"{lr:.2g}")
+    return sums
+
+
 def train(
     data: str | Path,
     config: TrainConfig | str = "quick",
@@ -537,7 +585,7 @@ def train(
     from leafkit.detect.anchors import kmeans_anchors
     from leafkit.detect.data import INPUT_OF, INPUTS, Augment, YoloDataset, input_wh, is_synthetic, read_data_yaml
     from leafkit.detect.infer import Detector, check_image, evaluate_dataset, load_checkpoint, save_checkpoint
-    from leafkit.detect.loss import LossConfig, yolo_loss
+    from leafkit.detect.loss import MSE_BOX_LOSS_VERSION, LossConfig
     from leafkit.detect.model import YOLOV3_ANCHORS, YOLOV3_TINY_ANCHORS, build_model, num_anchors
     from leafkit.fsutil import atomic_write, write_json
     from leafkit.progress import tqdm
@@ -628,6 +676,10 @@ def train(
         if moved:
             log(f"resuming {last_path} with another " + ", ".join(
                 f"{k} ({getattr(saved_cfg, k)!r} -> {getattr(cfg, k)!r})" for k in moved))
+        if cfg.box_loss == "mse" and state.get("mse_box_loss_version", 1) != MSE_BOX_LOSS_VERSION:
+            log(f"{last_path} was trained with an earlier form of the mse box loss (version "
+                f"{state.get('mse_box_loss_version', 1)}; now {MSE_BOX_LOSS_VERSION}, Darknet's gradients): its "
+                "epochs from here on train with the new one; --force starts the run over with it throughout")
         if state.get("data_fingerprint") not in (None, fingerprint):
             raise InvalidParameter(f"cannot resume {last_path}: it was trained on other data (its training images "
                                    f"and labels differ from those of {data}); name the data set it was trained on")
@@ -693,43 +745,26 @@ def train(
     detector = Detector(evaluated, cfg.img_size, conf_threshold=0.001, iou_threshold=cfg.nms_iou, device=device, names=names)
     n_batches = math.ceil(len(train_set) / cfg.batch_size)
     use_amp = amp_enabled(cfg.amp, device)
-    extra_base = {"config": cfg.to_dict(), "names": names, "synthetic": synthetic, "data_fingerprint": fingerprint}
+    extra_base = {"config": cfg.to_dict(), "names": names, "synthetic": synthetic, "data_fingerprint": fingerprint,
+                  "mse_box_loss_version": MSE_BOX_LOSS_VERSION}
     t0 = time.perf_counter()
     earlier_seconds = float(state.get("train_seconds", 0.0)) if state is not None else 0.0  # of the runs resumed
     log(f"training {cfg.name}: {cfg.arch} width {cfg.width} at {_size_text(cfg.img_size)} on {len(train_set)} images, "
         f"{cfg.epochs} epochs, device {device}")
-    with cuda_determinism(device), memory_hint(cfg, device, use_amp):
+    with cuda_determinism(device), memory_hint(cfg, device, use_amp, resumed=state is not None):
         for epoch in range(start_epoch, cfg.epochs):
             te = time.perf_counter()
             model.train()
             rng = np.random.default_rng([cfg.seed, epoch])
-            sums = {"total": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0}
             on_gpu = device.type == "cuda"
-            # on a GPU: batches prepared a step ahead in a thread, copied as uint8 from pinned memory
+            # on a GPU: batches prepared a step ahead in a thread, copied as uint8 from pinned memory;
+            # the thread stops with the epoch, also when a step raises (the traceback keeps the bar)
             batches = train_set.batches(cfg.batch_size, rng, shuffle=True, as_uint8=on_gpu)
-            bar = tqdm(data_mod.prefetch(batches) if on_gpu else batches, total=n_batches,
-                       desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
-            for it, (x, t, _) in enumerate(bar):
-                lr = cfg.lr_at(epoch + it / n_batches)
-                for g in optimizer.param_groups:
-                    g["lr"] = lr
-                if x.dtype == torch.uint8:  # the same floats as the CPU's x.float() / 255
-                    x = x.pin_memory().to(device, non_blocking=True).float().div_(255.0)
-                x = x.to(device).contiguous(memory_format=torch.channels_last)
-                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
-                    pred = model(x)
-                # the loss in float32 (bfloat16 keeps 8 bits of mantissa: too few for IoUs and sums)
-                pred = [o.float() for o in pred]
-                loss, parts = yolo_loss(pred, t, model.anchors, cfg.img_size, loss_cfg, model.scales_xy)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-                optimizer.step()
-                if ema is not None:
-                    ema.update(model)
-                for key in sums:
-                    sums[key] += parts[key]
-                bar.set_postfix(loss=f"{parts['total']:.3f}", lr=f"{lr:.2g}")
+            source = data_mod.prefetch(batches) if on_gpu else contextlib.nullcontext(batches)
+            with source as src:
+                bar = tqdm(src, total=n_batches, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress,
+                           leave=False)
+                sums = _train_epoch(bar, epoch, n_batches, cfg, optimizer, model, ema, device, use_amp, loss_cfg)
             row = {
                 "epoch": epoch + 1,
                 "lr": cfg.lr_at(epoch),

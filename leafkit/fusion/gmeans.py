@@ -166,7 +166,11 @@ def anderson_darling_pvalue(x) -> tuple[float, float]:
     # log Phi(z) and log(1 - Phi(z)) = log Phi(-z), by scipy.special.log_ndtr (what scipy.stats.norm uses)
     a2 = float(-n - np.sum((2 * i - 1) * (special.log_ndtr(z) + special.log_ndtr(-z[::-1]))) / n)
     a = a2 * (1.0 + 0.75 / n + 2.25 / n**2)
-    if a >= 0.6:
+    if a >= 153.0:
+        # the quadratic in the exponent turns at a = 153.5 and would climb back to p = 1 by a ~ 307
+        # (tens of thousands of points of a plainly bimodal cluster); its value here is ~1e-190
+        p = 0.0
+    elif a >= 0.6:
         p = np.exp(1.2937 - 5.709 * a + 0.0186 * a * a)
     elif a >= 0.34:
         p = np.exp(0.9177 - 4.279 * a - 1.38 * a * a)

@@ -113,7 +113,12 @@ def segment_errors(depth_leaf: np.ndarray, leaves: list[dict], estimates: list, 
         t = np.array([segs[i]["rolling_angle_deg"] for i in keep], dtype=float)
         matched = {}
         angles = np.asarray(est.angles_deg, dtype=float)
-        if pairing == "heaviest" and angles.size > len(keep) and np.size(est.weights) == angles.size:
+        if pairing == "heaviest" and np.size(est.weights) != angles.size:
+            from leafkit.errors import InvalidParameter
+
+            raise InvalidParameter(f"pairing='heaviest' needs one weight per angle: leaf {leaf['id']} has "
+                                   f"{np.size(est.weights)} weights for {angles.size} angles_deg")
+        if pairing == "heaviest" and angles.size > len(keep):
             angles = angles[np.sort(np.argsort(-np.asarray(est.weights), kind="stable")[:len(keep)])]
         if est.ok and angles.size and keep:
             am = match_angles(angles, t)
