@@ -10,14 +10,18 @@ from leafkit.io.pointclouds import read_point_cloud, read_reference_leaf, write_
 from leafkit.io.pointclouds import reference_leaves as list_reference_leaves
 
 
+def _cloud(seed: int, n: int):
+    """n random points, unit normals and colours in [0, 1]."""
+    rng = np.random.default_rng(seed)
+    P = rng.normal(0, 1, (n, 3))
+    N = rng.normal(0, 1, (n, 3))
+    return P, N / np.linalg.norm(N, axis=1, keepdims=True), rng.uniform(0, 1, (n, 3))
+
+
 @pytest.mark.parametrize("suffix", [".ply", ".pcd"])
 @pytest.mark.parametrize("binary", [True, False])
 def test_round_trip(tmp_path, suffix, binary):
-    rng = np.random.default_rng(0)
-    P = rng.normal(0, 1, (50, 3))
-    N = rng.normal(0, 1, (50, 3))
-    N /= np.linalg.norm(N, axis=1, keepdims=True)
-    C = rng.uniform(0, 1, (50, 3))
+    P, N, C = _cloud(0, 50)
     path = write_point_cloud(tmp_path / f"c{suffix}", P, N, C, binary=binary)
     pc = read_point_cloud(path)
     tol = 1e-6 if not binary else 1e-12
@@ -34,11 +38,7 @@ def test_written_files_read_by_open3d(tmp_path, suffix, binary):
     """What leafkit writes (its own PLY writer, open3d's for PCD) as open3d's own reader sees it:
     points, normals and colours, not only leafkit reading itself back."""
     o3d = pytest.importorskip("open3d")
-    rng = np.random.default_rng(1)
-    P = rng.normal(0, 1, (40, 3))
-    N = rng.normal(0, 1, (40, 3))
-    N /= np.linalg.norm(N, axis=1, keepdims=True)
-    C = rng.uniform(0, 1, (40, 3))
+    P, N, C = _cloud(1, 40)
     path = write_point_cloud(tmp_path / f"c{suffix}", P, N, C, binary=binary)
     pc = o3d.io.read_point_cloud(str(path))
     assert pc.has_normals() and pc.has_colors()
