@@ -223,3 +223,10 @@ def test_truth_box_field_rmse_within_four_degrees(tmp_path):
     assert m["synthetic"] is True and m["frames_failed_truth_boxes"] == 0
     assert m["n_segments_truth_boxes"] >= 20 and m["segment_recall_truth_boxes"] >= 0.9
     assert m["rmse_deg_truth_boxes"] <= 4.0
+    # the goal lets each part take the nearest of its leaf's angles; paired only with the k heaviest
+    # (what a user reading the main angles gets) the same frames give 12.78 deg (docs/evaluation.md):
+    # a floor of what is reached, not a goal
+    heavy = evaluate.synthetic_field_evaluation(root, n_frames=12, detector=False, progress=False, n_resamples=200,
+                                                pairing="heaviest").metrics
+    assert heavy["n_segments_truth_boxes"] == m["n_segments_truth_boxes"]
+    assert m["rmse_deg_truth_boxes"] < heavy["rmse_deg_truth_boxes"] <= 14.0
