@@ -144,9 +144,9 @@ def test_prefetch_keeps_the_order_raises_where_it_failed_and_stops_with_the_cons
     import threading
     import time
 
-    from leafkit.detect.data import prefetch
+    from leafkit.detect.data import Prefetch
 
-    assert list(prefetch(iter(range(50)), depth=3)) == list(range(50))
+    assert list(Prefetch(iter(range(50)), depth=3)) == list(range(50))
 
     def failing():
         yield 1
@@ -155,7 +155,7 @@ def test_prefetch_keeps_the_order_raises_where_it_failed_and_stops_with_the_cons
 
     got = []
     with pytest.raises(ValueError, match="bad image 3"):
-        for item in prefetch(failing()):
+        for item in Prefetch(failing()):
             got.append(item)
     assert got == [1, 2]
 
@@ -168,7 +168,7 @@ def test_prefetch_keeps_the_order_raises_where_it_failed_and_stops_with_the_cons
             yield i
             i += 1
 
-    it = prefetch(endless(), depth=2)
+    it = Prefetch(endless(), depth=2)
     assert [next(it) for _ in range(3)] == [0, 1, 2]
     it.close()  # what leaving training's `with` block does
     deadline = time.monotonic() + 5
@@ -183,7 +183,7 @@ def test_a_failing_step_inside_the_with_block_stops_the_producer_though_the_trac
     (a notebook keeps the last one): leaving the `with` block has stopped the thread all the same."""
     import threading
 
-    from leafkit.detect.data import prefetch
+    from leafkit.detect.data import Prefetch
     from leafkit.progress import tqdm
 
     def batches():
@@ -194,7 +194,7 @@ def test_a_failing_step_inside_the_with_block_stops_the_producer_though_the_trac
 
     kept = []
     try:
-        with prefetch(batches()) as src:
+        with Prefetch(batches()) as src:
             for i in tqdm(src, total=100, disable=False, leave=False):
                 if i == 2:
                     raise torch.OutOfMemoryError("CUDA out of memory")

@@ -443,10 +443,13 @@ def run_rig(args) -> int:
     color, depth = calib_io.read_camera(args.color), calib_io.read_camera(args.depth)
     T = np.eye(4) if args.identity else _rig_transform(args.transform)
     rig = CameraRig(color=color, depth=depth, T_depth_to_color=T)
+    from leafkit.fsutil import atomic_path
+
     src = "identity (aligned streams)" if args.identity else args.transform
-    calib_io.write_rig(args.out, rig, comment=f"leafkit calibrate rig: colour {args.color}, depth {args.depth}, "
-                                              f"T_depth_to_color {src}")
-    calib_io.read_rig(args.out)  # what fuse --rig will read: checked now
+    with atomic_path(args.out) as tmp:  # what fuse --rig will read, checked before it replaces --out
+        calib_io.write_rig(tmp, rig, comment=f"leafkit calibrate rig: colour {args.color}, depth {args.depth}, "
+                                             f"T_depth_to_color {src}")
+        calib_io.read_rig(tmp)
     if args.json:
         print_json({"out": str(args.out), "color": color.to_dict(), "depth": depth.to_dict(),
                     "T_depth_to_color": np.asarray(T).tolist()})

@@ -346,6 +346,22 @@ def class_names(meta: dict, where: str | Path = "data.yaml") -> list[str]:
     return names
 
 
+def yolo_to_pixels(boxes: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(N, 4) normalised YOLO boxes (cx, cy, w, h) -> xyxy pixels of a ``width`` x ``height`` image.
+
+    A box drawn past the border (centre inside, an edge outside) is the part inside the image,
+    as the detector's boxes are.
+    """
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    if not len(b):
+        return np.zeros((0, 4))
+    cx, cy, bw, bh = b[:, 0] * width, b[:, 1] * height, b[:, 2] * width, b[:, 3] * height
+    xyxy = np.stack((cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2), 1)
+    xyxy[:, 0::2] = xyxy[:, 0::2].clip(0, width)
+    xyxy[:, 1::2] = xyxy[:, 1::2].clip(0, height)
+    return xyxy
+
+
 def is_synthetic(meta: dict, where: str | Path = "data.yaml") -> bool:
     """``synthetic`` of a ``data.yaml`` (false when absent); FileFormatError unless true or false."""
     value = meta.get("synthetic", False)
@@ -410,11 +426,11 @@ class YoloDataset:
         self.images_dir, self.labels_dir = split_dirs(self.root, split)
         # sub-folders are read too (their labels sit at the same place under labels/); hidden entries are
         # left out: "._NAME.jpg" is the macOS metadata of NAME.jpg in an unpacked archive
-        files = sorted(
-            p for p in self.images_dir.rglob("*")
-            if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()
-            and not any(part.startswith(".") for part in p.relative_to(self.images_dir).parts)
-        )
+        entries = [p for p in self.images_dir.rglob("*")
+                   if not any(part.startswith(".") for part in p.relative_to(self.images_dir).parts)]
+        files = sorted(p for p in entries if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+        # photos OpenCV cannot read (a phone's HEIC, a camera's raw files): named below, not left out silently
+        unread = sorted(p.name for p in entries if p.suffix.lower() in UNREADABLE_PHOTO_SUFFIXES)
         if limit is not None:
             files = files[: int(limit)]
         if not files:
@@ -449,7 +465,6 @@ class YoloDataset:
                               f"{self.labels_dir} pair with no image, so their boxes are not used (e.g. "
                               f"{self.unpaired[0].name}; the label of an image NAME.jpg is NAME.txt)",
                               UserWarning, stacklevel=2)
-        unread = sorted(p.name for p in self.images_dir.rglob("*") if p.suffix.lower() in UNREADABLE_PHOTO_SUFFIXES)
         if unread:
             warnings.warn(f"dataset {self.root}, split {split}: {len(unread)} image(s) left out (e.g. {unread[0]}): "
                           f"OpenCV cannot read {', '.join(sorted({Path(n).suffix.lower() for n in unread}))} files; "
@@ -515,16 +530,7 @@ class YoloDataset:
         if self._shapes[i] is None:
             self._letterboxed(i)
         h, w = self._shapes[i]
-        b = self._labels[i][1]
-        if not len(b):
-            return np.zeros((0, 4))
-        cx, cy, bw, bh = b[:, 0] * w, b[:, 1] * h, b[:, 2] * w, b[:, 3] * h
-        # a box drawn past the border (centre inside, an edge outside) is the part inside the image,
-        # as the detector's boxes are
-        xyxy = np.stack((cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2), 1)
-        xyxy[:, 0::2] = xyxy[:, 0::2].clip(0, w)
-        xyxy[:, 1::2] = xyxy[:, 1::2].clip(0, h)
-        return xyxy
+        return yolo_to_pixels(self._labels[i][1], w, h)
 
     def all_box_sizes(self) -> np.ndarray:
         """(N, 2) widths and heights of every training box in letterboxed input pixels (for anchors)."""
@@ -565,8 +571,8 @@ class YoloDataset:
 
         ``targets`` rows are ``[index in batch, class, cx, cy, w, h]`` normalised by the input's
         width and height, the format :func:`leafkit.detect.loss.yolo_loss` takes.  ``as_uint8``:
-        the images as uint8 0..255 instead (a quarter of the bytes to copy to a GPU, where
-        ``x.float() / 255`` gives the same floats).
+        the images as uint8 0..255 instead (a quarter of the bytes to copy to a GPU, which
+        divides them by 255 there).
         """
         import torch
 
@@ -587,11 +593,6 @@ class YoloDataset:
                 x = x.float().div_(255.0)
             t = torch.from_numpy(np.concatenate(rows)).float() if rows else torch.zeros(0, 6)
             yield x, t, idx
-
-
-def prefetch(items: Iterator, depth: int = 2) -> Prefetch:
-    """``items``, produced ``depth`` ahead in a background thread, in the same order (:class:`Prefetch`)."""
-    return Prefetch(items, depth)
 
 
 class Prefetch:

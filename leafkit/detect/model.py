@@ -355,7 +355,7 @@ class YOLO(nn.Module):
                     act = sec.get("activation", "linear")
                     if act == "leaky":
                         # in place: the batch norm's output is read by nothing else, and the backward pass
-                        # needs only the activation's output (its sign); a third less memory kept for it
+                        # needs only the activation's output (its sign); a fifth less memory kept for backward (docs/detection.md)
                         mods["act"] = nn.LeakyReLU(0.1, inplace=True)
                     elif act == "relu":
                         mods["act"] = nn.ReLU()

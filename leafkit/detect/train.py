@@ -443,8 +443,7 @@ _OUT_OF_MEMORY_WORDS = ("can't allocate memory", "ALLOC_FAILED", "out of memory"
 def _is_out_of_memory(exc: BaseException) -> bool:
     import torch
 
-    oom = getattr(torch, "OutOfMemoryError", None) or getattr(torch.cuda, "OutOfMemoryError", ())
-    return isinstance(exc, oom) or (isinstance(exc, RuntimeError) and any(w in str(exc) for w in _OUT_OF_MEMORY_WORDS))
+    return isinstance(exc, torch.OutOfMemoryError) or (isinstance(exc, RuntimeError) and any(w in str(exc) for w in _OUT_OF_MEMORY_WORDS))
 
 
 @contextlib.contextmanager
@@ -504,29 +503,34 @@ def held_out_loss(model, test_set, cfg: TrainConfig, loss_cfg, device, amp: bool
     which falls with the training loss until the network starts to memorise, then turns back up."""
     import torch
 
-    from leafkit.detect.loss import yolo_loss
-
     was_training = model.training
     model.eval()
     total, n = 0.0, 0
     with torch.no_grad():
         for x, t, _ in test_set.batches(cfg.batch_size):
-            x = x.to(device).contiguous(memory_format=torch.channels_last)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
-                pred = model(x)
-            _, parts = yolo_loss([o.float() for o in pred], t, model.anchors, cfg.img_size, loss_cfg, model.scales_xy)
-            total += parts["total"]
+            total += _forward_loss(model, x, t, cfg, loss_cfg, device, amp)[1]["total"]
             n += 1
     model.train(was_training)
     return total / n if n else float("nan")
+
+
+def _forward_loss(model, x, t, cfg: TrainConfig, loss_cfg, device, amp: bool):
+    """The network on a batch (bfloat16 autocast when ``amp``) and its loss in float32 (bfloat16 keeps
+    8 bits of mantissa: too few for IoUs and sums): ``(loss, parts)`` of :func:`yolo_loss`."""
+    import torch
+
+    from leafkit.detect.loss import yolo_loss
+
+    x = x.to(device).contiguous(memory_format=torch.channels_last)
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
+        pred = model(x)
+    return yolo_loss([o.float() for o in pred], t, model.anchors, cfg.img_size, loss_cfg, model.scales_xy)
 
 
 def _train_epoch(bar, epoch: int, n_batches: int, cfg: TrainConfig, optimizer, model, ema, device, use_amp: bool,
                  loss_cfg) -> dict[str, float]:
     """One epoch's optimiser steps over the batches of ``bar``; the sums of the loss parts."""
     import torch
-
-    from leafkit.detect.loss import yolo_loss
 
     sums = {"total": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0}
     for it, (x, t, _) in enumerate(bar):
@@ -538,12 +542,7 @@ def _train_epoch(bar, epoch: int, n_batches: int, cfg: TrainConfig, optimizer, m
             # multiplication by its reciprocal, one bit off the CPU's x.float() / 255 for half the bytes
             x = x.pin_memory().to(device, non_blocking=True).float()
             x = x.div_(torch.tensor(255.0, device=device))
-        x = x.to(device).contiguous(memory_format=torch.channels_last)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
-            pred = model(x)
-        # the loss in float32 (bfloat16 keeps 8 bits of mantissa: too few for IoUs and sums)
-        pred = [o.float() for o in pred]
-        loss, parts = yolo_loss(pred, t, model.anchors, cfg.img_size, loss_cfg, model.scales_xy)
+        loss, parts = _forward_loss(model, x, t, cfg, loss_cfg, device, use_amp)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -751,16 +750,17 @@ def train(
     earlier_seconds = float(state.get("train_seconds", 0.0)) if state is not None else 0.0  # of the runs resumed
     log(f"training {cfg.name}: {cfg.arch} width {cfg.width} at {_size_text(cfg.img_size)} on {len(train_set)} images, "
         f"{cfg.epochs} epochs, device {device}")
+    on_gpu = device.type == "cuda"
+    final = None  # the last epoch's evaluation, when this session trains it
     with cuda_determinism(device), memory_hint(cfg, device, use_amp, resumed=state is not None):
         for epoch in range(start_epoch, cfg.epochs):
             te = time.perf_counter()
             model.train()
             rng = np.random.default_rng([cfg.seed, epoch])
-            on_gpu = device.type == "cuda"
             # on a GPU: batches prepared a step ahead in a thread, copied as uint8 from pinned memory;
             # the thread stops with the epoch, also when a step raises (the traceback keeps the bar)
             batches = train_set.batches(cfg.batch_size, rng, shuffle=True, as_uint8=on_gpu)
-            source = data_mod.prefetch(batches) if on_gpu else contextlib.nullcontext(batches)
+            source = data_mod.Prefetch(batches) if on_gpu else contextlib.nullcontext(batches)
             with source as src:
                 bar = tqdm(src, total=n_batches, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress,
                            leave=False)
@@ -783,6 +783,8 @@ def train(
                 row.update(test_ap50=m.ap50, test_precision=m.precision, test_recall=m.recall,
                            test_loss=held_out_loss(evaluated, test_set, cfg, loss_cfg, device, use_amp))
                 log(f"epoch {epoch + 1}: loss {row['train_loss']:.3f}, test AP@0.5 {m.ap50:.3f}")
+                if last:
+                    final = m
             else:
                 log(f"epoch {epoch + 1}: loss {row['train_loss']:.3f}")
             row["seconds"] = time.perf_counter() - te
@@ -795,11 +797,11 @@ def train(
                             "curves": rows, "torch_rng": torch.get_rng_state(),
                             "train_seconds": earlier_seconds + time.perf_counter() - t0}
             if ema is not None:
-                resume_state.update(ema_state_dict={k: v.detach().cpu() for k, v in ema.model.state_dict().items()},
-                                    ema_updates=ema.updates)
+                resume_state.update(ema_state_dict=_cpu_state(ema.model.state_dict()), ema_updates=ema.updates)
             save_checkpoint(last_path, model, resume_state)
         seconds = earlier_seconds + time.perf_counter() - t0  # every session of the run, resumed ones too
-        final = evaluate_dataset(detector, test_set, score_threshold=cfg.score_threshold)
+        if final is None:  # nothing left to train (a finished run resumed): its model is evaluated again
+            final = evaluate_dataset(detector, test_set, score_threshold=cfg.score_threshold)
     metrics = {
         **final.as_dict(),
         "synthetic": synthetic,

@@ -370,20 +370,13 @@ def label_boxes(root: str | PathLike, split: str, name: str, size: tuple[int, in
     them (:func:`leafkit.detect.data.read_labels`: class 0 only, the target leaf).  A missing file in an
     existing labels folder is a frame without boxes (the YOLO convention); no labels folder at all is
     DataNotFound."""
-    from leafkit.detect.data import read_labels
+    from leafkit.detect.data import read_labels, yolo_to_pixels
 
     folder = Path(root) / "labels" / split
     if not folder.is_dir():
         raise DataNotFound(f"boxes from labels: dataset {root} has no labels folder {folder}")
-    path = folder / f"{name}.txt"
-    _, b = read_labels(path, n_classes=1)
-    if not len(b):
-        return np.zeros((0, 4))
-    w, h = size
-    xyxy = np.stack((b[:, 0] - b[:, 2] / 2, b[:, 1] - b[:, 3] / 2, b[:, 0] + b[:, 2] / 2, b[:, 1] + b[:, 3] / 2), 1)
-    xyxy[:, 0::2] = (xyxy[:, 0::2] * w).clip(0, w)  # a box drawn past the border is the part inside
-    xyxy[:, 1::2] = (xyxy[:, 1::2] * h).clip(0, h)
-    return xyxy
+    _, b = read_labels(folder / f"{name}.txt", n_classes=1)
+    return yolo_to_pixels(b, *size)
 
 
 def frame_times(root: str | PathLike) -> dict[str, float]:
