@@ -131,20 +131,30 @@ def test_realsense_db3_extracts_bit_exact(db3, tmp_path):
     assert lines[0] == "name,t_color_ns,t_depth_ns,dt_ms" and len(lines) == N_FRAMES + 1
 
 
-def _ros1_bag(path, jitter_ms=(0.0, 3.0, -4.0, 1.0)):
-    """A realsense2_camera-style ROS 1 bag: raw rgb8 and 16UC1 images, camera_info, /tf_static."""
-    from rosbags.rosbag1 import Writer
+def _ros1_bag(path, jitter_ms=(0.0, 3.0, -4.0, 1.0), ros=1):
+    """A realsense2_camera-style ROS 1 bag (``ros=2``: a ROS 2 bag folder): raw rgb8 and 16UC1 images,
+    camera_info, /tf_static."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    ts = get_typestore(Stores.ROS1_NOETIC)
-    # tf2_msgs is not in rosbags' noetic store; a bag carries its definition (the reader registers it from there)
-    ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    if ros == 1:
+        from rosbags.rosbag1 import Writer
+
+        ts = get_typestore(Stores.ROS1_NOETIC)
+        # tf2_msgs is not in rosbags' noetic store; a bag carries its definition (the reader registers it from there)
+        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+        serialize, writer = ts.serialize_ros1, Writer(path)
+    else:
+        from rosbags.rosbag2 import Writer
+
+        ts = get_typestore(Stores.ROS2_HUMBLE)
+        serialize, writer = ts.serialize_cdr, Writer(path, version=8)
     T = ts.types
     Time = T["builtin_interfaces/msg/Time"]
     Header = T["std_msgs/msg/Header"]
 
     def header(ns, frame):
-        return Header(seq=0, stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id=frame)
+        stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
+        return Header(seq=0, stamp=stamp, frame_id=frame) if ros == 1 else Header(stamp=stamp, frame_id=frame)
 
     def info(ns, frame, k, d):
         fx, fy, cx, cy = k
@@ -154,10 +164,9 @@ def _ros1_bag(path, jitter_ms=(0.0, 3.0, -4.0, 1.0)):
             height=H,
             width=W,
             distortion_model="plumb_bob",
-            D=np.array(d, float),
-            K=Kf,
-            R=np.eye(3).ravel(),
-            P=np.zeros(12),
+            # ROS 2 spells the matrices in lower case
+            **{(k if ros == 1 else k.lower()): v for k, v in
+               {"D": np.array(d, float), "K": Kf, "R": np.eye(3).ravel(), "P": np.zeros(12)}.items()},
             binning_x=0,
             binning_y=0,
             roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
@@ -180,7 +189,7 @@ def _ros1_bag(path, jitter_ms=(0.0, 3.0, -4.0, 1.0)):
     # camera_link -> optical frames (child pose in parent): depth at the origin, colour 15 mm away, rotated
     R_link_color = R_DC.T  # pose of colour in the depth frame is the inverse of depth->colour
     t_link_color = -R_DC.T @ T_DC
-    with Writer(path) as w:
+    with writer as w:
         c_img = w.add_connection("/camera/color/image_raw", "sensor_msgs/msg/Image", typestore=ts)
         c_dep = w.add_connection("/camera/depth/image_rect_raw", "sensor_msgs/msg/Image", typestore=ts)
         c_ci = w.add_connection("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts)
@@ -192,7 +201,7 @@ def _ros1_bag(path, jitter_ms=(0.0, 3.0, -4.0, 1.0)):
                 tf("camera_link", "camera_color_optical_frame", R_link_color, t_link_color),
             ]
         )
-        w.write(c_tf, 1, ts.serialize_ros1(msg, "tf2_msgs/msg/TFMessage"))
+        w.write(c_tf, 1, serialize(msg, "tf2_msgs/msg/TFMessage"))
         t0 = 10**9
         for i, jit in enumerate(jitter_ms):
             ns = t0 + i * 33_333_333
@@ -219,19 +228,19 @@ def _ros1_bag(path, jitter_ms=(0.0, 3.0, -4.0, 1.0)):
                 step=3 * W,
                 data=np.frombuffer(c.tobytes(), np.uint8),
             )
-            w.write(c_dep, ns, ts.serialize_ros1(dm, "sensor_msgs/msg/Image"))
-            w.write(c_img, cns, ts.serialize_ros1(cm, "sensor_msgs/msg/Image"))
+            w.write(c_dep, ns, serialize(dm, "sensor_msgs/msg/Image"))
+            w.write(c_img, cns, serialize(cm, "sensor_msgs/msg/Image"))
             w.write(
                 c_ci,
                 cns,
-                ts.serialize_ros1(
+                serialize(
                     info(cns, "camera_color_optical_frame", COLOR_K, COLOR_D), "sensor_msgs/msg/CameraInfo"
                 ),
             )
             w.write(
                 c_di,
                 ns,
-                ts.serialize_ros1(
+                serialize(
                     info(ns, "camera_depth_optical_frame", DEPTH_K, [0.0] * 5), "sensor_msgs/msg/CameraInfo"
                 ),
             )
@@ -246,7 +255,7 @@ def _ros1_bag(path, jitter_ms=(0.0, 3.0, -4.0, 1.0)):
             step=3 * W,
             data=np.zeros(3 * W * H, np.uint8),
         )
-        w.write(c_img, extra, ts.serialize_ros1(cm, "sensor_msgs/msg/Image"))
+        w.write(c_img, extra, serialize(cm, "sensor_msgs/msg/Image"))
     return depths, colors
 
 
@@ -266,6 +275,29 @@ def test_ros1_bag_pairs_by_timestamp_and_extracts_bit_exact(tmp_path):
     for rec_frame, d, c in zip(layout.iter_frames(out, "train"), depths, colors, strict=True):
         np.testing.assert_array_equal(rec_frame.depth_mm, d)
         np.testing.assert_array_equal(rec_frame.rgb, c)
+
+
+def test_ros2_bag_folder_pairs_and_extracts_bit_exact(tmp_path):
+    """A ROS 2 bag folder (metadata.yaml and its .db3) reads as the ROS 1 bag does; its .db3 alone
+    is the same SQLite layout as RealSense's and is read as one, labelled as what it is."""
+    path = tmp_path / "row_bag"
+    depths, colors = _ros1_bag(path, ros=2)
+    rec = open_recording(path)
+    assert rec.format == "ros2-bag"
+    assert rec.depth_stream.topic == "/camera/depth/image_rect_raw" and rec.color_stream.count == N_FRAMES + 1
+    assert [(p[0], p[1]) for p in rec.pairs(max_dt=0.02)] == [(i, i) for i in range(N_FRAMES)]
+    assert [p[0] for p in rec.pairs(max_dt=0.0035)] == [0, 1, 3]
+    np.testing.assert_allclose(rec.T_depth_to_color[:3, :3], R_DC, atol=1e-9)
+    np.testing.assert_allclose(rec.T_depth_to_color[:3, 3], T_DC, atol=1e-9)
+    np.testing.assert_allclose(rec.color_stream.camera.dist, COLOR_D, rtol=1e-12)
+    out = tmp_path / "ext"
+    extract(path, out, split="train", progress=False)
+    for rec_frame, d, c in zip(layout.iter_frames(out, "train"), depths, colors, strict=True):
+        np.testing.assert_array_equal(rec_frame.depth_mm, d)
+        np.testing.assert_array_equal(rec_frame.rgb, c)
+    (inner,) = path.glob("*.db3")
+    info = recording_info(inner)
+    assert info["format"] == "ros2-db3" and info["pairs"] == N_FRAMES
 
 
 def test_bad_recordings_name_the_file(tmp_path):

@@ -44,6 +44,7 @@ import numpy as np
 from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, number
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
+_SQLITE_FORMATS = ("realsense-db3", "ros2-db3")  # read by SQL directly
 _BAG1_MAGIC = b"#ROSBAG V2.0"
 _IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 _DEPTH_ENCODINGS = ("16uc1", "mono16", "z16", "32fc1")
@@ -159,7 +160,9 @@ class _Source:
                     f"recording {path}: the file is empty; expected a RealSense .db3 (SQLite) or a ROS 1 .bag"
                 )
             if head.startswith(_SQLITE_MAGIC):
-                self.format = "realsense-db3"
+                # a ROS 2 bag's own .db3, given without its folder, has the same SQLite layout and is read
+                # alike; it is labelled as what it is
+                self.format = "ros2-db3" if (path.parent / "metadata.yaml").is_file() else "realsense-db3"
                 self.typestore = get_typestore(Stores.ROS2_HUMBLE)
             elif head.startswith(_BAG1_MAGIC[:8]):
                 self.format = "ros1-bag"
@@ -178,7 +181,7 @@ class _Source:
         return Path(self.path).resolve().as_uri() + "?mode=ro"
 
     def _topics(self) -> dict[str, str]:
-        if self.format == "realsense-db3":
+        if self.format in _SQLITE_FORMATS:
             try:
                 con = sqlite3.connect(self._sqlite_uri(), uri=True)
                 rows = con.execute("SELECT name, type FROM topics").fetchall()
@@ -227,7 +230,7 @@ class _Source:
         topics = set(topics)
         if not topics:
             return
-        if self.format == "realsense-db3":
+        if self.format in _SQLITE_FORMATS:
             con = sqlite3.connect(self._sqlite_uri(), uri=True)
             try:
                 ids = {i: n for i, n in con.execute("SELECT id, name FROM topics") if n in topics}
@@ -261,7 +264,7 @@ class _Source:
         return rows[nth][0]
 
     def _rows_at(self, topic: str, log_ns: int) -> list[tuple[bytes]]:
-        if self.format == "realsense-db3":
+        if self.format in _SQLITE_FORMATS:
             con = sqlite3.connect(self._sqlite_uri(), uri=True)
             try:
                 rows = con.execute(
