@@ -132,3 +132,26 @@ def test_box_utilities_refuse_bad_input_in_one_line():
     assert nms(good, scores, 0.1).tolist() == [0]
     assert nms(good, scores, 0.2).tolist() == [0, 1]
     assert clip_boxes(good, 12, 12).max().item() == 12.0
+
+
+@pytest.mark.parametrize("box", [(600, 2, 639, 40), (0, 0, 30, 30), (300, 460, 330, 479), (-20, -20, 10, 10)])
+def test_overlay_score_label_is_drawn_whole_at_the_image_edges(box):
+    """A box at an edge or corner gets its whole 'leaf 0.72' label inside the image: the label's
+    pixels span as many rows and (but for where the box's own lines cross it) columns as the label of
+    the same box drawn in the middle of the frame."""
+    from leafkit.detect.infer import draw_detections
+
+    black = np.zeros((480, 640, 3), np.uint8)
+    b = np.array([box], float)
+    w, h = b[0, 2] - b[0, 0], b[0, 3] - b[0, 1]
+    centre = np.array([[300, 200, 300 + w, 200 + h]], float)
+
+    def label_extent(boxes):
+        changed = np.any(draw_detections(black, boxes, np.array([0.72])) != draw_detections(black, boxes), axis=2)
+        rows, cols = np.flatnonzero(changed.any(axis=1)), np.flatnonzero(changed.any(axis=0))
+        return rows[-1] - rows[0] + 1, cols[-1] - cols[0] + 1
+
+    full_h, full_w = label_extent(centre)
+    assert full_h >= 8 and full_w >= 50  # the label is there at all
+    got_h, got_w = label_extent(b)
+    assert got_h == full_h and abs(got_w - full_w) <= 2

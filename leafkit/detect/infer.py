@@ -463,6 +463,11 @@ def draw_detections(
         p1, p2 = (int(round(b[0])), int(round(b[1]))), (int(round(b[2])), int(round(b[3])))
         cv2.rectangle(out, p1, p2, color, thick + 1)
         if scores is not None:
-            cv2.putText(out, f"leaf {float(scores[k]):.2f}", (p1[0], max(p1[1] - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX,
-                        0.4 * thick, color, thick, cv2.LINE_AA)
+            text, font, size = f"leaf {float(scores[k]):.2f}", cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick
+            (tw, th), base = cv2.getTextSize(text, font, size, thick)
+            # above the box; inside its top edge where the image ends above it; never past either side
+            y = p1[1] - 4 if p1[1] - 4 - th >= 0 else p1[1] + th + 4
+            y = min(max(y, th), out.shape[0] - 1 - base)
+            x = min(max(p1[0], 0), max(out.shape[1] - tw - 1, 0))
+            cv2.putText(out, text, (x, y), font, size, color, thick, cv2.LINE_AA)
     return out
