@@ -184,6 +184,8 @@ def _nmea(body: str) -> bytes:
     "GPGGA,123519,4807.038,N,01131.000,E,q,08,0.9,545.4,M,46.9,M,,",  # quality not a number
     "GPGGA,123519,4807.038,X,01131.000,E,1,08,0.9,545.4,M,46.9,M,,",  # no N or S
     "GPGGA,123519,4899.999,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,",  # 99 minutes
+    # proprietary sentences cut short: pynmea2 indexes their fields without checking the count
+    "PUBX", "PASH", "PSXN", "PTNL", "PVTX",
 ])
 def test_checksum_valid_sentences_with_bad_fields_are_counted_and_skipped(body):
     g = GpsReader("loop://")

@@ -120,7 +120,8 @@ class GpsReader:
 
         try:
             msg = pynmea2.parse(line.decode("ascii", errors="strict").strip(), check=True)
-        except (pynmea2.ParseError, UnicodeDecodeError, ValueError, AttributeError):
+        except (pynmea2.ParseError, UnicodeDecodeError, ValueError, AttributeError, IndexError, KeyError, TypeError):
+            # pynmea2 indexes the fields of proprietary sentences ($PUBX, $PASH...) without checking their count
             self.bad_sentences += 1
             return None
         kind = getattr(msg, "sentence_type", "")
