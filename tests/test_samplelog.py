@@ -116,3 +116,36 @@ def test_bad_files(tmp_path):
         SampleLog(junk)
     with pytest.raises(DataNotFound, match="missing.sqlite"):
         SampleLog(tmp_path / "missing.sqlite", create=False)
+
+
+def _log_of(path, n):
+    log = SampleLog(path)
+    run = log.open_run("sim://", 1, 20, synthetic=True)["id"]
+    for hole in range(1, n + 1):
+        log.confirm(log.intent(run, hole, OK, leaf_angle_deg=30.0 + hole))
+    log.close()
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("create", [False, True])
+def test_a_damaged_copy_is_refused_not_read_short(tmp_path, create):
+    """A copy cut short by one byte opens, and SQLite's quick_check passes, but the samples indexed in
+    the lost page drop out of every query. It is refused (also for writing) and the file is left as it is."""
+    good = _log_of(tmp_path / "good.sqlite", 15)
+    cut = tmp_path / "cut.sqlite"
+    cut.write_bytes(good[:-1])
+    with pytest.raises(FileFormatError, match="cut short"):
+        SampleLog(cut, create=create)
+    assert cut.read_bytes() == good[:-1]
+    # a page overwritten in place (the same size): SQLite's integrity check names what is wrong
+    page = int.from_bytes(good[16:18], "big")
+    bad = bytearray(good)
+    bad[-page + 8:-page + 40] = b"\xff" * 32  # the last page's cell pointers
+    garbled = tmp_path / "garbled.sqlite"
+    garbled.write_bytes(bytes(bad))
+    with pytest.raises(FileFormatError, match="garbled.sqlite"):
+        SampleLog(garbled, create=create)
+    assert garbled.read_bytes() == bytes(bad)
+    # the original reads whole
+    with SampleLog(tmp_path / "good.sqlite", create=False) as log:
+        assert len(log.export_rows()) == 15

@@ -210,6 +210,7 @@ class SampleLog:
         if version != SCHEMA_VERSION:
             found = "no schema" if row is None else f"schema {row[0]!r}"
             raise FileFormatError(f"sample log {self.path} has {found}, expected {SCHEMA_VERSION}")
+        self._check_intact()
         if create:
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.executescript(_SCHEMA)
@@ -217,6 +218,39 @@ class SampleLog:
             if "target" not in cols:  # a log written before targets were named: the column is added, nothing else
                 self.db.execute("ALTER TABLE samples ADD COLUMN target TEXT")
             self._checkpoint("PASSIVE")
+
+    def _check_intact(self) -> None:
+        """Refuse a damaged log before anything is read from it or written into it.
+
+        A copy cut short by even one byte (an interrupted transfer) still opens, and SQLite's
+        ``quick_check`` passes, but a sample whose index entry was in the lost page is left out of
+        every query: the label sheet would silently miss it.  The file's size is checked against the
+        page count in its header (valid when the header's two change counters agree), and
+        ``PRAGMA integrity_check`` (milliseconds for a season's log) catches the rest.
+        """
+        if str(self.path) != ":memory:":
+            try:
+                size = self.path.stat().st_size
+                with open(self.path, "rb") as fh:
+                    head = fh.read(100)
+            except OSError as exc:
+                raise FileFormatError(f"sample log {self.path} cannot be read: {exc.strerror or exc}") from None
+            if len(head) == 100 and head.startswith(b"SQLite format 3\x00"):
+                page = int.from_bytes(head[16:18], "big")
+                page = 65536 if page == 1 else page
+                pages = int.from_bytes(head[28:32], "big")
+                if head[24:28] == head[92:96] and pages and size < page * pages:
+                    raise FileFormatError(
+                        f"sample log {self.path} is cut short: {size} bytes where its header says {page * pages} "
+                        "(an interrupted copy?); copy it again from the original, which is not changed"
+                    )
+        problems = [r[0] for r in self.db.execute("PRAGMA integrity_check(3)")]
+        if problems != ["ok"]:
+            raise FileFormatError(
+                f"sample log {self.path} is damaged ({'; '.join(problems)}); nothing was read from it or "
+                "written into it. Copy it again from the original, or recover what SQLite can with "
+                "`sqlite3 LOG .recover`"
+            )
 
     def _checkpoint(self, mode: str = "PASSIVE") -> None:
         """Copy the write-ahead log into the main file, so that the .sqlite file alone holds every
