@@ -42,6 +42,10 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         path = Path(os.path.realpath(path))
     if path.is_dir():
         raise OutputError(f"cannot write {path}: it is a folder (name a file inside it)")
+    if path.exists() and not path.is_file():
+        # the rename below would replace the node itself (as root, /dev/null or /dev/full become files)
+        raise OutputError(f"cannot write {path}: it is not a regular file (a device, FIFO or socket); leafkit "
+                          "writes a temporary file and renames it, so name a file")
     make_dir(path.parent)
     try:  # the stem is shortened so that the temporary name stays within NAME_MAX when path's does
         fd, tmp = tempfile.mkstemp(prefix=f".{path.stem[:64]}.", suffix=f".tmp{path.suffix[:32]}",

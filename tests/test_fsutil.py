@@ -179,3 +179,34 @@ def test_replace_entries_rolls_back_on_an_interrupt(tmp_path, monkeypatch):
         replace_entries(src, dst, ["a", "b"])
     assert sorted(p.name for p in dst.iterdir()) == ["a", "b"]
     assert (dst / "a").read_text() == "old a" and (dst / "b").read_text() == "old b"
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs on this platform")
+def test_a_fifo_or_device_is_refused_not_replaced(tmp_path):
+    """Renaming a temporary file over a FIFO or a device node would replace the node itself (as root,
+    `--csv /dev/full` turned /dev/full into a file)."""
+    import stat
+
+    from leafkit.cli import main
+    from leafkit.errors import OutputError
+
+    fifo = tmp_path / "labels.csv"
+    os.mkfifo(fifo)
+    with pytest.raises(OutputError, match="not a regular file"):
+        write_json(fifo, {"a": 1})
+    via_link = tmp_path / "link.json"
+    via_link.symlink_to(fifo)
+    with pytest.raises(OutputError, match="not a regular file"):
+        with atomic_path(via_link):
+            pass
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and via_link.is_symlink()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["labels.csv", "link.json"]  # no temporary left
+    # the same through a command: one line, exit 2
+    log = tmp_path / "log.sqlite"
+    assert main(["device", "run", "--port", "sim://", "--log", str(log), "--samples", "1", "--json"]) == 0
+    assert main(["samples", "export", "--log", str(log), "--csv", str(fifo)]) == 2
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    if os.path.exists("/dev/null"):
+        with pytest.raises(OutputError, match="not a regular file"):
+            write_json("/dev/null", {})
+        assert stat.S_ISCHR(os.stat("/dev/null").st_mode)
