@@ -431,10 +431,12 @@ def test_damaged_db3_and_bad_depth_unit(tmp_path, capsys):
         open_recording(broken)
     assert _cli(["recording", "info", str(broken)]) == 2
     assert "Traceback" not in capsys.readouterr().err
-    for bad in ("abc", "0", "nan"):
+    # 1e300 / 1e-300 m would write every depth pixel as 65535 / 0 mm: outside a data set's own range
+    for bad in ("abc", "0", "nan", "1e300", "1e-300", "0.02"):
         with pytest.raises(FileFormatError, match="Depth_Units"):
             open_recording(_db3(tmp_path / f"unit-{bad}.db3", depth_units=bad))
-    assert open_recording(_db3(tmp_path / "unit-ok.db3", depth_units="0.0001")).depth_unit_m == pytest.approx(1e-4)
+    for ok in ("0.0001", "0.001", "1e-6", "0.01"):  # the ends of the range are allowed
+        assert open_recording(_db3(tmp_path / f"unit-ok{ok}.db3", depth_units=ok)).depth_unit_m == pytest.approx(float(ok))
 
 
 # ----------------------------------------------------------------------------- swapping outputs in

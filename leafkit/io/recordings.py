@@ -729,6 +729,8 @@ def open_recording(path: str | PathLike) -> Recording:
         if s.camera is not None:
             s.camera_info_topic = best
 
+    from leafkit.io.dataset import DEPTH_UNITS_RANGE_M
+
     unit = 0.001
     for t, v in strings.items():
         if t.endswith("Depth_Units/value"):
@@ -737,9 +739,11 @@ def open_recording(path: str | PathLike) -> Recording:
                 unit = float(v)
             except ValueError:
                 unit = float("nan")
-            if not np.isfinite(unit) or unit <= 0:
+            lo, hi = DEPTH_UNITS_RANGE_M  # the range a data set's own depth_units_m may take
+            if not (np.isfinite(unit) and lo <= unit <= hi):
                 raise FileFormatError(
-                    f"recording {path}: {t} holds {v!r}, expected the depth unit as a positive number of metres"
+                    f"recording {path}: {t} holds {v!r}, expected the depth unit in metres, {lo:g} to {hi:g} "
+                    "(RealSense cameras record 0.0001 or 0.001)"
                 )
     rec = Recording(
         path, src.format, sorted(streams.values(), key=lambda s: s.topic), unit, _src=src, _stamps=stamps, _logs=logs
