@@ -86,6 +86,24 @@ def test_too_few_neighbours_give_nan_and_auto_radius():
     assert 0.002 < r < 0.004  # 20 neighbours on a 1 mm lattice: about 2.5 mm
 
 
+def test_points_on_a_line_have_no_normal_but_a_thin_strip_has():
+    """On a line every direction across it is a least-squares normal (two zero eigenvalues): NaN, not
+    whichever direction rounding picks; a strip only 0.2 mm wide still has its plane's normal."""
+    rng = np.random.default_rng(5)
+    for d in ([1, 0, 0], [1, 0.3, 0.2], [0.3, 1, 0.5]):
+        d = np.array(d, float) / np.linalg.norm(d)
+        line = np.array([0.02, -0.01, 0.5]) + np.linspace(0, 0.1, 500)[:, None] * d
+        assert np.isnan(estimate_normals(line, 0.01)).all()
+        assert np.isnan(estimate_normals_window(line.reshape(20, 25, 3), np.ones((20, 25), bool), 5)).all()
+    n_true = np.array([0.0, -0.6, -0.8])
+    along = np.array([1.0, 0.0, 0.0])
+    across = np.cross(n_true, along)
+    s, t = rng.uniform(-0.02, 0.02, 400), rng.uniform(-1e-4, 1e-4, 400)
+    strip = np.array([0, 0.1, 0.5]) + s[:, None] * along + t[:, None] * across
+    N = estimate_normals(strip, 0.01)
+    assert np.isfinite(N).all() and np.allclose(N, n_true, atol=1e-9)
+
+
 def test_rolling_angles_and_gravity():
     n = np.array([[0, 1, 0], [0, -1, 0], [1, 0, 0], [0, 1, 1], [np.nan, 0, 0], [0, 0, 0]], float)
     a = rolling_angles(n)

@@ -281,3 +281,19 @@ def test_component_median_stays_on_the_part_where_the_fold_pulls_the_mean():
     assert med.to_dict()["mixture_means_deg"] == pytest.approx(mean.angles_deg.tolist())
     with pytest.raises(InvalidParameter, match="component_angle"):
         estimate_leaf(P, component_angle="mode")
+
+
+def test_points_on_a_line_are_empty_not_made_up_angles():
+    """A line of points has no surface: status "empty" with the reason, in estimate_leaf and in fuse
+    (a depth image with one row of depth), not angles picked by rounding."""
+    from leafkit.camera import CameraRig
+    from leafkit.fusion import estimate_leaf, fuse
+
+    t = np.linspace(0, 0.1, 500)[:, None]
+    for d in ([1, 0, 0], [1, 0.3, 0.2], [0.3, 1, 0.5]):
+        e = estimate_leaf(np.array([0, 0, 0.5]) + t * (np.array(d) / np.linalg.norm(d)))
+        assert e.status == "empty" and "one line" in e.reason and e.angles_deg.size == 0
+    v, u = np.mgrid[0:480, 0:640]
+    depth = np.where(v == 240, 0.5 + 0.0003 * (u - 320), 0.0)
+    (e,) = fuse(depth, [[150, 100, 490, 380]], CameraRig.thesis_d435i())
+    assert e.status == "empty" and e.angles_deg.size == 0

@@ -68,6 +68,15 @@ def _smallest_eigvec(a00, a01, a02, a11, a12, a22, out):
     r = min(1.0, max(-1.0, det / 2.0))
     phi = np.arccos(r) / 3.0
     lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    lam_max = q + 2.0 * p * np.cos(phi)
+    lam_mid = 3.0 * q - lam_max - lam
+    if lam_mid - lam <= 1e-6 * lam_max:  # (arccos near 1 turns rounding into ~1e-8 of lam_max)
+        # the two smallest eigenvalues agree to rounding: the points lie on a line
+        # and every direction across it is as good a normal as any other
+        out[0] = np.nan
+        out[1] = np.nan
+        out[2] = np.nan
+        return
     # rows of A - lam I
     r0x = a00 - lam
     r0y = a01

@@ -328,7 +328,8 @@ def _estimate_from_normals(points, normals, p: FusionParams, component_dbscan, b
     inter.update(points=points, normals=normals, angles_deg=angles)
     n_good = int(good.sum())
     if n_good < max(p.min_component_size, 10):
-        return _empty(f"only {n_good} points have a normal (need {max(p.min_component_size, 10)})", box,
+        return _empty(f"only {n_good} points have a normal (need {max(p.min_component_size, 10)}): a normal needs "
+                      "3 neighbours within the normal radius that do not lie on one line", box,
                       points.shape[0], **inter)
     a = np.sort(angles[good]) if sort_angles else angles[good]
     rng = np.random.default_rng(p.random_state)
