@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from sklearn.cluster import DBSCAN
 
 from leafkit.errors import InvalidParameter
-from leafkit.fusion import FDBSCAN, dbscan, dbscan_organized
+from leafkit.fusion import FDBSCAN, dbscan, dbscan_organized, estimate_normals
 from leafkit.fusion.dbscan import cluster_sizes, largest_cluster
 
 
@@ -124,3 +124,10 @@ def test_bad_points_name_the_input():
         dbscan(np.array([[0, 0, np.nan]]), 0.01, 5)
     with pytest.raises(InvalidParameter, match="too small"):
         dbscan(np.array([[0, 0, 0], [1e9, 1e9, 1e9]]), 1e-9, 2)
+    # one, two or three axes whose cell count passes int64: the count is checked before the cast
+    # (a wrapped count could come out negative and pass)
+    for far in ([10.0, 0, 0], [10.0, 10.0, 0], [10.0, 10.0, 10.0]):
+        with pytest.raises(InvalidParameter, match="too small"):
+            dbscan(np.array([[0.0, 0, 0], far]), 1e-18, 2)
+        with pytest.raises(InvalidParameter, match="too small"):
+            estimate_normals(np.array([[0.0, 0, 0], far, [0, 1e-3, 0]]), 1e-300)

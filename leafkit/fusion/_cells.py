@@ -281,9 +281,11 @@ def dbscan_cells(pts: np.ndarray, eps: float, min_samples: int):
         return np.zeros(0, np.int64), np.zeros(0, bool)
     s = eps / np.sqrt(3.0) * (1.0 - 1e-12)  # a hair under eps/sqrt(3): rounding never puts a pair > eps in one cell
     lo, hi = _bounds(pts)
-    dims = np.floor((hi - lo) / s).astype(np.int64) + 5
-    total = float(dims[0]) * float(dims[1]) * float(dims[2])
-    if total > 2.0**62:
+    span = np.floor((hi - lo) / s) + 5  # in floats first: a cast of 1e30 to int64 wraps, and can pass the check
+    with np.errstate(over="ignore"):  # an overflow to inf is refused below
+        total = float(np.prod(span))
+    dims = span.astype(np.int64) if total <= 2.0**62 else None
+    if dims is None:
         raise InvalidParameter(f"eps {eps!r} is too small for the extent of the points: the grid would need {total:.3g} cells")
     key = _keys(pts, lo, s, dims)
     order = np.argsort(key, kind="quicksort")

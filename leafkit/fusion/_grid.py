@@ -56,12 +56,15 @@ class Grid:
             self.cell_of = np.zeros(0, np.int64)
             return
         lo = pts.min(axis=0)
-        dims = np.floor((pts.max(axis=0) - lo) / cell).astype(np.int64) + 3
-        if float(dims[0]) * float(dims[1]) * float(dims[2]) > _MAX_KEY:
+        span = np.floor((pts.max(axis=0) - lo) / cell) + 3  # in floats first: a cast of 1e30 to int64 wraps
+        with np.errstate(over="ignore"):  # an overflow to inf is refused below
+            cells = float(np.prod(span))
+        if not cells <= _MAX_KEY:
             raise InvalidParameter(
                 f"eps/radius {cell!r} is too small for the extent of the points ({pts.max(0) - lo} m): "
                 "the grid would need more than 2**62 cells"
             )
+        dims = span.astype(np.int64)
         key = _keys(pts, lo, float(cell), dims)
         order = np.argsort(key, kind="quicksort")  # numpy's sort beats numba's here
         self.order = order
