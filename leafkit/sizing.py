@@ -178,8 +178,17 @@ def stepper_indexing(holes: int = HOLES, step_angle_deg: float = STEP_ANGLE_DEG,
                 f"a full turn is {per_turn:.3f} steps, so no hole count indexes exactly with this step angle"
             )
         full = round(per_turn)
-        ok = [h for h in range(1, full + 1) if full % h == 0]
-        near = sorted(ok, key=lambda h: abs(h - holes))[:3]
+        if full > 10**12:  # the divisors below would take a million-element array per 1e12
+            raise InvalidParameter(
+                f"holes={holes} needs {steps:.3f} steps of {step / microsteps:g} deg per sample, not a whole "
+                f"number; a hole count must divide the {full} steps of a full turn"
+            )
+        # the divisors of the steps per turn, in pairs up to its square root (a walk to ``full`` took
+        # seconds at a million microsteps)
+        low = np.arange(1, math.isqrt(full) + 1, dtype=np.int64)
+        low = low[full % low == 0]
+        ok = np.union1d(low, full // low)
+        near = sorted(ok.tolist(), key=lambda h: (abs(h - holes), h))[:3]
         raise InvalidParameter(
             f"holes={holes} needs {steps:.3f} steps of {step / microsteps:g} deg per sample, not a whole number; "
             f"hole counts that index exactly: {', '.join(map(str, sorted(near)))}"

@@ -247,6 +247,21 @@ def test_suggested_hole_counts_really_index():
             assert sizing.stepper_indexing(h, step).steps_per_sample >= 1
 
 
+def test_suggested_hole_counts_are_the_nearest_divisors_of_a_turn():
+    """The three hole counts nearest to the asked one that divide the steps of a full turn, against a
+    walk over every count; at a million microsteps too (the walk itself took seconds there)."""
+    for holes, step, micro in [(7, 1.8, 1), (7, 1.8, 16), (13, 0.9, 8), (21, 7.5, 1), (7, 1.8, 10**6)]:
+        full = round(360 / step * micro)
+        with pytest.raises(InvalidParameter, match="hole counts that index exactly: ") as exc:
+            sizing.stepper_indexing(holes, step, microsteps=micro)
+        counts = [int(h) for h in str(exc.value).rsplit(": ", 1)[1].split(", ")]
+        lo, hi = max(1, holes - 200), holes + 200  # the nearest divisors lie within this window here
+        brute = sorted((h for h in range(lo, hi) if full % h == 0), key=lambda h: (abs(h - holes), h))[:3]
+        assert counts == sorted(brute)
+    with pytest.raises(InvalidParameter, match="must divide the 2000000000000 steps"):
+        sizing.stepper_indexing(7, 1.8, microsteps=10**10)
+
+
 def test_step_angle_that_does_not_divide_a_turn_suggests_nothing():
     for step in (0.7, 7.0):
         with pytest.raises(InvalidParameter, match="no hole count indexes exactly") as exc:
