@@ -263,7 +263,7 @@ class CameraModel:
         """
         P = _points("points", points, 3)
         z = P[..., 2]
-        front = z > 0
+        front = (z > 0) & np.isfinite(P).all(axis=-1)  # a point at infinite depth has no pixel (x/inf is 0)
         # non-finite input (a missing return, inf) becomes NaN here without RuntimeWarnings
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             xy = P[..., :2] / np.where(front, z, np.nan)[..., None]

@@ -101,6 +101,12 @@ def test_points_behind_camera_are_nan_and_invalid():
     assert np.all(np.isfinite(uv[0])) and np.all(np.isnan(uv[1])) and np.all(np.isnan(uv[2]))
     assert ok.tolist() == [True, False, False, False, True]
     np.testing.assert_allclose(uv[0], [cam.cx, cam.cy])
+    # at infinite depth (or an infinite or NaN coordinate) there is no pixel: x / inf would put it at
+    # the principal point, and points_to_depth would write inf there
+    far = np.array([[0.1, 0, np.inf], [5.0, -3.0, np.inf], [np.inf, 0, 1.0], [0, np.nan, 1.0]])
+    uv, ok = cam.project(far, return_valid=True)
+    assert np.isnan(uv).all() and not ok.any()
+    assert not np.isinf(cam.points_to_depth(far)).any()
 
 
 def test_points_where_the_lens_model_folds_are_invalid():
