@@ -96,6 +96,21 @@ def test_nms_matches_brute_force(seed, n, thr):
     assert got == _nms_ref(boxes, scores, thr)
 
 
+@pytest.mark.parametrize("dtype", [torch.int32, torch.int64])
+def test_integer_boxes_give_the_float_answer(dtype):
+    """Integer boxes (pixels) as their float64 values: an int32 area of a 50 000 px box wrapped negative,
+    IoU came out -1.39 and NMS kept the duplicate."""
+    rng = np.random.default_rng(7)
+    b = np.round(_random_boxes(rng, 9, scale=60_000.0))
+    bi, bf = torch.tensor(b).to(dtype), torch.tensor(b)
+    torch.testing.assert_close(box_iou(bi, bi), box_iou(bf, bf))
+    torch.testing.assert_close(elementwise_iou(bi, bi.flip(0), giou=True), elementwise_iou(bf, bf.flip(0), giou=True))
+    twice = torch.cat([bi, bi])
+    scores = torch.linspace(1, 0.1, len(twice))
+    assert nms(twice, scores, 0.5).tolist() == _nms_ref(np.concatenate([b, b]), scores.numpy(), 0.5)
+    assert len(nms(twice, scores, 0.5)) <= len(b)  # every duplicate is suppressed
+
+
 def test_batched_nms_keeps_overlapping_boxes_of_other_classes():
     boxes = torch.tensor([[0.0, 0, 10, 10], [0.5, 0.5, 10, 10], [0, 0, 10, 10.5]])
     scores = torch.tensor([0.9, 0.8, 0.7])

@@ -45,8 +45,14 @@ def xyxy_to_cxcywh(boxes: torch.Tensor) -> torch.Tensor:
     return torch.stack(((x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1), dim=-1)
 
 
+def _floating(boxes: torch.Tensor) -> torch.Tensor:
+    """Integer boxes as float64 (exact to 2**53): an int32 area of a 50 000 px box wraps negative."""
+    return boxes if boxes.is_floating_point() else boxes.double()
+
+
 def box_area(boxes: torch.Tensor) -> torch.Tensor:
-    """(..., 4) xyxy boxes -> (...,) areas (0 for degenerate boxes)."""
+    """(..., 4) xyxy boxes -> (...,) areas (0 for degenerate boxes; float64 for integer boxes)."""
+    boxes = _floating(boxes)
     return (boxes[..., 2] - boxes[..., 0]).clamp(min=0) * (boxes[..., 3] - boxes[..., 1]).clamp(min=0)
 
 
@@ -54,6 +60,7 @@ def box_iou(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-9) -> torch.Tensor
     """Pairwise IoU of xyxy boxes: (N, 4) and (M, 4) -> (N, M)."""
     _check_boxes("a", a)
     _check_boxes("b", b)
+    a, b = _floating(a), _floating(b)
     lt = torch.maximum(a[:, None, :2], b[None, :, :2])
     rb = torch.minimum(a[:, None, 2:], b[None, :, 2:])
     inter = (rb - lt).clamp(min=0).prod(-1)
@@ -65,6 +72,7 @@ def elementwise_iou(a: torch.Tensor, b: torch.Tensor, giou: bool = False, eps: f
     """IoU (or generalised IoU) of matching rows: (..., 4) xyxy and (..., 4) xyxy -> (...,)."""
     _check_boxes("a", a, ndim=None)
     _check_boxes("b", b, ndim=None)
+    a, b = _floating(a), _floating(b)
     lt = torch.maximum(a[..., :2], b[..., :2])
     rb = torch.minimum(a[..., 2:], b[..., 2:])
     inter = (rb - lt).clamp(min=0).prod(-1)
