@@ -230,6 +230,7 @@ def test_empty_boxes_give_a_reason_not_an_exception(rig):
     box2 = sheet_box(rig, depth)
     assert fuse(depth, [box2], rig, max_depth=0.3)[0].status == "empty"
     assert estimate_leaf(np.zeros((0, 3))).status == "empty"
+    assert estimate_leaf([]).status == "empty" and "no points" in estimate_leaf([]).reason  # a plain empty list too
 
 
 def test_bad_input_names_the_input(rig):

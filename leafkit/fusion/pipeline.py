@@ -394,6 +394,8 @@ def estimate_leaf(points, viewpoint=(0.0, 0.0, 0.0), params: FusionParams | None
             a = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):
             raise InvalidParameter(f"{name} must be an (N, 3) array of numbers, got {value!r:.60}") from None
+        if a.shape == (0,):  # [] (no points at all, as a list) is the empty (0, 3)
+            a = a.reshape(0, 3)
         if a.ndim != 2 or a.shape[1] != 3:  # a (3, N) array is not silently read as (N, 3)
             raise InvalidParameter(f"{name} must be an (N, 3) array, got shape {a.shape}")
         return a
