@@ -960,14 +960,7 @@ def load_frame(ref: FrameRef, rgb: bool = True) -> dict[str, Any]:
     truth = None
     tp = root / "truth" / ref.split / f"{ref.name}.json"
     if tp.exists():
-        try:
-            truth = json.loads(tp.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise FileFormatError(f"truth file {tp}: expected JSON ({exc})") from None
-        if not isinstance(truth, dict):
-            raise FileFormatError(
-                f"truth file {tp}: expected a JSON object with a 'leaves' list, found a {type(truth).__name__}"
-            )
+        truth = layout.read_truth(tp)  # a JSON object, or one line naming the file
     ts = ref.timestamp
     if ts is None and truth is not None:
         ts = truth.get("timestamp")

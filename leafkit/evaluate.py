@@ -1183,7 +1183,6 @@ def synthetic_field_evaluation(
     (``frames_failed_<source>``) and listed with its error (``failed``,
     ``metrics["failed_frames"]``), not scored.
     """
-    import json
     import tempfile
 
     from leafkit import batch, paths
@@ -1211,11 +1210,9 @@ def synthetic_field_evaluation(
         tp = Path(r.source) / "truth" / str(r.split) / f"{r.name}.json"
         if not tp.exists():
             raise FileFormatError(f"frame {r.frame}: no truth file {tp}; the synthetic field test needs truth")
-        try:
-            truth = json.loads(tp.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise FileFormatError(f"truth file {tp}: expected JSON ({exc})") from None
-        truths[r.frame] = check_truth(truth, f"truth file {tp}")
+        from leafkit.io.dataset import read_truth
+
+        truths[r.frame] = check_truth(read_truth(tp), f"truth file {tp}")
     # a dataset of one's own (hand-written truth) is not synthetic unless it says so; and the keys a
     # scoring test reads may be missing there: such leaves and parts pass the test, and are counted
     try:

@@ -196,12 +196,33 @@ def test_fuse_bad_options_and_truth(frame, tmp_path, capsys):
     assert "is a folder" in capsys.readouterr().err
     truth = frame.parent.parent.parent / "truth" / "test" / "f0.json"
     good = truth.read_text()
+    big = json.loads(good)
+    big["leaves"][0].update(target=True, box=[10**400, 0, 1, 1])
+    data_yaml = frame.parent.parent.parent / "data.yaml"
+    good_yaml = data_yaml.read_bytes() if data_yaml.exists() else None
     try:
-        truth.write_text(json.dumps({"leaves": [1, 2]}))
+        # each a side file of the frame: one line naming what is wrong, no traceback
+        for text, boxes, needle in [
+            (json.dumps({"leaves": [1, 2]}).encode(), "truth", "expected 'leaves', a list of objects with a 'box'"),
+            (b"\xff\xfe{}", "truth", "is not text"),
+            (b"[" * 100_000 + b"]" * 100_000, "truth", "nested too deeply"),
+            (b"[1, 2]", "labels", "expected a JSON object"),
+            (json.dumps(big).encode(), "truth", "4 numbers"),  # an integer past a float's range
+        ]:
+            truth.write_bytes(text)
+            assert main(["fuse", str(frame), "--boxes", boxes]) == 2
+            err = capsys.readouterr().err
+            assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+        truth.write_text(good)
+        data_yaml.write_bytes(b"a: " + b"[" * 5000 + b"]" * 5000)
         assert main(["fuse", str(frame), "--boxes", "truth"]) == 2
-        assert "expected 'leaves', a list of objects with a 'box'" in capsys.readouterr().err
+        assert "nested too deeply" in capsys.readouterr().err
     finally:
         truth.write_text(good)
+        if good_yaml is None:
+            data_yaml.unlink(missing_ok=True)
+        else:
+            data_yaml.write_bytes(good_yaml)
     assert main(["fuse", str(frame), "--boxes", "truth", "--json"]) == 0
 
 

@@ -35,9 +35,8 @@ def register(sub) -> None:
 
 def _dataset_frame(path: Path, rig_given: bool = False):
     """(rgb, depth_m, truth, rig_path, label) of a colour image in the dataset layout."""
-    import json
 
-    from leafkit.errors import DataNotFound, FileFormatError
+    from leafkit.errors import DataNotFound
     from leafkit.io import dataset
 
     if path.parent.parent.name != "images":
@@ -53,12 +52,7 @@ def _dataset_frame(path: Path, rig_given: bool = False):
         depth_m = dataset.read_depth_npy(paths["depth"])
     else:
         depth_m = dataset.read_depth_png(paths["depth"])  # in the data.yaml's depth_units_m, else millimetres
-    truth = None
-    if paths["truth"].exists():
-        try:
-            truth = json.loads(paths["truth"].read_text())
-        except json.JSONDecodeError as exc:
-            raise FileFormatError(f"truth file {paths['truth']} is not valid JSON: {exc}") from None
+    truth = dataset.read_truth(paths["truth"]) if paths["truth"].exists() else None
     rig_path = root / "rig.yaml"
     info = dataset.dataset_info(root)
     if info["rig_note"] and not rig_given:  # extracted from a recording without calibration: no guessing

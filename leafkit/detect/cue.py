@@ -228,7 +228,6 @@ def image_cue(image_path, shape=None, rig=None, input: str = "rgbh") -> np.ndarr
     ``"rgbhv"``): its depth image, the vertical of its truth's camera pose when there is a truth
     file (else the camera's -y axis), and ``rig`` (default: the dataset's ``rig.yaml``, else the
     thesis's D435i).  ``shape`` (H, W) of the colour image is checked against the rig's colour camera."""
-    import json
 
     from leafkit.errors import DataNotFound, FileFormatError
     from leafkit.io.dataset import read_depth_png
@@ -247,7 +246,9 @@ def image_cue(image_path, shape=None, rig=None, input: str = "rgbh") -> np.ndarr
     up = None
     if truth_path.is_file():
         try:
-            up = up_from_truth(json.loads(truth_path.read_text()))
+            from leafkit.io.dataset import read_truth
+
+            up = up_from_truth(read_truth(truth_path))
         except (ValueError, AttributeError) as exc:
             raise FileFormatError(f"truth file {truth_path}: {exc}") from None
     try:

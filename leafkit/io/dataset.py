@@ -347,6 +347,8 @@ def _parse_dataset_info(path: Path) -> dict:
         d = yaml.safe_load(read_config_text(path))
     except yaml.YAMLError as exc:
         raise FileFormatError(f"{path} is not valid YAML: {yaml_problem(exc)}") from None
+    except RecursionError:  # PyYAML builds nested lists recursively: "[[[[..." thousands deep
+        raise FileFormatError(f"{path} is not a data.yaml (YAML nested too deeply)") from None
     if d is None:
         d = {}
     if not isinstance(d, dict):
@@ -428,15 +430,24 @@ def read_frame(root: str | PathLike, split: str, name: str) -> FrameRecord:
     depth = read_depth_png(p["depth"]) if p["depth"].exists() else None
     H, W = rgb.shape[:2]
     boxes, classes = read_yolo(p["label"], (W, H))
-    truth = None
-    if p["truth"].exists():
-        try:
-            truth = json.loads(p["truth"].read_text())
-        except UnicodeDecodeError:
-            raise FileFormatError(f"truth file {p['truth']} is not text (expected JSON)") from None
-        except json.JSONDecodeError as exc:
-            raise FileFormatError(f"truth file {p['truth']} is not valid JSON: {exc}") from None
+    truth = read_truth(p["truth"]) if p["truth"].exists() else None
     return FrameRecord(name, split, rgb, depth, boxes, classes, truth)
+
+
+def read_truth(path: str | PathLike) -> dict:
+    """A synthetic frame's truth file: a JSON object, or a FileFormatError naming the file."""
+    path = Path(path)
+    try:
+        truth = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError:
+        raise FileFormatError(f"truth file {path} is not text (expected JSON)") from None
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(f"truth file {path} is not valid JSON: {exc}") from None
+    except RecursionError:  # "[[[[..." thousands deep
+        raise FileFormatError(f"truth file {path} is not a frame's truth (JSON nested too deeply)") from None
+    if not isinstance(truth, dict):
+        raise FileFormatError(f"truth file {path}: expected a JSON object with 'leaves', got {type(truth).__name__}")
+    return truth
 
 
 def iter_frames(root: str | PathLike, split: str = "train", limit: int | None = None) -> Iterator[FrameRecord]:
@@ -506,7 +517,7 @@ def target_boxes(truth: dict, where: str = "truth") -> np.ndarray:
     leaves = [leaf for leaf, f in zip(leaves, flags, strict=True) if f]
     try:
         boxes = np.array([leaf["box"] for leaf in leaves], dtype=float).reshape(-1, 4)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer past a float's range
         raise FileFormatError(f"{where}: every leaf's 'box' must be 4 numbers [x1, y1, x2, y2]") from None
     if boxes.shape[0] != len(leaves) or not np.isfinite(boxes).all():
         raise FileFormatError(f"{where}: every leaf's 'box' must be 4 finite numbers [x1, y1, x2, y2]")
