@@ -232,7 +232,7 @@ def _number(path: Path, field: str, v: Any) -> float:
         raise FileFormatError(f"{path}: field '{field}': expected a number, found {v!r}")
     try:
         x = float(v)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer past a float's range
         raise FileFormatError(f"{path}: field '{field}': expected a number, found {v!r}") from None
     if not math.isfinite(x):
         raise FileFormatError(f"{path}: field '{field}': expected a finite number, found {v!r}")

@@ -134,6 +134,9 @@ def test_unbuildable_sets_refused(override, pattern):
         ("tray.bogus=1", r"unknown parameter tray\.bogus; tray has: holes"),
         ("nosuch.x=1", r"unknown parameter section 'nosuch'"),
         ("holes=3", r"section\.field=value"),
+        ("tray.holes=1" + "0" * 400, r"tray\.holes is far out of range, got a number of 401 digits"),
+        ("tray.holes=.nan", r"tray\.holes must be finite"),
+        ("tray.holes=" + "[" * 3000 + "]" * 3000, r"tray\.holes must be a whole number"),
     ],
 )
 def test_bad_overrides_name_the_input(override, pattern):
@@ -157,6 +160,15 @@ def test_bad_file(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("- 1\n- 2\n")
     with pytest.raises(FileFormatError, match="expected a mapping"):
+        P.load(bad)
+    bad.write_text("tray: " + "[" * 3000 + "]" * 3000 + "\n")
+    with pytest.raises(FileFormatError, match="nested too deeply"):
+        P.load(bad)
+    bad.write_text("1: a\nfoo: b\n")  # keys of two types: the unknown ones are still listed
+    with pytest.raises(InvalidParameter, match="unknown parameter section 1"):
+        P.load(bad)
+    bad.write_text("tray: {holes: .nan}\n")
+    with pytest.raises(InvalidParameter, match="tray.holes must be finite"):
         P.load(bad)
 
 

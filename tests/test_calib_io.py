@@ -205,6 +205,8 @@ distortion_coefficients: !!opencv-matrix
         (lambda s: s.replace("[ 600., 0., 320.,", "[ 600., zero, 320.,"), "camera_matrix"),
         (lambda s: s.replace("[ 600., 0., 320.,", "[ .nan, 0., 320.,"), "camera_matrix"),
         (lambda s: s.replace("[ 600., 0., 320.,", "[ .inf, 0., 320.,"), "camera_matrix"),
+        (lambda s: s.replace("[ 600., 0., 320.,", "[ 1" + "0" * 400 + ", 0., 320.,"), "camera_matrix"),  # past a float
+        (lambda s: s.replace("image_width: 640", "image_width: 1" + "0" * 400), "image_width"),
         (lambda s: s.replace("rows: 5", "rows: 6").replace("0.1, 0.01,", "0.1, 0.2, 0.01,"), "distortion_coefficients"),
         (lambda s: s.replace("data: [ 0.1, 0.01, 0., 0., 0. ]", "data: [ 0.1, 0.01 ]"), "distortion_coefficients"),
         (lambda s: s.replace("   dt: d\n   data: [ 600.", "   dt: d\n   dat: [ 600."), "camera_matrix"),

@@ -56,6 +56,7 @@ def test_one_live_sample_per_hole(tmp_path):
     (lambda log, run: log.intent(run, 4, Fix(state="bogus")), "fix state must be one of ok, stale, none"),
     (lambda log, run: log.intent(run, 4, OK, grasp=(120, -40, 650)), r"in metres.*millimetres / 1000"),
     (lambda log, run: log.intent(run, 4, OK, grasp=(0.1, "a", 0.3)), "grasp point must be"),
+    (lambda log, run: log.intent(run, 4, OK, grasp=(10**400, 0, 0.3)), "grasp point must be"),  # past a float's range
     (lambda log, run: log.intent(run, 4, OK, leaf_angle_deg=400), r"leaf_angle_deg must be a number in \[0, 180\]"),
 ])
 def test_what_the_log_would_store_wrongly_is_refused(tmp_path, call, match):

@@ -261,14 +261,18 @@ def _check_field(section: str, f: dataclasses.Field, value: Any) -> Any:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         kind = "a whole number" if is_int else "a number"
         raise InvalidParameter(f"{name} must be {kind}, got {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):  # before int(): int(nan) raises
+        raise InvalidParameter(f"{name} must be finite, got {value!r}")
+    try:
+        as_float = float(value)
+    except OverflowError:  # an integer past a float's range
+        raise InvalidParameter(f"{name} is far out of range, got a number of {len(str(value))} digits") from None
     if is_int:
-        if float(value) != int(value):
+        if as_float != int(value):
             raise InvalidParameter(f"{name} must be a whole number, got {value!r}")
         value = int(value)
     else:
-        value = float(value)
-    if not math.isfinite(value):
-        raise InvalidParameter(f"{name} must be finite, got {value!r}")
+        value = as_float
     lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
     if lo is not None:
         bad = value <= lo if f.metadata.get("lo_open", True) else value < lo
@@ -283,7 +287,7 @@ def _check_field(section: str, f: dataclasses.Field, value: Any) -> Any:
 def _make_section(section: str, values: dict[str, Any]) -> Any:
     cls = SECTIONS[section]
     known = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(values) - set(known))
+    unknown = sorted(set(values) - set(known), key=str)  # key=str: a YAML key may be a number
     if unknown:
         raise InvalidParameter(
             f"unknown parameter {section}.{unknown[0]}; {section} has: {', '.join(known)}"
@@ -327,7 +331,7 @@ class EndEffector:
             # every length is built as millimetres: a file in other units would print at the wrong size
             raise InvalidParameter(f"units must be mm (every length is in millimetres), got {units!r}; "
                                    "convert the file's lengths to mm")
-        unknown = sorted(set(data) - set(SECTIONS))
+        unknown = sorted(set(data) - set(SECTIONS), key=str)  # key=str: a YAML key may be a number
         if unknown:
             raise InvalidParameter(f"unknown parameter section {unknown[0]!r}; sections: {', '.join(SECTIONS)}")
         kwargs = {}
@@ -794,7 +798,7 @@ def _parse_overrides(overrides: Iterable[str] | dict[str, Any]) -> list[tuple[st
         key, text = item.split("=", 1)
         try:
             value = yaml.safe_load(text)
-        except yaml.YAMLError:
+        except (yaml.YAMLError, RecursionError):  # then it is the text itself, checked as such
             value = text
         out.append((key.strip(), value))
     return out
@@ -831,6 +835,8 @@ def load(path: str | Path | None = None, overrides: Iterable[str] | dict[str, An
             raise FileFormatError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise FileFormatError(f"{path}: cannot be read as a YAML text ({exc})") from None
+        except RecursionError:  # PyYAML builds nested lists recursively: "[[[[..." thousands deep
+            raise FileFormatError(f"{path}: not a parameter file (YAML nested too deeply)") from None
     if data is not None and not isinstance(data, dict):
         raise FileFormatError(f"{path}: expected a mapping of sections, got {type(data).__name__}")
     base = EndEffector.from_dict(data, validate=False)

@@ -96,7 +96,7 @@ def check_grasp(grasp) -> tuple[float, float, float]:
     try:
         ok = not isinstance(grasp, str | bytes) and len(grasp) == 3 and all(
             is_real(v) and math.isfinite(v) and abs(v) <= MAX_GRASP_M for v in grasp)
-    except TypeError:  # no len(): a number, None inside, ...
+    except (TypeError, OverflowError):  # no len() (a number, None inside...), or an integer past a float's range
         ok = False
     if not ok:
         raise InvalidParameter(f"grasp point must be [x, y, z] in metres, each within {MAX_GRASP_M:g} m of the "
