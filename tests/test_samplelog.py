@@ -150,3 +150,22 @@ def test_a_damaged_copy_is_refused_not_read_short(tmp_path, create):
     # the original reads whole
     with SampleLog(tmp_path / "good.sqlite", create=False) as log:
         assert len(log.export_rows()) == 15
+
+
+def test_a_database_error_under_samples_is_one_line_and_writes_nothing(tmp_path, capsys):
+    """Text that is not UTF-8 in a column (another tool, a damaged page that passes the integrity
+    check): `leafkit samples` says so in one line and leaves no label sheet."""
+    from leafkit.cli import main
+
+    path = tmp_path / "log.sqlite"
+    _log_of(path, 2)
+    con = sqlite3.connect(path)
+    con.execute("UPDATE samples SET note=CAST(x'fffe' AS TEXT) WHERE id=1")
+    con.commit()
+    con.close()
+    for argv in (["samples", "list", "--log", str(path)], ["samples", "export", "--log", str(path), "--csv",
+                                                           str(tmp_path / "o.csv")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "log.sqlite" in err[0] and "UTF-8" in err[0]
+    assert not (tmp_path / "o.csv").exists()

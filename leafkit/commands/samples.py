@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+from leafkit.commands.device import _guard  # a database error under the command is one line
+
 
 def register(sub) -> None:
     p = sub.add_parser("samples", help="the sample log: export the label sheet (CSV), list samples",
@@ -14,11 +16,11 @@ def register(sub) -> None:
     e.add_argument("--csv", required=True, help="output CSV file (an earlier label sheet there is replaced; any other file only with --force)")
     e.add_argument("--force", action="store_true", help="replace --csv even if it is not an earlier label sheet")
     e.add_argument("--json", action="store_true", help="print a summary as JSON")
-    e.set_defaults(func=_export)
+    e.set_defaults(func=_guard(_export))
     ls = ssub.add_parser("list", help="print every sample of the log, including interrupted and aborted ones")
     ls.add_argument("--log", required=True, help="sample log (SQLite)")
     ls.add_argument("--json", action="store_true", help="print as JSON")
-    ls.set_defaults(func=_list)
+    ls.set_defaults(func=_guard(_list))
 
 
 def _export(args) -> int:
