@@ -347,6 +347,27 @@ def test_bad_files(tmp_path):
         YOLO(parse_cfg(bad))
 
 
+@pytest.mark.parametrize("old, new, needle", [
+    ("channels=3", "channels=abc", r"\[net\] section has a malformed option"),
+    ("width=64", "width=abc", r"\[net\] section has a malformed option"),
+    ("width=64", "width=0", r"width=0 must be >= 1"),
+    ("filters=8", "filters=-8", r"layer 0: \[convolutional\].*filters=-8 must be >= 1"),
+    ("size=3", "size=0", r"layer 0: \[convolutional\].*size=0 must be >= 1"),
+    ("[maxpool]\nsize=2\nstride=2", "[maxpool]\nsize=2\nstride=0", r"\[maxpool\].*stride=0 must be >= 1"),
+    ("layers=-4", "layers=", r"\[route\].*names no layer"),
+])
+def test_malformed_cfg_values_are_refused_when_read(old, new, needle):
+    """Values that torch, strides() or the forward pass would fail on later (a negative size, a zero
+    stride, a route to nothing) are one FileFormatError naming the layer when the cfg is read."""
+    from leafkit.detect.model import yolov3_tiny_sections
+
+    base = write_cfg(yolov3_tiny_sections(width=0.25, img_size=64))
+    assert old in base
+    with pytest.raises(FileFormatError, match=needle):
+        YOLO(parse_cfg(base.replace(old, new, 1)))
+    YOLO(parse_cfg(base))  # the unchanged cfg builds
+
+
 def test_scale_x_y_is_kept_through_darknet_files_and_decoded_by_its_formula(tmp_path):
     """YOLOv4's ``[yolo] scale_x_y``: centre = (sigmoid(t) * s - (s - 1) / 2 + cell) * stride."""
     from leafkit.detect.model import decode

@@ -309,6 +309,13 @@ def _check_options(i: int, sec: Section) -> None:
         refuse("from", "leafkit builds only shortcuts from one layer")
 
 
+def _at_least(**values) -> None:
+    """ValueError naming the first option below its least value: ``size=(0, 1)`` is size 0, at least 1."""
+    for key, (value, least) in values.items():
+        if value < least:
+            raise ValueError(f"{key}={value} must be >= {least}")
+
+
 def _shown(v) -> str:
     return ",".join(map(str, v)) if isinstance(v, (list, tuple)) else str(v)
 
@@ -333,6 +340,12 @@ class YOLO(nn.Module):
             raise FileFormatError("Darknet sections must start with a [net] section")
         self.sections = [dict(s) for s in sections]
         net = self.sections[0]
+        try:  # what img_size, in_channels and strides() read later: whole numbers >= 1, or one line now
+            for key, default in (("channels", 3), ("width", 416), ("height", net.get("width", 416))):
+                if int(net.get(key, default)) < 1:
+                    raise ValueError(f"{key}={net.get(key)} must be >= 1")
+        except (TypeError, ValueError) as exc:
+            raise FileFormatError(f"Darknet [net] section has a malformed option ({exc})") from None
         channels = [int(net.get("channels", 3))]  # channels[-1] is the input of the next layer
         out_ch: list[int] = []
         self.layers = nn.ModuleList()
@@ -347,6 +360,7 @@ class YOLO(nn.Module):
                     bn = bool(int(sec.get("batch_normalize", 0)))
                     size, stride, f = int(sec["size"]), int(sec.get("stride", 1)), int(sec["filters"])
                     pad = size // 2 if int(sec.get("pad", 0)) else int(sec.get("padding", 0))
+                    _at_least(size=(size, 1), stride=(stride, 1), filters=(f, 1), padding=(pad, 0))
                     mods = OrderedDict(conv=nn.Conv2d(cin, f, size, stride, pad, bias=not bn))
                     if bn:
                         # Darknet's batch norm: eps 1e-5 (its normalize_cpu uses .000001; the difference
@@ -375,7 +389,9 @@ class YOLO(nn.Module):
                     self.layers.append(_Shortcut(src))
                     out_ch.append(out_ch[src])
                 elif kind == "route":
-                    refs = [_layer_ref(i, int(r)) for r in _as_list(sec["layers"])]
+                    refs = [_layer_ref(i, int(r)) for r in _as_list(sec["layers"]) if str(r).strip()]
+                    if not refs:
+                        raise ValueError("layers= names no layer")
                     if any(r < 0 or r >= i for r in refs):
                         raise FileFormatError(f"Darknet layer {i}: route {sec['layers']} points outside 0..{i - 1}")
                     self.layers.append(_Route(refs))
@@ -384,8 +400,10 @@ class YOLO(nn.Module):
                     self.layers.append(_Upsample(int(sec.get("stride", 2))))
                     out_ch.append(cin)
                 elif kind == "maxpool":
-                    size = int(sec.get("size", 2))
-                    self.layers.append(_MaxPool(size, int(sec.get("stride", 2)), int(sec.get("padding", size - 1))))
+                    size, stride = int(sec.get("size", 2)), int(sec.get("stride", 2))
+                    pad = int(sec.get("padding", size - 1))
+                    _at_least(size=(size, 1), stride=(stride, 1), padding=(pad, 0))
+                    self.layers.append(_MaxPool(size, stride, pad))
                     out_ch.append(cin)
                 elif kind == "yolo":
                     all_anchors = [tuple(a) for a in sec["anchors"]]
