@@ -1208,9 +1208,12 @@ def load_points(path: str | PathLike) -> np.ndarray:
     suffix = p.suffix.lower()
     try:
         if suffix == ".npy":
-            arr = np.load(p)
+            # mapped first: a header that declares more rows than the file holds is a ValueError here,
+            # not an allocation of what it declares (a MemoryError)
+            arr = np.load(p, mmap_mode="r")
             if not isinstance(arr, np.ndarray):  # np.load opens an .npz archive whatever the name
                 raise FileFormatError(f"point file {p}: expected one .npy array, found an .npz archive")
+            arr = np.array(arr)
         elif suffix in (".txt", ".csv", ".xyz"):
             import warnings
 

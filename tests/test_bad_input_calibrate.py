@@ -250,6 +250,15 @@ def test_extrinsic_refuses_a_cloud_of_strings(lidar_session, tmp_path, capsys):
     assert not (tmp_path / "T.yaml").exists()
 
 
+def _npy_header(shape) -> bytes:
+    """The header of a float64 .npy of ``shape`` (its data left to the caller)."""
+    import struct
+
+    hdr = f"{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}"
+    hdr = hdr + " " * (118 - len(hdr)) + "\n"
+    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(hdr)) + hdr.encode()
+
+
 @pytest.mark.parametrize(
     "name, make, words",
     [
@@ -262,6 +271,13 @@ def test_extrinsic_refuses_a_cloud_of_strings(lidar_session, tmp_path, capsys):
         ("junk.ply", lambda p: p.write_text("garbage\n"), ["expected a PLY header"]),
         ("cut.ply", lambda p: p.write_text(_PLY_HEAD + "1 2 3\n"), ["not a readable PLY file"]),
         ("folder.npy", lambda p: p.mkdir(), ["is a folder"]),
+        # headers that declare far more than the file holds: refused, not allocated (a MemoryError)
+        ("huge.npy", lambda p: p.write_bytes(_npy_header((10**12, 3)) + b"\0" * 48), ["cannot read"]),
+        ("huge.ply", lambda p: p.write_text(_PLY_HEAD.replace("element vertex 10", "element vertex 999999999999")
+                                            + "1 2 3\n"), ["999999999999 vertex rows"]),
+        ("huge.pcd", lambda p: p.write_text("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\n"
+                                            "COUNT 99999999999 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1 2 3\n"),
+         ["COUNT 99999999999"]),
     ],
 )
 def test_load_points_bad_files(tmp_path, capfd, name, make, words):

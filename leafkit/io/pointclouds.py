@@ -154,6 +154,14 @@ def _read_ply(path: Path, head: bytes) -> PointCloud:
         top, sep, body = _read_range(path, 0).partition(b"end_header\r\n")
         if sep:
             source = io.BytesIO(top.replace(b"\r\n", b"\n") + b"end_header\n" + body)
+    header = head.split(b"end_header", 1)[0]
+    size = path.stat().st_size
+    for m in re.finditer(rb"^element\s+(\S+)\s+(\d+)\s*$", header, re.M):
+        # plyfile allocates every declared row first: a count past the file's own bytes (each row takes
+        # at least one, in any format) is a damaged header, not a reason to ask for terabytes
+        if int(m.group(2)) > size:
+            raise _bad(path, f"the header declares {int(m.group(2))} {m.group(1).decode('latin-1')} rows, more "
+                             f"than the file's {size} bytes hold (truncated or damaged?)")
     try:
         ply = plyfile.PlyData.read(source)
     except (plyfile.PlyParseError, plyfile.PlyHeaderParseError, ValueError, EOFError, IndexError) as exc:
@@ -208,8 +216,10 @@ def _read_pcd(path: Path, data: bytes, size: int) -> PointCloud:
                          f"{' '.join(head.get('COUNT', []))}; WIDTH/HEIGHT/POINTS must be whole numbers)") from None
     if "POINTS" not in head and "WIDTH" not in head:
         raise _bad(path, "the header declares no point count (POINTS, or WIDTH and HEIGHT)")
-    if n < 0 or min(counts, default=1) < 1:
-        raise _bad(path, "POINTS and COUNT must not be negative or zero")
+    if n < 0 or width < 0 or height < 0 or min(counts, default=1) < 1:
+        raise _bad(path, "POINTS, WIDTH, HEIGHT and COUNT must not be negative (nor COUNT zero)")
+    if max(counts, default=1) > 1 << 20:  # numpy's dtype takes a C int; no per-point field holds a million values
+        raise _bad(path, f"COUNT {max(counts)} is not the size of a per-point field (damaged header?)")
     keys = [f if f != "_" else f"_{i}" for i, f in enumerate(fields)]  # padding fields may repeat
     if len(set(keys)) != len(keys):
         raise _bad(path, f"FIELDS repeats a name ({' '.join(fields)})")
