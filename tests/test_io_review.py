@@ -346,3 +346,31 @@ def test_binary_label_or_truth_files_are_named_in_one_error(tmp_path):
     paths["truth"].write_bytes(b"\x89PNG\r\n\x1a\n\xff")
     with pytest.raises(FileFormatError, match=r"truth file .*f\.json is not text"):
         layout.read_frame(tmp_path, "train", "f")
+
+
+def test_label_and_frame_time_files_that_are_wrong_are_named_in_one_error(tmp_path):
+    """A label class of -1 (refused by training too), a label path that is a folder, a label file that
+    is not text counted by the summary, and a frames.csv field past the csv module's limit."""
+    from leafkit.io import dataset as layout
+
+    neg = tmp_path / "neg.txt"
+    neg.write_text("-1 0.5 0.5 0.1 0.1\n")
+    with pytest.raises(FileFormatError, match=r"neg\.txt:1: the class must be an index >= 0"):
+        layout.read_yolo(neg, (640, 480))
+    (tmp_path / "dir.txt").mkdir()
+    with pytest.raises(FileFormatError, match=r"dir\.txt is a folder"):
+        layout.read_yolo(tmp_path / "dir.txt", (640, 480))
+    bom = tmp_path / "bom.txt"
+    bom.write_bytes("\ufeff0 0.5 0.5 0.25 0.5\n".encode())  # a Windows tool's byte-order mark
+    boxes, classes = layout.read_yolo(bom, (640, 480))
+    assert classes.tolist() == [0] and boxes.tolist() == [[240.0, 120.0, 400.0, 360.0]]
+    ds = tmp_path / "ds"
+    paths = layout.write_frame(ds, "train", "f", np.zeros((8, 8, 3), np.uint8))
+    paths["label"].write_bytes(b"\xff0 0.5 0.5 0.1 0.1\n")
+    with pytest.raises(FileFormatError, match=r"f\.txt: not text"):
+        layout.dataset_summary(ds)
+    paths["label"].write_text("0 0.5 0.5 0.1 0.1\n0 0.2 0.2 0.1 0.1\n")
+    assert layout.dataset_summary(ds)["train"]["boxes"] == 2
+    (ds / "frames.csv").write_text("name,t_depth_ns\n" + "a" * 200_000 + ",1\n")
+    with pytest.raises(FileFormatError, match=r"frames\.csv: not the CSV of leafkit recording extract"):
+        layout.frame_times(ds)

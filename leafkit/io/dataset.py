@@ -149,8 +149,10 @@ def read_yolo(path: str | PathLike, size: tuple[int, int]) -> tuple[np.ndarray, 
     if not path.exists():
         return np.zeros((0, 4)), np.zeros(0, int)
     rows = []
+    if path.is_dir():
+        raise FileFormatError(f"label file {path} is a folder (a YOLO label file has lines 'class cx cy w h')")
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8-sig")  # -sig: a byte-order mark of a Windows tool's export
     except UnicodeDecodeError:
         raise FileFormatError(f"label file {path}: not text (a YOLO label file has lines 'class cx cy w h')") from None
     for k, line in enumerate(text.splitlines(), 1):
@@ -167,6 +169,8 @@ def read_yolo(path: str | PathLike, size: tuple[int, int]) -> tuple[np.ndarray, 
             ) from None
         if not all(0.0 <= v <= 1.0 for v in (cx, cy, w, h)):
             raise FileFormatError(f"{path}:{k}: YOLO values must be normalized to [0, 1], got {line!r}")
+        if c < 0:  # as leafkit.detect.data.read_labels: a class is an index into names
+            raise FileFormatError(f"{path}:{k}: the class must be an index >= 0, got {line!r}")
         rows.append((c, (cx - w / 2) * W, (cy - h / 2) * H, (cx + w / 2) * W, (cy + h / 2) * H))
     if not rows:
         return np.zeros((0, 4)), np.zeros(0, int)
@@ -401,6 +405,8 @@ def _parse_frame_times(path: Path) -> dict[str, float]:
                                           f"nanoseconds), found the row {row}") from None
     except UnicodeDecodeError:
         raise FileFormatError(f"{path}: not a text file (expected the CSV of leafkit recording extract)") from None
+    except csv.Error as exc:  # a field past the csv module's limit (128 KiB), a NUL byte
+        raise FileFormatError(f"{path}: not the CSV of leafkit recording extract ({exc})") from None
     return times
 
 
@@ -533,8 +539,8 @@ def dataset_summary(root: str | PathLike) -> dict:
         n_boxes = 0
         for n in names:
             lab = root / "labels" / split / f"{n}.txt"
-            if lab.exists():
-                n_boxes += sum(1 for line in lab.read_text().splitlines() if line.strip())
+            if lab.exists():  # read as training reads it: a malformed label file is one line naming it
+                n_boxes += len(read_yolo(lab, (1, 1))[1])
         out[split] = {
             "frames": len(names),
             "boxes": n_boxes,
