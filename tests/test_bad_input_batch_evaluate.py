@@ -330,8 +330,8 @@ def test_table_csv_good_rows_still_read():
 @pytest.mark.parametrize(
     "text, why",
     [
-        ('{"leaves": [', "expected JSON"),
-        ("[1, 2]", "expected a JSON object with a 'leaves' list, found a list"),
+        ('{"leaves": [', "is not valid JSON"),
+        ("[1, 2]", "expected a JSON object with 'leaves', got list"),
         ('{"leaves": [{"box": [0, 0, 1]}]}', "leaf 0: expected keys 'box' and 'segments'"),
         ('{"leaves": [{"box": [0, 0, 1], "segments": []}]}', "'box' must be 4 finite numbers"),
         ('{"leaves": [{"box": [0, 0, 1, 1], "segments": [{"n_pixels": 3}]}]}', "segment 0: expected a finite"),
