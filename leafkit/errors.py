@@ -81,8 +81,8 @@ def positive(name: str, value: float, unit: str = "") -> float:
     """Return ``value`` as a float if it is finite and > 0, else raise InvalidParameter."""
     try:
         v = float(value)
-    except (TypeError, ValueError):
-        raise InvalidParameter(f"{name} must be a positive number{_u(unit)}, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer past a float's range
+        raise InvalidParameter(f"{name} must be a positive number{_u(unit)}, got {value!r:.40}") from None
     if not math.isfinite(v) or v <= 0:
         raise InvalidParameter(f"{name} must be a positive number{_u(unit)}, got {value!r}")
     return v

@@ -226,9 +226,13 @@ def load_requirements():
     return pd.read_csv(data_file("requirements.csv"), comment="#", dtype={"limit": str}).set_index("id")
 
 
+#: The kinds of component the catalogue lists (load_catalogue reads each from its own section).
+KINDS = ("solenoid", "stepper")
+
+
 @dataclass(frozen=True)
 class Component:
-    kind: str
+    kind: str  # one of KINDS
     name: str
     rating: float  # solenoid force in N, or stepper holding torque in N m
     source: str
@@ -270,6 +274,10 @@ class Choice:
 
 def choose(kind: str, required: float, catalogue: list[Component], min_margin: float) -> Choice:
     """Smallest-rated component of ``kind`` whose rating / ``required`` >= ``min_margin``."""
+    required = positive(f"the required {kind} rating", required)
+    min_margin = positive("min_margin", min_margin)
+    if kind not in KINDS:  # a misspelt kind would read as "nothing in the catalogue is enough"
+        raise InvalidParameter(f"kind must be one of {', '.join(KINDS)}; got {kind!r}")
     parts = sorted((c for c in catalogue if c.kind == kind), key=lambda c: c.rating)
     rejected = []
     for c in parts:

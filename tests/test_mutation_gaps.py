@@ -55,6 +55,21 @@ def test_a_part_at_exactly_the_minimum_margin_is_accepted():
     assert ch.component.name == "exact" and ch.rejected == ()
 
 
+@pytest.mark.parametrize("kind, required, margin, word", [
+    ("solenoid", 0, 1.2, "required solenoid rating"),  # was a ZeroDivisionError
+    ("solenoid", -5, 1.2, "required solenoid rating"),  # was "no component" without a word
+    ("solenoid", float("nan"), 1.2, "required solenoid rating"),
+    ("solenoid", 10**400, 1.2, "required solenoid rating"),
+    ("solenoid", 2.0, 0, "min_margin"),
+    ("solnoid", 2.0, 1.2, "kind must be one of solenoid, stepper"),  # a misspelt kind found nothing
+])
+def test_component_choice_refuses_what_it_cannot_choose_for(kind, required, margin, word):
+    cat = [sizing.Component("solenoid", "exact", 2.4, "test")]
+    with pytest.raises(InvalidParameter, match=word):
+        sizing.choose(kind, required, cat, margin)
+    assert sizing.choose("stepper", 2.0, cat, 1.2).component is None  # none of that kind: no component
+
+
 def test_sensitivity_labels_the_thickness_cases_correctly():
     """Kills: swapped 'mean - sd' / 'mean + sd' labels.  Table 2.1: 127.82 um +- 9.12 um."""
     df = sizing.force_sensitivity()
