@@ -116,6 +116,13 @@ def test_rolling_angles_and_gravity():
     assert np.allclose(g, [0, 1, 0])
     tilted = gravity_reference([0, -9.81 * np.cos(0.2), 9.81 * np.sin(0.2)])
     assert np.isclose(rolling_angles([0, 1, 0], tilted), np.degrees(0.2))
+    # normals need not be unit length, at any scale: squares of 1e200 overflowed (90 deg), of 1e-200
+    # underflowed (NaN); an infinite one has no direction
+    for s in (1e200, 1e-200, 1e-310):
+        assert np.allclose(rolling_angles([[s, s, 0], [0, -s, 0]]), [45, 180])
+        assert np.allclose(gravity_reference([0, -s, 0]) if s > 1e-12 else [0, 1, 0], [0, 1, 0])
+    assert np.isnan(rolling_angles([np.inf, 1, 0]))
+    assert np.allclose(rolling_angles([[1, 1, 0]], reference=(0, 1e300, 0)), 45)
 
 
 @pytest.mark.parametrize(

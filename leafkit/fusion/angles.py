@@ -26,10 +26,12 @@ def _unit(v, name: str) -> np.ndarray:
     a = np.asarray(v, dtype=np.float64).reshape(-1)
     if a.shape != (3,) or not np.isfinite(a).all():
         raise InvalidParameter(f"{name} must be 3 finite numbers, got {v!r}")
-    n = float(np.linalg.norm(a))
+    m = float(np.abs(a).max())
+    scaled = a / m if m > 0 else a  # scaled first: the squares of 1e200 overflow, of 1e-200 underflow
+    n = m * float(np.linalg.norm(scaled))
     if n < 1e-12:
         raise InvalidParameter(f"{name} must not be the zero vector, got {v!r}")
-    return a / n
+    return scaled / float(np.linalg.norm(scaled))
 
 
 @nb.njit(cache=True, nogil=True)
@@ -38,10 +40,12 @@ def _angles_2d(N, ref):
     out = np.empty(n)
     for i in range(n):
         x, y, z = N[i, 0], N[i, 1], N[i, 2]
-        norm = np.sqrt(x * x + y * y + z * z)
-        if not norm > 0.0:  # zero or NaN normal (numba's float division would raise on zero)
+        big = max(abs(x), abs(y), abs(z))
+        if not (big > 0.0 and big < np.inf):  # zero, NaN or infinite normal (numba's division by zero raises)
             out[i] = np.nan
             continue
+        x, y, z = x / big, y / big, z / big  # the squares of 1e200 overflow, of 1e-200 underflow
+        norm = np.sqrt(x * x + y * y + z * z)
         c = (x * ref[0] + y * ref[1] + z * ref[2]) / norm
         if c > 1.0:
             c = 1.0
