@@ -602,8 +602,10 @@ def rotation_about(axis: Any, angle_deg: float) -> np.ndarray:
         a = a / n
     try:
         th = math.radians(float(angle_deg))
-    except (TypeError, ValueError):
-        raise InvalidParameter(f"angle_deg must be a number, got {angle_deg!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        th = math.nan
+    if not math.isfinite(th):
+        raise InvalidParameter(f"angle_deg must be a finite number, got {angle_deg!r:.40}")
     # Rodrigues' formula (scipy's Rotation does the same; kept dependency-free here)
     Kx = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
     return np.eye(3) + math.sin(th) * Kx + (1 - math.cos(th)) * (Kx @ Kx)
@@ -611,9 +613,15 @@ def rotation_about(axis: Any, angle_deg: float) -> np.ndarray:
 
 def rotation_angle_deg(R1: Any, R2: Any | None = None) -> float:
     """Angle in degrees of the rotation ``R1`` (or of ``R1 R2^T`` when R2 is given)."""
-    R = np.asarray(R1, dtype=float)[:3, :3]
+    def rotation(name, M):  # a 3x3 rotation or a 4x4 transform, finite: min() below would read NaN as 0 deg
+        a = _as_array(name, M)
+        if a.shape not in ((3, 3), (4, 4), (3, 4)) or not np.isfinite(a[:3, :3]).all():
+            raise InvalidParameter(f"{name} must be a finite 3x3 rotation (or 4x4 transform), got shape {a.shape}")
+        return a[:3, :3]
+
+    R = rotation("R1", R1)
     if R2 is not None:
-        R = R @ np.asarray(R2, dtype=float)[:3, :3].T
+        R = R @ rotation("R2", R2).T
     c = (np.trace(R) - 1) / 2
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 

@@ -203,6 +203,16 @@ def test_rotation_about_matches_cv2_rodrigues():
     assert rotation_angle_deg(R) == pytest.approx(37.0)
     with pytest.raises(InvalidParameter, match="axis"):
         rotation_about("w", 10)
+    assert rotation_angle_deg(make_transform(R, [1, 2, 3]), np.eye(3)) == pytest.approx(37.0)  # 4x4 too
+    # a NaN matrix read as 0 deg (min(1, nan) is 1): no rotation, no angle; nor a NaN angle a NaN matrix
+    for bad in (np.full((3, 3), np.nan), np.eye(2), [[1, 0], [0, 1, 0]]):
+        with pytest.raises(InvalidParameter, match="R1"):
+            rotation_angle_deg(bad)
+    with pytest.raises(InvalidParameter, match="R2"):
+        rotation_angle_deg(R, np.full((3, 3), np.inf))
+    for angle in (np.nan, np.inf, "x"):
+        with pytest.raises(InvalidParameter, match="angle_deg"):
+            rotation_about("z", angle)
 
 
 def test_transform_invert_compose():
