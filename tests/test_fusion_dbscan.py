@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from sklearn.cluster import DBSCAN
 
 from leafkit.errors import InvalidParameter
-from leafkit.fusion import FDBSCAN, dbscan, dbscan_organized, estimate_normals
+from leafkit.fusion import FDBSCAN, dbscan, dbscan_organized, estimate_normals, estimate_normals_organized
 from leafkit.fusion.dbscan import cluster_sizes, largest_cluster
 
 
@@ -131,3 +131,17 @@ def test_bad_points_name_the_input():
             dbscan(np.array([[0.0, 0, 0], far]), 1e-18, 2)
         with pytest.raises(InvalidParameter, match="too small"):
             estimate_normals(np.array([[0.0, 0, 0], far, [0, 1e-3, 0]]), 1e-300)
+
+
+@pytest.mark.parametrize("f", [0.0, -500.0, np.nan, np.inf])
+def test_organized_searches_refuse_a_focal_length_that_is_not_positive(f):
+    """fx = 0 or NaN made every pixel window empty: all noise and all-NaN normals, without a word."""
+    v, u = np.mgrid[0:20, 0:20]
+    P = np.dstack([(u - 10) * 0.001, (v - 10) * 0.001, np.full((20, 20), 0.5)])
+    valid = np.ones((20, 20), bool)
+    labels, _ = dbscan_organized(P, valid, 0.008, 5, 500.0, 500.0)
+    assert (labels == 0).all()  # one 1 mm grid, one cluster
+    with pytest.raises(InvalidParameter, match="fx"):
+        dbscan_organized(P, valid, 0.008, 5, f, 500.0)
+    with pytest.raises(InvalidParameter, match="fy"):
+        estimate_normals_organized(P, valid, 0.005, 500.0, f)

@@ -33,7 +33,7 @@ import numba as nb
 import numpy as np
 from sklearn.base import BaseEstimator, ClusterMixin
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, positive
 from leafkit.fusion._cells import dbscan_cells
 from leafkit.fusion._grid import window_radius
 
@@ -304,6 +304,7 @@ def dbscan_organized(points_image, valid, eps: float, min_samples: int, fx: floa
             f"points_image must be (H, W, 3) with valid (H, W), got {P.shape} and {valid.shape}"
         )
     valid = valid & np.isfinite(P).all(axis=2)
+    fx, fy = positive("fx (pixels)", fx), positive("fy (pixels)", fy)  # 0 or NaN made every window empty
     cnt = _org_count(P, valid, eps, float(fx), float(fy), min_samples)
     core = valid & (cnt >= min_samples)
     labels = _org_label(P, valid, core, eps, float(fx), float(fy))

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, positive
 from leafkit.fusion._grid import Grid, window_radius
 
 
@@ -286,6 +286,7 @@ def estimate_normals_organized(points_image, valid, radius: float, fx: float, fy
     if P.ndim != 3 or P.shape[2] != 3 or valid.shape != P.shape[:2]:
         raise InvalidParameter(f"points_image must be (H, W, 3) with valid (H, W), got {P.shape} and {valid.shape}")
     valid = valid & np.isfinite(P).all(axis=2)
+    fx, fy = positive("fx (pixels)", fx), positive("fy (pixels)", fy)  # 0 or NaN made every window empty
     out, _ = _org_normals(P, valid, r, float(fx), float(fy), vp)
     return out
 
