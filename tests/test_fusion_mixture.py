@@ -139,3 +139,30 @@ def test_bad_parameters():
         GMeans(alpha=2).fit(np.zeros((5, 1)))
     with pytest.raises(InvalidParameter, match="means_init"):
         GaussianMixtureEM(2, means_init=[[0, 0], [1, 1]]).fit(np.zeros((5, 1)))
+
+
+def test_values_whose_squares_overflow_are_refused_not_fitted_to_nan():
+    """EM on [-1e160, 1e160, 0] "converged" to NaN means; k-means++ failed inside numpy on 1e300; G-means
+    took two exact clusters at 0 and 1e200 for one."""
+    for est, X in [(GaussianMixtureEM(1), [[-1e160], [1e160], [0.0]]),
+                   (GaussianMixtureEM(2), np.r_[np.zeros(50), np.full(50, 1e300)][:, None]),
+                   (GMeans(), np.r_[np.zeros(100), np.full(100, 1e200)][:, None])]:
+        with pytest.raises(InvalidParameter, match="where squares overflow"):
+            est.fit(X)
+    # large but safe values are fitted: the two clusters at 0 and 1e100 are found
+    rng = np.random.default_rng(3)
+    g = GMeans().fit(np.r_[rng.normal(0, 1, 200), 1e100 * (1 + rng.normal(0, 0.01, 200))][:, None])
+    lo, hi = np.sort(g.cluster_centers_.ravel())
+    assert g.n_clusters_ == 2 and abs(lo) < 0.5 and hi == pytest.approx(1e100, rel=0.005)
+
+
+@pytest.mark.parametrize("X, C", [
+    (np.zeros(3), np.zeros((1, 1))),  # 1-D X was an IndexError
+    (np.zeros((3, 1)), np.zeros((0, 1))),  # no centres: an argmin of nothing
+    (np.zeros((3, 2)), np.zeros((1, 1))),  # dimensions that differ
+    (np.array([[0.0], [np.nan]]), np.zeros((1, 1))),  # NaN gave NaN centres
+    ([["a"]], [[0.0]]),
+])
+def test_kmeans_refuses_what_it_cannot_cluster(X, C):
+    with pytest.raises(InvalidParameter, match="kmeans"):
+        kmeans(X, C)

@@ -104,8 +104,15 @@ def kmeans(X, centers, max_iter: int = 100, tol: float = 1e-9):
     labels : (n,) int64
     n_iter : int
     """
-    X = np.asarray(X, dtype=np.float64)
-    C = np.array(centers, dtype=np.float64, copy=True)
+    try:
+        X = np.asarray(X, dtype=np.float64)
+        C = np.array(centers, dtype=np.float64, copy=True)
+    except (TypeError, ValueError):
+        raise InvalidParameter("kmeans: X and centers must be arrays of numbers") from None
+    if X.ndim != 2 or C.ndim != 2 or C.shape[0] < 1 or C.shape[1] != X.shape[1]:
+        raise InvalidParameter(f"kmeans: X must be (n, d) and centers (k >= 1, d), got {X.shape} and {C.shape}")
+    if not (np.isfinite(X).all() and np.isfinite(C).all()):
+        raise InvalidParameter("kmeans: X and centers must be finite (NaN gives NaN centres)")
     if X.ndim == 2 and X.shape[1] == 1 and X.shape[0] > 0 and C.shape[0] > 0:
         c1, labels, it = _kmeans_1d(np.ascontiguousarray(X[:, 0]), np.ascontiguousarray(C[:, 0]), int(max_iter), float(tol))
         return c1[:, None], labels, int(it)
@@ -129,6 +136,10 @@ def kmeans(X, centers, max_iter: int = 100, tol: float = 1e-9):
     return C, labels, n_iter
 
 
+#: The largest |value| the estimators take: its square, times a few thousand samples, stays finite.
+MAX_ABS_X = 1e150
+
+
 def check_X(est, X, reset: bool, ensure_min_samples: int = 1) -> np.ndarray:
     """scikit-learn's ``validate_data`` (dtype float64), its refusals as one-line InvalidParameter.
 
@@ -140,12 +151,17 @@ def check_X(est, X, reset: bool, ensure_min_samples: int = 1) -> np.ndarray:
         raise InvalidParameter(f"{name}: X must be a 2-D (n_samples, n_features) array, got a 1-D array of "
                                f"{np.shape(X)[0]} values. Reshape your data with X.reshape(-1, 1) for one feature")
     try:
-        return validate_data(est, X, dtype=np.float64, reset=reset, ensure_min_samples=ensure_min_samples)
+        X = validate_data(est, X, dtype=np.float64, reset=reset, ensure_min_samples=ensure_min_samples)
     except InvalidParameter:
         raise
     except ValueError as e:
         first = " ".join(str(e).split("\n")[0].split())
         raise InvalidParameter(f"{name}: {first}") from None
+    if X.size and float(np.abs(X).max()) > MAX_ABS_X:
+        # squared distances and variances overflow to inf, then NaN means "converge" or k-means++ fails
+        raise InvalidParameter(f"{name}: X holds values up to {float(np.abs(X).max()):.3g}, beyond {MAX_ABS_X:g} "
+                               "where squares overflow; rescale the data (angles are degrees)")
+    return X
 
 
 def anderson_darling_pvalue(x) -> tuple[float, float]:
