@@ -809,9 +809,14 @@ def distortion_displacement(camera: CameraModel, step: int = 40) -> tuple[np.nda
     """Where a grid of ideal pixels lands after distortion (for a plot like thesis Fig. 4.2).
 
     Returns (ideal (N, 2), distorted (N, 2)) pixels: ``ideal`` is a regular grid of
-    undistorted image positions, ``distorted`` where the lens puts them.
+    undistorted image positions from the first to the last pixel of each axis (spacing at most
+    ``step``), so that the corners, where distortion is largest, are in it; ``distorted`` is where
+    the lens puts them.
     """
-    grid = camera.pixel_grid(step).reshape(-1, 2).astype(float)
+    step = number("step (pixels)", step, 1, integer=True)
+    u = np.linspace(0, camera.width - 1, int(np.ceil((camera.width - 1) / step)) + 1)
+    v = np.linspace(0, camera.height - 1, int(np.ceil((camera.height - 1) / step)) + 1)
+    grid = np.stack(np.meshgrid(u, v), axis=-1).reshape(-1, 2)
     K_ideal = camera.replace(dist=np.zeros(0))
     rays = K_ideal.rays(grid)
     return grid, camera.project(rays)

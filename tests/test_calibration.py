@@ -206,6 +206,11 @@ def test_distortion_displacement_is_barrel_for_d2(p2):
     assert np.all(r_dist[far] < r_ideal[far])  # k1 < 0: pulled towards the centre
     near = r_ideal < 20
     assert np.all(np.linalg.norm(dist[near] - ideal[near], axis=1) < 1.5)
+    # the grid runs from the first to the last pixel (the corners, where distortion peaks, included)
+    assert ideal[:, 0].min() == 0 and ideal[:, 0].max() == p2.width - 1
+    assert ideal[:, 1].min() == 0 and ideal[:, 1].max() == p2.height - 1
+    corner = np.array([[p2.width - 1, p2.height - 1]], float)
+    np.testing.assert_allclose(dist[np.all(ideal == corner, axis=1)], p2.project(p2.replace(dist=np.zeros(0)).rays(corner)))
 
 
 # ---------------------------------------------------------------------- planes and extrinsics
