@@ -332,8 +332,9 @@ def _notebooks_of(cell: str) -> list[str]:
 def figure_files(row: dict[str, str]) -> list[tuple[str, str]]:
     """(notebook, path relative to reports/) for each file of a figure-map row.
 
-    An entry is ``PATH`` in a row with one notebook, or ``NOTEBOOK:PATH``; an entry whose notebook
-    is missing or not one of the row's is an InvalidParameter naming the row.
+    An entry is ``PATH`` in a row with one notebook, or ``NOTEBOOK:PATH``, where NOTEBOOK may also be
+    another notebook that draws the item (the row's column lists the one FIGURES.md names); a bare PATH
+    in a row of several notebooks, or in a row of none, is an InvalidParameter naming the row.
     """
     nbs = _notebooks_of(row["notebook"])
     out = []
@@ -343,7 +344,7 @@ def figure_files(row: dict[str, str]) -> list[tuple[str, str]]:
         nb, sep, rel = entry.partition(":")
         if not sep:
             nb, rel = (nbs[0] if len(nbs) == 1 else ""), entry
-        if nb not in nbs:
+        if not nb.strip() or (not sep and nb not in nbs):
             raise InvalidParameter(
                 f"data/figures.csv, {row['item']}: file {entry!r} needs one of the row's notebooks "
                 f"({', '.join(nbs) or 'none'}) as NOTEBOOK:PATH"

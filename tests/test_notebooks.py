@@ -123,6 +123,13 @@ def test_what_the_notebooks_wrote_in_smoke_mode(smoke_reports):
     assert t["thesis"]["rmse_conclusion_deg"] == 6.5535 and any("6.5535" in d for d in t["discrepancies"])
     field = read("field_evaluation/metrics.json")
     assert field["synthetic"] is True and 0 <= field["rmse_deg_truth_boxes"] <= 4.0
+    # pairing each part only with its leaf's heaviest angles can only do as well or worse
+    assert field["rmse_deg_truth_boxes_heaviest"] >= field["rmse_deg_truth_boxes"] - 1e-9
+    # 03: the thesis's matrices written beside the report are the ones leafkit's rig is built from
+    mats = read("calibration/thesis_camera_matrices.json")
+    rig = CameraRig.thesis_d435i()
+    assert np.allclose(mats["P2"], rig.color.K) and np.allclose(mats["T_depth_to_color_restored"], rig.T_depth_to_color)
+    assert mats["D1_known"]["k1"] is None and mats["D1_known"]["k3"] == 0.35058193751798555  # the truncated D1
     # 03: the calibrated colour camera is the synthetic camera it imaged (the thesis's P2), within 0.5 %
     cal = read("calibration/metrics.json")["intrinsics"]
     cam = CameraRig.thesis_d435i().color

@@ -18,9 +18,9 @@ COLORS: dict[str, tuple[float, float, float]] = {
     "shaft": (0.85, 0.33, 0.10),
     "bottom_tray": (0.35, 0.55, 0.80),
     "lid": (0.60, 0.78, 0.92),
-    "die": (0.55, 0.55, 0.58),
+    "die": (0.62, 0.45, 0.30),  # every part a colour of its own: the figures' legends tell them apart
     "punch": (0.75, 0.75, 0.78),
-    "collar": (0.20, 0.60, 0.35),
+    "collar": (0.10, 0.62, 0.68),
     "bracket": (0.45, 0.70, 0.45),
     "stepper_mount": (0.50, 0.42, 0.70),
     "solenoid": (0.25, 0.25, 0.28),

@@ -100,14 +100,20 @@ def parts_figure(p: EndEffector, names: Iterable[str] | None = None, path: str |
 
 def assembly_figure(p: EndEffector, names: Iterable[str] | None = None, path: str | Path | None = None,
                     explode: float = 0.0, title: str = "", tolerance: float = 0.4, elev: float = 24, azim: float = -60,
-                    figsize=(6.5, 6.0), detail: int = 14):
-    """The located parts (``explode`` mm per stack level spreads them along z)."""
+                    figsize=(6.5, 6.0), detail: int = 14, legend: bool = True):
+    """The located parts (``explode`` mm per stack level spreads them along z), with a legend of
+    which colour is which part."""
+    from matplotlib.patches import Patch
+
     from leafkit.plots import figure
 
     solids = _assembly.located(p, names, explode=explode)
     fig, ax = figure(figsize=figsize, subplot_kw={"projection": "3d"})
     draw(ax, [(s, _assembly.COLORS[n]) for n, s in solids.items()], elev=elev, azim=azim, tolerance=tolerance,
          detail=detail)
+    if legend:
+        handles = [Patch(facecolor=_assembly.COLORS[n], edgecolor="0.3", label=n.replace("_", " ")) for n in solids]
+        ax.legend(handles=handles, loc="upper left", fontsize=7, frameon=True, framealpha=0.9)
     if title:
         ax.set_title(title)
     return _save(fig, path)
@@ -151,7 +157,8 @@ def solenoid_drawing(p: EndEffector, path: str | Path | None = None):
     ax.set_aspect("equal")
     ax.grid(False)
     ax.set_xlabel("mm")
-    ax.set_title(f"solenoid body as modelled (assumed; stroke {s.stroke:.1f} mm, {s.mass_kg:.2f} kg)", fontsize=9)
+    ax.set_title(f"Fig. 2.1 (ours): solenoid body as modelled\n(assumed; stroke {s.stroke:.1f} mm, {s.mass_kg:.2f} kg)",
+                 fontsize=9)
     return _save(fig, path)
 
 
@@ -164,12 +171,12 @@ def save_all(p: EndEffector, out_dir: str | Path, tolerance: float = 0.4, detail
         "fig_2_1_solenoid.png": lambda path: solenoid_drawing(p, path),
         "parts.png": lambda path: parts_figure(p, path=path, tolerance=tolerance, detail=detail),
         "fig_2_2_punch_mechanism.png": lambda path: assembly_figure(
-            p, _assembly.PUNCH_MECHANISM, path, explode=12.0, title="punch, shaft collar, bracket, die, solenoid",
+            p, _assembly.PUNCH_MECHANISM, path, explode=12.0, title="Fig. 2.2 (ours): punch, shaft collar, bracket, die, solenoid",
             tolerance=tolerance, elev=18, azim=-25, figsize=(5, 6), detail=detail),
         "fig_2_3_storage_exploded.png": lambda path: assembly_figure(
-            p, _assembly.STORAGE, path, explode=45.0, title="storage: lid, tray, trilobe shaft, bottom tray, stepper",
+            p, _assembly.STORAGE, path, explode=45.0, title="Fig. 2.3 (ours): storage, exploded: lid, tray, trilobe shaft,\nbottom tray, stepper",
             tolerance=tolerance, elev=25, figsize=(6.5, 7.5), detail=detail),
-        "fig_2_4_assembly.png": lambda path: assembly_figure(p, None, path, title="end effector", tolerance=tolerance,
+        "fig_2_4_assembly.png": lambda path: assembly_figure(p, None, path, title="Fig. 2.4 (ours): the end effector, rendered", tolerance=tolerance,
                                                              detail=detail),
         "assembly_exploded.png": lambda path: assembly_figure(
             p, None, path, explode=30.0, title="end effector, exploded", tolerance=tolerance, figsize=(6, 8),
