@@ -169,3 +169,14 @@ def test_a_database_error_under_samples_is_one_line_and_writes_nothing(tmp_path,
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "log.sqlite" in err[0] and "UTF-8" in err[0]
     assert not (tmp_path / "o.csv").exists()
+
+
+def test_a_sample_whose_run_is_gone_is_refused_not_left_off_the_sheet(tmp_path):
+    path = tmp_path / "log.sqlite"
+    _log_of(path, 3)
+    con = sqlite3.connect(path)  # another tool, without foreign keys on
+    con.execute("UPDATE samples SET run = 99 WHERE hole = 2")
+    con.commit()
+    con.close()
+    with pytest.raises(FileFormatError, match="1 sample.* name a run the log does not hold"):
+        SampleLog(path, create=False)

@@ -251,6 +251,14 @@ class SampleLog:
                 "written into it. Copy it again from the original, or recover what SQLite can with "
                 "`sqlite3 LOG .recover`"
             )
+        # a sample whose run is gone (the file edited by another tool: leafkit enforces the link) would
+        # drop out of the label sheet's join without a word
+        orphans = self.db.execute("PRAGMA foreign_key_check(samples)").fetchall()
+        if orphans:
+            raise FileFormatError(
+                f"sample log {self.path}: {len(orphans)} sample(s) name a run the log does not hold (edited by "
+                "another tool?); nothing was read from it or written into it, so that no sample is left off"
+            )
 
     def _checkpoint(self, mode: str = "PASSIVE") -> None:
         """Copy the write-ahead log into the main file, so that the .sqlite file alone holds every
