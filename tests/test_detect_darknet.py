@@ -338,6 +338,13 @@ def test_bad_files(tmp_path):
     short.write_bytes(short.read_bytes()[:-8])
     with pytest.raises(FileFormatError, match="short.weights.*needs"):
         load_weights(model, short)
+    nan = tmp_path / "nan.weights"
+    _write_darknet_weights(nan, parse_cfg(TINY_CFG), np.random.default_rng(0))
+    raw = bytearray(nan.read_bytes())
+    raw[-4:] = np.array([np.nan], "<f4").tobytes()  # the last weight
+    nan.write_bytes(bytes(raw))
+    with pytest.raises(FileFormatError, match="nan.weights: 1 of its .* weights are NaN or infinite"):
+        load_weights(model, nan)
     with pytest.raises(FileFormatError, match="key=value"):
         parse_cfg("[net]\nwidth=64\nnonsense line\n")
     with pytest.raises(FileFormatError, match=r"\[net\]"):

@@ -144,6 +144,9 @@ def load_weights(model: YOLO, path: str | Path) -> dict:
             f"{path}: the network described by its cfg needs {need} float32 values after the header, "
             f"the file holds {values.size} (wrong cfg for these weights?)"
         )
+    bad = int(np.count_nonzero(~np.isfinite(values)))
+    if bad:  # a damaged file: a network with one NaN weight detects nothing, without a word
+        raise FileFormatError(f"{path}: {bad} of its {values.size} weights are NaN or infinite (a damaged file?)")
     pos = 0
 
     def take(t: torch.Tensor) -> None:
