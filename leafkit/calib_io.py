@@ -412,6 +412,10 @@ def _require_dist(path: Path, data: Mapping, key: str, where: str = "") -> None:
                               "without distortion, or calibrate it (leafkit calibrate intrinsics)")
 
 
+def _is_empty_list(v: Any) -> bool:
+    return isinstance(v, (list, tuple)) and len(v) == 0
+
+
 def _ros_dist(path: Path, model: Any, d: np.ndarray) -> np.ndarray:
     d = np.ravel(d)
     if model in ("plumb_bob", "rational_polynomial", "", None):
@@ -708,7 +712,9 @@ def read_rig(path: str | PathLike) -> CameraRig:
         dist = _dist_vector(
             p,
             f"{key}.distortion_coefficients",
-            _matrix(p, node, "distortion_coefficients") if node["distortion_coefficients"] else np.zeros(0),
+            # [] is no distortion; 0, false or '' are not a list of coefficients (a typing error, not "none")
+            _matrix(p, node, "distortion_coefficients") if not _is_empty_list(node["distortion_coefficients"])
+            else np.zeros(0),
         )
         size = (_int(p, node, "image_width"), _int(p, node, "image_height"))
         cams[key] = _camera(p, K, dist, size, str(node.get("name", "") or ""), where=f"{key} camera: ")

@@ -176,6 +176,13 @@ def test_rig_file_roundtrip(tmp_path):
     back = CameraRig.from_files(tmp_path / "c.yaml", tmp_path / "d.yaml", tmp_path / "T.yaml")
     np.testing.assert_array_equal(back.T_depth_to_color, rig.T_depth_to_color)
     assert back.depth.allclose(rig.depth)
+    # [] is no distortion (the depth camera's); 0 or false is a typing error, not "none"
+    text = (tmp_path / "rig.yaml").read_text()
+    assert "distortion_coefficients: []" in text
+    for bad in ("0", "false"):
+        (tmp_path / "bad.yaml").write_text(text.replace("distortion_coefficients: []", f"distortion_coefficients: {bad}"))
+        with pytest.raises(FileFormatError, match="distortion_coefficients"):
+            CameraRig.from_file(tmp_path / "bad.yaml")
 
 
 # ---------------------------------------------------------------------- malformed
