@@ -89,3 +89,14 @@ def test_missing_reference_folder(monkeypatch, tmp_path):
     monkeypatch.setenv("LEAFKIT_REFERENCE_LEAVES", str(tmp_path / "absent"))
     with pytest.raises(DataNotFound, match="absent"):
         list_reference_leaves()
+
+
+def test_ply_colour_channels_of_mixed_types_are_each_scaled_by_their_own(tmp_path):
+    """uchar red beside float green and blue (0..1): red / 255, the floats as they are; red's type had
+    scaled all three."""
+    path = tmp_path / "mixed.ply"
+    path.write_text("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+                    "property uchar red\nproperty float green\nproperty float blue\nend_header\n"
+                    "0 0 0 255 0.5 0.25\n1 1 1 51 1.0 0.0\n")
+    pc = read_point_cloud(path)
+    np.testing.assert_allclose(pc.colors, [[1.0, 0.5, 0.25], [0.2, 1.0, 0.0]])

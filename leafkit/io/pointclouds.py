@@ -128,12 +128,16 @@ def _cloud(path: Path, cols: dict[str, np.ndarray], kinds: dict[str, str], norma
     if colors is None:
         for names in color_names:
             if all(n in cols for n in names):
-                c = np.column_stack([cols[n].astype(np.float64) for n in names])
-                kind = kinds[names[0]]
-                if kind[0] in "iu":
-                    c = c / float(np.iinfo(np.dtype(kind)).max)
-                elif c.size and np.nanmax(c) > 1:  # float colours written on a 0..255 scale
-                    c = c / 255.0
+                channels = []
+                for n in names:  # each channel by its own type: a file may mix uchar red with float green
+                    ch, kind = cols[n].astype(np.float64), kinds[n]
+                    if kind[0] in "iu":
+                        ch = ch / float(np.iinfo(np.dtype(kind)).max)
+                    channels.append(ch)
+                c = np.column_stack(channels)
+                floats = [i for i, n in enumerate(names) if kinds[n][0] not in "iu"]
+                if floats and c.size and np.nanmax(c[:, floats]) > 1:  # float colours written on a 0..255 scale
+                    c[:, floats] /= 255.0
                 colors = c
                 used.update(names)
                 break
