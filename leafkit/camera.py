@@ -199,7 +199,13 @@ class CameraModel:
 
     def scaled(self, size: tuple[int, int]) -> CameraModel:
         """The same camera delivering images resized to ``size`` (distortion unchanged)."""
-        w, h = size
+        try:
+            w, h = (int(v) for v in size)
+            ok = all(float(v) == int(v) for v in size) and w > 0 and h > 0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise InvalidParameter(f"size must be (width, height) in whole pixels > 0, got {size!r}")
         sx, sy = w / self.width, h / self.height
         S = np.diag([sx, sy, 1.0])
         K = S @ self.K
@@ -328,7 +334,10 @@ class CameraModel:
         Returns (..., 3).
         """
         rays = self.rays(pixels)
-        d = np.asarray(depth, dtype=float)
+        try:
+            d = np.asarray(depth, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidParameter(f"depth must be numbers (metres), got {type(depth).__name__}") from None
         try:
             out = rays * d[..., None]
         except ValueError:
@@ -375,6 +384,8 @@ class CameraModel:
             # a uint16 depth image is millimetres: read as metres it would put every point 1000x too far
             raise InvalidParameter(f"depth_m must be float metres, got a {raw.dtype} image (millimetres? "
                                    "divide by 1000, or use leafkit.fusion.points.depth_in_metres)")
+        if raw.dtype.kind not in "f":  # text, objects, complex: not a depth image
+            raise InvalidParameter(f"depth_m must be an image of float metres, got dtype {raw.dtype}")
         depth = raw.astype(float)
         if depth.shape != (self.height, self.width):
             raise InvalidParameter(

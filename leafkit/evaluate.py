@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from leafkit.errors import FileFormatError, InvalidParameter, number
+from leafkit.errors import FileFormatError, InvalidParameter, is_real, number
 
 TABLE_5_1_FILE = "table_5_1.csv"
 #: The RMSE row printed under Table 5.1 (section 5.2).
@@ -601,7 +601,7 @@ def match_boxes(pred_boxes: Any, truth_boxes: Any, iou_threshold: float = 0.5) -
     ``scipy.optimize.linear_sum_assignment`` on -IoU; a pair with IoU below
     ``iou_threshold`` is not a match and both boxes count as unmatched.
     """
-    if not 0 <= float(iou_threshold) <= 1:
+    if not is_real(iou_threshold) or not 0 <= float(iou_threshold) <= 1:
         raise InvalidParameter(f"iou_threshold must be in [0, 1], got {iou_threshold!r}")
     iou = box_iou(pred_boxes, truth_boxes)
     keep = iou >= float(iou_threshold)

@@ -450,8 +450,11 @@ def force_monte_carlo(
 
 def torque_grid(frictions, masses_kg, radius_m: float = TRAY_RADIUS_M) -> np.ndarray:
     """Tray torque (N m) on the grid friction x mass: shape (len(frictions), len(masses))."""
-    f = np.asarray(frictions, dtype=float)[:, None]
-    m = np.asarray(masses_kg, dtype=float)[None, :]
+    try:  # a single number is a grid of one (np.atleast_1d); text is refused below
+        f = np.atleast_1d(np.asarray(frictions, dtype=float)).reshape(-1)[:, None]
+        m = np.atleast_1d(np.asarray(masses_kg, dtype=float)).reshape(-1)[None, :]
+    except (TypeError, ValueError):
+        raise InvalidParameter("frictions and masses must be numbers (a list of each)") from None
     if not (np.all(np.isfinite(f)) and np.all(np.isfinite(m))) or np.any(f <= 0) or np.any(m <= 0):
         raise InvalidParameter("frictions and masses must all be finite numbers > 0")
     positive("tray radius", radius_m, "m")

@@ -290,3 +290,46 @@ def test_a_rig_with_its_translation_in_millimetres_is_refused(tmp_path):
         CameraRig(rig.color, rig.depth, T)
     T[:3, 3] /= 1000
     assert np.allclose(CameraRig(rig.color, rig.depth, T).T_depth_to_color, rig.T_depth_to_color)
+
+
+def _calls():
+    import torch
+
+    from leafkit import evaluate, sizing
+    from leafkit.detect.boxes import box_area, elementwise_iou
+    from leafkit.fusion import estimate_normals
+    from leafkit.fusion.points import points_in_boxes
+    from leafkit.fusion.select import choose_cluster
+
+    cam = CameraRig.thesis_d435i().color
+    pts, lab = np.zeros((3, 3)), np.zeros(3, int)
+    return [
+        (lambda: cam.unproject([[1.0, 2.0]], "a"), "depth must be numbers"),
+        (lambda: cam.depth_to_points(np.full((480, 640), "x")), "depth_m must be an image of float metres"),
+        (lambda: cam.scaled("ab"), "size must be"),
+        (lambda: cam.scaled((0, 480)), "size must be"),
+        (lambda: estimate_normals("abc"), r"points must be an \(N, 3\) array of numbers"),
+        (lambda: choose_cluster(pts, lab, viewpoint=(0, 0)), "viewpoint must be 3 finite coordinates"),
+        (lambda: choose_cluster(pts, lab, size_power="a"), "size_power must be a number"),
+        (lambda: points_in_boxes(np.zeros((480, 640)), [[0, 0, 9, 9]], CameraRig.thesis_d435i(), max_depth="a"),
+         "max_depth must be a positive distance"),
+        (lambda: evaluate.match_boxes([[0, 0, 1, 1]], [[0, 0, 1, 1]], iou_threshold=None), "iou_threshold"),
+        (lambda: sizing.torque_grid(["a"], [1.0]), "frictions and masses must be numbers"),
+        (lambda: elementwise_iou(torch.zeros(2, 4), torch.zeros(3, 4)), "matching rows"),
+        (lambda: box_area(torch.zeros(3)), r"shape \(\.\.\., 4\)"),
+    ]
+
+
+@pytest.mark.parametrize("i", range(12))
+def test_wrongly_typed_arguments_are_named_in_one_line(i):
+    """Each was a raw ValueError, TypeError, IndexError or torch RuntimeError."""
+    call, needle = _calls()[i]
+    with pytest.raises(InvalidParameter, match=needle):
+        call()
+
+
+def test_a_single_number_is_a_torque_grid_of_one():
+    from leafkit import sizing
+
+    grid = sizing.torque_grid(0.5, [1.0, 2.0])
+    assert grid.shape == (1, 2) and np.allclose(grid[0], [sizing.tray_torque(0.5, 1.0), sizing.tray_torque(0.5, 2.0)])

@@ -52,6 +52,7 @@ def _floating(boxes: torch.Tensor) -> torch.Tensor:
 
 def box_area(boxes: torch.Tensor) -> torch.Tensor:
     """(..., 4) xyxy boxes -> (...,) areas (0 for degenerate boxes; float64 for integer boxes)."""
+    _check_boxes("boxes", boxes, ndim=None)
     boxes = _floating(boxes)
     return (boxes[..., 2] - boxes[..., 0]).clamp(min=0) * (boxes[..., 3] - boxes[..., 1]).clamp(min=0)
 
@@ -72,6 +73,8 @@ def elementwise_iou(a: torch.Tensor, b: torch.Tensor, giou: bool = False, eps: f
     """IoU (or generalised IoU) of matching rows: (..., 4) xyxy and (..., 4) xyxy -> (...,)."""
     _check_boxes("a", a, ndim=None)
     _check_boxes("b", b, ndim=None)
+    if a.shape != b.shape:
+        raise InvalidParameter(f"a and b must hold matching rows of boxes, got shapes {tuple(a.shape)} and {tuple(b.shape)}")
     a, b = _floating(a), _floating(b)
     lt = torch.maximum(a[..., :2], b[..., :2])
     rb = torch.minimum(a[..., 2:], b[..., 2:])

@@ -253,7 +253,10 @@ def estimate_normals(points, radius: float = 0.01, viewpoint=(0.0, 0.0, 0.0), re
     """
     r = _radius(radius)
     vp = _viewpoint(viewpoint)
-    pts = np.asarray(points, dtype=np.float64)
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InvalidParameter(f"points must be an (N, 3) array of numbers, got {type(points).__name__}") from None
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise InvalidParameter(f"points must be an (N, 3) array, got shape {pts.shape}")
     if not np.isfinite(pts).all():

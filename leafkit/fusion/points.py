@@ -34,7 +34,7 @@ import numba as nb
 import numpy as np
 
 from leafkit.camera import check_rig
-from leafkit.errors import InvalidParameter, number
+from leafkit.errors import InvalidParameter, is_real, number
 
 
 @dataclass
@@ -302,7 +302,7 @@ def points_in_boxes(depth, boxes, rig, max_depth: float = 1.0, depth_scale: floa
     max_depth : float, metres; farther points are dropped.
     """
     boxes = check_boxes(boxes)
-    if not np.isfinite(max_depth) or max_depth <= 0:
+    if not is_real(max_depth) or not np.isfinite(max_depth) or max_depth <= 0:
         raise InvalidParameter(f"max_depth must be a positive distance (m), got {max_depth!r}")
     check_rig(rig)
     return select_points(depth_in_metres(depth, depth_scale), boxes, rig, max_depth)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, is_real
 
 
 @nb.njit(cache=True, nogil=True)
@@ -86,9 +86,14 @@ def choose_cluster(points, labels, viewpoint=(0.0, 0.0, 0.0), size_power: float 
         raise InvalidParameter(f"labels must have one entry per point ({P.shape[0]}), got {lab.shape[0]}")
     for name, v in (("size_power", size_power), ("distance_power", distance_power),
                     ("coverage_power", coverage_power)):
-        if not np.isfinite(v) or v < 0:
+        if not is_real(v) or not np.isfinite(v) or v < 0:
             raise InvalidParameter(f"{name} must be a number >= 0, got {v!r}")
-    vp = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+    try:
+        vp = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        vp = np.full(3, np.nan)
+    if not np.isfinite(vp).all():
+        raise InvalidParameter(f"viewpoint must be 3 finite coordinates, got {viewpoint!r}")
     good = lab >= 0
     k = int(lab[good].max()) + 1 if good.any() else 0
     if k == 0:
