@@ -180,3 +180,22 @@ def test_a_sample_whose_run_is_gone_is_refused_not_left_off_the_sheet(tmp_path):
     con.close()
     with pytest.raises(FileFormatError, match="1 sample.* name a run the log does not hold"):
         SampleLog(path, create=False)
+
+
+def test_a_log_being_written_is_read_while_its_writer_works(tmp_path):
+    """The damage checks must not refuse a live log: `leafkit samples list` beside a running
+    `leafkit device run` (WAL mode, its -wal file present, checkpoints under way)."""
+    path = tmp_path / "live.sqlite"
+    writer = SampleLog(path)
+    try:
+        run = writer.open_run("sim://", 1, 20, synthetic=True)["id"]
+        for hole in range(1, 11):
+            writer.confirm(writer.intent(run, hole, OK, leaf_angle_deg=20.0 + hole))
+            if hole % 3 == 0:
+                writer._checkpoint("PASSIVE")
+            with SampleLog(path, create=False) as reader:
+                assert len(reader.export_rows()) == hole
+    finally:
+        writer.close()
+    with SampleLog(path, create=False) as reader:  # and at rest, after the writer's last checkpoint
+        assert len(reader.export_rows()) == 10

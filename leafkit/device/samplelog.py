@@ -145,6 +145,8 @@ class SampleLog:
         if create and not memory:
             self._lock()
         self.db = None
+        # no -wal file before this connection opens one: no writer is at work on the file (see _check_intact)
+        self._at_rest = memory or not Path(str(self.path) + "-wal").exists()
         try:
             self.db = sqlite3.connect(self.path, isolation_level=None, timeout=10.0)
             self.db.row_factory = sqlite3.Row
@@ -228,7 +230,9 @@ class SampleLog:
         page count in its header (valid when the header's two change counters agree), and
         ``PRAGMA integrity_check`` (milliseconds for a season's log) catches the rest.
         """
-        if str(self.path) != ":memory:":
+        # the size check is for a file at rest: beside a -wal file a writer may be checkpointing, and
+        # SQLite may have written the header's new page count before the file has grown to it
+        if str(self.path) != ":memory:" and self._at_rest:
             try:
                 size = self.path.stat().st_size
                 with open(self.path, "rb") as fh:
