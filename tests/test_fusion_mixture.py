@@ -166,3 +166,11 @@ def test_values_whose_squares_overflow_are_refused_not_fitted_to_nan():
 def test_kmeans_refuses_what_it_cannot_cluster(X, C):
     with pytest.raises(InvalidParameter, match="kmeans"):
         kmeans(X, C)
+
+
+@pytest.mark.parametrize("seed", [-1, "a", 1.5])
+def test_a_seed_the_generator_refuses_is_named(seed):
+    X = np.r_[np.zeros(20), np.ones(20)][:, None]
+    for est in (GaussianMixtureEM(2, random_state=seed), GMeans(random_state=seed)):
+        with pytest.raises(InvalidParameter, match="random_state must be"):
+            est.fit(X)

@@ -136,6 +136,15 @@ def kmeans(X, centers, max_iter: int = 100, tol: float = 1e-9):
     return C, labels, n_iter
 
 
+def seeded_rng(est) -> np.random.Generator:
+    """``np.random.default_rng(est.random_state)``, a seed it refuses named in one line."""
+    try:
+        return np.random.default_rng(est.random_state)
+    except (TypeError, ValueError):
+        raise InvalidParameter(f"{type(est).__name__}: random_state must be None, an integer >= 0 or a numpy "
+                               f"Generator, got {est.random_state!r}") from None
+
+
 #: The largest |value| the estimators take: its square, times a few thousand samples, stays finite.
 MAX_ABS_X = 1e150
 
@@ -289,7 +298,7 @@ class GMeans(ClusterMixin, BaseEstimator):
         """
         self._check_params()
         self.n_features_in_ = int(X.shape[1])
-        rng = np.random.default_rng(self.random_state)
+        rng = seeded_rng(self)
         C = X.mean(axis=0, keepdims=True)
         C, labels, n_iter = kmeans(X, C, self.max_iter)
         while True:

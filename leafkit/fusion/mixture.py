@@ -27,7 +27,7 @@ from sklearn.base import BaseEstimator, DensityMixin
 from sklearn.utils.validation import check_is_fitted
 
 from leafkit.errors import InvalidParameter, number
-from leafkit.fusion.gmeans import check_X, kmeans
+from leafkit.fusion.gmeans import check_X, kmeans, seeded_rng
 
 _LOG_2PI = np.log(2.0 * np.pi)
 _COLLAPSED = ("a mixture component collapsed onto identical values (variance 0, reg_covar = 0): "
@@ -216,7 +216,7 @@ class GaussianMixtureEM(DensityMixin, BaseEstimator):
         self.n_features_in_ = int(X.shape[1])
         self._check_params(X)
         k = int(self.n_components)
-        rng = np.random.default_rng(self.random_state)
+        rng = seeded_rng(self)
         if self.means_init is not None:
             want = f"means_init must be ({k}, {X.shape[1]}) finite numbers, got {np.shape(self.means_init)}"
             try:
