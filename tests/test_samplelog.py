@@ -182,20 +182,72 @@ def test_a_sample_whose_run_is_gone_is_refused_not_left_off_the_sheet(tmp_path):
         SampleLog(path, create=False)
 
 
+_WRITER = """
+import sys, time
+from leafkit.device.samplelog import SampleLog
+log = SampleLog(sys.argv[1], durable=False)
+t, end = 1, time.time() + float(sys.argv[2])
+while time.time() < end:  # every commit is followed by a checkpoint (open_run, as a run does)
+    log.open_run("d" * 20000, t, 32)
+    t += 1
+log.close()
+print(t - 1)
+"""
+
+
 def test_a_log_being_written_is_read_while_its_writer_works(tmp_path):
-    """The damage checks must not refuse a live log: `leafkit samples list` beside a running
-    `leafkit device run` (WAL mode, its -wal file present, checkpoints under way)."""
+    """The damage checks must not refuse a live log, nor disturb its writer: `leafkit samples list`
+    beside a running `leafkit device run` in another process, checkpoints under way. (Reading the
+    header through a descriptor opened and closed while a connection existed dropped SQLite's locks:
+    readers then saw the live log as malformed.)"""
+    import subprocess
+    import sys
+    import time
+
     path = tmp_path / "live.sqlite"
-    writer = SampleLog(path)
+    SampleLog(path, durable=False).close()
+    writer = subprocess.Popen([sys.executable, "-c", _WRITER, str(path), "4"], stdout=subprocess.PIPE, text=True)
+    seen, errors = [], []
     try:
-        run = writer.open_run("sim://", 1, 20, synthetic=True)["id"]
-        for hole in range(1, 11):
-            writer.confirm(writer.intent(run, hole, OK, leaf_angle_deg=20.0 + hole))
-            if hole % 3 == 0:
-                writer._checkpoint("PASSIVE")
-            with SampleLog(path, create=False) as reader:
-                assert len(reader.export_rows()) == hole
+        end = time.time() + 3.5
+        while time.time() < end and writer.poll() is None:
+            try:
+                with SampleLog(path, create=False) as reader:
+                    seen.append(len(reader.runs()))
+            except FileFormatError as exc:
+                errors.append(str(exc))
     finally:
-        writer.close()
-    with SampleLog(path, create=False) as reader:  # and at rest, after the writer's last checkpoint
-        assert len(reader.export_rows()) == 10
+        out, _ = writer.communicate(timeout=60)
+    assert writer.returncode == 0 and not errors, errors[:3]
+    assert len(seen) >= 3 and seen == sorted(seen)  # each reader saw a whole, growing log
+    with SampleLog(path, create=False) as reader:
+        assert len(reader.runs()) == int(out)
+
+
+def test_a_power_cut_in_the_middle_of_a_checkpoint_is_not_a_cut_copy(tmp_path):
+    """SQLite copies the WAL's pages in ascending order: page 1, with the new page count, lands first.
+    A power cut then leaves a file shorter than its header says, whole with its -wal file beside it."""
+    import shutil
+    import struct
+
+    path = tmp_path / "log.sqlite"
+    _log_of(path, 2)
+    con = sqlite3.connect(path, isolation_level=None)
+    con.execute("PRAGMA wal_autocheckpoint=0")
+    for t in range(2, 40):
+        con.execute("INSERT INTO runs(device, tray, holes, started_utc, synthetic) VALUES (?, ?, 32, 'x', 1)",
+                    ("dev" * 300, t))
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    shutil.copy(path, cut / "log.sqlite")
+    shutil.copy(str(path) + "-wal", cut / "log.sqlite-wal")
+    con.close()
+    wal = (cut / "log.sqlite-wal").read_bytes()
+    size = struct.unpack(">I", wal[8:12])[0]
+    frames = [wal[o + 24:o + 24 + size] for o in range(32, len(wal) - 24 - size + 1, 24 + size)
+              if struct.unpack(">I", wal[o:o + 4])[0] == 1]
+    with open(cut / "log.sqlite", "r+b") as fh:
+        fh.write(frames[-1])  # the last page 1 of the WAL, and nothing after it
+    assert (cut / "log.sqlite").stat().st_size < struct.unpack(">I", frames[-1][28:32])[0] * size
+    with SampleLog(cut / "log.sqlite") as log:  # the writer starting again after the power cut
+        assert len(log.runs()) == 39

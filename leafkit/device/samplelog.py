@@ -116,6 +116,37 @@ def _is_label_sheet(path: Path) -> bool:
     return head[:6] == list(EXPORT_COLUMNS[:6])
 
 
+def _cut_short(path: Path) -> str | None:
+    """Why a log file at rest is shorter than its header says (an interrupted copy), or None.
+
+    Only for a file at rest: with a non-empty -wal file beside it a writer may be checkpointing (or
+    was, when the power went), and SQLite writes page 1, with the new page count, before the pages
+    that make the file longer; the -wal file then still holds every record, and the integrity check
+    reads them.  Read before any SQLite connection to the file is opened in this process: closing a
+    descriptor of the file drops every POSIX lock the process holds on it, SQLite's included.
+    """
+    wal = Path(str(path) + "-wal")
+    try:
+        if wal.exists() and wal.stat().st_size > 0:
+            return None
+        size = path.stat().st_size
+        with open(path, "rb") as fh:
+            head = fh.read(100)
+    except FileNotFoundError:
+        return None  # a new log
+    except OSError as exc:
+        return f"sample log {path} cannot be read: {exc.strerror or exc}"
+    if len(head) < 100 or not head.startswith(b"SQLite format 3\x00"):
+        return None  # not SQLite at all: said by the connection's own check
+    page = int.from_bytes(head[16:18], "big")
+    page = 65536 if page == 1 else page
+    pages = int.from_bytes(head[28:32], "big")
+    if head[24:28] == head[92:96] and pages and size < page * pages:  # the count is valid when these agree
+        return (f"sample log {path} is cut short: {size} bytes where its header says {page * pages} "
+                "(an interrupted copy?); copy it again from the original, which is not changed")
+    return None
+
+
 class SampleLog:
     """An open sample log.
 
@@ -145,9 +176,9 @@ class SampleLog:
         if create and not memory:
             self._lock()
         self.db = None
-        # no -wal file before this connection opens one: no writer is at work on the file (see _check_intact)
-        self._at_rest = memory or not Path(str(self.path) + "-wal").exists()
         try:
+            # before the connection: closing any descriptor of the file would drop SQLite's locks on it
+            self._cut_short = None if memory else _cut_short(self.path)
             self.db = sqlite3.connect(self.path, isolation_level=None, timeout=10.0)
             self.db.row_factory = sqlite3.Row
             self.db.execute(f"PRAGMA synchronous={'FULL' if durable else 'OFF'}")  # connection settings only
@@ -226,28 +257,12 @@ class SampleLog:
 
         A copy cut short by even one byte (an interrupted transfer) still opens, and SQLite's
         ``quick_check`` passes, but a sample whose index entry was in the lost page is left out of
-        every query: the label sheet would silently miss it.  The file's size is checked against the
-        page count in its header (valid when the header's two change counters agree), and
+        every query: the label sheet would silently miss it.  The file's size against the page count
+        in its header (:func:`_cut_short`, read before the connection was opened), then
         ``PRAGMA integrity_check`` (milliseconds for a season's log) catches the rest.
         """
-        # the size check is for a file at rest: beside a -wal file a writer may be checkpointing, and
-        # SQLite may have written the header's new page count before the file has grown to it
-        if str(self.path) != ":memory:" and self._at_rest:
-            try:
-                size = self.path.stat().st_size
-                with open(self.path, "rb") as fh:
-                    head = fh.read(100)
-            except OSError as exc:
-                raise FileFormatError(f"sample log {self.path} cannot be read: {exc.strerror or exc}") from None
-            if len(head) == 100 and head.startswith(b"SQLite format 3\x00"):
-                page = int.from_bytes(head[16:18], "big")
-                page = 65536 if page == 1 else page
-                pages = int.from_bytes(head[28:32], "big")
-                if head[24:28] == head[92:96] and pages and size < page * pages:
-                    raise FileFormatError(
-                        f"sample log {self.path} is cut short: {size} bytes where its header says {page * pages} "
-                        "(an interrupted copy?); copy it again from the original, which is not changed"
-                    )
+        if self._cut_short:
+            raise FileFormatError(self._cut_short)
         problems = [r[0] for r in self.db.execute("PRAGMA integrity_check(3)")]
         if problems != ["ok"]:
             raise FileFormatError(

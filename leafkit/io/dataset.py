@@ -539,7 +539,7 @@ def dataset_summary(root: str | PathLike) -> dict:
         n_boxes = 0
         for n in names:
             lab = root / "labels" / split / f"{n}.txt"
-            if lab.exists():  # read as training reads it: a malformed label file is one line naming it
+            if lab.exists():  # read by read_yolo: a malformed label file is one line naming it
                 n_boxes += len(read_yolo(lab, (1, 1))[1])
         out[split] = {
             "frames": len(names),
