@@ -1170,7 +1170,9 @@ def synthetic_field_evaluation(
         not scored, only counted (:func:`leaf_exclusion`); ``None`` scores them all.
         The defaults (0.8 m, 0.8, with ``min_segment_pixels`` 400) are the population
         of :func:`leafkit.fusion.synthetic.select_leaves` / ``segment_errors``.
-    pairing : ``"all"`` or ``"heaviest"`` mixture means per leaf, see :func:`match_frame`.
+    pairing : ``"all"`` or ``"heaviest"`` mixture means per leaf, see :func:`match_frame`;
+        ``metrics["rmse_deg_<source>_heaviest"]`` gives the heaviest pairing's RMSE either way,
+        from the same estimates.
     merge_within_deg, max_view_deg : parts a few degrees apart are one part; parts seen
         edge-on are not scored (counted), see :func:`match_frame`.
     client : a dask client to run the frames on (:func:`leafkit.batch.run_batch`
@@ -1284,26 +1286,34 @@ def synthetic_field_evaluation(
             f"{f}: {batch.first_line(e)}" for f, e in rows.loc[rows.status == "failed", ["frame", "error"]].values
         ]
         per_frame = estimates_from_rows(rows)
-        fms = []
-        for r in refs:
-            boxes, ests = per_frame.get(r.frame, (np.zeros((0, 4)), []))
-            fms.append(
-                match_frame(
-                    ests,
-                    boxes,
-                    truths[r.frame],
-                    frame=r.frame,
-                    iou_threshold=iou_threshold,
-                    min_segment_pixels=min_segment_pixels,
-                    min_weight=min_weight,
-                    max_distance_m=max_distance_m,
-                    min_visible_fraction=min_visible_fraction,
-                    pairing=pairing,
-                    merge_within_deg=merge_within_deg,
-                    max_view_deg=max_view_deg,
-                )  # fmt: skip
-            )
+
+        def match_all(how: str, per_frame=per_frame) -> list[FrameMatch]:
+            fms = []
+            for r in refs:
+                boxes, ests = per_frame.get(r.frame, (np.zeros((0, 4)), []))
+                fms.append(
+                    match_frame(
+                        ests,
+                        boxes,
+                        truths[r.frame],
+                        frame=r.frame,
+                        iou_threshold=iou_threshold,
+                        min_segment_pixels=min_segment_pixels,
+                        min_weight=min_weight,
+                        max_distance_m=max_distance_m,
+                        min_visible_fraction=min_visible_fraction,
+                        pairing=how,
+                        merge_within_deg=merge_within_deg,
+                        max_view_deg=max_view_deg,
+                    )  # fmt: skip
+                )
+            return fms
+
+        fms = match_all(pairing)
         table, met = summarize_matches(fms, seed=seed, n_resamples=n_resamples)
+        # the stricter reading from the same estimates: each part against its leaf's k heaviest angles only
+        met_h = met if pairing == "heaviest" else summarize_matches(match_all("heaviest"), seed=seed, n_resamples=100)[1]
+        metrics[f"rmse_deg_{source}_heaviest"] = met_h.get("rmse_deg")
         tables[source], matches[source] = table, fms
         metrics[f"rmse_deg_{source}"] = met.get("rmse_deg")
         metrics[f"mae_deg_{source}"] = met.get("mae_deg")
@@ -1317,6 +1327,7 @@ def synthetic_field_evaluation(
     if "detector_boxes" not in steps:
         for key in ("rmse_deg", "mae_deg", "bias_deg", "ci95_rmse_deg", "n_segments", "segment_recall"):
             metrics[f"{key}_detector_boxes"] = None
+        metrics["rmse_deg_detector_boxes_heaviest"] = None
         metrics["detector_boxes_missing"] = (
             "not requested (detector=False)"
             if detector is False

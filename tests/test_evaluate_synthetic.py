@@ -230,3 +230,7 @@ def test_truth_box_field_rmse_within_four_degrees(tmp_path):
                                                 pairing="heaviest").metrics
     assert heavy["n_segments_truth_boxes"] == m["n_segments_truth_boxes"]
     assert m["rmse_deg_truth_boxes"] < heavy["rmse_deg_truth_boxes"] <= 14.0
+    # the default run gives the heaviest pairing's figure too, from its own estimates: the same number
+    assert m["rmse_deg_truth_boxes_heaviest"] == pytest.approx(heavy["rmse_deg_truth_boxes"], abs=1e-12)
+    assert heavy["rmse_deg_truth_boxes_heaviest"] == heavy["rmse_deg_truth_boxes"]
+    assert m["rmse_deg_detector_boxes_heaviest"] is None  # detector=False
