@@ -223,7 +223,11 @@ def bootstrap_ci(
     g = np.asarray(groups).ravel()
     if g.size != m.size:
         raise InvalidParameter(f"groups must have one label per pair ({m.size}), got {g.size}")
-    labels, inverse = np.unique(g, return_inverse=True)
+    try:
+        labels, inverse = np.unique(g, return_inverse=True)
+    except TypeError:  # labels that do not sort together (None beside numbers)
+        raise InvalidParameter("groups must be labels of one kind (all numbers or all texts), "
+                               f"got {sorted({type(v).__name__ for v in g})}") from None
     k = labels.size
     if k < 2:
         raise InvalidParameter(f"a group bootstrap needs at least 2 groups, got {k}")

@@ -333,3 +333,19 @@ def test_a_single_number_is_a_torque_grid_of_one():
 
     grid = sizing.torque_grid(0.5, [1.0, 2.0])
     assert grid.shape == (1, 2) and np.allclose(grid[0], [sizing.tray_torque(0.5, 1.0), sizing.tray_torque(0.5, 2.0)])
+
+
+def test_group_labels_of_two_kinds_and_iterables_of_detections():
+    from leafkit import evaluate
+    from leafkit.detect.metrics import evaluate_detections
+
+    with pytest.raises(InvalidParameter, match="groups must be labels of one kind"):
+        evaluate.bootstrap_ci([1.0, 2.0, 3.0], [1.5, 2.0, 2.5], groups=[None, 1, 1])
+    rng = np.random.default_rng(0)
+    gt = [rng.uniform(0, 50, (3, 2)) for _ in range(4)]
+    gt = [np.c_[g, g + 20] for g in gt]
+    pred = [g + rng.normal(0, 3, g.shape) for g in gt]
+    scores = [rng.uniform(0, 1, len(p)) for p in pred]
+    lists = evaluate_detections(pred, scores, gt)
+    gens = evaluate_detections((p for p in pred), iter(scores), (g for g in gt))  # a generator each
+    assert 0 < lists.ap50 <= 1 and gens.ap50 == lists.ap50 and gens.recall == lists.recall

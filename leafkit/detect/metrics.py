@@ -200,6 +200,9 @@ def evaluate_detections(
     from leafkit.errors import number
 
     score_threshold = number("score_threshold", score_threshold, 0.0, 1.0)
+    # any iterables (a generator of per-image arrays) as the lists they stand for
+    pred_boxes, pred_scores, gt_boxes = (v if isinstance(v, Sequence) else list(v)
+                                         for v in (pred_boxes, pred_scores, gt_boxes))
     scores, tp, n_gt = match_detections(pred_boxes, pred_scores, gt_boxes, iou_threshold)
     ctp = np.cumsum(tp)
     cfp = np.cumsum(~tp)
