@@ -17,7 +17,8 @@ rms = z^2 * 0.08 / (f * 0.05 m), and the depth is rounded to millimetres.
   MinPts and depth stretch, as in every DBSCAN below), the same cluster
   choice, open3d ``estimate_normals`` (radius 8 mm, max 30 neighbours) oriented
   to the camera, scikit-learn ``GaussianMixture`` with k by BIC from 1 to
-  ``fuse``'s ``max_components`` on the angles, classification, open3d
+  ``fuse``'s ``max_components`` fitted on at most ``fit_samples`` of the angles
+  (the subsample ``fuse`` fits on), classification of every point, open3d
   ``cluster_dbscan`` per component and the mean of the biggest cluster.  open3d and the BLAS run with their default threads
   (every core), ``fuse`` on one.  After one untimed call of each, ``fuse``,
   ``fuse(workers=None)`` and the baseline run interleaved, in rounds whose order
@@ -119,8 +120,12 @@ def baseline_fuse(depth, boxes, rig, params=None):
         cl.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.008, max_nn=30))
         cl.orient_normals_towards_camera_location(np.zeros(3))
         a = rolling_angles(np.asarray(cl.normals))[:, None]
-        fits = [GaussianMixture(k, random_state=0).fit(a) for k in range(1, p.max_components + 1)]
-        gm = min(fits, key=lambda g: g.bic(a))
+        # fitted on as many angles as fuse fits G-means and EM on (``fit_samples``, drawn the same way),
+        # then every point classified, as fuse does: a fit on all ~15k angles is several times the work
+        rng = np.random.default_rng(p.random_state)
+        fit = a if len(a) <= p.fit_samples else a[rng.choice(len(a), p.fit_samples, replace=False)]
+        fits = [GaussianMixture(k, random_state=0).fit(fit) for k in range(1, p.max_components + 1)]
+        gm = min(fits, key=lambda g: g.bic(fit))
         comp = gm.predict(a)
         grasp = []
         for j in range(gm.n_components):
