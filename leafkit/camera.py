@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from leafkit.errors import InvalidParameter
+from leafkit.errors import InvalidParameter, is_real
 
 __all__ = [
     "CameraModel",
@@ -200,12 +200,13 @@ class CameraModel:
     def scaled(self, size: tuple[int, int]) -> CameraModel:
         """The same camera delivering images resized to ``size`` (distortion unchanged)."""
         try:
-            w, h = (int(v) for v in size)
-            ok = all(float(v) == int(v) for v in size) and w > 0 and h > 0
-        except (TypeError, ValueError):
+            w, h = size
+            ok = all(is_real(v) and v > 0 and float(v) == int(v) for v in (w, h))
+        except (TypeError, ValueError, OverflowError):  # not a pair of numbers
             ok = False
         if not ok:
             raise InvalidParameter(f"size must be (width, height) in whole pixels > 0, got {size!r}")
+        w, h = int(w), int(h)
         sx, sy = w / self.width, h / self.height
         S = np.diag([sx, sy, 1.0])
         K = S @ self.K
@@ -624,9 +625,9 @@ def rotation_about(axis: Any, angle_deg: float) -> np.ndarray:
 
 def rotation_angle_deg(R1: Any, R2: Any | None = None) -> float:
     """Angle in degrees of the rotation ``R1`` (or of ``R1 R2^T`` when R2 is given)."""
-    def rotation(name, M):  # a 3x3 rotation or a 4x4 transform, finite: min() below would read NaN as 0 deg
+    def rotation(name, M):  # finite (_as_array): min() below would read NaN as 0 deg
         a = _as_array(name, M)
-        if a.shape not in ((3, 3), (4, 4), (3, 4)) or not np.isfinite(a[:3, :3]).all():
+        if a.shape not in ((3, 3), (4, 4), (3, 4)):
             raise InvalidParameter(f"{name} must be a finite 3x3 rotation (or 4x4 transform), got shape {a.shape}")
         return a[:3, :3]
 

@@ -284,9 +284,9 @@ def dbscan_cells(pts: np.ndarray, eps: float, min_samples: int):
     span = np.floor((hi - lo) / s) + 5  # in floats first: a cast of 1e30 to int64 wraps, and can pass the check
     with np.errstate(over="ignore"):  # an overflow to inf is refused below
         total = float(np.prod(span))
-    dims = span.astype(np.int64) if total <= 2.0**62 else None
-    if dims is None:
+    if not total <= 2.0**62:
         raise InvalidParameter(f"eps {eps!r} is too small for the extent of the points: the grid would need {total:.3g} cells")
+    dims = span.astype(np.int64)
     key = _keys(pts, lo, s, dims)
     order = np.argsort(key, kind="quicksort")
     Ps, start, nbr, core_s, root_s, _ = _run(pts, key, order, dims, float(eps), int(min_samples), bool(total <= _DENSE_LIMIT))

@@ -28,10 +28,10 @@ def _unit(v, name: str) -> np.ndarray:
         raise InvalidParameter(f"{name} must be 3 finite numbers, got {v!r}")
     m = float(np.abs(a).max())
     scaled = a / m if m > 0 else a  # scaled first: the squares of 1e200 overflow, of 1e-200 underflow
-    n = m * float(np.linalg.norm(scaled))
-    if n < 1e-12:
+    n_scaled = float(np.linalg.norm(scaled))
+    if m * n_scaled < 1e-12:
         raise InvalidParameter(f"{name} must not be the zero vector, got {v!r}")
-    return scaled / float(np.linalg.norm(scaled))
+    return scaled / n_scaled
 
 
 @nb.njit(cache=True, nogil=True)

@@ -113,7 +113,7 @@ def kmeans(X, centers, max_iter: int = 100, tol: float = 1e-9):
         raise InvalidParameter(f"kmeans: X must be (n, d) and centers (k >= 1, d), got {X.shape} and {C.shape}")
     if not (np.isfinite(X).all() and np.isfinite(C).all()):
         raise InvalidParameter("kmeans: X and centers must be finite (NaN gives NaN centres)")
-    if X.ndim == 2 and X.shape[1] == 1 and X.shape[0] > 0 and C.shape[0] > 0:
+    if X.shape[1] == 1 and X.shape[0] > 0:
         c1, labels, it = _kmeans_1d(np.ascontiguousarray(X[:, 0]), np.ascontiguousarray(C[:, 0]), int(max_iter), float(tol))
         return c1[:, None], labels, int(it)
     labels = np.zeros(X.shape[0], np.int64)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from leafkit.errors import InvalidParameter, is_real
+from leafkit.errors import InvalidParameter, number
 
 
 @nb.njit(cache=True, nogil=True)
@@ -86,8 +86,7 @@ def choose_cluster(points, labels, viewpoint=(0.0, 0.0, 0.0), size_power: float 
         raise InvalidParameter(f"labels must have one entry per point ({P.shape[0]}), got {lab.shape[0]}")
     for name, v in (("size_power", size_power), ("distance_power", distance_power),
                     ("coverage_power", coverage_power)):
-        if not is_real(v) or not np.isfinite(v) or v < 0:
-            raise InvalidParameter(f"{name} must be a number >= 0, got {v!r}")
+        number(name, v, 0.0)
     try:
         vp = np.asarray(viewpoint, dtype=np.float64).reshape(3)
     except (TypeError, ValueError):
