@@ -1,4 +1,4 @@
-"""Part builders: valid solids, golden bounding boxes, volumes against closed-form references,
+"""Part builders: valid solids, golden bounding boxes, every volume against a closed-form reference,
 pockets measured from the tray solid, keying, clashes in the assembly."""
 
 from __future__ import annotations
@@ -28,10 +28,6 @@ GOLDEN_BBOX = {
     "solenoid": ((-19.05, -19.05, -23.5), (19.05, 19.05, 50.8)),
     "stepper": ((-21.15, -21.15, -40.0), (21.15, 21.15, 24.0)),
 }
-# Golden volumes (mm^3) where no short closed form exists (knuckles on curved edges, chamfers).
-# bottom_tray: 96806.6 with a 9 mm floor hole; the index rib widens it to 10 mm: - pi (10^2 - 9^2) 3 = -179.07
-GOLDEN_VOLUME = {"bottom_tray": 96627.7, "lid": 104126.6, "solenoid": 60795.3, "stepper": 71933.0}
-
 
 @pytest.fixture(scope="module")
 def p() -> EndEffector:
@@ -81,17 +77,67 @@ def rib_area_outside_lobes(p: EndEffector, step: float = 0.002) -> float:
     return float(np.count_nonzero(inside_disc & ~inside_lobes)) * step**2
 
 
+def _strip_under_arc(R: float, y0: float, y1: float) -> float:
+    """Integral of sqrt(R^2 - y^2) dy from y0 to y1: the area between a circle's arc and its centre line."""
+    F = lambda y: 0.5 * (y * math.sqrt(R**2 - y**2) + R**2 * math.asin(y / R))  # noqa: E731
+    return F(y1) - F(y0)
+
+
+def d_area(diameter: float, across_flat: float) -> float:
+    """Area of a D profile: the circle less the segment beyond the flat."""
+    r = diameter / 2
+    h = across_flat - r
+    return math.pi * r**2 - (r**2 * math.acos(h / r) - h * math.sqrt(r**2 - h**2))
+
+
+def countersunk_hole_volume(d: float, D: float, angle_deg: float, depth: float) -> float:
+    """A through hole of diameter d and depth ``depth`` with a countersink of diameter D (included angle)."""
+    r, rc = d / 2, D / 2
+    hc = (rc - r) / math.tan(math.radians(angle_deg / 2))
+    return math.pi * r**2 * depth + math.pi * hc / 3 * (rc**2 + rc * r + r**2) - math.pi * r**2 * hc
+
+
+def _knuckle_section(h) -> float:
+    """Hinge knuckle's cross-section (x-z) beyond its tab: the knuckle circle less the quarter inside the tab."""
+    return 0.75 * math.pi * h.knuckle_radius**2
+
+
+def lid_volume(p: EndEffector) -> float:
+    """Disc, less the station hole and the four pilot holes, plus the middle knuckle (its circle and a
+    tab reaching 1 mm into the disc at the knuckle's edges), less the pin hole."""
+    L, h, R, xa, w = p.lid, p.hinge, p.bottom_outer_radius, p.hinge_axis_x, p.hinge.knuckle_width
+    v = math.pi * R**2 * L.thickness - math.pi * (p.hole_diameter / 2) ** 2 * L.thickness
+    v -= 4 * math.pi * (L.screw_pilot / 2) ** 2 * L.pilot_depth
+    tab_end = -math.sqrt(R**2 - (w / 2) ** 2) + 1.0
+    tab_in_disc = tab_end * w + _strip_under_arc(R, -w / 2, w / 2)  # the tab's part over the disc, in x-y
+    v += ((tab_end - xa) * L.thickness + _knuckle_section(h)) * w - tab_in_disc * L.thickness
+    return v - math.pi * ((h.pin_diameter + h.pin_clearance) / 2) ** 2 * w
+
+
+def bottom_tray_volume(p: EndEffector) -> float:
+    """Floor and wall, less the shaft hole and four countersunk bolt holes, plus two knuckles: each its
+    circle and the part of its tab outside the wall (the rest lies in the wall or is cut off with the dish),
+    less the pin hole."""
+    b, h, R, xa, w = p.bottom_tray, p.hinge, p.bottom_outer_radius, p.hinge_axis_x, p.hinge.knuckle_width
+    top, inner = p.z["lid_bottom"], p.bottom_outer_radius - p.bottom_tray.wall
+    v = math.pi * R**2 * b.floor + math.pi * (R**2 - inner**2) * top
+    v -= math.pi * (p.shaft_outer_radius + b.shaft_clearance) ** 2 * b.floor
+    v -= 4 * countersunk_hole_volume(b.bolt_clearance, b.countersink, 90, b.floor)
+    tab_height = top - max(top - 2 * h.knuckle_radius, -b.floor)
+    yc = w + h.gap
+    tab_outside = -xa * w - _strip_under_arc(R, yc - w / 2, yc + w / 2)  # x from the axis to the wall's outside
+    v += 2 * (_knuckle_section(h) * w + tab_outside * tab_height)
+    return v - 2 * math.pi * ((h.pin_diameter + h.pin_clearance) / 2) ** 2 * w
+
+
 def closed_form_volume(name: str, p: EndEffector) -> float:
     pi = math.pi
     if name == "tray":
         return tray_volume(p)
     if name == "shaft":
         s = p.shaft
-        r = s.bore_diameter / 2
-        h = s.bore_flat - r
-        d_area = pi * r**2 - (r**2 * math.acos(h / r) - h * math.sqrt(r**2 - h**2))
         section = parts.lobed_area(s.mean_radius, s.lobe_amplitude) + rib_area_outside_lobes(p)
-        return section * p.shaft_length - d_area * p.shaft_bore_depth
+        return section * p.shaft_length - d_area(s.bore_diameter, s.bore_flat) * p.shaft_bore_depth
     if name == "punch":
         r, pu = p.punch_diameter / 2, p.punch
         r1, r2, h = r - pu.land, 1.0, pu.relief_depth
@@ -117,7 +163,20 @@ def closed_form_volume(name: str, p: EndEffector) -> float:
         holes = pi * rc**2 * m.thickness + 4 * (pi * rs**2 * m.thickness + pi * (rcb**2 - rs**2) * m.counterbore_depth)
         holes += 4 * pi * (bt.bolt_clearance / 2) ** 2 * m.thickness
         return pi * (m.diameter / 2) ** 2 * m.thickness - holes
-    return GOLDEN_VOLUME[name]
+    if name == "lid":
+        return lid_volume(p)
+    if name == "bottom_tray":
+        return bottom_tray_volume(p)
+    if name == "stepper":
+        st = p.stepper
+        body = st.face**2 * st.body_length - 4 * (3.0**2 / 2) * st.body_length - 4 * pi * 1.25**2 * 4.5  # 3 mm chamfers, M3 holes
+        boss = pi * (st.boss_diameter / 2) ** 2 * st.boss_height
+        return body + boss + d_area(st.shaft_diameter, st.shaft_flat) * (st.shaft_length - st.boss_height)
+    if name == "solenoid":
+        s = p.solenoid
+        return pi * ((s.body_diameter / 2) ** 2 * s.body_length + (s.bushing_diameter / 2) ** 2 * s.bushing_length
+                     + (s.plunger_diameter / 2) ** 2 * s.plunger_extension)
+    raise KeyError(name)
 
 
 @pytest.mark.parametrize("name", list(GOLDEN_BBOX))
@@ -165,6 +224,27 @@ def test_volumes_match_closed_forms(solids, p, name):
         assert _mesh_volume(solids[name]) == pytest.approx(closed_form_volume(name, p), rel=rel)
         return
     assert solids[name].Volume() == pytest.approx(closed_form_volume(name, p), rel=rel)
+
+
+def test_bottom_tray_bolts_are_countersunk_into_the_floor(solids, p):
+    """The floor's four bolt holes are countersunk from its top (z = 0), so that flat-head screws sit
+    flush under the sample tray: probed on the solid, not read from the builder."""
+    import cadquery as cq
+
+    s, b = solids["bottom_tray"], p.bottom_tray
+    depth = (b.countersink - b.bolt_clearance) / 2  # 90 degrees: as deep as the cone narrows
+    for a in np.radians([0, 90, 180, 270]):
+        c = np.array([math.cos(a), math.sin(a)]) * b.bolt_circle / 2
+        out = np.array([-math.sin(a), math.cos(a)])  # sideways from the bolt circle, clear of the floor hole
+        def inside(r, z, c=c, out=out):
+            x, y = c + r * out
+            return s.isInside(cq.Vector(float(x), float(y), float(z)))
+        # just under the floor's top: empty to (almost) the countersink's rim, material beyond it
+        assert not inside(b.countersink / 2 - 0.1, -0.05) and inside(b.countersink / 2 + 0.1, -0.05)
+        # halfway down the cone, the countersink's radius there; below the cone, the clearance hole only
+        r_half = b.countersink / 2 - depth / 2
+        assert not inside(r_half - 0.1, -depth / 2) and inside(r_half + 0.1, -depth / 2)
+        assert not inside(b.bolt_clearance / 2 - 0.1, -b.floor + 0.1) and inside(b.bolt_clearance / 2 + 0.1, -depth - 0.1)
 
 
 def test_offset_profile_follows_steiners_formula(p):

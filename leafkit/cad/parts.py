@@ -127,13 +127,16 @@ def bottom_tray(p: EndEffector):
     R = p.bottom_outer_radius
     top = p.z["lid_bottom"]
     floor = cq.Workplane("XY", origin=(0, 0, -b.floor)).circle(R).extrude(b.floor)
+    # the bolts' countersinks are drilled into the floor alone, from its top face (z = 0), so that the
+    # flat heads sit flush under the tray; drilled after the wall, the ">Z" workplane is the wall's top
+    # (cadquery projects the given origin onto that face) and the countersinks landed in the empty dish
+    bolts = [(b.bolt_circle / 2 * math.cos(a), b.bolt_circle / 2 * math.sin(a)) for a in np.radians([0, 90, 180, 270])]
+    floor = floor.faces(">Z").workplane().pushPoints(bolts).cskHole(b.bolt_clearance, b.countersink, 90, depth=None)
     wall = cq.Workplane("XY", origin=(0, 0, -b.floor)).circle(R).circle(R - b.wall).extrude(top + b.floor)
     body = floor.union(wall)
     body = body.cut(
         cq.Workplane("XY", origin=(0, 0, -b.floor - 1)).circle(p.shaft_outer_radius + b.shaft_clearance).extrude(b.floor + 2)
     )
-    bolts = [(b.bolt_circle / 2 * math.cos(a), b.bolt_circle / 2 * math.sin(a)) for a in np.radians([0, 90, 180, 270])]
-    body = body.faces(">Z").workplane(origin=(0, 0, 0)).pushPoints(bolts).cskHole(b.bolt_clearance, b.countersink, 90, depth=None)
     xa = p.hinge_axis_x
     # each knuckle's tab runs to the wall's inside at its far edge (so it is joined to the wall along its
     # whole width, whatever the width and the wall's curvature); what reaches into the dish is cut off
