@@ -34,6 +34,12 @@ from pathlib import Path
 import numpy as np
 
 
+def _warm(func, ref) -> bool:
+    """Run one frame on this worker (``Client.run`` calls it on every worker), for the warm-up."""
+    func(ref)
+    return True
+
+
 def cpu_frame(ref):
     """Stand-in per-frame work: unproject each truth box's depth and fit planes by PCA, repeatedly."""
     from leafkit import batch
@@ -129,8 +135,11 @@ def main(argv=None) -> int:
                 n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
             )
             clients[n] = Client(clusters[n])
-            # warm-up: imports, rig and detector load on every worker
+            # warm-up: imports, rig and detector load (and numba's compiled code) on every worker; a warm-up
+            # batch alone may run all its frames on one worker, so each worker also runs one frame itself
             batch.run_batch(refs[: 2 * n], func, tmp / f"warm{n}", client=clients[n], config={"w": n}, progress=False)
+            warmed = clients[n].run(_warm, func, refs[0])
+            assert len(warmed) == n and all(warmed.values()), warmed
         for r in range(args.repeats):
             for n in (1, 2) if r % 2 == 0 else (2, 1):
                 out = tmp / f"out{n}_{r}"

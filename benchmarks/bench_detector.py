@@ -6,7 +6,9 @@ Times the whole of :meth:`leafkit.detect.infer.Detector.predict` (letterbox, net
 decoding, NMS) on one 640 x 480 RGB frame, median of ``--repeat`` runs after warm-up, the
 quick model and the YOLOv3 baseline alternating (one YOLOv3 call after every third quick call,
 so that load from other programs on a shared machine falls on both); ``*_range_ms`` give the
-fastest and slowest call.  ``torch.set_num_threads(--threads)`` is set before any model is built.
+fastest and slowest call.  ``--threads`` holds every thread pool the call uses, set before any
+model is built: torch's (``torch.set_num_threads``), OpenCV's (the letterbox resize,
+``cv2.setNumThreads``), numba's (the depth cues) and the BLAS's (threadpoolctl).
 The quick model is the ``quick`` training configuration's network (trained weights when
 ``--weights`` is given; the time does not depend on the weight values); the baseline is
 the full YOLOv3 (Darknet-53, three scales) at the same input size, and also at the
@@ -73,7 +75,10 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
+    import cv2
+    import numba
     import torch
+    from threadpoolctl import threadpool_limits
 
     from leafkit.detect.data import INPUTS
     from leafkit.detect.infer import Detector
@@ -82,6 +87,9 @@ def main(argv=None) -> int:
     from leafkit.errors import LeafkitError
 
     torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
+    numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+    threadpool_limits(args.threads)  # kept for the whole run (the BLAS under numpy)
     torch.manual_seed(0)
     from leafkit.synth import render_frame
 

@@ -24,6 +24,8 @@ rms = z^2 * 0.08 / (f * 0.05 m), and the depth is rounded to millimetres.
   ``fuse(workers=None)`` and the baseline run interleaved, in rounds whose order
   is reversed every other round, so that load from other programs on a shared
   machine falls on all three; ``*_range`` keys give the fastest and slowest call.
+  ``cpu_speedup_vs_baseline`` is the same ratio in CPU time (the baseline's threads
+  on every core summed), which other programs on the machine move less than wall time.
 * ``dbscan_growth_1e5_to_1e6``: time of :func:`leafkit.fusion.dbscan` on 1e6
   points over 1e5 points at the same density (points on a plane, 1.5 mm
   apart, eps 4 mm; the two sizes interleaved, medians of 5 and 3): 10 means linear.
@@ -227,6 +229,9 @@ def main(argv=None) -> int:
         "baseline": f"open3d cluster_dbscan + estimate_normals, sklearn GaussianMixture (k by BIC 1..{FusionParams().max_components}), "
                     "fuse's DBSCAN settings; open3d's and the BLAS's default threads",
         "speedup_vs_baseline": round(base / ms, 1),
+        # the same ratio in CPU time: the baseline's threads on every core and fuse's one thread each
+        # counted for the work they do, so it holds better than the wall ratio on a loaded machine
+        "cpu_speedup_vs_baseline": round(_med(t["baseline"], 1) / cpu_ms, 1),
         "dbscan_ms_1e5": round(t_small, 1),
         "dbscan_ms_1e6": round(t_large, 1),
         "dbscan_growth_1e5_to_1e6": round(t_large / t_small, 2),
