@@ -157,13 +157,38 @@ KERNEL_START_FAILED = "Kernel died before replying to kernel_info"
 KERNEL_START_RETRIES = 1
 
 
+# Two lines of noise that every notebook printed in `make reproduce`, neither about the notebook:
+# * the kernel's "Kernel is running over TCP without encryption" warning (the kernel listens on
+#   127.0.0.1 only, papermill's default); the kernel's log is kept to errors (KERNEL_ARGS);
+# * nbclient's "No handler found for comm target 'dash'": open3d imports dash, whose Jupyter support
+#   opens a comm to a notebook front end at import, and under papermill there is none to answer it.
+KERNEL_ARGS = ["--IPKernelApp.log_level=ERROR"]
+UNANSWERED_COMMS = ("dash",)
+
+
+class _UnansweredCommFilter:
+    """Drops nbclient's warning for a comm that only a front end would answer (UNANSWERED_COMMS)."""
+
+    def filter(self, record) -> bool:
+        msg = record.getMessage()
+        return not any(msg == f"No handler found for comm target {t!r}" for t in UNANSWERED_COMMS)
+
+
+_COMM_FILTER = _UnansweredCommFilter()
+
+
 def run_notebook(
     path: Path, out_dir: Path, mode: str = "quick", timeout_s: float | None = None, progress: bool = False
 ) -> NotebookResult:
     """Execute one notebook into ``out_dir`` (executed .ipynb + self-contained .html)."""
+    import logging
+
     import nbformat
     import papermill as pm
 
+    pm_log = logging.getLogger("papermill")  # nbclient logs through papermill's logger
+    if _COMM_FILTER not in pm_log.filters:
+        pm_log.addFilter(_COMM_FILTER)
     title, figures = notebook_meta(path)
     out_dir.mkdir(parents=True, exist_ok=True)
     target = out_dir / f"{path.stem}.ipynb"
@@ -187,6 +212,7 @@ def run_notebook(
                     execution_timeout=timeout_s,
                     log_output=False,
                     report_mode=False,
+                    extra_arguments=KERNEL_ARGS,
                 )
             except pm.PapermillExecutionError as exc:
                 status, error = "failed", f"{exc.ename}: {exc.evalue}"

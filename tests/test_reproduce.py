@@ -419,3 +419,20 @@ def test_a_thesis_value_may_carry_a_note():
     assert reproduce._parse_thesis(text) == ("tray torque", "0.22", "N m")  # the 0.228 of the note is not the value
     assert reproduce._thesis_note(text) == "0.228 is 0.23 to two decimals: the thesis truncates it"
     assert reproduce._thesis_note("punch force 42.95 N") == ""
+
+
+def test_the_report_run_prints_no_kernel_or_comm_noise(tmp_path, capfd):
+    """Neither the kernel's TCP warning nor nbclient's line for dash's unanswered comm (opened when open3d
+    imports dash) is printed; a notebook's own stderr and a real failure still are."""
+    pytest.importorskip("dash")
+    d = tmp_path / "notebooks"
+    d.mkdir()
+    _nb(d / "01_dash.ipynb", ["import dash, sys\nprint('own line', file=sys.stderr)\nprint('ok', dash.__name__)"])
+    _nb(d / "02_bad.ipynb", ["raise RuntimeError('boom here')"])
+    res = reproduce.run(mode="smoke", out_dir=tmp_path / "reports", notebooks_dir=d, progress=False)
+    assert [r.ok for r in res] == [True, False] and "boom here" in res[1].error
+    err = capfd.readouterr().err
+    assert "comm target" not in err and "without encryption" not in err
+    executed = nbformat.read(tmp_path / "reports" / "01_dash.ipynb", as_version=4)
+    text = "".join(o.get("text", "") for c in executed.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    assert "own line" in text and "ok dash" in text
