@@ -25,7 +25,10 @@ def test_yolo_round_trip(boxes, tmp_path_factory):
     path = tmp_path_factory.mktemp("y") / "a.txt"
     path.write_text(layout.boxes_to_yolo(b, size))
     got, cls = layout.read_yolo(path, size)
-    np.testing.assert_allclose(got, b, atol=640 * 1e-6)  # six decimals
+    # an exact duplicate line is one box (as in training): the boxes of the distinct lines, in order
+    lines = path.read_text().splitlines()
+    first = [i for i, line in enumerate(lines) if line not in lines[:i]]
+    np.testing.assert_allclose(got, b[first], atol=640 * 1e-6)  # six decimals
     assert np.all(cls == 0)
     for line in path.read_text().splitlines():
         vals = [float(v) for v in line.split()[1:]]
@@ -76,7 +79,7 @@ def test_bad_inputs_name_the_input(tmp_path):
     with pytest.raises(FileFormatError, match=r"bad.txt:1"):
         layout.read_yolo(bad, (640, 480))
     bad.write_text("0 0.5 0.5 1.2 0.1\n")
-    with pytest.raises(FileFormatError, match="normalized"):
+    with pytest.raises(FileFormatError, match="normalised"):
         layout.read_yolo(bad, (640, 480))
     with pytest.raises(InvalidParameter, match="split"):
         layout.frame_paths(tmp_path, "val", "x")

@@ -340,7 +340,7 @@ def test_binary_label_or_truth_files_are_named_in_one_error(tmp_path):
     rgb = np.zeros((4, 4, 3), np.uint8)
     paths = layout.write_frame(tmp_path, "train", "f", rgb, truth={"synthetic": True})
     paths["label"].write_bytes(b"\xff\xfe\x00\x89PNG")
-    with pytest.raises(FileFormatError, match=r"label file .*f\.txt: not text"):
+    with pytest.raises(FileFormatError, match=r"label file .*f\.txt: not a text file"):
         layout.read_frame(tmp_path, "train", "f")
     paths["label"].write_text("")
     paths["truth"].write_bytes(b"\x89PNG\r\n\x1a\n\xff")
@@ -367,10 +367,34 @@ def test_label_and_frame_time_files_that_are_wrong_are_named_in_one_error(tmp_pa
     ds = tmp_path / "ds"
     paths = layout.write_frame(ds, "train", "f", np.zeros((8, 8, 3), np.uint8))
     paths["label"].write_bytes(b"\xff0 0.5 0.5 0.1 0.1\n")
-    with pytest.raises(FileFormatError, match=r"f\.txt: not text"):
+    with pytest.raises(FileFormatError, match=r"f\.txt: not a text file"):
         layout.dataset_summary(ds)
     paths["label"].write_text("0 0.5 0.5 0.1 0.1\n0 0.2 0.2 0.1 0.1\n")
     assert layout.dataset_summary(ds)["train"]["boxes"] == 2
     (ds / "frames.csv").write_text("name,t_depth_ns\n" + "a" * 200_000 + ",1\n")
     with pytest.raises(FileFormatError, match=r"frames\.csv: not the CSV of leafkit recording extract"):
         layout.frame_times(ds)
+
+
+def test_every_label_reader_reads_what_training_reads(tmp_path):
+    """read_yolo, read_frame and dataset_summary read labels with training's own parser: a class written
+    0.0, rounding a hair outside [0, 1] and an exact duplicate line are read alike by all of them,
+    and a label path that is a folder is one FileFormatError for training too."""
+    from leafkit.detect.data import YoloDataset, read_labels
+    from leafkit.io import dataset as layout
+
+    ds = tmp_path / "ds"
+    layout.write_frame(ds, "train", "f", np.zeros((48, 64, 3), np.uint8))
+    lab = ds / "labels" / "train" / "f.txt"
+    lab.write_text("0.0 0.5 0.5 0.25 0.5\n0 1.000001 -0.000001 0.2 0.2\n0.0 0.5 0.5 0.25 0.5\n")
+    cls, norm = read_labels(lab)
+    boxes, classes = layout.read_yolo(lab, (64, 48))
+    assert classes.tolist() == cls.tolist() == [0, 0]
+    np.testing.assert_allclose(boxes[0], [24.0, 12.0, 40.0, 36.0])
+    np.testing.assert_allclose(boxes[1], [57.6, 0.0, 64.0, 4.8])  # clipped into the image
+    assert layout.read_frame(ds, "train", "f").boxes.shape == (2, 4)
+    assert layout.dataset_summary(ds)["train"]["boxes"] == len(YoloDataset(ds, "train", 64).classes(0)) == 2
+    lab.unlink()
+    lab.mkdir()
+    with pytest.raises(FileFormatError, match=r"f\.txt is a folder"):
+        read_labels(lab)

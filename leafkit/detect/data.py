@@ -40,7 +40,7 @@ import numpy as np
 
 from leafkit.errors import DataNotFound, FileFormatError, InvalidParameter, yaml_problem
 from leafkit.fsutil import read_config_text
-from leafkit.io.dataset import UNREADABLE_PHOTO_SUFFIXES
+from leafkit.io.dataset import ROUNDING, UNREADABLE_PHOTO_SUFFIXES, parse_yolo_labels  # noqa: F401 (ROUNDING: read_labels names it)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -260,11 +260,6 @@ def split_dirs(root: str | Path, split: str) -> tuple[Path, Path]:
     return images, labels
 
 
-#: how far outside [0, 1] a label value may be and still count as rounding (clipped to [0, 1]):
-#: exporters that compute ``x / width`` in floating point write 1.0000001 or -1e-9 for edge boxes
-ROUNDING = 1e-5
-
-
 def read_labels(path: Path, n_classes: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A YOLO label file -> classes (N,) int and boxes (N, 4) normalised cx cy w h.
 
@@ -277,48 +272,9 @@ def read_labels(path: Path, n_classes: int | None = None) -> tuple[np.ndarray, n
 
 
 def _read_labels(path: Path, n_classes: int | None = None) -> tuple[np.ndarray, np.ndarray, int]:
-    """:func:`read_labels` plus the number of duplicate lines dropped."""
-    if not path.exists():
-        return np.zeros(0, dtype=int), np.zeros((0, 4)), 0
-    try:
-        text = path.read_bytes().decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise FileFormatError(f"{path}: not a text file (expected 'class cx cy w h' lines)") from None
-    rows, seen = [], set()
-    for lineno, line in enumerate(text.splitlines(), 1):
-        line = line.strip()
-        if not line:
-            continue
-        fields = line.split()
-        try:
-            values = [float(v) for v in fields]
-        except ValueError:
-            values = []
-        if len(values) != 5 or not all(np.isfinite(values)) or values[0] < 0 or values[0] != int(values[0]):
-            extra = ""
-            if len(values) > 5 and all(np.isfinite(values)):
-                extra = (" (a polygon, i.e. a segmentation label: export boxes instead)" if len(values) >= 7 and len(values) % 2
-                         else " (a sixth column, such as a confidence, is not part of a label)")
-            raise FileFormatError(f"{path}:{lineno}: expected 'class cx cy w h' (5 numbers), found {line!r}{extra}")
-        if n_classes is not None and values[0] >= n_classes:
-            raise FileFormatError(
-                f"{path}:{lineno}: class {int(values[0])}, but the dataset has "
-                + ("one class, 0 (the target leaf)" if n_classes == 1 else f"{n_classes} classes, 0 to {n_classes - 1}")
-            )
-        box = values[1:]
-        if not all(-ROUNDING <= v <= 1.0 + ROUNDING for v in box) or box[2] <= 0 or box[3] <= 0:
-            raise FileFormatError(f"{path}:{lineno}: box values must be normalised to [0, 1] with w, h > 0, found {line!r}")
-        values = [values[0], *np.clip(box, 0.0, 1.0).tolist()]
-        key = tuple(values)
-        if key in seen:
-            continue
-        seen.add(key)
-        rows.append(values)
-    n_dup = sum(1 for line in text.splitlines() if line.strip()) - len(rows)
-    if not rows:
-        return np.zeros(0, dtype=int), np.zeros((0, 4)), n_dup
-    arr = np.array(rows)
-    return arr[:, 0].astype(int), arr[:, 1:], n_dup
+    """:func:`read_labels` plus the number of duplicate lines dropped (the one parser of
+    :func:`leafkit.io.dataset.parse_yolo_labels`, also behind ``read_yolo`` and the dataset summary)."""
+    return parse_yolo_labels(path, n_classes)
 
 
 def class_names(meta: dict, where: str | Path = "data.yaml") -> list[str]:

@@ -139,47 +139,85 @@ def boxes_to_yolo(boxes: np.ndarray, size: tuple[int, int], classes: Sequence[in
     return "".join(line + "\n" for line in lines)
 
 
-def read_yolo(path: str | PathLike, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """A YOLO label file -> (boxes (N, 4) xyxy pixels, classes (N,) int).
+#: how far outside [0, 1] a label value may be and still count as rounding (clipped to [0, 1]):
+#: exporters that compute ``x / width`` in floating point write 1.0000001 or -1e-9 for edge boxes
+ROUNDING = 1e-5
 
-    ``size`` is the image's (width, height).  A missing file means no objects.
+
+def parse_yolo_labels(path: str | PathLike, n_classes: int | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+    """The one reader of YOLO label files: (classes (N,) int, boxes (N, 4) normalised cx cy w h, duplicates dropped).
+
+    Training (:func:`leafkit.detect.data.read_labels`), :func:`read_yolo`, :func:`read_frame` and
+    :func:`dataset_summary` all read labels through it, so a file that trains is a file they read.
+    A missing or empty file means no boxes.  Windows line endings and a UTF-8 byte-order mark are
+    read; a class written ``0.0`` is class 0; values at most :data:`ROUNDING` outside [0, 1] are
+    clipped into it; an exact duplicate of an earlier line is the same box and counts once.
+    ``n_classes``: class ids must be below it.  Anything else is a FileFormatError naming the file
+    and line.
     """
     path = Path(path)
-    W, H = size
     if not path.exists():
-        return np.zeros((0, 4)), np.zeros(0, int)
-    rows = []
+        return np.zeros(0, dtype=int), np.zeros((0, 4)), 0
     if path.is_dir():
         raise FileFormatError(f"label file {path} is a folder (a YOLO label file has lines 'class cx cy w h')")
     try:
         text = path.read_bytes().decode("utf-8-sig")  # -sig: a byte-order mark of a Windows tool's export
     except UnicodeDecodeError:
-        raise FileFormatError(f"label file {path}: not text (a YOLO label file has lines 'class cx cy w h')") from None
-    for k, line in enumerate(text.splitlines(), 1):
-        if not line.strip():
+        raise FileFormatError(f"label file {path}: not a text file (a YOLO label file has lines 'class cx cy w h')") from None
+    rows, seen = [], set()
+    for lineno, line in enumerate(text.splitlines(), 1):
+        line = line.strip()
+        if not line:
             continue
-        parts = line.split()
+        fields = line.split()
         try:
-            c, cx, cy, w, h = int(parts[0]), *map(float, parts[1:5])
-            if len(parts) != 5:
-                raise ValueError
-        except (ValueError, IndexError):
+            values = [float(v) for v in fields]
+        except ValueError:
+            values = []
+        if len(values) == 5 and all(np.isfinite(values)) and values[0] < 0:
+            raise FileFormatError(f"{path}:{lineno}: the class must be an index >= 0, found {line!r}")
+        if len(values) != 5 or not all(np.isfinite(values)) or values[0] != int(values[0]):
+            extra = ""
+            if len(values) > 5 and all(np.isfinite(values)):
+                extra = (" (a polygon, i.e. a segmentation label: export boxes instead)" if len(values) >= 7 and len(values) % 2
+                         else " (a sixth column, such as a confidence, is not part of a label)")
+            raise FileFormatError(f"{path}:{lineno}: expected 'class cx cy w h' (5 numbers), found {line!r}{extra}")
+        if n_classes is not None and values[0] >= n_classes:
             raise FileFormatError(
-                f"{path}:{k}: expected 'class cx cy w h' (an int and four numbers), got {line!r}"
-            ) from None
-        if not all(0.0 <= v <= 1.0 for v in (cx, cy, w, h)):
-            raise FileFormatError(f"{path}:{k}: YOLO values must be normalized to [0, 1], got {line!r}")
-        if c < 0:  # as leafkit.detect.data.read_labels: a class is an index into names
-            raise FileFormatError(f"{path}:{k}: the class must be an index >= 0, got {line!r}")
-        rows.append((c, (cx - w / 2) * W, (cy - h / 2) * H, (cx + w / 2) * W, (cy + h / 2) * H))
+                f"{path}:{lineno}: class {int(values[0])}, but the dataset has "
+                + ("one class, 0 (the target leaf)" if n_classes == 1 else f"{n_classes} classes, 0 to {n_classes - 1}")
+            )
+        box = values[1:]
+        if not all(-ROUNDING <= v <= 1.0 + ROUNDING for v in box) or box[2] <= 0 or box[3] <= 0:
+            raise FileFormatError(f"{path}:{lineno}: box values must be normalised to [0, 1] with w, h > 0, found {line!r}")
+        values = [values[0], *np.clip(box, 0.0, 1.0).tolist()]
+        key = tuple(values)
+        if key in seen:
+            continue
+        seen.add(key)
+        rows.append(values)
+    n_dup = sum(1 for line in text.splitlines() if line.strip()) - len(rows)
     if not rows:
+        return np.zeros(0, dtype=int), np.zeros((0, 4)), n_dup
+    arr = np.array(rows)
+    return arr[:, 0].astype(int), arr[:, 1:], n_dup
+
+
+def read_yolo(path: str | PathLike, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """A YOLO label file -> (boxes (N, 4) xyxy pixels, classes (N,) int), read by :func:`parse_yolo_labels`.
+
+    ``size`` is the image's (width, height).  A missing file means no objects.
+    """
+    W, H = size
+    classes, norm, _ = parse_yolo_labels(path)
+    if not len(classes):
         return np.zeros((0, 4)), np.zeros(0, int)
-    a = np.array(rows, dtype=float)
-    boxes = a[:, 1:5]
+    cx, cy, w, h = norm.T
+    boxes = np.stack([(cx - w / 2) * W, (cy - h / 2) * H, (cx + w / 2) * W, (cy + h / 2) * H], axis=1)
     # six-decimal text rounds edge boxes a hair outside the image
     boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, W)
     boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, H)
-    return boxes, a[:, 0].astype(int)
+    return boxes, classes
 
 
 # ----------------------------------------------------------------------------- frames
@@ -539,7 +577,7 @@ def dataset_summary(root: str | PathLike) -> dict:
         n_boxes = 0
         for n in names:
             lab = root / "labels" / split / f"{n}.txt"
-            if lab.exists():  # read by read_yolo: a malformed label file is one line naming it
+            if lab.exists():  # the training's own reader: a malformed label file is one line naming it
                 n_boxes += len(read_yolo(lab, (1, 1))[1])
         out[split] = {
             "frames": len(names),
