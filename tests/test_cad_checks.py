@@ -44,6 +44,17 @@ def test_measured_not_echoed(report, p):
     assert report["punch_to_hole_offset_mm"] < 1e-9
     # the envelope is the located solids' bounding box, which the parameter formula must agree with
     assert report["envelope_mm"] == pytest.approx(report["envelope_estimate_mm"], abs=1e-6)
+    # and both agree with the YAML's dimensions, added up by hand: in x from the hinge knuckles' outer edge
+    # to the solenoid body's edge over the pocket at the pitch radius; in y the bottom tray's wall; in z from
+    # the stepper's bottom (under floor and mount) to the solenoid's top (tray, gap, lid, die, the bracket's
+    # stack of leaf gap, punch, half the collar, plunger and bushing, then the body)
+    t, b, h, br, so = p.tray, p.bottom_tray, p.hinge, p.bracket, p.solenoid
+    R_out = t.radius + b.radial_clearance + b.wall
+    x = (R_out + h.gap + 2 * h.knuckle_radius) + (p.pitch_radius + so.body_diameter / 2)
+    stack = br.leaf_gap + p.punch.length + p.collar.length / 2 + so.plunger_extension + so.bushing_length
+    z_top = t.thickness + b.top_gap + p.lid.thickness + p.die.thickness + stack + so.body_length
+    z_bottom = -(b.floor + p.stepper_mount.thickness + p.stepper.body_length)
+    assert report["envelope_mm"] == pytest.approx([x, 2 * R_out, z_top - z_bottom], abs=1e-6)
     assert all(v < 200 for v in report["envelope_mm"])
     assert report["requirements"]["f"]["figure"] == report["envelope_mm"]
 
@@ -64,11 +75,13 @@ def test_mass_model_limits():
     # a thin plate is all skin: infill does not matter
     thin = checks.printed_mass_kg(1000.0, 2000.0, Material(infill=0.1, shell_mm=1.2))
     assert thin == pytest.approx(1000.0 * 1.24e-6)
-    # a 100 mm cube at 30 % infill with a 1.2 mm skin, by hand
+    # a 100 mm cube at 30 % infill with a 1.2 mm skin: the exact skin is the cube less a 97.6 mm cube;
+    # the model's area x skin counts the edges and corners twice, a few tenths of a percent more
     v, a = 1e6, 6e4
-    skin = a * 1.2
-    expect = (skin + 0.3 * (v - skin)) * 1.24e-6
-    assert checks.printed_mass_kg(v, a, Material()) == pytest.approx(expect)
+    skin = 100.0**3 - (100.0 - 2 * 1.2) ** 3
+    exact = (skin + 0.3 * (v - skin)) * 1.24e-6
+    got = checks.printed_mass_kg(v, a, Material())
+    assert exact < got < exact * 1.005
 
 
 def test_eq_2_2_torque_from_the_modelled_tray(report, p):

@@ -1,4 +1,4 @@
-"""Part builders: valid solids, golden bounding boxes, every volume against a closed-form reference,
+"""Part builders: valid solids, bounding boxes and every volume against a closed-form reference,
 pockets measured from the tray solid, keying, clashes in the assembly."""
 
 from __future__ import annotations
@@ -14,20 +14,52 @@ from leafkit import cad  # noqa: E402
 from leafkit.cad import assembly, checks, parts  # noqa: E402
 from leafkit.cad.params import EndEffector  # noqa: E402
 
-# Golden bounding boxes (mm) of the default parameters, each part in its own frame.
-GOLDEN_BBOX = {
-    "tray": ((-88.0, -88.0, 0.0), (88.0, 88.0, 12.0)),
-    "shaft": ((-6.069, -7.812, 0.0), (9.5, 7.812, 23.5)),  # +x: lobe tip 8.5 + the 2 mm index rib's radius
-    "bottom_tray": ((-98.9, -91.5, -3.0), (91.5, 91.5, 16.0)),
-    "lid": ((-98.9, -91.5, -3.5), (91.5, 91.5, 4.0)),
-    "die": ((-14.0, -33.0, 0.0), (14.0, 33.0, 4.0)),
-    "punch": ((-10.0, -10.0, 0.0), (10.0, 10.0, 25.5)),
-    "collar": ((-10.0, -10.0, 0.0), (10.0, 10.0, 16.0)),
-    "bracket": ((-14.0, -33.0, 0.0), (14.0, 33.0, 53.5)),
-    "stepper_mount": ((-34.0, -34.0, 0.0), (34.0, 34.0, 11.0)),
-    "solenoid": ((-19.05, -19.05, -23.5), (19.05, 19.05, 50.8)),
-    "stepper": ((-21.15, -21.15, -40.0), (21.15, 21.15, 24.0)),
-}
+
+def expected_bbox(name: str, p: EndEffector) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Each part's bounding box (mm, in its own frame) from the YAML's own dimensions, by hand rather than
+    through the derived properties of EndEffector: the stack from the die up is leaf gap, punch, half the
+    collar, plunger, bushing; the bottom tray's wall is the tray's radius plus the clearance and the wall;
+    the hinge knuckles stand one gap and one knuckle radius beyond it."""
+    t, b, h, br, st, so = p.tray, p.bottom_tray, p.hinge, p.bracket, p.stepper, p.solenoid
+    R_out = t.radius + b.radial_clearance + b.wall
+    x_knuckle = -(R_out + h.gap + 2 * h.knuckle_radius)  # the knuckle's outer edge
+    die_half = (p.sample.diameter + 2 * p.die.clearance + 2 * p.die.margin) / 2
+    half_width = br.window / 2 + br.upright + br.foot
+    stack = br.leaf_gap + p.punch.length + p.collar.length / 2 + so.plunger_extension + so.bushing_length
+    s = p.shaft
+    if name == "tray":
+        return (-t.radius, -t.radius, 0.0), (t.radius, t.radius, t.thickness)
+    if name == "shaft":  # the lobed curve's extent is sampled below (test_shaft_bbox_from_its_profile_curve);
+        # from the stepper's boss and an end gap up to the tray's top, the stepper's face under floor and mount
+        length = t.thickness - (-(b.floor + p.stepper_mount.thickness) + st.boss_height + s.end_gap)
+        return (-6.069, -7.812, 0.0), (s.mean_radius + s.lobe_amplitude + s.index_rib / 2, 7.812, length)
+    if name == "bottom_tray":  # the knuckles' axis at the lid's underside, the tray's top plus the top gap
+        return (x_knuckle, -R_out, -b.floor), (R_out, R_out, t.thickness + b.top_gap + h.knuckle_radius)
+    if name == "lid":
+        return (x_knuckle, -R_out, -h.knuckle_radius), (R_out, R_out, p.lid.thickness)
+    if name == "die":
+        return (-die_half, -half_width, 0.0), (die_half, half_width, p.die.thickness)
+    if name == "punch":  # the stem reaches half a millimetre short of the collar's middle
+        r = p.sample.diameter / 2
+        return (-r, -r, 0.0), (r, r, p.punch.length + p.collar.length / 2 - 0.5)
+    if name == "collar":
+        r = p.collar.outer_diameter / 2
+        return (-r, -r, 0.0), (r, r, p.collar.length)
+    if name == "bracket":
+        return (-die_half, -half_width, 0.0), (die_half, half_width, stack)
+    if name == "stepper_mount":
+        r = p.stepper_mount.diameter / 2
+        return (-r, -r, 0.0), (r, r, p.stepper_mount.thickness)
+    if name == "solenoid":
+        r = so.body_diameter / 2
+        return (-r, -r, -(so.bushing_length + so.plunger_extension)), (r, r, so.body_length)
+    if name == "stepper":
+        r = st.face / 2
+        return (-r, -r, -st.body_length), (r, r, st.shaft_length)
+    raise KeyError(name)
+
+
+PART_NAMES = ["tray", "shaft", "bottom_tray", "lid", "die", "punch", "collar", "bracket", "stepper_mount", "solenoid", "stepper"]
 
 @pytest.fixture(scope="module")
 def p() -> EndEffector:
@@ -179,15 +211,30 @@ def closed_form_volume(name: str, p: EndEffector) -> float:
     raise KeyError(name)
 
 
-@pytest.mark.parametrize("name", list(GOLDEN_BBOX))
-def test_every_part_is_one_valid_solid_with_golden_bbox(solids, name):
+@pytest.mark.parametrize("name", PART_NAMES)
+def test_every_part_is_one_valid_solid_with_its_bbox(solids, p, name):
+    assert sorted(PART_NAMES) == sorted(cad.BUILDERS)
     s = solids[name]
     assert s.isValid()
     assert len(s.Solids()) == 1
     bb = parts.bbox(s)
-    lo, hi = GOLDEN_BBOX[name]
+    lo, hi = expected_bbox(name, p)
     assert (bb.xmin, bb.ymin, bb.zmin) == pytest.approx(lo, abs=0.01)
     assert (bb.xmax, bb.ymax, bb.zmax) == pytest.approx(hi, abs=0.01)
+
+
+def test_every_bbox_follows_changed_dimensions():
+    """The same hand derivation with other dimensions: each builder follows its parameters."""
+    q = cad.load(overrides=["sample.diameter=15", "tray.radius=80", "tray.holes=16", "tray.thickness=10",
+                            "hinge.knuckle_radius=4", "hinge.gap=0.6", "bracket.window=30", "bracket.leaf_gap=3.5",
+                            "collar.length=18", "lid.thickness=4.5", "bottom_tray.floor=4", "stepper_mount.thickness=13"])
+    for name in PART_NAMES:
+        if name == "shaft":
+            continue  # its lobed extent is the profile curve's (below)
+        bb = parts.bbox(cad.solid(name, q))
+        lo, hi = expected_bbox(name, q)
+        assert (bb.xmin, bb.ymin, bb.zmin) == pytest.approx(lo, abs=0.01), name
+        assert (bb.xmax, bb.ymax, bb.zmax) == pytest.approx(hi, abs=0.01), name
 
 
 def test_shaft_bbox_from_its_profile_curve(solids, p):
@@ -202,7 +249,7 @@ def test_shaft_bbox_from_its_profile_curve(solids, p):
     bb = parts.bbox(solids["shaft"])
     assert (bb.xmin, bb.ymin, bb.zmin) == pytest.approx(want_lo, abs=2e-3)
     assert (bb.xmax, bb.ymax, bb.zmax) == pytest.approx(want_hi, abs=2e-3)
-    assert GOLDEN_BBOX["shaft"] == (pytest.approx(want_lo, abs=1e-3), pytest.approx(want_hi, abs=1e-3))
+    assert expected_bbox("shaft", p) == (pytest.approx(want_lo, abs=1e-3), pytest.approx(want_hi, abs=1e-3))
 
 
 def _mesh_volume(shape, tolerance: float = 0.01) -> float:
@@ -214,7 +261,7 @@ def _mesh_volume(shape, tolerance: float = 0.01) -> float:
     return float(mesh.volume)
 
 
-@pytest.mark.parametrize("name", list(GOLDEN_BBOX))
+@pytest.mark.parametrize("name", PART_NAMES)
 def test_volumes_match_closed_forms(solids, p, name):
     rel = 2e-3 if name in ("collar", "tray") else 5e-4
     if name == "shaft":
