@@ -320,9 +320,11 @@ def test_png_depth_reads_back_as_fusion_converts_the_uint16_image(tmp_path):
     assert cv2.imwrite(str(tmp_path / "depth" / "test" / "f.png"), mm)
     (ref,) = batch.dataset_frames(tmp_path, "test")
     got = batch.load_frame(ref, rgb=False)["depth_m"]
-    want = depth_in_metres(mm)
     assert got.dtype == np.float64 and np.array_equal(got == 0, mm == 0)
-    assert np.array_equal(np.where(mm == 0, np.nan, got), want, equal_nan=True)
+    # millimetres times 0.001 in float64, 0 read as missing: by hand, and as fusion converts the image
+    by_hand = np.where(mm == 0, np.nan, mm.astype(np.float64) * 0.001)
+    assert np.array_equal(np.where(mm == 0, np.nan, got), by_hand, equal_nan=True)
+    assert np.array_equal(by_hand, depth_in_metres(mm), equal_nan=True)
 
 
 class _StandInDetector:

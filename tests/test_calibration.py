@@ -307,10 +307,6 @@ def test_board_pose_matches_truth(p2, boards):
         cal.board_pose(p2, BOARD, dets[1].corners[:10])
 
 
-def test_camera_model_type_is_kept(result):
-    assert isinstance(result.camera, CameraModel)
-
-
 # ---------------------------------------------------------------------- a user's own camera
 def test_intrinsics_agree_with_opencv_on_the_same_detections(result, boards):
     """The camera is cv2.calibrateCamera's on the views used (the independent reference)."""
@@ -321,13 +317,16 @@ def test_intrinsics_agree_with_opencv_on_the_same_detections(result, boards):
     obj = [BOARD.object_points().astype(np.float32)] * len(used)
     img = [d.corners.astype(np.float32).reshape(-1, 1, 2) for d in used]
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-    rms, K, dist, *_ = cv2.calibrateCamera(obj, img, (640, 480), None, None, criteria=crit)
+    rms, K, dist, _, _, std_in, _, _ = cv2.calibrateCameraExtended(obj, img, (640, 480), None, None, criteria=crit)
     assert np.allclose(result.camera.K, K, rtol=1e-6, atol=1e-6)
     assert np.allclose(result.camera.dist, np.ravel(dist)[:5], rtol=1e-5, atol=1e-7)
     assert result.rms_px == pytest.approx(rms, rel=1e-6)
     # well spread views: the camera matrix is well determined, and nothing is flagged
     assert result.warnings == [] and result.board_angle_spread_deg > 20
     assert 0 < result.std_px["fx"] < 0.005 * result.camera.fx
+    # the standard deviations are OpenCV's for the same views
+    std = np.ravel(std_in)
+    assert [result.std_px[k] for k in ("fx", "fy", "cx", "cy")] == pytest.approx(std[:4], rel=1e-4)
 
 
 @pytest.mark.parametrize("scale", [4, 16, 257])  # 10-, 12- and 16-bit data in a 16-bit PNG

@@ -142,6 +142,34 @@ def test_truth_fields_and_target_rule(clean_frames):
         assert not all(lf["target"] for lf in t["leaves"])
 
 
+def test_truth_geometry_is_what_the_rendered_maps_show(clean_frames):
+    """Each leaf's box, segment pixel counts, centres, tilt, view angle and distance, re-derived from the
+    rendered colour label maps, the exact colour-camera depth and the camera pose."""
+    for f in clean_frames:
+        H, W = f.color_leaf.shape
+        rays = RIG.color.rays(RIG.color.pixel_grid(1).reshape(-1, 2).astype(float)).reshape(H, W, 3)
+        P = rays * f.color_depth_m[..., None]  # colour-camera points of every pixel
+        R_cw = np.asarray(f.truth["camera"]["T_color_to_world"])[:3, :3]
+        for lf in f.truth["leaves"]:
+            m = f.color_leaf == lf["id"]
+            vv, uu = np.nonzero(m)
+            assert lf["box"] == pytest.approx([uu.min(), vv.min(), uu.max() + 1, vv.max() + 1], abs=1e-6)
+            centres_z = []
+            for seg in lf["segments"]:
+                ms = m & (f.color_segment == seg["index"])
+                assert int(ms.sum()) == seg["n_pixels"]
+                n, c = np.array(seg["normal"]), np.array(seg["center"])
+                if ms.any():
+                    assert np.linalg.norm(P[ms].mean(axis=0) - c) < 1e-5  # metres
+                    centres_z.append(P[ms].mean(axis=0)[2])
+                view = np.degrees(np.arccos(np.clip(n @ -c / np.linalg.norm(c), -1, 1)))
+                assert abs(view - seg["view_angle_deg"]) < 0.01
+                tilt = np.degrees(np.arccos(min(1.0, abs((R_cw @ n)[2]))))  # from the world's vertical
+                assert abs(tilt - seg["tilt_deg"]) < 0.01
+            if centres_z and lf["distance_m"] is not None:
+                assert abs(np.median(centres_z) - lf["distance_m"]) < 1e-3
+
+
 def test_depth_points_land_on_the_same_leaf_in_the_colour_image(clean_frames):
     """Depth (depth camera) and colour (colour camera, D2 distortion) agree through the rig."""
     f = clean_frames[0]
