@@ -89,6 +89,27 @@ def test_near_parallel_boards_report_their_uncertainty_and_warn():
     assert rot < 4 * good.std_rotation_deg and trans < 4 * good.std_translation_m * np.sqrt(3)
 
 
+def test_the_reported_uncertainty_is_the_spread_of_repeated_calibrations():
+    """The one-sigma figures against a Monte Carlo: the same 8-degree boards scanned again with fresh
+    range noise, 60 times; the worst axis's spread of the rotation and translation errors."""
+    from scipy.spatial.transform import Rotation
+
+    poses = _board_poses(8.0, rng=np.random.default_rng(3))
+    errors, reported = [], []
+    for k in range(60):
+        rng = np.random.default_rng(1000 + k)
+        res = cal.calibrate_extrinsic(poses, [_ray_cast_board(T, rng=rng)[0] for T in poses])
+        T = res.T_sensor_to_camera
+        rotvec = Rotation.from_matrix(T[:3, :3] @ T_TRUE[:3, :3].T).as_rotvec(degrees=True)
+        errors.append(np.r_[rotvec, T[:3, 3] - T_TRUE[:3, 3]])
+        reported.append((res.std_rotation_deg, res.std_translation_m))
+    C = np.cov(np.array(errors).T)
+    mc_rot, mc_trans = (float(np.sqrt(np.linalg.eigvalsh(C[i:i + 3, i:i + 3]).max())) for i in (0, 3))
+    rot, trans = np.median(np.array(reported), axis=0)
+    # 60 draws estimate a spread to about 10 %; the fit's robust loss makes the rotation's a little wider
+    assert 0.7 < rot / mc_rot < 1.3 and 0.7 < trans / mc_trans < 1.3, (rot, mc_rot, trans, mc_trans)
+
+
 def test_boards_crossed_by_two_rings_each_warn():
     rng = np.random.default_rng(4)
     poses = _board_poses(25.0, rng=rng)
