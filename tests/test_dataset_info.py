@@ -86,7 +86,10 @@ def test_a_dataset_extracted_without_calibration_needs_a_rig(frame_ds, tmp_path,
     calib_io.write_rig(tmp_path / "rig.yaml", CameraRig.thesis_d435i())
     assert main(["fuse", img, "--boxes", "truth", "--rig", str(tmp_path / "rig.yaml"), "--json"]) == 0
     capsys.readouterr()
-    assert len(batch.FusionStep(rig=str(tmp_path / "rig.yaml"))(ref)) > 0
+    # given the rig it was made with, the extracted copy fuses as the original frame does
+    given = batch.FusionStep(rig=str(tmp_path / "rig.yaml"))(ref)
+    [orig] = batch.dataset_frames(root)
+    assert given and _angles(given) == _angles(batch.FusionStep()(orig))
 
 
 def test_fuse_finds_the_depth_files_batch_finds(frame_ds, tmp_path, capsys):
