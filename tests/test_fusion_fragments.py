@@ -104,11 +104,12 @@ def test_a_leaf_cut_by_a_nearer_one_is_chosen_whole(seed, leaf_id):
         ids = f.depth_leaf.ravel()[e.intermediate["box_depth_index"]]
         return ids[e.intermediate["chosen"]], ids
 
-    before, ids = chosen_ids(fragment_gap_px=0)
-    after, _ = chosen_ids()
+    before, ids = chosen_ids(fragment_gap_px=0, level_power=0)
     assert np.mean(before == leaf_id) < 0.5  # the thesis's score picks the occluder
-    assert np.mean(after == leaf_id) > 0.8  # the joined pieces win
-    assert np.sum(after == leaf_id) > 0.6 * np.sum(ids == leaf_id)  # and hold most of its points in the box
+    for kw in ({"level_power": 0}, {}):  # the joining alone, and with the level factor (the default)
+        after, _ = chosen_ids(**kw)
+        assert np.mean(after == leaf_id) > 0.8  # the joined pieces win
+        assert np.sum(after == leaf_id) > 0.6 * np.sum(ids == leaf_id)  # and hold most of its points in the box
 
 
 def _cylinder(radius, length, axis, n=3000, seed=0):
@@ -153,12 +154,14 @@ def test_a_stalk_in_front_of_a_grazing_leaf_is_not_chosen():
         e = fuse(f.depth_mm, [leaf["box"]], rig, **kw)[0]
         return f.depth_leaf.ravel()[e.intermediate["box_depth_index"]][e.intermediate["chosen"]], e
 
-    before, _ = chosen_ids(stalk_max_width=0.0)
-    after, est = chosen_ids()
+    before, _ = chosen_ids(stalk_max_width=0.0, level_power=0)
     assert np.mean(before == -1) > 0.9  # the stalk (no leaf id) wins the thesis's score
-    assert np.mean(after == 122) > 0.9
     truth = [s["rolling_angle_deg"] for s in leaf["segments"] if s["n_pixels"] > 400]
-    assert min(abs(a - truth[0]) for a in est.angles_deg) < 3.0
+    # the stalk test alone, the level factor alone (an upright stalk is not level) and both (the default)
+    for kw in ({"level_power": 0}, {"stalk_max_width": 0.0}, {}):
+        after, est = chosen_ids(**kw)
+        assert np.mean(after == 122) > 0.9
+        assert min(abs(a - truth[0]) for a in est.angles_deg) < 3.0
 
 
 def test_a_box_holding_only_a_stalk_is_empty_and_says_why():

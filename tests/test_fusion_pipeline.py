@@ -298,3 +298,90 @@ def test_points_on_a_line_are_empty_not_made_up_angles():
     depth = np.where(v == 240, 0.5 + 0.0003 * (u - 320), 0.0)
     (e,) = fuse(depth, [[150, 100, 490, 380]], CameraRig.thesis_d435i())
     assert e.status == "empty" and e.angles_deg.size == 0
+
+
+# ----------------------------------------------------------------------------- the level factor
+
+
+def _two_patches(rig, level_angle=40.0):
+    """Depth of an upright strip (rolling angle 90 deg, facing the camera) at 0.38 m across a level sheet
+    (``level_angle``) at 0.5 m, hiding most of it, and the box of both."""
+    sheet = sheet_depth(rig, angles=(level_angle, level_angle), centre=(0.0, 0.03, 0.5), half=(0.06, 0.05))
+    strip = sheet_depth(rig, angles=(90.0, 90.0), centre=(0.0, 0.03, 0.38), half=(0.05, 0.016))
+    depth = np.where((strip > 0) & ((sheet == 0) | (strip < sheet)), strip, sheet)
+    return depth, sheet_box(rig, depth)
+
+
+def test_level_factor_takes_the_level_leaf_behind_an_upright_one(rig):
+    """A nearer upright leaf across the box outscores the level leaf by the thesis's score with coverage;
+    the level factor gives the box to the level leaf, and only there: with a tighter level_max_deg or the
+    reference axis along the line of sight, the upright one is the level one."""
+    depth, box = _two_patches(rig)
+    off = fuse(depth, [box], rig, level_power=0)[0]
+    assert off.ok and np.min(np.abs(off.angles_deg - 90.0)) < 1.0
+    assert np.median(off.intermediate["points"][:, 2]) < 0.42  # the strip
+    assert off.intermediate["choice"].level_share is None
+    on = fuse(depth, [box], rig)[0]
+    assert on.ok and np.abs(on.angles_deg - 40.0).min() < 1.0 and np.all(np.abs(on.angles_deg - 90.0) > 20)
+    assert np.median(on.intermediate["points"][:, 2]) > 0.45  # the sheet
+    ch = on.intermediate["choice"]
+    strip_label = int(np.argmax(np.where(np.isfinite(off.intermediate["choice"].scores),
+                                         off.intermediate["choice"].scores, -1)))
+    assert ch.label != strip_label and ch.level_share[strip_label] < 0.05 < 0.95 < ch.level_share[ch.label]
+    # the scores after the factor: the sheet's is its thesis score (share 1), the strip's the floor's 5 %
+    base = off.intermediate["choice"].scores
+    assert ch.scores[ch.label] == pytest.approx(base[ch.label] * ch.level_share[ch.label])
+    assert ch.scores[strip_label] == pytest.approx(base[strip_label] * 0.05)
+    # 30 deg: the 40 deg sheet is not level either, both get the floor and the strip wins again
+    tight = fuse(depth, [box], rig, level_max_deg=30)[0]
+    assert np.min(np.abs(tight.angles_deg - 90.0)) < 1.0
+    # the reference axis along z (as if gravity pointed along the line of sight): the strip is level
+    z_ref = fuse(depth, [box], rig, reference=(0, 0, 1))[0]
+    assert np.median(z_ref.intermediate["points"][:, 2]) < 0.42
+    with pytest.raises(InvalidParameter, match="level_max_deg"):
+        fuse(depth, [box], rig, level_max_deg=0)
+    with pytest.raises(InvalidParameter, match="level_power"):
+        fuse(depth, [box], rig, level_power=-1)
+
+
+def test_level_choice_equals_scoring_every_cluster():
+    """The search that stops early picks what scoring every cluster picks, and estimates normals only
+    for the clusters it visits (the others' level_share stays NaN)."""
+    from leafkit.fusion.pipeline import LEVEL_FLOOR, level_choice
+    from leafkit.fusion.select import ClusterChoice
+
+    rng = np.random.default_rng(3)
+    p = FusionParams()
+    cos_max = np.cos(np.radians(p.level_max_deg))
+    for _ in range(300):
+        k = int(rng.integers(1, 9))
+        scores = rng.uniform(1, 100, k) * rng.choice([1.0, 0.01], k)
+        scores[rng.random(k) < 0.2] = -np.inf  # excluded or too small
+        if not np.isfinite(scores).any():
+            scores[0] = 5.0
+        labels = rng.integers(-1, k, 4000)
+        labels[:k] = np.arange(k)
+        tilt = rng.uniform(0, 90, k)  # each cluster's normals scattered about its own tilt
+        visited = []
+
+        def normals_of(sel, tilt=tilt, visited=visited, labels=labels):
+            c = int(labels[sel][0])
+            visited.append(c)
+            a = np.radians(np.clip(tilt[c] + rng.normal(0, 20, sel.sum()), 0, 180))
+            N = np.c_[np.zeros(a.size), np.cos(a), -np.sin(a)]
+            N[::7] = np.nan  # windows without enough pixels
+            return None, N
+
+        ch = ClusterChoice(int(np.argmax(scores)), np.bincount(labels[labels >= 0], minlength=k), np.ones(k), scores)
+        got, (sel, _, N) = level_choice(ch, labels, normals_of, p)
+        # every cluster, from the normals the search saw (the draw is random: reuse what it drew)
+        assert set(visited) == set(np.flatnonzero(np.isfinite(got.level_share)))
+        full = np.where(np.isfinite(got.level_share), got.scores, -np.inf)
+        unvisited_best = max((scores[c] for c in range(k) if np.isnan(got.level_share[c])
+                              and np.isfinite(scores[c])), default=-np.inf)
+        assert unvisited_best <= full.max()  # no cluster left out could have won: its score is an upper bound
+        assert got.label == int(np.argmax(full)) and np.array_equal(sel, labels == got.label)
+        ok = np.isfinite(N[:, 0])
+        share = np.mean(np.abs(N[ok, 1]) >= cos_max)
+        assert got.level_share[got.label] == pytest.approx(share)
+        assert got.scores[got.label] == pytest.approx(scores[got.label] * max(share, LEVEL_FLOOR) ** p.level_power)

@@ -53,8 +53,9 @@ def test_population_is_measurable_parts(rows):
         assert all(r["depth_points"] >= MEASURABLE["min_depth_points"] for r in m)
 
 
-@pytest.mark.xfail(strict=True, reason="accuracy goal not reached: 5 of 41 parts off by more than 2 deg, "
-                   "two leaves whose chosen cluster holds other leaves (max 43.0 deg; docs/fusion.md, Accuracy)")
+@pytest.mark.xfail(strict=True, reason="accuracy goal not reached: 39 of 41 parts within 1.41 deg, but two parts "
+                   "of one leaf (seed 9307, leaf 42) have no estimate: DBSCAN cuts the leaf in two and the box keeps "
+                   "its level piece (docs/fusion.md, Accuracy)")
 def test_noise_free_every_measurable_part_within_two_degrees(rows):
     s = summarize(rows[False])
     assert s["unmatched"] == 0
@@ -85,9 +86,13 @@ def test_cluster_choice_and_angles_given_the_right_cluster(rows):
     # 3.72 (3.86 with at most 6 components, 3.97 also keeping stalk parts, 4.63 also with the mixture
     # means, 7.10 also without joining pieces and excluding stalks)
     assert noisy["all"]["rmse_deg"] <= 4.0
-    # most parts are within the goal's bounds: 36 of 41 (35 keeping stalk parts, 33 also with the mixture means)
+    # most parts are within the goal's bounds: 39 of 41 (36 without the level factor, 35 also keeping stalk
+    # parts, 33 also with the mixture means); an unmatched part (NaN) counts as outside them
     e = np.abs([r["error_deg"] for r in rows[False] if r["measurable"]])
-    assert np.mean(e <= 2.0) >= 0.85
+    assert np.mean(e <= 2.0) >= 0.9
+    # noise-free, every part that has an estimate is within the goal (1.41 deg at most), and the parts
+    # without one are the two of seed 9307, leaf 42 (the xfail above)
+    assert exact["all"]["max_abs_deg"] <= 2.0 and exact["unmatched"] <= 2
 
 
 def test_what_a_user_who_reads_the_main_angles_gets(rows):
@@ -95,11 +100,11 @@ def test_what_a_user_who_reads_the_main_angles_gets(rows):
     angles per leaf for 1.3 measurable parts: the spare ones come from folds, stalks and other leaves
     in the cluster). Paired only with each leaf's k heaviest components (k its measurable parts),
     the figures are worse, and docs/fusion.md gives both: with noise 7.75 deg over every part and
-    2.12 deg given the right cluster; noise-free 17.5 and 4.0. These are floors of what is
-    reached, not goals."""
-    for noise, bound, right_bound in ((True, 8.5, 2.5), (False, 19.0, 4.5)):
+    2.12 deg given the right cluster; noise-free 6.87 and 3.88 (17.5 and 4.0 without the level factor).
+    These are floors of what is reached, not goals."""
+    for noise, bound, right_bound in ((True, 8.5, 2.5), (False, 8.0, 4.5)):
         s_all, s = summarize(rows[noise]), summarize(rows[("heaviest", noise)])
-        assert s["unmatched"] == 0 and s["segments"] == s_all["segments"]
+        assert s["unmatched"] == s_all["unmatched"] and s["segments"] == s_all["segments"]
         assert s["all"]["rmse_deg"] >= s_all["all"]["rmse_deg"]  # fewer angles to choose from: never better
         assert s["all"]["rmse_deg"] <= bound and s["right_cluster"]["rmse_deg"] <= right_bound
         assert s["parts_per_leaf"] <= s["angles_per_leaf"] <= 5.0  # the spare angles are bounded too

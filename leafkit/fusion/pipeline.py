@@ -2,7 +2,7 @@
 
 Per box: points in the box (:mod:`~leafkit.fusion.points`), DBSCAN
 (:mod:`~leafkit.fusion.dbscan`), the cluster choice
-(:mod:`~leafkit.fusion.select`), then :func:`estimate_leaf`'s steps on the
+(:mod:`~leafkit.fusion.select`, then :func:`level_choice`), then :func:`estimate_leaf`'s steps on the
 chosen cluster: PCA normals oriented to the viewpoint, rolling angles, G-means
 for k, EM for the mixture, classification, DBSCAN again per component and the
 grasp points (:mod:`~leafkit.fusion.grasp`).
@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import asdict, dataclass, field
+from dataclasses import replace as dc_replace
 from typing import Any
 
 import numba as nb
@@ -71,6 +72,8 @@ class FusionParams:
     size_power: float = 1.0  # cluster score = size**a / distance**b
     distance_power: float = 1.0
     coverage_power: float = 2.0  # our addition: x (cluster bbox area / box area)**c; 0 = the thesis's score
+    level_power: float = 1.0  # our addition: x (share of level normals)**l (level_choice); 0 = off
+    level_max_deg: float = 45.0  # a normal within this of the reference axis is level (a target's 30 deg + pitch)
     min_cluster_points: int = 50  # a chosen cluster needs this many points
     normal_radius: float | None = None  # m, PCA ball of estimate_leaf; None = auto (normal_neighbours)
     normal_neighbours: int = 20  # auto radius: median distance to this many nearest neighbours
@@ -108,7 +111,8 @@ class FusionParams:
             num("max_depth", low_open=True)
         for name in ("eps", "fragment_depth_tol", "depth_stretch"):
             num(name, low_open=True)
-        for name in ("size_power", "distance_power", "coverage_power", "fragment_slope", "stalk_max_width",
+        num("level_max_deg", 0.0, 90.0, low_open=True)
+        for name in ("size_power", "distance_power", "coverage_power", "level_power", "fragment_slope", "stalk_max_width",
                      "min_separation_deg", "em_tol_deg"):
             num(name)
         num("fragment_gap_px", integer=True)  # 0: no joining of pieces
@@ -522,6 +526,51 @@ def _drop_stalk_parts(points, labels, stalks, p: FusionParams) -> np.ndarray:
     return out
 
 
+#: The level factor of a cluster none of whose normals is level: the search of
+#: :func:`level_choice` ends once no cluster's score before the factor can beat
+#: the best score after it, and this floor bounds how far down the ranking that is.
+LEVEL_FLOOR = 0.05
+
+
+def level_choice(choice, labels, normals_of, p: FusionParams):
+    """The cluster choice with the level factor (our addition): score x share ** ``level_power``.
+
+    ``share`` is the part of a cluster's normals (those that could be estimated)
+    within ``level_max_deg`` of the reference axis (``reference``: the camera's
+    y axis, or the vertical when it is gravity), at least :data:`LEVEL_FLOOR`.
+    The detector's targets are nearly level leaves (the synthetic scenes' rule:
+    the main part tilted at most 30 degrees; the camera pitches 10-15 degrees,
+    hence 45), while the clusters that take a box from its leaf are most often a
+    nearer leaf, or touching leaves, standing across it (docs/fusion.md).
+
+    The clusters are visited by their score before the factor, highest first,
+    and the visit ends when the next one cannot win: the factor is at most 1, so
+    normals are estimated beyond the first cluster (whose normals the angles
+    need anyway) only when it is not level.  ``normals_of(sel)`` gives the points
+    and normals of the in-box points ``sel``.  Returns the new
+    :class:`~leafkit.fusion.select.ClusterChoice` (``scores`` after the factor
+    where it was needed, before it elsewhere; ``level_share`` NaN there) and the
+    chosen cluster's (selection, points, normals).
+    """
+    ref = np.asarray(p.reference, dtype=np.float64)
+    ref = ref / np.linalg.norm(ref)
+    cos_max = math.cos(math.radians(p.level_max_deg))
+    scores = np.array(choice.scores, dtype=np.float64)
+    share = np.full(scores.size, np.nan)
+    best, label, data = -math.inf, -1, None
+    for c in np.argsort(-scores, kind="stable"):
+        if not np.isfinite(scores[c]) or scores[c] <= best:
+            break
+        sel = labels == c
+        P, N = normals_of(sel)
+        ok = np.isfinite(N[:, 0])
+        share[c] = float(np.mean(np.abs(N[ok] @ ref) >= cos_max)) if ok.any() else 0.0
+        scores[c] *= max(share[c], LEVEL_FLOOR) ** p.level_power
+        if scores[c] > best:
+            best, label, data = scores[c], int(c), (sel, P, N)
+    return dc_replace(choice, label=label, scores=scores, level_share=share), data
+
+
 def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) -> LeafEstimate:
     inter: dict[str, Any] = {"box_points": bp.points, "box_uv": bp.uv, "box_depth_index": bp.index}
     w, h = rig.color.size
@@ -556,19 +605,28 @@ def _fuse_box(bp: BoxPoints, d, rig, p: FusionParams, organized, rays, R, vp_d) 
     if choice.label < 0:
         return _empty(f"no DBSCAN cluster has min_cluster_points = {p.min_cluster_points} points "
                       f"(largest {int(choice.sizes.max())})", bp.box, bp.n, **inter)
-    sel = labels == choice.label
-    inter["chosen"] = sel
-    P = bp.points[sel]
     ceps = p.component_eps or p.eps
     cmin = p.component_min_samples or p.min_samples
     if organized:
-        # estimate_normals_window on the chosen cluster's pixels, straight from the depth image
         v0, v1, u0, u1 = bp.region
-        N = _cluster_window_normals(d.reshape(-1), rays, rig.depth.width, v0, v1, u0, u1, bp.index[sel],
-                                    int(p.normal_window) // 2, 6, vp_d, R)
-    else:
+        flat = d.reshape(-1)
+
+    def normals_of(sel):
+        """The points of the in-box points ``sel`` and their normals (colour frame)."""
+        P = bp.points[sel]
+        if organized:  # estimate_normals_window on the cluster's pixels, straight from the depth image
+            return P, _cluster_window_normals(flat, rays, rig.depth.width, v0, v1, u0, u1, bp.index[sel],
+                                              int(p.normal_window) // 2, 6, vp_d, R)
         radius = p.normal_radius or auto_radius(P, p.normal_neighbours, seed=p.random_state)
-        N = estimate_normals(P, radius, (0.0, 0.0, 0.0))
+        return P, estimate_normals(P, radius, (0.0, 0.0, 0.0))
+
+    if p.level_power > 0:
+        choice, (sel, P, N) = level_choice(choice, labels, normals_of, p)
+        inter["choice"] = choice
+    else:
+        sel = labels == choice.label
+        P, N = normals_of(sel)
+    inter["chosen"] = sel
 
     return _estimate_from_normals(P, N, p, _component_dbscan(ceps, cmin, p.depth_stretch), bp.box, inter)
 

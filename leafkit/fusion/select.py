@@ -18,6 +18,11 @@ spans it, while a stalk or a neighbouring leaf crossing the box in front of it
 covers only a strip.  On synthetic corn rows this is the difference between a
 wrong cluster in about one box in three and one in ten (docs/fusion.md).
 
+Also ours, in the pipeline (:func:`leafkit.fusion.pipeline.level_choice`,
+``level_power``): the score times the share of the cluster's normals that are
+level, since the detector's targets are nearly level leaves; it needs normals,
+so it is applied after this choice, to as few clusters as can change it.
+
 Also ours: :func:`stalk_like` finds clusters that are thin upright cylinders; the
 pipeline never chooses them (``exclude``), since a stalk crossing the box in front
 of a leaf seen at a grazing angle has more points than the leaf.
@@ -68,6 +73,9 @@ class ClusterChoice:
     distances: np.ndarray  # (n_clusters,) m, viewpoint to centroid
     scores: np.ndarray  # (n_clusters,)
     coverage: np.ndarray | None = None  # (n_clusters,) bbox area / box area, when uv and box are given
+    # (n_clusters,) share of the cluster's normals within level_max_deg of the reference axis, NaN where it was
+    # not needed (the pipeline's level factor, :func:`leafkit.fusion.pipeline.level_choice`); None when off
+    level_share: np.ndarray | None = None
 
 
 def choose_cluster(points, labels, viewpoint=(0.0, 0.0, 0.0), size_power: float = 1.0,
