@@ -563,8 +563,10 @@ def level_choice(choice, labels, normals_of, p: FusionParams):
             break
         sel = labels == c
         P, N = normals_of(sel)
-        ok = np.isfinite(N[:, 0])
-        share[c] = float(np.mean(np.abs(N[ok] @ ref) >= cos_max)) if ok.any() else 0.0
+        n_ok = np.count_nonzero(np.isfinite(N[:, 0]))
+        # by columns: N[ok] @ ref copied the rows first, 0.6 ms a box; a NaN normal compares False
+        cosine = np.abs(N[:, 0] * ref[0] + N[:, 1] * ref[1] + N[:, 2] * ref[2])
+        share[c] = np.count_nonzero(cosine >= cos_max) / n_ok if n_ok else 0.0
         scores[c] *= max(share[c], LEVEL_FLOOR) ** p.level_power
         if scores[c] > best:
             best, label, data = scores[c], int(c), (sel, P, N)
