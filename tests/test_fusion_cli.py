@@ -71,6 +71,40 @@ def test_bad_input_exits_2_with_one_line(dataset, capsys, tmp_path):
         assert len(err.splitlines()) == 1 and word in err and err.startswith("leafkit fuse: error:")
 
 
+def test_set_reaches_fuse_and_bad_settings_are_said(dataset, capsys):
+    """--set NAME=VALUE is any FusionParams setting: the command's angles are the API's with the same
+    settings; an unknown name, max_depth (it has --max-depth) and a value out of range are refused."""
+    from leafkit.camera import CameraRig
+    from leafkit.fusion import fuse
+    from leafkit.io.dataset import read_depth_png
+
+    root, f = dataset
+    frame = str(root / "images" / "test" / "f0.png")
+    depth = read_depth_png(root / "depth" / "test" / "f0.png")
+    rig = CameraRig.thesis_d435i()
+    outs = {}
+    for argv, kw in (([], {}), (["--set", "component_angle=mean", "--set", "level_power=0"],
+                                {"component_angle": "mean", "level_power": 0.0})):
+        assert main(["fuse", frame, "--boxes", "truth", "--json", *argv]) == 0
+        out = json.loads(capsys.readouterr().out)
+        ref = fuse(depth, f.boxes(), rig, **kw)
+        assert [lf["status"] for lf in out["leaves"]] == [e.status for e in ref]
+        for got, want in zip(out["leaves"], ref, strict=True):
+            if want.ok:
+                assert np.allclose(got["angles_deg"], want.angles_deg)
+        outs[bool(kw)] = out
+    ok = [i for i, lf in enumerate(outs[False]["leaves"]) if lf["status"] == "ok"]
+    assert ok and any(outs[False]["leaves"][i]["angles_deg"] != outs[True]["leaves"][i]["angles_deg"] for i in ok)
+    for argv, word in ((["--set", "no_such=1"], "no FusionParams setting 'no_such'"),
+                       (["--set", "max_depth=2"], "--max-depth")):  # usage errors, from argparse
+        with pytest.raises(SystemExit) as exc:
+            main(["fuse", frame, "--boxes", "truth", *argv])
+        assert exc.value.code == 2 and word in capsys.readouterr().err
+    assert main(["fuse", frame, "--boxes", "truth", "--set", "level_max_deg=0"]) == 2  # FusionParams' own check
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "level_max_deg" in err and err.startswith("leafkit fuse: error:")
+
+
 def test_console_script(dataset):
     root, _ = dataset
     r = subprocess.run(

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from leafkit.commands._args import nonneg_int, positive_float, score_threshold
+from leafkit.commands._args import nonneg_int, positive_float, score_threshold, setting
+
+
+def _fusion_params():
+    from leafkit.fusion import FusionParams
+
+    return FusionParams
 
 
 def register(sub) -> None:
@@ -29,6 +35,10 @@ def register(sub) -> None:
                    help="detector boxes below this score are dropped (default: the detector's operating point "
                         "from training, else 0.5; as leafkit batch and evaluate synthetic)")
     p.add_argument("--max-depth", type=positive_float, default=None, help="drop points farther than this (m); default 1.0")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   type=setting(_fusion_params, exclude={"max_depth": "--max-depth"}),
+                   help="any other FusionParams setting (repeatable), e.g. --set level_power=0 for a detector "
+                        "whose targets are leaves at any tilt (docs/fusion.md)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
@@ -100,6 +110,10 @@ def run(args) -> int:
     from leafkit.errors import DataNotFound, InvalidParameter
     from leafkit.fusion import FusionParams, fuse
 
+    settings = dict(args.set)
+    if args.max_depth is not None:
+        settings["max_depth"] = args.max_depth
+    params = FusionParams(**settings)  # checked first: a bad value is said before any frame is read
     path = Path(args.frame)
     if not path.exists():
         raise DataNotFound(f"FRAME {path} does not exist")
@@ -167,7 +181,6 @@ def run(args) -> int:
         boxes, scores = det.predict(rgb, conf_threshold=threshold, cue=cue)
         boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
         scores = np.asarray(scores, dtype=float).ravel()
-    params = FusionParams() if args.max_depth is None else FusionParams(max_depth=args.max_depth)
     estimates = fuse(depth_m, boxes, rig, params) if len(boxes) else []
     leaves_out = []
     for i, est in enumerate(estimates):
