@@ -93,7 +93,9 @@ def make_frame(seed: int = 0, noise: bool = True):
 def baseline_fuse(depth, boxes, rig, params=None):
     """The same steps composed from open3d and scikit-learn (see the module text), with ``fuse``'s
     settings (:class:`~leafkit.fusion.FusionParams` defaults unless ``params``): its DBSCAN radius
-    and MinPts, its depth stretch on both DBSCANs, its max depth, cluster score and minimum size."""
+    and MinPts, its depth stretch on both DBSCANs, its max depth, cluster score and minimum size.
+    Not the joining of pieces, the stalk rules or the level factor, which change nothing on this
+    frame (one cluster per box) and would only add work to the baseline."""
     import open3d as o3d
     from sklearn.mixture import GaussianMixture
 

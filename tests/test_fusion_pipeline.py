@@ -356,18 +356,22 @@ def test_level_choice_equals_scoring_every_cluster():
     for _ in range(300):
         k = int(rng.integers(1, 9))
         scores = rng.uniform(1, 100, k) * rng.choice([1.0, 0.01], k)
+        if rng.random() < 0.3:  # ties: np.argmax takes the lowest label, and so must the search
+            scores = rng.choice([4.0, 8.0], k)
         scores[rng.random(k) < 0.2] = -np.inf  # excluded or too small
+        scores[rng.random(k) < 0.05] = np.inf  # a score overflowed by extreme powers
         if not np.isfinite(scores).any():
             scores[0] = 5.0
         labels = rng.integers(-1, k, 4000)
         labels[:k] = np.arange(k)
         tilt = rng.uniform(0, 90, k)  # each cluster's normals scattered about its own tilt
+        tilt[rng.random(k) < 0.3] = 0.0  # all level: share 1, the score before the factor kept (ties stay ties)
         visited = []
 
         def normals_of(sel, tilt=tilt, visited=visited, labels=labels):
             c = int(labels[sel][0])
             visited.append(c)
-            a = np.radians(np.clip(tilt[c] + rng.normal(0, 20, sel.sum()), 0, 180))
+            a = np.radians(np.clip(tilt[c] + (rng.normal(0, 20, sel.sum()) if tilt[c] else 0.0), 0, 180))
             N = np.c_[np.zeros(a.size), np.cos(a), -np.sin(a)]
             N[::7] = np.nan  # windows without enough pixels
             return None, N
@@ -382,6 +386,11 @@ def test_level_choice_equals_scoring_every_cluster():
         assert unvisited_best <= full.max()  # no cluster left out could have won: its score is an upper bound
         assert got.label == int(np.argmax(full)) and np.array_equal(sel, labels == got.label)
         ok = np.isfinite(N[:, 0])
-        share = np.mean(np.abs(N[ok, 1]) >= cos_max)
+        share = np.mean(np.abs(N[ok, 1]) >= cos_max) if ok.any() else 0.0  # no normal at all: not level
         assert got.level_share[got.label] == pytest.approx(share)
         assert got.scores[got.label] == pytest.approx(scores[got.label] * max(share, LEVEL_FLOOR) ** p.level_power)
+    # level_max_deg 90: every normal is level, one at right angles to the reference too
+    flat = np.tile([[1.0, 0.0, 0.0]], (50, 1))
+    ch = ClusterChoice(0, np.array([50]), np.ones(1), np.array([3.0]))
+    got, _ = level_choice(ch, np.zeros(50, int), lambda sel: (None, flat), p.replace(level_max_deg=90))
+    assert got.level_share[0] == 1.0 and got.scores[0] == 3.0

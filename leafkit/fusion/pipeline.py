@@ -474,7 +474,9 @@ def fuse(depth, boxes, rig, params: FusionParams | None = None, depth_scale: flo
     points, colour frame), ``box_uv`` (their colour pixels), ``dbscan_labels``
     (per in-box point, after the joining of pieces: a joined group carries its
     smallest member's label), ``stalk_like`` (bool per label, None when off),
-    ``choice`` (:class:`~leafkit.fusion.select.ClusterChoice`),
+    ``choice`` (:class:`~leafkit.fusion.select.ClusterChoice`; with the level factor its ``scores``
+    are after the factor for the clusters :func:`level_choice` visited, NaN ``level_share``
+    and the score before the factor for the others),
     ``box_depth_index`` (flat depth-image index per in-box point), ``chosen``
     (bool per in-box point: in the chosen cluster),
     ``points`` / ``normals`` / ``angles_deg`` of the chosen cluster,
@@ -554,12 +556,15 @@ def level_choice(choice, labels, normals_of, p: FusionParams):
     """
     ref = np.asarray(p.reference, dtype=np.float64)
     ref = ref / np.linalg.norm(ref)
-    cos_max = math.cos(math.radians(p.level_max_deg))
+    # 90 deg: every normal is level (cos 90 deg is 6e-17, which would leave out a normal at right angles)
+    cos_max = 0.0 if p.level_max_deg >= 90.0 else math.cos(math.radians(p.level_max_deg))
     scores = np.array(choice.scores, dtype=np.float64)
     share = np.full(scores.size, np.nan)
     best, label, data = -math.inf, -1, None
     for c in np.argsort(-scores, kind="stable"):
-        if not np.isfinite(scores[c]) or scores[c] <= best:
+        # -inf: never chosen (too small, stalk-like); NaN sorts last; an equal score is still visited, so that
+        # ties go to the lower label as np.argmax gives them (+inf, from extreme powers, included)
+        if np.isnan(scores[c]) or scores[c] == -math.inf or scores[c] < best:
             break
         sel = labels == c
         P, N = normals_of(sel)
@@ -568,7 +573,7 @@ def level_choice(choice, labels, normals_of, p: FusionParams):
         cosine = np.abs(N[:, 0] * ref[0] + N[:, 1] * ref[1] + N[:, 2] * ref[2])
         share[c] = np.count_nonzero(cosine >= cos_max) / n_ok if n_ok else 0.0
         scores[c] *= max(share[c], LEVEL_FLOOR) ** p.level_power
-        if scores[c] > best:
+        if scores[c] > best or (scores[c] == best and c < label):
             best, label, data = scores[c], int(c), (sel, P, N)
     return dc_replace(choice, label=label, scores=scores, level_share=share), data
 
