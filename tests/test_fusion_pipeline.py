@@ -389,6 +389,11 @@ def test_level_choice_equals_scoring_every_cluster():
         share = np.mean(np.abs(N[ok, 1]) >= cos_max) if ok.any() else 0.0  # no normal at all: not level
         assert got.level_share[got.label] == pytest.approx(share)
         assert got.scores[got.label] == pytest.approx(scores[got.label] * max(share, LEVEL_FLOOR) ** p.level_power)
+    # only NaN scores beside excluded ones (0 x inf from extreme powers): the choice before the factor stands
+    ch = ClusterChoice(1, np.array([50, 50]), np.ones(2), np.array([-np.inf, np.nan]))
+    lab2 = np.repeat([0, 1], 50)
+    got, (sel, _, _) = level_choice(ch, lab2, lambda sel: (None, np.tile([[0.0, 1.0, 0.0]], (int(sel.sum()), 1))), p)
+    assert got.label == 1 and np.array_equal(sel, lab2 == 1)
     # level_max_deg 90: every normal is level, one at right angles to the reference too
     flat = np.tile([[1.0, 0.0, 0.0]], (50, 1))
     ch = ClusterChoice(0, np.array([50]), np.ones(1), np.array([3.0]))

@@ -575,6 +575,9 @@ def level_choice(choice, labels, normals_of, p: FusionParams):
         scores[c] *= max(share[c], LEVEL_FLOOR) ** p.level_power
         if scores[c] > best or (scores[c] == best and c < label):
             best, label, data = scores[c], int(c), (sel, P, N)
+    if data is None:  # only NaN scores (0 x inf from extreme powers): the choice before the factor stands
+        sel = labels == choice.label
+        return dc_replace(choice, level_share=share), (sel, *normals_of(sel))
     return dc_replace(choice, label=label, scores=scores, level_share=share), data
 
 
