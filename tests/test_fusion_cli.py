@@ -100,6 +100,15 @@ def test_set_reaches_fuse_and_bad_settings_are_said(dataset, capsys):
         with pytest.raises(SystemExit) as exc:
             main(["fuse", frame, "--boxes", "truth", *argv])
         assert exc.value.code == 2 and word in capsys.readouterr().err
+    # --max-depth inf: no depth limit, as FusionParams(max_depth=math.inf); a finite limit drops the far points
+    for value, kw in (("inf", {"max_depth": float("inf")}), ("0.4", {"max_depth": 0.4})):
+        assert main(["fuse", frame, "--boxes", "truth", "--json", "--max-depth", value]) == 0
+        out = json.loads(capsys.readouterr().out)
+        ref = fuse(depth, f.boxes(), rig, **kw)
+        assert [lf["status"] for lf in out["leaves"]] == [e.status for e in ref]
+        assert [lf["angles_deg"] for lf in out["leaves"]] == [e.to_dict()["angles_deg"] for e in ref]
+        outs[value] = out
+    assert outs["0.4"]["leaves"] != outs[False]["leaves"]  # the limit reached fuse
     assert main(["fuse", frame, "--boxes", "truth", "--set", "level_max_deg=0"]) == 2  # FusionParams' own check
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "level_max_deg" in err and err.startswith("leafkit fuse: error:")

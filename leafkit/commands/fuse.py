@@ -7,6 +7,13 @@ from pathlib import Path
 from leafkit.commands._args import nonneg_int, positive_float, score_threshold, setting
 
 
+def _max_depth(text: str) -> float:
+    """--max-depth: a distance > 0 in metres, or ``inf`` for no limit (FusionParams' math.inf)."""
+    if text.strip().lower() in ("inf", "infinity"):
+        return float("inf")
+    return positive_float(text)
+
+
 def _fusion_params():
     from leafkit.fusion import FusionParams
 
@@ -34,7 +41,8 @@ def register(sub) -> None:
     p.add_argument("--score-threshold", type=score_threshold, default=None,
                    help="detector boxes below this score are dropped (default: the detector's operating point "
                         "from training, else 0.5; as leafkit batch and evaluate synthetic)")
-    p.add_argument("--max-depth", type=positive_float, default=None, help="drop points farther than this (m); default 1.0")
+    p.add_argument("--max-depth", type=_max_depth, default=None,
+                   help="drop points farther than this (m); default 1.0; inf keeps every point")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    type=setting(_fusion_params, exclude={"max_depth": "--max-depth"}),
                    help="any other FusionParams setting (repeatable), e.g. --set level_power=0 for a detector "
